@@ -1,0 +1,57 @@
+//! Per-kernel timings at the paper's sizes: `cargo bench -p felis-core` (prints JSON lines).
+use felis_core::kernels::{self, Simd};
+use felis_core::network::{Forward, Mlp};
+use felis_core::rng::Rng;
+use std::hint::black_box;
+use std::time::Instant;
+
+fn time_ns(mut f: impl FnMut(), reps: u32) -> f64 {
+    for _ in 0..reps / 10 {
+        f();
+    }
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let t = Instant::now();
+        for _ in 0..reps {
+            f();
+        }
+        best = best.min(t.elapsed().as_nanos() as f64 / reps as f64);
+    }
+    best
+}
+
+fn main() {
+    let mut rng = Rng::new(0, 0);
+    for simd in [Simd::baseline(), Simd::detect()] {
+        for &(h, n_out, batch) in &[(80usize, 6usize, 10usize), (160, 1, 11)] {
+            let net = Mlp::new(31, h, n_out, &mut rng);
+            let x: Vec<f64> = (0..31 * batch).map(|_| rng.normal()).collect();
+            let mut f = Forward::default();
+            net.forward(simd, &x, &mut f);
+            let (mut z, mut a) = (f.z.clone(), f.a.clone());
+            let hidden_ns = time_ns(
+                || kernels::hidden_layer(simd, &net.params, 31, h, black_box(&x), &mut z, &mut a),
+                20_000,
+            );
+            let mut y = f.y.clone();
+            let out_ns = time_ns(
+                || kernels::output_layer(simd, &net.params, 31, h, n_out, black_box(&a), &mut y),
+                20_000,
+            );
+            let zc = z.clone();
+            let atan_ns = time_ns(|| kernels::atan_slice(simd, black_box(&zc), &mut a), 20_000);
+            let macs = (32 * h * batch) as f64;
+            println!(
+                "{{\"kernels\":\"{}\",\"hidden\":{h},\"batch\":{batch},\"hidden_layer_ns\":{hidden_ns:.0},\"hidden_gflops\":{:.2},\"output_layer_ns\":{out_ns:.0},\"atan_ns_per_value\":{:.3}}}",
+                simd.name(),
+                2.0 * macs / hidden_ns,
+                atan_ns / (h * batch) as f64
+            );
+        }
+        println!(
+            "{{\"kernels\":\"{}\",\"peak_gflops\":{:.2}}}",
+            simd.name(),
+            kernels::peak_gflops(simd)
+        );
+    }
+}

@@ -1,0 +1,226 @@
+//! The byte format of checkpoints: little-endian fields after a magic header, closed by an
+//! FNV-1a checksum so that a truncated or corrupted file is refused, never half-loaded.
+use crate::error::{Error, Result};
+
+pub const MAGIC: &[u8; 8] = b"FELISAGT";
+pub const FORMAT_VERSION: u32 = 1;
+
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+#[derive(Default)]
+pub struct Writer {
+    pub bytes: Vec<u8>,
+}
+
+impl Writer {
+    pub fn new() -> Self {
+        let mut w = Writer::default();
+        w.bytes.extend_from_slice(MAGIC);
+        w.u32(FORMAT_VERSION);
+        w
+    }
+    pub fn u32(&mut self, v: u32) {
+        self.bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    pub fn u64(&mut self, v: u64) {
+        self.bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    pub fn f64(&mut self, v: f64) {
+        self.bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    pub fn bool(&mut self, v: bool) {
+        self.bytes.push(v as u8);
+    }
+    pub fn str(&mut self, s: &str) {
+        self.u64(s.len() as u64);
+        self.bytes.extend_from_slice(s.as_bytes());
+    }
+    pub fn f64s(&mut self, v: &[f64]) {
+        self.u64(v.len() as u64);
+        for x in v {
+            self.f64(*x);
+        }
+    }
+    pub fn u8s(&mut self, v: &[u8]) {
+        self.u64(v.len() as u64);
+        self.bytes.extend_from_slice(v);
+    }
+    /// Closes the record with its checksum.
+    pub fn finish(mut self) -> Vec<u8> {
+        let sum = fnv1a(&self.bytes);
+        self.u64(sum);
+        self.bytes
+    }
+}
+
+pub struct Reader<'a> {
+    bytes: &'a [u8],
+    pos: usize,
+}
+
+fn corrupt(what: &str) -> Error {
+    Error::Checkpoint(format!(
+        "corrupt felis checkpoint ({what}); it cannot be loaded: use an earlier checkpoint"
+    ))
+}
+
+impl<'a> Reader<'a> {
+    /// Checks magic, version and checksum before anything is read.
+    pub fn open(bytes: &'a [u8]) -> Result<Self> {
+        if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+            return Err(Error::Checkpoint(
+                "not a felis agent checkpoint (wrong magic bytes): pass a file written by Agent.save"
+                    .into(),
+            ));
+        }
+        if bytes.len() < MAGIC.len() + 4 + 8 {
+            return Err(corrupt("truncated"));
+        }
+        let (body, tail) = bytes.split_at(bytes.len() - 8);
+        let stored = u64::from_le_bytes(tail.try_into().unwrap());
+        if fnv1a(body) != stored {
+            return Err(corrupt(
+                "checksum mismatch: the file is truncated or damaged",
+            ));
+        }
+        let mut r = Reader {
+            bytes: body,
+            pos: MAGIC.len(),
+        };
+        let version = r.u32()?;
+        if version != FORMAT_VERSION {
+            return Err(Error::Checkpoint(format!(
+                "felis checkpoint format {version} is not supported by this version (format {FORMAT_VERSION}); load it with the felis that wrote it"
+            )));
+        }
+        Ok(r)
+    }
+
+    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
+        let end = self.pos.checked_add(n).filter(|&e| e <= self.bytes.len());
+        let end = end.ok_or_else(|| corrupt("a field runs past the end"))?;
+        let s = &self.bytes[self.pos..end];
+        self.pos = end;
+        Ok(s)
+    }
+    pub fn u32(&mut self) -> Result<u32> {
+        Ok(u32::from_le_bytes(self.take(4)?.try_into().unwrap()))
+    }
+    pub fn u64(&mut self) -> Result<u64> {
+        Ok(u64::from_le_bytes(self.take(8)?.try_into().unwrap()))
+    }
+    pub fn usize(&mut self) -> Result<usize> {
+        usize::try_from(self.u64()?).map_err(|_| corrupt("a size does not fit"))
+    }
+    pub fn f64(&mut self) -> Result<f64> {
+        Ok(f64::from_le_bytes(self.take(8)?.try_into().unwrap()))
+    }
+    pub fn bool(&mut self) -> Result<bool> {
+        match self.take(1)?[0] {
+            0 => Ok(false),
+            1 => Ok(true),
+            _ => Err(corrupt("a flag is neither 0 nor 1")),
+        }
+    }
+    pub fn str(&mut self) -> Result<String> {
+        let n = self.usize()?;
+        String::from_utf8(self.take(n)?.to_vec()).map_err(|_| corrupt("a name is not UTF-8"))
+    }
+    pub fn f64s(&mut self) -> Result<Vec<f64>> {
+        let n = self.usize()?;
+        let raw = self.take(n.checked_mul(8).ok_or_else(|| corrupt("huge array"))?)?;
+        Ok(raw
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+            .collect())
+    }
+    /// An array that must have `len` values.
+    pub fn f64s_of(&mut self, len: usize, what: &str) -> Result<Vec<f64>> {
+        let v = self.f64s()?;
+        if v.len() != len {
+            return Err(corrupt(&format!(
+                "{what} has {} values, expected {len}",
+                v.len()
+            )));
+        }
+        Ok(v)
+    }
+    pub fn u8s(&mut self) -> Result<Vec<u8>> {
+        let n = self.usize()?;
+        Ok(self.take(n)?.to_vec())
+    }
+    pub fn done(&self) -> Result<()> {
+        if self.pos == self.bytes.len() {
+            Ok(())
+        } else {
+            Err(corrupt("unexpected bytes after the last field"))
+        }
+    }
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file beside it, flushed to disk, then renamed
+/// over the target, so an interrupted save leaves the previous file whole.
+pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let io = |e: std::io::Error| Error::Io(format!("cannot write {}: {e}", path.display()));
+    let name = path
+        .file_name()
+        .ok_or_else(|| Error::Io(format!("{} is not a file path", path.display())))?;
+    let mut tmp_name = name.to_os_string();
+    tmp_name.push(format!(".tmp{}", std::process::id()));
+    let tmp = path.with_file_name(tmp_name);
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io)?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        // Make the rename itself durable where the platform allows opening a directory.
+        if let Ok(d) = std::fs::File::open(dir) {
+            let _ = d.sync_all();
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_damage_detection() {
+        let mut w = Writer::new();
+        w.str("replaying-bac");
+        w.f64s(&[1.0, -2.5]);
+        w.bool(true);
+        let bytes = w.finish();
+        let mut r = Reader::open(&bytes).unwrap();
+        assert_eq!(r.str().unwrap(), "replaying-bac");
+        assert_eq!(r.f64s().unwrap(), vec![1.0, -2.5]);
+        assert!(r.bool().unwrap());
+        r.done().unwrap();
+
+        for i in 0..bytes.len() {
+            let mut bad = bytes.clone();
+            bad[i] ^= 0x10;
+            assert!(
+                Reader::open(&bad).is_err(),
+                "flipped byte {i} went unnoticed"
+            );
+        }
+        assert!(Reader::open(&bytes[..bytes.len() - 1]).is_err());
+        assert!(Reader::open(b"PK\x03\x04 a zip file").is_err());
+    }
+}

@@ -1,0 +1,254 @@
+//! The ring database of Algorithm 2: the N most recent transitions
+//! `<s_t, a_t, ln pi_behaviour(a_t), r_t, s_{t+1}, end>`. Instead of the whole policy vector
+//! theta_t it keeps what the density ratio needs: the log-density of a_t when it was drawn.
+use crate::codec::{Reader, Writer};
+use crate::error::{Error, Result};
+
+/// How a transition relates to the next one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum End {
+    /// The trial goes on: s_{t+1} is the state of the next tuple.
+    Continues = 0,
+    /// s_{t+1} is terminal: V(s_{t+1}) = 0.
+    Terminal = 1,
+    /// The trial was cut (time limit, or the next act() came from another state): the sum stops
+    /// here but still bootstraps from V(s_{t+1}).
+    Truncated = 2,
+}
+
+impl End {
+    fn from_u8(v: u8) -> Option<End> {
+        match v {
+            0 => Some(End::Continues),
+            1 => Some(End::Terminal),
+            2 => Some(End::Truncated),
+            _ => None,
+        }
+    }
+}
+
+/// Transitions are addressed by their global step index t = 0, 1, 2, ...; the database holds
+/// those from `oldest()` to `newest()`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Database {
+    capacity: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    /// transitions registered so far
+    total: u64,
+    states: Vec<f64>,
+    actions: Vec<f64>,
+    behaviour_logp: Vec<f64>,
+    rewards: Vec<f64>,
+    next_states: Vec<f64>,
+    ends: Vec<u8>,
+}
+
+impl Database {
+    pub fn new(capacity: usize, obs_dim: usize, act_dim: usize) -> Self {
+        Database {
+            capacity,
+            obs_dim,
+            act_dim,
+            total: 0,
+            states: Vec::new(),
+            actions: Vec::new(),
+            behaviour_logp: Vec::new(),
+            rewards: Vec::new(),
+            next_states: Vec::new(),
+            ends: Vec::new(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.total.min(self.capacity as u64) as usize
+    }
+    pub fn is_empty(&self) -> bool {
+        self.total == 0
+    }
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    pub fn oldest(&self) -> u64 {
+        self.total - self.len() as u64
+    }
+    /// Index of the newest transition; only for a non-empty database.
+    pub fn newest(&self) -> u64 {
+        self.total - 1
+    }
+
+    fn slot(&self, t: u64) -> usize {
+        debug_assert!(t >= self.oldest() && t < self.total, "t {t} not held");
+        (t % self.capacity as u64) as usize
+    }
+
+    /// Alg. 2, steps 2-3: register a transition, dropping the oldest beyond N.
+    pub fn push(
+        &mut self,
+        state: &[f64],
+        action: &[f64],
+        behaviour_logp: f64,
+        reward: f64,
+        next_state: &[f64],
+        end: End,
+    ) {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        if self.len() < self.capacity {
+            // Grow while filling, so that a short run does not allocate N slots up front.
+            self.states.extend_from_slice(state);
+            self.actions.extend_from_slice(action);
+            self.behaviour_logp.push(behaviour_logp);
+            self.rewards.push(reward);
+            self.next_states.extend_from_slice(next_state);
+            self.ends.push(end as u8);
+        } else {
+            let k = (self.total % self.capacity as u64) as usize;
+            self.states[k * o..(k + 1) * o].copy_from_slice(state);
+            self.actions[k * a..(k + 1) * a].copy_from_slice(action);
+            self.behaviour_logp[k] = behaviour_logp;
+            self.rewards[k] = reward;
+            self.next_states[k * o..(k + 1) * o].copy_from_slice(next_state);
+            self.ends[k] = end as u8;
+        }
+        self.total += 1;
+    }
+
+    /// Marks the newest transition as cut: what came next did not start from its s_{t+1}.
+    pub fn cut_newest(&mut self) {
+        if self.total > 0 {
+            let k = self.slot(self.newest());
+            if self.ends[k] == End::Continues as u8 {
+                self.ends[k] = End::Truncated as u8;
+            }
+        }
+    }
+
+    pub fn state(&self, t: u64) -> &[f64] {
+        let k = self.slot(t);
+        &self.states[k * self.obs_dim..(k + 1) * self.obs_dim]
+    }
+    pub fn action(&self, t: u64) -> &[f64] {
+        let k = self.slot(t);
+        &self.actions[k * self.act_dim..(k + 1) * self.act_dim]
+    }
+    pub fn behaviour_logp(&self, t: u64) -> f64 {
+        self.behaviour_logp[self.slot(t)]
+    }
+    pub fn reward(&self, t: u64) -> f64 {
+        self.rewards[self.slot(t)]
+    }
+    pub fn next_state(&self, t: u64) -> &[f64] {
+        let k = self.slot(t);
+        &self.next_states[k * self.obs_dim..(k + 1) * self.obs_dim]
+    }
+    pub fn end(&self, t: u64) -> End {
+        End::from_u8(self.ends[self.slot(t)]).expect("validated on load")
+    }
+
+    /// The number of terms of a replayed sum from tuple `i` with `k` drawn: at most `k + 1`,
+    /// stopping after the tuple that ends a trial and at the newest tuple [ours].
+    pub fn terms_from(&self, i: u64, k: u64) -> usize {
+        let last = i.saturating_add(k).min(self.newest());
+        let mut t = i;
+        while t < last && self.end(t) == End::Continues {
+            t += 1;
+        }
+        (t - i + 1) as usize
+    }
+
+    pub fn write(&self, w: &mut Writer) {
+        for v in [self.capacity, self.obs_dim, self.act_dim] {
+            w.u64(v as u64);
+        }
+        w.u64(self.total);
+        w.f64s(&self.states);
+        w.f64s(&self.actions);
+        w.f64s(&self.behaviour_logp);
+        w.f64s(&self.rewards);
+        w.f64s(&self.next_states);
+        w.u8s(&self.ends);
+    }
+
+    pub fn read(r: &mut Reader) -> Result<Self> {
+        let (capacity, obs_dim, act_dim) = (r.usize()?, r.usize()?, r.usize()?);
+        let total = r.u64()?;
+        let mut db = Database::new(capacity, obs_dim, act_dim);
+        db.total = total;
+        let n = db.len();
+        let bad = || Error::Checkpoint("corrupt felis checkpoint (database sizes)".into());
+        if capacity == 0 {
+            return Err(bad());
+        }
+        db.states = r.f64s_of(n * obs_dim, "database states")?;
+        db.actions = r.f64s_of(n * act_dim, "database actions")?;
+        db.behaviour_logp = r.f64s_of(n, "database densities")?;
+        db.rewards = r.f64s_of(n, "database rewards")?;
+        db.next_states = r.f64s_of(n * obs_dim, "database next states")?;
+        db.ends = r.u8s()?;
+        if db.ends.len() != n || db.ends.iter().any(|&e| End::from_u8(e).is_none()) {
+            return Err(bad());
+        }
+        Ok(db)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn push_n(db: &mut Database, from: u64, n: u64, end_every: u64) {
+        for t in from..from + n {
+            let end = if end_every > 0 && t % end_every == end_every - 1 {
+                End::Terminal
+            } else {
+                End::Continues
+            };
+            let x = t as f64;
+            db.push(&[x, -x], &[x], -x, x, &[x + 1.0, -x - 1.0], end);
+        }
+    }
+
+    #[test]
+    fn keeps_exactly_the_n_most_recent() {
+        let mut db = Database::new(5, 2, 1);
+        push_n(&mut db, 0, 3, 0);
+        assert_eq!((db.len(), db.oldest(), db.newest()), (3, 0, 2));
+        push_n(&mut db, 3, 9, 0);
+        assert_eq!((db.len(), db.oldest(), db.newest()), (5, 7, 11));
+        for t in 7..=11 {
+            assert_eq!(db.state(t), &[t as f64, -(t as f64)]);
+            assert_eq!(db.reward(t), t as f64);
+            assert_eq!(db.next_state(t)[0], t as f64 + 1.0);
+        }
+        assert_eq!(db.states.len(), 10, "never more than N tuples are stored");
+    }
+
+    #[test]
+    fn sums_stop_at_trial_ends_and_at_the_newest_tuple() {
+        let mut db = Database::new(100, 2, 1);
+        push_n(&mut db, 0, 23, 10); // trials end at t = 9 and 19
+        assert_eq!(db.terms_from(0, 3), 4);
+        assert_eq!(db.terms_from(5, 100), 5, "5..=9 then the trial ends");
+        assert_eq!(
+            db.terms_from(9, 5),
+            1,
+            "the ending tuple itself is the last term"
+        );
+        assert_eq!(db.terms_from(10, 0), 1);
+        assert_eq!(db.terms_from(20, 50), 3, "stops at the newest tuple, 22");
+        db.cut_newest();
+        assert_eq!(db.end(22), End::Truncated);
+    }
+
+    #[test]
+    fn checkpoint_round_trip() {
+        let mut db = Database::new(4, 2, 1);
+        push_n(&mut db, 0, 6, 3);
+        let mut w = Writer::new();
+        db.write(&mut w);
+        let bytes = w.finish();
+        let back = Database::read(&mut Reader::open(&bytes).unwrap()).unwrap();
+        assert_eq!(back, db);
+    }
+}

@@ -1,0 +1,632 @@
+//! The hot kernels of the arctan perceptrons, with runtime CPU-feature dispatch.
+//!
+//! These few loops are where felis spends nearly all of its time, and the one place where
+//! hand-written code beats a library at these sizes (architecture.md: input-major weights with
+//! register blocking ran 5-8x faster than dot products, and a plain SSE2 build 2.5-3.8x slower
+//! than AVX2+FMA). Every kernel is written once, generic over how a multiply-add is done, and
+//! compiled twice: once for the baseline target and once with AVX2+FMA enabled. [`Simd`] picks
+//! the second where the CPU has it. `reference` beside them holds naive versions the tests
+//! compare against.
+//!
+//! Parameter layout of one perceptron with `n_in` inputs, `h` hidden units and `n_out` outputs,
+//! as one flat vector: first the hidden layer, input-major, `(n_in + 1) x h` (row `n_in` is the
+//! bias input), then the output layer, output-major, `n_out x (h + 1)` (column `h` is the bias).
+
+/// How a kernel computes `a * b + c`. Rust never contracts `a * b + c` into an FMA on its own,
+/// and `f64::mul_add` without hardware FMA is a slow library call: so each compiled variant of a
+/// kernel chooses explicitly.
+pub trait MulAdd {
+    fn madd(a: f64, b: f64, c: f64) -> f64;
+}
+
+/// One fused multiply-add instruction (x86-64 with FMA, aarch64).
+pub struct Fused;
+/// A multiply then an add (the x86-64 baseline, which has no FMA).
+pub struct Separate;
+
+impl MulAdd for Fused {
+    #[inline(always)]
+    fn madd(a: f64, b: f64, c: f64) -> f64 {
+        a.mul_add(b, c)
+    }
+}
+
+impl MulAdd for Separate {
+    #[inline(always)]
+    fn madd(a: f64, b: f64, c: f64) -> f64 {
+        a * b + c
+    }
+}
+
+/// The baseline variant's multiply-add: aarch64 always has FMA; x86-64's baseline has none.
+#[cfg(target_arch = "aarch64")]
+type Baseline = Fused;
+#[cfg(not(target_arch = "aarch64"))]
+type Baseline = Separate;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Level {
+    Baseline,
+    #[cfg(target_arch = "x86_64")]
+    Avx2Fma,
+}
+
+/// Which compiled variant of the kernels to run. Only [`Simd::detect`] can choose AVX2+FMA, and
+/// only after the CPU said it has both: that is what makes the dispatch sound.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Simd(Level);
+
+impl Simd {
+    /// The fastest variant this CPU runs.
+    pub fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            return Simd(Level::Avx2Fma);
+        }
+        Simd(Level::Baseline)
+    }
+
+    /// The variant compiled for the baseline target (SSE2 on x86-64, NEON on aarch64).
+    pub fn baseline() -> Self {
+        Simd(Level::Baseline)
+    }
+
+    /// A short name: `"avx2+fma"`, `"sse2"`, `"neon"` or `"baseline"`.
+    pub fn name(self) -> &'static str {
+        match self.0 {
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx2Fma => "avx2+fma",
+            Level::Baseline if cfg!(target_arch = "x86_64") => "sse2",
+            Level::Baseline if cfg!(target_arch = "aarch64") => "neon",
+            Level::Baseline => "baseline",
+        }
+    }
+
+    /// f64 lanes of the widest vector unit this variant uses.
+    pub fn f64_lanes(self) -> usize {
+        match self.0 {
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx2Fma => 4,
+            Level::Baseline => 2,
+        }
+    }
+}
+
+/// Defines `pub fn $name(simd, args...)` that runs `$generic::<Fused>` compiled with AVX2+FMA
+/// where `simd` allows it, and `$generic::<Baseline>` otherwise.
+macro_rules! dispatched {
+    ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $generic:ident) => {
+        $(#[$meta])*
+        #[allow(clippy::too_many_arguments)]
+        pub fn $name(simd: Simd, $($arg: $ty),*) $(-> $ret)? {
+            match simd.0 {
+                #[cfg(target_arch = "x86_64")]
+                Level::Avx2Fma => {
+                    #[target_feature(enable = "avx2,fma")]
+                    fn avx2_fma($($arg: $ty),*) $(-> $ret)? {
+                        $generic::<Fused>($($arg),*)
+                    }
+                    // SAFETY: a `Simd` holds `Level::Avx2Fma` only when `Simd::detect` saw the CPU
+                    // report both AVX2 and FMA, so the instructions this variant uses exist.
+                    unsafe { avx2_fma($($arg),*) }
+                }
+                Level::Baseline => $generic::<Baseline>($($arg),*),
+            }
+        }
+    };
+}
+
+// ---------------------------------------------------------------------------------------------
+// arctan
+
+const TAN_3PI_8: f64 = 2.414_213_562_373_095;
+const TAN_PI_8: f64 = 0.414_213_562_373_095_03;
+/// pi/2 - (pi/2 rounded to f64): added back so the offsets lose no accuracy.
+const PI_2_TAIL: f64 = 6.123_233_995_736_766e-17;
+/// atan(t) = t + t z R(z), z = t^2, on |t| <= tan(pi/8): R's coefficients, lowest degree first,
+/// from `tools/atan_coefficients.py` (weighted least squares in 50-digit arithmetic).
+const ATAN_R: [f64; 12] = [
+    -0.333_333_333_333_333_26,
+    0.199_999_999_999_975_3,
+    -0.142_857_142_853_731_24,
+    0.111_111_110_873_629_96,
+    -0.090_909_081_182_727_24,
+    0.076_922_822_223_438_21,
+    -0.066_662_195_422_788_83,
+    0.058_769_570_115_872_9,
+    -0.052_180_199_702_749_68,
+    0.045_021_023_848_932_46,
+    -0.033_443_158_135_375_71,
+    0.015_165_530_870_812_825,
+];
+
+/// arctan with the accuracy of the standard library's (within 2 ulp) and no branches, so that a
+/// loop over it vectorises. The argument is reduced by selects, not jumps, to |t| <= tan(pi/8),
+/// where a polynomial suffices: one division per value (the reduction's), which is what bounds
+/// the speed of this loop.
+#[inline(always)]
+pub fn atan_generic<M: MulAdd>(x: f64) -> f64 {
+    let ax = x.abs();
+    let big = ax > TAN_3PI_8;
+    let mid = ax > TAN_PI_8;
+    // atan(x) = pi/2 + atan(-1/x) for big x, pi/4 + atan((x-1)/(x+1)) for middling x.
+    let num = if big {
+        -1.0
+    } else if mid {
+        ax - 1.0
+    } else {
+        ax
+    };
+    let den = if big {
+        ax
+    } else if mid {
+        ax + 1.0
+    } else {
+        1.0
+    };
+    let offset = if big {
+        std::f64::consts::FRAC_PI_2
+    } else if mid {
+        std::f64::consts::FRAC_PI_4
+    } else {
+        0.0
+    };
+    let tail = if big {
+        PI_2_TAIL
+    } else if mid {
+        0.5 * PI_2_TAIL
+    } else {
+        0.0
+    };
+    let t = num / den;
+    let z = t * t;
+    // Estrin's scheme: a dependency chain of 4 multiply-adds instead of Horner's 11, so that
+    // the out-of-order core overlaps many values (the loop is latency-bound otherwise).
+    let c = &ATAN_R;
+    let (z2, z4) = (z * z, (z * z) * (z * z));
+    let q0 = M::madd(M::madd(c[3], z, c[2]), z2, M::madd(c[1], z, c[0]));
+    let q1 = M::madd(M::madd(c[7], z, c[6]), z2, M::madd(c[5], z, c[4]));
+    let q2 = M::madd(M::madd(c[11], z, c[10]), z2, M::madd(c[9], z, c[8]));
+    let p = M::madd(M::madd(q2, z4, q1), z4, q0);
+    let r = M::madd(t, z * p, t);
+    (offset + (r + tail)).copysign(x)
+}
+
+#[inline(always)]
+fn atan_slice_generic<M: MulAdd>(z: &[f64], out: &mut [f64]) {
+    for (o, &v) in out.iter_mut().zip(z) {
+        *o = atan_generic::<M>(v);
+    }
+}
+
+dispatched! {
+    /// `out[i] = atan(z[i])`.
+    pub fn atan_slice(z: &[f64], out: &mut [f64]) => atan_slice_generic
+}
+
+// ---------------------------------------------------------------------------------------------
+// forward
+
+/// Columns per register block of the hidden layer: two AVX2 registers per state.
+const COLS: usize = 8;
+/// States per register block: 4 states x 2 registers = 8 accumulators, which leaves AVX2's 16
+/// registers room for the weights and the broadcast input.
+const ROWS: usize = 4;
+
+/// Pre-activations of columns `c..c + CH` for `SB` states starting at row 0 of `x` and `z`.
+#[inline(always)]
+fn hidden_block<M: MulAdd, const SB: usize, const CH: usize>(
+    w1: &[f64],
+    n_in: usize,
+    h: usize,
+    x: &[f64],
+    c: usize,
+    z: &mut [f64],
+) {
+    let bias: &[f64; CH] = w1[n_in * h + c..n_in * h + c + CH].try_into().unwrap();
+    let mut acc = [*bias; SB];
+    for (i, row) in w1.chunks_exact(h).take(n_in).enumerate() {
+        let w: &[f64; CH] = row[c..c + CH].try_into().unwrap();
+        for (s, acc_s) in acc.iter_mut().enumerate() {
+            let xs = x[s * n_in + i];
+            for l in 0..CH {
+                acc_s[l] = M::madd(xs, w[l], acc_s[l]);
+            }
+        }
+    }
+    for (s, acc_s) in acc.iter().enumerate() {
+        z[s * h + c..s * h + c + CH].copy_from_slice(acc_s);
+    }
+}
+
+#[inline(always)]
+fn hidden_rows<M: MulAdd, const SB: usize>(
+    w1: &[f64],
+    n_in: usize,
+    h: usize,
+    x: &[f64],
+    z: &mut [f64],
+) {
+    let mut c = 0;
+    while c + COLS <= h {
+        hidden_block::<M, SB, COLS>(w1, n_in, h, x, c, z);
+        c += COLS;
+    }
+    while c < h {
+        hidden_block::<M, SB, 1>(w1, n_in, h, x, c, z);
+        c += 1;
+    }
+}
+
+#[inline(always)]
+fn hidden_layer_generic<M: MulAdd>(
+    params: &[f64],
+    n_in: usize,
+    h: usize,
+    x: &[f64],
+    z: &mut [f64],
+    a: &mut [f64],
+) {
+    let w1 = &params[..(n_in + 1) * h];
+    let batch = x.len() / n_in;
+    let mut s = 0;
+    while s + ROWS <= batch {
+        hidden_rows::<M, ROWS>(w1, n_in, h, &x[s * n_in..], &mut z[s * h..]);
+        s += ROWS;
+    }
+    let (xr, zr) = (&x[s * n_in..], &mut z[s * h..]);
+    match batch - s {
+        3 => hidden_rows::<M, 3>(w1, n_in, h, xr, zr),
+        2 => hidden_rows::<M, 2>(w1, n_in, h, xr, zr),
+        1 => hidden_rows::<M, 1>(w1, n_in, h, xr, zr),
+        _ => {}
+    }
+    atan_slice_generic::<M>(&z[..batch * h], &mut a[..batch * h]);
+}
+
+dispatched! {
+    /// Hidden layer over a batch: `z = [x 1] W1` and `a = atan(z)`, for the rows of `x`
+    /// (`n_in` values each); `z` and `a` get `h` values per row.
+    pub fn hidden_layer(params: &[f64], n_in: usize, h: usize, x: &[f64], z: &mut [f64], a: &mut [f64]) => hidden_layer_generic
+}
+
+/// Dot product in four chains of four lanes (Rust will not reassociate a plain sum into vector
+/// lanes by itself, and one chain would wait on the multiply-add latency), reduced in a fixed
+/// order so that results do not depend on the batch.
+#[inline(always)]
+fn dot<M: MulAdd>(x: &[f64], y: &[f64]) -> f64 {
+    const L: usize = 4;
+    let n = x.len();
+    let full = n / 16 * 16;
+    let mut acc = [[0.0f64; L]; 4];
+    let mut c = 0;
+    while c < full {
+        for k in 0..4 {
+            let xa: &[f64; L] = x[c + 4 * k..c + 4 * k + L].try_into().unwrap();
+            let ya: &[f64; L] = y[c + 4 * k..c + 4 * k + L].try_into().unwrap();
+            for l in 0..L {
+                acc[k][l] = M::madd(xa[l], ya[l], acc[k][l]);
+            }
+        }
+        c += 16;
+    }
+    let mut tail = 0.0;
+    for j in full..n {
+        tail = M::madd(x[j], y[j], tail);
+    }
+    let mut v = [0.0; L];
+    for l in 0..L {
+        v[l] = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]);
+    }
+    ((v[0] + v[2]) + (v[1] + v[3])) + tail
+}
+
+#[inline(always)]
+fn output_layer_generic<M: MulAdd>(
+    params: &[f64],
+    n_in: usize,
+    h: usize,
+    n_out: usize,
+    a: &[f64],
+    y: &mut [f64],
+) {
+    let w2 = &params[(n_in + 1) * h..];
+    for (a_row, y_row) in a.chunks_exact(h).zip(y.chunks_exact_mut(n_out)) {
+        for (y_o, w_o) in y_row.iter_mut().zip(w2.chunks_exact(h + 1)) {
+            *y_o = dot::<M>(a_row, &w_o[..h]) + w_o[h];
+        }
+    }
+}
+
+dispatched! {
+    /// Linear output layer over a batch: `y = [a 1] W2^T`, `n_out` values per row of `a`.
+    pub fn output_layer(params: &[f64], n_in: usize, h: usize, n_out: usize, a: &[f64], y: &mut [f64]) => output_layer_generic
+}
+
+// ---------------------------------------------------------------------------------------------
+// backward (one state) and updates
+
+#[inline(always)]
+fn hidden_deltas_generic<M: MulAdd>(
+    params: &[f64],
+    n_in: usize,
+    h: usize,
+    z: &[f64],
+    delta_out: &[f64],
+    g: &mut [f64],
+) {
+    let w2 = &params[(n_in + 1) * h..];
+    g.fill(0.0);
+    for (&d, w_o) in delta_out.iter().zip(w2.chunks_exact(h + 1)) {
+        for (g_j, &w) in g.iter_mut().zip(&w_o[..h]) {
+            *g_j = M::madd(d, w, *g_j);
+        }
+    }
+    // atan'(z) = 1 / (1 + z^2)
+    for (g_j, &z_j) in g.iter_mut().zip(z) {
+        *g_j /= M::madd(z_j, z_j, 1.0);
+    }
+}
+
+dispatched! {
+    /// Back-propagates output deltas of one state to its hidden units:
+    /// `g_j = atan'(z_j) sum_o W2[o][j] delta_o`.
+    pub fn hidden_deltas(params: &[f64], n_in: usize, h: usize, z: &[f64], delta_out: &[f64], g: &mut [f64]) => hidden_deltas_generic
+}
+
+#[inline(always)]
+fn axpy<M: MulAdd>(y: &mut [f64], c: f64, x: &[f64]) {
+    for (y_i, &x_i) in y.iter_mut().zip(x) {
+        *y_i = M::madd(c, x_i, *y_i);
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn add_gradient_generic<M: MulAdd>(
+    target: &mut [f64],
+    n_in: usize,
+    h: usize,
+    x: &[f64],
+    a: &[f64],
+    delta_out: &[f64],
+    g: &[f64],
+    scale: f64,
+) {
+    let (w1, w2) = target.split_at_mut((n_in + 1) * h);
+    for (i, row) in w1.chunks_exact_mut(h).enumerate() {
+        let x_i = if i < n_in { x[i] } else { 1.0 };
+        axpy::<M>(row, scale * x_i, g);
+    }
+    for (&d, row) in delta_out.iter().zip(w2.chunks_exact_mut(h + 1)) {
+        let c = scale * d;
+        axpy::<M>(&mut row[..h], c, a);
+        row[h] += c;
+    }
+}
+
+dispatched! {
+    /// `target += scale * gradient`, where the gradient (of `sum_o delta_o y_o` at one state with
+    /// input `x`, hidden activations `a` and hidden deltas `g`) has the parameter layout.
+    pub fn add_gradient(target: &mut [f64], n_in: usize, h: usize, x: &[f64], a: &[f64], delta_out: &[f64], g: &[f64], scale: f64) => add_gradient_generic
+}
+
+#[inline(always)]
+fn scale_add_generic<M: MulAdd>(y: &mut [f64], c: f64, x: &[f64]) {
+    axpy::<M>(y, c, x)
+}
+
+dispatched! {
+    /// `y += c * x`.
+    pub fn scale_add(y: &mut [f64], c: f64, x: &[f64]) => scale_add_generic
+}
+
+/// `y *= c` (a multiply only: the baseline build vectorises it as well as any).
+pub fn scale(y: &mut [f64], c: f64) {
+    for v in y.iter_mut() {
+        *v *= c;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// peak
+
+#[inline(always)]
+fn fma_chains_generic<M: MulAdd>(iterations: u64, m: f64, c: f64) -> f64 {
+    // Ten independent chains of four lanes: enough to cover FMA latency on two ports. The
+    // starting values are opaque and distinct, or the compiler folds the identical chains.
+    let mut acc: [[f64; 4]; 10] = std::hint::black_box(std::array::from_fn(|j| {
+        std::array::from_fn(|l| 1.0 + (4 * j + l) as f64 * 1e-3)
+    }));
+    for _ in 0..iterations {
+        for chain in acc.iter_mut() {
+            for v in chain.iter_mut() {
+                *v = M::madd(*v, m, c);
+            }
+        }
+    }
+    acc.iter().flatten().sum()
+}
+
+dispatched! {
+    /// A multiply-add-bound loop of `iterations x 40` multiply-adds, for measuring the peak.
+    pub fn fma_chains(iterations: u64, m: f64, c: f64) -> f64 => fma_chains_generic
+}
+
+/// Peak multiply-add throughput of this variant in GFLOP/s (2 FLOPs per multiply-add), the best
+/// of a few short timed runs.
+pub fn peak_gflops(simd: Simd) -> f64 {
+    let iterations = 2_000_000u64;
+    let mut best = 0.0f64;
+    for _ in 0..5 {
+        let start = std::time::Instant::now();
+        let r = fma_chains(
+            simd,
+            iterations,
+            std::hint::black_box(0.999_999_9),
+            std::hint::black_box(1e-9),
+        );
+        std::hint::black_box(r);
+        let secs = start.elapsed().as_secs_f64();
+        best = best.max(iterations as f64 * 40.0 * 2.0 / secs / 1e9);
+    }
+    best
+}
+
+/// Naive implementations the tests compare the kernels against.
+pub mod reference {
+    /// Forward pass of one state, straight from the definition, with the standard library's atan.
+    pub fn forward(params: &[f64], n_in: usize, h: usize, n_out: usize, x: &[f64]) -> Vec<f64> {
+        let hidden: Vec<f64> = (0..h)
+            .map(|j| {
+                let mut z = params[n_in * h + j];
+                for i in 0..n_in {
+                    z += x[i] * params[i * h + j];
+                }
+                z.atan()
+            })
+            .collect();
+        let w2 = &params[(n_in + 1) * h..];
+        (0..n_out)
+            .map(|o| {
+                let mut y = w2[o * (h + 1) + h];
+                for j in 0..h {
+                    y += hidden[j] * w2[o * (h + 1) + j];
+                }
+                y
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::needless_range_loop)] // index loops read best beside the formulas
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    fn variants() -> Vec<Simd> {
+        let mut v = vec![Simd::baseline()];
+        if Simd::detect() != Simd::baseline() {
+            v.push(Simd::detect());
+        }
+        v
+    }
+
+    fn ulp_distance(a: f64, b: f64) -> u64 {
+        let (ia, ib) = (a.to_bits() as i64, b.to_bits() as i64);
+        (ia - ib).unsigned_abs()
+    }
+
+    #[test]
+    fn atan_is_accurate_everywhere() {
+        let mut rng = Rng::new(3, 0);
+        let mut xs: Vec<f64> = vec![
+            0.0,
+            -0.0,
+            TAN_PI_8,
+            0.4142135624,
+            TAN_3PI_8,
+            1.0,
+            -1.0,
+            1e300,
+            -1e-300,
+        ];
+        xs.extend((0..200_000).map(|_| {
+            let mag = 10f64.powf(rng.uniform() * 16.0 - 8.0);
+            if rng.uniform() < 0.5 {
+                -mag
+            } else {
+                mag
+            }
+        }));
+        xs.extend((0..100_000).map(|_| rng.uniform() * 8.0 - 4.0));
+        for simd in variants() {
+            let mut out = vec![0.0; xs.len()];
+            atan_slice(simd, &xs, &mut out);
+            let worst = xs
+                .iter()
+                .zip(&out)
+                .map(|(x, y)| ulp_distance(x.atan(), *y))
+                .max();
+            assert!(
+                worst.unwrap() <= 2,
+                "{}: worst error {worst:?} ulp",
+                simd.name()
+            );
+        }
+        let mut out = [0.0; 3];
+        atan_slice(
+            Simd::detect(),
+            &[f64::INFINITY, f64::NEG_INFINITY, f64::NAN],
+            &mut out,
+        );
+        assert_eq!(out[0], std::f64::consts::FRAC_PI_2);
+        assert_eq!(out[1], -std::f64::consts::FRAC_PI_2);
+        assert!(out[2].is_nan());
+    }
+
+    fn random(rng: &mut Rng, n: usize) -> Vec<f64> {
+        (0..n).map(|_| rng.normal()).collect()
+    }
+
+    #[test]
+    fn blocked_forward_matches_the_definition() {
+        let mut rng = Rng::new(1, 0);
+        // sizes with and without tails: hidden not a multiple of 8, batches not a multiple of 4
+        for &(n_in, h, n_out) in &[(31, 80, 6), (31, 160, 1), (3, 13, 2), (1, 1, 1), (5, 9, 3)] {
+            let n_params = (n_in + 1) * h + n_out * (h + 1);
+            let params = random(&mut rng, n_params);
+            for batch in 1..=9 {
+                let x = random(&mut rng, batch * n_in);
+                for simd in variants() {
+                    let (mut z, mut a, mut y) = (
+                        vec![0.0; batch * h],
+                        vec![0.0; batch * h],
+                        vec![0.0; batch * n_out],
+                    );
+                    hidden_layer(simd, &params, n_in, h, &x, &mut z, &mut a);
+                    output_layer(simd, &params, n_in, h, n_out, &a, &mut y);
+                    for s in 0..batch {
+                        let want = reference::forward(&params, n_in, h, n_out, &x[s * n_in..]);
+                        for o in 0..n_out {
+                            let got = y[s * n_out + o];
+                            let tol = 1e-12 * (1.0 + want[o].abs());
+                            assert!(
+                                (got - want[o]).abs() < tol,
+                                "{} sizes {n_in},{h},{n_out} batch {batch}: {got} vs {}",
+                                simd.name(),
+                                want[o]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_row_does_not_depend_on_its_batch() {
+        // Bit-identical results whatever block a state lands in: replays and act() agree exactly.
+        let mut rng = Rng::new(2, 0);
+        let (n_in, h) = (31, 80);
+        let params = random(&mut rng, (n_in + 1) * h + 6 * (h + 1));
+        let x = random(&mut rng, 7 * n_in);
+        let simd = Simd::detect();
+        let (mut z7, mut a7) = (vec![0.0; 7 * h], vec![0.0; 7 * h]);
+        hidden_layer(simd, &params, n_in, h, &x, &mut z7, &mut a7);
+        for s in 0..7 {
+            let (mut z1, mut a1) = (vec![0.0; h], vec![0.0; h]);
+            hidden_layer(
+                simd,
+                &params,
+                n_in,
+                h,
+                &x[s * n_in..(s + 1) * n_in],
+                &mut z1,
+                &mut a1,
+            );
+            assert_eq!(&z7[s * h..(s + 1) * h], &z1[..]);
+        }
+    }
+}

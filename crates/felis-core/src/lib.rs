@@ -1,0 +1,26 @@
+//! felis-core: actor-critics with experience replay for real-time continuous control.
+//!
+//! A pure Rust implementation of P. Wawrzynski, "A Cat-Like Robot Real-Time Learning to Run":
+//! arctan perceptrons ([`network`], on the kernels of [`kernels`]), the Gaussian policy
+//! ([`policy`]), the Basic Actor-Critic of Algorithm 1 ([`bac`]), and the replay engine of
+//! Algorithm 2 over a ring database ([`replay`], [`database`]) with its estimators: Replaying BAC
+//! (Algorithm 3) and OLPOMDP. [`Agent`] ties them to the act / observe / learn loop.
+pub mod agent;
+pub mod bac;
+pub mod codec;
+pub mod database;
+pub mod error;
+pub mod kernels;
+pub mod network;
+pub mod policy;
+pub mod replay;
+pub mod rng;
+pub mod settings;
+
+pub use agent::Agent;
+pub use error::{Error, Result};
+pub use kernels::Simd;
+pub use replay::ReplayStats;
+pub use settings::{Algorithm, Settings};
+
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

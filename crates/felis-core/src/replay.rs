@@ -1,0 +1,460 @@
+//! Actor-Critic with Experience Replay (Algorithm 2): the generic engine. An estimator of the
+//! form (6) plugs in by giving the terms z_{i,k} and the adjustment of its auxiliary parameters
+//! v; the engine draws i and K, computes the truncated density-ratio products and adjusts theta.
+use crate::database::{Database, End};
+use crate::kernels::Simd;
+use crate::network::{Forward, Mlp};
+use crate::policy::Gaussian;
+use crate::rng::Rng;
+
+/// The engine's settings (Algorithm 2 and eq. (6)).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReplaySettings {
+    pub alpha: f64,
+    pub rho: f64,
+    pub b: f64,
+    pub beta_theta: f64,
+}
+
+/// The stretch of the database one replay reads: tuples i, i+1, ..., i+len-1 and the state after
+/// the last one.
+#[derive(Clone, Debug, Default)]
+pub struct Window {
+    pub len: usize,
+    /// `len + 1` states: s_i, ..., s_{i+len-1}, then s_{i+len} (the next state of the last tuple)
+    pub states: Vec<f64>,
+    pub actions: Vec<f64>,
+    pub rewards: Vec<f64>,
+    pub behaviour_logp: Vec<f64>,
+    /// whether the last tuple's next state is terminal (its value is then 0)
+    pub ends_terminal: bool,
+}
+
+impl Window {
+    fn gather(&mut self, db: &Database, i: u64, len: usize) {
+        self.len = len;
+        self.states.clear();
+        self.actions.clear();
+        self.rewards.clear();
+        self.behaviour_logp.clear();
+        for t in i..i + len as u64 {
+            self.states.extend_from_slice(db.state(t));
+            self.actions.extend_from_slice(db.action(t));
+            self.rewards.push(db.reward(t));
+            self.behaviour_logp.push(db.behaviour_logp(t));
+        }
+        let last = i + len as u64 - 1;
+        // Within a trial s_{t+1} is the next tuple's state; the last one comes from its own tuple.
+        self.states.extend_from_slice(db.next_state(last));
+        self.ends_terminal = db.end(last) == End::Terminal;
+    }
+}
+
+/// An estimator of the form (6): the actor direction G_i is the policy score, z_{i,k} and the
+/// adjustment of the auxiliary parameters v are the estimator's.
+pub trait Estimator {
+    /// z_{i,k} for k = 0..window.len, written to `z`.
+    fn terms(&mut self, simd: Simd, window: &Window, z: &mut Vec<f64>);
+    /// Alg. 2, steps 8-9: v := v + beta_v psi_i^r, where psi_i^r = G^v_i SUM.
+    fn adjust(&mut self, simd: Simd, window: &Window, sum: f64);
+}
+
+/// Totals over the replays of a `learn` call, for diagnostics.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ReplayStats {
+    pub replays: u64,
+    /// sum of the K drawn
+    pub k_drawn: u64,
+    /// terms summed (K + 1 unless the sum stopped early)
+    pub terms: u64,
+    /// terms whose cumulative density-ratio product was capped at b
+    pub capped: u64,
+    /// sum of |z_{i,k}| (|d| for Replaying BAC)
+    pub abs_z: f64,
+}
+
+/// The database plus the scratch buffers of a replay.
+#[derive(Clone, Debug)]
+pub struct ReplayEngine {
+    pub db: Database,
+    window: Window,
+    actor_fwd: Forward,
+    z: Vec<f64>,
+    weights: Vec<f64>,
+    delta: Vec<f64>,
+    g: Vec<f64>,
+}
+
+impl ReplayEngine {
+    pub fn new(db: Database) -> Self {
+        ReplayEngine {
+            db,
+            window: Window::default(),
+            actor_fwd: Forward::default(),
+            z: Vec::new(),
+            weights: Vec::new(),
+            delta: Vec::new(),
+            g: Vec::new(),
+        }
+    }
+
+    /// One replay, Alg. 2 steps 5-9 (Alg. 3 for Replaying BAC). The database must not be empty.
+    #[allow(clippy::too_many_arguments)]
+    pub fn replay_once<E: Estimator>(
+        &mut self,
+        simd: Simd,
+        actor: &mut Mlp,
+        policy: &Gaussian,
+        estimator: &mut E,
+        settings: &ReplaySettings,
+        rng: &mut Rng,
+        stats: &mut ReplayStats,
+    ) {
+        // Step 5: draw i uniformly among the tuples the database holds [ours: fewer than N early].
+        let i = self.db.oldest() + rng.below(self.db.len() as u64);
+        // Alg. 3: draw K ~ Geom(rho).
+        let k = rng.geometric(settings.rho);
+        let sum = self.replayed_sum(simd, actor, policy, estimator, settings, i, k, stats);
+        // Steps 6-7: theta := theta + beta_theta grad_theta ln pi(a_i; s_i, theta) SUM.
+        let (n_in, act_dim) = (actor.n_in, actor.n_out);
+        self.delta.resize(act_dim, 0.0);
+        policy.score_wrt_mean(
+            &self.window.actions[..act_dim],
+            &self.actor_fwd.y[..act_dim],
+            &mut self.delta,
+        );
+        actor.step_along_gradient(
+            simd,
+            &self.window.states[..n_in],
+            &self.actor_fwd,
+            0,
+            &self.delta,
+            settings.beta_theta * sum,
+            &mut self.g,
+        );
+        // Steps 8-9: v := v + beta_v G^v_i SUM.
+        estimator.adjust(simd, &self.window, sum);
+    }
+
+    /// SUM of eq. (6) for tuple i and a drawn K, with the current parameters:
+    /// `sum_{k=0..K} alpha^k z_{i,k} min(prod_{j=0..k} pi(a_{i+j}; s_{i+j}, theta) / pi_behaviour, b)`,
+    /// the sum stopped at a trial's end and at the newest tuple. Leaves the window and the
+    /// actor's forward pass over it in the engine, for the update that follows.
+    #[allow(clippy::too_many_arguments)]
+    pub fn replayed_sum<E: Estimator>(
+        &mut self,
+        simd: Simd,
+        actor: &Mlp,
+        policy: &Gaussian,
+        estimator: &mut E,
+        settings: &ReplaySettings,
+        i: u64,
+        k: u64,
+        stats: &mut ReplayStats,
+    ) -> f64 {
+        let len = self.db.terms_from(i, k);
+        self.window.gather(&self.db, i, len);
+        let (n_in, act_dim) = (actor.n_in, actor.n_out);
+        actor.forward(simd, &self.window.states[..len * n_in], &mut self.actor_fwd);
+
+        // The cumulative product of density ratios, in logs (no overflow), capped at b.
+        let ln_b = settings.b.ln();
+        let mut ln_product = 0.0;
+        self.weights.clear();
+        for j in 0..len {
+            let a = &self.window.actions[j * act_dim..(j + 1) * act_dim];
+            let mu = &self.actor_fwd.y[j * act_dim..(j + 1) * act_dim];
+            ln_product += policy.log_density(a, mu) - self.window.behaviour_logp[j];
+            if ln_product > ln_b {
+                stats.capped += 1;
+            }
+            self.weights.push(ln_product.min(ln_b).exp());
+        }
+
+        estimator.terms(simd, &self.window, &mut self.z);
+        let mut sum = 0.0;
+        let mut alpha_k = 1.0;
+        for (z, w) in self.z.iter().zip(&self.weights) {
+            sum += alpha_k * z * w;
+            alpha_k *= settings.alpha;
+            stats.abs_z += z.abs();
+        }
+        stats.replays += 1;
+        stats.k_drawn += k;
+        stats.terms += len as u64;
+        sum
+    }
+}
+
+/// Replaying BAC's estimator (Algorithm 3): z_{i,k} = d_{i+k}, the temporal difference of the
+/// critic V(s; v), and G^v_i = grad_v V(s_i; v).
+#[derive(Clone, Debug)]
+pub struct ReplayingBac {
+    pub critic: Mlp,
+    pub gamma: f64,
+    pub beta_v: f64,
+    fwd: Forward,
+    g: Vec<f64>,
+}
+
+impl ReplayingBac {
+    pub fn new(critic: Mlp, gamma: f64, beta_v: f64) -> Self {
+        ReplayingBac {
+            critic,
+            gamma,
+            beta_v,
+            fwd: Forward::default(),
+            g: Vec::new(),
+        }
+    }
+}
+
+impl Estimator for ReplayingBac {
+    fn terms(&mut self, simd: Simd, w: &Window, z: &mut Vec<f64>) {
+        // V over s_i .. s_{i+len}: one batched pass.
+        self.critic.forward(simd, &w.states, &mut self.fwd);
+        let v = &self.fwd.y;
+        z.clear();
+        for k in 0..w.len {
+            let terminal = k + 1 == w.len && w.ends_terminal;
+            let v_next = if terminal { 0.0 } else { v[k + 1] };
+            // d_{i+k} = r_{i+k} + gamma V(s_{i+k+1}; v) - V(s_{i+k}; v)
+            z.push(w.rewards[k] + self.gamma * v_next - v[k]);
+        }
+    }
+
+    fn adjust(&mut self, simd: Simd, w: &Window, sum: f64) {
+        // Alg. 3, step 9: v := v + beta_v grad_v V(s_i; v) SUM
+        let n_in = self.critic.n_in;
+        self.critic.step_along_gradient(
+            simd,
+            &w.states[..n_in],
+            &self.fwd,
+            0,
+            &[1.0],
+            self.beta_v * sum,
+            &mut self.g,
+        );
+    }
+}
+
+/// OLPOMDP (Baxter and Bartlett) as an estimator of the form (6): no critic, z_{i,k} = r_{i+k},
+/// alpha rho its discount.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Olpomdp;
+
+impl Estimator for Olpomdp {
+    fn terms(&mut self, _simd: Simd, w: &Window, z: &mut Vec<f64>) {
+        z.clear();
+        z.extend_from_slice(&w.rewards[..w.len]);
+    }
+
+    fn adjust(&mut self, _simd: Simd, _w: &Window, _sum: f64) {}
+}
+
+#[cfg(test)]
+#[allow(clippy::needless_range_loop)] // index loops read best beside the formulas
+mod tests {
+    use super::*;
+
+    const OBS: usize = 3;
+    const ACT: usize = 2;
+
+    struct Setup {
+        engine: ReplayEngine,
+        actor: Mlp,
+        policy: Gaussian,
+        estimator: ReplayingBac,
+        settings: ReplaySettings,
+    }
+
+    /// A database filled by the actor itself, trials of `trial` steps, the last one left open.
+    fn setup(steps: u64, trial: u64, capacity: usize) -> Setup {
+        let simd = Simd::detect();
+        let mut rng = Rng::new(21, 0);
+        let actor = Mlp::new(OBS, 6, ACT, &mut rng);
+        let mut critic = Mlp::new(OBS, 7, 1, &mut rng);
+        for p in critic.params.iter_mut() {
+            *p += 0.5 * rng.normal(); // a critic that is not zero, so d has some shape
+        }
+        let policy = Gaussian { sigma: 0.5 };
+        let mut db = Database::new(capacity, OBS, ACT);
+        let mut s: Vec<f64> = (0..OBS).map(|_| rng.normal()).collect();
+        let mut fwd = Forward::default();
+        for t in 0..steps {
+            actor.forward(simd, &s, &mut fwd);
+            let mut a = [0.0; ACT];
+            let logp = policy.sample(&fwd.y, &mut rng, &mut a);
+            let next: Vec<f64> = (0..OBS).map(|_| rng.normal()).collect();
+            let end = if t % trial == trial - 1 {
+                End::Terminal
+            } else {
+                End::Continues
+            };
+            db.push(&s, &a, logp, rng.normal(), &next, end);
+            s = if end == End::Terminal {
+                (0..OBS).map(|_| rng.normal()).collect()
+            } else {
+                next
+            };
+        }
+        Setup {
+            engine: ReplayEngine::new(db),
+            actor,
+            policy,
+            estimator: ReplayingBac::new(critic, 0.97, 0.0),
+            settings: ReplaySettings {
+                alpha: 0.95,
+                rho: 0.8,
+                b: 1e6,
+                beta_theta: 0.0,
+            },
+        }
+    }
+
+    fn td(s: &mut Setup, t: u64) -> f64 {
+        let v = |x: &[f64]| {
+            let mut f = Forward::default();
+            s.estimator.critic.forward(Simd::detect(), x, &mut f);
+            f.y[0]
+        };
+        let db = &s.engine.db;
+        let v_next = if db.end(t) == End::Terminal {
+            0.0
+        } else {
+            v(db.next_state(t))
+        };
+        db.reward(t) + s.estimator.gamma * v_next - v(db.state(t))
+    }
+
+    #[test]
+    fn expected_sum_equals_the_sequential_discounted_sum() {
+        // With the policy unchanged since the data was drawn and b large, E_K SUM =
+        // sum_{k=0..L} (alpha rho)^k d_{i+k}, L where the trial (or the data) ends.
+        let mut s = setup(40, 12, 100);
+        let simd = Simd::detect();
+        for &i in &[0u64, 5, 30, 39] {
+            let len = s.engine.db.terms_from(i, u64::MAX);
+            let ar = s.settings.alpha * s.settings.rho;
+            let exact: f64 = (0..len)
+                .map(|k| ar.powi(k as i32) * td(&mut s, i + k as u64))
+                .sum();
+            let mut rng = Rng::new(99, i);
+            let n = 200_000;
+            let mut stats = ReplayStats::default();
+            let (mut mean, mut sq) = (0.0, 0.0);
+            for _ in 0..n {
+                let k = rng.geometric(s.settings.rho);
+                let x = s.engine.replayed_sum(
+                    simd,
+                    &s.actor,
+                    &s.policy,
+                    &mut s.estimator,
+                    &s.settings,
+                    i,
+                    k,
+                    &mut stats,
+                );
+                mean += x;
+                sq += x * x;
+            }
+            mean /= n as f64;
+            let se = ((sq / n as f64 - mean * mean).max(0.0) / n as f64).sqrt();
+            assert!(
+                (mean - exact).abs() < 4.0 * se + 1e-9 * (1.0 + exact.abs()),
+                "i={i}: Monte Carlo {mean} vs exact {exact} (se {se})"
+            );
+            assert_eq!(stats.capped, 0, "ratios are 1 for an unchanged policy");
+        }
+    }
+
+    #[test]
+    fn products_are_capped_cumulatively_at_b() {
+        let mut s = setup(30, 100, 100);
+        let simd = Simd::detect();
+        // Move the policy away from the behaviour one, so that ratios differ from 1.
+        let mut rng = Rng::new(5, 5);
+        for p in s.actor.params.iter_mut() {
+            *p += 0.03 * rng.normal();
+        }
+        s.settings.b = 1.05;
+        let k = 12u64;
+        let mut exercised = 0;
+        for i in 0..17u64 {
+            let mut stats = ReplayStats::default();
+            let got = s.engine.replayed_sum(
+                simd,
+                &s.actor,
+                &s.policy,
+                &mut s.estimator,
+                &s.settings,
+                i,
+                k,
+                &mut stats,
+            );
+            // The same sum by hand: the running product of the factors, then the cap.
+            let mut product = 1.0;
+            let mut want = 0.0;
+            let mut capped = 0;
+            for j in 0..=k {
+                let t = i + j;
+                let mut f = Forward::default();
+                s.actor.forward(simd, s.engine.db.state(t), &mut f);
+                let ratio = (s.policy.log_density(s.engine.db.action(t), &f.y)
+                    - s.engine.db.behaviour_logp(t))
+                .exp();
+                product *= ratio;
+                capped += (product > s.settings.b) as u64;
+                want += s.settings.alpha.powi(j as i32) * td(&mut s, t) * product.min(s.settings.b);
+            }
+            assert_eq!(stats.capped, capped, "i={i}");
+            assert!(
+                (got - want).abs() < 1e-9 * (1.0 + want.abs()),
+                "i={i}: {got} vs {want}"
+            );
+            exercised += (capped > 0 && capped < k + 1) as u32;
+        }
+        assert!(
+            exercised > 0,
+            "no case exercised the cap: change the perturbation"
+        );
+    }
+
+    #[test]
+    fn a_replay_never_crosses_a_trial_or_reads_past_the_newest_tuple() {
+        let mut s = setup(50, 7, 20); // ring wrapped: holds 30..49
+        let simd = Simd::detect();
+        let mut rng = Rng::new(1, 2);
+        let mut stats = ReplayStats::default();
+        for _ in 0..2000 {
+            let i = s.engine.db.oldest() + rng.below(s.engine.db.len() as u64);
+            let k = rng.geometric(0.9);
+            s.engine.replayed_sum(
+                simd,
+                &s.actor,
+                &s.policy,
+                &mut s.estimator,
+                &s.settings,
+                i,
+                k,
+                &mut stats,
+            );
+            let w = &s.engine.window;
+            let last = i + w.len as u64 - 1;
+            assert!(last <= s.engine.db.newest());
+            assert!(w.len as u64 <= k + 1);
+            for t in i..last {
+                assert_eq!(
+                    s.engine.db.end(t),
+                    End::Continues,
+                    "crossed the end of a trial"
+                );
+            }
+            // stopped early only at an end or at the newest tuple
+            if (w.len as u64) < k + 1 {
+                assert!(s.engine.db.end(last) != End::Continues || last == s.engine.db.newest());
+            }
+            assert_eq!(&w.states[w.len * OBS..], s.engine.db.next_state(last));
+        }
+    }
+}

@@ -1,0 +1,363 @@
+//! Python bindings of felis-core (module `felis._core`): type conversion and nothing else.
+use felis_core::{Agent, Algorithm, Error, ReplayStats, Settings, Simd};
+use numpy::{
+    PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods,
+};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+use std::time::{Duration, Instant};
+
+create_exception!(
+    _core,
+    CheckpointError,
+    PyValueError,
+    "A checkpoint that is not felis's, is damaged, or is of another format version."
+);
+create_exception!(
+    _core,
+    DivergenceError,
+    PyRuntimeError,
+    "Learning made the parameters non-finite."
+);
+
+fn to_py(e: Error) -> PyErr {
+    match e {
+        Error::Setting(m) | Error::Input(m) => PyValueError::new_err(m),
+        Error::Usage(m) => PyRuntimeError::new_err(m),
+        Error::Checkpoint(m) => CheckpointError::new_err(m),
+        Error::Diverged(m) => DivergenceError::new_err(m),
+        Error::Io(m) => PyOSError::new_err(m),
+    }
+}
+
+/// A 1-D float vector from a NumPy array (float64 or float32) or a sequence of numbers.
+fn read_vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+    if let Ok(a) = obj.extract::<PyReadonlyArray1<'_, f64>>() {
+        return Ok(a
+            .as_slice()
+            .map(<[f64]>::to_vec)
+            .unwrap_or_else(|_| a.to_vec().unwrap()));
+    }
+    if let Ok(a) = obj.extract::<PyReadonlyArray1<'_, f32>>() {
+        return Ok(a.as_array().iter().map(|&x| x as f64).collect());
+    }
+    if let Ok(a) = obj.cast::<PyUntypedArray>() {
+        if a.ndim() != 1 {
+            return Err(PyValueError::new_err(format!(
+                "{name} must be a 1-D array, got shape {:?}",
+                a.shape()
+            )));
+        }
+        return Err(PyTypeError::new_err(format!(
+            "{name} has dtype {}; pass float64 (or float32)",
+            a.dtype()
+        )));
+    }
+    obj.extract::<Vec<f64>>().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "{name} must be a 1-D NumPy float array or a sequence of numbers, got {}",
+            obj.get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_default()
+        ))
+    })
+}
+
+fn parse_kernels(kernels: &str) -> PyResult<Simd> {
+    match kernels {
+        "auto" => Ok(Simd::detect()),
+        "baseline" => Ok(Simd::baseline()),
+        _ => Err(PyValueError::new_err(format!(
+            "kernels must be 'auto' (the fastest this CPU runs) or 'baseline', got '{kernels}'"
+        ))),
+    }
+}
+
+fn nonnegative(v: i64, name: &str) -> PyResult<u64> {
+    u64::try_from(v).map_err(|_| PyValueError::new_err(format!("{name} must be >= 0, got {v}")))
+}
+
+fn settings_dict<'py>(
+    py: Python<'py>,
+    algorithm: Algorithm,
+    s: &Settings,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    for &key in algorithm.keys() {
+        let v = s.get(key).expect("known key");
+        match key {
+            "actor_hidden" | "critic_hidden" | "database_size" | "c0" => {
+                d.set_item(key, v as u64)?
+            }
+            _ => d.set_item(key, v)?,
+        }
+    }
+    Ok(d)
+}
+
+fn stats_dict<'py>(py: Python<'py>, s: &ReplayStats) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let per = |x: f64, n: u64| if n == 0 { 0.0 } else { x / n as f64 };
+    d.set_item("replays", s.replays)?;
+    d.set_item("mean_k", per(s.k_drawn as f64, s.replays))?;
+    d.set_item("mean_terms", per(s.terms as f64, s.replays))?;
+    d.set_item("capped_share", per(s.capped as f64, s.terms))?;
+    d.set_item("mean_abs_d", per(s.abs_z, s.terms))?;
+    Ok(d)
+}
+
+/// An actor-critic agent of felis (see `felis.Agent`'s documentation in `_core.pyi`).
+#[pyclass(module = "felis._core", name = "Agent")]
+struct PyAgent {
+    inner: Agent,
+}
+
+#[pymethods]
+impl PyAgent {
+    #[new]
+    #[pyo3(signature = (algorithm, obs_dim, act_dim, *, seed = 0, kernels = "auto", **settings))]
+    fn new(
+        algorithm: &str,
+        obs_dim: i64,
+        act_dim: i64,
+        seed: i64,
+        kernels: &str,
+        settings: Option<&Bound<'_, PyDict>>,
+    ) -> PyResult<Self> {
+        let algorithm = Algorithm::parse(algorithm).map_err(to_py)?;
+        let mut s = Settings::paper(algorithm);
+        if let Some(d) = settings {
+            for (k, v) in d.iter() {
+                let key: String = k.extract()?;
+                let key = if key == "lambda_" {
+                    "lambda".to_string()
+                } else {
+                    key
+                };
+                let value: f64 = v.extract().map_err(|_| {
+                    PyTypeError::new_err(format!("setting {key} must be a number, got {v}"))
+                })?;
+                s.set(algorithm, &key, value).map_err(to_py)?;
+            }
+        }
+        let obs_dim = nonnegative(obs_dim, "obs_dim")? as usize;
+        let act_dim = nonnegative(act_dim, "act_dim")? as usize;
+        let seed = nonnegative(seed, "seed")?;
+        let inner = Agent::new(
+            algorithm,
+            obs_dim,
+            act_dim,
+            s,
+            seed,
+            parse_kernels(kernels)?,
+        )
+        .map_err(to_py)?;
+        Ok(PyAgent { inner })
+    }
+
+    #[pyo3(signature = (state, explore = true))]
+    fn act<'py>(
+        &mut self,
+        py: Python<'py>,
+        state: &Bound<'py, PyAny>,
+        explore: bool,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let s = read_vector(state, "state")?;
+        let a = self.inner.act(&s, explore).map_err(to_py)?;
+        Ok(PyArray1::from_vec(py, a))
+    }
+
+    #[pyo3(signature = (reward, next_state, terminal, truncated))]
+    fn observe(
+        &mut self,
+        reward: f64,
+        next_state: &Bound<'_, PyAny>,
+        terminal: bool,
+        truncated: bool,
+    ) -> PyResult<()> {
+        let s = read_vector(next_state, "next_state")?;
+        self.inner
+            .observe(reward, &s, terminal, truncated)
+            .map_err(to_py)
+    }
+
+    #[pyo3(signature = (max_replays = None, time_budget = None))]
+    fn learn<'py>(
+        &mut self,
+        py: Python<'py>,
+        max_replays: Option<i64>,
+        time_budget: Option<f64>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let max = max_replays
+            .map(|n| nonnegative(n, "max_replays"))
+            .transpose()?;
+        let deadline = match time_budget {
+            None => None,
+            Some(t) if t.is_finite() && t >= 0.0 => {
+                Some(Instant::now() + Duration::from_secs_f64(t))
+            }
+            Some(t) => {
+                return Err(PyValueError::new_err(format!(
+                    "time_budget must be a finite number of seconds >= 0, got {t}"
+                )))
+            }
+        };
+        let inner = &mut self.inner;
+        let stats = py.detach(|| inner.learn(max, deadline)).map_err(to_py)?;
+        stats_dict(py, &stats)
+    }
+
+    fn value(&self, state: &Bound<'_, PyAny>) -> PyResult<f64> {
+        let s = read_vector(state, "state")?;
+        self.inner.value(&s).map_err(to_py)
+    }
+
+    fn save(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
+        let inner = &self.inner;
+        py.detach(|| inner.save(&path)).map_err(to_py)
+    }
+
+    #[staticmethod]
+    #[pyo3(signature = (path, *, kernels = "auto"))]
+    fn load(py: Python<'_>, path: std::path::PathBuf, kernels: &str) -> PyResult<Self> {
+        let simd = parse_kernels(kernels)?;
+        let inner = py.detach(|| Agent::load(&path, simd)).map_err(to_py)?;
+        Ok(PyAgent { inner })
+    }
+
+    fn to_bytes<'py>(&self, py: Python<'py>) -> Bound<'py, PyBytes> {
+        PyBytes::new(py, &self.inner.to_bytes())
+    }
+
+    #[staticmethod]
+    #[pyo3(signature = (data, *, kernels = "auto"))]
+    fn from_bytes(data: &[u8], kernels: &str) -> PyResult<Self> {
+        let inner = Agent::from_bytes(data, parse_kernels(kernels)?).map_err(to_py)?;
+        Ok(PyAgent { inner })
+    }
+
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
+        let ctor = slf.get_type().getattr("from_bytes")?;
+        let bytes = slf.borrow().to_bytes(slf.py());
+        Ok((ctor, (bytes,)))
+    }
+
+    /// The actor's weights: `hidden` (obs_dim + 1, actor_hidden), last row the bias; `output`
+    /// (act_dim, actor_hidden + 1), last column the bias; and `sigma`.
+    fn policy_parameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let net = self.inner.actor();
+        let (n, h, o) = (net.n_in, net.n_hidden, net.n_out);
+        let d = PyDict::new(py);
+        let split = (n + 1) * h;
+        let hidden = PyArray1::from_slice(py, &net.params[..split]).reshape([n + 1, h])?;
+        let output: Bound<'py, PyArray2<f64>> =
+            PyArray1::from_slice(py, &net.params[split..]).reshape([o, h + 1])?;
+        d.set_item("hidden", hidden)?;
+        d.set_item("output", output)?;
+        d.set_item("sigma", self.inner.settings().sigma)?;
+        Ok(d)
+    }
+
+    #[getter]
+    fn algorithm(&self) -> &'static str {
+        self.inner.algorithm().name()
+    }
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        self.inner.obs_dim()
+    }
+    #[getter]
+    fn act_dim(&self) -> usize {
+        self.inner.act_dim()
+    }
+    #[getter]
+    fn seed(&self) -> u64 {
+        self.inner.seed()
+    }
+    #[getter]
+    fn kernels(&self) -> &'static str {
+        self.inner.simd().name()
+    }
+    #[getter]
+    fn steps(&self) -> u64 {
+        self.inner.steps()
+    }
+    #[getter]
+    fn trials(&self) -> u64 {
+        self.inner.trials()
+    }
+    #[getter]
+    fn database_len(&self) -> usize {
+        self.inner.database_len()
+    }
+    #[getter]
+    fn replays_due(&self) -> u64 {
+        self.inner.replays_due()
+    }
+    #[getter]
+    fn settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        settings_dict(py, self.inner.algorithm(), self.inner.settings())
+    }
+    #[getter]
+    fn n_parameters(&self) -> usize {
+        self.inner.actor().params.len() + self.inner.critic().map_or(0, |c| c.params.len())
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Agent('{}', obs_dim={}, act_dim={}, seed={}, steps={}, trials={})",
+            self.inner.algorithm(),
+            self.inner.obs_dim(),
+            self.inner.act_dim(),
+            self.inner.seed(),
+            self.inner.steps(),
+            self.inner.trials()
+        )
+    }
+}
+
+/// The paper's settings of `algorithm`, as a dict.
+#[pyfunction]
+fn default_settings<'py>(py: Python<'py>, algorithm: &str) -> PyResult<Bound<'py, PyDict>> {
+    let a = Algorithm::parse(algorithm).map_err(to_py)?;
+    settings_dict(py, a, &Settings::paper(a))
+}
+
+/// The algorithms' names.
+#[pyfunction]
+fn algorithms() -> Vec<&'static str> {
+    Algorithm::ALL.iter().map(|a| a.name()).collect()
+}
+
+/// The name of the kernels `kernels` selects on this CPU ("avx2+fma", "sse2", "neon").
+#[pyfunction]
+#[pyo3(signature = (kernels = "auto"))]
+fn kernel_name(kernels: &str) -> PyResult<&'static str> {
+    Ok(parse_kernels(kernels)?.name())
+}
+
+/// Measured peak multiply-add throughput (GFLOP/s, f64, one core) of the selected kernels.
+#[pyfunction]
+#[pyo3(signature = (kernels = "auto"))]
+fn peak_gflops(py: Python<'_>, kernels: &str) -> PyResult<f64> {
+    let simd = parse_kernels(kernels)?;
+    Ok(py.detach(|| felis_core::kernels::peak_gflops(simd)))
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", felis_core::VERSION)?;
+    m.add_class::<PyAgent>()?;
+    m.add("CheckpointError", m.py().get_type::<CheckpointError>())?;
+    m.add("DivergenceError", m.py().get_type::<DivergenceError>())?;
+    m.add_function(wrap_pyfunction!(default_settings, m)?)?;
+    m.add_function(wrap_pyfunction!(algorithms, m)?)?;
+    m.add_function(wrap_pyfunction!(kernel_name, m)?)?;
+    m.add_function(wrap_pyfunction!(peak_gflops, m)?)?;
+    Ok(())
+}
