@@ -21,8 +21,9 @@ fn time_ns(mut f: impl FnMut(), reps: u32) -> f64 {
 }
 
 fn main() {
+    replay_bench();
     let mut rng = Rng::new(0, 0);
-    for simd in [Simd::baseline(), Simd::detect()] {
+    for simd in Simd::available() {
         for &(h, n_out, batch) in &[(80usize, 6usize, 10usize), (160, 1, 11)] {
             let net = Mlp::new(31, h, n_out, &mut rng);
             let x: Vec<f64> = (0..31 * batch).map(|_| rng.normal()).collect();
@@ -40,9 +41,16 @@ fn main() {
             );
             let zc = z.clone();
             let atan_ns = time_ns(|| kernels::atan_slice(simd, black_box(&zc), &mut a), 20_000);
+            let mut net2 = net.clone();
+            let mut g = Vec::new();
+            let delta = vec![1e-9; n_out];
+            let grad_ns = time_ns(
+                || net2.step_along_gradient(simd, black_box(&x[..31]), &f, 0, &delta, 1e-9, &mut g),
+                20_000,
+            );
             let macs = (32 * h * batch) as f64;
             println!(
-                "{{\"kernels\":\"{}\",\"hidden\":{h},\"batch\":{batch},\"hidden_layer_ns\":{hidden_ns:.0},\"hidden_gflops\":{:.2},\"output_layer_ns\":{out_ns:.0},\"atan_ns_per_value\":{:.3}}}",
+                "{{\"kernels\":\"{}\",\"hidden\":{h},\"batch\":{batch},\"hidden_layer_ns\":{hidden_ns:.0},\"hidden_gflops\":{:.2},\"output_layer_ns\":{out_ns:.0},\"atan_ns_per_value\":{:.3},\"gradient_step_ns\":{grad_ns:.0}}}",
                 simd.name(),
                 2.0 * macs / hidden_ns,
                 atan_ns / (h * batch) as f64
@@ -52,6 +60,44 @@ fn main() {
             "{{\"kernels\":\"{}\",\"peak_gflops\":{:.2}}}",
             simd.name(),
             kernels::peak_gflops(simd)
+        );
+    }
+}
+
+/// A whole replay at the paper's sizes, on a database of random transitions.
+#[allow(dead_code)]
+fn replay_bench() {
+    use felis_core::{Agent, Algorithm, Settings};
+    let mut rng = Rng::new(1, 0);
+    for (simd, n_db) in Simd::available()
+        .into_iter()
+        .map(|s| (s, 30_000))
+        .chain([(Simd::detect(), 1_000)])
+    {
+        let mut settings = Settings::paper(Algorithm::ReplayingBac);
+        settings.database_size = n_db;
+        let mut agent =
+            Agent::new(Algorithm::ReplayingBac, 31, 6, settings, 0, simd).unwrap();
+        let mut s: Vec<f64> = (0..31).map(|_| 0.5 * rng.normal()).collect();
+        for t in 0..30_000u64 {
+            agent.act(&s, true).unwrap();
+            let next: Vec<f64> = (0..31).map(|_| 0.5 * rng.normal()).collect();
+            agent.observe(rng.normal(), &next, false, t % 500 == 499).unwrap();
+            s = next;
+        }
+        let n = 20_000;
+        let mut best = f64::INFINITY;
+        let mut terms = 0.0;
+        for _ in 0..3 {
+            let mut a = agent.clone();
+            let t = Instant::now();
+            let st = a.learn(Some(n), None).unwrap();
+            best = best.min(t.elapsed().as_nanos() as f64 / n as f64);
+            terms = st.terms as f64 / st.replays as f64;
+        }
+        println!(
+            "{{\"kernels\":\"{}\",\"database_size\":{n_db},\"replay_ns\":{best:.0},\"mean_terms\":{terms:.2}}}",
+            simd.name()
         );
     }
 }

@@ -78,9 +78,38 @@ impl Database {
         self.total - 1
     }
 
-    fn slot(&self, t: u64) -> usize {
+    /// Where transition `t` is stored. Walks along the ring use [`Database::next_slot`]: one
+    /// modulo per replay instead of one per field read (a 64-bit division costs ~40 cycles).
+    pub fn slot(&self, t: u64) -> usize {
         debug_assert!(t >= self.oldest() && t < self.total, "t {t} not held");
         (t % self.capacity as u64) as usize
+    }
+
+    pub fn next_slot(&self, k: usize) -> usize {
+        if k + 1 == self.capacity {
+            0
+        } else {
+            k + 1
+        }
+    }
+
+    pub fn state_at(&self, k: usize) -> &[f64] {
+        &self.states[k * self.obs_dim..(k + 1) * self.obs_dim]
+    }
+    pub fn action_at(&self, k: usize) -> &[f64] {
+        &self.actions[k * self.act_dim..(k + 1) * self.act_dim]
+    }
+    pub fn behaviour_logp_at(&self, k: usize) -> f64 {
+        self.behaviour_logp[k]
+    }
+    pub fn reward_at(&self, k: usize) -> f64 {
+        self.rewards[k]
+    }
+    pub fn next_state_at(&self, k: usize) -> &[f64] {
+        &self.next_states[k * self.obs_dim..(k + 1) * self.obs_dim]
+    }
+    pub fn end_at(&self, k: usize) -> End {
+        End::from_u8(self.ends[k]).expect("validated on load")
     }
 
     /// Alg. 2, steps 2-3: register a transition, dropping the oldest beyond N.
@@ -125,34 +154,32 @@ impl Database {
     }
 
     pub fn state(&self, t: u64) -> &[f64] {
-        let k = self.slot(t);
-        &self.states[k * self.obs_dim..(k + 1) * self.obs_dim]
+        self.state_at(self.slot(t))
     }
     pub fn action(&self, t: u64) -> &[f64] {
-        let k = self.slot(t);
-        &self.actions[k * self.act_dim..(k + 1) * self.act_dim]
+        self.action_at(self.slot(t))
     }
     pub fn behaviour_logp(&self, t: u64) -> f64 {
-        self.behaviour_logp[self.slot(t)]
+        self.behaviour_logp_at(self.slot(t))
     }
     pub fn reward(&self, t: u64) -> f64 {
-        self.rewards[self.slot(t)]
+        self.reward_at(self.slot(t))
     }
     pub fn next_state(&self, t: u64) -> &[f64] {
-        let k = self.slot(t);
-        &self.next_states[k * self.obs_dim..(k + 1) * self.obs_dim]
+        self.next_state_at(self.slot(t))
     }
     pub fn end(&self, t: u64) -> End {
-        End::from_u8(self.ends[self.slot(t)]).expect("validated on load")
+        self.end_at(self.slot(t))
     }
 
     /// The number of terms of a replayed sum from tuple `i` with `k` drawn: at most `k + 1`,
     /// stopping after the tuple that ends a trial and at the newest tuple [ours].
     pub fn terms_from(&self, i: u64, k: u64) -> usize {
         let last = i.saturating_add(k).min(self.newest());
-        let mut t = i;
-        while t < last && self.end(t) == End::Continues {
+        let (mut t, mut slot) = (i, self.slot(i));
+        while t < last && self.ends[slot] == End::Continues as u8 {
             t += 1;
+            slot = self.next_slot(slot);
         }
         (t - i + 1) as usize
     }

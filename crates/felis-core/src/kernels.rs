@@ -12,15 +12,27 @@
 //! as one flat vector: first the hidden layer, input-major, `(n_in + 1) x h` (row `n_in` is the
 //! bias input), then the output layer, output-major, `n_out x (h + 1)` (column `h` is the bias).
 
-/// How a kernel computes `a * b + c`. Rust never contracts `a * b + c` into an FMA on its own,
-/// and `f64::mul_add` without hardware FMA is a slow library call: so each compiled variant of a
-/// kernel chooses explicitly.
+/// How a kernel computes `a * b + c`, and how wide its register blocks are. Rust never
+/// contracts `a * b + c` into an FMA on its own, and `f64::mul_add` without hardware FMA is a
+/// slow library call: so each compiled variant of a kernel chooses explicitly.
 pub trait MulAdd {
+    /// Hidden-layer columns per register block: two vector registers per state.
+    const COLS: usize = 8;
     fn madd(a: f64, b: f64, c: f64) -> f64;
 }
 
 /// One fused multiply-add instruction (x86-64 with FMA, aarch64).
 pub struct Fused;
+/// Fused, on 512-bit registers (x86-64 with AVX-512): blocks twice as wide.
+pub struct FusedWide;
+
+impl MulAdd for FusedWide {
+    const COLS: usize = 16;
+    #[inline(always)]
+    fn madd(a: f64, b: f64, c: f64) -> f64 {
+        a.mul_add(b, c)
+    }
+}
 /// A multiply then an add (the x86-64 baseline, which has no FMA).
 pub struct Separate;
 
@@ -49,21 +61,49 @@ enum Level {
     Baseline,
     #[cfg(target_arch = "x86_64")]
     Avx2Fma,
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
 }
 
-/// Which compiled variant of the kernels to run. Only [`Simd::detect`] can choose AVX2+FMA, and
-/// only after the CPU said it has both: that is what makes the dispatch sound.
+/// Which compiled variant of the kernels to run. Only [`Simd::at_most`] (and so
+/// [`Simd::detect`]) chooses a variant beyond the baseline, and only after the CPU said it has
+/// the instructions: that is what makes the dispatch sound.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Simd(Level);
 
 impl Simd {
     /// The fastest variant this CPU runs.
     pub fn detect() -> Self {
+        Self::at_most("avx512").expect("a known name")
+    }
+
+    /// The fastest variant this CPU runs that is no wider than `name` (`"avx512"`,
+    /// `"avx2+fma"` or `"baseline"`); `None` for another name.
+    pub fn at_most(name: &str) -> Option<Self> {
+        let rank = ["baseline", "avx2+fma", "avx512"].iter().position(|n| *n == name)?;
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            return Simd(Level::Avx2Fma);
+        {
+            use std::is_x86_feature_detected as has;
+            let avx2 = has!("avx2") && has!("fma");
+            if rank >= 2 && avx2 && has!("avx512f") && has!("avx512vl") && has!("avx512dq") {
+                return Some(Simd(Level::Avx512));
+            }
+            if rank >= 1 && avx2 {
+                return Some(Simd(Level::Avx2Fma));
+            }
         }
-        Simd(Level::Baseline)
+        let _ = rank;
+        Some(Simd(Level::Baseline))
+    }
+
+    /// Every variant this CPU runs, narrowest first.
+    pub fn available() -> Vec<Simd> {
+        let mut v: Vec<Simd> = ["baseline", "avx2+fma", "avx512"]
+            .iter()
+            .map(|n| Simd::at_most(n).expect("a known name"))
+            .collect();
+        v.dedup();
+        v
     }
 
     /// The variant compiled for the baseline target (SSE2 on x86-64, NEON on aarch64).
@@ -71,9 +111,11 @@ impl Simd {
         Simd(Level::Baseline)
     }
 
-    /// A short name: `"avx2+fma"`, `"sse2"`, `"neon"` or `"baseline"`.
+    /// A short name: `"avx512"`, `"avx2+fma"`, `"sse2"`, `"neon"` or `"baseline"`.
     pub fn name(self) -> &'static str {
         match self.0 {
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx512 => "avx512",
             #[cfg(target_arch = "x86_64")]
             Level::Avx2Fma => "avx2+fma",
             Level::Baseline if cfg!(target_arch = "x86_64") => "sse2",
@@ -86,30 +128,49 @@ impl Simd {
     pub fn f64_lanes(self) -> usize {
         match self.0 {
             #[cfg(target_arch = "x86_64")]
+            Level::Avx512 => 8,
+            #[cfg(target_arch = "x86_64")]
             Level::Avx2Fma => 4,
             Level::Baseline => 2,
         }
     }
 }
 
-/// Defines `pub fn $name(simd, args...)` that runs `$generic::<Fused>` compiled with AVX2+FMA
-/// where `simd` allows it, and `$generic::<Baseline>` otherwise.
+/// Defines `pub fn $name(simd, args...)` that runs `$generic` compiled for the variant `simd`
+/// names: with AVX-512, with AVX2+FMA, or for the baseline target. A kernel marked `narrow` runs
+/// its AVX2 code on the AVX-512 level too: its short vector loops (axpy over 80 values, dot
+/// products) measured slower on 512-bit registers than on 256-bit ones.
 macro_rules! dispatched {
+    ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => narrow $generic:ident) => {
+        dispatched!(@ true, $(#[$meta])* pub fn $name($($arg: $ty),*) $(-> $ret)? => $generic);
+    };
     ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $generic:ident) => {
+        dispatched!(@ false, $(#[$meta])* pub fn $name($($arg: $ty),*) $(-> $ret)? => $generic);
+    };
+    (@ $narrow:expr, $(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $generic:ident) => {
         $(#[$meta])*
         #[allow(clippy::too_many_arguments)]
         pub fn $name(simd: Simd, $($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2,fma")]
+            fn avx2_fma($($arg: $ty),*) $(-> $ret)? {
+                $generic::<Fused>($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+            fn avx512($($arg: $ty),*) $(-> $ret)? {
+                $generic::<FusedWide>($($arg),*)
+            }
             match simd.0 {
+                // SAFETY (both arms): a `Simd` holds `Level::Avx2Fma` or `Level::Avx512` only when
+                // `Simd::at_most` saw the CPU report the instructions that level's code uses
+                // (AVX2 and FMA; AVX-512 F, VL and DQ besides).
                 #[cfg(target_arch = "x86_64")]
-                Level::Avx2Fma => {
-                    #[target_feature(enable = "avx2,fma")]
-                    fn avx2_fma($($arg: $ty),*) $(-> $ret)? {
-                        $generic::<Fused>($($arg),*)
-                    }
-                    // SAFETY: a `Simd` holds `Level::Avx2Fma` only when `Simd::detect` saw the CPU
-                    // report both AVX2 and FMA, so the instructions this variant uses exist.
-                    unsafe { avx2_fma($($arg),*) }
-                }
+                Level::Avx2Fma => unsafe { avx2_fma($($arg),*) },
+                #[cfg(target_arch = "x86_64")]
+                Level::Avx512 if $narrow => unsafe { avx2_fma($($arg),*) },
+                #[cfg(target_arch = "x86_64")]
+                Level::Avx512 => unsafe { avx512($($arg),*) },
                 Level::Baseline => $generic::<Baseline>($($arg),*),
             }
         }
@@ -207,10 +268,8 @@ dispatched! {
 // ---------------------------------------------------------------------------------------------
 // forward
 
-/// Columns per register block of the hidden layer: two AVX2 registers per state.
-const COLS: usize = 8;
 /// States per register block: 4 states x 2 registers = 8 accumulators, which leaves AVX2's 16
-/// registers room for the weights and the broadcast input.
+/// registers room for the weights and the broadcast input (and covers FMA latency).
 const ROWS: usize = 4;
 
 /// Pre-activations of columns `c..c + CH` for `SB` states starting at row 0 of `x` and `z`.
@@ -248,9 +307,15 @@ fn hidden_rows<M: MulAdd, const SB: usize>(
     z: &mut [f64],
 ) {
     let mut c = 0;
-    while c + COLS <= h {
-        hidden_block::<M, SB, COLS>(w1, n_in, h, x, c, z);
-        c += COLS;
+    if M::COLS == 16 {
+        while c + 16 <= h {
+            hidden_block::<M, SB, 16>(w1, n_in, h, x, c, z);
+            c += 16;
+        }
+    }
+    while c + 8 <= h {
+        hidden_block::<M, SB, 8>(w1, n_in, h, x, c, z);
+        c += 8;
     }
     while c < h {
         hidden_block::<M, SB, 1>(w1, n_in, h, x, c, z);
@@ -340,7 +405,7 @@ fn output_layer_generic<M: MulAdd>(
 
 dispatched! {
     /// Linear output layer over a batch: `y = [a 1] W2^T`, `n_out` values per row of `a`.
-    pub fn output_layer(params: &[f64], n_in: usize, h: usize, n_out: usize, a: &[f64], y: &mut [f64]) => output_layer_generic
+    pub fn output_layer(params: &[f64], n_in: usize, h: usize, n_out: usize, a: &[f64], y: &mut [f64]) => narrow output_layer_generic
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -371,7 +436,7 @@ fn hidden_deltas_generic<M: MulAdd>(
 dispatched! {
     /// Back-propagates output deltas of one state to its hidden units:
     /// `g_j = atan'(z_j) sum_o W2[o][j] delta_o`.
-    pub fn hidden_deltas(params: &[f64], n_in: usize, h: usize, z: &[f64], delta_out: &[f64], g: &mut [f64]) => hidden_deltas_generic
+    pub fn hidden_deltas(params: &[f64], n_in: usize, h: usize, z: &[f64], delta_out: &[f64], g: &mut [f64]) => narrow hidden_deltas_generic
 }
 
 #[inline(always)]
@@ -408,7 +473,7 @@ fn add_gradient_generic<M: MulAdd>(
 dispatched! {
     /// `target += scale * gradient`, where the gradient (of `sum_o delta_o y_o` at one state with
     /// input `x`, hidden activations `a` and hidden deltas `g`) has the parameter layout.
-    pub fn add_gradient(target: &mut [f64], n_in: usize, h: usize, x: &[f64], a: &[f64], delta_out: &[f64], g: &[f64], scale: f64) => add_gradient_generic
+    pub fn add_gradient(target: &mut [f64], n_in: usize, h: usize, x: &[f64], a: &[f64], delta_out: &[f64], g: &[f64], scale: f64) => narrow add_gradient_generic
 }
 
 #[inline(always)]
@@ -418,7 +483,7 @@ fn scale_add_generic<M: MulAdd>(y: &mut [f64], c: f64, x: &[f64]) {
 
 dispatched! {
     /// `y += c * x`.
-    pub fn scale_add(y: &mut [f64], c: f64, x: &[f64]) => scale_add_generic
+    pub fn scale_add(y: &mut [f64], c: f64, x: &[f64]) => narrow scale_add_generic
 }
 
 /// `y *= c` (a multiply only: the baseline build vectorises it as well as any).
@@ -431,14 +496,14 @@ pub fn scale(y: &mut [f64], c: f64) {
 // ---------------------------------------------------------------------------------------------
 // peak
 
+/// `CHAINS` independent chains of `L` lanes of multiply-adds: enough to cover FMA latency on two
+/// ports. The starting values are opaque and distinct, or the compiler folds identical chains.
 #[inline(always)]
-fn fma_chains_generic<M: MulAdd>(iterations: u64, m: f64, c: f64) -> f64 {
-    // Ten independent chains of four lanes: enough to cover FMA latency on two ports. The
-    // starting values are opaque and distinct, or the compiler folds the identical chains.
-    let mut acc: [[f64; 4]; 10] = std::hint::black_box(std::array::from_fn(|j| {
-        std::array::from_fn(|l| 1.0 + (4 * j + l) as f64 * 1e-3)
+fn fma_chains<M: MulAdd, const L: usize, const CHAINS: usize>(n: u64, m: f64, c: f64) -> f64 {
+    let mut acc: [[f64; L]; CHAINS] = std::hint::black_box(std::array::from_fn(|j| {
+        std::array::from_fn(|l| 1.0 + (L * j + l) as f64 * 1e-3)
     }));
-    for _ in 0..iterations {
+    for _ in 0..n {
         for chain in acc.iter_mut() {
             for v in chain.iter_mut() {
                 *v = M::madd(*v, m, c);
@@ -448,27 +513,42 @@ fn fma_chains_generic<M: MulAdd>(iterations: u64, m: f64, c: f64) -> f64 {
     acc.iter().flatten().sum()
 }
 
-dispatched! {
-    /// A multiply-add-bound loop of `iterations x 40` multiply-adds, for measuring the peak.
-    pub fn fma_chains(iterations: u64, m: f64, c: f64) -> f64 => fma_chains_generic
+#[inline(always)]
+fn fma_chains_256<M: MulAdd>(n: u64, m: f64, c: f64) -> f64 {
+    fma_chains::<M, 4, 10>(n, m, c)
 }
 
-/// Peak multiply-add throughput of this variant in GFLOP/s (2 FLOPs per multiply-add), the best
-/// of a few short timed runs.
+#[inline(always)]
+fn fma_chains_512<M: MulAdd>(n: u64, m: f64, c: f64) -> f64 {
+    fma_chains::<M, 8, 12>(n, m, c)
+}
+
+dispatched! {
+    /// `n x 40` multiply-adds in 4-lane chains (registers of 256 bits or less).
+    pub fn fma_chains_4(n: u64, m: f64, c: f64) -> f64 => fma_chains_256
+}
+
+dispatched! {
+    /// `n x 96` multiply-adds in 8-lane chains (512-bit registers).
+    pub fn fma_chains_8(n: u64, m: f64, c: f64) -> f64 => fma_chains_512
+}
+
+/// Peak multiply-add throughput of this variant in GFLOP/s (2 FLOPs per multiply-add), on chains
+/// as wide as its widest registers: the best of a few short timed runs.
 pub fn peak_gflops(simd: Simd) -> f64 {
-    let iterations = 2_000_000u64;
+    let n = 2_000_000u64;
     let mut best = 0.0f64;
     for _ in 0..5 {
+        let (m, c) = (std::hint::black_box(0.999_999_9), std::hint::black_box(1e-9));
         let start = std::time::Instant::now();
-        let r = fma_chains(
-            simd,
-            iterations,
-            std::hint::black_box(0.999_999_9),
-            std::hint::black_box(1e-9),
-        );
+        let (r, madds) = if simd.f64_lanes() == 8 {
+            (fma_chains_8(simd, n, m, c), 96.0)
+        } else {
+            (fma_chains_4(simd, n, m, c), 40.0)
+        };
         std::hint::black_box(r);
         let secs = start.elapsed().as_secs_f64();
-        best = best.max(iterations as f64 * 40.0 * 2.0 / secs / 1e9);
+        best = best.max(n as f64 * madds * 2.0 / secs / 1e9);
     }
     best
 }
@@ -506,11 +586,7 @@ mod tests {
     use crate::rng::Rng;
 
     fn variants() -> Vec<Simd> {
-        let mut v = vec![Simd::baseline()];
-        if Simd::detect() != Simd::baseline() {
-            v.push(Simd::detect());
-        }
-        v
+        Simd::available()
     }
 
     fn ulp_distance(a: f64, b: f64) -> u64 {

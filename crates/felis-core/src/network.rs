@@ -175,7 +175,7 @@ mod tests {
 
     #[test]
     fn actor_and_critic_gradients_match_finite_differences() {
-        for simd in [Simd::baseline(), Simd::detect()] {
+        for simd in Simd::available() {
             check_gradient(31, 80, 6, simd);
             check_gradient(31, 160, 1, simd);
             check_gradient(3, 5, 2, simd);

@@ -12,8 +12,12 @@ impl Gaussian {
     /// ln N(a; mu, sigma^2 I).
     pub fn log_density(&self, a: &[f64], mu: &[f64]) -> f64 {
         let sq: f64 = a.iter().zip(mu).map(|(a, m)| (a - m) * (a - m)).sum();
-        let d = a.len() as f64;
-        -0.5 * sq / (self.sigma * self.sigma) - d * (self.sigma.ln() + LN_SQRT_2PI)
+        -0.5 * sq / (self.sigma * self.sigma) - self.log_normaliser(a.len())
+    }
+
+    /// ln of the density's normalising constant, (2 pi sigma^2)^(d/2).
+    pub fn log_normaliser(&self, dim: usize) -> f64 {
+        dim as f64 * (self.sigma.ln() + LN_SQRT_2PI)
     }
 
     /// Draws `a = mu + sigma eps` into `a`, returning its log-density.

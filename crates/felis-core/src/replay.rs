@@ -37,16 +37,19 @@ impl Window {
         self.actions.clear();
         self.rewards.clear();
         self.behaviour_logp.clear();
-        for t in i..i + len as u64 {
-            self.states.extend_from_slice(db.state(t));
-            self.actions.extend_from_slice(db.action(t));
-            self.rewards.push(db.reward(t));
-            self.behaviour_logp.push(db.behaviour_logp(t));
+        let mut slot = db.slot(i);
+        let mut last = slot;
+        for _ in 0..len {
+            self.states.extend_from_slice(db.state_at(slot));
+            self.actions.extend_from_slice(db.action_at(slot));
+            self.rewards.push(db.reward_at(slot));
+            self.behaviour_logp.push(db.behaviour_logp_at(slot));
+            last = slot;
+            slot = db.next_slot(slot);
         }
-        let last = i + len as u64 - 1;
         // Within a trial s_{t+1} is the next tuple's state; the last one comes from its own tuple.
-        self.states.extend_from_slice(db.next_state(last));
-        self.ends_terminal = db.end(last) == End::Terminal;
+        self.states.extend_from_slice(db.next_state_at(last));
+        self.ends_terminal = db.end_at(last) == End::Terminal;
     }
 }
 

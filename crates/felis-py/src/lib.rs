@@ -35,10 +35,8 @@ fn to_py(e: Error) -> PyErr {
 /// A 1-D float vector from a NumPy array (float64 or float32) or a sequence of numbers.
 fn read_vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
     if let Ok(a) = obj.extract::<PyReadonlyArray1<'_, f64>>() {
-        return Ok(a
-            .as_slice()
-            .map(<[f64]>::to_vec)
-            .unwrap_or_else(|_| a.to_vec().unwrap()));
+        // as_array() reads strided (non-contiguous) views too
+        return Ok(a.as_array().iter().copied().collect());
     }
     if let Ok(a) = obj.extract::<PyReadonlyArray1<'_, f32>>() {
         return Ok(a.as_array().iter().map(|&x| x as f64).collect());
