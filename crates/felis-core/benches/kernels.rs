@@ -76,13 +76,14 @@ fn replay_bench() {
     {
         let mut settings = Settings::paper(Algorithm::ReplayingBac);
         settings.database_size = n_db;
-        let mut agent =
-            Agent::new(Algorithm::ReplayingBac, 31, 6, settings, 0, simd).unwrap();
+        let mut agent = Agent::new(Algorithm::ReplayingBac, 31, 6, settings, 0, simd).unwrap();
         let mut s: Vec<f64> = (0..31).map(|_| 0.5 * rng.normal()).collect();
         for t in 0..30_000u64 {
             agent.act(&s, true).unwrap();
             let next: Vec<f64> = (0..31).map(|_| 0.5 * rng.normal()).collect();
-            agent.observe(rng.normal(), &next, false, t % 500 == 499).unwrap();
+            agent
+                .observe(rng.normal(), &next, false, t % 500 == 499)
+                .unwrap();
             s = next;
         }
         let n = 20_000;

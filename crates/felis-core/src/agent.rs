@@ -329,7 +329,11 @@ impl Agent {
         } else {
             self.trials += 1;
         }
-        self.check_finite()
+        // Only BAC changed parameters here; the replaying learners are checked in learn().
+        match self.learner {
+            Learner::Sequential(_) => self.check_finite(),
+            Learner::Replay { .. } => Ok(()),
+        }
     }
 
     /// Alg. 2, step 4: `max_replays` replays (nu(t) if `None`), stopping early at `deadline`.

@@ -80,7 +80,9 @@ impl Simd {
     /// The fastest variant this CPU runs that is no wider than `name` (`"avx512"`,
     /// `"avx2+fma"` or `"baseline"`); `None` for another name.
     pub fn at_most(name: &str) -> Option<Self> {
-        let rank = ["baseline", "avx2+fma", "avx512"].iter().position(|n| *n == name)?;
+        let rank = ["baseline", "avx2+fma", "avx512"]
+            .iter()
+            .position(|n| *n == name)?;
         #[cfg(target_arch = "x86_64")]
         {
             use std::is_x86_feature_detected as has;
@@ -539,7 +541,10 @@ pub fn peak_gflops(simd: Simd) -> f64 {
     let n = 2_000_000u64;
     let mut best = 0.0f64;
     for _ in 0..5 {
-        let (m, c) = (std::hint::black_box(0.999_999_9), std::hint::black_box(1e-9));
+        let (m, c) = (
+            std::hint::black_box(0.999_999_9),
+            std::hint::black_box(1e-9),
+        );
         let start = std::time::Instant::now();
         let (r, madds) = if simd.f64_lanes() == 8 {
             (fma_chains_8(simd, n, m, c), 96.0)

@@ -123,8 +123,18 @@ impl Mlp {
         );
     }
 
+    /// Whether every parameter is finite: `p * 0` is NaN exactly for infinite or NaN `p`, and
+    /// lane-wise sums of it vectorise where a short-circuiting `all` does not.
     pub fn is_finite(&self) -> bool {
-        self.params.iter().all(|p| p.is_finite())
+        let mut acc = [0.0f64; 8];
+        let chunks = self.params.chunks_exact(8);
+        let tail = chunks.remainder().iter().fold(0.0, |a, p| a + p * 0.0);
+        for c in chunks {
+            for l in 0..8 {
+                acc[l] += c[l] * 0.0;
+            }
+        }
+        (acc.iter().sum::<f64>() + tail).is_finite()
     }
 }
 

@@ -65,13 +65,12 @@ fn read_vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
 }
 
 fn parse_kernels(kernels: &str) -> PyResult<Simd> {
-    match kernels {
-        "auto" => Ok(Simd::detect()),
-        "baseline" => Ok(Simd::baseline()),
-        _ => Err(PyValueError::new_err(format!(
-            "kernels must be 'auto' (the fastest this CPU runs) or 'baseline', got '{kernels}'"
-        ))),
-    }
+    let name = if kernels == "auto" { "avx512" } else { kernels };
+    Simd::at_most(name).ok_or_else(|| {
+        PyValueError::new_err(format!(
+            "kernels must be 'auto' (the fastest this CPU runs), 'avx512', 'avx2+fma' or 'baseline' (the fastest no wider than that), got '{kernels}'"
+        ))
+    })
 }
 
 fn nonnegative(v: i64, name: &str) -> PyResult<u64> {
@@ -332,7 +331,7 @@ fn algorithms() -> Vec<&'static str> {
     Algorithm::ALL.iter().map(|a| a.name()).collect()
 }
 
-/// The name of the kernels `kernels` selects on this CPU ("avx2+fma", "sse2", "neon").
+/// The name of the kernels `kernels` selects on this CPU ("avx512", "avx2+fma", "sse2", "neon").
 #[pyfunction]
 #[pyo3(signature = (kernels = "auto"))]
 fn kernel_name(kernels: &str) -> PyResult<&'static str> {

@@ -1,0 +1,118 @@
+"""Type stubs of felis._core, the Rust bindings (crates/felis-py)."""
+
+from os import PathLike
+from typing import Literal, TypedDict
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__version__: str
+
+AlgorithmName = Literal["bac", "replaying-bac", "olpomdp"]
+Kernels = Literal["auto", "avx512", "avx2+fma", "baseline"]
+
+class CheckpointError(ValueError):
+    """A checkpoint that is not felis's, is damaged, or is of another format version."""
+
+class DivergenceError(RuntimeError):
+    """Learning made the parameters non-finite (step sizes too large for the rewards' scale)."""
+
+class LearnStats(TypedDict):
+    """What one ``learn`` call did: replays done, mean K drawn, mean terms summed (K + 1 unless
+    the sum stopped at a trial's end or the newest tuple), the share of terms whose cumulative
+    density-ratio product was capped at b, and the mean |z| of the terms (the temporal
+    difference |d| for Replaying BAC, the reward for OLPOMDP)."""
+
+    replays: int
+    mean_k: float
+    mean_terms: float
+    capped_share: float
+    mean_abs_d: float
+
+class PolicyParameters(TypedDict):
+    hidden: NDArray[np.float64]
+    output: NDArray[np.float64]
+    sigma: float
+
+class Agent:
+    """An actor-critic agent: the Gaussian policy a ~ N(mu(s; theta), sigma^2 I) with an arctan
+    perceptron mu, its learner, and the run's state.
+
+    ``algorithm`` is ``"bac"`` (Algorithm 1: learns in ``observe``), ``"replaying-bac"``
+    (Algorithm 3) or ``"olpomdp"`` (both replay a database in ``learn``). ``settings`` override
+    the paper's values (see :func:`default_settings`); ``lambda_`` may stand for ``lambda``.
+    ``kernels`` caps the kernels used: ``"auto"`` is the fastest the CPU runs; ``"avx2+fma"``
+    or ``"baseline"`` (portable) the fastest no wider than that.
+    Wrong shapes, non-finite numbers and settings out of range raise ``ValueError``; calls out
+    of order raise ``RuntimeError``.
+    """
+
+    def __init__(
+        self,
+        algorithm: AlgorithmName,
+        obs_dim: int,
+        act_dim: int,
+        *,
+        seed: int = 0,
+        kernels: Kernels = "auto",
+        **settings: float,
+    ) -> None: ...
+    def act(self, state: ArrayLike, explore: bool = True) -> NDArray[np.float64]:
+        """The action for ``state`` (float64 or float32, shape ``(obs_dim,)``). Exploring draws
+        from the policy and records the draw for the ``observe`` that must follow; with
+        ``explore=False`` returns the mean action and records nothing."""
+    def observe(
+        self, reward: float, next_state: ArrayLike, terminal: bool, truncated: bool
+    ) -> None:
+        """Completes the transition of the last exploring ``act``. ``terminal``: the next state
+        has value 0; ``truncated``: the trial was cut (time limit) and still bootstraps."""
+    def learn(self, max_replays: int | None = None, time_budget: float | None = None) -> LearnStats:
+        """Replays ``max_replays`` times (``None``: nu(t) = min(c0, floor(c1 t))), stopping
+        early when ``time_budget`` seconds of wall-clock time have passed. Releases the GIL."""
+    def value(self, state: ArrayLike) -> float:
+        """The critic's V(state) (BAC and Replaying BAC)."""
+    def save(self, path: str | PathLike[str]) -> None:
+        """Writes everything needed to continue identically, atomically."""
+    @staticmethod
+    def load(path: str | PathLike[str], *, kernels: Kernels = "auto") -> Agent: ...
+    def to_bytes(self) -> bytes: ...
+    @staticmethod
+    def from_bytes(data: bytes, *, kernels: Kernels = "auto") -> Agent: ...
+    def policy_parameters(self) -> PolicyParameters:
+        """The actor's weights: ``hidden`` (obs_dim + 1, M^A) with the bias input last, and
+        ``output`` (act_dim, M^A + 1) with the bias last; mu(s) = output @ [atan([s, 1] @
+        hidden), 1]."""
+    @property
+    def algorithm(self) -> AlgorithmName: ...
+    @property
+    def obs_dim(self) -> int: ...
+    @property
+    def act_dim(self) -> int: ...
+    @property
+    def seed(self) -> int: ...
+    @property
+    def kernels(self) -> str:
+        """The kernels in use: ``"avx512"``, ``"avx2+fma"``, ``"sse2"`` or ``"neon"``."""
+    @property
+    def steps(self) -> int:
+        """t: transitions observed over the run."""
+    @property
+    def trials(self) -> int:
+        """Trials ended (a terminal or truncated transition ends one)."""
+    @property
+    def database_len(self) -> int: ...
+    @property
+    def replays_due(self) -> int:
+        """nu(t), the replays ``learn()`` does by default now."""
+    @property
+    def settings(self) -> dict[str, float]: ...
+    @property
+    def n_parameters(self) -> int: ...
+
+def default_settings(algorithm: AlgorithmName) -> dict[str, float]:
+    """The paper's settings of ``algorithm`` (b = 3 and OLPOMDP's step sizes are felis's)."""
+
+def algorithms() -> list[AlgorithmName]: ...
+def kernel_name(kernels: Kernels = "auto") -> str: ...
+def peak_gflops(kernels: Kernels = "auto") -> float:
+    """Measured peak f64 multiply-add throughput of one core with the selected kernels."""

@@ -1,0 +1,122 @@
+"""Running felis' agents unchanged on other Gymnasium tasks with Box observations and actions.
+
+felis' agents act in the paper's units: a Gaussian policy with sigma 5 whose actions reach about
++-30 where the paper's robot saturates (a0 = a / 30). :class:`ScaleAction` maps such actions onto
+any bounded Box action space, and :func:`make` builds an environment from an id, wrapping it
+where needed.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from felis.envs._gl import configure_headless_gl
+from felis.envs._registration import HALF_CHEETAH_ID, register_envs
+
+__all__ = ["DEFAULT_ACTION_SCALE", "ScaleAction", "make"]
+
+#: Agent action that reaches the edge of the wrapped Box, mirroring the paper's a0 = a / 30.
+DEFAULT_ACTION_SCALE = 30.0
+
+
+class ScaleAction(gymnasium.ActionWrapper[Any, np.ndarray, Any]):
+    """Map agent actions in paper units onto a bounded Box action space.
+
+    The agent's action ``a`` becomes ``center + halfwidth * (a / scale)``, clipped to the Box,
+    where ``center`` and ``halfwidth`` are those of the wrapped environment's action space. So
+    ``a = +-scale`` reaches the Box's bounds, as ``a = +-30`` saturates the paper's robot. The
+    wrapper's own action space is ``Box(-scale, scale)``; larger actions are clipped, not
+    rejected (agents keep the unclipped sample they drew).
+
+    Args:
+        env: An environment with a bounded ``Box`` action space.
+        scale: Agent action that maps to the Box's upper bound (default 30).
+    """
+
+    def __init__(self, env: gymnasium.Env[Any, Any], scale: float = DEFAULT_ACTION_SCALE) -> None:
+        super().__init__(env)
+        box = env.action_space
+        if not isinstance(box, spaces.Box):
+            raise TypeError(f"ScaleAction needs a Box action space, got {box!r}")
+        if not (np.all(np.isfinite(box.low)) and np.all(np.isfinite(box.high))):
+            raise ValueError(
+                f"ScaleAction needs a bounded Box action space, got {box!r}; an unbounded "
+                "action space has no scale to map onto"
+            )
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be a positive number, got {scale!r}")
+        self.scale = float(scale)
+        self._low = box.low.astype(np.float64)
+        self._high = box.high.astype(np.float64)
+        self._center = (self._high + self._low) / 2.0
+        self._halfwidth_per_unit = (self._high - self._low) / 2.0 / self.scale
+        self._dtype = box.dtype
+        self.action_space = spaces.Box(-self.scale, self.scale, box.shape, np.float64)
+
+    def action(self, action: Any) -> np.ndarray:
+        """Return the wrapped environment's action for agent action ``action``."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"action must be finite, got {a!r}")
+        env_action = self._center + self._halfwidth_per_unit * a
+        np.clip(env_action, self._low, self._high, out=env_action)
+        return env_action.astype(self._dtype, copy=False)
+
+
+def make(env_id: str, *, action_scale: float | None = None, **kwargs: Any) -> gymnasium.Env:
+    """Make a Gymnasium environment for felis' agents.
+
+    ``felis/HalfCheetah-v0`` is returned as :func:`gymnasium.make` builds it: its actions are in
+    the paper's units already. Any other id must have Box observation and action spaces and is
+    wrapped in :class:`ScaleAction`.
+
+    Args:
+        env_id: A registered Gymnasium id, e.g. ``"felis/HalfCheetah-v0"``, ``"HalfCheetah-v5"``,
+            ``"Pendulum-v1"``.
+        action_scale: Agent action that reaches the Box's bound (default 30); not allowed for
+            ``felis/HalfCheetah-v0``.
+        **kwargs: Passed to :func:`gymnasium.make` (e.g. ``render_mode``, constructor arguments).
+
+    Raises:
+        ValueError: unknown id, or ``action_scale`` given for ``felis/HalfCheetah-v0``.
+        TypeError: the environment's spaces are not both Box.
+    """
+    register_envs()
+    configure_headless_gl()
+    if env_id == HALF_CHEETAH_ID:
+        if action_scale is not None:
+            raise ValueError(
+                f"{HALF_CHEETAH_ID} takes actions in the paper's units (a0 = a / 30) already; "
+                "do not pass action_scale"
+            )
+        return gymnasium.make(env_id, **kwargs)
+    try:
+        env = gymnasium.make(env_id, **kwargs)
+    except gymnasium.error.UnregisteredEnv as err:
+        raise ValueError(
+            f"unknown environment id {env_id!r} ({err}). felis runs {HALF_CHEETAH_ID} and any "
+            "registered Gymnasium id with Box observations and actions, e.g. HalfCheetah-v5 or "
+            "Pendulum-v1"
+        ) from err
+    if not isinstance(env.observation_space, spaces.Box) or not isinstance(
+        env.action_space, spaces.Box
+    ):
+        observation_space, action_space = env.observation_space, env.action_space
+        env.close()
+        raise TypeError(
+            f"{env_id} has observation space {observation_space} and action space "
+            f"{action_space}; felis' agents need Box observations and Box actions"
+        )
+    scale = DEFAULT_ACTION_SCALE if action_scale is None else action_scale
+    try:
+        return ScaleAction(env, scale)
+    except ValueError:
+        env.close()
+        raise

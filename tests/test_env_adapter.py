@@ -1,0 +1,107 @@
+"""felis.envs.make and ScaleAction: felis' agents on other Gymnasium Box/Box tasks."""
+
+from __future__ import annotations
+
+from felis.envs._gl import configure_headless_gl
+
+configure_headless_gl()  # before anything imports mujoco (Gymnasium's HalfCheetah-v5 does)
+
+import gymnasium  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from gymnasium import spaces  # noqa: E402
+
+import felis.envs  # noqa: E402
+from felis.envs import HALF_CHEETAH_ID, ScaleAction  # noqa: E402
+
+
+class _BoxEnv(gymnasium.Env):
+    """A do-nothing environment with a chosen action Box; records the last action."""
+
+    def __init__(self, low, high):
+        self.action_space = spaces.Box(np.asarray(low, np.float32), np.asarray(high, np.float32))
+        self.observation_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.last_action = None
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        self.last_action = action
+        return np.zeros(2, np.float32), 0.0, False, False, {}
+
+
+def test_scale_maps_paper_units_onto_the_box():
+    env = ScaleAction(_BoxEnv([0.0, -2.0], [1.0, 6.0]))  # centres 0.5 and 2, half-widths .5 and 4
+    assert env.action_space == spaces.Box(-30.0, 30.0, (2,), np.float64)
+    env.reset(seed=0)
+    cases = {
+        (0.0, 0.0): [0.5, 2.0],
+        (30.0, 30.0): [1.0, 6.0],
+        (-30.0, -30.0): [0.0, -2.0],
+        (15.0, -15.0): [0.75, 0.0],
+        (90.0, -1e9): [1.0, -2.0],  # clipped to the Box
+    }
+    for agent_action, expected in cases.items():
+        env.step(np.array(agent_action))
+        assert env.unwrapped.last_action.dtype == np.float32
+        np.testing.assert_allclose(env.unwrapped.last_action, expected, rtol=1e-6)
+
+
+def test_scale_is_a_setting():
+    env = ScaleAction(_BoxEnv([-2.0], [2.0]), scale=10.0)
+    assert env.action_space.high[0] == 10.0
+    np.testing.assert_allclose(env.action(np.array([5.0])), [1.0])
+    with pytest.raises(ValueError, match="scale"):
+        ScaleAction(_BoxEnv([-1.0], [1.0]), scale=0.0)
+
+
+def test_scale_rejects_bad_actions_and_spaces():
+    env = ScaleAction(_BoxEnv([-1.0, -1.0], [1.0, 1.0]))
+    with pytest.raises(ValueError, match="shape"):
+        env.action(np.zeros(3))
+    with pytest.raises(ValueError, match="finite"):
+        env.action(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match="bounded"):
+        ScaleAction(_BoxEnv([-np.inf], [np.inf]))
+
+
+def test_make_returns_our_env_as_is():
+    env = felis.envs.make(HALF_CHEETAH_ID)
+    assert not any(isinstance(w, ScaleAction) for w in _wrappers(env))
+    assert env.action_space.high[0] == 60.0
+    env.close()
+    with pytest.raises(ValueError, match="action_scale"):
+        felis.envs.make(HALF_CHEETAH_ID, action_scale=30.0)
+
+
+def _wrappers(env):
+    while isinstance(env, gymnasium.Wrapper):
+        yield env
+        env = env.env
+
+
+@pytest.mark.parametrize(
+    ("env_id", "expected_high"), [("Pendulum-v1", [2.0]), ("HalfCheetah-v5", [1.0] * 6)]
+)
+def test_agents_run_unchanged_on_other_box_tasks(env_id, expected_high):
+    env = felis.envs.make(env_id)
+    assert isinstance(env, ScaleAction) and env.scale == 30.0
+    np.testing.assert_allclose(env.env.action_space.high, expected_high)
+    # An untrained felis policy: Gaussian, sigma 5, in paper units.
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        a = rng.normal(0.0, 5.0, env.action_space.shape)
+        obs, reward, terminated, truncated, _ = env.step(a)
+        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+    np.testing.assert_allclose(env.action(np.full(env.action_space.shape, 30.0)), expected_high)
+    env.close()
+
+
+def test_make_rejects_unknown_ids_and_non_box_spaces():
+    with pytest.raises(ValueError, match="unknown environment id"):
+        felis.envs.make("NoSuchTask-v0")
+    with pytest.raises(TypeError, match="Box"):
+        felis.envs.make("CartPole-v1")
