@@ -251,8 +251,9 @@ impl Agent {
     pub fn act(&mut self, state: &[f64], explore: bool) -> Result<Vec<f64>> {
         check_vector("state", state, self.obs_dim)?;
         self.actor.forward(self.simd, state, &mut self.fwd);
+        let mu = &self.fwd.y[..self.act_dim];
         if !explore {
-            return Ok(self.fwd.y.clone());
+            return Ok(mu.to_vec());
         }
         if self.pending.is_some() {
             return Err(Error::Usage(
@@ -268,9 +269,7 @@ impl Agent {
             }
         }
         let mut action = vec![0.0; self.act_dim];
-        let logp = self
-            .policy
-            .sample(&self.fwd.y, &mut self.act_rng, &mut action);
+        let logp = self.policy.sample(mu, &mut self.act_rng, &mut action);
         self.pending = Some(Pending {
             state: state.to_vec(),
             action: action.clone(),

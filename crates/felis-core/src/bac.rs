@@ -71,7 +71,7 @@ impl BasicActorCritic {
         // Step 6: y_theta := gamma lambda y_theta + beta_theta grad_theta ln pi(a_t; s_t, theta)
         actor.forward(simd, state, &mut self.actor_fwd);
         self.delta.resize(actor.n_out, 0.0);
-        policy.score_wrt_mean(action, &self.actor_fwd.y, &mut self.delta);
+        policy.score_wrt_mean(action, &self.actor_fwd.y[..actor.n_out], &mut self.delta);
         kernels::scale(&mut self.y_theta, decay);
         actor.accumulate_gradient(
             simd,

@@ -28,6 +28,14 @@ impl End {
     }
 }
 
+/// Consecutive stored transitions, field by field.
+pub struct Run<'a> {
+    pub states: &'a [f64],
+    pub actions: &'a [f64],
+    pub rewards: &'a [f64],
+    pub behaviour_logp: &'a [f64],
+}
+
 /// Transitions are addressed by their global step index t = 0, 1, 2, ...; the database holds
 /// those from `oldest()` to `newest()`.
 #[derive(Clone, Debug, PartialEq)]
@@ -83,6 +91,17 @@ impl Database {
     pub fn slot(&self, t: u64) -> usize {
         debug_assert!(t >= self.oldest() && t < self.total, "t {t} not held");
         (t % self.capacity as u64) as usize
+    }
+
+    /// `n` consecutive slots from `start` (which must not wrap), field by field.
+    pub fn run(&self, start: usize, n: usize) -> Run<'_> {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        Run {
+            states: &self.states[start * o..(start + n) * o],
+            actions: &self.actions[start * a..(start + n) * a],
+            rewards: &self.rewards[start..start + n],
+            behaviour_logp: &self.behaviour_logp[start..start + n],
+        }
     }
 
     pub fn next_slot(&self, k: usize) -> usize {

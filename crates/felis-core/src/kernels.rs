@@ -326,15 +326,7 @@ fn hidden_rows<M: MulAdd, const SB: usize>(
 }
 
 #[inline(always)]
-fn hidden_layer_generic<M: MulAdd>(
-    params: &[f64],
-    n_in: usize,
-    h: usize,
-    x: &[f64],
-    z: &mut [f64],
-    a: &mut [f64],
-) {
-    let w1 = &params[..(n_in + 1) * h];
+fn linear_layer_generic<M: MulAdd>(w1: &[f64], n_in: usize, h: usize, x: &[f64], z: &mut [f64]) {
     let batch = x.len() / n_in;
     let mut s = 0;
     while s + ROWS <= batch {
@@ -348,6 +340,25 @@ fn hidden_layer_generic<M: MulAdd>(
         1 => hidden_rows::<M, 1>(w1, n_in, h, xr, zr),
         _ => {}
     }
+}
+
+dispatched! {
+    /// A linear layer over a batch: `z = [x 1] W` for input-major `W` of `(n_in + 1) x h` (row
+    /// `n_in` the bias), `h` values per row of `x`.
+    pub fn linear_layer(w: &[f64], n_in: usize, h: usize, x: &[f64], z: &mut [f64]) => linear_layer_generic
+}
+
+#[inline(always)]
+fn hidden_layer_generic<M: MulAdd>(
+    params: &[f64],
+    n_in: usize,
+    h: usize,
+    x: &[f64],
+    z: &mut [f64],
+    a: &mut [f64],
+) {
+    let batch = x.len() / n_in;
+    linear_layer_generic::<M>(&params[..(n_in + 1) * h], n_in, h, x, z);
     atan_slice_generic::<M>(&z[..batch * h], &mut a[..batch * h]);
 }
 

@@ -12,16 +12,25 @@ pub struct Mlp {
     pub params: Vec<f64>,
 }
 
-/// The intermediate values of a forward pass over a batch, kept for the backward pass.
+/// The intermediate values of a forward pass over a batch, kept for the backward pass. The
+/// buffers only grow (replayed windows vary in length every replay), so only the rows of the last
+/// pass are meaningful: `rows` of them.
 #[derive(Clone, Debug, Default)]
 pub struct Forward {
+    pub rows: usize,
     /// hidden pre-activations, `n_hidden` per state
     pub z: Vec<f64>,
     /// hidden activations atan(z)
     pub a: Vec<f64>,
     /// outputs, `n_out` per state
     pub y: Vec<f64>,
+    /// scratch: the output layer transposed, and its padded outputs
+    w2t: Vec<f64>,
+    y_pad: Vec<f64>,
 }
+
+/// Output layers of 2 to this many outputs run as a transposed linear layer (one vector wide).
+const TRANSPOSED_OUT: usize = 8;
 
 impl Mlp {
     pub fn n_params(n_in: usize, n_hidden: usize, n_out: usize) -> usize {
@@ -46,27 +55,69 @@ impl Mlp {
     /// Forward pass over the states in `x` (`n_in` values each).
     pub fn forward(&self, simd: Simd, x: &[f64], out: &mut Forward) {
         let batch = x.len() / self.n_in;
-        out.z.resize(batch * self.n_hidden, 0.0);
-        out.a.resize(batch * self.n_hidden, 0.0);
-        out.y.resize(batch * self.n_out, 0.0);
+        let (hidden, outputs) = (batch * self.n_hidden, batch * self.n_out);
+        for (buf, len) in [
+            (&mut out.z, hidden),
+            (&mut out.a, hidden),
+            (&mut out.y, outputs),
+        ] {
+            if buf.len() < len {
+                buf.resize(len, 0.0);
+            }
+        }
+        out.rows = batch;
         kernels::hidden_layer(
             simd,
             &self.params,
             self.n_in,
             self.n_hidden,
             x,
-            &mut out.z,
-            &mut out.a,
+            &mut out.z[..hidden],
+            &mut out.a[..hidden],
         );
-        kernels::output_layer(
-            simd,
-            &self.params,
-            self.n_in,
-            self.n_hidden,
-            self.n_out,
-            &out.a,
-            &mut out.y,
-        );
+        if (2..=TRANSPOSED_OUT).contains(&self.n_out) {
+            // Several outputs (the actor's): the output layer as a linear layer over the
+            // hidden activations, with W2 transposed to hidden-major and padded to a full
+            // vector of outputs. Each output alone is too short a dot product to fill the
+            // vector units.
+            let h = self.n_hidden;
+            let w2 = &self.params[(self.n_in + 1) * h..];
+            if out.w2t.len() != (h + 1) * TRANSPOSED_OUT {
+                out.w2t = vec![0.0; (h + 1) * TRANSPOSED_OUT]; // the padding stays 0
+            }
+            for (j, row) in out.w2t.chunks_exact_mut(TRANSPOSED_OUT).enumerate() {
+                for (o, w) in row[..self.n_out].iter_mut().enumerate() {
+                    *w = w2[o * (h + 1) + j];
+                }
+            }
+            if out.y_pad.len() < batch * TRANSPOSED_OUT {
+                out.y_pad.resize(batch * TRANSPOSED_OUT, 0.0);
+            }
+            kernels::linear_layer(
+                simd,
+                &out.w2t,
+                h,
+                TRANSPOSED_OUT,
+                &out.a[..hidden],
+                &mut out.y_pad[..batch * TRANSPOSED_OUT],
+            );
+            for (y, padded) in out.y[..outputs]
+                .chunks_exact_mut(self.n_out)
+                .zip(out.y_pad.chunks_exact(TRANSPOSED_OUT))
+            {
+                y.copy_from_slice(&padded[..self.n_out]);
+            }
+        } else {
+            kernels::output_layer(
+                simd,
+                &self.params,
+                self.n_in,
+                self.n_hidden,
+                self.n_out,
+                &out.a[..hidden],
+                &mut out.y[..outputs],
+            );
+        }
     }
 
     /// `target += scale * d(sum_o delta_out[o] y_o)/d params` at state `x`, row `row` of the
@@ -155,7 +206,7 @@ mod tests {
         let objective = |net: &Mlp| -> f64 {
             let mut f = Forward::default();
             net.forward(simd, &x, &mut f);
-            f.y.iter().zip(&c).map(|(y, c)| y * c).sum()
+            f.y[..n_out].iter().zip(&c).map(|(y, c)| y * c).sum()
         };
         let mut fwd = Forward::default();
         net.forward(simd, &x, &mut fwd);
@@ -189,6 +240,38 @@ mod tests {
             check_gradient(31, 80, 6, simd);
             check_gradient(31, 160, 1, simd);
             check_gradient(3, 5, 2, simd);
+        }
+    }
+
+    #[test]
+    fn forward_matches_the_definition_for_any_number_of_outputs() {
+        // 1 output and more than 8 take the dot-product path, 2..=8 the transposed one.
+        let mut rng = Rng::new(6, 0);
+        for n_out in [1, 2, 6, 8, 9] {
+            let mut net = Mlp::new(5, 19, n_out, &mut rng);
+            for p in net.params.iter_mut() {
+                *p += 0.3 * rng.normal();
+            }
+            for batch in [1, 3, 6] {
+                let x: Vec<f64> = (0..5 * batch).map(|_| rng.normal()).collect();
+                for simd in Simd::available() {
+                    let mut f = Forward::default();
+                    net.forward(simd, &x, &mut f);
+                    for s in 0..batch {
+                        let want = crate::kernels::reference::forward(
+                            &net.params,
+                            5,
+                            19,
+                            n_out,
+                            &x[s * 5..],
+                        );
+                        for o in 0..n_out {
+                            let got = f.y[s * n_out + o];
+                            assert!((got - want[o]).abs() < 1e-12 * (1.0 + want[o].abs()));
+                        }
+                    }
+                }
+            }
         }
     }
 

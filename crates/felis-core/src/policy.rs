@@ -67,7 +67,7 @@ mod tests {
         let logp = |net: &Mlp| {
             let mut f = Forward::default();
             net.forward(simd, &s, &mut f);
-            policy.log_density(&a, &f.y)
+            policy.log_density(&a, &f.y[..3])
         };
         let mut fwd = Forward::default();
         actor.forward(simd, &s, &mut fwd);

@@ -37,15 +37,19 @@ impl Window {
         self.actions.clear();
         self.rewards.clear();
         self.behaviour_logp.clear();
-        let mut slot = db.slot(i);
-        let mut last = slot;
-        for _ in 0..len {
-            self.states.extend_from_slice(db.state_at(slot));
-            self.actions.extend_from_slice(db.action_at(slot));
-            self.rewards.push(db.reward_at(slot));
-            self.behaviour_logp.push(db.behaviour_logp_at(slot));
-            last = slot;
-            slot = db.next_slot(slot);
+        // The window is one run of the ring, or two where it wraps: copy runs, not rows.
+        let first = db.slot(i);
+        let head = len.min(db.capacity() - first);
+        let mut last = first;
+        for (start, n) in [(first, head), (0, len - head)] {
+            if n > 0 {
+                let run = db.run(start, n);
+                self.states.extend_from_slice(run.states);
+                self.actions.extend_from_slice(run.actions);
+                self.rewards.extend_from_slice(run.rewards);
+                self.behaviour_logp.extend_from_slice(run.behaviour_logp);
+                last = start + n - 1;
+            }
         }
         // Within a trial s_{t+1} is the next tuple's state; the last one comes from its own tuple.
         self.states.extend_from_slice(db.next_state_at(last));
