@@ -1,4 +1,4 @@
-"""Draws the pilot's learning curve: `python docs/results/plot_pilot.py` (reads the CSV beside it)."""
+"""The pilot's learning curve: `python docs/results/plot_pilot.py` (reads the CSV beside it)."""
 
 from pathlib import Path
 

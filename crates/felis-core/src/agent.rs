@@ -37,7 +37,7 @@ const STREAM_REPLAY: u64 = 2;
 
 #[derive(Clone, Debug)]
 enum ReplayEstimator {
-    ReplayingBac(ReplayingBac),
+    ReplayingBac(Box<ReplayingBac>),
     Olpomdp(Olpomdp),
 }
 
@@ -136,11 +136,11 @@ impl Agent {
                 let db = Database::new(settings.database_size, obs_dim, act_dim);
                 let estimator = if algorithm == Algorithm::ReplayingBac {
                     let critic = Mlp::new(obs_dim, settings.critic_hidden, 1, &mut init);
-                    ReplayEstimator::ReplayingBac(ReplayingBac::new(
+                    ReplayEstimator::ReplayingBac(Box::new(ReplayingBac::new(
                         critic,
                         settings.gamma,
                         settings.beta_v,
-                    ))
+                    )))
                 } else {
                     ReplayEstimator::Olpomdp(Olpomdp)
                 };
@@ -387,7 +387,7 @@ impl Agent {
             };
         }
         match estimator {
-            ReplayEstimator::ReplayingBac(e) => replays!(e),
+            ReplayEstimator::ReplayingBac(e) => replays!(e.as_mut()),
             ReplayEstimator::Olpomdp(e) => replays!(e),
         }
         self.check_finite()?;
