@@ -43,7 +43,7 @@ enum ReplayEstimator {
 
 #[derive(Clone, Debug)]
 enum Learner {
-    Sequential(BasicActorCritic),
+    Sequential(Box<BasicActorCritic>),
     Replay {
         engine: Box<ReplayEngine>,
         estimator: ReplayEstimator,
@@ -130,7 +130,11 @@ impl Agent {
         let learner = match algorithm {
             Algorithm::Bac => {
                 let critic = Mlp::new(obs_dim, settings.critic_hidden, 1, &mut init);
-                Learner::Sequential(BasicActorCritic::new(critic, actor.params.len(), &settings))
+                Learner::Sequential(Box::new(BasicActorCritic::new(
+                    critic,
+                    actor.params.len(),
+                    &settings,
+                )))
             }
             Algorithm::ReplayingBac | Algorithm::Olpomdp => {
                 let db = Database::new(settings.database_size, obs_dim, act_dim);
