@@ -1,0 +1,1 @@
+"""Reproducing the paper's experiments: analysis of runs, figures, tables and sweeps."""

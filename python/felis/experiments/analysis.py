@@ -1,0 +1,139 @@
+"""From per-trial records to the paper's curves and to the results table.
+
+A run is the per-trial CSV the runner writes (columns of :class:`felis.runner.Trial`). The
+paper's Fig. 2 averages consecutive trials into points and runs into a curve with a one-sigma
+band; the table asks when each run first reaches a fixed level of the mean reward per step, with
+runs that never do counted as censored at their length, never dropped.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SECONDS_PER_HOUR = 3600.0
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run's per-trial records, as arrays of equal length."""
+
+    name: str
+    trial: np.ndarray
+    robot_time: np.ndarray  # seconds at each trial's end
+    mean_reward: np.ndarray  # per step, over the trial
+    wall_time: np.ndarray  # seconds since the run started
+
+    @property
+    def robot_hours(self) -> float:
+        return float(self.robot_time[-1]) / SECONDS_PER_HOUR if len(self.robot_time) else 0.0
+
+
+def load_run(path: str | Path, name: str | None = None) -> Run:
+    """Reads a per-trial CSV; a file without trials, or without the columns, is an error."""
+    path = Path(path)
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    needed = ("trial", "robot_time", "mean_reward")
+    if not rows or any(k not in rows[0] for k in needed):
+        raise ValueError(f"{path} has no trials with columns {', '.join(needed)}")
+
+    def column(key: str) -> np.ndarray:
+        return np.array([float(r.get(key) or "nan") for r in rows])
+
+    return Run(
+        name=name or path.parent.name,
+        trial=column("trial"),
+        robot_time=column("robot_time"),
+        mean_reward=column("mean_reward"),
+        wall_time=column("wall_time") if "wall_time" in rows[0] else np.full(len(rows), np.nan),
+    )
+
+
+@dataclass(frozen=True)
+class Curve:
+    """Points of averaged consecutive trials, averaged over runs, with the one-sigma band."""
+
+    trial: np.ndarray  # trial number at the end of each point's block
+    robot_hours: np.ndarray  # mean over runs of the block's end time
+    mean: np.ndarray
+    sigma: np.ndarray  # standard deviation across runs of the block averages
+    runs: int
+
+
+def learning_curve(runs: list[Run], trials_per_point: int) -> Curve:
+    """Fig. 2's curves: each point averages `trials_per_point` consecutive trials of a run; the
+    curve averages the runs, over the blocks that every run completed."""
+    if not runs or trials_per_point < 1:
+        raise ValueError("need at least one run and trials_per_point >= 1")
+    blocks = min(len(r.mean_reward) for r in runs) // trials_per_point
+    if blocks == 0:
+        raise ValueError(f"the shortest run has fewer than {trials_per_point} trials")
+    n = blocks * trials_per_point
+    points = np.array([r.mean_reward[:n].reshape(blocks, -1).mean(axis=1) for r in runs])
+    ends = np.array([r.robot_time[trials_per_point - 1 : n : trials_per_point] for r in runs])
+    return Curve(
+        trial=np.arange(1, blocks + 1) * trials_per_point,
+        robot_hours=ends.mean(axis=0) / SECONDS_PER_HOUR,
+        mean=points.mean(axis=0),
+        sigma=points.std(axis=0, ddof=1) if len(runs) > 1 else np.zeros(blocks),
+        runs=len(runs),
+    )
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """When a run first reached the level, or, censored, how long it ran without reaching it."""
+
+    robot_hours: float
+    trials: float
+    censored: bool
+
+
+def first_crossing(run: Run, level: float, window: int) -> Crossing:
+    """The first trial at which the mean reward per step, averaged over the last `window`
+    trials, reaches `level`. A run that never does is censored at its length."""
+    if window < 1:
+        raise ValueError("window must be >= 1")
+    r = run.mean_reward
+    if len(r) >= window:
+        moving = np.convolve(r, np.ones(window) / window, mode="valid")
+        hits = np.flatnonzero(moving >= level)
+        if hits.size:
+            k = int(hits[0]) + window - 1  # index of the trial that completes the window
+            return Crossing(float(run.robot_time[k]) / SECONDS_PER_HOUR, float(run.trial[k]), False)
+    return Crossing(run.robot_hours, float(run.trial[-1]) if len(r) else 0.0, True)
+
+
+def bootstrap_median(
+    values: np.ndarray, *, samples: int = 10_000, confidence: float = 0.95, seed: int = 0
+) -> tuple[float, float, float]:
+    """The median and a percentile bootstrap confidence interval over the runs."""
+    values = np.asarray(values, dtype=float)
+    rng = np.random.default_rng(seed)
+    medians = np.median(rng.choice(values, size=(samples, len(values)), replace=True), axis=1)
+    tail = (1.0 - confidence) / 2.0
+    low, high = np.quantile(medians, [tail, 1.0 - tail])
+    return float(np.median(values)), float(low), float(high)
+
+
+def bootstrap_ratio(
+    numerator: np.ndarray,
+    denominator: np.ndarray,
+    *,
+    samples: int = 10_000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """median(numerator) / median(denominator), with a bootstrap interval resampling each group
+    of runs on its own: the speed-up of a setting against BAC."""
+    a, b = np.asarray(numerator, dtype=float), np.asarray(denominator, dtype=float)
+    rng = np.random.default_rng(seed)
+    ma = np.median(rng.choice(a, size=(samples, len(a)), replace=True), axis=1)
+    mb = np.median(rng.choice(b, size=(samples, len(b)), replace=True), axis=1)
+    tail = (1.0 - confidence) / 2.0
+    low, high = np.quantile(ma / mb, [tail, 1.0 - tail])
+    return float(np.median(a) / np.median(b)), float(low), float(high)

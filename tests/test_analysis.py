@@ -1,0 +1,80 @@
+"""The curve and table arithmetic on synthetic runs with known answers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from felis.experiments.analysis import (
+    Run,
+    bootstrap_median,
+    bootstrap_ratio,
+    first_crossing,
+    learning_curve,
+    load_run,
+)
+from felis.runner import Trial, write_trials_csv
+
+
+def synthetic(name: str, rewards: list[float], trial_seconds: float = 5.0) -> Run:
+    n = len(rewards)
+    return Run(
+        name=name,
+        trial=np.arange(1, n + 1, dtype=float),
+        robot_time=np.arange(1, n + 1) * trial_seconds,
+        mean_reward=np.array(rewards, dtype=float),
+        wall_time=np.arange(1, n + 1) * 0.2,
+    )
+
+
+def test_crossing_at_a_known_trial() -> None:
+    # reward 0 for 100 trials, then 1: a window of 10 first averages >= 0.5 at trial 105
+    run = synthetic("a", [0.0] * 100 + [1.0] * 50)
+    c = first_crossing(run, level=0.5, window=10)
+    assert not c.censored
+    assert c.trials == 105
+    assert c.robot_hours == pytest.approx(105 * 5.0 / 3600)
+
+
+def test_a_run_that_never_crosses_is_censored_at_its_length() -> None:
+    run = synthetic("b", [0.1] * 720)  # one robot hour of 5-second trials
+    c = first_crossing(run, level=0.5, window=10)
+    assert c.censored and c.trials == 720 and c.robot_hours == pytest.approx(1.0)
+
+
+def test_learning_curve_averages_blocks_then_runs() -> None:
+    a = synthetic("a", [0.0, 2.0, 4.0, 6.0, 99.0])  # the fifth trial is no full block
+    b = synthetic("b", [2.0, 4.0, 6.0, 8.0])
+    curve = learning_curve([a, b], trials_per_point=2)
+    np.testing.assert_allclose(curve.mean, [2.0, 6.0])  # ((1+3)/2, (5+7)/2)
+    np.testing.assert_allclose(curve.sigma, [np.std([1.0, 3.0], ddof=1)] * 2)
+    np.testing.assert_array_equal(curve.trial, [2, 4])
+    np.testing.assert_allclose(curve.robot_hours, [10 / 3600, 20 / 3600])
+    with pytest.raises(ValueError):
+        learning_curve([a], trials_per_point=10)
+
+
+def test_bootstrap_brackets_the_median_and_ratios() -> None:
+    fast = np.array([4.0, 5.0, 6.0, 5.5, 4.5])
+    slow = np.array([40.0, 42.0, 44.0, 41.0, 43.0, 45.0, 39.0, 42.5, 41.5, 42.0])
+    median, low, high = bootstrap_median(fast)
+    assert median == 5.0 and low <= 5.0 <= high and high - low <= 2.0
+    ratio, low, high = bootstrap_ratio(slow, fast)
+    assert ratio == pytest.approx(42.0 / 5.0)
+    assert low < ratio < high and 6.0 < low and high < 11.0
+
+
+def test_load_run_reads_the_runner_csv(tmp_path: Path) -> None:
+    path = tmp_path / "run-3" / "trials.csv"
+    path.parent.mkdir()
+    trials = [Trial(i, 5.0 * i, 500, 0.1 * i, 0.2, 100, 9.0, 0.0, 1.0, 0.1 * i) for i in (1, 2)]
+    write_trials_csv(path, trials)
+    run = load_run(path)
+    assert run.name == "run-3"
+    np.testing.assert_allclose(run.mean_reward, [0.1, 0.2])
+    empty = tmp_path / "empty.csv"
+    empty.write_text("trial,robot_time\n")
+    with pytest.raises(ValueError, match="no trials"):
+        load_run(empty)
