@@ -256,6 +256,9 @@ impl Agent {
         check_vector("state", state, self.obs_dim)?;
         self.actor.forward(self.simd, state, &mut self.fwd);
         let mu = &self.fwd.y[..self.act_dim];
+        if mu.iter().any(|m| !m.is_finite()) {
+            return Err(Self::diverged());
+        }
         if !explore {
             return Ok(mu.to_vec());
         }
@@ -309,7 +312,7 @@ impl Agent {
         };
         match &mut self.learner {
             Learner::Sequential(bac) => {
-                bac.update(
+                let d = bac.update(
                     self.simd,
                     &mut self.actor,
                     &self.policy,
@@ -319,6 +322,11 @@ impl Agent {
                     next_state,
                     end,
                 );
+                // A non-finite parameter makes V, and so d, non-finite: a scan of all the
+                // parameters every step would cost more than the update itself.
+                if !d.is_finite() {
+                    return Err(Self::diverged());
+                }
             }
             Learner::Replay { engine, .. } => {
                 engine
@@ -332,11 +340,7 @@ impl Agent {
         } else {
             self.trials += 1;
         }
-        // Only BAC changed parameters here; the replaying learners are checked in learn().
-        match self.learner {
-            Learner::Sequential(_) => self.check_finite(),
-            Learner::Replay { .. } => Ok(()),
-        }
+        Ok(())
     }
 
     /// Alg. 2, step 4: `max_replays` replays (nu(t) if `None`), stopping early at `deadline`.
@@ -399,13 +403,18 @@ impl Agent {
     }
 
     fn check_finite(&self) -> Result<()> {
-        if self.actor.is_finite() && self.critic().is_none_or(|c| c.is_finite()) {
+        let simd = self.simd;
+        if self.actor.is_finite(simd) && self.critic().is_none_or(|c| c.is_finite(simd)) {
             Ok(())
         } else {
-            Err(Error::Diverged(
-                "learning diverged: the parameters are no longer finite; lower beta_theta / beta_v or scale the rewards down, and restart from a checkpoint".into(),
-            ))
+            Err(Self::diverged())
         }
+    }
+
+    fn diverged() -> Error {
+        Error::Diverged(
+            "learning diverged: the parameters are no longer finite; lower beta_theta / beta_v or scale the rewards down, and restart from a checkpoint".into(),
+        )
     }
 
     // -----------------------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 //! The Basic Actor-Critic (Algorithm 1): sequential, with eligibility traces; it learns in
 //! `observe`, once per step.
 use crate::database::End;
-use crate::kernels::{self, Simd};
+use crate::kernels::Simd;
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
 
@@ -68,38 +68,32 @@ impl BasicActorCritic {
         let d = reward + self.gamma * v_next - self.critic_fwd.y[0];
         let decay = self.gamma * self.lambda;
 
-        // Step 6: y_theta := gamma lambda y_theta + beta_theta grad_theta ln pi(a_t; s_t, theta)
+        // Steps 6-7: y_theta := gamma lambda y_theta + beta_theta grad_theta ln pi(a_t; s_t, theta),
+        // then theta := theta + y_theta d_t (one pass over both).
         actor.forward(simd, state, &mut self.actor_fwd);
         self.delta.resize(actor.n_out, 0.0);
         policy.score_wrt_mean(action, &self.actor_fwd.y[..actor.n_out], &mut self.delta);
-        kernels::scale(&mut self.y_theta, decay);
-        actor.accumulate_gradient(
+        actor.trace_step(
             simd,
             state,
             &self.actor_fwd,
             0,
             &self.delta,
-            self.beta_theta,
-            &mut self.g,
             &mut self.y_theta,
+            (decay, self.beta_theta, d),
+            &mut self.g,
         );
-        // Step 7: theta := theta + y_theta d_t
-        kernels::scale_add(simd, &mut actor.params, d, &self.y_theta);
-
-        // Step 9: y_v := gamma lambda y_v + beta_v grad_v V(s_t; v)
-        kernels::scale(&mut self.y_v, decay);
-        self.critic.accumulate_gradient(
+        // Steps 9-10: y_v := gamma lambda y_v + beta_v grad_v V(s_t; v), then v := v + y_v d_t.
+        self.critic.trace_step(
             simd,
             state,
             &self.critic_fwd,
             0,
             &[1.0],
-            self.beta_v,
-            &mut self.g,
             &mut self.y_v,
+            (decay, self.beta_v, d),
+            &mut self.g,
         );
-        // Step 10: v := v + y_v d_t
-        kernels::scale_add(simd, &mut self.critic.params, d, &self.y_v);
 
         // [ours] traces restart with each trial: the paper's algorithm is written for one
         // continuing task.

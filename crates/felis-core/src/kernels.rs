@@ -490,20 +490,75 @@ dispatched! {
 }
 
 #[inline(always)]
-fn scale_add_generic<M: MulAdd>(y: &mut [f64], c: f64, x: &[f64]) {
-    axpy::<M>(y, c, x)
+#[allow(clippy::too_many_arguments)]
+fn trace_step_generic<M: MulAdd>(
+    params: &mut [f64],
+    trace: &mut [f64],
+    n_in: usize,
+    h: usize,
+    x: &[f64],
+    a: &[f64],
+    delta_out: &[f64],
+    g: &[f64],
+    decay: f64,
+    beta: f64,
+    d: f64,
+) {
+    let (w1, w2) = params.split_at_mut((n_in + 1) * h);
+    let (y1, y2) = trace.split_at_mut((n_in + 1) * h);
+    for (i, (p_row, y_row)) in w1
+        .chunks_exact_mut(h)
+        .zip(y1.chunks_exact_mut(h))
+        .enumerate()
+    {
+        let c = beta * if i < n_in { x[i] } else { 1.0 };
+        for ((p, y), &g_j) in p_row.iter_mut().zip(y_row.iter_mut()).zip(g) {
+            *y = M::madd(decay, *y, c * g_j);
+            *p = M::madd(d, *y, *p);
+        }
+    }
+    for ((&delta, p_row), y_row) in delta_out
+        .iter()
+        .zip(w2.chunks_exact_mut(h + 1))
+        .zip(y2.chunks_exact_mut(h + 1))
+    {
+        let c = beta * delta;
+        for ((p, y), &a_j) in p_row[..h].iter_mut().zip(y_row[..h].iter_mut()).zip(a) {
+            *y = M::madd(decay, *y, c * a_j);
+            *p = M::madd(d, *y, *p);
+        }
+        y_row[h] = M::madd(decay, y_row[h], c);
+        p_row[h] = M::madd(d, y_row[h], p_row[h]);
+    }
 }
 
 dispatched! {
-    /// `y += c * x`.
-    pub fn scale_add(y: &mut [f64], c: f64, x: &[f64]) => narrow scale_add_generic
+    /// One step of an eligibility trace and its parameters, in one pass over both:
+    /// `trace := decay trace + beta gradient`, then `params += d trace` (the gradient as in
+    /// [`add_gradient`]). Three passes (scale, add, axpy) cost three times the memory traffic.
+    pub fn trace_step(params: &mut [f64], trace: &mut [f64], n_in: usize, h: usize, x: &[f64], a: &[f64], delta_out: &[f64], g: &[f64], decay: f64, beta: f64, d: f64) => narrow trace_step_generic
 }
 
-/// `y *= c` (a multiply only: the baseline build vectorises it as well as any).
-pub fn scale(y: &mut [f64], c: f64) {
-    for v in y.iter_mut() {
-        *v *= c;
+#[inline(always)]
+#[allow(clippy::extra_unused_type_parameters)] // M picks the compiled variant only
+fn all_finite_generic<M: MulAdd>(x: &[f64]) -> bool {
+    // p * 0 is NaN exactly for an infinite or NaN p; lane-wise sums of it vectorise, where a
+    // short-circuiting search does not.
+    // Four chains of eight lanes, so that the adds do not wait on each other.
+    let (chunks, tail) = x.as_chunks::<32>();
+    let mut acc = [0.0f64; 32];
+    for c in chunks {
+        for l in 0..32 {
+            acc[l] += c[l] * 0.0;
+        }
     }
+    let tail = tail.iter().fold(0.0, |a, p| a + p * 0.0);
+    (acc.iter().sum::<f64>() + tail).is_finite()
+}
+
+dispatched! {
+    /// Whether every value is finite.
+    pub fn all_finite(x: &[f64]) -> bool => all_finite_generic
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -143,6 +143,43 @@ impl Mlp {
         kernels::add_gradient(simd, target, self.n_in, h, x, a, delta_out, g, scale);
     }
 
+    /// Alg. 1's trace step at state `x`: `trace := decay trace + beta grad`, then
+    /// `params += d trace`, where grad is that of `sum_o delta_out[o] y_o` at row `row` of `fwd`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn trace_step(
+        &mut self,
+        simd: Simd,
+        x: &[f64],
+        fwd: &Forward,
+        row: usize,
+        delta_out: &[f64],
+        trace: &mut [f64],
+        (decay, beta, d): (f64, f64, f64),
+        g: &mut Vec<f64>,
+    ) {
+        let h = self.n_hidden;
+        g.resize(h, 0.0);
+        let z = &fwd.z[row * h..(row + 1) * h];
+        // The hidden deltas read W2 before the pass below changes it.
+        kernels::hidden_deltas(simd, &self.params, self.n_in, h, z, delta_out, g);
+        let a = &fwd.a[row * h..(row + 1) * h];
+        let n_in = self.n_in;
+        kernels::trace_step(
+            simd,
+            &mut self.params,
+            trace,
+            n_in,
+            h,
+            x,
+            a,
+            delta_out,
+            g,
+            decay,
+            beta,
+            d,
+        );
+    }
+
     /// The same step applied to the parameters themselves: `params += scale * gradient`.
     #[allow(clippy::too_many_arguments)]
     pub fn step_along_gradient(
@@ -174,18 +211,8 @@ impl Mlp {
         );
     }
 
-    /// Whether every parameter is finite: `p * 0` is NaN exactly for infinite or NaN `p`, and
-    /// lane-wise sums of it vectorise where a short-circuiting `all` does not.
-    pub fn is_finite(&self) -> bool {
-        let mut acc = [0.0f64; 8];
-        let chunks = self.params.chunks_exact(8);
-        let tail = chunks.remainder().iter().fold(0.0, |a, p| a + p * 0.0);
-        for c in chunks {
-            for l in 0..8 {
-                acc[l] += c[l] * 0.0;
-            }
-        }
-        (acc.iter().sum::<f64>() + tail).is_finite()
+    pub fn is_finite(&self, simd: Simd) -> bool {
+        kernels::all_finite(simd, &self.params)
     }
 }
 
@@ -271,6 +298,57 @@ mod tests {
                         }
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn trace_step_is_decay_add_then_step() {
+        let mut rng = Rng::new(12, 0);
+        for simd in Simd::available() {
+            let mut net = Mlp::new(4, 9, 3, &mut rng);
+            for p in net.params.iter_mut() {
+                *p += 0.3 * rng.normal();
+            }
+            let x: Vec<f64> = (0..4).map(|_| rng.normal()).collect();
+            let delta = [0.3, -0.2, 0.5];
+            let trace: Vec<f64> = (0..net.params.len()).map(|_| rng.normal()).collect();
+            let (decay, beta, d) = (0.891, 0.01, -0.7);
+            let mut fwd = Forward::default();
+            net.forward(simd, &x, &mut fwd);
+            // by the definition: trace = decay trace + beta grad; params += d trace
+            let mut want_trace: Vec<f64> = trace.iter().map(|y| decay * y).collect();
+            net.accumulate_gradient(
+                simd,
+                &x,
+                &fwd,
+                0,
+                &delta,
+                beta,
+                &mut Vec::new(),
+                &mut want_trace,
+            );
+            let want: Vec<f64> = net
+                .params
+                .iter()
+                .zip(&want_trace)
+                .map(|(p, y)| p + d * y)
+                .collect();
+            let mut got_trace = trace.clone();
+            let mut stepped = net.clone();
+            stepped.trace_step(
+                simd,
+                &x,
+                &fwd,
+                0,
+                &delta,
+                &mut got_trace,
+                (decay, beta, d),
+                &mut Vec::new(),
+            );
+            for k in 0..want.len() {
+                assert!((got_trace[k] - want_trace[k]).abs() < 1e-12, "trace {k}");
+                assert!((stepped.params[k] - want[k]).abs() < 1e-12, "param {k}");
             }
         }
     }
