@@ -1,0 +1,150 @@
+"""The figures and the results table of a sweep of the paper's runs.
+
+Fig. 2 left (BAC, points of 1000 trials), middle (Replaying BAC, points of 100 trials) and right
+(several c0), each against trials as in the paper and against robot hours; Fig. 3 (gaits of the
+mean policy at a few robot times); the table of robot hours until the level of
+:mod:`felis.experiments.paper`, with bootstrap intervals and runs that never reached it counted
+as censored.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from felis.experiments.analysis import (  # noqa: E402
+    Run,
+    bootstrap_median,
+    bootstrap_ratio,
+    first_crossing,
+    learning_curve,
+    load_run,
+)
+
+
+def load_runs(runs_dir: str | Path, names: Sequence[str]) -> tuple[dict[str, Run], list[str]]:
+    """The runs that have trials, and the names of those that have none yet."""
+    found, missing = {}, []
+    for name in names:
+        path = Path(runs_dir) / name / "trials.csv"
+        try:
+            found[name] = load_run(path, name)
+        except (OSError, ValueError):
+            missing.append(name)
+    return found, missing
+
+
+def _band(ax, x, curve, label: str, color: str) -> None:
+    ax.plot(x, curve.mean, color=color, label=label)
+    ax.fill_between(
+        x, curve.mean - curve.sigma, curve.mean + curve.sigma, color=color, alpha=0.2, linewidth=0
+    )
+
+
+def curves_figure(
+    groups: Mapping[str, list[Run]], trials_per_point: int, title: str, path: str | Path
+) -> Path:
+    """One learning curve (mean and one-sigma band across runs) per group, against trials and
+    against robot hours, side by side."""
+    fig, (by_trial, by_hours) = plt.subplots(1, 2, figsize=(11, 3.8), dpi=100, sharey=True)
+    for k, (label, runs) in enumerate(groups.items()):
+        if not runs:
+            continue
+        curve = learning_curve(runs, trials_per_point)
+        color = f"C{k}"
+        text = f"{label} ({curve.runs} runs)"
+        _band(by_trial, curve.trial, curve, text, color)
+        _band(by_hours, curve.robot_hours, curve, text, color)
+    by_trial.set_xlabel("trial")
+    by_hours.set_xlabel("robot hours")
+    by_trial.set_ylabel(f"mean reward per step ({trials_per_point} trials per point)")
+    for ax in (by_trial, by_hours):
+        ax.grid(alpha=0.3)
+    by_trial.legend(loc="upper left", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def gaits_figure(snapshots: Mapping[str, Path], path: str | Path, seed: int = 1) -> Path:
+    """Fig. 3: the mean policy's gait at each snapshot (label -> agent checkpoint)."""
+    import gymnasium as gym
+
+    from felis.envs.render import filmstrip, record_poses
+    from felis.training import load_agent
+
+    fig, axes = plt.subplots(
+        len(snapshots), 1, figsize=(11, 2.2 * len(snapshots)), dpi=100, squeeze=False
+    )
+    for ax, (label, checkpoint) in zip(axes[:, 0], snapshots.items(), strict=True):
+        agent, _ = load_agent(checkpoint)
+        env = gym.make("felis/HalfCheetah-v0")
+        poses = record_poses(
+            env, lambda s, agent=agent: agent.act(s, explore=False), seed=seed, max_steps=200
+        )
+        env.close()
+        filmstrip(poses, count=10, dt=0.01, ax=ax, title=label)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def _fmt(value: float, censored: bool = False) -> str:
+    return ("≥ " if censored else "") + f"{value:.2f}"
+
+
+def results_table(
+    groups: Mapping[str, list[Run]],
+    *,
+    level: float,
+    window: int,
+    baseline: str,
+    missing: Sequence[str] = (),
+) -> str:
+    """Markdown: per setting, robot hours and trials until the level, with 95% bootstrap
+    intervals over runs, the speed-up against `baseline` in robot hours, and the compute."""
+    lines = [
+        f"Level: mean reward per step over a trial, averaged over {window} consecutive trials, "
+        f"reaching {level:g} (fixed before the runs). Runs that never reached it are censored "
+        "at their length (≥: the true value is at least this).",
+        "",
+        "| setting | runs | reached | robot hours to level, median [95% CI] | trials, median "
+        "| speed-up vs BAC [95% CI] | wall time per run | real-time factor |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    hours: dict[str, np.ndarray] = {}
+    for label, runs in groups.items():
+        if runs:
+            hours[label] = np.array([first_crossing(r, level, window).robot_hours for r in runs])
+    for label, runs in groups.items():
+        if not runs:
+            lines.append(f"| {label} | 0 | | | | | | |")
+            continue
+        crossings = [first_crossing(r, level, window) for r in runs]
+        censored = sum(c.censored for c in crossings)
+        median, low, high = bootstrap_median(hours[label])
+        trials = float(np.median([c.trials for c in crossings]))
+        ratio = ""
+        if label != baseline and baseline in hours:
+            r, lo, hi = bootstrap_ratio(hours[baseline], hours[label])
+            base_censored = any(first_crossing(x, level, window).censored for x in groups[baseline])
+            ratio = f"{_fmt(r, base_censored)} [{lo:.2f}, {hi:.2f}]"
+        wall = float(np.median([r.wall_time[-1] for r in runs])) / 3600
+        factor = float(np.median([r.robot_time[-1] / r.wall_time[-1] for r in runs]))
+        lines.append(
+            f"| {label} | {len(runs)} | {len(runs) - censored}/{len(runs)} | "
+            f"{_fmt(median, censored > 0)} [{low:.2f}, {high:.2f}] | {trials:.0f} | {ratio} | "
+            f"{wall:.2f} h | {factor:.1f}x |"
+        )
+    if missing:
+        lines += ["", "Runs without trials yet (not in the table): " + ", ".join(missing) + "."]
+    return "\n".join(lines) + "\n"

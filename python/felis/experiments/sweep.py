@@ -1,0 +1,278 @@
+"""Sweeps: many runs over seeds and settings, resumable, on a process pool or on Ray.
+
+A sweep folder holds ``sweep.json`` (the runs it is made of), ``runs/<name>/`` (one felis run
+folder each) and ``status.json`` (what happened to each run). Running a sweep again skips the
+finished runs, resumes the interrupted ones from their checkpoints, and retries the failed ones;
+a run that failed is reported, never left out silently.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import traceback
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+from felis.config import Config
+
+DONE = "DONE.json"
+SWEEP_FILE = "sweep.json"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep: its name (the folder under ``runs/``) and its configuration, budget
+    included. ``snapshots_at`` lists robot hours at which to keep a copy of the agent."""
+
+    name: str
+    config: Config
+    snapshots_at: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A named set of runs."""
+
+    name: str
+    runs: tuple[RunSpec, ...]
+
+    def to_json(self) -> str:
+        runs = {}
+        for spec in self.runs:
+            c = spec.config
+            runs[spec.name] = {
+                "run": {
+                    "algorithm": c.algorithm,
+                    "env": c.env,
+                    "seed": c.seed,
+                    "robot_hours": c.robot_hours,
+                    "checkpoint_minutes": c.checkpoint_minutes,
+                },
+                "settings": dict(c.settings),
+                "snapshots_at": list(spec.snapshots_at),
+            }
+        return json.dumps({"sweep": self.name, "runs": runs}, indent=1)
+
+    @classmethod
+    def from_json(cls, text: str, source: str = SWEEP_FILE) -> Sweep:
+        try:
+            data = json.loads(text)
+            runs = []
+            for name, table in data["runs"].items():
+                table = dict(table)
+                snapshots = tuple(table.pop("snapshots_at", ()))
+                runs.append(RunSpec(name, Config.from_dict(table, source=source), snapshots))
+            return cls(str(data["sweep"]), tuple(runs))
+        except (ValueError, KeyError, TypeError, AttributeError) as err:
+            raise ValueError(f"{source} is not a felis sweep definition ({err})") from None
+
+
+@dataclass
+class Outcome:
+    """What happened to one run in this invocation."""
+
+    name: str
+    state: str  # "finished", "skipped" (finished before), "stopped", "failed"
+    robot_hours: float = 0.0
+    wall_seconds: float = 0.0
+    message: str = ""
+
+
+@dataclass
+class Report:
+    outcomes: list[Outcome] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[Outcome]:
+        return [o for o in self.outcomes if o.state == "failed"]
+
+    def complete(self) -> bool:
+        return all(o.state in ("finished", "skipped") for o in self.outcomes)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def prepare(sweep: Sweep, folder: str | Path) -> Path:
+    """Creates the sweep folder, or checks that an existing one holds this same sweep."""
+    folder = Path(folder)
+    definition = folder / SWEEP_FILE
+    if definition.exists():
+        existing = Sweep.from_json(definition.read_text(encoding="utf-8"), str(definition))
+        if not _extends(sweep, existing):
+            raise ValueError(
+                f"{folder} holds another sweep ('{existing.name}', {len(existing.runs)} runs): "
+                "give a new --sweep-dir, or delete that folder to start over"
+            )
+        if sweep != existing:
+            _atomic_write(definition, sweep.to_json())
+    else:
+        (folder / "runs").mkdir(parents=True, exist_ok=True)
+        _atomic_write(definition, sweep.to_json())
+    (folder / "runs").mkdir(exist_ok=True)
+    return folder
+
+
+def _extends(new: Sweep, old: Sweep) -> bool:
+    """Whether `new` is `old` with more runs or longer budgets (BAC runs are continued from 42
+    to 100 robot hours where they have not learned): the same runs stay the same otherwise."""
+    if new.name != old.name:
+        return False
+    mine = {s.name: s for s in new.runs}
+    for spec in old.runs:
+        other = mine.get(spec.name)
+        if other is None:
+            return False
+        if other.config.replace(robot_hours=spec.config.robot_hours) != spec.config:
+            return False
+        if (other.config.robot_hours or 0) < (spec.config.robot_hours or 0):
+            return False
+    return True
+
+
+def is_finished(spec: RunSpec, run_dir: Path) -> bool:
+    """Whether the run reached its budget (a larger budget than the one it finished makes it
+    unfinished again: it is resumed, not restarted)."""
+    done = run_dir / DONE
+    if not done.exists():
+        return False
+    record = json.loads(done.read_text(encoding="utf-8"))
+    return record.get("robot_hours") == spec.config.robot_hours
+
+
+def _snapshot_hook(spec: RunSpec, run_dir: Path) -> Callable[[Path], None] | None:
+    """Keeps a copy of the checkpoints taken at the robot times `spec.snapshots_at` (Fig. 3's
+    gaits); periodic checkpoints fall on them when they are multiples of the period."""
+    if not spec.snapshots_at:
+        return None
+    from felis.runner import control_period
+    from felis.training import make_env
+
+    dt = control_period(make_env(spec.config))
+    wanted = {int(round(h * 3600 / dt)): h for h in spec.snapshots_at}
+    (run_dir / "snapshots").mkdir(parents=True, exist_ok=True)
+
+    def hook(checkpoint: Path) -> None:
+        step = int(checkpoint.stem.split("-")[-1])
+        if step in wanted:
+            target = run_dir / "snapshots" / f"agent-{wanted[step]:g}h.ckpt"
+            tmp = target.with_name(target.name + ".tmp")
+            shutil.copyfile(checkpoint, tmp)
+            os.replace(tmp, target)
+
+    return hook
+
+
+def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
+    """Trains, resumes or skips one run; an error becomes a "failed" outcome, not a crash of the
+    sweep."""
+    import felis
+    from felis.checkpoint import CheckpointStore
+
+    run_dir = Path(run_dir)
+    try:
+        if is_finished(spec, run_dir):
+            return Outcome(spec.name, "skipped", spec.config.robot_hours or 0.0)
+        hook = _snapshot_hook(spec, run_dir)
+        started = (run_dir / "config.toml").exists()
+        if started and CheckpointStore(run_dir / "checkpoints").latest() is not None:
+            result = felis.resume(run_dir, robot_hours=spec.config.robot_hours, on_checkpoint=hook)
+        else:
+            # A folder without a checkpoint holds nothing worth keeping: start it over.
+            result = felis.train(spec.config, run_dir=run_dir, force=started, on_checkpoint=hook)
+        if result.stopped != "budget":
+            return Outcome(
+                spec.name, "stopped", result.robot_time / 3600, result.wall_time, result.stopped
+            )
+        record = {
+            "robot_hours": spec.config.robot_hours,
+            "wall_seconds": result.wall_time,
+            "trials": result.agent.trials,
+        }
+        _atomic_write(run_dir / DONE, json.dumps(record))
+        return Outcome(spec.name, "finished", result.robot_time / 3600, result.wall_time)
+    except Exception as err:  # noqa: BLE001 - reported in status.json, never dropped
+        message = f"{type(err).__name__}: {err}\n{traceback.format_exc(limit=3)}"
+        return Outcome(spec.name, "failed", message=message)
+
+
+def _execute_by_name(sweep_json: str, name: str, run_dir: str) -> Outcome:
+    # What a worker process (or a Ray task) runs: the spec travels as text.
+    sweep = Sweep.from_json(sweep_json)
+    return execute(next(s for s in sweep.runs if s.name == name), run_dir)
+
+
+def _local(jobs: list[tuple[str, str, str]], workers: int) -> Iterable[Outcome]:
+    # spawn: each worker imports felis afresh, with no state inherited from the parent
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(_execute_by_name, *job) for job in jobs]
+        for future in as_completed(futures):
+            yield future.result()
+
+
+def _ray(jobs: list[tuple[str, str, str]], address: str | None) -> Iterable[Outcome]:
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError(
+            "--backend ray needs Ray: pip install 'felis[ray]' (or pip install ray)"
+        ) from None
+    if not ray.is_initialized():
+        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    task = ray.remote(num_cpus=1)(_execute_by_name)
+    pending = [task.remote(*job) for job in jobs]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+def run_sweep(
+    sweep: Sweep,
+    folder: str | Path,
+    *,
+    backend: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
+    on_outcome: Callable[[Outcome], None] | None = None,
+    only: Iterable[str] | None = None,
+) -> Report:
+    """Runs every unfinished run of `sweep` (or of those named in `only`) in `folder`, one run
+    per core by default, and records each outcome in ``status.json``."""
+    folder = prepare(sweep, folder)
+    text = (folder / SWEEP_FILE).read_text(encoding="utf-8")
+    chosen = set(only) if only is not None else {spec.name for spec in sweep.runs}
+    jobs = [
+        (text, spec.name, str(folder / "runs" / spec.name))
+        for spec in sweep.runs
+        if spec.name in chosen
+    ]
+    status_path = folder / "status.json"
+    status = json.loads(status_path.read_text()) if status_path.exists() else {}
+    if backend == "local":
+        outcomes = _local(jobs, workers or os.cpu_count() or 1)
+    elif backend == "ray":
+        outcomes = _ray(jobs, ray_address)
+    else:
+        raise ValueError(f"unknown backend '{backend}': use 'local' or 'ray'")
+    report = Report()
+    for outcome in outcomes:
+        report.outcomes.append(outcome)
+        status[outcome.name] = {
+            "state": outcome.state,
+            "robot_hours": outcome.robot_hours,
+            "wall_seconds": outcome.wall_seconds,
+            "message": outcome.message,
+        }
+        _atomic_write(status_path, json.dumps(status, indent=1, sort_keys=True))
+        if on_outcome is not None:
+            on_outcome(outcome)
+    report.outcomes.sort(key=lambda o: o.name)
+    return report

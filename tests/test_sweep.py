@@ -1,0 +1,184 @@
+"""Sweeps: a tiny one on the local pool and on Ray, interrupted and resumed, and its report."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from felis.checkpoint import CheckpointStore, read_checkpoint
+from felis.config import Config
+from felis.experiments.analysis import Run
+from felis.experiments.paper import paper_sweep, runs_of
+from felis.experiments.report import curves_figure, results_table
+from felis.experiments.sweep import RunSpec, Sweep, prepare, run_sweep
+
+SECONDS = 12.0  # robot seconds per run: two or three trials
+
+
+def tiny_sweep(name: str = "tiny") -> Sweep:
+    runs = tuple(
+        RunSpec(
+            f"rb-seed{seed}",
+            Config(
+                algorithm="replaying-bac",
+                seed=seed,
+                robot_hours=SECONDS / 3600,
+                checkpoint_minutes=0.05,  # every 3 robot seconds
+                settings={"c0": 5, "database_size": 2000},
+            ),
+        )
+        for seed in (0, 1)
+    )
+    return Sweep(name, runs)
+
+
+def results(folder: Path) -> dict[str, tuple[list[dict], bytes]]:
+    """Each run's trials (without the wall-clock column) and final agent bytes."""
+    out = {}
+    for run in sorted((folder / "runs").iterdir()):
+        with open(run / "trials.csv") as f:
+            rows = [{k: v for k, v in row.items() if k != "wall_time"} for row in csv.DictReader(f)]
+        _, agent = read_checkpoint(CheckpointStore(run / "checkpoints").latest())
+        out[run.name] = (rows, agent)
+    return out
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("sweep-a")
+    report = run_sweep(tiny_sweep(), folder, workers=2)
+    assert report.complete(), report.outcomes
+    return folder
+
+
+def test_tiny_sweep_runs_every_run_and_skips_finished_ones(uninterrupted: Path) -> None:
+    status = json.loads((uninterrupted / "status.json").read_text())
+    assert {k: v["state"] for k, v in status.items()} == {
+        "rb-seed0": "finished",
+        "rb-seed1": "finished",
+    }
+    got = results(uninterrupted)
+    assert len(got["rb-seed0"][0]) >= 2
+    assert got["rb-seed0"][0] != got["rb-seed1"][0], "seeds differ"
+    again = run_sweep(tiny_sweep(), uninterrupted, workers=2)
+    assert [o.state for o in again.outcomes] == ["skipped", "skipped"]
+
+
+RUNNER = """
+import sys
+from pathlib import Path
+sys.path.insert(0, {tests!r})
+from test_sweep import tiny_sweep
+from felis.experiments.sweep import run_sweep
+run_sweep(tiny_sweep(), Path(sys.argv[1]), workers=2)
+"""
+
+
+def test_an_interrupted_sweep_resumes_to_the_same_results(
+    uninterrupted: Path, tmp_path: Path
+) -> None:
+    folder = tmp_path / "sweep-b"
+    code = RUNNER.format(tests=str(Path(__file__).parent))
+    proc = subprocess.Popen([sys.executable, "-c", code, str(folder)], start_new_session=True)
+    # Kill the whole sweep (its workers too) once a checkpoint exists, wherever it is then.
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if any((folder / "runs").glob("*/checkpoints/*.ckpt")):
+            break
+        time.sleep(0.05)
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    report = run_sweep(tiny_sweep(), folder, workers=2)
+    assert report.complete(), report.outcomes
+    assert results(folder) == results(uninterrupted)
+
+
+def test_ray_backend_gives_the_same_results(uninterrupted: Path, tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray", reason="Ray is the optional 'ray' extra")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        report = run_sweep(tiny_sweep(), tmp_path / "sweep-ray", backend="ray")
+    finally:
+        ray.shutdown()
+    assert report.complete(), report.outcomes
+    assert results(tmp_path / "sweep-ray") == results(uninterrupted)
+
+
+def test_a_folder_of_another_sweep_is_refused(tmp_path: Path) -> None:
+    prepare(tiny_sweep(), tmp_path)
+    with pytest.raises(ValueError, match="another sweep"):
+        prepare(tiny_sweep("other"), tmp_path)
+    changed = Sweep("tiny", tiny_sweep().runs[:1])
+    with pytest.raises(ValueError, match="another sweep"):
+        prepare(changed, tmp_path)
+    # a longer budget for the same runs continues them: allowed
+    longer = Sweep(
+        "tiny",
+        tuple(
+            RunSpec(s.name, s.config.replace(robot_hours=2 * SECONDS / 3600))
+            for s in tiny_sweep().runs
+        ),
+    )
+    prepare(longer, tmp_path)
+
+
+def test_a_failing_run_is_reported_not_dropped(tmp_path: Path) -> None:
+    bad = RunSpec(
+        "bad",
+        Config(algorithm="bac", robot_hours=SECONDS / 3600, settings={"sigma": -1.0}),
+    )
+    report = run_sweep(Sweep("failing", (bad,)), tmp_path, workers=1)
+    assert [o.state for o in report.outcomes] == ["failed"]
+    assert "sigma" in report.outcomes[0].message
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert status["bad"]["state"] == "failed"
+
+
+def test_the_paper_sweep_has_the_papers_runs() -> None:
+    sweep = paper_sweep()
+    assert len(runs_of("fig2-bac", sweep)) == 10
+    assert len(runs_of("fig2-replay", sweep)) == 5
+    c0s = {s.config.settings.get("c0", 30) for s in sweep.runs if s.config.algorithm != "bac"}
+    assert c0s == {10, 30, 100, 300}
+    budgets = {s.name: s.config.robot_hours for s in sweep.runs}
+    assert budgets["bac-seed0"] == 42.0 and budgets["replaying-bac-c0-300-seed2"] == 5.0
+    assert "replaying-bac-c0-300-seed3" not in budgets
+    assert next(s for s in sweep.runs if s.snapshots_at).name == "replaying-bac-c0-30-seed0"
+    assert Sweep.from_json(sweep.to_json()) == sweep
+
+
+def synthetic(name: str, cross_trial: int, n: int, trial_seconds: float = 5.0) -> Run:
+    reward = np.where(np.arange(1, n + 1) > cross_trial, 2.0, 0.0)
+    t = np.arange(1, n + 1) * trial_seconds
+    return Run(name, np.arange(1, n + 1, dtype=float), t, reward, t / 50.0)
+
+
+def test_table_and_figures_on_synthetic_runs(tmp_path: Path) -> None:
+    bac = [synthetic(f"b{k}", 3000 + 100 * k, 6000) for k in range(4)]
+    bac.append(synthetic("b-never", 10**9, 6000))  # censored at 6000 trials
+    fast = [synthetic(f"r{k}", 300 + 10 * k, 1000) for k in range(3)]
+    groups = {"BAC": bac, "Replaying BAC, c0 = 30": fast, "c0 = 100": []}
+    table = results_table(groups, level=1.0, window=10, baseline="BAC", missing=["x-seed1"])
+    rows = {
+        line.split("|")[1].strip(): line for line in table.splitlines() if line.startswith("| ")
+    }
+    # the window of 10 averages >= 1 five trials after the switch: BAC crosses at trials 3005,
+    # 3105, 3205, 3305 and one run is censored at 6000: median 3205
+    assert "4/5" in rows["BAC"] and "≥ 4.45" in rows["BAC"]  # 3205 trials x 5 s, in hours
+    assert "| 3205 |" in rows["BAC"]
+    # Replaying BAC: 305, 315, 325 trials: median 315 trials = 0.44 h; speed-up 3205/315
+    assert "3/3" in rows["Replaying BAC, c0 = 30"] and "| 315 |" in rows["Replaying BAC, c0 = 30"]
+    assert f"≥ {3205 / 315:.2f}" in rows["Replaying BAC, c0 = 30"]
+    assert "| c0 = 100 | 0 |" in table and "x-seed1" in table
+    png = curves_figure({"BAC": bac, "fast": fast}, 100, "test", tmp_path / "f.png")
+    assert png.stat().st_size > 10_000
