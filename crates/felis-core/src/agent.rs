@@ -11,23 +11,6 @@ use crate::rng::Rng;
 use crate::settings::{Algorithm, Settings};
 use std::time::Instant;
 
-/// Every settings field, in checkpoint order.
-const ALL_KEYS: [&str; 13] = [
-    "actor_hidden",
-    "critic_hidden",
-    "sigma",
-    "beta_theta",
-    "beta_v",
-    "gamma",
-    "lambda",
-    "database_size",
-    "alpha",
-    "rho",
-    "c0",
-    "c1",
-    "b",
-];
-
 // Random streams of one seed: network initialisation, exploration noise, replay draws. Keeping
 // exploration apart from replay makes the actions' noise independent of how many replays the
 // real-time clock allowed.
@@ -428,7 +411,7 @@ impl Agent {
         w.u64(self.obs_dim as u64);
         w.u64(self.act_dim as u64);
         w.u64(self.seed);
-        for key in ALL_KEYS {
+        for key in Settings::KEYS {
             w.f64(self.settings.get(key).expect("known key"));
         }
         w.u64(self.steps);
@@ -474,7 +457,7 @@ impl Agent {
             .map_err(|e| Error::Checkpoint(format!("corrupt felis checkpoint: {e}")))?;
         let (obs_dim, act_dim, seed) = (r.usize()?, r.usize()?, r.u64()?);
         let mut settings = Settings::paper(algorithm);
-        for key in ALL_KEYS {
+        for key in Settings::KEYS {
             let v = r.f64()?;
             if algorithm.keys().contains(&key) {
                 settings

@@ -120,6 +120,23 @@ impl Mlp {
         }
     }
 
+    /// Back-propagates `delta_out` at row `row` of `fwd` to the hidden deltas `g`, before any
+    /// parameter changes, and returns that row's hidden activations.
+    fn hidden_row<'f>(
+        &self,
+        simd: Simd,
+        fwd: &'f Forward,
+        row: usize,
+        delta_out: &[f64],
+        g: &mut Vec<f64>,
+    ) -> &'f [f64] {
+        let h = self.n_hidden;
+        g.resize(h, 0.0);
+        let z = &fwd.z[row * h..(row + 1) * h];
+        kernels::hidden_deltas(simd, &self.params, self.n_in, h, z, delta_out, g);
+        &fwd.a[row * h..(row + 1) * h]
+    }
+
     /// `target += scale * d(sum_o delta_out[o] y_o)/d params` at state `x`, row `row` of the
     /// forward pass `fwd` (made with these parameters). `g` is scratch of `n_hidden` values.
     /// `target` may be a trace vector of the same layout.
@@ -135,12 +152,9 @@ impl Mlp {
         g: &mut Vec<f64>,
         target: &mut [f64],
     ) {
-        let h = self.n_hidden;
-        g.resize(h, 0.0);
-        let z = &fwd.z[row * h..(row + 1) * h];
-        kernels::hidden_deltas(simd, &self.params, self.n_in, h, z, delta_out, g);
-        let a = &fwd.a[row * h..(row + 1) * h];
-        kernels::add_gradient(simd, target, self.n_in, h, x, a, delta_out, g, scale);
+        let a = self.hidden_row(simd, fwd, row, delta_out, g);
+        let (n_in, h) = (self.n_in, self.n_hidden);
+        kernels::add_gradient(simd, target, n_in, h, x, a, delta_out, g, scale);
     }
 
     /// Alg. 1's trace step at state `x`: `trace := decay trace + beta grad`, then
@@ -157,27 +171,10 @@ impl Mlp {
         (decay, beta, d): (f64, f64, f64),
         g: &mut Vec<f64>,
     ) {
-        let h = self.n_hidden;
-        g.resize(h, 0.0);
-        let z = &fwd.z[row * h..(row + 1) * h];
-        // The hidden deltas read W2 before the pass below changes it.
-        kernels::hidden_deltas(simd, &self.params, self.n_in, h, z, delta_out, g);
-        let a = &fwd.a[row * h..(row + 1) * h];
-        let n_in = self.n_in;
-        kernels::trace_step(
-            simd,
-            &mut self.params,
-            trace,
-            n_in,
-            h,
-            x,
-            a,
-            delta_out,
-            g,
-            decay,
-            beta,
-            d,
-        );
+        let a = self.hidden_row(simd, fwd, row, delta_out, g);
+        let (n_in, h) = (self.n_in, self.n_hidden);
+        let p = &mut self.params;
+        kernels::trace_step(simd, p, trace, n_in, h, x, a, delta_out, g, decay, beta, d);
     }
 
     /// The same step applied to the parameters themselves: `params += scale * gradient`.
@@ -192,23 +189,9 @@ impl Mlp {
         scale: f64,
         g: &mut Vec<f64>,
     ) {
-        let h = self.n_hidden;
-        g.resize(h, 0.0);
-        let z = &fwd.z[row * h..(row + 1) * h];
-        // All of the gradient is read (through g and fwd) before any parameter is written.
-        kernels::hidden_deltas(simd, &self.params, self.n_in, h, z, delta_out, g);
-        let a = &fwd.a[row * h..(row + 1) * h];
-        kernels::add_gradient(
-            simd,
-            &mut self.params,
-            self.n_in,
-            h,
-            x,
-            a,
-            delta_out,
-            g,
-            scale,
-        );
+        let a = self.hidden_row(simd, fwd, row, delta_out, g);
+        let (n_in, h) = (self.n_in, self.n_hidden);
+        kernels::add_gradient(simd, &mut self.params, n_in, h, x, a, delta_out, g, scale);
     }
 
     pub fn is_finite(&self, simd: Simd) -> bool {

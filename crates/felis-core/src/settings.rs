@@ -121,6 +121,23 @@ pub struct Settings {
 }
 
 impl Settings {
+    /// Every setting's name, in a fixed order (the checkpoint's).
+    pub const KEYS: [&'static str; 13] = [
+        "actor_hidden",
+        "critic_hidden",
+        "sigma",
+        "beta_theta",
+        "beta_v",
+        "gamma",
+        "lambda",
+        "database_size",
+        "alpha",
+        "rho",
+        "c0",
+        "c1",
+        "b",
+    ];
+
     /// The paper's settings for `algorithm` (section 4; b and OLPOMDP's step size are ours).
     pub fn paper(algorithm: Algorithm) -> Settings {
         let replaying = Settings {
@@ -303,6 +320,21 @@ mod tests {
             .to_string()
             .contains("database_size"));
         assert!(Algorithm::parse("ppo").is_err());
+    }
+
+    #[test]
+    fn every_key_is_listed_once() {
+        let s = Settings::paper(Algorithm::Bac);
+        for key in Settings::KEYS {
+            assert!(s.get(key).is_some(), "{key}");
+        }
+        let mut sorted = Settings::KEYS.to_vec();
+        sorted.sort();
+        sorted.dedup();
+        assert_eq!(sorted.len(), Settings::KEYS.len());
+        for a in Algorithm::ALL {
+            assert!(a.keys().iter().all(|k| Settings::KEYS.contains(k)));
+        }
     }
 
     #[test]
