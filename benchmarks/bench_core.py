@@ -47,14 +47,11 @@ def filled_agent(kernels: str, data: dict[str, np.ndarray]) -> felis.Agent:
     return agent
 
 
-def time_replays(agent: felis.Agent, replays: int) -> tuple[float, dict]:
-    best, stats = float("inf"), {}
+def time_replays(agent: felis.Agent, kernels: str, replays: int) -> tuple[float, dict]:
+    """Best of five: microseconds per replay from the same database and parameters."""
+    best, stats, snapshot = float("inf"), {}, agent.to_bytes()
     for _ in range(5):
-        snapshot = agent.to_bytes()
-        trial = felis.Agent.from_bytes(
-            snapshot,
-            kernels="baseline" if agent.kernels in ("sse2", "neon", "baseline") else "auto",
-        )
+        trial = felis.Agent.from_bytes(snapshot, kernels=kernels)
         started = time.perf_counter()
         stats = trial.learn(max_replays=replays)
         best = min(best, time.perf_counter() - started)
@@ -143,12 +140,15 @@ def main() -> None:
     }
     replays = 20_000
     agent = filled_agent("auto", data)
-    us_replay, stats = time_replays(agent, replays)
+    us_replay, stats = time_replays(agent, "auto", replays)
     flop = flop_per_replay(stats["mean_terms"])
     gflops = flop / us_replay / 1e3
     peak = felis.peak_gflops("auto")
     baseline = filled_agent("baseline", data)
-    us_replay_baseline, _ = time_replays(baseline, replays // 4)
+    avx2 = felis.Agent.from_bytes(agent.to_bytes(), kernels="avx2+fma")
+    us_replay_avx2, _ = time_replays(avx2, "avx2+fma", replays // 2)
+    peak_avx2 = felis.peak_gflops("avx2+fma")
+    us_replay_baseline, _ = time_replays(baseline, "baseline", replays // 4)
     us_step = time_steps(agent, 2000)
 
     reference = NumpyReplayingBac(agent, data)
@@ -177,6 +177,10 @@ def main() -> None:
         "fraction_of_peak": round(gflops / peak, 3),
         "numpy_reference_us_per_replay": round(us_replay_numpy, 2),
         "speedup_vs_numpy": round(us_replay_numpy / us_replay, 1),
+        "avx2_us_per_replay": round(us_replay_avx2, 2),
+        "avx2_gflops": round(flop / us_replay_avx2 / 1e3, 2),
+        "avx2_peak_gflops": round(peak_avx2, 2),
+        "avx2_fraction_of_peak": round(flop / us_replay_avx2 / 1e3 / peak_avx2, 3),
         "baseline_kernels": felis.kernel_name("baseline"),
         "baseline_us_per_replay": round(us_replay_baseline, 2),
         "dispatch_speedup": round(us_replay_baseline / us_replay, 2),
