@@ -16,7 +16,7 @@ from reach import SMALL, STEPS, Reach, evaluate, train
 
 import felis
 
-ALGORITHMS = ["bac", "replaying-bac", "olpomdp"]
+ALGORITHMS = ["bac", "replaying-bac", "olpomdp", "replaying-qac"]
 
 
 def small_agent(algorithm: str, seed: int = 0) -> felis.Agent:

@@ -8,7 +8,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __version__: str
 
-AlgorithmName = Literal["bac", "replaying-bac", "olpomdp"]
+AlgorithmName = Literal["bac", "replaying-bac", "olpomdp", "replaying-qac"]
 Kernels = Literal["auto", "avx512", "avx2+fma", "baseline"]
 
 class CheckpointError(ValueError):
@@ -39,8 +39,10 @@ class Agent:
     perceptron mu, its learner, and the run's state.
 
     ``algorithm`` is ``"bac"`` (Algorithm 1: learns in ``observe``), ``"replaying-bac"``
-    (Algorithm 3) or ``"olpomdp"`` (both replay a database in ``learn``). ``settings`` override
-    the paper's values (see :func:`default_settings`); ``lambda_`` may stand for ``lambda``.
+    (Algorithm 3), ``"olpomdp"`` or ``"replaying-qac"`` (a critic of state and action with SARSA
+    differences, chi = 1 in eq. (6)); the last three replay a database in ``learn``.
+    ``settings`` override the paper's values (see :func:`default_settings`); ``lambda_`` may
+    stand for ``lambda``.
     ``kernels`` caps the kernels used: ``"auto"`` is the fastest the CPU runs; ``"avx2+fma"``
     or ``"baseline"`` (portable) the fastest no wider than that.
     Wrong shapes, non-finite numbers and settings out of range raise ``ValueError``; calls out
@@ -70,7 +72,7 @@ class Agent:
         """Replays ``max_replays`` times (``None``: nu(t) = min(c0, floor(c1 t))), stopping
         early when ``time_budget`` seconds of wall-clock time have passed. Releases the GIL."""
     def value(self, state: ArrayLike) -> float:
-        """The critic's V(state) (BAC and Replaying BAC)."""
+        """The critic's V(state) (BAC and Replaying BAC; Replaying QAC's critic is Q(s, a))."""
     def save(self, path: str | PathLike[str]) -> None:
         """Writes everything needed to continue identically, atomically."""
     @staticmethod

@@ -6,7 +6,9 @@ use crate::error::{Error, Result};
 use crate::kernels::Simd;
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
-use crate::replay::{Estimator, Olpomdp, ReplayEngine, ReplaySettings, ReplayStats, ReplayingBac};
+use crate::replay::{
+    Estimator, Olpomdp, ReplayEngine, ReplaySettings, ReplayStats, ReplayingBac, ReplayingQac,
+};
 use crate::rng::Rng;
 use crate::settings::{Algorithm, Settings};
 use std::time::Instant;
@@ -22,6 +24,7 @@ const STREAM_REPLAY: u64 = 2;
 enum ReplayEstimator {
     ReplayingBac(Box<ReplayingBac>),
     Olpomdp(Olpomdp),
+    ReplayingQac(Box<ReplayingQac>),
 }
 
 #[derive(Clone, Debug)]
@@ -119,17 +122,21 @@ impl Agent {
                     &settings,
                 )))
             }
-            Algorithm::ReplayingBac | Algorithm::Olpomdp => {
+            Algorithm::ReplayingBac | Algorithm::Olpomdp | Algorithm::ReplayingQac => {
                 let db = Database::new(settings.database_size, obs_dim, act_dim);
-                let estimator = if algorithm == Algorithm::ReplayingBac {
-                    let critic = Mlp::new(obs_dim, settings.critic_hidden, 1, &mut init);
-                    ReplayEstimator::ReplayingBac(Box::new(ReplayingBac::new(
-                        critic,
-                        settings.gamma,
-                        settings.beta_v,
-                    )))
-                } else {
-                    ReplayEstimator::Olpomdp(Olpomdp)
+                let estimator = match algorithm {
+                    Algorithm::ReplayingBac => {
+                        let critic = Mlp::new(obs_dim, settings.critic_hidden, 1, &mut init);
+                        let e = ReplayingBac::new(critic, settings.gamma, settings.beta_v);
+                        ReplayEstimator::ReplayingBac(Box::new(e))
+                    }
+                    Algorithm::ReplayingQac => {
+                        let inputs = obs_dim + act_dim;
+                        let critic = Mlp::new(inputs, settings.critic_hidden, 1, &mut init);
+                        let e = ReplayingQac::new(critic, settings.gamma, settings.beta_v);
+                        ReplayEstimator::ReplayingQac(Box::new(e))
+                    }
+                    _ => ReplayEstimator::Olpomdp(Olpomdp),
                 };
                 Learner::Replay {
                     engine: Box::new(ReplayEngine::new(db)),
@@ -200,6 +207,10 @@ impl Agent {
             Learner::Sequential(bac) => Some(&bac.critic),
             Learner::Replay {
                 estimator: ReplayEstimator::ReplayingBac(e),
+                ..
+            } => Some(&e.critic),
+            Learner::Replay {
+                estimator: ReplayEstimator::ReplayingQac(e),
                 ..
             } => Some(&e.critic),
             Learner::Replay { .. } => None,
@@ -380,6 +391,7 @@ impl Agent {
         match estimator {
             ReplayEstimator::ReplayingBac(e) => replays!(e.as_mut()),
             ReplayEstimator::Olpomdp(e) => replays!(e),
+            ReplayEstimator::ReplayingQac(e) => replays!(e.as_mut()),
         }
         self.check_finite()?;
         Ok(stats)
@@ -442,8 +454,10 @@ impl Agent {
                 engine, estimator, ..
             } => {
                 engine.db.write(&mut w);
-                if let ReplayEstimator::ReplayingBac(e) = estimator {
-                    w.f64s(&e.critic.params);
+                match estimator {
+                    ReplayEstimator::ReplayingBac(e) => w.f64s(&e.critic.params),
+                    ReplayEstimator::ReplayingQac(e) => w.f64s(&e.critic.params),
+                    ReplayEstimator::Olpomdp(_) => {}
                 }
             }
         }
@@ -505,9 +519,14 @@ impl Agent {
                     ));
                 }
                 engine.db = db;
-                if let ReplayEstimator::ReplayingBac(e) = estimator {
-                    let n = e.critic.params.len();
-                    e.critic.params = r.f64s_of(n, "critic parameters")?;
+                let critic = match estimator {
+                    ReplayEstimator::ReplayingBac(e) => Some(&mut e.critic),
+                    ReplayEstimator::ReplayingQac(e) => Some(&mut e.critic),
+                    ReplayEstimator::Olpomdp(_) => None,
+                };
+                if let Some(critic) = critic {
+                    let n = critic.params.len();
+                    critic.params = r.f64s_of(n, "critic parameters")?;
                 }
             }
         }

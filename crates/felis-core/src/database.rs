@@ -203,6 +203,26 @@ impl Database {
         (t - i + 1) as usize
     }
 
+    /// The terms of a replayed sum whose term k also needs a_{i+k+1} (chi = 1): at most `k + 1`;
+    /// the tuple that ends a trial by a terminal state is the last term (its next value is 0);
+    /// a tuple cut by truncation, and the newest tuple, have no next action and are left out.
+    /// May be 0.
+    pub fn terms_with_next_action_from(&self, i: u64, k: u64) -> usize {
+        let last = i.saturating_add(k);
+        let (mut t, mut slot) = (i, self.slot(i));
+        loop {
+            match End::from_u8(self.ends[slot]).expect("validated on load") {
+                End::Terminal => return (t - i + 1) as usize,
+                End::Truncated => return (t - i) as usize,
+                End::Continues if t == self.newest() => return (t - i) as usize,
+                End::Continues if t == last => return (t - i + 1) as usize,
+                End::Continues => {}
+            }
+            t += 1;
+            slot = self.next_slot(slot);
+        }
+    }
+
     pub fn write(&self, w: &mut Writer) {
         for v in [self.capacity, self.obs_dim, self.act_dim] {
             w.u64(v as u64);
@@ -285,6 +305,32 @@ mod tests {
         assert_eq!(db.terms_from(20, 50), 3, "stops at the newest tuple, 22");
         db.cut_newest();
         assert_eq!(db.end(22), End::Truncated);
+    }
+
+    #[test]
+    fn sums_that_need_the_next_action_stop_before_it_is_missing() {
+        let mut db = Database::new(100, 2, 1);
+        push_n(&mut db, 0, 23, 10); // terminal at t = 9 and 19; 22 the newest
+        assert_eq!(db.terms_with_next_action_from(0, 3), 4);
+        assert_eq!(
+            db.terms_with_next_action_from(5, 100),
+            5,
+            "5..=9, the terminal included"
+        );
+        assert_eq!(
+            db.terms_with_next_action_from(20, 50),
+            2,
+            "20, 21: 22 has no next action"
+        );
+        assert_eq!(db.terms_with_next_action_from(22, 0), 0);
+        db.cut_newest();
+        push_n(&mut db, 23, 5, 0); // 22 is now cut (truncated); 23..=27 a new trial
+        assert_eq!(
+            db.terms_with_next_action_from(20, 50),
+            2,
+            "the truncated 22 is left out"
+        );
+        assert_eq!(db.terms_with_next_action_from(22, 3), 0);
     }
 
     #[test]

@@ -20,7 +20,13 @@ pub struct ReplaySettings {
 /// the last one.
 #[derive(Clone, Debug, Default)]
 pub struct Window {
+    /// terms of the sum
     pub len: usize,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// whether the action (and its behaviour density) of tuple i+len follows the `len` actions
+    /// of the window's own tuples: what a chi = 1 estimator reads
+    pub next_action: bool,
     /// `len + 1` states: s_i, ..., s_{i+len-1}, then s_{i+len} (the next state of the last tuple)
     pub states: Vec<f64>,
     pub actions: Vec<f64>,
@@ -31,8 +37,11 @@ pub struct Window {
 }
 
 impl Window {
-    fn gather(&mut self, db: &Database, i: u64, len: usize) {
+    fn gather(&mut self, db: &Database, i: u64, len: usize, next_action: bool) {
         self.len = len;
+        self.next_action = next_action;
+        self.obs_dim = db.state_at(0).len();
+        self.act_dim = db.action_at(0).len();
         self.states.clear();
         self.actions.clear();
         self.rewards.clear();
@@ -54,16 +63,31 @@ impl Window {
         // Within a trial s_{t+1} is the next tuple's state; the last one comes from its own tuple.
         self.states.extend_from_slice(db.next_state_at(last));
         self.ends_terminal = db.end_at(last) == End::Terminal;
+        if next_action {
+            let next = db.next_slot(last);
+            self.actions.extend_from_slice(db.action_at(next));
+            self.behaviour_logp.push(db.behaviour_logp_at(next));
+        }
     }
 }
 
 /// An estimator of the form (6): the actor direction G_i is the policy score, z_{i,k} and the
 /// adjustment of the auxiliary parameters v are the estimator's.
 pub trait Estimator {
+    /// chi of eq. (6): 1 where z_{i,k} depends on a_{i+k+1}, so that the density-ratio product
+    /// of term k runs to k + 1 and a sum stops where that action is not known.
+    fn chi(&self) -> usize {
+        0
+    }
     /// z_{i,k} for k = 0..window.len, written to `z`.
     fn terms(&mut self, simd: Simd, window: &Window, z: &mut Vec<f64>);
     /// Alg. 2, steps 8-9: v := v + beta_v psi_i^r, where psi_i^r = G^v_i SUM.
     fn adjust(&mut self, simd: Simd, window: &Window, sum: f64);
+    /// What the actor's sum adds to SUM's first term, unweighted (0 but for a critic of state and
+    /// action, whose own value of a_i must not be the actor's baseline). `mu` is mu(s_i).
+    fn actor_correction(&mut self, _simd: Simd, _window: &Window, _mu: &[f64]) -> f64 {
+        0.0
+    }
 }
 
 /// Totals over the replays of a `learn` call, for diagnostics.
@@ -87,6 +111,7 @@ pub struct ReplayEngine {
     window: Window,
     actor_fwd: Forward,
     z: Vec<f64>,
+    ln_products: Vec<f64>,
     weights: Vec<f64>,
     delta: Vec<f64>,
     g: Vec<f64>,
@@ -99,6 +124,7 @@ impl ReplayEngine {
             window: Window::default(),
             actor_fwd: Forward::default(),
             z: Vec::new(),
+            ln_products: Vec::new(),
             weights: Vec::new(),
             delta: Vec::new(),
             g: Vec::new(),
@@ -122,8 +148,13 @@ impl ReplayEngine {
         // Alg. 3: draw K ~ Geom(rho).
         let k = rng.geometric(settings.rho);
         let sum = self.replayed_sum(simd, actor, policy, estimator, settings, i, k, stats);
+        if self.window.len == 0 {
+            return; // a chi = 1 sum from a tuple with no next action has no terms
+        }
         // Steps 6-7: theta := theta + beta_theta grad_theta ln pi(a_i; s_i, theta) SUM.
         let (n_in, act_dim) = (actor.n_in, actor.n_out);
+        let mu = &self.actor_fwd.y[..act_dim];
+        let actor_sum = sum + self.weights[0] * estimator.actor_correction(simd, &self.window, mu);
         self.delta.resize(act_dim, 0.0);
         policy.score_wrt_mean(
             &self.window.actions[..act_dim],
@@ -136,7 +167,7 @@ impl ReplayEngine {
             &self.actor_fwd,
             0,
             &self.delta,
-            settings.beta_theta * sum,
+            settings.beta_theta * actor_sum,
             &mut self.g,
         );
         // Steps 8-9: v := v + beta_v G^v_i SUM.
@@ -159,23 +190,46 @@ impl ReplayEngine {
         k: u64,
         stats: &mut ReplayStats,
     ) -> f64 {
-        let len = self.db.terms_from(i, k);
-        self.window.gather(&self.db, i, len);
+        let chi = estimator.chi();
+        let len = if chi == 0 {
+            self.db.terms_from(i, k)
+        } else {
+            self.db.terms_with_next_action_from(i, k)
+        };
+        stats.replays += 1;
+        stats.k_drawn += k;
+        if len == 0 {
+            self.window.len = 0;
+            return 0.0;
+        }
+        let next_action = chi == 1 && self.db.end(i + len as u64 - 1) != End::Terminal;
+        self.window.gather(&self.db, i, len, next_action);
+        let acted = len + next_action as usize;
         let (n_in, act_dim) = (actor.n_in, actor.n_out);
-        actor.forward(simd, &self.window.states[..len * n_in], &mut self.actor_fwd);
+        actor.forward(
+            simd,
+            &self.window.states[..acted * n_in],
+            &mut self.actor_fwd,
+        );
 
-        // The cumulative product of density ratios, in logs (no overflow), capped at b.
-        let ln_b = settings.b.ln();
+        // The cumulative products of density ratios, in logs (no overflow).
+        self.ln_products.clear();
         let mut ln_product = 0.0;
-        self.weights.clear();
-        for j in 0..len {
+        for j in 0..acted {
             let a = &self.window.actions[j * act_dim..(j + 1) * act_dim];
             let mu = &self.actor_fwd.y[j * act_dim..(j + 1) * act_dim];
             ln_product += policy.log_density(a, mu) - self.window.behaviour_logp[j];
-            if ln_product > ln_b {
+            self.ln_products.push(ln_product);
+        }
+        // Term k weighs its z by the product up to j = k + chi, capped at b.
+        let ln_b = settings.b.ln();
+        self.weights.clear();
+        for k in 0..len {
+            let ln_p = self.ln_products[(k + chi).min(acted - 1)];
+            if ln_p > ln_b {
                 stats.capped += 1;
             }
-            self.weights.push(ln_product.min(ln_b).exp());
+            self.weights.push(ln_p.min(ln_b).exp());
         }
 
         estimator.terms(simd, &self.window, &mut self.z);
@@ -186,8 +240,6 @@ impl ReplayEngine {
             alpha_k *= settings.alpha;
             stats.abs_z += z.abs();
         }
-        stats.replays += 1;
-        stats.k_drawn += k;
         stats.terms += len as u64;
         sum
     }
@@ -257,6 +309,84 @@ impl Estimator for Olpomdp {
     }
 
     fn adjust(&mut self, _simd: Simd, _w: &Window, _sum: f64) {}
+}
+
+/// An actor-critic with a critic of state and action, Q(s, a; v) (the chi = 1 case of eq. (6)):
+/// z_{i,k} = r_{i+k} + gamma Q(s_{i+k+1}, a_{i+k+1}; v) - Q(s_{i+k}, a_{i+k}; v), a SARSA
+/// temporal difference, and G^v_i = grad_v Q(s_i, a_i; v).
+#[derive(Clone, Debug)]
+pub struct ReplayingQac {
+    pub critic: Mlp,
+    pub gamma: f64,
+    pub beta_v: f64,
+    inputs: Vec<f64>,
+    fwd: Forward,
+    g: Vec<f64>,
+}
+
+impl ReplayingQac {
+    /// `critic` takes a state and an action, concatenated.
+    pub fn new(critic: Mlp, gamma: f64, beta_v: f64) -> Self {
+        ReplayingQac {
+            critic,
+            gamma,
+            beta_v,
+            inputs: Vec::new(),
+            fwd: Forward::default(),
+            g: Vec::new(),
+        }
+    }
+}
+
+impl Estimator for ReplayingQac {
+    fn chi(&self) -> usize {
+        1
+    }
+
+    fn terms(&mut self, simd: Simd, w: &Window, z: &mut Vec<f64>) {
+        // Q over (s_{i+j}, a_{i+j}) for j = 0..len, and j = len where a_{i+len} is known.
+        let acted = w.len + w.next_action as usize;
+        self.inputs.clear();
+        for j in 0..acted {
+            self.inputs
+                .extend_from_slice(&w.states[j * w.obs_dim..(j + 1) * w.obs_dim]);
+            self.inputs
+                .extend_from_slice(&w.actions[j * w.act_dim..(j + 1) * w.act_dim]);
+        }
+        self.critic.forward(simd, &self.inputs, &mut self.fwd);
+        let q = &self.fwd.y;
+        z.clear();
+        for k in 0..w.len {
+            // without a next action the last tuple ends the trial: Q(terminal) = 0
+            let q_next = if k + 1 < acted { q[k + 1] } else { 0.0 };
+            z.push(w.rewards[k] + self.gamma * q_next - q[k]);
+        }
+    }
+
+    fn actor_correction(&mut self, simd: Simd, w: &Window, mu: &[f64]) -> f64 {
+        // The critic's sum of differences is G^lambda_i - Q(s_i, a_i): a baseline that depends on
+        // the action, which would cancel the actor's signal as Q improves. The actor's sum uses
+        // Q(s_i, mu(s_i)) instead, a baseline of the state alone.
+        let mut input = w.states[..w.obs_dim].to_vec();
+        input.extend_from_slice(mu);
+        let mut f = Forward::default();
+        self.critic.forward(simd, &input, &mut f);
+        self.fwd.y[0] - f.y[0]
+    }
+
+    fn adjust(&mut self, simd: Simd, _w: &Window, sum: f64) {
+        // v := v + beta_v grad_v Q(s_i, a_i; v) SUM
+        let n_in = self.critic.n_in;
+        self.critic.step_along_gradient(
+            simd,
+            &self.inputs[..n_in],
+            &self.fwd,
+            0,
+            &[1.0],
+            self.beta_v * sum,
+            &mut self.g,
+        );
+    }
 }
 
 #[cfg(test)]
@@ -424,6 +554,106 @@ mod tests {
         assert!(
             exercised > 0,
             "no case exercised the cap: change the perturbation"
+        );
+    }
+
+    /// A state-action critic over the same database, and its SARSA difference at t.
+    fn qac(s: &Setup) -> ReplayingQac {
+        let mut rng = Rng::new(23, 0);
+        let mut critic = Mlp::new(OBS + ACT, 7, 1, &mut rng);
+        for p in critic.params.iter_mut() {
+            *p += 0.5 * rng.normal();
+        }
+        ReplayingQac::new(critic, s.estimator.gamma, 0.0)
+    }
+
+    fn sarsa_td(s: &Setup, q: &ReplayingQac, t: u64) -> f64 {
+        let value = |x: &[f64], a: &[f64]| {
+            let mut f = Forward::default();
+            q.critic.forward(Simd::detect(), &[x, a].concat(), &mut f);
+            f.y[0]
+        };
+        let db = &s.engine.db;
+        let q_next = if db.end(t) == End::Terminal {
+            0.0
+        } else {
+            value(db.state(t + 1), db.action(t + 1))
+        };
+        db.reward(t) + q.gamma * q_next - value(db.state(t), db.action(t))
+    }
+
+    #[test]
+    fn chi_one_expected_sum_and_products_to_k_plus_one() {
+        let mut s = setup(40, 12, 100);
+        let mut q = qac(&s);
+        let simd = Simd::detect();
+        // Unchanged policy: E_K SUM = sum_{k<L} (alpha rho)^k z_k, L by the chi = 1 rule.
+        for &i in &[0u64, 5, 11, 30, 38, 39] {
+            let len = s.engine.db.terms_with_next_action_from(i, u64::MAX);
+            let ar = s.settings.alpha * s.settings.rho;
+            let exact: f64 = (0..len)
+                .map(|k| ar.powi(k as i32) * sarsa_td(&s, &q, i + k as u64))
+                .sum();
+            let mut rng = Rng::new(98, i);
+            let n = 100_000;
+            let (mut mean, mut sq) = (0.0, 0.0);
+            let mut stats = ReplayStats::default();
+            for _ in 0..n {
+                let k = rng.geometric(s.settings.rho);
+                let x = s.engine.replayed_sum(
+                    simd,
+                    &s.actor,
+                    &s.policy,
+                    &mut q,
+                    &s.settings,
+                    i,
+                    k,
+                    &mut stats,
+                );
+                mean += x;
+                sq += x * x;
+            }
+            mean /= n as f64;
+            let se = ((sq / n as f64 - mean * mean).max(0.0) / n as f64).sqrt();
+            assert!(
+                (mean - exact).abs() < 4.0 * se + 1e-9 * (1.0 + exact.abs()),
+                "i={i}"
+            );
+        }
+        // A changed policy: term k weighs z_k by the product of ratios up to k + 1.
+        let mut rng = Rng::new(5, 6);
+        for p in s.actor.params.iter_mut() {
+            *p += 0.03 * rng.normal();
+        }
+        s.settings.b = 1e6;
+        let (i, k) = (2u64, 6u64);
+        let mut stats = ReplayStats::default();
+        let got = s.engine.replayed_sum(
+            simd,
+            &s.actor,
+            &s.policy,
+            &mut q,
+            &s.settings,
+            i,
+            k,
+            &mut stats,
+        );
+        let ratio = |t: u64| {
+            let mut f = Forward::default();
+            s.actor.forward(simd, s.engine.db.state(t), &mut f);
+            (s.policy.log_density(s.engine.db.action(t), &f.y[..ACT])
+                - s.engine.db.behaviour_logp(t))
+            .exp()
+        };
+        let want: f64 = (0..=k)
+            .map(|j| {
+                let product: f64 = (0..=j + 1).map(|m| ratio(i + m)).product();
+                s.settings.alpha.powi(j as i32) * sarsa_td(&s, &q, i + j) * product
+            })
+            .sum();
+        assert!(
+            (got - want).abs() < 1e-9 * (1.0 + want.abs()),
+            "{got} vs {want}"
         );
     }
 

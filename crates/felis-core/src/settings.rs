@@ -11,16 +11,25 @@ pub enum Algorithm {
     ReplayingBac,
     /// OLPOMDP (Baxter and Bartlett's online policy gradient) in the replay engine (Algorithm 2).
     Olpomdp,
+    /// An actor-critic with a critic of state and action, Q(s, a; v), and SARSA temporal
+    /// differences, in the replay engine: the chi = 1 case of eq. (6).
+    ReplayingQac,
 }
 
 impl Algorithm {
-    pub const ALL: [Algorithm; 3] = [Algorithm::Bac, Algorithm::ReplayingBac, Algorithm::Olpomdp];
+    pub const ALL: [Algorithm; 4] = [
+        Algorithm::Bac,
+        Algorithm::ReplayingBac,
+        Algorithm::Olpomdp,
+        Algorithm::ReplayingQac,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             Algorithm::Bac => "bac",
             Algorithm::ReplayingBac => "replaying-bac",
             Algorithm::Olpomdp => "olpomdp",
+            Algorithm::ReplayingQac => "replaying-qac",
         }
     }
 
@@ -54,7 +63,7 @@ impl Algorithm {
                 "gamma",
                 "lambda",
             ],
-            Algorithm::ReplayingBac => &[
+            Algorithm::ReplayingBac | Algorithm::ReplayingQac => &[
                 "actor_hidden",
                 "critic_hidden",
                 "sigma",
@@ -161,7 +170,7 @@ impl Settings {
                 beta_v: 5e-5,
                 ..replaying
             },
-            Algorithm::ReplayingBac | Algorithm::Olpomdp => replaying,
+            Algorithm::ReplayingBac | Algorithm::Olpomdp | Algorithm::ReplayingQac => replaying,
         }
     }
 
