@@ -2,13 +2,25 @@
 PYTHON ?= python3
 export MUJOCO_GL ?= egl
 
-.PHONY: install train test test-rust test-python lint bench wheel check-wheel
+.PHONY: install train figures test test-rust test-python lint bench wheel check-wheel
 
 install:
 	$(PYTHON) -m pip install -q -e '.[test]'
 
+# Replaying BAC on felis/HalfCheetah-v0 with the paper's settings, 7 robot hours (about 16 minutes
+# on one core); the run folder is runs/replaying-bac-HalfCheetah-v0-seed0.
 train: install
-	$(PYTHON) -m felis.demo
+	$(PYTHON) -m felis.cli train
+
+# The README's pictures: 2 robot hours of Replaying BAC (about 5 minutes), its learning curve
+# and a filmstrip of its mean action.
+FIGURES_RUN ?= runs/readme-replaying-bac-2h
+figures: install
+	$(PYTHON) -m felis.cli train --robot-hours 2 --run-dir $(FIGURES_RUN) --force --progress lines
+	$(PYTHON) -m felis.cli plot $(FIGURES_RUN) --x robot-hours -o docs/results/learning-curve.png \
+	  --title "Replaying BAC on felis/HalfCheetah-v0, seed 0 (each point averages 100 trials)"
+	$(PYTHON) -m felis.cli render $(FIGURES_RUN) --no-video --filmstrip docs/results/filmstrip.png \
+	  --start 2 --seconds 0.6 --poses 8 --spread 0.8
 
 test: install test-rust test-python
 
@@ -28,6 +40,7 @@ bench: install
 	cargo bench -p felis-core
 	$(PYTHON) benchmarks/bench_core.py
 	$(PYTHON) benchmarks/bench_env.py
+	$(PYTHON) -m felis.cli bench
 
 wheel:
 	$(PYTHON) -m maturin build --release -o dist

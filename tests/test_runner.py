@@ -1,4 +1,4 @@
-"""The simulated-clock runner and the demo that drives it."""
+"""The runner: both clocks, the trial accounts, snapshots, and non-Gymnasium environments."""
 
 from __future__ import annotations
 
@@ -6,10 +6,19 @@ import csv
 from pathlib import Path
 
 import numpy as np
+import pytest
+from reach import SMALL, Reach
 
 import felis
-from felis import demo
-from felis.runner import Trial, control_period, run, write_trials_csv
+from felis.runner import (
+    FunctionEnv,
+    RealTimeClock,
+    Runner,
+    Trial,
+    control_period,
+    run,
+    write_trials_csv,
+)
 
 
 def test_run_counts_robot_time_and_trials() -> None:
@@ -27,6 +36,13 @@ def test_run_counts_robot_time_and_trials() -> None:
     assert all(abs(t.mean_speed) < 5 for t in trials)
     ends = np.cumsum([t.steps for t in trials]) * 0.01
     np.testing.assert_allclose([t.robot_time for t in trials], ends)
+    # The reward terms are reported per trial and add up to the reward.
+    first = trials[0]
+    assert set(first.terms) == {k for k in first.terms if k.startswith("reward_")}
+    assert len(first.terms) == 9
+    assert sum(first.terms.values()) == pytest.approx(first.mean_reward, abs=1e-9)
+    assert first.terms["reward_speed"] == first.mean_speed
+    assert 8.0 < first.mean_k < 10.0 and 0.0 <= first.capped_share <= 1.0
 
 
 def test_pendulum_runs_through_the_adapter() -> None:
@@ -34,36 +50,19 @@ def test_pendulum_runs_through_the_adapter() -> None:
     agent = felis.Agent("bac", 3, 1, seed=0)
     trials = run(env, agent, robot_seconds=2 * 200 * control_period(env), seed=0)
     assert len(trials) == 2 and trials[0].steps == 200
+    assert trials[0].terms == {} and np.isnan(trials[0].mean_speed)
+    assert trials[0].replays == 0, "BAC learns in observe()"
 
 
 def test_trials_csv_round_trip(tmp_path: Path) -> None:
-    trials = [Trial(1, 5.0, 500, -0.1, 0.2, 15000, 9.0, 0.01, 0.5, 1.5)]
+    trials = [Trial(1, 5.0, 500, -0.1, 0.2, 15000, 9.0, 0.01, 0.5, 1.5, terms={"reward_x": 0.3})]
     path = tmp_path / "trials.csv"
     write_trials_csv(path, trials)
     with path.open() as f:
         rows = list(csv.DictReader(f))
     assert rows[0]["trial"] == "1" and float(rows[0]["mean_speed"]) == 0.2
+    assert float(rows[0]["reward_x"]) == 0.3 and rows[0]["deadline_misses"] == "0"
     assert [p.name for p in tmp_path.iterdir()] == ["trials.csv"]
-
-
-def test_demo_end_to_end(tmp_path: Path, capsys) -> None:
-    csv_path, png = tmp_path / "trials.csv", tmp_path / "gait.png"
-    argv = [
-        "--robot-minutes",
-        "0.2",
-        "--report-every",
-        "1",
-        "--csv",
-        str(csv_path),
-        "--filmstrip",
-        str(png),
-    ]
-    assert demo.main(argv) == 0
-    out = capsys.readouterr().out
-    assert "replaying-bac on felis/HalfCheetah-v0" in out and "trial      1" in out
-    with csv_path.open() as f:
-        assert len(list(csv.DictReader(f))) >= 2
-    assert png.stat().st_size > 10_000
 
 
 def test_stub_matches_the_module() -> None:
@@ -83,3 +82,220 @@ def test_stub_matches_the_module() -> None:
     public = [m for m in dir(_core.Agent) if not m.startswith("_")]
     for member in public:
         assert f"def {member}(" in stub, f"Agent.{member} is missing from _core.pyi"
+
+
+# --------------------------------------------------------------------------------------------
+# Snapshots: a runner restored from one continues exactly
+# --------------------------------------------------------------------------------------------
+def test_snapshot_and_restore_continue_exactly() -> None:
+    def fresh() -> Runner:
+        env = felis.envs.make("felis/HalfCheetah-v0")
+        agent = felis.Agent("replaying-bac", 31, 6, seed=3, c0=4, database_size=1000)
+        return Runner(env, agent, seed=3)
+
+    whole, trials_whole = fresh(), []
+    whole.on_trial_end = trials_whole.append
+    whole.run(1300)
+
+    part, trials_part = fresh(), []
+    part.on_trial_end = trials_part.append
+    part.run(777)  # mid-trial
+    snapshot, env_state = part.snapshot(), part.env.unwrapped.get_state()
+    agent_bytes = part.agent.to_bytes()
+
+    again = fresh()
+    again.on_trial_end = trials_part.append
+    again.agent = felis.Agent.from_bytes(agent_bytes)
+    again.env.reset(seed=0)
+    again.env.unwrapped.set_state(env_state)
+    again.restore(snapshot)
+    again.run(1300 - 777)
+    assert again.agent.to_bytes() == whole.agent.to_bytes()
+    strip = [{**t.row(), "wall_time": 0} for t in trials_whole]
+    assert strip == [{**t.row(), "wall_time": 0} for t in trials_part]
+
+
+# --------------------------------------------------------------------------------------------
+# The real-time clock, on a fake clock: no test depends on the machine's speed
+# --------------------------------------------------------------------------------------------
+class FakeClock:
+    """Time in abstract units that moves only when the code under test spends it."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.sleeps: list[float] = []
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        assert seconds >= 0, "never asked to sleep a negative time"
+        self.sleeps.append(seconds)
+        self.t += seconds
+
+
+class FakeEnv:
+    """Each step costs `costs[i]` time units; trials of 5 steps; period 10 units."""
+
+    control_period = 10.0
+
+    def __init__(self, clock: FakeClock, costs: list[float]) -> None:
+        self.clock, self.costs, self.i, self.t = clock, costs, 0, 0
+
+    def reset(self, *, seed=None):
+        self.t = 0
+        return np.zeros(2), {}
+
+    def step(self, action):
+        self.clock.t += self.costs[self.i % len(self.costs)]
+        self.i += 1
+        self.t += 1
+        return np.full(2, float(self.i)), 1.0, False, self.t == 5, {"reward_a": 1.0}
+
+
+class FakeAgent:
+    """Replays cost 1 unit each and stop at the budget, checked before each replay (as the
+    Rust core does)."""
+
+    algorithm = "replaying-bac"
+
+    def __init__(self, clock: FakeClock, due: int) -> None:
+        self.clock, self.replays_due, self.calls = clock, due, []
+
+    def act(self, state):
+        return np.zeros(1)
+
+    def observe(self, reward, next_state, terminal, truncated):
+        pass
+
+    def learn(self, max_replays=None, time_budget=None):
+        deadline = self.clock.t + time_budget
+        n = 0
+        for _ in range(max_replays):
+            if self.clock.t >= deadline:
+                break
+            self.clock.t += 1.0
+            n += 1
+        self.calls.append((max_replays, time_budget, n))
+        return {"replays": n, "mean_k": 9.0, "mean_terms": 10.0, "capped_share": 0.0,
+                "mean_abs_d": 1.0}  # fmt: skip
+
+
+def real_time_runner(costs: list[float], due: int) -> tuple[Runner, FakeClock, FakeAgent]:
+    clock = FakeClock()
+    agent = FakeAgent(clock, due)
+    rt = RealTimeClock(now=clock.now, sleep=clock.sleep, margin=0.0)
+    return Runner(FakeEnv(clock, costs), agent, clock=rt), clock, agent
+
+
+def test_real_time_paces_steps_and_caps_replays_at_nu() -> None:
+    runner, clock, agent = real_time_runner([2.0], due=3)
+    stats = runner.run(10)
+    # Each period: 2 units of step, nu(t) = 3 replays, then a sleep to the deadline.
+    assert [n for _, _, n in agent.calls] == [3] * 10
+    assert clock.sleeps == [5.0] * 10
+    assert clock.t == 100.0 and stats.wall_time == 100.0
+    assert stats.deadline_misses == 0 and stats.replays == 30
+    assert stats.real_time_factor == 1.0 and stats.replays_per_step == 3.0
+    assert runner.trials == 2 and runner.steps == 10
+
+
+def test_real_time_replays_until_the_deadline() -> None:
+    runner, clock, agent = real_time_runner([2.0], due=50)
+    stats = runner.run(6)
+    # The first period learns 8 units (10 - 2); later ones stop one measured replay early.
+    assert [n for _, _, n in agent.calls] == [8, 7, 7, 7, 7, 7]
+    assert [budget for _, budget, _ in agent.calls] == [8.0, 7.0, 7.0, 7.0, 7.0, 7.0]
+    assert stats.deadline_misses == 0
+    assert clock.sleeps == [0.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    assert stats.replays == 43
+
+
+def test_real_time_counts_a_step_that_overran_its_period() -> None:
+    runner, clock, agent = real_time_runner([2.0, 2.0, 13.0, 2.0, 2.0], due=3)
+    trials: list[Trial] = []
+    runner.on_trial_end = trials.append
+    stats = runner.run(5)
+    assert stats.deadline_misses == 1
+    assert len(agent.calls) == 4, "no learning in the period that overran"
+    assert trials[0].deadline_misses == 1 and trials[0].replays == 12
+    # The overrun period started at 20 and ended at 33; the next period starts then (no burst).
+    assert clock.t == 33.0 + 2 * 10.0
+    assert stats.real_time_factor == pytest.approx(50.0 / 53.0)
+
+
+def test_real_time_with_a_real_agent_does_nu_replays() -> None:
+    # Fake periods of 10 "seconds" leave the real agent time for all of nu(t).
+    clock = FakeClock()
+    env = FunctionEnv(
+        reset=lambda: np.zeros(1),
+        step=lambda a: (np.zeros(1), 0.0, False, False),
+        control_period=10.0,
+    )
+    agent = felis.Agent("replaying-bac", 1, 1, seed=0, **SMALL["replaying-bac"])
+    rt = RealTimeClock(now=clock.now, sleep=clock.sleep)
+    runner = Runner(env, agent, clock=rt)
+    runner.run(20)  # nu(t) = min(10, t) saturates at t = 10
+    stats = runner.run(10)
+    assert stats.replays == 10 * agent.replays_due and stats.deadline_misses == 0
+
+
+class FakeRobot:
+    """A machine with its own clock: receive() waits for the next tick (period 10)."""
+
+    control_period = 10.0
+
+    def __init__(self, clock: FakeClock) -> None:
+        self.clock, self.sent, self.tick = clock, [], 10.0
+
+    def reset(self, *, seed=None):
+        return np.zeros(1), {}
+
+    def send(self, action) -> None:
+        self.sent.append((self.clock.t, float(action[0])))
+        self.clock.t += 0.5
+
+    def receive(self):
+        self.clock.t = max(self.clock.t, self.tick)  # wait for the tick
+        self.tick += 10.0
+        return np.zeros(1), -1.0, False, False, {}
+
+
+def test_a_robot_paces_the_loop_and_learns_while_it_moves() -> None:
+    clock = FakeClock()
+    robot = FakeRobot(clock)
+    agent = FakeAgent(clock, due=100)
+    rt = RealTimeClock(now=clock.now, sleep=clock.sleep, margin=0.0)
+    runner = Runner(robot, agent, clock=rt)
+    stats = runner.run(4)
+    # The first period overran (no replay cost measured yet): its action went out late.
+    assert [t for t, _ in robot.sent] == [0.0, 10.5, 20.0, 30.0]
+    assert clock.sleeps == [], "the robot's receive() waits, not the runner"
+    assert [n for _, _, n in agent.calls] == [10, 8, 9, 9]
+    assert stats.deadline_misses == 1 and stats.steps == 4
+
+
+def test_function_env_runs_a_users_step_function() -> None:
+    # The loop of docs/usage.md, "Your own robot": two plain functions.
+    task = Reach(seed=0)
+
+    def reset():
+        return task.reset()
+
+    def step(action):
+        state, reward, done = task.step(action)
+        return state, reward, False, done
+
+    env = FunctionEnv(reset, step, control_period=0.01)
+    agent = felis.Agent("replaying-bac", 1, 1, seed=0, **SMALL["replaying-bac"])
+    trials = run(env, agent, robot_seconds=3.0)
+    assert len(trials) == 10 and all(t.steps == 30 for t in trials)
+    assert agent.steps == 300
+
+
+def test_bad_clock_and_period() -> None:
+    env = FunctionEnv(lambda: np.zeros(1), lambda a: (np.zeros(1), 0.0, False, False), 0.1)
+    with pytest.raises(ValueError, match="clock"):
+        Runner(env, felis.Agent("bac", 1, 1), clock="wall")
+    with pytest.raises(ValueError, match="control_period"):
+        FunctionEnv(lambda: 0, lambda a: (0, 0, 0, 0), control_period=0.0)

@@ -11,7 +11,11 @@ an :class:`Agent` with three calls::
     agent.observe(reward, next_state, terminal, truncated)
     stats = agent.learn()                          # nu(t) replays, or until a time budget
 
-Importing felis also registers ``felis/HalfCheetah-v0``, the paper's robot on MuJoCo.
+Around the agent: :func:`train` and :func:`resume` (a run with its folder, logs and exact
+checkpoints; the ``felis`` command wraps them), :class:`Runner` with its simulated and real-time
+clocks, :func:`evaluate`, :func:`render_trial`, :func:`learning_curves`, :func:`export_policy`
+and :func:`bench`. Importing felis also registers ``felis/HalfCheetah-v0``, the paper's robot
+on MuJoCo.
 """
 
 from felis import envs
@@ -25,15 +29,43 @@ from felis._core import (
     kernel_name,
     peak_gflops,
 )
+from felis.bench import bench
+from felis.config import Config, ConfigError, load_config
+from felis.evaluation import Evaluation, evaluate
+from felis.export import export_policy, load_policy
+from felis.pictures import render_trial
+from felis.plots import learning_curves
+from felis.runner import FunctionEnv, RealTimeClock, Robot, Runner, SimulatedClock, Trial
+from felis.training import TrainResult, load_agent, resume, train
 
 __all__ = [
     "Agent",
     "CheckpointError",
+    "Config",
+    "ConfigError",
     "DivergenceError",
+    "Evaluation",
+    "FunctionEnv",
+    "RealTimeClock",
+    "Robot",
+    "Runner",
+    "SimulatedClock",
+    "TrainResult",
+    "Trial",
     "__version__",
     "algorithms",
+    "bench",
     "default_settings",
     "envs",
+    "evaluate",
+    "export_policy",
     "kernel_name",
+    "learning_curves",
+    "load_agent",
+    "load_config",
+    "load_policy",
     "peak_gflops",
+    "render_trial",
+    "resume",
+    "train",
 ]

@@ -1,46 +1,573 @@
-"""The runner in simulated time: steps an environment, feeds the agent, lets it learn.
+"""The runner: steps an environment, feeds the agent, lets it learn, with one of two clocks.
 
-Each control step: a_t = agent.act(s_t); the environment steps; agent.observe(...); then
-agent.learn() does nu(t) replays (Algorithm 2, step 4). Runs as fast as the machine goes and is
-reproducible from the seeds. A robot's own loop makes the same three calls (see README).
+Each control step: ``a_t = agent.act(s_t)``; the environment steps; ``agent.observe(...)``; then
+the agent learns (Algorithm 2, step 4). The clock decides how much it learns and when the next
+step starts:
+
+- :class:`SimulatedClock`: as fast as the machine goes, exactly nu(t) replays per step. A run is
+  reproducible bit for bit from its seeds, and a run resumed from a :meth:`Runner.snapshot`
+  continues exactly as one never stopped.
+- :class:`RealTimeClock`: one control step per control period of wall-clock time, as on a
+  physical machine. After acting the agent replays until the period's deadline (never more than
+  nu(t)); the runner counts the replays, the deadline misses and the real-time factor.
+
+The environment is anything with Gymnasium's ``reset(seed=...)`` and ``step(action)``: a
+Gymnasium environment, a :class:`FunctionEnv` around two plain functions, or a :class:`Robot`,
+which splits the step into ``send(action)`` and ``receive()`` so that a physical machine keeps
+moving (and the agent keeps learning) while the runner waits for its next sensor reading.
+Data flows one way: environment -> runner -> agent.
 """
 
 from __future__ import annotations
 
 import csv
+import math
+import operator
 import os
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+
+__all__ = [
+    "SPEED_KEYS",
+    "TRIAL_COLUMNS",
+    "FunctionEnv",
+    "RealTimeClock",
+    "RealTimeStats",
+    "Robot",
+    "Runner",
+    "SimulatedClock",
+    "Trial",
+    "control_period",
+    "run",
+    "trial_rows",
+    "write_trials_csv",
+]
+
+#: ``info`` keys that give the robot's forward speed, first found wins (felis/HalfCheetah-v0
+#: reports its speed term as ``reward_speed``; Gymnasium's MuJoCo tasks report ``x_velocity``).
+SPEED_KEYS = ("reward_speed", "x_velocity")
 
 
 @dataclass
 class Trial:
-    """One trial's summary: what the per-trial CSV holds."""
+    """One trial's summary: a row of the per-trial CSV.
+
+    The first ten fields are those of the pilot's CSV files. ``terms`` holds the mean per step of
+    each reward term the environment reports in ``info`` (keys ``reward_*``); they are columns of
+    their own in the CSV.
+    """
 
     trial: int
-    robot_time: float  # seconds of robot time at the trial's end
+    robot_time: float  # seconds of robot time at the trial's end, over the whole run
     steps: int
     mean_reward: float  # per step
-    mean_speed: float  # m/s, the reward's speed term where the environment reports one
-    replays: int
-    mean_k: float
-    capped_share: float
-    mean_abs_d: float
-    wall_time: float  # seconds since the run started
+    mean_speed: float  # m/s, from info (SPEED_KEYS) where the environment reports it, else NaN
+    replays: int  # done during the trial
+    mean_k: float  # mean K drawn by those replays
+    capped_share: float  # share of the replays' terms whose density-ratio product was capped
+    mean_abs_d: float  # mean |d| (or |z|) over those terms
+    wall_time: float  # wall-clock seconds since the run started, over every resume
+    deadline_misses: int = 0  # real-time clock: control periods whose work overran
+    terms: dict[str, float] = field(default_factory=dict)
+
+    def row(self) -> dict[str, Any]:
+        """The CSV row: the fields, with each reward term as a column of its own."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "terms"}
+        out.update(self.terms)
+        return out
+
+
+#: The CSV columns every run has, in order; reward-term columns follow.
+TRIAL_COLUMNS = tuple(f.name for f in fields(Trial) if f.name != "terms")
+
+
+def trial_rows(trials: Sequence[Trial]) -> tuple[list[str], list[dict[str, Any]]]:
+    """The CSV header and rows of ``trials``."""
+    terms = list(trials[0].terms) if trials else []
+    return [*TRIAL_COLUMNS, *terms], [t.row() for t in trials]
+
+
+def write_trials_csv(path: str | Path, trials: Sequence[Trial]) -> None:
+    """Writes the per-trial records atomically (a temporary file renamed over the target)."""
+    path = Path(path)
+    header, rows = trial_rows(trials)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=header)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
 
 
 def control_period(env: Any) -> float:
-    """Seconds of robot time per control step."""
-    base = env.unwrapped
+    """Seconds of robot time per control step of ``env``.
+
+    felis/HalfCheetah-v0 says so in ``config["control_dt"]``, Gymnasium's MuJoCo and classic
+    control tasks in ``dt``, a :class:`FunctionEnv` or :class:`Robot` in ``control_period``;
+    otherwise ``1 / metadata["render_fps"]``.
+    """
+    period = getattr(env, "control_period", None)
+    if isinstance(period, int | float) and period > 0:
+        return float(period)
+    base = getattr(env, "unwrapped", env)
     config = getattr(base, "config", None)
     if isinstance(config, dict) and "control_dt" in config:
         return float(config["control_dt"])
-    return float(getattr(base, "dt", 0.0) or 1.0 / base.metadata.get("render_fps", 1))
+    dt = getattr(base, "dt", None)
+    if isinstance(dt, int | float) and dt > 0:
+        return float(dt)
+    fps = getattr(base, "metadata", {}).get("render_fps")
+    if fps:
+        return 1.0 / float(fps)
+    raise ValueError(
+        f"cannot tell the control period of {env!r}: give it a `control_period` attribute "
+        "(seconds of robot time per step)"
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Environments that are not Gymnasium's
+# --------------------------------------------------------------------------------------------
+class FunctionEnv:
+    """Two plain functions as an environment the runner can drive.
+
+    Args:
+        reset: ``reset() -> state`` starts a trial (the runner passes no seed).
+        step: ``step(action) -> (next_state, reward, terminal, truncated)`` or the same with an
+            ``info`` dict as a fifth item (``info["reward_*"]`` become reward-term columns).
+        control_period: Seconds of robot time per step.
+    """
+
+    def __init__(
+        self,
+        reset: Callable[[], Any],
+        step: Callable[[np.ndarray], tuple[Any, ...]],
+        control_period: float,
+    ) -> None:
+        if not (math.isfinite(control_period) and control_period > 0):
+            raise ValueError(f"control_period must be a positive number, got {control_period!r}")
+        self._reset, self._step = reset, step
+        self.control_period = float(control_period)
+
+    def reset(self, *, seed: int | None = None) -> tuple[Any, dict[str, Any]]:
+        return self._reset(), {}
+
+    def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        out = self._step(action)
+        if len(out) == 4:
+            return (*out, {})
+        return out
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """A machine that runs by itself between control steps.
+
+    In the real-time clock the runner calls ``send(action)``, lets the agent learn, then
+    ``receive()``, which waits for the machine's next control tick and returns what
+    ``step(action)`` would. The machine's own clock paces the loop, and the learning happens
+    while it moves. ``control_period`` is the seconds between ticks.
+    """
+
+    control_period: float
+
+    def reset(self, *, seed: int | None = None) -> tuple[Any, dict[str, Any]]: ...
+    def send(self, action: np.ndarray) -> None: ...
+    def receive(self) -> tuple[Any, float, bool, bool, dict[str, Any]]: ...
+
+
+# --------------------------------------------------------------------------------------------
+# Clocks
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SimulatedClock:
+    """As fast as possible: exactly nu(t) replays after every step; reproducible."""
+
+    name: str = field(default="simulated", init=False)
+
+
+@dataclass(frozen=True)
+class RealTimeClock:
+    """One control step per control period of wall-clock time.
+
+    Args:
+        period: Seconds of wall-clock time per control step; the environment's control period
+            (:func:`control_period`) if ``None``.
+        now: A monotonic clock in seconds (injected so that tests can use a fake one).
+        sleep: Sleeps for the given seconds.
+        margin: Seconds kept free before each deadline for the runner's own work after
+            learning; learning also stops one replay's duration early, since a replay that has
+            started runs to its end.
+    """
+
+    period: float | None = None
+    now: Callable[[], float] = time.perf_counter
+    sleep: Callable[[float], None] = time.sleep
+    margin: float = 50e-6
+    name: str = field(default="real-time", init=False)
+
+
+@dataclass
+class RealTimeStats:
+    """What the real-time clock measured over a :meth:`Runner.run` call."""
+
+    steps: int
+    replays: int
+    deadline_misses: int
+    robot_time: float
+    wall_time: float
+
+    @property
+    def miss_share(self) -> float:
+        return self.deadline_misses / self.steps if self.steps else 0.0
+
+    @property
+    def replays_per_step(self) -> float:
+        return self.replays / self.steps if self.steps else 0.0
+
+    @property
+    def real_time_factor(self) -> float:
+        """Robot seconds per wall-clock second."""
+        return self.robot_time / self.wall_time if self.wall_time > 0 else 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# The runner
+# --------------------------------------------------------------------------------------------
+class Runner:
+    """Drives ``agent`` on ``env`` step by step, keeping each trial's accounts.
+
+    The runner's whole state (step and trial counts, the current state, the trial in progress)
+    is in :meth:`snapshot`; with the agent's bytes and the environment's own state that is a
+    checkpoint. Call :meth:`run` as often as needed: each call continues where the last ended.
+
+    Args:
+        env: A Gymnasium environment, a :class:`FunctionEnv`, a :class:`Robot` or anything with
+            ``reset(seed=...)`` and ``step(action)``.
+        agent: A :class:`felis.Agent` (or anything with ``act``, ``observe``, ``learn``,
+            ``replays_due``).
+        clock: ``"simulated"``, ``"real-time"``, or a :class:`SimulatedClock` /
+            :class:`RealTimeClock`.
+        seed: Seed of the first ``env.reset``; later trials continue the environment's RNG.
+        on_trial_end: Called with each :class:`Trial` as it ends; returning ``False`` stops the
+            run after that step.
+        start_wall_time: Wall-clock seconds already spent (a resumed run's).
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        agent: Any,
+        *,
+        clock: str | SimulatedClock | RealTimeClock = "simulated",
+        seed: int | None = 0,
+        on_trial_end: Callable[[Trial], bool | None] | None = None,
+        start_wall_time: float = 0.0,
+    ) -> None:
+        if isinstance(clock, str):
+            if clock == "simulated":
+                clock = SimulatedClock()
+            elif clock == "real-time":
+                clock = RealTimeClock()
+            else:
+                raise ValueError(f"clock must be 'simulated' or 'real-time', got {clock!r}")
+        self.env = env
+        self.agent = agent
+        self.clock = clock
+        self.seed = seed
+        self.on_trial_end = on_trial_end
+        self.dt = control_period(env)
+        self.period = clock.period if isinstance(clock, RealTimeClock) and clock.period else self.dt
+        base = getattr(env, "unwrapped", env)
+        # Environments without get_state() are checkpointed between trials; a resume redoes
+        # the last reset from the RNG state it drew from, kept here.
+        self._base_env = None if hasattr(base, "get_state") else base
+        self.reset_rng: Any = None
+        self.stop_requested = False
+        """Set (e.g. from a signal handler) to end :meth:`run` after the current step."""
+        self.steps = 0
+        self.trials = 0
+        self.wall_time = float(start_wall_time)
+        # Sequential BAC learns in observe(): learn() would only return empty statistics.
+        self._replays = getattr(agent, "algorithm", None) != "bac"
+        self._is_robot = isinstance(env, Robot) and not hasattr(env, "step")
+        self._obs: Any = None
+        self._term_keys: tuple[str, ...] | None = None
+        self._speed_key: str | None = None
+        self._has_speed = False
+        self._term_count = 0
+        self._getter: Callable[[dict[str, Any]], tuple[float, ...]] | None = None
+        self._replay_cost = 0.0  # seconds per replay, as last measured by the real-time clock
+        self._reset_trial()
+
+    # ------------------------------------------------------------------------------------
+    @property
+    def robot_time(self) -> float:
+        """Seconds of robot time over the run."""
+        return self.steps * self.dt
+
+    @property
+    def at_trial_start(self) -> bool:
+        """Whether no step of the current trial has been taken."""
+        return not self._rewards
+
+    def _reset_trial(self) -> None:
+        self._rewards: list[float] = []
+        self._rows: list[tuple[float, ...]] = []  # per step: the reward terms, then the speed
+        self._learned = [0, 0.0, 0.0, 0.0, 0.0]  # replays, sum K, terms, capped terms, sum |d|
+        self._misses = 0
+
+    def _start(self) -> None:
+        obs, _ = self.env.reset(seed=self.seed)
+        self._obs = obs
+
+    def _reset(self) -> Any:
+        base = self._base_env
+        if base is not None and getattr(base, "np_random", None) is not None:
+            self.reset_rng = base.np_random.bit_generator.state
+        obs, _ = self.env.reset()
+        return obs
+
+    def _keys_from(self, info: dict[str, Any]) -> None:
+        terms = tuple(k for k in info if k.startswith("reward_"))
+        speed = next((k for k in SPEED_KEYS if k in info), None)
+        self._set_keys(terms, speed)
+
+    def _set_keys(self, terms: tuple[str, ...], speed: str | None) -> None:
+        self._term_keys, self._speed_key = terms, speed
+        keys = (*terms, speed) if speed else terms
+        if not keys:
+            self._getter = lambda info: ()
+        elif len(keys) == 1:
+            key = keys[0]
+            self._getter = lambda info: (info[key],)
+        else:
+            self._getter = operator.itemgetter(*keys)
+        self._has_speed = speed is not None
+        self._term_count = len(terms)
+
+    def _end_trial(self, started: float, now: Callable[[], float]) -> bool:
+        rewards, n = self._rewards, len(self._rewards)
+        columns = list(zip(*self._rows, strict=True)) if self._rows else []
+        keys = self._term_keys or ()
+        terms = {k: sum(c) / n for k, c in zip(keys, columns[: self._term_count], strict=True)}
+        speed = sum(columns[-1]) / n if self._has_speed and columns else math.nan
+        replays, k_sum, terms_sum, capped_sum, abs_d_sum = self._learned
+        self.trials += 1
+        trial = Trial(
+            trial=self.trials,
+            robot_time=self.steps * self.dt,
+            steps=n,
+            mean_reward=sum(rewards) / n,
+            mean_speed=speed,
+            replays=replays,
+            mean_k=k_sum / replays if replays else 0.0,
+            capped_share=capped_sum / terms_sum if terms_sum else 0.0,
+            mean_abs_d=abs_d_sum / terms_sum if terms_sum else 0.0,
+            wall_time=self.wall_time + (now() - started),
+            deadline_misses=self._misses,
+            terms=terms,
+        )
+        self._reset_trial()
+        if self.on_trial_end is not None and self.on_trial_end(trial) is False:
+            self.stop_requested = True
+        return True
+
+    # ------------------------------------------------------------------------------------
+    def run(self, steps: int, *, to_trial_end: bool = False) -> RealTimeStats:
+        """Takes up to ``steps`` control steps (more if ``to_trial_end`` and a trial is in
+        progress: then it stops at the first trial end after them).
+
+        Stops early after a step when :attr:`stop_requested` is set (by a callback or a
+        signal handler). Returns what the clock measured over the call.
+        """
+        if steps < 0:
+            raise ValueError(f"steps must be >= 0, got {steps}")
+        if self._obs is None:
+            self._start()
+        if isinstance(self.clock, RealTimeClock):
+            return self._run_real_time(steps, to_trial_end)
+        return self._run_simulated(steps, to_trial_end)
+
+    def _run_simulated(self, steps: int, to_trial_end: bool) -> RealTimeStats:
+        # The hot loop: locals for every attribute, one branch per optional piece, no dict built.
+        env, agent = self.env, self.agent
+        act, observe, learn = agent.act, agent.observe, agent.learn
+        is_robot = self._is_robot
+        env_step = None if is_robot else env.step
+        replaying = self._replays
+        now = time.perf_counter
+        started = now()
+        start_steps = self.steps
+        total_replays = 0
+        obs = self._obs
+        rewards, rows, learned = self._rewards, self._rows, self._learned
+        getter = self._getter
+        remaining = steps
+        while remaining > 0 or (to_trial_end and rewards):
+            remaining -= 1
+            action = act(obs)
+            if is_robot:
+                env.send(action)
+                next_obs, reward, terminal, truncated, info = env.receive()
+            else:
+                next_obs, reward, terminal, truncated, info = env_step(action)
+            terminal, truncated = bool(terminal), bool(truncated)
+            observe(reward, next_obs, terminal, truncated)
+            if replaying:
+                stats = learn()
+                n = stats["replays"]
+                if n:
+                    total_replays += n
+                    terms = stats["mean_terms"] * n
+                    learned[0] += n
+                    learned[1] += stats["mean_k"] * n
+                    learned[2] += terms
+                    learned[3] += stats["capped_share"] * terms
+                    learned[4] += stats["mean_abs_d"] * terms
+            if getter is None:
+                self._keys_from(info)
+                getter = self._getter
+            rewards.append(reward)
+            rows.append(getter(info))
+            self.steps += 1
+            if terminal or truncated:
+                self._end_trial(started, now)
+                rewards, rows, learned = self._rewards, self._rows, self._learned
+                obs = self._reset()
+            else:
+                obs = next_obs
+            if self.stop_requested:
+                break
+        self._obs = obs
+        wall = now() - started
+        self.wall_time += wall
+        done = self.steps - start_steps
+        return RealTimeStats(done, total_replays, 0, done * self.dt, wall)
+
+    def _run_real_time(self, steps: int, to_trial_end: bool) -> RealTimeStats:
+        clock = self.clock
+        assert isinstance(clock, RealTimeClock)
+        now, sleep, margin, period = clock.now, clock.sleep, clock.margin, self.period
+        env, agent = self.env, self.agent
+        act, observe, learn = agent.act, agent.observe, agent.learn
+        is_robot = self._is_robot
+        replaying = self._replays
+        start_steps = self.steps
+        total_replays = total_misses = 0
+        obs = self._obs
+        started = now()
+        deadline = started + period
+        remaining = steps
+        while remaining > 0 or (to_trial_end and self._rewards):
+            remaining -= 1
+            action = act(obs)
+            if is_robot:
+                # The machine moves through the period by itself: learn while it does.
+                env.send(action)
+                next_obs = None
+            else:
+                next_obs, reward, terminal, truncated, info = env.step(action)
+                terminal, truncated = bool(terminal), bool(truncated)
+                observe(reward, next_obs, terminal, truncated)
+            n = 0
+            if replaying:
+                due = agent.replays_due
+                begun = now()
+                # Stop one replay early: a replay that has started runs to its end.
+                budget = deadline - margin - begun - self._replay_cost
+                if due and budget > 0:
+                    stats = learn(max_replays=due, time_budget=budget)
+                    n = stats["replays"]
+                    if n:
+                        ended = now()
+                        self._replay_cost = (ended - begun) / n
+                        terms = stats["mean_terms"] * n
+                        learned = self._learned
+                        learned[0] += n
+                        learned[1] += stats["mean_k"] * n
+                        learned[2] += terms
+                        learned[3] += stats["capped_share"] * terms
+                        learned[4] += stats["mean_abs_d"] * terms
+            total_replays += n
+            finished = now()
+            missed = finished > deadline
+            if is_robot:
+                # receive() waits for the machine's tick; its return starts the next period.
+                next_obs, reward, terminal, truncated, info = env.receive()
+                terminal, truncated = bool(terminal), bool(truncated)
+                observe(reward, next_obs, terminal, truncated)
+                # On time, receive() returned at the tick; late, the tick was at the deadline.
+                deadline = deadline + period if missed else now() + period
+            elif missed:
+                # Start the next period now rather than catch up with a burst of short ones.
+                deadline = finished + period
+            else:
+                sleep(deadline - finished)
+                deadline += period
+            if missed:
+                total_misses += 1
+                self._misses += 1
+            if self._getter is None:
+                self._keys_from(info)
+            self._rewards.append(reward)
+            self._rows.append(self._getter(info))  # type: ignore[misc]
+            self.steps += 1
+            if terminal or truncated:
+                self._end_trial(started, now)
+                obs = self._reset()
+            else:
+                obs = next_obs
+            if self.stop_requested:
+                break
+        self._obs = obs
+        wall = now() - started
+        self.wall_time += wall
+        done = self.steps - start_steps
+        return RealTimeStats(done, total_replays, total_misses, done * self.dt, wall)
+
+    # ------------------------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any]:
+        """The runner's state between steps (plain numbers, lists and one array)."""
+        if self._obs is None:
+            self._start()
+        return {
+            "steps": self.steps,
+            "trials": self.trials,
+            "wall_time": self.wall_time,
+            "obs": np.array(self._obs, dtype=np.float64),
+            "obs_dtype": str(np.asarray(self._obs).dtype),
+            "rewards": [float(r) for r in self._rewards],
+            "rows": [[float(x) for x in row] for row in self._rows],
+            "learned": list(self._learned),
+            "misses": self._misses,
+            "term_keys": None if self._term_keys is None else list(self._term_keys),
+            "speed_key": self._speed_key,
+            "replay_cost": self._replay_cost,
+        }
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        """Continue from a :meth:`snapshot`; the environment must be restored alongside."""
+        self.steps = int(snapshot["steps"])
+        self.trials = int(snapshot["trials"])
+        self.wall_time = float(snapshot["wall_time"])
+        self._obs = np.asarray(snapshot["obs"]).astype(snapshot.get("obs_dtype", "float64"))
+        self._rewards = [float(r) for r in snapshot["rewards"]]
+        self._rows = [tuple(row) for row in snapshot["rows"]]
+        learned = snapshot["learned"]
+        self._learned = [int(learned[0]), *(float(x) for x in learned[1:])]
+        self._misses = int(snapshot["misses"])
+        self._replay_cost = float(snapshot.get("replay_cost", 0.0))
+        keys = snapshot["term_keys"]
+        if keys is None:
+            self._term_keys, self._speed_key, self._getter = None, None, None
+        else:
+            self._set_keys(tuple(keys), snapshot["speed_key"])
 
 
 def run(
@@ -51,61 +578,17 @@ def run(
     seed: int = 0,
     on_trial_end: Callable[[Trial], None] | None = None,
 ) -> list[Trial]:
-    """Trains `agent` on `env` for `robot_seconds` of robot time in the simulated clock."""
-    dt = control_period(env)
-    total_steps = int(round(robot_seconds / dt))
+    """Trains ``agent`` on ``env`` for ``robot_seconds`` of robot time in the simulated clock.
+
+    A shortcut for :class:`Runner` that returns the trials ended.
+    """
     trials: list[Trial] = []
-    state, _ = env.reset(seed=seed)
-    rewards: list[float] = []
-    speeds: list[float] = []
-    replays, k_sum, capped_sum, terms_sum, abs_d_sum = 0, 0.0, 0.0, 0.0, 0.0
-    started = time.perf_counter()
-    for t in range(1, total_steps + 1):
-        action = agent.act(state)
-        next_state, reward, terminal, truncated, info = env.step(action)
-        agent.observe(float(reward), next_state, bool(terminal), bool(truncated))
-        stats = agent.learn()
-        n = stats["replays"]
-        if n:
-            replays += n
-            k_sum += stats["mean_k"] * n
-            terms = stats["mean_terms"] * n
-            terms_sum += terms
-            capped_sum += stats["capped_share"] * terms
-            abs_d_sum += stats["mean_abs_d"] * terms
-        rewards.append(float(reward))
-        speeds.append(float(info.get("reward_speed", np.nan)))
-        if terminal or truncated:
-            trial = Trial(
-                trial=len(trials) + 1,
-                robot_time=t * dt,
-                steps=len(rewards),
-                mean_reward=float(np.mean(rewards)),
-                mean_speed=float(np.mean(speeds)),
-                replays=replays,
-                mean_k=k_sum / replays if replays else 0.0,
-                capped_share=capped_sum / terms_sum if terms_sum else 0.0,
-                mean_abs_d=abs_d_sum / terms_sum if terms_sum else 0.0,
-                wall_time=time.perf_counter() - started,
-            )
-            trials.append(trial)
-            if on_trial_end is not None:
-                on_trial_end(trial)
-            rewards, speeds = [], []
-            replays, k_sum, capped_sum, terms_sum, abs_d_sum = 0, 0.0, 0.0, 0.0, 0.0
-            state, _ = env.reset()
-        else:
-            state = next_state
+
+    def record(trial: Trial) -> None:
+        trials.append(trial)
+        if on_trial_end is not None:
+            on_trial_end(trial)
+
+    runner = Runner(env, agent, seed=seed, on_trial_end=record)
+    runner.run(int(round(robot_seconds / runner.dt)))
     return trials
-
-
-def write_trials_csv(path: str | Path, trials: list[Trial]) -> None:
-    """Writes the per-trial records atomically (a temporary file renamed over the target)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=[x.name for x in fields(Trial)])
-        writer.writeheader()
-        for trial in trials:
-            writer.writerow(asdict(trial))
-    os.replace(tmp, path)

@@ -1,0 +1,163 @@
+"""Checkpoints of a run: everything needed to continue it exactly, in one atomic file.
+
+A checkpoint is a ZIP archive (stored, not compressed: it is written while the robot runs) with
+two members:
+
+- ``agent.bin``: :meth:`felis.Agent.to_bytes` — parameters, database, counters, traces, RNG;
+- ``checkpoint.json``: the format version, what the run is (algorithm, environment id, shapes,
+  configuration), the runner's state (step and trial counts, the current observation, the trial
+  in progress) and the environment's state (for felis/HalfCheetah-v0 MuJoCo's full physics
+  state, its RNG and the trial clock, from ``get_state()``; for other environments, taken at a
+  trial's end, the RNG that their next ``reset`` draws from). NumPy arrays are stored as raw
+  bytes in base64, so every float comes back bit for bit.
+
+Files are written to a temporary name, flushed to disk and renamed over the target, so a crash
+leaves the previous checkpoint intact; :class:`CheckpointStore` keeps the last few.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import re
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from felis._core import CheckpointError
+
+__all__ = ["FORMAT_VERSION", "CheckpointStore", "read_checkpoint", "write_checkpoint"]
+
+FORMAT_VERSION = 1
+_META = "checkpoint.json"
+_AGENT = "agent.bin"
+_NAME = re.compile(r"^step-(\d{12})\.ckpt$")
+
+
+def _encode(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        data = np.ascontiguousarray(obj)
+        return {
+            "__ndarray__": base64.b64encode(data.tobytes()).decode("ascii"),
+            "dtype": data.dtype.str,
+            "shape": list(data.shape),
+        }
+    if isinstance(obj, dict):
+        return {str(k): _encode(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_encode(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def _decode(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        if "__ndarray__" in obj:
+            raw = base64.b64decode(obj["__ndarray__"])
+            return np.frombuffer(raw, dtype=np.dtype(obj["dtype"])).reshape(obj["shape"]).copy()
+        return {k: _decode(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_decode(v) for v in obj]
+    return obj
+
+
+def write_checkpoint(path: str | Path, meta: dict[str, Any], agent_bytes: bytes) -> Path:
+    """Writes a checkpoint atomically: a temporary file, fsync'ed, renamed over ``path``."""
+    path = Path(path)
+    text = json.dumps({"format": FORMAT_VERSION, **_encode(meta)}, allow_nan=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED) as archive:
+                archive.writestr(_META, text)
+                archive.writestr(_AGENT, agent_bytes)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+    return path
+
+
+def _fsync_dir(directory: Path) -> None:
+    # The rename itself is durable only once the directory is; not every platform allows it.
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], bytes]:
+    """Reads a checkpoint: its metadata and the agent's bytes.
+
+    Raises:
+        CheckpointError: the file is missing, not a felis checkpoint, damaged, or of another
+            format version.
+    """
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            meta = json.loads(archive.read(_META))
+            agent_bytes = archive.read(_AGENT)
+    except FileNotFoundError:
+        raise CheckpointError(f"no checkpoint at {path}") from None
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise CheckpointError(f"{path} is not a readable felis checkpoint ({err})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT_VERSION:
+        version = meta.get("format") if isinstance(meta, dict) else None
+        raise CheckpointError(
+            f"{path} has checkpoint format {version!r}; this felis reads format {FORMAT_VERSION}"
+        )
+    return _decode(meta), agent_bytes
+
+
+class CheckpointStore:
+    """A folder of checkpoints named by step (``step-000000360000.ckpt``), keeping the last
+    ``keep``."""
+
+    def __init__(self, directory: str | Path, keep: int = 3) -> None:
+        if keep < 1:
+            raise ValueError(f"keep must be >= 1, got {keep}")
+        self.directory = Path(directory)
+        self.keep = keep
+
+    def paths(self) -> list[Path]:
+        """The checkpoints present, oldest first."""
+        if not self.directory.is_dir():
+            return []
+        found = [
+            (int(m.group(1)), p) for p in self.directory.iterdir() if (m := _NAME.match(p.name))
+        ]
+        return [p for _, p in sorted(found)]
+
+    def latest(self) -> Path | None:
+        """The newest checkpoint, or ``None``."""
+        paths = self.paths()
+        return paths[-1] if paths else None
+
+    def save(self, step: int, meta: dict[str, Any], agent_bytes: bytes) -> Path:
+        """Writes the checkpoint of ``step`` and deletes all but the newest ``keep``."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        path = write_checkpoint(self.directory / f"step-{step:012d}.ckpt", meta, agent_bytes)
+        for old in self.paths()[: -self.keep]:
+            old.unlink(missing_ok=True)
+        return path
+
+    def discard_after(self, step: int) -> None:
+        """Deletes checkpoints of later steps than ``step`` (a run resumed from an older one)."""
+        for path in self.paths():
+            match = _NAME.match(path.name)
+            if match and int(match.group(1)) > step:
+                path.unlink(missing_ok=True)

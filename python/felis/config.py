@@ -1,0 +1,315 @@
+"""A run's configuration: what to learn, on what, for how long, with which settings.
+
+A :class:`Config` is read from and written to TOML (``config.toml`` in every run folder; pass it
+back with ``felis train --config`` to repeat the run). Every learner setting of the paper is
+there, with the paper's value as its default (:func:`felis.default_settings`)::
+
+    [run]
+    algorithm = "replaying-bac"
+    env = "felis/HalfCheetah-v0"
+    seed = 0
+    clock = "simulated"
+    robot_hours = 7.0
+
+    [settings]        # any of SETTINGS; what is left out takes the paper's value
+    c0 = 100
+
+    [env_options]     # keyword arguments of the environment's constructor
+    fall_penalty = 300.0
+
+A run folder's ``config.toml`` also has a ``[versions]`` table (felis, Python, NumPy, MuJoCo,
+...), which is ignored when the file is read back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "CLOCKS",
+    "DEFAULT_ROBOT_HOURS",
+    "SETTINGS",
+    "Config",
+    "ConfigError",
+    "dumps_toml",
+    "load_config",
+    "parse_toml",
+]
+
+#: Robot hours of a run when neither ``robot_hours`` nor ``steps`` is given: the length of the
+#: paper's Replaying BAC curves (Fig. 2, middle).
+DEFAULT_ROBOT_HOURS = 7.0
+
+CLOCKS = ("simulated", "real-time")
+
+#: Every learner setting: its meaning and whether it is a whole number. Each algorithm has a
+#: subset of them; the defaults are the paper's, from :func:`felis.default_settings`.
+SETTINGS: dict[str, tuple[str, bool]] = {
+    "actor_hidden": ("M^A, hidden arctan units of the actor mu(s; theta)", True),
+    "critic_hidden": ("M^C, hidden arctan units of the critic V(s; v)", True),
+    "sigma": ("the policy's standard deviation: C = sigma^2 I", False),
+    "beta_theta": ("beta^theta, the actor's step size", False),
+    "beta_v": ("beta^v, the critic's step size", False),
+    "gamma": ("gamma, the discount factor", False),
+    "lambda": ("lambda, the eligibility traces' decay (BAC only)", False),
+    "alpha": ("alpha, the discount of the replayed sum (replay)", False),
+    "rho": ("rho: K ~ Geom(rho), P(K = m) = (1 - rho) rho^m (replay)", False),
+    "database_size": ("N, tuples the database keeps (replay)", True),
+    "c0": ("c0: nu(t) = min(c0, floor(c1 t)) replays per step (replay)", True),
+    "c1": ("c1: nu(t) = min(c0, floor(c1 t)) replays per step (replay)", False),
+    "b": ("b, the cap of the cumulative density-ratio product (replay)", False),
+}
+
+_RUN_KEYS = {
+    "algorithm": str,
+    "env": str,
+    "seed": int,
+    "clock": str,
+    "robot_hours": float,
+    "steps": int,
+    "checkpoint_minutes": float,
+    "keep_checkpoints": int,
+    "kernels": str,
+}
+_KERNELS = ("auto", "avx512", "avx2+fma", "baseline")
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot run: the message names the key or file at fault."""
+
+
+@dataclass
+class Config:
+    """Everything that defines a run (and nothing about where its files go).
+
+    Attributes:
+        algorithm: ``"bac"``, ``"replaying-bac"`` or ``"olpomdp"``.
+        env: A Gymnasium id: ``felis/HalfCheetah-v0`` or any Box/Box task.
+        seed: Seeds the agent and the environment's first reset.
+        clock: ``"simulated"`` (reproducible, as fast as possible) or ``"real-time"``.
+        robot_hours: Budget in hours of robot time (:data:`DEFAULT_ROBOT_HOURS` when neither
+            this nor ``steps`` is set).
+        steps: Budget in control steps, instead of ``robot_hours``.
+        checkpoint_minutes: Robot minutes between periodic checkpoints.
+        keep_checkpoints: How many of the latest checkpoints to keep.
+        kernels: Caps the Rust kernels used (``"auto"``: the fastest the CPU runs).
+        settings: Learner settings that differ from the paper's (see :data:`SETTINGS`).
+        env_options: Keyword arguments of the environment's constructor.
+    """
+
+    algorithm: str = "replaying-bac"
+    env: str = "felis/HalfCheetah-v0"
+    seed: int = 0
+    clock: str = "simulated"
+    robot_hours: float | None = None
+    steps: int | None = None
+    checkpoint_minutes: float = 10.0
+    keep_checkpoints: int = 3
+    kernels: str = "auto"
+    settings: dict[str, float] = field(default_factory=dict)
+    env_options: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> Config:
+        """Checks what can be checked without building the agent; returns ``self``.
+
+        Settings are checked by :class:`felis.Agent` itself, whose messages name the setting
+        and its range.
+        """
+        import felis
+
+        if self.algorithm not in felis.algorithms():
+            raise ConfigError(
+                f"unknown algorithm {self.algorithm!r}; choose one of "
+                + ", ".join(felis.algorithms())
+            )
+        if self.clock not in CLOCKS:
+            raise ConfigError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
+        if self.kernels not in _KERNELS:
+            raise ConfigError(f"kernels must be one of {', '.join(_KERNELS)}, got {self.kernels!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ConfigError(f"seed must be a whole number >= 0, got {self.seed!r}")
+        if self.robot_hours is not None and self.steps is not None:
+            raise ConfigError("give the budget as robot_hours or as steps, not both")
+        if self.robot_hours is not None and not (
+            math.isfinite(self.robot_hours) and self.robot_hours > 0
+        ):
+            raise ConfigError(f"robot_hours must be a positive number, got {self.robot_hours!r}")
+        if self.steps is not None and (not isinstance(self.steps, int) or self.steps < 1):
+            raise ConfigError(f"steps must be a whole number >= 1, got {self.steps!r}")
+        if not (math.isfinite(self.checkpoint_minutes) and self.checkpoint_minutes > 0):
+            raise ConfigError(
+                f"checkpoint_minutes must be a positive number, got {self.checkpoint_minutes!r}"
+            )
+        if not isinstance(self.keep_checkpoints, int) or self.keep_checkpoints < 1:
+            raise ConfigError(
+                f"keep_checkpoints must be a whole number >= 1, got {self.keep_checkpoints!r}"
+            )
+        for name in self.settings:
+            if name not in SETTINGS:
+                raise ConfigError(
+                    f"unknown setting {name!r}; the settings are: " + ", ".join(SETTINGS)
+                )
+        return self
+
+    def total_steps(self, control_period: float) -> int:
+        """The budget in control steps, for an environment with this control period."""
+        if self.steps is not None:
+            return self.steps
+        hours = DEFAULT_ROBOT_HOURS if self.robot_hours is None else self.robot_hours
+        return max(1, int(round(hours * 3600.0 / control_period)))
+
+    def agent_settings(self) -> dict[str, float]:
+        """Keyword arguments of :class:`felis.Agent` (``lambda`` passed by that name)."""
+        return dict(self.settings)
+
+    def replace(self, **changes: Any) -> Config:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    # -- TOML ---------------------------------------------------------------------------
+    def to_toml(
+        self,
+        *,
+        full_settings: dict[str, float] | None = None,
+        versions: dict[str, Any] | None = None,
+    ) -> str:
+        """The configuration as TOML; ``full_settings`` (e.g. ``agent.settings``) writes every
+        setting, so that the file does not depend on the defaults of a later felis."""
+        run: dict[str, Any] = {
+            "algorithm": self.algorithm,
+            "env": self.env,
+            "seed": self.seed,
+            "clock": self.clock,
+        }
+        if self.steps is not None:
+            run["steps"] = self.steps
+        else:
+            run["robot_hours"] = (
+                DEFAULT_ROBOT_HOURS if self.robot_hours is None else float(self.robot_hours)
+            )
+        run["checkpoint_minutes"] = float(self.checkpoint_minutes)
+        run["keep_checkpoints"] = self.keep_checkpoints
+        run["kernels"] = self.kernels
+        tables: dict[str, dict[str, Any]] = {
+            "run": run,
+            "settings": dict(full_settings if full_settings is not None else self.settings),
+            "env_options": dict(self.env_options),
+        }
+        if versions:
+            tables["versions"] = dict(versions)
+        header = (
+            "# felis run configuration. Repeat the run with: felis train --config config.toml\n"
+        )
+        return header + dumps_toml(tables)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, source: str = "config") -> Config:
+        """Builds a Config from parsed TOML, rejecting unknown tables and keys."""
+        known_tables = {"run", "settings", "env_options", "versions"}
+        for table in data:
+            if table not in known_tables:
+                raise ConfigError(
+                    f"{source}: unknown table or key {table!r} (known tables: "
+                    + ", ".join(sorted(known_tables))
+                    + ")"
+                )
+            if not isinstance(data[table], dict):
+                raise ConfigError(f"{source}: {table!r} must be a table ([{table}])")
+        values: dict[str, Any] = {}
+        for key, value in data.get("run", {}).items():
+            kind = _RUN_KEYS.get(key)
+            if kind is None:
+                raise ConfigError(
+                    f"{source}: unknown key run.{key} (known: " + ", ".join(_RUN_KEYS) + ")"
+                )
+            values[key] = _typed(f"{source}: run.{key}", value, kind)
+        settings: dict[str, float] = {}
+        for key, value in data.get("settings", {}).items():
+            if key not in SETTINGS:
+                raise ConfigError(
+                    f"{source}: unknown setting settings.{key} (settings: "
+                    + ", ".join(SETTINGS)
+                    + ")"
+                )
+            settings[key] = _typed(f"{source}: settings.{key}", value, float)
+        config = cls(**values, settings=settings, env_options=dict(data.get("env_options", {})))
+        try:
+            return config.validate()
+        except ConfigError as err:
+            raise ConfigError(f"{source}: {err}") from None
+
+
+def _typed(where: str, value: Any, kind: type) -> Any:
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return value if isinstance(value, int) else float(value)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} must be a whole number, got {value!r}")
+        return value
+    if not isinstance(value, str):
+        raise ConfigError(f"{where} must be a string, got {value!r}")
+    return value
+
+
+def parse_toml(text: str, *, source: str = "config") -> dict[str, Any]:
+    """Parses TOML text, turning parse errors into :class:`ConfigError`."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{source} is not valid TOML: {err}") from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Reads a Config from a TOML file (a run folder's ``config.toml`` works as it is)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"cannot read config {path}: {err}") from None
+    return Config.from_dict(parse_toml(text, source=str(path)), source=str(path))
+
+
+# -- writing TOML (the subset felis needs: tables of scalars and lists of scalars) -------------
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        text = repr(value)  # the shortest text that reads back to the same float
+        return text if any(c in text for c in ".en") else text + ".0"
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # JSON's escapes are TOML's
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {type(value).__name__} {value!r} as TOML")
+
+
+def _toml_key(key: str) -> str:
+    bare = key.replace("_", "").replace("-", "").isalnum() and key.isascii()
+    return key if bare else json.dumps(key)
+
+
+def dumps_toml(tables: dict[str, dict[str, Any]]) -> str:
+    """Writes tables of scalars (and lists of scalars) as TOML."""
+    parts = []
+    for name, table in tables.items():
+        lines = [f"[{_toml_key(name)}]"]
+        for key, value in table.items():
+            if isinstance(value, dict):
+                raise TypeError(f"nested table {name}.{key} is not supported")
+            lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
+        parts.append("\n".join(lines) + "\n")
+    return "\n".join(parts)

@@ -1,0 +1,148 @@
+"""``felis.evaluate``: how well the learned policy's mean action does, over N fresh trials.
+
+The agent acts with ``explore=False`` (the mean action mu(s; theta)), observes nothing and
+learns nothing; the environment is a new one, seeded apart from training.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import felis
+from felis.config import Config, parse_toml
+from felis.runner import SPEED_KEYS
+
+__all__ = ["EvalTrial", "Evaluation", "evaluate", "policy_source"]
+
+#: Seed of the first evaluation trial: far from the small seeds runs are trained with.
+EVAL_SEED = 1_000_000
+
+
+@dataclass
+class EvalTrial:
+    """One evaluation trial."""
+
+    steps: int
+    mean_reward: float  # per step
+    mean_speed: float  # m/s (NaN where the environment reports no speed)
+    distance: float  # metres forward (NaN where the environment reports no position)
+    fell: bool  # ended by a terminal state rather than the time limit
+
+
+@dataclass
+class Evaluation:
+    """The trials of :func:`evaluate` and their averages."""
+
+    env: str
+    trials: list[EvalTrial] = field(default_factory=list)
+
+    @property
+    def mean_reward(self) -> float:
+        """Average reward per step over the trials (each trial weighted equally)."""
+        return float(np.mean([t.mean_reward for t in self.trials]))
+
+    @property
+    def mean_speed(self) -> float:
+        return float(np.mean([t.mean_speed for t in self.trials]))
+
+    @property
+    def falls(self) -> int:
+        return sum(t.fell for t in self.trials)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "env": self.env,
+            "trials": len(self.trials),
+            "mean_reward": self.mean_reward,
+            "mean_speed": self.mean_speed,
+            "falls": self.falls,
+            "per_trial": [t.__dict__ for t in self.trials],
+        }
+
+
+def policy_source(
+    source: Any, *, kernels: str = "auto"
+) -> tuple[felis.Agent, Config | None, int | None]:
+    """An agent, its run's config and the run's step count at the checkpoint, from an
+    :class:`felis.Agent` (config and steps are ``None``), a run folder or a checkpoint file."""
+    if isinstance(source, felis.Agent):
+        return source, None, None
+    from felis.training import load_agent  # training imports this module's users
+
+    path = Path(source)
+    agent, meta = load_agent(path, kernels=kernels)
+    config = Config.from_dict(parse_toml(meta["config"], source=f"{path} (config)"))
+    return agent, config, int(meta["runner"]["steps"])
+
+
+def evaluate(
+    source: Any,
+    *,
+    trials: int = 10,
+    seed: int = EVAL_SEED,
+    env: str | None = None,
+    env_options: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+) -> Evaluation:
+    """Runs the mean action of a policy for ``trials`` trials.
+
+    Args:
+        source: A :class:`felis.Agent`, a run folder (its latest checkpoint) or a checkpoint.
+        trials: How many trials.
+        seed: Seed of the first trial's reset; later trials continue the environment's RNG.
+        env: Environment id; the run's by default (required for a bare agent).
+        env_options: Keyword arguments of the environment; the run's by default.
+        max_steps: Cut each trial after this many steps.
+    """
+    if trials < 1:
+        raise ValueError(f"trials must be >= 1, got {trials}")
+    agent, config, _ = policy_source(source)
+    env_id = env or (config.env if config else None)
+    if env_id is None:
+        raise ValueError("evaluating a bare agent needs env=... (an environment id)")
+    options = env_options if env_options is not None else (config.env_options if config else {})
+    environment = felis.envs.make(env_id, **options)
+    obs_dim, act_dim = environment.observation_space.shape[0], environment.action_space.shape[0]
+    if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
+        raise felis.CheckpointError(
+            f"the agent is for {agent.obs_dim} observations and {agent.act_dim} actions; "
+            f"{env_id} has {obs_dim} and {act_dim}"
+        )
+    result = Evaluation(env=env_id)
+    obs, info = environment.reset(seed=seed)
+    try:
+        for _ in range(trials):
+            result.trials.append(_trial(environment, agent, obs, info, max_steps))
+            obs, info = environment.reset()
+    finally:
+        environment.close()
+    return result
+
+
+def _trial(env: Any, agent: felis.Agent, obs: Any, info: dict[str, Any], max_steps: int | None):
+    start_x = info.get("x_position", math.nan)
+    rewards, speeds, steps, fell = 0.0, 0.0, 0, False
+    speed_key = None
+    while max_steps is None or steps < max_steps:
+        obs, reward, terminal, truncated, info = env.step(agent.act(obs, explore=False))
+        steps += 1
+        rewards += float(reward)
+        if speed_key is None:
+            speed_key = next((k for k in SPEED_KEYS if k in info), "")
+        speeds += float(info[speed_key]) if speed_key else math.nan
+        if terminal or truncated:
+            fell = bool(terminal)
+            break
+    x = info.get("x_position", math.nan)
+    return EvalTrial(
+        steps=steps,
+        mean_reward=rewards / steps,
+        mean_speed=speeds / steps,
+        distance=float(x - start_x),
+        fell=fell,
+    )

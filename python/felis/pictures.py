@@ -1,0 +1,150 @@
+"""``felis render``: a clip (GIF or MP4) of one trial of the mean action, and a filmstrip PNG in
+the style of the paper's Fig. 3 (the robot's poses drawn along the track)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["render_trial"]
+
+
+def render_trial(
+    source: Any,
+    *,
+    video: str | Path | None = None,
+    filmstrip: str | Path | None = None,
+    env: str | None = None,
+    seed: int = 1_000_000,
+    seconds: float | None = None,
+    start: float = 0.0,
+    renderer: str = "stick",
+    poses: int = 12,
+    spread: float = 0.0,
+    fps: float = 25.0,
+    title: str | None = None,
+) -> dict[str, Path]:
+    """Runs one trial of the mean action of ``source`` (an agent, a run folder or a
+    checkpoint) and draws it.
+
+    Args:
+        video: A ``.gif`` or ``.mp4`` path (MP4 needs imageio-ffmpeg), or ``None``.
+        filmstrip: A ``.png`` path, or ``None``.
+        env: Environment id; the run's by default.
+        seed: Seed of the trial's reset.
+        seconds: Robot seconds to draw at most (the rest of the trial by default).
+        start: Robot seconds of the trial to run before drawing (e.g. past the start-up).
+        renderer: ``"stick"`` (matplotlib, no OpenGL) or ``"mujoco"`` (MuJoCo's renderer,
+            headless through EGL); environments other than felis/HalfCheetah-v0 always use
+            their own ``rgb_array`` rendering.
+        poses: Poses in the filmstrip.
+        spread: Extra metres between consecutive poses of the filmstrip, to separate them.
+        fps: Frame rate of the clip (robot time runs at real speed).
+        title: The filmstrip's title (says the run's robot time by default).
+
+    Returns:
+        The paths written, by kind (``"video"``, ``"filmstrip"``).
+    """
+    import felis
+    from felis.envs.render import filmstrip as draw_filmstrip
+    from felis.envs.render import save_clip, save_pose_clip
+    from felis.evaluation import policy_source
+    from felis.runner import control_period
+
+    if renderer not in ("stick", "mujoco"):
+        raise ValueError(f"renderer must be 'stick' or 'mujoco', got {renderer!r}")
+    if video is None and filmstrip is None:
+        raise ValueError("nothing to render: give a video path, a filmstrip path or both")
+    agent, config, run_steps = policy_source(source)
+    env_id = env or (config.env if config else None)
+    if env_id is None:
+        raise ValueError("rendering a bare agent needs env=... (an environment id)")
+    options = dict(config.env_options) if config and env_id == config.env else {}
+    half_cheetah = env_id == felis.envs.HALF_CHEETAH_ID
+    use_frames = not half_cheetah or renderer == "mujoco"
+    if use_frames:
+        options["render_mode"] = "rgb_array"
+    environment = felis.envs.make(env_id, **options)
+    dt = control_period(environment)
+    if not start >= 0:
+        raise ValueError(f"start must be >= 0 seconds, got {start!r}")
+    first = int(round(start / dt))
+    max_steps = None if seconds is None else first + max(1, int(round(seconds / dt)))
+    stride = max(1, round(1.0 / (fps * dt)))
+
+    def policy(state: np.ndarray) -> np.ndarray:
+        return agent.act(state, explore=False)
+
+    written: dict[str, Path] = {}
+    try:
+        frames: list[np.ndarray] = []
+        trace: list[np.ndarray] = []
+        base = environment.unwrapped
+        obs, _ = environment.reset(seed=seed)
+        steps = 0
+        while True:
+            drawing = steps >= first
+            if half_cheetah and drawing:
+                trace.append(base.chain_points())
+            if use_frames and drawing and (steps - first) % stride == 0:
+                frames.append(environment.render())
+            if max_steps is not None and steps >= max_steps:
+                break
+            obs, _, terminal, truncated, info = environment.step(policy(obs))
+            steps += 1
+            if info.get("unstable") or terminal or truncated:
+                if half_cheetah and not info.get("unstable") and steps >= first:
+                    trace.append(base.chain_points())
+                break
+    finally:
+        environment.close()
+    if (half_cheetah and not trace) or (use_frames and not frames):
+        raise ValueError(f"the trial ended after {steps * dt:g} s, before start={start:g} s")
+
+    robot = "" if run_steps is None else f" after {run_steps * dt / 3600:.2f} robot hours"
+    caption = title or f"{agent.algorithm}, mean action{robot}"
+    if video is not None:
+        if use_frames:
+            written["video"] = save_clip(video, frames, fps=1.0 / (stride * dt))
+        else:
+            written["video"] = save_pose_clip(video, trace, dt=dt, fps=fps)
+    if filmstrip is not None:
+        path = Path(filmstrip)
+        if path.suffix.lower() != ".png":
+            raise ValueError(f"the filmstrip must be a .png, got {path.name!r}")
+        if half_cheetah:
+            fig = draw_filmstrip(trace, count=poses, spread=spread, dt=dt, title=caption)
+            if first:
+                _shift_time_labels(fig, first * dt)
+        else:
+            fig = _frame_strip(frames, poses, caption)
+        fig.savefig(path, dpi=100)
+        written["filmstrip"] = path
+    return written
+
+
+def _shift_time_labels(fig: Any, offset: float) -> None:
+    # filmstrip() labels poses from 0 s; with a start offset, relabel them with trial time.
+    for ax in fig.axes:
+        for text in ax.texts:
+            label = text.get_text()
+            if label.endswith(" s"):
+                text.set_text(f"{float(label[:-2]) + offset:.2f} s")
+
+
+def _frame_strip(frames: list[np.ndarray], count: int, title: str) -> Any:
+    # Environments without chain points: a row of evenly spaced rendered frames.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    chosen = np.unique(np.round(np.linspace(0, len(frames) - 1, min(count, len(frames)))))
+    fig = Figure(figsize=(2.0 * len(chosen), 2.4))
+    FigureCanvasAgg(fig)
+    for i, index in enumerate(chosen.astype(int)):
+        ax = fig.add_subplot(1, len(chosen), i + 1)
+        ax.imshow(frames[index])
+        ax.set_axis_off()
+    fig.suptitle(title)
+    return fig

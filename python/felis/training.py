@@ -1,0 +1,480 @@
+"""``felis.train`` and ``felis.resume``: a whole run, with its folder, logs and checkpoints.
+
+::
+
+    import felis
+
+    result = felis.train(algorithm="replaying-bac", robot_hours=0.5, seed=0,
+                         run_dir="runs/rb-seed0",
+                         on_trial_end=lambda trial: print(trial.trial, trial.mean_reward))
+    felis.resume("runs/rb-seed0", robot_hours=1.0)   # continue the same run to 1 robot hour
+
+A run is a :class:`~felis.config.Config`; the keyword arguments of :func:`train` are its fields.
+Without ``run_dir`` nothing is written to disk. Periodic checkpoints, and one at the end or on
+SIGINT/SIGTERM, let :func:`resume` continue a run; in the simulated clock the continued run is
+bit-identical to one never stopped (trials.csv rows and the agent's final bytes).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import felis
+from felis._core import CheckpointError
+from felis.checkpoint import CheckpointStore, read_checkpoint
+from felis.config import Config, ConfigError
+from felis.progress import Progress
+from felis.runner import RealTimeClock, Runner, SimulatedClock, Trial
+from felis.runs import RunFolder, TensorBoardLog, TrialLog, versions
+
+__all__ = ["TrainResult", "load_agent", "make_agent", "make_env", "resume", "train"]
+
+
+@dataclass
+class TrainResult:
+    """What a call of :func:`train` or :func:`resume` did.
+
+    Attributes:
+        agent: The agent, as trained.
+        trials: The trials ended in this call.
+        run_dir: The run folder, or ``None``.
+        steps: Control steps of the run so far (all sessions).
+        robot_time: Seconds of robot time of the run so far.
+        wall_time: Wall-clock seconds of the run so far (all sessions).
+        stopped: ``"budget"``, ``"callback"``, ``"SIGINT"`` or ``"SIGTERM"``.
+        checkpoint: The last checkpoint written, or ``None``.
+        deadline_misses: Control periods that overran in this call (real-time clock).
+        replays: Replays done in this call.
+    """
+
+    agent: felis.Agent
+    trials: list[Trial]
+    run_dir: Path | None
+    steps: int
+    robot_time: float
+    wall_time: float
+    stopped: str
+    checkpoint: Path | None = None
+    deadline_misses: int = 0
+    replays: int = 0
+    session_robot_time: float = 0.0
+    session_wall_time: float = 0.0
+    env: Any = field(default=None, repr=False)
+
+    @property
+    def real_time_factor(self) -> float:
+        """Robot seconds per wall second over this call."""
+        if self.session_wall_time <= 0:
+            return 0.0
+        return self.session_robot_time / self.session_wall_time
+
+
+def make_env(config: Config) -> Any:
+    """The run's environment; a bad id or option raises :class:`ConfigError`."""
+    try:
+        return felis.envs.make(config.env, **config.env_options)
+    except (ValueError, TypeError) as err:
+        raise ConfigError(str(err).splitlines()[0]) from None
+    except Exception as err:  # Gymnasium raises its own error types for bad ids and versions
+        raise ConfigError(f"cannot make environment {config.env!r}: {err}") from None
+
+
+def _dims(env: Any) -> tuple[int, int]:
+    obs, act = env.observation_space.shape, env.action_space.shape
+    if len(obs) != 1 or len(act) != 1:
+        raise ConfigError(
+            f"felis' agents need flat Box spaces; the environment has observation shape {obs} "
+            f"and action shape {act}"
+        )
+    return int(obs[0]), int(act[0])
+
+
+def make_agent(config: Config, env: Any) -> felis.Agent:
+    """A new agent for ``env``; a setting out of range raises :class:`ConfigError`."""
+    obs_dim, act_dim = _dims(env)
+    try:
+        return felis.Agent(
+            config.algorithm,
+            obs_dim,
+            act_dim,
+            seed=config.seed,
+            kernels=config.kernels,
+            **config.agent_settings(),
+        )
+    except (ValueError, TypeError) as err:
+        raise ConfigError(str(err)) from None
+
+
+def _env_state(env: Any, runner: Runner) -> dict[str, Any]:
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    if hasattr(base, "get_state"):
+        return {"kind": "full", "state": base.get_state()}
+    # Other environments are checkpointed between trials, with the RNG their last reset drew
+    # from: a resume redoes that reset.
+    return {"kind": "reset_rng", "state": runner.reset_rng}
+
+
+def _exact_anywhere(env: Any) -> bool:
+    return hasattr(getattr(env, "unwrapped", env), "get_state")
+
+
+def load_agent(path: str | Path, *, kernels: str = "auto") -> tuple[felis.Agent, dict[str, Any]]:
+    """The agent of a checkpoint file or of a run folder's latest checkpoint, and the
+    checkpoint's metadata."""
+    path = Path(path)
+    if path.is_dir():
+        store = RunFolder.open(path).checkpoints()
+        latest = store.latest()
+        if latest is None:
+            raise CheckpointError(f"run folder {path} has no checkpoint yet")
+        path = latest
+    meta, agent_bytes = read_checkpoint(path)
+    try:
+        agent = felis.Agent.from_bytes(agent_bytes, kernels=kernels)
+    except ValueError as err:
+        raise CheckpointError(f"{path}: {err}") from None
+    return agent, meta
+
+
+def _check_match(what: str, agent: felis.Agent, config: Config, env: Any) -> None:
+    obs_dim, act_dim = _dims(env)
+    if agent.algorithm != config.algorithm:
+        raise CheckpointError(
+            f"{what} holds a {agent.algorithm} agent, but the run is {config.algorithm}"
+        )
+    if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
+        raise CheckpointError(
+            f"{what} holds an agent for {agent.obs_dim} observations and {agent.act_dim} "
+            f"actions; {config.env} has {obs_dim} and {act_dim}"
+        )
+    for name, value in config.settings.items():
+        if agent.settings.get(name) != value:
+            raise CheckpointError(
+                f"{what} holds an agent with {name} = {agent.settings.get(name)!r}, but the "
+                f"run's config says {name} = {value!r}"
+            )
+    if agent.seed != config.seed:
+        raise CheckpointError(
+            f"{what} holds an agent of seed {agent.seed}, but the run's config says {config.seed}"
+        )
+
+
+class _Session:
+    """One process's share of a run: the loop between checkpoints, signals and logs."""
+
+    def __init__(
+        self,
+        config: Config,
+        env: Any,
+        agent: felis.Agent,
+        folder: RunFolder | None,
+        *,
+        on_trial_end: Callable[[Trial], bool | None] | None,
+        on_checkpoint: Callable[[Path], None] | None,
+        progress: str,
+        tensorboard: bool | str,
+        handle_signals: bool,
+        clock: SimulatedClock | RealTimeClock | None,
+        resume_meta: dict[str, Any] | None = None,
+    ) -> None:
+        self.config, self.env, self.agent, self.folder = config, env, agent, folder
+        self.user_on_trial_end, self.on_checkpoint = on_trial_end, on_checkpoint
+        self.handle_signals = handle_signals
+        self.trials: list[Trial] = []
+        self.stopped = "budget"
+        self.checkpoint: Path | None = None
+        if clock is None:
+            clock = RealTimeClock() if config.clock == "real-time" else SimulatedClock()
+        start_wall = float(resume_meta["runner"]["wall_time"]) if resume_meta else 0.0
+        self.runner = Runner(
+            env,
+            agent,
+            clock=clock,
+            seed=config.seed,
+            on_trial_end=self._on_trial_end,
+            start_wall_time=start_wall,
+        )
+        self.dt = self.runner.dt
+        self.total = config.total_steps(self.dt)
+        self.every = max(1, int(round(config.checkpoint_minutes * 60.0 / self.dt)))
+        self.store: CheckpointStore | None = None
+        self.log: TrialLog | None = None
+        self.tb: TensorBoardLog | None = None
+        if resume_meta is not None:
+            self._restore(resume_meta)
+        if folder is not None:
+            self.store = folder.checkpoints(keep=config.keep_checkpoints)
+            kept = self.runner.trials if resume_meta is not None else None
+            self.log = TrialLog(folder.trials_path, keep_rows=kept)
+            if resume_meta is not None:
+                self.store.discard_after(self.runner.steps)
+            use_tb = tensorboard is True or (tensorboard == "auto" and TensorBoardLog.available())
+            if use_tb:
+                self.tb = TensorBoardLog(
+                    folder.tensorboard_path,
+                    purge_from=self.runner.trials + 1 if resume_meta is not None else None,
+                )
+        self.progress = Progress(self.total, self.dt, mode=progress, start_steps=self.runner.steps)
+
+    def _restore(self, meta: dict[str, Any]) -> None:
+        env_state = meta["env"]
+        self.env.reset(seed=self.config.seed)  # wrappers want a reset before any step
+        base = getattr(self.env, "unwrapped", self.env)
+        snapshot = meta["runner"]
+        try:
+            if env_state["kind"] == "full":
+                base.set_state(env_state["state"])
+            elif env_state["state"] is not None:
+                base.np_random.bit_generator.state = env_state["state"]
+                obs, _ = self.env.reset()
+                snapshot = {**snapshot, "obs": np.asarray(obs, dtype=np.float64)}
+        except (ValueError, KeyError, TypeError, AttributeError) as err:
+            raise CheckpointError(
+                f"the checkpoint's environment state does not fit {self.config.env}: {err}"
+            ) from None
+        self.runner.restore(snapshot)
+        self.runner.reset_rng = env_state["state"] if env_state["kind"] != "full" else None
+
+    # ----------------------------------------------------------------------------------
+    def _on_trial_end(self, trial: Trial) -> bool | None:
+        self.trials.append(trial)
+        if self.log is not None:
+            self.log.append(trial)
+        if self.tb is not None:
+            self.tb.add_trial(trial)
+        self.progress.on_trial(trial)
+        if self.user_on_trial_end is not None and self.user_on_trial_end(trial) is False:
+            self.stopped = "callback"
+            return False
+        return None
+
+    def _save(self) -> None:
+        if self.store is None:
+            return
+        runner = self.runner
+        if self.log is not None:
+            self.log.sync()
+        if self.tb is not None:
+            self.tb.flush()
+        meta = {
+            "algorithm": self.config.algorithm,
+            "env_id": self.config.env,
+            "obs_dim": self.agent.obs_dim,
+            "act_dim": self.agent.act_dim,
+            "config": self.config.to_toml(),
+            "runner": runner.snapshot(),
+            "env": _env_state(self.env, runner),
+        }
+        self.checkpoint = self.store.save(runner.steps, meta, self.agent.to_bytes())
+        if self.on_checkpoint is not None:
+            self.on_checkpoint(self.checkpoint)
+
+    def _signal(self, signum: int, frame: Any) -> None:
+        self.stopped = signal.Signals(signum).name
+        self.runner.stop_requested = True
+        # A second signal of the same kind ends the process without waiting for the step.
+        signal.signal(signum, signal.SIG_DFL)
+
+    def run(self) -> TrainResult:
+        runner = self.runner
+        previous: dict[int, Any] = {}
+        if self.handle_signals and threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                previous[signum] = signal.signal(signum, self._signal)
+        exact = _exact_anywhere(self.env)
+        replays = misses = 0
+        wall0 = runner.wall_time
+        steps0 = runner.steps
+        try:
+            while runner.steps < self.total and not runner.stop_requested:
+                next_checkpoint = (runner.steps // self.every + 1) * self.every
+                target = min(next_checkpoint, self.total)
+                stats = runner.run(target - runner.steps, to_trial_end=not exact)
+                replays += stats.replays
+                misses += stats.deadline_misses
+                if runner.stop_requested and not exact and not runner.at_trial_start:
+                    # Checkpoints of such environments are taken between trials.
+                    runner.stop_requested = False
+                    stats = runner.run(0, to_trial_end=True)
+                    replays += stats.replays
+                    misses += stats.deadline_misses
+                    runner.stop_requested = True
+                if runner.steps < self.total and not runner.stop_requested:
+                    self._save()
+            self._save()
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+            self.progress.close()
+            if self.log is not None:
+                self.log.close()
+            if self.tb is not None:
+                self.tb.close()
+        return TrainResult(
+            agent=self.agent,
+            trials=self.trials,
+            run_dir=self.folder.path if self.folder else None,
+            steps=runner.steps,
+            robot_time=runner.robot_time,
+            wall_time=runner.wall_time,
+            stopped=self.stopped,
+            checkpoint=self.checkpoint,
+            deadline_misses=misses,
+            replays=replays,
+            session_robot_time=(runner.steps - steps0) * self.dt,
+            session_wall_time=runner.wall_time - wall0,
+            env=self.env,
+        )
+
+
+_Callback = Callable[[Trial], "bool | None"]
+
+
+def train(
+    config: Config | None = None,
+    *,
+    run_dir: str | Path | None = None,
+    force: bool = False,
+    on_trial_end: _Callback | None = None,
+    on_checkpoint: Callable[[Path], None] | None = None,
+    progress: str = "none",
+    tensorboard: bool | str = "auto",
+    handle_signals: bool = True,
+    clock: SimulatedClock | RealTimeClock | None = None,
+    **fields: Any,
+) -> TrainResult:
+    """Trains a new agent; see :class:`~felis.config.Config` for the run's fields.
+
+    Args:
+        config: The run; ``Config()`` (Replaying BAC on felis/HalfCheetah-v0 with the paper's
+            settings, 7 robot hours) if ``None``. Keyword ``fields`` override its fields, e.g.
+            ``algorithm="bac", robot_hours=1, settings={"c0": 100}``.
+        run_dir: The run folder to create (config.toml, trials.csv, checkpoints/,
+            tensorboard/); nothing is written if ``None``.
+        force: Replace ``run_dir`` if it is an existing run folder.
+        on_trial_end: Called with each :class:`~felis.runner.Trial`; return ``False`` to stop
+            (a checkpoint is written).
+        on_checkpoint: Called with each checkpoint's path once it is written.
+        progress: ``"bar"``, ``"lines"``, ``"none"`` or ``"auto"`` (see
+            :class:`~felis.progress.Progress`).
+        tensorboard: ``"auto"`` writes TensorBoard scalars if the package is installed.
+        handle_signals: On SIGINT/SIGTERM finish the step, checkpoint and return
+            (``stopped="SIGINT"``); only in the main thread.
+        clock: A clock object (e.g. a :class:`~felis.runner.RealTimeClock` with an injected
+            ``now``/``sleep``) instead of the one ``config.clock`` names.
+
+    Raises:
+        ConfigError: a bad configuration or run folder; nothing has been written then.
+    """
+    config = (config or Config()).replace(**fields) if fields else (config or Config())
+    config.validate()
+    env = make_env(config)
+    agent = make_agent(config, env)
+    folder = None
+    if run_dir is not None:
+        RunFolder.check_new(run_dir, force=force)
+        folder = RunFolder.create(run_dir, force=force)
+        folder.write_config(
+            config.to_toml(full_settings=agent.settings, versions=versions(agent.kernels))
+        )
+    session = _Session(
+        config,
+        env,
+        agent,
+        folder,
+        on_trial_end=on_trial_end,
+        on_checkpoint=on_checkpoint,
+        progress=progress,
+        tensorboard=tensorboard,
+        handle_signals=handle_signals,
+        clock=clock,
+    )
+    return session.run()
+
+
+def resume(
+    run_dir: str | Path,
+    *,
+    robot_hours: float | None = None,
+    steps: int | None = None,
+    on_trial_end: _Callback | None = None,
+    on_checkpoint: Callable[[Path], None] | None = None,
+    progress: str = "none",
+    tensorboard: bool | str = "auto",
+    handle_signals: bool = True,
+    clock: SimulatedClock | RealTimeClock | None = None,
+) -> TrainResult:
+    """Continues a run from its latest checkpoint, to its budget or to a new one.
+
+    The logs are rolled back to the checkpoint first. In the simulated clock the result is
+    the same, bit for bit, as a run never stopped.
+
+    Raises:
+        ConfigError: ``run_dir`` is not a run folder or its config.toml is bad.
+        CheckpointError: no checkpoint, a damaged one, or one of another run.
+    """
+    folder = RunFolder.open(run_dir)
+    config = folder.read_config()
+    if robot_hours is not None or steps is not None:
+        config = config.replace(robot_hours=robot_hours, steps=steps).validate()
+    env = make_env(config)
+    store = folder.checkpoints(keep=config.keep_checkpoints)
+    latest = store.latest()
+    if latest is None:
+        raise CheckpointError(f"run folder {folder.path} has no checkpoint to resume from")
+    meta, agent_bytes = read_checkpoint(latest)
+    if meta.get("algorithm") != config.algorithm or meta.get("env_id") != config.env:
+        raise CheckpointError(
+            f"{latest} is a checkpoint of {meta.get('algorithm')} on {meta.get('env_id')}, "
+            f"but {folder.config_path} says {config.algorithm} on {config.env}"
+        )
+    try:
+        agent = felis.Agent.from_bytes(agent_bytes, kernels=config.kernels)
+    except ValueError as err:
+        raise CheckpointError(f"{latest}: {err}") from None
+    _check_match(str(latest), agent, config, env)
+    if robot_hours is not None or steps is not None:
+        text = folder.config_path.read_text(encoding="utf-8")
+        folder.write_config(_with_budget(text, config))
+    session = _Session(
+        config,
+        env,
+        agent,
+        folder,
+        on_trial_end=on_trial_end,
+        on_checkpoint=on_checkpoint,
+        progress=progress,
+        tensorboard=tensorboard,
+        handle_signals=handle_signals,
+        clock=clock,
+        resume_meta=meta,
+    )
+    return session.run()
+
+
+def _with_budget(text: str, new: Config) -> str:
+    # Rewrites only the budget line of config.toml, keeping its settings and versions as they are.
+    lines = [
+        line
+        for line in text.splitlines()
+        if not line.startswith("robot_hours =") and not line.startswith("steps =")
+    ]
+    budget = (
+        f"steps = {new.steps}"
+        if new.steps is not None
+        else f"robot_hours = {float(new.robot_hours or 0.0)!r}"
+    )
+    out, inserted = [], False
+    for line in lines:
+        out.append(line)
+        if not inserted and line.startswith("clock ="):
+            out.append(budget)
+            inserted = True
+    return "\n".join(out) + "\n"

@@ -1,0 +1,267 @@
+"""The felis command end to end on tiny budgets, and its answers to bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import felis
+from felis import cli
+from felis.config import SETTINGS
+
+TINY = [
+    "--c0",
+    "3",
+    "--database-size",
+    "2000",
+    "--progress",
+    "none",
+    "--checkpoint-minutes",
+    "0.05",
+]
+
+
+def felis_cli(*argv: str | Path) -> int:
+    return cli.main([str(a) for a in argv])
+
+
+def csv_rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k != "wall_time"} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    """A 12-robot-second run of Replaying BAC, made by the CLI."""
+    path = tmp_path_factory.mktemp("cli") / "run"
+    assert felis_cli("train", "--steps", "1200", "--run-dir", path, *TINY) == 0
+    return path
+
+
+def test_train_writes_a_run_folder(run_dir: Path, capsys) -> None:
+    assert sorted(p.name for p in run_dir.iterdir() if p.name != "tensorboard") == [
+        "checkpoints",
+        "config.toml",
+        "trials.csv",
+    ]
+    assert len(csv_rows(run_dir / "trials.csv")) == 2
+    config = felis.load_config(run_dir / "config.toml")
+    assert config.steps == 1200 and config.settings["c0"] == 3
+
+
+def test_resume_continues_to_the_same_rows_as_one_run(run_dir: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    assert felis_cli("train", "--resume", copy, "--steps", "2100", "--progress", "none") == 0
+    whole = tmp_path / "whole"
+    assert felis_cli("train", "--steps", "2100", "--run-dir", whole, *TINY) == 0
+    assert csv_rows(copy / "trials.csv") == csv_rows(whole / "trials.csv")
+    a, _ = felis.load_agent(copy)
+    b, _ = felis.load_agent(whole)
+    assert a.to_bytes() == b.to_bytes()
+
+
+def test_config_file_repeats_a_run(run_dir: Path, tmp_path: Path) -> None:
+    again = tmp_path / "again"
+    code = felis_cli("train", "--config", run_dir / "config.toml", "--run-dir", again,
+                     "--progress", "none")  # fmt: skip
+    assert code == 0
+    assert csv_rows(again / "trials.csv") == csv_rows(run_dir / "trials.csv")
+
+
+def test_evaluate_reports_reward_and_speed(run_dir: Path, capsys) -> None:
+    assert felis_cli("evaluate", run_dir, "--trials", "2", "--max-steps", "100", "--json") == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["trials"] == 2 and report["env"] == "felis/HalfCheetah-v0"
+    assert [t["steps"] for t in report["per_trial"]] == [100, 100]
+    assert np.isfinite(report["mean_reward"]) and np.isfinite(report["mean_speed"])
+    assert felis_cli("evaluate", run_dir, "--trials", "1", "--max-steps", "50") == 0
+    assert "mean over 1 trials" in capsys.readouterr().out
+
+
+def test_render_writes_a_clip_and_a_filmstrip(run_dir: Path, tmp_path: Path) -> None:
+    gif, png = tmp_path / "trial.gif", tmp_path / "strip.png"
+    code = felis_cli("render", run_dir, "--seconds", "0.5", "--video", gif, "--filmstrip", png,
+                     "--poses", "5")  # fmt: skip
+    assert code == 0
+    assert gif.read_bytes()[:6] == b"GIF89a" and png.read_bytes()[:4] == b"\x89PNG"
+    import imageio.v3 as iio
+
+    assert iio.imread(gif, index=None).shape[0] == 13, "0.5 s at 25 frames per second"
+
+
+def test_plot_draws_runs_and_the_pilots_csv(run_dir: Path, tmp_path: Path) -> None:
+    pilot = tmp_path / "pilot.csv"
+    with open(pilot, "w", newline="") as f:  # the pilot's columns only
+        writer = csv.writer(f)
+        writer.writerow(["trial", "robot_time", "steps", "mean_reward", "mean_speed", "replays",
+                         "mean_k", "capped_share", "mean_abs_d", "wall_time"])  # fmt: skip
+        for i in range(1, 31):
+            writer.writerow([i, 5.0 * i, 500, -0.1 + 0.01 * i, 0.02 * i, 15000, 9, 0, 0.1, i])
+    out = tmp_path / "curve.png"
+    code = felis_cli("plot", run_dir, pilot, "-o", out, "--window", "10", "--x", "robot-hours")
+    assert code == 0 and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_export_runs_with_numpy_alone(run_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "policy.npz"
+    assert felis_cli("export", run_dir, "-o", out) == 0
+    # The snippet of docs/usage.md, verbatim in spirit: no felis below this line.
+    with np.load(out) as policy:
+        hidden, output = policy["hidden"], policy["output"]
+        env, sigma = str(policy["env"]), float(policy["sigma"])
+
+    def mu(state):
+        h = np.arctan(np.append(state, 1.0) @ hidden)
+        return output @ np.append(h, 1.0)
+
+    agent, _ = felis.load_agent(run_dir)
+    states = np.random.default_rng(0).normal(size=(5, 31))
+    for s in states:
+        np.testing.assert_allclose(mu(s), agent.act(s, explore=False), rtol=1e-12, atol=1e-12)
+    assert env == "felis/HalfCheetah-v0" and sigma == 5.0
+    np.testing.assert_allclose(felis.load_policy(out)(states[0]), mu(states[0]))
+
+
+def test_help_explains_every_option(capsys) -> None:
+    assert felis_cli("train", "--help") == 0
+    text = capsys.readouterr().out
+    for name in SETTINGS:
+        assert f"--{name.replace('_', '-')}" in text, name
+    assert "replaying-bac 2.1e-05" in text and "bac 5e-05" in text
+    for command in ("evaluate", "render", "plot", "export", "bench"):
+        assert felis_cli(command, "--help") == 0
+        assert "usage: felis " + command in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------------------------
+# Bad input: one line, exit code 2, nothing written
+# --------------------------------------------------------------------------------------------
+def one_line_error(capsys, *argv: str | Path) -> str:
+    code = felis_cli(*argv)
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1, err
+    return err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--algorithm", "ppo"], "unknown algorithm 'ppo'"),
+        (["--env", "NoSuchEnv-v9"], "unknown environment id 'NoSuchEnv-v9'"),
+        (["--c0", "-1"], "c0 must be a whole number >= 0"),
+        (["--gamma", "1.5"], "gamma must be in [0, 1)"),
+        (["--lambda", "0.5"], "'lambda' is not a setting of replaying-bac"),
+        (["--steps", "0"], "steps must be a whole number >= 1"),
+        (["--steps", "ten"], "invalid int value"),
+        (["--env", "Pendulum-v1", "--env-option", "nonsense=1"], "nonsense"),
+    ],
+)
+def test_bad_settings(argv, message, tmp_path: Path, capsys) -> None:
+    err = one_line_error(capsys, "train", "--run-dir", tmp_path / "run", *argv)
+    assert message in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_bad_config_files(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # where the default run folder would go
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[run\nalgorithm = 'bac'\n")
+    assert "not valid TOML" in one_line_error(capsys, "train", "--config", broken)
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text("[run]\nalgoritm = 'bac'\n")
+    assert "unknown key run.algoritm" in one_line_error(capsys, "train", "--config", unknown)
+    setting = tmp_path / "setting.toml"
+    setting.write_text("[settings]\nc2 = 1.0\n")
+    assert "unknown setting settings.c2" in one_line_error(capsys, "train", "--config", setting)
+    kind = tmp_path / "kind.toml"
+    kind.write_text("[run]\nseed = 'zero'\n")
+    assert "run.seed must be a whole number" in one_line_error(capsys, "train", "--config", kind)
+    missing = tmp_path / "missing.toml"
+    assert "cannot read config" in one_line_error(capsys, "train", "--config", missing)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "broken.toml",
+        "kind.toml",
+        "setting.toml",
+        "unknown.toml",
+    ]
+
+
+def test_existing_run_folder_is_not_overwritten(run_dir: Path, tmp_path: Path, capsys) -> None:
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    before = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    err = one_line_error(capsys, "train", "--run-dir", copy, *TINY)
+    assert "exists" in err and "--resume" in err and "--force" in err
+    assert {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()} == before
+    other = tmp_path / "not-a-run"
+    other.mkdir()
+    (other / "precious.txt").write_text("keep me")
+    err = one_line_error(capsys, "train", "--run-dir", other, "--force", *TINY)
+    assert "not a felis run folder" in err and (other / "precious.txt").exists()
+
+
+def test_mismatched_and_damaged_checkpoints(run_dir: Path, tmp_path: Path, capsys) -> None:
+    # A run folder whose config says BAC but whose checkpoint holds Replaying BAC.
+    other = tmp_path / "other"
+    shutil.copytree(run_dir, other)
+    config = other / "config.toml"
+    text = config.read_text()
+    config.write_text(text.replace('algorithm = "replaying-bac"', 'algorithm = "bac"'))
+    err = one_line_error(capsys, "train", "--resume", other)
+    assert "replaying-bac" in err and "bac" in err
+    config.write_text(text.replace("c0 = 3", "c0 = 100"))
+    assert "c0 = 3, but the run's config says c0 = 100" in one_line_error(
+        capsys, "train", "--resume", other
+    )
+    # Another environment's shapes.
+    err = one_line_error(capsys, "evaluate", run_dir, "--env", "Pendulum-v1")
+    assert "31 observations and 6 actions" in err and "Pendulum-v1 has 3 and 1" in err
+    # A damaged checkpoint.
+    damaged = tmp_path / "damaged"
+    shutil.copytree(run_dir, damaged)
+    latest = sorted((damaged / "checkpoints").iterdir())[-1]
+    latest.write_bytes(b"not a checkpoint")
+    rows_before = (damaged / "trials.csv").read_bytes()
+    assert "not a readable felis checkpoint" in one_line_error(capsys, "train", "--resume", damaged)
+    assert (damaged / "trials.csv").read_bytes() == rows_before
+    # Not a run folder; options that would change a resumed run.
+    assert "not a felis run folder" in one_line_error(capsys, "train", "--resume", tmp_path)
+    err = one_line_error(capsys, "train", "--resume", run_dir, "--c0", "100")
+    assert "--c0 cannot change it" in err
+
+
+def test_ctrl_c_checkpoints_and_exits(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "felis.cli", "train", "--steps", "100000000", "--run-dir",
+         str(run), "--c0", "3", "--database-size", "2000", "--progress", "lines"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        deadline = time.monotonic() + 60
+        for line in proc.stderr:  # wait until the first trial is reported
+            if "trial 1 " in line or time.monotonic() > deadline:
+                break
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, out
+    assert "stopped by SIGINT" in out and f"felis train --resume {run}" in out
+    checkpoint = sorted((run / "checkpoints").iterdir())[-1]
+    meta, _ = felis.checkpoint.read_checkpoint(checkpoint)
+    assert meta["runner"]["trials"] == len(csv_rows(run / "trials.csv")) >= 1

@@ -1,0 +1,174 @@
+"""felis.train / felis.resume: run folders, exact resumes, signals, callbacks, real time."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import felis
+from felis.checkpoint import CheckpointStore, read_checkpoint
+
+# Small enough to be fast (about 70 us a step), big enough to exercise every part of the loop.
+FAST = {"c0": 3, "database_size": 2000}
+EVERY_300_STEPS = 0.05  # robot minutes between checkpoints at 100 Hz
+
+
+def rows(run_dir: Path) -> list[dict[str, str]]:
+    """trials.csv without wall_time, the one column that measures the machine."""
+    with open(run_dir / "trials.csv", newline="") as f:
+        return [{k: v for k, v in r.items() if k != "wall_time"} for r in csv.DictReader(f)]
+
+
+def train(run_dir: Path, steps: int, **kwargs) -> felis.TrainResult:
+    return felis.train(
+        steps=steps,
+        run_dir=run_dir,
+        settings=FAST,
+        checkpoint_minutes=EVERY_300_STEPS,
+        **kwargs,
+    )
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> tuple[Path, bytes]:
+    """An uninterrupted run of 2600 steps."""
+    run_dir = tmp_path_factory.mktemp("ref") / "run"
+    result = train(run_dir, 2600)
+    assert result.stopped == "budget" and result.steps == 2600
+    return run_dir, result.agent.to_bytes()
+
+
+def test_run_folder_holds_config_log_and_checkpoints(reference) -> None:
+    run_dir, _ = reference
+    config = felis.load_config(run_dir / "config.toml")
+    assert config.algorithm == "replaying-bac" and config.env == "felis/HalfCheetah-v0"
+    assert config.settings["c0"] == 3 and config.settings["beta_theta"] == 2.1e-5
+    text = (run_dir / "config.toml").read_text()
+    assert "[versions]" in text and f'felis = "{felis.__version__}"' in text
+    assert 'mujoco = "' in text and "seed = 0" in text
+    log = rows(run_dir)
+    assert [r["trial"] for r in log] == ["1", "2", "3", "4", "5"]
+    assert {"reward_speed", "reward_head", "mean_k", "capped_share", "mean_abs_d"} <= set(log[0])
+    kept = CheckpointStore(run_dir / "checkpoints").paths()
+    assert [p.name for p in kept] == [
+        "step-000000002100.ckpt",
+        "step-000000002400.ckpt",
+        "step-000000002600.ckpt",
+    ], "the last three are kept"
+    meta, agent_bytes = read_checkpoint(kept[-1])
+    assert meta["runner"]["steps"] == 2600 and meta["runner"]["trials"] == 5
+    assert meta["env"]["kind"] == "full" and meta["env"]["state"]["physics"].dtype == np.float64
+    assert felis.Agent.from_bytes(agent_bytes).steps == 2600
+
+
+def test_resume_mid_trial_is_exact(reference, tmp_path: Path) -> None:
+    ref_dir, ref_bytes = reference
+    first = train(tmp_path / "run", 1234)  # stops in the middle of trial 3
+    assert first.steps == 1234 and first.checkpoint.name == "step-000000001234.ckpt"
+    second = felis.resume(tmp_path / "run", steps=2600)
+    assert second.agent.to_bytes() == ref_bytes
+    assert rows(tmp_path / "run") == rows(ref_dir)
+    assert "steps = 2600" in (tmp_path / "run" / "config.toml").read_text()
+
+
+def test_resume_from_an_older_checkpoint_rolls_the_log_back(reference, tmp_path: Path) -> None:
+    # As after a crash: the log went on past the last checkpoint that survived.
+    ref_dir, ref_bytes = reference
+    train(tmp_path / "run", 2600)
+    store = CheckpointStore(tmp_path / "run" / "checkpoints")
+    for path in store.paths()[1:]:
+        path.unlink()
+    assert store.latest().name == "step-000000002100.ckpt"
+    assert len(rows(tmp_path / "run")) == 5, "trial 5 ended after that checkpoint"
+    resumed = felis.resume(tmp_path / "run")
+    assert [t.trial for t in resumed.trials] == [5]
+    assert resumed.agent.to_bytes() == ref_bytes
+    assert rows(tmp_path / "run") == rows(ref_dir)
+
+
+def test_sigterm_checkpoints_and_resume_is_exact(reference, tmp_path: Path) -> None:
+    ref_dir, ref_bytes = reference
+
+    def terminate_at_trial_two(trial: felis.Trial) -> None:
+        if trial.trial == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    before = signal.getsignal(signal.SIGTERM)
+    stopped = train(tmp_path / "run", 2600, on_trial_end=terminate_at_trial_two)
+    assert signal.getsignal(signal.SIGTERM) is before, "handlers are restored"
+    assert stopped.stopped == "SIGTERM" and stopped.steps == 1000
+    assert stopped.checkpoint.name == "step-000000001000.ckpt"
+    resumed = felis.resume(tmp_path / "run")
+    assert resumed.stopped == "budget" and resumed.agent.to_bytes() == ref_bytes
+    assert rows(tmp_path / "run") == rows(ref_dir)
+
+
+def test_callbacks_see_trials_and_checkpoints_and_can_stop(tmp_path: Path) -> None:
+    seen, saved = [], []
+
+    def on_trial_end(trial: felis.Trial) -> bool:
+        seen.append(trial.trial)
+        return trial.trial < 2
+
+    result = train(tmp_path / "run", 5000, on_trial_end=on_trial_end, on_checkpoint=saved.append)
+    assert seen == [1, 2] and result.stopped == "callback" and result.steps == 1000
+    assert [p.name for p in saved] == [f"step-{s:012d}.ckpt" for s in (300, 600, 900, 1000)]
+
+
+def test_training_without_a_run_folder_writes_nothing(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    result = felis.train(algorithm="bac", steps=600, settings={"actor_hidden": 8})
+    assert result.run_dir is None and result.checkpoint is None and len(result.trials) == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_other_environments_resume_exactly_between_trials(tmp_path: Path) -> None:
+    # Pendulum has no get_state(): checkpoints wait for a trial's end (200 steps).
+    def pendulum(run_dir: Path, steps: int) -> felis.TrainResult:
+        return felis.train(
+            algorithm="bac", env="Pendulum-v1", steps=steps, run_dir=run_dir,
+            settings={"actor_hidden": 8, "critic_hidden": 8}, checkpoint_minutes=0.05,
+        )  # fmt: skip
+
+    whole = pendulum(tmp_path / "whole", 1000)
+    part = pendulum(tmp_path / "part", 500)
+    assert part.steps == 600, "the run ends at the first trial end after its budget"
+    meta, _ = read_checkpoint(part.checkpoint)
+    assert meta["env"]["kind"] == "reset_rng"
+    resumed = felis.resume(tmp_path / "part", steps=1000)
+    assert resumed.steps == whole.steps == 1000
+    assert resumed.agent.to_bytes() == whole.agent.to_bytes()
+    assert rows(tmp_path / "part") == rows(tmp_path / "whole")
+
+
+def test_real_time_clock_through_train(tmp_path: Path) -> None:
+    # A fake clock that only moves when slept: every period has time for nu(t) replays.
+    now = [0.0]
+    clock = felis.RealTimeClock(now=lambda: now[0], sleep=lambda s: now.__setitem__(0, now[0] + s))
+    result = felis.train(steps=600, settings=FAST, clock=clock, run_dir=tmp_path / "run")
+    assert result.deadline_misses == 0 and result.steps == 600
+    nu = [min(3, int(0.3 * t)) for t in range(1, 601)]  # nu(t) after each step's observe
+    assert result.replays == sum(nu)
+    assert result.real_time_factor == pytest.approx(1.0)
+    assert rows(tmp_path / "run")[0]["deadline_misses"] == "0"
+
+
+def test_tensorboard_scalars_are_rolled_back_on_resume(tmp_path: Path) -> None:
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    train(tmp_path / "run", 2600)
+    store = CheckpointStore(tmp_path / "run" / "checkpoints")
+    for path in store.paths()[1:]:
+        path.unlink()
+    felis.resume(tmp_path / "run")
+    events = EventAccumulator(str(tmp_path / "run" / "tensorboard"))
+    events.Reload()
+    steps = [e.step for e in events.Scalars("trial/mean_reward")]
+    assert steps == [1, 2, 3, 4, 5], "trial 5 of the first session was purged"
+    assert "reward_terms/reward_head" in events.Tags()["scalars"]

@@ -1,0 +1,43 @@
+"""The examples of docs/usage.md run as they are written."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+import felis
+
+USAGE = Path(__file__).resolve().parents[1] / "docs" / "usage.md"
+
+
+def code_blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", USAGE.read_text(encoding="utf-8"), flags=re.S)
+
+
+def test_the_robot_example_runs(capsys) -> None:
+    (example,) = [block for block in code_blocks() if "class Machine" in block]
+    namespace: dict = {}
+    exec(compile(example, str(USAGE), "exec"), namespace)  # noqa: S102 - our own docs
+    stats, runner = namespace["stats"], namespace["runner"]
+    assert stats.steps == 100 and runner.trials == 2
+    assert isinstance(namespace["Machine"](), felis.Robot), "runs through send/receive"
+    out = capsys.readouterr().out
+    assert "Trial(trial=2" in out and "replays per step" in out
+
+
+def test_the_export_snippet_is_the_agents_mean_action(tmp_path: Path, monkeypatch) -> None:
+    (snippet,) = [block for block in code_blocks() if 'np.load("policy.npz")' in block]
+    agent = felis.Agent("replaying-bac", 31, 6, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(50):  # move the weights away from their initial values
+        agent.act(rng.normal(size=31))
+        agent.observe(float(rng.normal()), rng.normal(size=31), False, False)
+        agent.learn()
+    monkeypatch.chdir(tmp_path)
+    felis.export_policy(agent, "policy.npz", env="felis/HalfCheetah-v0")
+    namespace: dict = {}
+    exec(compile(snippet, str(USAGE), "exec"), namespace)  # noqa: S102
+    state = rng.normal(size=31)
+    np.testing.assert_allclose(namespace["mu"](state), agent.act(state, explore=False), atol=1e-12)
