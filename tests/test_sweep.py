@@ -182,3 +182,42 @@ def test_table_and_figures_on_synthetic_runs(tmp_path: Path) -> None:
     assert "| c0 = 100 | 0 |" in table and "x-seed1" in table
     png = curves_figure({"BAC": bac, "fast": fast}, 100, "test", tmp_path / "f.png")
     assert png.stat().st_size > 10_000
+
+
+def test_reproduce_command_end_to_end(tmp_path: Path) -> None:
+    from felis.cli import main
+
+    sweep_dir, out = tmp_path / "sweep", tmp_path / "results"
+    args = [
+        "reproduce",
+        "fig2-replay",
+        "--sweep-dir",
+        str(sweep_dir),
+        "--results-dir",
+        str(out),
+        "--scale",
+        "0.0005",
+        "--seeds",
+        "1",
+        "--workers",
+        "1",
+    ]
+    assert main(args) == 0
+    table = (out / "results.md").read_text()
+    assert "| Replaying BAC, c0 = 30 | 1 |" in table
+    assert "bac-seed0" in table, "runs not made yet are listed, not dropped"
+    assert (out / "runs" / "replaying-bac-c0-30-seed0.csv.gz").stat().st_size > 100
+    assert (
+        main(
+            [
+                "reproduce",
+                "fig2-replay",
+                "--report-only",
+                "--sweep-dir",
+                str(tmp_path / "none"),
+                "--results-dir",
+                str(out),
+            ]
+        )
+        == 2
+    )

@@ -340,6 +340,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     _add_train(sub)
     _add_others(sub)
+    from felis.experiments import reproduce  # matplotlib and friends: only when asked for
+
+    reproduce.add_parser(sub)
     return parser
 
 

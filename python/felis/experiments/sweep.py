@@ -158,11 +158,12 @@ def _snapshot_hook(spec: RunSpec, run_dir: Path) -> Callable[[Path], None] | Non
 
     dt = control_period(make_env(spec.config))
     wanted = {int(round(h * 3600 / dt)): h for h in spec.snapshots_at}
-    (run_dir / "snapshots").mkdir(parents=True, exist_ok=True)
 
     def hook(checkpoint: Path) -> None:
         step = int(checkpoint.stem.split("-")[-1])
         if step in wanted:
+            # made here, not before: the run folder must not exist before felis.train makes it
+            (run_dir / "snapshots").mkdir(exist_ok=True)
             target = run_dir / "snapshots" / f"agent-{wanted[step]:g}h.ckpt"
             tmp = target.with_name(target.name + ".tmp")
             shutil.copyfile(checkpoint, tmp)

@@ -1,0 +1,228 @@
+"""``felis reproduce``: the paper's experiments, run as one resumable sweep, then reported.
+
+The figures (PNG), the results table (Markdown) and each run's per-trial CSV (gzip) are written
+to ``--results-dir``; what is missing is said in the table, never hidden.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import sys
+from pathlib import Path
+from typing import Any
+
+from felis.experiments import paper
+from felis.experiments.analysis import first_crossing
+from felis.experiments.report import curves_figure, gaits_figure, load_runs, results_table
+from felis.experiments.sweep import SWEEP_FILE, Outcome, Sweep, run_sweep
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "reproduce",
+        help="run the paper's experiments (a resumable sweep) and write figures and the table",
+        description=(
+            "Runs the paper's experiments with its settings on felis/HalfCheetah-v0 as one sweep "
+            "over seeds and settings, resuming interrupted runs and skipping finished ones, then "
+            "draws Fig. 2 and Fig. 3 and writes the results table. At full scale the sweep is "
+            "20 to 30 core-hours: stop it any time and run the same command again."
+        ),
+    )
+    p.add_argument(
+        "experiment",
+        choices=paper.EXPERIMENTS,
+        help="fig2-bac (BAC, 10 runs), fig2-replay (Replaying BAC c0 = 30, 5 runs), "
+        "fig2-intensity (c0 = 10, 30, 100, 300), fig3 (gaits), or all",
+    )
+    p.add_argument(
+        "--sweep-dir", default="runs/paper", help="the sweep folder (default %(default)s)"
+    )
+    p.add_argument(
+        "--results-dir",
+        default="docs/results/paper",
+        help="where figures, table and CSVs go (default %(default)s)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="local: a process pool on this machine (default); ray: a Ray cluster",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="parallel runs on the local pool (default: one per core)",
+    )
+    p.add_argument("--ray-address", default=None, help="the Ray cluster to join (default: local)")
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        help="multiply every budget, e.g. 0.01 for a trial of the machinery",
+    )
+    p.add_argument("--seeds", type=int, default=None, help="at most this many seeds per setting")
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="only draw and tabulate what the sweep folder holds",
+    )
+    p.set_defaults(command=run)
+
+
+def _extended(folder: Path) -> tuple[str, ...]:
+    # BAC runs already continued past 42 hours, as the sweep folder records them.
+    path = folder / SWEEP_FILE
+    if not path.exists():
+        return ()
+    sweep = Sweep.from_json(path.read_text(encoding="utf-8"))
+    return tuple(
+        s.name
+        for s in sweep.runs
+        if s.name.startswith("bac-")
+        and s.config.robot_hours is not None
+        and s.config.robot_hours > paper.BAC_HOURS * _scale_of(sweep, s.name)
+    )
+
+
+def _scale_of(sweep: Sweep, name: str) -> float:
+    # The sweep's scale, read off a replay run of the paper's length.
+    for s in sweep.runs:
+        if s.name.startswith("replaying-bac-c0-30-"):
+            return (s.config.robot_hours or paper.REPLAY_HOURS) / paper.REPLAY_HOURS
+    return 1.0
+
+
+def _say(outcome: Outcome) -> None:
+    line = f"{outcome.name}: {outcome.state}, {outcome.robot_hours:.2f} robot hours"
+    if outcome.state == "failed":
+        line += f" -- {outcome.message.splitlines()[0]}"
+    print(line, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    folder = Path(args.sweep_dir)
+    if not args.report_only:
+        sweep = paper.paper_sweep(args.scale, args.seeds, _extended(folder))
+        names = paper.runs_of(args.experiment, sweep)
+        report = run_sweep(
+            sweep,
+            folder,
+            backend=args.backend,
+            workers=args.workers,
+            ray_address=args.ray_address,
+            on_outcome=_say,
+            only=names,
+        )
+        # BAC runs that have not reached the level by 42 hours continue to 100.
+        bac = [n for n in names if n.startswith("bac-")]
+        runs, _ = load_runs(folder / "runs", bac)
+        more = tuple(
+            n for n, r in runs.items() if first_crossing(r, paper.LEVEL, paper.WINDOW).censored
+        )
+        if more and report.complete():
+            longer = paper.paper_sweep(args.scale, args.seeds, _extended(folder) + more)
+            report = run_sweep(
+                longer,
+                folder,
+                backend=args.backend,
+                workers=args.workers,
+                ray_address=args.ray_address,
+                on_outcome=_say,
+                only=more,
+            )
+        if report.failed:
+            print(
+                f"felis: {len(report.failed)} runs failed (see {folder}/status.json); "
+                "run the same command again to retry them",
+                file=sys.stderr,
+            )
+    write_report(folder, Path(args.results_dir), args)
+    return 0
+
+
+def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
+    """Figures, the table and compressed per-trial CSVs of what `folder` holds."""
+    definition = folder / SWEEP_FILE
+    if not definition.exists():
+        raise ValueError(
+            f"{folder} holds no sweep yet: run 'felis reproduce' without --report-only"
+        )
+    sweep = Sweep.from_json(definition.read_text(encoding="utf-8"))
+    runs, missing = load_runs(folder / "runs", [s.name for s in sweep.runs])
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "runs").mkdir(exist_ok=True)
+    for name in runs:
+        data = (folder / "runs" / name / "trials.csv").read_bytes()
+        # mtime 0: the same trials give the same bytes, so an unchanged run shows no git diff
+        (out / "runs" / f"{name}.csv.gz").write_bytes(gzip.compress(data, mtime=0))
+
+    def group(prefix: str) -> list:
+        return [r for n, r in runs.items() if n.startswith(prefix)]
+
+    groups = {"BAC": group("bac-")}
+    for c0 in paper.INTENSITIES:
+        groups[f"Replaying BAC, c0 = {c0}"] = group(f"replaying-bac-c0-{c0}-")
+    made = []
+    if groups["BAC"] and len(min((r.trial for r in groups["BAC"]), key=len)) >= 1000:
+        made.append(
+            curves_figure(
+                {"BAC": groups["BAC"]},
+                1000,
+                "Fig. 2 left: BAC (points of 1000 trials)",
+                out / "fig2-bac.png",
+            )
+        )
+    replay = groups["Replaying BAC, c0 = 30"]
+    if replay and len(min((r.trial for r in replay), key=len)) >= 100:
+        made.append(
+            curves_figure(
+                {"Replaying BAC, c0 = 30": replay},
+                100,
+                "Fig. 2 middle: Replaying BAC (points of 100 trials)",
+                out / "fig2-replay.png",
+            )
+        )
+    intensity = {
+        k: v
+        for k, v in groups.items()
+        if k != "BAC" and v and len(min((r.trial for r in v), key=len)) >= 100
+    }
+    if intensity:
+        made.append(
+            curves_figure(
+                intensity,
+                100,
+                "Fig. 2 right: Replaying BAC for several c0",
+                out / "fig2-intensity.png",
+            )
+        )
+    snapshots_dir = folder / "runs" / paper.replay_name(30, 0) / "snapshots"
+    snapshots = {
+        f"after {p.stem.split('-')[1]} of robot time": p
+        for p in sorted(
+            snapshots_dir.glob("agent-*h.ckpt"), key=lambda p: float(p.stem.split("-")[1][:-1])
+        )
+    }
+    if snapshots:
+        made.append(gaits_figure(snapshots, out / "fig3.png"))
+    table = results_table(
+        groups, level=paper.LEVEL, window=paper.WINDOW, baseline="BAC", missing=missing
+    )
+    command = " ".join(["felis reproduce", args.experiment, "--sweep-dir", str(folder)])
+    text = [
+        "# Results of the paper's experiments on felis/HalfCheetah-v0",
+        "",
+        f"Made by `{command}` (and `--report-only` to redraw). Budgets per run, from "
+        f"{SWEEP_FILE}: "
+        + ", ".join(
+            sorted({f"{s.config.algorithm} {s.config.robot_hours:g} h" for s in sweep.runs})
+        ),
+        "",
+        table,
+        "",
+        "Figures: " + (", ".join(p.name for p in made) or "none yet") + ".",
+    ]
+    (out / "results.md").write_text("\n".join(text) + "\n", encoding="utf-8")
+    print(f"wrote {out}/results.md and {len(made)} figures", flush=True)
