@@ -146,5 +146,5 @@ def results_table(
             f"{wall:.2f} h | {factor:.1f}x |"
         )
     if missing:
-        lines += ["", "Runs without trials yet (not in the table): " + ", ".join(missing) + "."]
+        lines += ["", "Runs not finished yet (not in the table): " + ", ".join(missing) + "."]
     return "\n".join(lines) + "\n"

@@ -15,7 +15,7 @@ from typing import Any
 from felis.experiments import paper
 from felis.experiments.analysis import first_crossing
 from felis.experiments.report import curves_figure, gaits_figure, load_runs, results_table
-from felis.experiments.sweep import SWEEP_FILE, Outcome, Sweep, run_sweep
+from felis.experiments.sweep import SWEEP_FILE, Outcome, Sweep, is_finished, run_sweep
 
 
 def add_parser(sub: Any) -> None:
@@ -150,7 +150,18 @@ def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
             f"{folder} holds no sweep yet: run 'felis reproduce' without --report-only"
         )
     sweep = Sweep.from_json(definition.read_text(encoding="utf-8"))
-    runs, missing = load_runs(folder / "runs", [s.name for s in sweep.runs])
+    # Only finished runs enter the figures and the table; the others are listed with how far
+    # they got, so that a run in progress is neither dropped nor mistaken for a finished one.
+    finished = [s.name for s in sweep.runs if is_finished(s, folder / "runs" / s.name)]
+    runs, missing = load_runs(folder / "runs", finished)
+    partial, not_started = load_runs(
+        folder / "runs", [s.name for s in sweep.runs if s.name not in finished]
+    )
+    missing = (
+        missing
+        + [f"{n} (in progress: {r.robot_hours:.2f} robot hours)" for n, r in partial.items()]
+        + not_started
+    )
     out.mkdir(parents=True, exist_ok=True)
     (out / "runs").mkdir(exist_ok=True)
     for name in runs:
