@@ -31,6 +31,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 import felis.envs  # noqa: E402, F401  (registers felis/HalfCheetah-v0)
+from felis.runs import cpu_model  # noqa: E402
 
 OURS, THEIRS = "felis/HalfCheetah-v0", "HalfCheetah-v5"
 
@@ -53,17 +54,6 @@ def steps_per_second(env_id: str, steps: int, seed: int, unwrapped: bool = False
     elapsed = time.perf_counter() - start
     env.close()
     return steps / elapsed
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:

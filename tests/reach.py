@@ -75,19 +75,6 @@ SMALL = {
         c1=1.0,
         database_size=2000,
     ),
-    "replaying-qac": dict(
-        sigma=0.5,
-        actor_hidden=10,
-        critic_hidden=20,
-        beta_theta=1e-3,
-        beta_v=1e-2,
-        gamma=0.9,
-        alpha=0.9,
-        rho=0.5,
-        c0=10,
-        c1=1.0,
-        database_size=2000,
-    ),
     "olpomdp": dict(
         sigma=0.5,
         actor_hidden=10,
@@ -100,3 +87,4 @@ SMALL = {
     ),
 }
 STEPS = {"bac": 20_000, "replaying-bac": 3_000, "replaying-qac": 6_000, "olpomdp": 6_000}
+SMALL["replaying-qac"] = SMALL["replaying-bac"]

@@ -58,14 +58,15 @@ def versions(kernels: str | None = None) -> dict[str, str]:
         "mujoco": mujoco.__version__,
         "kernels": kernels or felis.kernel_name("auto"),
         "platform": platform.platform(),
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
     }
     return out
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
+    """The CPU's model name, for the records of runs and benchmarks."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as f:
             for line in f:

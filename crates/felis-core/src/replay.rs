@@ -449,6 +449,39 @@ mod tests {
         }
     }
 
+    /// Mean and standard error of SUM from tuple i over `n` draws of K ~ Geom(rho).
+    fn monte_carlo<E: Estimator>(
+        s: &mut Setup,
+        estimator: &mut E,
+        i: u64,
+        n: usize,
+        stats: &mut ReplayStats,
+    ) -> (f64, f64) {
+        let mut rng = Rng::new(99, i);
+        let (mut mean, mut sq) = (0.0, 0.0);
+        for _ in 0..n {
+            let k = rng.geometric(s.settings.rho);
+            let (actor, policy, settings) = (&s.actor, &s.policy, &s.settings);
+            let x = s.engine.replayed_sum(
+                Simd::detect(),
+                actor,
+                policy,
+                estimator,
+                settings,
+                i,
+                k,
+                stats,
+            );
+            mean += x;
+            sq += x * x;
+        }
+        mean /= n as f64;
+        (
+            mean,
+            ((sq / n as f64 - mean * mean).max(0.0) / n as f64).sqrt(),
+        )
+    }
+
     fn td(s: &mut Setup, t: u64) -> f64 {
         let v = |x: &[f64]| {
             let mut f = Forward::default();
@@ -469,34 +502,15 @@ mod tests {
         // With the policy unchanged since the data was drawn and b large, E_K SUM =
         // sum_{k=0..L} (alpha rho)^k d_{i+k}, L where the trial (or the data) ends.
         let mut s = setup(40, 12, 100);
-        let simd = Simd::detect();
         for &i in &[0u64, 5, 30, 39] {
             let len = s.engine.db.terms_from(i, u64::MAX);
             let ar = s.settings.alpha * s.settings.rho;
             let exact: f64 = (0..len)
                 .map(|k| ar.powi(k as i32) * td(&mut s, i + k as u64))
                 .sum();
-            let mut rng = Rng::new(99, i);
-            let n = 200_000;
             let mut stats = ReplayStats::default();
-            let (mut mean, mut sq) = (0.0, 0.0);
-            for _ in 0..n {
-                let k = rng.geometric(s.settings.rho);
-                let x = s.engine.replayed_sum(
-                    simd,
-                    &s.actor,
-                    &s.policy,
-                    &mut s.estimator,
-                    &s.settings,
-                    i,
-                    k,
-                    &mut stats,
-                );
-                mean += x;
-                sq += x * x;
-            }
-            mean /= n as f64;
-            let se = ((sq / n as f64 - mean * mean).max(0.0) / n as f64).sqrt();
+            let mut est = s.estimator.clone();
+            let (mean, se) = monte_carlo(&mut s, &mut est, i, 200_000, &mut stats);
             assert!(
                 (mean - exact).abs() < 4.0 * se + 1e-9 * (1.0 + exact.abs()),
                 "i={i}: Monte Carlo {mean} vs exact {exact} (se {se})"
@@ -594,27 +608,8 @@ mod tests {
             let exact: f64 = (0..len)
                 .map(|k| ar.powi(k as i32) * sarsa_td(&s, &q, i + k as u64))
                 .sum();
-            let mut rng = Rng::new(98, i);
-            let n = 100_000;
-            let (mut mean, mut sq) = (0.0, 0.0);
             let mut stats = ReplayStats::default();
-            for _ in 0..n {
-                let k = rng.geometric(s.settings.rho);
-                let x = s.engine.replayed_sum(
-                    simd,
-                    &s.actor,
-                    &s.policy,
-                    &mut q,
-                    &s.settings,
-                    i,
-                    k,
-                    &mut stats,
-                );
-                mean += x;
-                sq += x * x;
-            }
-            mean /= n as f64;
-            let se = ((sq / n as f64 - mean * mean).max(0.0) / n as f64).sqrt();
+            let (mean, se) = monte_carlo(&mut s, &mut q, i, 100_000, &mut stats);
             assert!(
                 (mean - exact).abs() < 4.0 * se + 1e-9 * (1.0 + exact.abs()),
                 "i={i}"
