@@ -11,12 +11,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import traceback
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Any
 
 from felis.config import Config
 
@@ -214,9 +217,29 @@ def _execute_by_name(sweep_json: str, name: str, run_dir: str) -> Outcome:
 def _local(jobs: list[tuple[str, str, str]], workers: int) -> Iterable[Outcome]:
     # spawn: each worker imports felis afresh, with no state inherited from the parent
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = [pool.submit(_execute_by_name, *job) for job in jobs]
-        for future in as_completed(futures):
-            yield future.result()
+        futures = {pool.submit(_execute_by_name, *job): job[1] for job in jobs}
+
+        def stop(signum: int, frame: Any) -> None:
+            # A SIGTERM to the sweep reaches its runs, which checkpoint and stop; the runs not
+            # started yet wait for the next invocation.
+            for future in futures:
+                future.cancel()
+            for process in list(getattr(pool, "_processes", {}).values()):
+                if process.is_alive():
+                    os.kill(process.pid, signal.SIGTERM)
+
+        previous = signal.signal(signal.SIGTERM, stop)
+        try:
+            for future in as_completed(futures):
+                if future.cancelled():
+                    continue
+                try:
+                    yield future.result()
+                except BrokenProcessPool:
+                    # an idle worker ended by the SIGTERM: its run had not started
+                    yield Outcome(futures[future], "stopped", message="SIGTERM")
+        finally:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _ray(jobs: list[tuple[str, str, str]], address: str | None) -> Iterable[Outcome]:
