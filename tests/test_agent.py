@@ -352,3 +352,36 @@ def test_a_killed_save_leaves_the_previous_checkpoint_whole(tmp_path: Path) -> N
     assert loaded.steps in (0, 20000)
     leftovers = [p for p in os.listdir(tmp_path) if p != "agent.ckpt"]
     assert all(".tmp" in p for p in leftovers)
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_acting_from_another_state_ends_the_trial_as_a_truncation(algorithm: str) -> None:
+    # The state after a transition is not where the next act() starts (an evaluation in between,
+    # a reset without `truncated`): felis records it exactly as if the trial had been truncated.
+    cut, truncated = small_agent(algorithm, 5), small_agent(algorithm, 5)
+    s0, s1, elsewhere = np.array([0.5]), np.array([0.4]), np.array([-0.9])
+    for agent, flag in ((cut, False), (truncated, True)):
+        for _ in range(3):
+            agent.act(s0)
+            agent.observe(-0.5, s0, False, False)
+        agent.act(s0)
+        agent.observe(-0.4, s1, False, flag)
+        agent.act(elsewhere)
+        agent.observe(-0.9, elsewhere, False, False)
+        agent.learn()
+    assert cut.trials == truncated.trials == 1
+    assert cut.to_bytes() == truncated.to_bytes()
+
+
+def test_sizes_that_cannot_be_allocated_are_refused() -> None:
+    with pytest.raises(ValueError, match="parameters"):
+        felis.Agent("bac", 10**10, 1)
+    with pytest.raises(ValueError, match="parameters"):
+        felis.Agent("replaying-bac", 31, 6, actor_hidden=10**11)
+
+
+def test_value_needs_a_critic_of_the_state() -> None:
+    assert np.isfinite(felis.Agent("bac", 3, 2).value(np.zeros(3)))
+    for algorithm in ("olpomdp", "replaying-qac"):
+        with pytest.raises(RuntimeError, match="critic"):
+            felis.Agent(algorithm, 3, 2).value(np.zeros(3))

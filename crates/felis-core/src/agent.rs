@@ -101,6 +101,16 @@ impl Agent {
                 "obs_dim and act_dim must be >= 1 (got {obs_dim} and {act_dim})"
             )));
         }
+        // Sizes that cannot be allocated are refused here, not by an abort of the process.
+        let (o, a) = (obs_dim as f64, act_dim as f64);
+        let (ha, hc) = (settings.actor_hidden as f64, settings.critic_hidden as f64);
+        let parameters = (o + 1.0) * ha + a * (ha + 1.0) + (o + a + 1.0) * hc + (hc + 1.0);
+        if parameters > 1e9 {
+            return Err(Error::Setting(format!(
+                "networks of {parameters:.3e} parameters for obs_dim {obs_dim}, act_dim {act_dim}, actor_hidden {}, critic_hidden {}: more than 1e9; use smaller sizes",
+                settings.actor_hidden, settings.critic_hidden
+            )));
+        }
         if algorithm.replays() {
             let bytes = settings.database_size as f64 * (2 * obs_dim + act_dim + 3) as f64 * 8.0;
             if bytes > 64e9 {
@@ -236,9 +246,16 @@ impl Agent {
     pub fn value(&self, state: &[f64]) -> Result<f64> {
         check_vector("state", state, self.obs_dim)?;
         let simd = self.simd;
+        // Replaying QAC's critic is Q(s, a): it has no value of a state alone.
         let critic = self
             .critic()
-            .ok_or_else(|| Error::Usage(format!("{} has no critic", self.algorithm)))?;
+            .filter(|c| c.n_in == self.obs_dim)
+            .ok_or_else(|| {
+                Error::Usage(format!(
+                    "{} has no critic of the state alone",
+                    self.algorithm
+                ))
+            })?;
         let mut f = Forward::default();
         critic.forward(simd, state, &mut f);
         Ok(f.y[0])
@@ -261,12 +278,15 @@ impl Agent {
                 "act() was called twice without observe(): after each exploring act(), call observe(reward, next_state, terminal, truncated)".into(),
             ));
         }
-        // A state that is not where the last transition led cuts the replayed sums there.
+        // A state that is not where the last transition led ends that trial there (as a
+        // truncation): replayed sums stop at it, and BAC's traces restart.
         if let Some(expected) = self.expected_state.take() {
             if expected != state {
-                if let Learner::Replay { engine, .. } = &mut self.learner {
-                    engine.db.cut_newest();
+                match &mut self.learner {
+                    Learner::Replay { engine, .. } => engine.db.cut_newest(),
+                    Learner::Sequential(bac) => bac.restart_traces(),
                 }
+                self.trials += 1;
             }
         }
         let mut action = vec![0.0; self.act_dim];
@@ -513,7 +533,10 @@ impl Agent {
                 engine, estimator, ..
             } => {
                 let db = Database::read(&mut r)?;
-                if db.capacity() != agent.settings.database_size || db.len() as u64 > agent.steps {
+                if db.capacity() != agent.settings.database_size
+                    || db.len() as u64 > agent.steps
+                    || db.dims() != (obs_dim, act_dim)
+                {
                     return Err(Error::Checkpoint(
                         "corrupt felis checkpoint (database does not match the settings)".into(),
                     ));

@@ -98,9 +98,14 @@ impl BasicActorCritic {
         // [ours] traces restart with each trial: the paper's algorithm is written for one
         // continuing task.
         if end != End::Continues {
-            self.y_theta.fill(0.0);
-            self.y_v.fill(0.0);
+            self.restart_traces();
         }
         d
+    }
+
+    /// Zeroes the eligibility traces: a new trial starts.
+    pub fn restart_traces(&mut self) {
+        self.y_theta.fill(0.0);
+        self.y_v.fill(0.0);
     }
 }

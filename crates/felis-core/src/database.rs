@@ -78,6 +78,10 @@ impl Database {
     pub fn capacity(&self) -> usize {
         self.capacity
     }
+    /// (obs_dim, act_dim) of the stored transitions.
+    pub fn dims(&self) -> (usize, usize) {
+        (self.obs_dim, self.act_dim)
+    }
     pub fn oldest(&self) -> u64 {
         self.total - self.len() as u64
     }

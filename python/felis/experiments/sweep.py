@@ -25,6 +25,7 @@ from felis.config import Config
 
 DONE = "DONE.json"
 SWEEP_FILE = "sweep.json"
+STOP = "STOP"  # made by a stopped sweep, removed when it runs again
 
 
 @dataclass(frozen=True)
@@ -209,7 +210,10 @@ def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
 
 
 def _execute_by_name(sweep_json: str, name: str, run_dir: str) -> Outcome:
-    # What a worker process (or a Ray task) runs: the spec travels as text.
+    # What a worker process (or a Ray task) runs: the spec travels as text. A run that a worker
+    # takes up after the sweep was told to stop does not start (the pool hands out tasks ahead).
+    if (Path(run_dir).parent.parent / STOP).exists():
+        return Outcome(name, "stopped", message="the sweep was stopped before this run started")
     sweep = Sweep.from_json(sweep_json)
     return execute(next(s for s in sweep.runs if s.name == name), run_dir)
 
@@ -222,6 +226,7 @@ def _local(jobs: list[tuple[str, str, str]], workers: int) -> Iterable[Outcome]:
         def stop(signum: int, frame: Any) -> None:
             # A SIGTERM to the sweep reaches its runs, which checkpoint and stop; the runs not
             # started yet wait for the next invocation.
+            (Path(jobs[0][2]).parent.parent / STOP).touch()
             for future in futures:
                 future.cancel()
             for process in list(getattr(pool, "_processes", {}).values()):
@@ -271,6 +276,7 @@ def run_sweep(
     """Runs every unfinished run of `sweep` (or of those named in `only`) in `folder`, one run
     per core by default, and records each outcome in ``status.json``."""
     folder = prepare(sweep, folder)
+    (folder / STOP).unlink(missing_ok=True)
     text = (folder / SWEEP_FILE).read_text(encoding="utf-8")
     chosen = set(only) if only is not None else {spec.name for spec in sweep.runs}
     jobs = [
