@@ -221,3 +221,36 @@ def test_reproduce_command_end_to_end(tmp_path: Path) -> None:
         )
         == 2
     )
+
+
+def _open_under(folder: Path) -> list[str]:
+    """Processes that hold a file of `folder` open (Linux /proc)."""
+    holders = []
+    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
+        try:
+            for fd in fd_dir.iterdir():
+                if str(folder) in os.readlink(fd):
+                    holders.append(fd_dir.parent.name)
+                    break
+        except OSError:
+            continue
+    return holders
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").exists(), reason="needs Linux /proc")
+def test_sigterm_stops_the_whole_sweep_and_it_resumes(uninterrupted: Path, tmp_path: Path) -> None:
+    folder = tmp_path / "sweep-c"
+    code = RUNNER.format(tests=str(Path(__file__).parent))
+    proc = subprocess.Popen([sys.executable, "-c", code, str(folder)])
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if any((folder / "runs").glob("*/checkpoints/*.ckpt")):
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=120) == 0
+    time.sleep(0.5)
+    assert _open_under(folder) == [], "a worker outlived the sweep"
+    report = run_sweep(tiny_sweep(), folder, workers=2)
+    assert report.complete(), report.outcomes
+    assert results(folder) == results(uninterrupted)
