@@ -52,39 +52,14 @@ def evaluate(agent, trials: int = 50) -> float:
 
 
 # Settings that learn the task within a second (the paper's are for the Half-Cheetah).
+_ACTOR_CRITIC = dict(
+    sigma=0.5, actor_hidden=10, critic_hidden=20, beta_theta=1e-3, beta_v=1e-2, gamma=0.9
+)
+_REPLAY = dict(rho=0.5, c0=10, c1=1.0, database_size=2000)
 SMALL = {
-    "bac": dict(
-        sigma=0.5,
-        actor_hidden=10,
-        critic_hidden=20,
-        beta_theta=1e-3,
-        beta_v=1e-2,
-        gamma=0.9,
-        lambda_=0.5,
-    ),
-    "replaying-bac": dict(
-        sigma=0.5,
-        actor_hidden=10,
-        critic_hidden=20,
-        beta_theta=1e-3,
-        beta_v=1e-2,
-        gamma=0.9,
-        alpha=0.9,
-        rho=0.5,
-        c0=10,
-        c1=1.0,
-        database_size=2000,
-    ),
-    "olpomdp": dict(
-        sigma=0.5,
-        actor_hidden=10,
-        beta_theta=1e-4,
-        alpha=0.95,
-        rho=0.5,
-        c0=10,
-        c1=1.0,
-        database_size=2000,
-    ),
+    "bac": dict(_ACTOR_CRITIC, lambda_=0.5),
+    "replaying-bac": dict(_ACTOR_CRITIC, alpha=0.9, **_REPLAY),
+    "replaying-qac": dict(_ACTOR_CRITIC, alpha=0.9, **_REPLAY),
+    "olpomdp": dict(sigma=0.5, actor_hidden=10, beta_theta=1e-4, alpha=0.95, **_REPLAY),
 }
 STEPS = {"bac": 20_000, "replaying-bac": 3_000, "replaying-qac": 6_000, "olpomdp": 6_000}
-SMALL["replaying-qac"] = SMALL["replaying-bac"]

@@ -9,13 +9,14 @@ from __future__ import annotations
 import argparse
 import gzip
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 from felis.experiments import paper
 from felis.experiments.analysis import first_crossing
 from felis.experiments.report import curves_figure, gaits_figure, load_runs, results_table
-from felis.experiments.sweep import SWEEP_FILE, Outcome, Sweep, is_finished, run_sweep
+from felis.experiments.sweep import SWEEP_FILE, Outcome, Report, Sweep, is_finished, run_sweep
 
 
 def add_parser(sub: Any) -> None:
@@ -82,11 +83,11 @@ def _extended(folder: Path) -> tuple[str, ...]:
         for s in sweep.runs
         if s.name.startswith("bac-")
         and s.config.robot_hours is not None
-        and s.config.robot_hours > paper.BAC_HOURS * _scale_of(sweep, s.name)
+        and s.config.robot_hours > paper.BAC_HOURS * _scale_of(sweep)
     )
 
 
-def _scale_of(sweep: Sweep, name: str) -> float:
+def _scale_of(sweep: Sweep) -> float:
     # The sweep's scale, read off a replay run of the paper's length.
     for s in sweep.runs:
         if s.name.startswith("replaying-bac-c0-30-"):
@@ -106,15 +107,19 @@ def run(args: argparse.Namespace) -> int:
     if not args.report_only:
         sweep = paper.paper_sweep(args.scale, args.seeds, _extended(folder))
         names = paper.runs_of(args.experiment, sweep)
-        report = run_sweep(
-            sweep,
-            folder,
-            backend=args.backend,
-            workers=args.workers,
-            ray_address=args.ray_address,
-            on_outcome=_say,
-            only=names,
-        )
+
+        def sweep_of(sweep: Sweep, only: Iterable[str]) -> Report:
+            return run_sweep(
+                sweep,
+                folder,
+                backend=args.backend,
+                workers=args.workers,
+                ray_address=args.ray_address,
+                on_outcome=_say,
+                only=only,
+            )
+
+        report = sweep_of(sweep, names)
         # BAC runs that have not reached the level by 42 hours continue to 100.
         bac = [n for n in names if n.startswith("bac-")]
         runs, _ = load_runs(folder / "runs", bac)
@@ -123,15 +128,7 @@ def run(args: argparse.Namespace) -> int:
         )
         if more and report.complete():
             longer = paper.paper_sweep(args.scale, args.seeds, _extended(folder) + more)
-            report = run_sweep(
-                longer,
-                folder,
-                backend=args.backend,
-                workers=args.workers,
-                ray_address=args.ray_address,
-                on_outcome=_say,
-                only=more,
-            )
+            report = sweep_of(longer, more)
         if report.failed:
             print(
                 f"felis: {len(report.failed)} runs failed (see {folder}/status.json); "
