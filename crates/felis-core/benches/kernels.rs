@@ -29,9 +29,20 @@ fn main() {
             let x: Vec<f64> = (0..31 * batch).map(|_| rng.normal()).collect();
             let mut f = Forward::default();
             net.forward(simd, &x, &mut f);
-            let (mut z, mut a) = (f.z.clone(), f.a.clone());
+            let (mut z, mut a, mut xt) = (f.z.clone(), f.a.clone(), Vec::new());
             let hidden_ns = time_ns(
-                || kernels::hidden_layer(simd, &net.params, 31, h, black_box(&x), &mut z, &mut a),
+                || {
+                    kernels::hidden_layer(
+                        simd,
+                        &net.params,
+                        31,
+                        h,
+                        black_box(&x),
+                        &mut xt,
+                        &mut z,
+                        &mut a,
+                    )
+                },
                 20_000,
             );
             let mut y = f.y.clone();
@@ -54,6 +65,28 @@ fn main() {
                 simd.name(),
                 2.0 * macs / hidden_ns,
                 atan_ns / (h * batch) as f64
+            );
+        }
+        // The first layer's rate against the batch size (a replay's K + 1 or K + 2 states):
+        // the register blocks split a batch, and some splits used to fall off a cliff.
+        for h in [80usize, 160] {
+            let net = Mlp::new(31, h, 1, &mut rng);
+            let rates: Vec<String> = (1..=26usize)
+                .map(|batch| {
+                    let x: Vec<f64> = (0..31 * batch).map(|_| rng.normal()).collect();
+                    let (mut z, mut xt) = (vec![0.0; h * batch], Vec::new());
+                    let w = &net.params;
+                    let ns = time_ns(
+                        || kernels::linear_layer(simd, w, 31, h, black_box(&x), &mut xt, &mut z),
+                        2_000,
+                    );
+                    format!("{:.1}", 2.0 * (32 * h * batch) as f64 / ns)
+                })
+                .collect();
+            println!(
+                "{{\"kernels\":\"{}\",\"hidden\":{h},\"linear_layer_gflops_by_batch_1_to_26\":[{}]}}",
+                simd.name(),
+                rates.join(",")
             );
         }
         println!(

@@ -18,6 +18,13 @@
 pub trait MulAdd {
     /// Hidden-layer columns per register block: two vector registers per state.
     const COLS: usize = 8;
+    /// States per register block: `ROWS x COLS` accumulators fill most of the vector registers
+    /// (16 on AVX2, 32 on AVX-512 and NEON) and leave room for the weights.
+    const ROWS: usize = 6;
+    /// Whether a layer reads its inputs from a copy transposed to one column per input rather
+    /// than in place from each state's row. Measured per variant at the paper's sizes: AVX2
+    /// blocks ran 20-30% faster from the copy, the others as fast or faster in place.
+    const TRANSPOSE_INPUTS: bool = true;
     fn madd(a: f64, b: f64, c: f64) -> f64;
 }
 
@@ -28,6 +35,8 @@ pub struct FusedWide;
 
 impl MulAdd for FusedWide {
     const COLS: usize = 16;
+    const ROWS: usize = 10; // 20 accumulators: at 24 (12 states) LLVM spilled them
+    const TRANSPOSE_INPUTS: bool = false;
     #[inline(always)]
     fn madd(a: f64, b: f64, c: f64) -> f64 {
         a.mul_add(b, c)
@@ -44,6 +53,8 @@ impl MulAdd for Fused {
 }
 
 impl MulAdd for Separate {
+    const ROWS: usize = 3; // SSE2: 16 registers of 2 values
+    const TRANSPOSE_INPUTS: bool = false;
     #[inline(always)]
     fn madd(a: f64, b: f64, c: f64) -> f64 {
         a * b + c
@@ -270,28 +281,28 @@ dispatched! {
 // ---------------------------------------------------------------------------------------------
 // forward
 
-/// States per register block: 4 states x 2 registers = 8 accumulators, which leaves AVX2's 16
-/// registers room for the weights and the broadcast input (and covers FMA latency).
-const ROWS: usize = 4;
-
-/// Pre-activations of columns `c..c + CH` for `SB` states starting at row 0 of `x` and `z`.
+/// Pre-activations of columns `c..c + CH` of `SB` states into rows of `h` values of `z`;
+/// `inputs` yields input `i` of each of the states, for `i` in `0..n_in`.
 #[inline(always)]
-fn hidden_block<M: MulAdd, const SB: usize, const CH: usize>(
-    w1: &[f64],
+fn linear_block<M: MulAdd, const SB: usize, const CH: usize>(
+    w: &[f64],
     n_in: usize,
     h: usize,
-    x: &[f64],
+    inputs: impl Iterator<Item = [f64; SB]>,
     c: usize,
     z: &mut [f64],
 ) {
-    let bias: &[f64; CH] = w1[n_in * h + c..n_in * h + c + CH].try_into().unwrap();
+    let bias: &[f64; CH] = w[n_in * h + c..n_in * h + c + CH].try_into().unwrap();
     let mut acc = [*bias; SB];
-    for (i, row) in w1.chunks_exact(h).take(n_in).enumerate() {
+    for (row, xs) in w.chunks_exact(h).take(n_in).zip(inputs) {
         let w: &[f64; CH] = row[c..c + CH].try_into().unwrap();
-        for (s, acc_s) in acc.iter_mut().enumerate() {
-            let xs = x[s * n_in + i];
-            for l in 0..CH {
-                acc_s[l] = M::madd(xs, w[l], acc_s[l]);
+        // In groups of four states: a loop over all of them, when as long as a vector, was
+        // vectorised across the states (with gathers and scatters) instead of the columns.
+        for (acc4, x4) in acc.chunks_mut(4).zip(xs.chunks(4)) {
+            for (acc_s, &x_s) in acc4.iter_mut().zip(x4) {
+                for l in 0..CH {
+                    acc_s[l] = M::madd(x_s, w[l], acc_s[l]);
+                }
             }
         }
     }
@@ -300,52 +311,113 @@ fn hidden_block<M: MulAdd, const SB: usize, const CH: usize>(
     }
 }
 
+/// Every column for a block of `SB` states: the weights stream through once, each multiplied by
+/// the inputs of all the block's states (`SB x CH` accumulators in registers).
 #[inline(always)]
-fn hidden_rows<M: MulAdd, const SB: usize>(
-    w1: &[f64],
+fn linear_rows<M: MulAdd, const SB: usize>(
+    w: &[f64],
     n_in: usize,
     h: usize,
-    x: &[f64],
+    inputs: impl Iterator<Item = [f64; SB]> + Clone,
     z: &mut [f64],
 ) {
     let mut c = 0;
     if M::COLS == 16 {
         while c + 16 <= h {
-            hidden_block::<M, SB, 16>(w1, n_in, h, x, c, z);
+            linear_block::<M, SB, 16>(w, n_in, h, inputs.clone(), c, z);
             c += 16;
         }
     }
     while c + 8 <= h {
-        hidden_block::<M, SB, 8>(w1, n_in, h, x, c, z);
+        linear_block::<M, SB, 8>(w, n_in, h, inputs.clone(), c, z);
         c += 8;
     }
     while c < h {
-        hidden_block::<M, SB, 1>(w1, n_in, h, x, c, z);
+        linear_block::<M, SB, 1>(w, n_in, h, inputs.clone(), c, z);
         c += 1;
     }
 }
 
+/// The block of `SB` states from state `s` of the batch: its inputs read from `xt` (the batch
+/// transposed, `batch` values per input) when given, else in place from the rows of `x`.
 #[inline(always)]
-fn linear_layer_generic<M: MulAdd>(w1: &[f64], n_in: usize, h: usize, x: &[f64], z: &mut [f64]) {
-    let batch = x.len() / n_in;
-    let mut s = 0;
-    while s + ROWS <= batch {
-        hidden_rows::<M, ROWS>(w1, n_in, h, &x[s * n_in..], &mut z[s * h..]);
-        s += ROWS;
+fn linear_states<M: MulAdd, const SB: usize>(
+    w: &[f64],
+    n_in: usize,
+    h: usize,
+    x: &[f64],
+    xt: Option<&[f64]>,
+    s: usize,
+    z: &mut [f64],
+) {
+    let z = &mut z[s * h..];
+    match xt {
+        Some(xt) => {
+            let batch = xt.len() / n_in;
+            let rows = xt[s..]
+                .chunks(batch)
+                .map(|r| -> [f64; SB] { r[..SB].try_into().unwrap() });
+            linear_rows::<M, SB>(w, n_in, h, rows, z);
+        }
+        None => {
+            let x = &x[s * n_in..];
+            let rows = (0..n_in).map(|i| -> [f64; SB] { std::array::from_fn(|r| x[r * n_in + i]) });
+            linear_rows::<M, SB>(w, n_in, h, rows, z);
+        }
     }
-    let (xr, zr) = (&x[s * n_in..], &mut z[s * h..]);
-    match batch - s {
-        3 => hidden_rows::<M, 3>(w1, n_in, h, xr, zr),
-        2 => hidden_rows::<M, 2>(w1, n_in, h, xr, zr),
-        1 => hidden_rows::<M, 1>(w1, n_in, h, xr, zr),
-        _ => {}
+}
+
+/// Layers this narrow or narrower read their inputs in place: with one block of columns each
+/// input is read once, and transposing the inputs would cost as much as the layer.
+const NARROW: usize = 8;
+
+#[inline(always)]
+fn linear_layer_generic<M: MulAdd>(
+    w: &[f64],
+    n_in: usize,
+    h: usize,
+    x: &[f64],
+    xt: &mut Vec<f64>,
+    z: &mut [f64],
+) {
+    let batch = x.len() / n_in;
+    let transposed = M::TRANSPOSE_INPUTS && h > NARROW;
+    if transposed {
+        xt.clear();
+        xt.resize(n_in * batch, 0.0);
+        for (i, row) in xt.chunks_exact_mut(batch).enumerate() {
+            for (t, &v) in row.iter_mut().zip(x[i..].iter().step_by(n_in)) {
+                *t = v;
+            }
+        }
+    }
+    let xt = transposed.then_some(&xt[..]);
+    // Blocks of nearly equal sizes: a short last block would leave too few independent
+    // accumulators to cover the multiply-add latency.
+    let blocks = batch.div_ceil(M::ROWS);
+    let mut s = 0;
+    for b in 0..blocks {
+        let sb = (batch - s) / (blocks - b);
+        match sb {
+            1 => linear_states::<M, 1>(w, n_in, h, x, xt, s, z),
+            2 => linear_states::<M, 2>(w, n_in, h, x, xt, s, z),
+            3 => linear_states::<M, 3>(w, n_in, h, x, xt, s, z),
+            4 => linear_states::<M, 4>(w, n_in, h, x, xt, s, z),
+            5 => linear_states::<M, 5>(w, n_in, h, x, xt, s, z),
+            6 => linear_states::<M, 6>(w, n_in, h, x, xt, s, z),
+            7 => linear_states::<M, 7>(w, n_in, h, x, xt, s, z),
+            8 => linear_states::<M, 8>(w, n_in, h, x, xt, s, z),
+            9 => linear_states::<M, 9>(w, n_in, h, x, xt, s, z),
+            _ => linear_states::<M, 10>(w, n_in, h, x, xt, s, z), // M::ROWS <= 10
+        }
+        s += sb;
     }
 }
 
 dispatched! {
     /// A linear layer over a batch: `z = [x 1] W` for input-major `W` of `(n_in + 1) x h` (row
-    /// `n_in` the bias), `h` values per row of `x`.
-    pub fn linear_layer(w: &[f64], n_in: usize, h: usize, x: &[f64], z: &mut [f64]) => linear_layer_generic
+    /// `n_in` the bias), `h` values per row of `x`; `xt` is scratch.
+    pub fn linear_layer(w: &[f64], n_in: usize, h: usize, x: &[f64], xt: &mut Vec<f64>, z: &mut [f64]) => linear_layer_generic
 }
 
 #[inline(always)]
@@ -354,18 +426,19 @@ fn hidden_layer_generic<M: MulAdd>(
     n_in: usize,
     h: usize,
     x: &[f64],
+    xt: &mut Vec<f64>,
     z: &mut [f64],
     a: &mut [f64],
 ) {
     let batch = x.len() / n_in;
-    linear_layer_generic::<M>(&params[..(n_in + 1) * h], n_in, h, x, z);
+    linear_layer_generic::<M>(&params[..(n_in + 1) * h], n_in, h, x, xt, z);
     atan_slice_generic::<M>(&z[..batch * h], &mut a[..batch * h]);
 }
 
 dispatched! {
     /// Hidden layer over a batch: `z = [x 1] W1` and `a = atan(z)`, for the rows of `x`
-    /// (`n_in` values each); `z` and `a` get `h` values per row.
-    pub fn hidden_layer(params: &[f64], n_in: usize, h: usize, x: &[f64], z: &mut [f64], a: &mut [f64]) => hidden_layer_generic
+    /// (`n_in` values each); `z` and `a` get `h` values per row; `xt` is scratch.
+    pub fn hidden_layer(params: &[f64], n_in: usize, h: usize, x: &[f64], xt: &mut Vec<f64>, z: &mut [f64], a: &mut [f64]) => hidden_layer_generic
 }
 
 /// Dot product in four chains of four lanes (Rust will not reassociate a plain sum into vector
@@ -720,11 +793,11 @@ mod tests {
     #[test]
     fn blocked_forward_matches_the_definition() {
         let mut rng = Rng::new(1, 0);
-        // sizes with and without tails: hidden not a multiple of 8, batches not a multiple of 4
+        // sizes with and without tails: hidden not a multiple of 8, batches across the block sizes
         for &(n_in, h, n_out) in &[(31, 80, 6), (31, 160, 1), (3, 13, 2), (1, 1, 1), (5, 9, 3)] {
             let n_params = (n_in + 1) * h + n_out * (h + 1);
             let params = random(&mut rng, n_params);
-            for batch in 1..=9 {
+            for batch in 1..=26 {
                 let x = random(&mut rng, batch * n_in);
                 for simd in variants() {
                     let (mut z, mut a, mut y) = (
@@ -732,7 +805,7 @@ mod tests {
                         vec![0.0; batch * h],
                         vec![0.0; batch * n_out],
                     );
-                    hidden_layer(simd, &params, n_in, h, &x, &mut z, &mut a);
+                    hidden_layer(simd, &params, n_in, h, &x, &mut Vec::new(), &mut z, &mut a);
                     output_layer(simd, &params, n_in, h, n_out, &a, &mut y);
                     for s in 0..batch {
                         let want = reference::forward(&params, n_in, h, n_out, &x[s * n_in..]);
@@ -758,11 +831,20 @@ mod tests {
         let mut rng = Rng::new(2, 0);
         let (n_in, h) = (31, 80);
         let params = random(&mut rng, (n_in + 1) * h + 6 * (h + 1));
-        let x = random(&mut rng, 7 * n_in);
+        let x = random(&mut rng, 13 * n_in);
         let simd = Simd::detect();
-        let (mut z7, mut a7) = (vec![0.0; 7 * h], vec![0.0; 7 * h]);
-        hidden_layer(simd, &params, n_in, h, &x, &mut z7, &mut a7);
-        for s in 0..7 {
+        let (mut z_all, mut a_all) = (vec![0.0; 13 * h], vec![0.0; 13 * h]);
+        hidden_layer(
+            simd,
+            &params,
+            n_in,
+            h,
+            &x,
+            &mut Vec::new(),
+            &mut z_all,
+            &mut a_all,
+        );
+        for s in 0..13 {
             let (mut z1, mut a1) = (vec![0.0; h], vec![0.0; h]);
             hidden_layer(
                 simd,
@@ -770,10 +852,11 @@ mod tests {
                 n_in,
                 h,
                 &x[s * n_in..(s + 1) * n_in],
+                &mut Vec::new(),
                 &mut z1,
                 &mut a1,
             );
-            assert_eq!(&z7[s * h..(s + 1) * h], &z1[..]);
+            assert_eq!(&z_all[s * h..(s + 1) * h], &z1[..]);
         }
     }
 }

@@ -24,7 +24,8 @@ pub struct Forward {
     pub a: Vec<f64>,
     /// outputs, `n_out` per state
     pub y: Vec<f64>,
-    /// scratch: the output layer transposed, and its padded outputs
+    /// scratch: the inputs transposed, the output layer transposed, and its padded outputs
+    xt: Vec<f64>,
     w2t: Vec<f64>,
     y_pad: Vec<f64>,
 }
@@ -72,6 +73,7 @@ impl Mlp {
             self.n_in,
             self.n_hidden,
             x,
+            &mut out.xt,
             &mut out.z[..hidden],
             &mut out.a[..hidden],
         );
@@ -85,9 +87,9 @@ impl Mlp {
             if out.w2t.len() != (h + 1) * TRANSPOSED_OUT {
                 out.w2t = vec![0.0; (h + 1) * TRANSPOSED_OUT]; // the padding stays 0
             }
-            for (j, row) in out.w2t.chunks_exact_mut(TRANSPOSED_OUT).enumerate() {
-                for (o, w) in row[..self.n_out].iter_mut().enumerate() {
-                    *w = w2[o * (h + 1) + j];
+            for (o, w2_o) in w2.chunks_exact(h + 1).enumerate() {
+                for (row, &w) in out.w2t.chunks_exact_mut(TRANSPOSED_OUT).zip(w2_o) {
+                    row[o] = w;
                 }
             }
             if out.y_pad.len() < batch * TRANSPOSED_OUT {
@@ -99,6 +101,7 @@ impl Mlp {
                 h,
                 TRANSPOSED_OUT,
                 &out.a[..hidden],
+                &mut out.xt,
                 &mut out.y_pad[..batch * TRANSPOSED_OUT],
             );
             for (y, padded) in out.y[..outputs]
