@@ -199,19 +199,17 @@ const TAN_PI_8: f64 = 0.414_213_562_373_095_03;
 const PI_2_TAIL: f64 = 6.123_233_995_736_766e-17;
 /// atan(t) = t + t z R(z), z = t^2, on |t| <= tan(pi/8): R's coefficients, lowest degree first,
 /// from `tools/atan_coefficients.py` (weighted least squares in 50-digit arithmetic).
-const ATAN_R: [f64; 12] = [
-    -0.333_333_333_333_333_26,
-    0.199_999_999_999_975_3,
-    -0.142_857_142_853_731_24,
-    0.111_111_110_873_629_96,
-    -0.090_909_081_182_727_24,
-    0.076_922_822_223_438_21,
-    -0.066_662_195_422_788_83,
-    0.058_769_570_115_872_9,
-    -0.052_180_199_702_749_68,
-    0.045_021_023_848_932_46,
-    -0.033_443_158_135_375_71,
-    0.015_165_530_870_812_825,
+const ATAN_R: [f64; 10] = [
+    -0.333_333_333_333_299_4,
+    0.199_999_999_990_457_17,
+    -0.142_857_141_920_660_68,
+    0.111_111_065_346_641_04,
+    -0.090_907_798_689_403_32,
+    0.076_900_351_150_696_28,
+    -0.066_408_526_597_346_61,
+    0.056_912_234_889_686_05,
+    -0.043_555_219_035_647_214,
+    0.021_218_539_805_649_1,
 ];
 
 /// arctan with the accuracy of the standard library's (within 2 ulp) and no branches, so that a
@@ -245,22 +243,17 @@ pub fn atan_generic<M: MulAdd>(x: f64) -> f64 {
     } else {
         0.0
     };
-    let tail = if big {
-        PI_2_TAIL
-    } else if mid {
-        0.5 * PI_2_TAIL
-    } else {
-        0.0
-    };
+    // pi/2 - (pi/2 in f64), scaled to the offset: a multiply where a select costs two blends.
+    let tail = offset * (PI_2_TAIL / std::f64::consts::FRAC_PI_2);
     let t = num / den;
     let z = t * t;
-    // Estrin's scheme: a dependency chain of 4 multiply-adds instead of Horner's 11, so that
+    // Estrin's scheme: a dependency chain of 4 multiply-adds instead of Horner's 9, so that
     // the out-of-order core overlaps many values (the loop is latency-bound otherwise).
     let c = &ATAN_R;
     let (z2, z4) = (z * z, (z * z) * (z * z));
     let q0 = M::madd(M::madd(c[3], z, c[2]), z2, M::madd(c[1], z, c[0]));
     let q1 = M::madd(M::madd(c[7], z, c[6]), z2, M::madd(c[5], z, c[4]));
-    let q2 = M::madd(M::madd(c[11], z, c[10]), z2, M::madd(c[9], z, c[8]));
+    let q2 = M::madd(c[9], z, c[8]);
     let p = M::madd(M::madd(q2, z4, q1), z4, q0);
     let r = M::madd(t, z * p, t);
     (offset + (r + tail)).copysign(x)
