@@ -511,7 +511,7 @@ impl Agent {
         agent.act_rng = rng()?;
         agent.replay_rng = rng()?;
         let n_actor = agent.actor.params.len();
-        agent.actor.params = r.f64s_of(n_actor, "actor parameters")?;
+        agent.actor.params = r.f64s_of(n_actor, "actor parameters")?.into();
         if r.bool()? {
             agent.pending = Some(Pending {
                 state: r.f64s_of(obs_dim, "pending state")?,
@@ -525,7 +525,7 @@ impl Agent {
         match &mut agent.learner {
             Learner::Sequential(bac) => {
                 let n = bac.critic.params.len();
-                bac.critic.params = r.f64s_of(n, "critic parameters")?;
+                bac.critic.params = r.f64s_of(n, "critic parameters")?.into();
                 bac.y_theta = r.f64s_of(n_actor, "actor trace")?;
                 bac.y_v = r.f64s_of(n, "critic trace")?;
             }
@@ -549,7 +549,7 @@ impl Agent {
                 };
                 if let Some(critic) = critic {
                     let n = critic.params.len();
-                    critic.params = r.f64s_of(n, "critic parameters")?;
+                    critic.params = r.f64s_of(n, "critic parameters")?.into();
                 }
             }
         }

@@ -6,6 +6,7 @@
 //! Algorithm 2 over a ring database ([`replay`], [`database`]) with its estimators: Replaying BAC
 //! (Algorithm 3) and OLPOMDP. [`Agent`] ties them to the act / observe / learn loop.
 pub mod agent;
+pub mod aligned;
 pub mod bac;
 pub mod codec;
 pub mod database;

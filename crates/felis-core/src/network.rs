@@ -1,5 +1,6 @@
 //! The paper's two-layer perceptron: arctan hidden units, linear outputs, a bias input in each
 //! layer; hidden weights start N(0, 1) and output weights 0 (section 4).
+use crate::aligned::AlignedVec;
 use crate::kernels::{self, Simd};
 use crate::rng::Rng;
 
@@ -9,7 +10,7 @@ pub struct Mlp {
     pub n_in: usize,
     pub n_hidden: usize,
     pub n_out: usize,
-    pub params: Vec<f64>,
+    pub params: AlignedVec,
 }
 
 /// The intermediate values of a forward pass over a batch, kept for the backward pass. The
@@ -41,7 +42,7 @@ impl Mlp {
     /// The paper's initialisation: hidden-layer weights (bias included) N(0, 1), output layer 0.
     pub fn new(n_in: usize, n_hidden: usize, n_out: usize, rng: &mut Rng) -> Self {
         let hidden = (n_in + 1) * n_hidden;
-        let mut params = vec![0.0; Self::n_params(n_in, n_hidden, n_out)];
+        let mut params = AlignedVec::zeros(Self::n_params(n_in, n_hidden, n_out));
         for w in &mut params[..hidden] {
             *w = rng.normal();
         }
