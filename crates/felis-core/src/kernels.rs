@@ -3,10 +3,10 @@
 //! These few loops are where felis spends nearly all of its time, and the one place where
 //! hand-written code beats a library at these sizes (architecture.md: input-major weights with
 //! register blocking ran 5-8x faster than dot products, and a plain SSE2 build 2.5-3.8x slower
-//! than AVX2+FMA). Every kernel is written once, generic over how a multiply-add is done, and
-//! compiled twice: once for the baseline target and once with AVX2+FMA enabled. [`Simd`] picks
-//! the second where the CPU has it. `reference` beside them holds naive versions the tests
-//! compare against.
+//! than AVX2+FMA). Every kernel is written once, generic over how a multiply-add is done and how
+//! wide its register blocks are ([`MulAdd`]), and compiled three times: for the baseline target,
+//! with AVX2+FMA, and with AVX-512. [`Simd`] picks the widest the CPU has. `reference` beside
+//! them holds naive versions the tests compare against.
 //!
 //! Parameter layout of one perceptron with `n_in` inputs, `h` hidden units and `n_out` outputs,
 //! as one flat vector: first the hidden layer, input-major, `(n_in + 1) x h` (row `n_in` is the
