@@ -406,10 +406,8 @@ class Runner:
         start_steps = self.steps
         total_replays = 0
         obs = self._obs
-        rewards, rows, learned = self._rewards, self._rows, self._learned
-        getter = self._getter
         remaining = steps
-        while remaining > 0 or (to_trial_end and rewards):
+        while remaining > 0 or (to_trial_end and self._rewards):
             remaining -= 1
             action = act(obs)
             if is_robot:
@@ -420,28 +418,8 @@ class Runner:
             terminal, truncated = bool(terminal), bool(truncated)
             observe(reward, next_obs, terminal, truncated)
             if replaying:
-                stats = learn()
-                n = stats["replays"]
-                if n:
-                    total_replays += n
-                    terms = stats["mean_terms"] * n
-                    learned[0] += n
-                    learned[1] += stats["mean_k"] * n
-                    learned[2] += terms
-                    learned[3] += stats["capped_share"] * terms
-                    learned[4] += stats["mean_abs_d"] * terms
-            if getter is None:
-                self._keys_from(info)
-                getter = self._getter
-            rewards.append(reward)
-            rows.append(getter(info))
-            self.steps += 1
-            if terminal or truncated:
-                self._end_trial(started, now)
-                rewards, rows, learned = self._rewards, self._rows, self._learned
-                obs = self._reset()
-            else:
-                obs = next_obs
+                total_replays += self._tally(learn())
+            obs = self._book_step(reward, info, terminal or truncated, next_obs, started, now)
             if self.stop_requested:
                 break
         self._obs = obs
@@ -449,6 +427,40 @@ class Runner:
         self.wall_time += wall
         done = self.steps - start_steps
         return RealTimeStats(done, total_replays, 0, done * self.dt, wall)
+
+    def _tally(self, stats: dict[str, Any]) -> int:
+        """Adds a learn() call's diagnostics to the trial's accounts; returns its replays."""
+        n = stats["replays"]
+        if n:
+            terms = stats["mean_terms"] * n
+            learned = self._learned
+            learned[0] += n
+            learned[1] += stats["mean_k"] * n
+            learned[2] += terms
+            learned[3] += stats["capped_share"] * terms
+            learned[4] += stats["mean_abs_d"] * terms
+        return n
+
+    def _book_step(
+        self,
+        reward: float,
+        info: dict[str, Any],
+        ends_trial: bool,
+        next_obs: Any,
+        started: float,
+        now: Callable[[], float],
+    ) -> Any:
+        """Books a step into the trial in progress, and at a trial's end closes the trial and
+        resets the environment. Returns the observation the next step acts on."""
+        if self._getter is None:
+            self._keys_from(info)
+        self._rewards.append(reward)
+        self._rows.append(self._getter(info))  # type: ignore[misc]
+        self.steps += 1
+        if ends_trial:
+            self._end_trial(started, now)
+            return self._reset()
+        return next_obs
 
     def _run_real_time(self, steps: int, to_trial_end: bool) -> RealTimeStats:
         clock = self.clock
@@ -482,18 +494,9 @@ class Runner:
                 # Stop one replay early: a replay that has started runs to its end.
                 budget = deadline - margin - begun - self._replay_cost
                 if due and budget > 0:
-                    stats = learn(max_replays=due, time_budget=budget)
-                    n = stats["replays"]
+                    n = self._tally(learn(max_replays=due, time_budget=budget))
                     if n:
-                        ended = now()
-                        self._replay_cost = (ended - begun) / n
-                        terms = stats["mean_terms"] * n
-                        learned = self._learned
-                        learned[0] += n
-                        learned[1] += stats["mean_k"] * n
-                        learned[2] += terms
-                        learned[3] += stats["capped_share"] * terms
-                        learned[4] += stats["mean_abs_d"] * terms
+                        self._replay_cost = (now() - begun) / n
             total_replays += n
             finished = now()
             missed = finished > deadline
@@ -513,16 +516,7 @@ class Runner:
             if missed:
                 total_misses += 1
                 self._misses += 1
-            if self._getter is None:
-                self._keys_from(info)
-            self._rewards.append(reward)
-            self._rows.append(self._getter(info))  # type: ignore[misc]
-            self.steps += 1
-            if terminal or truncated:
-                self._end_trial(started, now)
-                obs = self._reset()
-            else:
-                obs = next_obs
+            obs = self._book_step(reward, info, terminal or truncated, next_obs, started, now)
             if self.stop_requested:
                 break
         self._obs = obs
