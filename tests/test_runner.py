@@ -209,6 +209,27 @@ def test_real_time_replays_until_the_deadline() -> None:
     assert stats.deadline_misses == 0
     assert clock.sleeps == [0.0, 1.0, 1.0, 1.0, 1.0, 1.0]
     assert stats.replays == 43
+    assert runner.snapshot()["replay_cost"] == 1.0, "the learn call's time per replay"
+
+
+def test_run_to_trial_end_finishes_the_trial_in_progress() -> None:
+    runner, _, _ = real_time_runner([2.0], due=3)  # trials of 5 steps
+    stats = runner.run(7, to_trial_end=True)
+    assert (stats.steps, runner.steps, runner.trials) == (10, 10, 2)
+    stats = runner.run(5, to_trial_end=True)  # ends on a trial end: no step more
+    assert (stats.steps, runner.trials) == (5, 3)
+
+    steps_in_trial = [0]
+
+    def step(action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
+        steps_in_trial[0] += 1
+        return np.zeros(1), 0.0, False, steps_in_trial[0] % 4 == 0
+
+    env = FunctionEnv(reset=lambda: np.zeros(1), step=step, control_period=0.01)
+    agent = felis.Agent("replaying-bac", 1, 1, seed=0, **SMALL["replaying-bac"])
+    simulated = Runner(env, agent)
+    stats = simulated.run(6, to_trial_end=True)
+    assert (stats.steps, simulated.trials) == (8, 2)
 
 
 def test_real_time_counts_a_step_that_overran_its_period() -> None:

@@ -395,7 +395,8 @@ class Runner:
         return self._run_simulated(steps, to_trial_end)
 
     def _run_simulated(self, steps: int, to_trial_end: bool) -> RealTimeStats:
-        # The hot loop: locals for every attribute, one branch per optional piece, no dict built.
+        # The hot loop: locals for the agent's and environment's methods, one branch per optional
+        # piece, no dict built; the bookkeeping shared with the real-time loop is two calls.
         env, agent = self.env, self.agent
         act, observe, learn = agent.act, agent.observe, agent.learn
         is_robot = self._is_robot
@@ -494,9 +495,11 @@ class Runner:
                 # Stop one replay early: a replay that has started runs to its end.
                 budget = deadline - margin - begun - self._replay_cost
                 if due and budget > 0:
-                    n = self._tally(learn(max_replays=due, time_budget=budget))
+                    stats = learn(max_replays=due, time_budget=budget)
+                    ended = now()
+                    n = self._tally(stats)
                     if n:
-                        self._replay_cost = (now() - begun) / n
+                        self._replay_cost = (ended - begun) / n
             total_replays += n
             finished = now()
             missed = finished > deadline

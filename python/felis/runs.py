@@ -62,7 +62,30 @@ def versions(kernels: str | None = None) -> dict[str, str]:
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
     }
+    source = source_commit()
+    if source:
+        out["source"] = source
     return out
+
+
+def source_commit() -> str | None:
+    """The git commit felis runs from (``-dirty`` with uncommitted changes) when it is installed
+    from a checkout, as in development; None for an installed wheel."""
+    import subprocess
+
+    import felis
+
+    try:
+        done = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--abbrev=7"],
+            cwd=Path(felis.__file__).parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return done.stdout.strip() or None if done.returncode == 0 else None
 
 
 def cpu_model() -> str:

@@ -89,7 +89,10 @@ mod tests {
             for _ in 0..8 {
                 let v = AlignedVec::from_slice(&values);
                 let c = v.clone();
-                for w in [&v, &c] {
+                let f = AlignedVec::from(values.clone());
+                let mut z = AlignedVec::zeros(len);
+                z.copy_from_slice(&values);
+                for w in [&v, &c, &f, &z] {
                     assert_eq!(w.as_ptr() as usize % ALIGN, 0, "len {len}");
                     assert_eq!(&w[..], &values[..]);
                 }

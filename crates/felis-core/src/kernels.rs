@@ -1,9 +1,9 @@
 //! The hot kernels of the arctan perceptrons, with runtime CPU-feature dispatch.
 //!
 //! These few loops are where felis spends nearly all of its time, and the one place where
-//! hand-written code beats a library at these sizes (architecture.md: input-major weights with
-//! register blocking ran 5-8x faster than dot products, and a plain SSE2 build 2.5-3.8x slower
-//! than AVX2+FMA). Every kernel is written once, generic over how a multiply-add is done and how
+//! hand-written code beats a library at these sizes (measured while designing felis: input-major
+//! weights with register blocking ran 5-8x faster than dot products, and a plain SSE2 build
+//! 2.5-3.8x slower than AVX2+FMA). Every kernel is written once, generic over how a multiply-add is done and how
 //! wide its register blocks are ([`MulAdd`]), and compiled three times: for the baseline target,
 //! with AVX2+FMA, and with AVX-512. [`Simd`] picks the widest the CPU has. `reference` beside
 //! them holds naive versions the tests compare against.
@@ -16,14 +16,16 @@
 /// contracts `a * b + c` into an FMA on its own, and `f64::mul_add` without hardware FMA is a
 /// slow library call: so each compiled variant of a kernel chooses explicitly.
 pub trait MulAdd {
-    /// Hidden-layer columns per register block: two vector registers per state.
+    /// Hidden-layer columns per register block: two AVX2 registers per state (four SSE2 or
+    /// NEON ones).
     const COLS: usize = 8;
     /// States per register block: `ROWS x COLS` accumulators fill most of the vector registers
     /// (16 on AVX2, 32 on AVX-512 and NEON) and leave room for the weights.
     const ROWS: usize = 6;
     /// Whether a layer reads its inputs from a copy transposed to one column per input rather
-    /// than in place from each state's row. Measured per variant at the paper's sizes: AVX2
-    /// blocks ran 20-30% faster from the copy, the others as fast or faster in place.
+    /// than in place from each state's row. Measured at the paper's sizes on x86-64: AVX2
+    /// blocks ran 20-30% faster from the copy, SSE2 and AVX-512 ones as fast or faster in
+    /// place. (NEON, which shares `Fused` with AVX2, was not measured.)
     const TRANSPOSE_INPUTS: bool = true;
     fn madd(a: f64, b: f64, c: f64) -> f64;
 }
@@ -199,17 +201,18 @@ const TAN_PI_8: f64 = 0.414_213_562_373_095_03;
 const PI_2_TAIL: f64 = 6.123_233_995_736_766e-17;
 /// atan(t) = t + t z R(z), z = t^2, on |t| <= tan(pi/8): R's coefficients, lowest degree first,
 /// from `tools/atan_coefficients.py` (weighted least squares in 50-digit arithmetic).
-const ATAN_R: [f64; 10] = [
-    -0.333_333_333_333_299_4,
-    0.199_999_999_990_457_17,
-    -0.142_857_141_920_660_68,
-    0.111_111_065_346_641_04,
-    -0.090_907_798_689_403_32,
-    0.076_900_351_150_696_28,
-    -0.066_408_526_597_346_61,
-    0.056_912_234_889_686_05,
-    -0.043_555_219_035_647_214,
-    0.021_218_539_805_649_1,
+const ATAN_R: [f64; 11] = [
+    -0.333_333_333_333_331_87,
+    0.199_999_999_999_509_4,
+    -0.142_857_142_799_591_3,
+    0.111_111_107_726_676_18,
+    -0.090_908_974_719_081_12,
+    0.076_920_554_905_882_58,
+    -0.066_630_538_141_615_33,
+    0.058_475_455_697_872_096,
+    -0.050_378_420_221_120_136,
+    0.038_029_343_584_793_096,
+    -0.017_870_555_997_701_647,
 ];
 
 /// arctan with the accuracy of the standard library's (within 2 ulp) and no branches, so that a
@@ -247,13 +250,13 @@ pub fn atan_generic<M: MulAdd>(x: f64) -> f64 {
     let tail = offset * (PI_2_TAIL / std::f64::consts::FRAC_PI_2);
     let t = num / den;
     let z = t * t;
-    // Estrin's scheme: a dependency chain of 4 multiply-adds instead of Horner's 9, so that
+    // Estrin's scheme: a dependency chain of 4 multiply-adds instead of Horner's 10, so that
     // the out-of-order core overlaps many values (the loop is latency-bound otherwise).
     let c = &ATAN_R;
     let (z2, z4) = (z * z, (z * z) * (z * z));
     let q0 = M::madd(M::madd(c[3], z, c[2]), z2, M::madd(c[1], z, c[0]));
     let q1 = M::madd(M::madd(c[7], z, c[6]), z2, M::madd(c[5], z, c[4]));
-    let q2 = M::madd(c[9], z, c[8]);
+    let q2 = M::madd(c[10], z2, M::madd(c[9], z, c[8]));
     let p = M::madd(M::madd(q2, z4, q1), z4, q0);
     let r = M::madd(t, z * p, t);
     (offset + (r + tail)).copysign(x)
@@ -360,8 +363,8 @@ fn linear_states<M: MulAdd, const SB: usize>(
     }
 }
 
-/// Layers this narrow or narrower read their inputs in place: with one block of columns each
-/// input is read once, and transposing the inputs would cost as much as the layer.
+/// Layers this narrow or narrower read their inputs in place: with few columns each input is
+/// read once or a few times, and transposing the inputs would cost as much as the layer.
 const NARROW: usize = 8;
 
 #[inline(always)]
@@ -374,6 +377,9 @@ fn linear_layer_generic<M: MulAdd>(
     z: &mut [f64],
 ) {
     let batch = x.len() / n_in;
+    if batch == 0 {
+        return;
+    }
     let transposed = M::TRANSPOSE_INPUTS && h > NARROW;
     if transposed {
         xt.clear();
@@ -409,7 +415,7 @@ fn linear_layer_generic<M: MulAdd>(
 
 dispatched! {
     /// A linear layer over a batch: `z = [x 1] W` for input-major `W` of `(n_in + 1) x h` (row
-    /// `n_in` the bias), `h` values per row of `x`; `xt` is scratch.
+    /// `n_in` the bias), `n_in` values per row of `x` and `h` per row of `z`; `xt` is scratch.
     pub fn linear_layer(w: &[f64], n_in: usize, h: usize, x: &[f64], xt: &mut Vec<f64>, z: &mut [f64]) => linear_layer_generic
 }
 
@@ -754,6 +760,11 @@ mod tests {
             }
         }));
         xs.extend((0..100_000).map(|_| rng.uniform() * 8.0 - 4.0));
+        // Densely where the reduced argument is largest, so the polynomial's error peaks: just
+        // above tan(pi/8) and just above tan(3 pi/8). (A polynomial one degree lower passed
+        // the samples above but failed here, at 3 ulp.)
+        xs.extend((0..4_000_000).map(|_| TAN_PI_8 + rng.uniform() * 0.2));
+        xs.extend((0..1_000_000).map(|_| TAN_3PI_8 + rng.uniform() * 0.8));
         for simd in variants() {
             let mut out = vec![0.0; xs.len()];
             atan_slice(simd, &xs, &mut out);
@@ -787,10 +798,18 @@ mod tests {
     fn blocked_forward_matches_the_definition() {
         let mut rng = Rng::new(1, 0);
         // sizes with and without tails: hidden not a multiple of 8, batches across the block sizes
-        for &(n_in, h, n_out) in &[(31, 80, 6), (31, 160, 1), (3, 13, 2), (1, 1, 1), (5, 9, 3)] {
+        for &(n_in, h, n_out) in &[
+            (31, 80, 6),
+            (31, 160, 1),
+            (3, 13, 2),
+            (1, 1, 1),
+            (5, 9, 3),
+            (4, 25, 2),
+            (2, 40, 1),
+        ] {
             let n_params = (n_in + 1) * h + n_out * (h + 1);
             let params = random(&mut rng, n_params);
-            for batch in 1..=26 {
+            for batch in 0..=26 {
                 let x = random(&mut rng, batch * n_in);
                 for simd in variants() {
                     let (mut z, mut a, mut y) = (
@@ -821,35 +840,48 @@ mod tests {
     #[test]
     fn a_row_does_not_depend_on_its_batch() {
         // Bit-identical results whatever block a state lands in: replays and act() agree exactly.
+        // Across the variants too where they all fuse multiply-adds: AVX2 reads a transposed
+        // copy of the inputs, AVX-512 reads them in place, and both must give the same bits.
         let mut rng = Rng::new(2, 0);
-        let (n_in, h) = (31, 80);
-        let params = random(&mut rng, (n_in + 1) * h + 6 * (h + 1));
-        let x = random(&mut rng, 13 * n_in);
-        let simd = Simd::detect();
-        let (mut z_all, mut a_all) = (vec![0.0; 13 * h], vec![0.0; 13 * h]);
-        hidden_layer(
-            simd,
-            &params,
-            n_in,
-            h,
-            &x,
-            &mut Vec::new(),
-            &mut z_all,
-            &mut a_all,
-        );
-        for s in 0..13 {
-            let (mut z1, mut a1) = (vec![0.0; h], vec![0.0; h]);
-            hidden_layer(
-                simd,
-                &params,
-                n_in,
-                h,
-                &x[s * n_in..(s + 1) * n_in],
-                &mut Vec::new(),
-                &mut z1,
-                &mut a1,
-            );
-            assert_eq!(&z_all[s * h..(s + 1) * h], &z1[..]);
+        let n_in = 31;
+        for h in [80, 25, 7] {
+            let params = random(&mut rng, (n_in + 1) * h + 6 * (h + 1));
+            let x = random(&mut rng, 26 * n_in);
+            let layer = |simd: Simd, x: &[f64]| {
+                let rows = x.len() / n_in;
+                let (mut z, mut a) = (vec![0.0; rows * h], vec![0.0; rows * h]);
+                hidden_layer(simd, &params, n_in, h, x, &mut Vec::new(), &mut z, &mut a);
+                (z, a)
+            };
+            let singles: Vec<Vec<(Vec<f64>, Vec<f64>)>> = variants()
+                .into_iter()
+                .map(|simd| {
+                    (0..26)
+                        .map(|s| layer(simd, &x[s * n_in..(s + 1) * n_in]))
+                        .collect()
+                })
+                .collect();
+            for (simd, single) in variants().into_iter().zip(&singles) {
+                for batch in 1..=26 {
+                    let (z, a) = layer(simd, &x[..batch * n_in]);
+                    for (s, (z1, a1)) in single.iter().enumerate().take(batch) {
+                        let what = format!("{} h {h} batch {batch} state {s}", simd.name());
+                        assert_eq!(&z[s * h..(s + 1) * h], &z1[..], "{what}");
+                        assert_eq!(&a[s * h..(s + 1) * h], &a1[..], "{what}");
+                    }
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            if let (Some(avx2), Some(avx512)) = (
+                Simd::at_most("avx2+fma").filter(|s| s.name() == "avx2+fma"),
+                Simd::at_most("avx512").filter(|s| s.name() == "avx512"),
+            ) {
+                assert_eq!(
+                    layer(avx2, &x),
+                    layer(avx512, &x),
+                    "avx2+fma vs avx512, h {h}"
+                );
+            }
         }
     }
 }

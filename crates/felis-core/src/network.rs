@@ -258,6 +258,22 @@ mod tests {
     }
 
     #[test]
+    fn weights_start_on_a_cache_line_through_clones() {
+        let mut rng = Rng::new(7, 0);
+        let net = Mlp::new(31, 160, 1, &mut rng);
+        let mut copies = vec![net.clone()];
+        let mut others = Vec::new(); // allocations in between move the next buffers
+        for _ in 0..8 {
+            copies.push(copies.last().unwrap().clone());
+            others.push(vec![0u8; 40]);
+        }
+        for c in &copies {
+            assert_eq!(c.params.as_ptr() as usize % 64, 0);
+            assert_eq!(c, &net);
+        }
+    }
+
+    #[test]
     fn forward_matches_the_definition_for_any_number_of_outputs() {
         // 1 output and more than 8 take the dot-product path, 2..=8 the transposed one.
         let mut rng = Rng::new(6, 0);
@@ -266,12 +282,16 @@ mod tests {
             for p in net.params.iter_mut() {
                 *p += 0.3 * rng.normal();
             }
-            for batch in [1, 3, 6] {
+            for batch in 1..=26 {
                 let x: Vec<f64> = (0..5 * batch).map(|_| rng.normal()).collect();
                 for simd in Simd::available() {
                     let mut f = Forward::default();
                     net.forward(simd, &x, &mut f);
                     for s in 0..batch {
+                        // the same bits as the state alone (act() and replays agree)
+                        let mut one = Forward::default();
+                        net.forward(simd, &x[s * 5..(s + 1) * 5], &mut one);
+                        assert_eq!(&f.y[s * n_out..(s + 1) * n_out], &one.y[..n_out]);
                         let want = crate::kernels::reference::forward(
                             &net.params,
                             5,

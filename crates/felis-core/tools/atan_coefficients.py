@@ -12,7 +12,10 @@ import numpy as np
 
 mp.mp.dps = 50
 Z = mp.tan(mp.pi / 8) ** 2
-DEGREE = 9  # the lowest that keeps the worst error at 2 ulp (10 and 11 do no better)
+# The lowest degree at which the kernel's own test (`atan_is_accurate_everywhere`, dense samples
+# where the error peaks, evaluated as the kernel does) finds nothing beyond 2 ulp: degree 9 gave
+# 3 ulp at about 2 values per million just above tan(pi/8). This script's check below is coarser.
+DEGREE = 10
 NODES = 400
 
 
