@@ -1,4 +1,4 @@
-"""What every benchmark prints beside its figures: the machine and the date."""
+"""What every benchmark prints beside its figures: the machine, the date and the source."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ import datetime
 import os
 import platform
 
-from felis.runs import cpu_model
+import felis
+from felis.runs import cpu_model, source_commit
 
 
 def machine() -> dict[str, object]:
@@ -15,4 +16,6 @@ def machine() -> dict[str, object]:
         "cores": os.cpu_count(),
         "python": platform.python_version(),
         "date": datetime.date.today().isoformat(),
+        "felis": felis.__version__,
+        "source": source_commit(),
     }
