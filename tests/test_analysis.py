@@ -15,6 +15,7 @@ from felis.experiments.analysis import (
     learning_curve,
     load_run,
 )
+from felis.experiments.report import provenance
 from felis.runner import Trial, write_trials_csv
 
 
@@ -78,3 +79,19 @@ def test_load_run_reads_the_runner_csv(tmp_path: Path) -> None:
     empty.write_text("trial,robot_time\n")
     with pytest.raises(ValueError, match="no trials"):
         load_run(empty)
+
+
+def test_provenance_sums_up_what_made_the_runs(tmp_path: Path) -> None:
+    for name, day, source in [("a", "2026-12-13", "abc1234"), ("b", "2026-12-15", "abc1234")]:
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.toml").write_text(
+            f'[versions]\nfelis = "0.1.0"\nsource = "{source}"\nkernels = "avx2+fma"\n'
+            f'cpu = "Some CPU"\ndate = "{day}T10:00:00+00:00"\n',
+            encoding="utf-8",
+        )
+    line = provenance(tmp_path, ["a", "b", "not-started"])
+    assert line == (
+        "The runs were made by felis 0.1.0 (source abc1234) with the avx2+fma kernels on "
+        "Some CPU, begun 2026-12-13 to 2026-12-15."
+    )
+    assert provenance(tmp_path, ["not-started"]) == ""

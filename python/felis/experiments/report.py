@@ -40,6 +40,35 @@ def load_runs(runs_dir: str | Path, names: Sequence[str]) -> tuple[dict[str, Run
     return found, missing
 
 
+def provenance(runs_dir: str | Path, names: Sequence[str]) -> str:
+    """One sentence on what made the runs: felis and its source, kernels, CPU and dates, from
+    the ``[versions]`` table of each run's config.toml (written when the run began)."""
+    import tomllib
+
+    seen: dict[str, set[str]] = {k: set() for k in ("felis", "source", "kernels", "cpu", "date")}
+    for name in names:
+        try:
+            text = (Path(runs_dir) / name / "config.toml").read_text(encoding="utf-8")
+            versions = tomllib.loads(text).get("versions", {})
+        except (OSError, tomllib.TOMLDecodeError):
+            continue
+        for key, values in seen.items():
+            if key in versions:
+                values.add(str(versions[key])[:10] if key == "date" else str(versions[key]))
+    if not seen["felis"]:
+        return ""
+
+    def listed(key: str) -> str:
+        return ", ".join(sorted(seen[key])) or "not recorded"
+
+    dates = sorted(seen["date"])
+    when = dates[0] if len(dates) == 1 else f"{dates[0]} to {dates[-1]}" if dates else "?"
+    return (
+        f"The runs were made by felis {listed('felis')} (source {listed('source')}) with the "
+        f"{listed('kernels')} kernels on {listed('cpu')}, begun {when}."
+    )
+
+
 def _band(ax, x, curve, label: str, color: str) -> None:
     ax.plot(x, curve.mean, color=color, label=label)
     ax.fill_between(

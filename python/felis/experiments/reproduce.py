@@ -15,7 +15,13 @@ from typing import Any
 
 from felis.experiments import paper
 from felis.experiments.analysis import first_crossing
-from felis.experiments.report import curves_figure, gaits_figure, load_runs, results_table
+from felis.experiments.report import (
+    curves_figure,
+    gaits_figure,
+    load_runs,
+    provenance,
+    results_table,
+)
 from felis.experiments.sweep import SWEEP_FILE, Outcome, Report, Sweep, is_finished, run_sweep
 
 
@@ -227,6 +233,8 @@ def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
         + ", ".join(
             sorted({f"{s.config.algorithm} {s.config.robot_hours:g} h" for s in sweep.runs})
         ),
+        "",
+        provenance(folder / "runs", [s.name for s in sweep.runs]),
         "",
         table,
         "",
