@@ -7,8 +7,8 @@ export MUJOCO_GL ?= egl
 install:
 	$(PYTHON) -m pip install -q -e '.[test]'
 
-# Replaying BAC on felis/HalfCheetah-v0 with the paper's settings, 7 robot hours (about 16 minutes
-# on one core); the run folder is runs/replaying-bac-HalfCheetah-v0-seed0.
+# Replaying BAC on felis/HalfCheetah-v0 with the paper's settings, 7 robot hours (about 14 minutes
+# on one core of the README's machine); the run folder is runs/replaying-bac-HalfCheetah-v0-seed0.
 train: install
 	$(PYTHON) -m felis.cli train
 
