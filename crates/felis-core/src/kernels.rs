@@ -3,10 +3,10 @@
 //! These few loops are where felis spends nearly all of its time, and the one place where
 //! hand-written code beats a library at these sizes (measured while designing felis: input-major
 //! weights with register blocking ran 5-8x faster than dot products, and a plain SSE2 build
-//! 2.5-3.8x slower than AVX2+FMA). Every kernel is written once, generic over how a multiply-add is done and how
-//! wide its register blocks are ([`MulAdd`]), and compiled three times: for the baseline target,
-//! with AVX2+FMA, and with AVX-512. [`Simd`] picks the widest the CPU has. `reference` beside
-//! them holds naive versions the tests compare against.
+//! 2.5-3.8x slower than AVX2+FMA). Every kernel is written once, generic over how a multiply-add
+//! is done and how wide its register blocks are ([`MulAdd`]), and compiled three times: for the
+//! baseline target, with AVX2+FMA, and with AVX-512. [`Simd`] picks the widest the CPU has.
+//! `reference` beside them holds naive versions the tests compare against.
 //!
 //! Parameter layout of one perceptron with `n_in` inputs, `h` hidden units and `n_out` outputs,
 //! as one flat vector: first the hidden layer, input-major, `(n_in + 1) x h` (row `n_in` is the
@@ -291,13 +291,13 @@ fn linear_block<M: MulAdd, const SB: usize, const CH: usize>(
     let bias: &[f64; CH] = w[n_in * h + c..n_in * h + c + CH].try_into().unwrap();
     let mut acc = [*bias; SB];
     for (row, xs) in w.chunks_exact(h).take(n_in).zip(inputs) {
-        let w: &[f64; CH] = row[c..c + CH].try_into().unwrap();
+        let w_c: &[f64; CH] = row[c..c + CH].try_into().unwrap();
         // In groups of four states: a loop over all of them, when as long as a vector, was
         // vectorised across the states (with gathers and scatters) instead of the columns.
         for (acc4, x4) in acc.chunks_mut(4).zip(xs.chunks(4)) {
             for (acc_s, &x_s) in acc4.iter_mut().zip(x4) {
                 for l in 0..CH {
-                    acc_s[l] = M::madd(x_s, w[l], acc_s[l]);
+                    acc_s[l] = M::madd(x_s, w_c[l], acc_s[l]);
                 }
             }
         }
@@ -382,8 +382,7 @@ fn linear_layer_generic<M: MulAdd>(
     }
     let transposed = M::TRANSPOSE_INPUTS && h > NARROW;
     if transposed {
-        xt.clear();
-        xt.resize(n_in * batch, 0.0);
+        xt.resize(n_in * batch, 0.0); // every value is written below
         for (i, row) in xt.chunks_exact_mut(batch).enumerate() {
             for (t, &v) in row.iter_mut().zip(x[i..].iter().step_by(n_in)) {
                 *t = v;
@@ -393,6 +392,12 @@ fn linear_layer_generic<M: MulAdd>(
     let xt = transposed.then_some(&xt[..]);
     // Blocks of nearly equal sizes: a short last block would leave too few independent
     // accumulators to cover the multiply-add latency.
+    const {
+        assert!(
+            M::ROWS <= 10,
+            "the match below covers blocks of 1 to 10 states"
+        )
+    };
     let blocks = batch.div_ceil(M::ROWS);
     let mut s = 0;
     for b in 0..blocks {
@@ -407,7 +412,7 @@ fn linear_layer_generic<M: MulAdd>(
             7 => linear_states::<M, 7>(w, n_in, h, x, xt, s, z),
             8 => linear_states::<M, 8>(w, n_in, h, x, xt, s, z),
             9 => linear_states::<M, 9>(w, n_in, h, x, xt, s, z),
-            _ => linear_states::<M, 10>(w, n_in, h, x, xt, s, z), // M::ROWS <= 10
+            _ => linear_states::<M, 10>(w, n_in, h, x, xt, s, z),
         }
         s += sb;
     }
