@@ -172,3 +172,25 @@ def test_tensorboard_scalars_are_rolled_back_on_resume(tmp_path: Path) -> None:
     steps = [e.step for e in events.Scalars("trial/mean_reward")]
     assert steps == [1, 2, 3, 4, 5], "trial 5 of the first session was purged"
     assert "reward_terms/reward_head" in events.Tags()["scalars"]
+
+
+def test_source_commit_only_describes_a_checkout_of_felis(tmp_path, monkeypatch) -> None:
+    import shutil
+    import subprocess
+
+    from felis.runs import source_commit
+
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    package = tmp_path / "felis"
+    package.mkdir()
+    (package / "__init__.py").write_text("", encoding="utf-8")
+    monkeypatch.setattr(felis, "__file__", str(package / "__init__.py"))
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t.invalid", "-C", str(tmp_path)]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "commit", "-q", "--allow-empty", "-m", "other"], check=True)
+    assert source_commit() is None, "an untracked felis inside another repository"
+    subprocess.run([*git, "add", "felis"], check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "felis"], check=True)
+    head = subprocess.run([*git, "rev-parse", "--short=7", "HEAD"], capture_output=True, text=True)
+    assert source_commit() == head.stdout.strip()

@@ -70,22 +70,27 @@ def versions(kernels: str | None = None) -> dict[str, str]:
 
 def source_commit() -> str | None:
     """The git commit felis runs from (``-dirty`` with uncommitted changes) when it is installed
-    from a checkout, as in development; None for an installed wheel."""
+    from a checkout of felis, as in development; None otherwise (an installed wheel, even one in a
+    virtual environment inside some other git repository)."""
     import subprocess
 
     import felis
 
-    try:
-        done = subprocess.run(
-            ["git", "describe", "--always", "--dirty", "--abbrev=7"],
-            cwd=Path(felis.__file__).parent,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-    except (OSError, subprocess.SubprocessError):
+    package = Path(felis.__file__).parent
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(
+                ["git", *args], cwd=package, capture_output=True, text=True, timeout=5
+            )
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    # Only a repository that tracks felis's own files describes felis.
+    if git("ls-files", "--error-unmatch", "__init__.py") is None:
         return None
-    return done.stdout.strip() or None if done.returncode == 0 else None
+    return git("describe", "--always", "--dirty", "--abbrev=7") or None
 
 
 def cpu_model() -> str:
