@@ -29,27 +29,16 @@ fn main() {
             let x: Vec<f64> = (0..31 * batch).map(|_| rng.normal()).collect();
             let mut f = Forward::default();
             net.forward(simd, &x, &mut f);
-            let (mut z, mut a, mut xt) = (f.z.clone(), f.a.clone(), Vec::new());
+            let (mut z, mut a) = (f.z.clone(), f.a.clone());
             let hidden_ns = time_ns(
-                || {
-                    kernels::hidden_layer(
-                        simd,
-                        &net.params,
-                        31,
-                        h,
-                        black_box(&x),
-                        &mut xt,
-                        &mut z,
-                        &mut a,
-                    )
-                },
+                || kernels::hidden_layer(simd, &net.params, 31, h, black_box(&x), &mut z, &mut a),
                 20_000,
             );
-            let mut y = f.y.clone();
-            let out_ns = time_ns(
-                || kernels::output_layer(simd, &net.params, 31, h, n_out, black_box(&a), &mut y),
-                20_000,
-            );
+            // The output layer as the network runs it (the actor's transposed, the critic's
+            // as dot products): a whole forward pass less its hidden layer.
+            let mut f2 = Forward::default();
+            let forward_ns = time_ns(|| net.forward(simd, black_box(&x), &mut f2), 20_000);
+            let out_ns = forward_ns - hidden_ns;
             let zc = z.clone();
             let atan_ns = time_ns(|| kernels::atan_slice(simd, black_box(&zc), &mut a), 20_000);
             let mut net2 = net.clone();
@@ -74,10 +63,10 @@ fn main() {
             let rates: Vec<String> = (1..=26usize)
                 .map(|batch| {
                     let x: Vec<f64> = (0..31 * batch).map(|_| rng.normal()).collect();
-                    let (mut z, mut xt) = (vec![0.0; h * batch], Vec::new());
+                    let mut z = vec![0.0; h * batch];
                     let w = &net.params;
                     let ns = time_ns(
-                        || kernels::linear_layer(simd, w, 31, h, black_box(&x), &mut xt, &mut z),
+                        || kernels::linear_layer(simd, w, 31, h, black_box(&x), &mut z),
                         2_000,
                     );
                     format!("{:.1}", 2.0 * (32 * h * batch) as f64 / ns)

@@ -22,11 +22,6 @@ pub trait MulAdd {
     /// States per register block: `ROWS x COLS` accumulators fill most of the vector registers
     /// (16 on AVX2, 32 on AVX-512 and NEON) and leave room for the weights.
     const ROWS: usize = 6;
-    /// Whether a layer reads its inputs from a copy transposed to one column per input rather
-    /// than in place from each state's row. Measured at the paper's sizes on x86-64: AVX2
-    /// blocks ran 20-30% faster from the copy, SSE2 and AVX-512 ones as fast or faster in
-    /// place. (NEON, which shares `Fused` with AVX2, was not measured.)
-    const TRANSPOSE_INPUTS: bool = true;
     fn madd(a: f64, b: f64, c: f64) -> f64;
 }
 
@@ -36,9 +31,11 @@ pub struct Fused;
 pub struct FusedWide;
 
 impl MulAdd for FusedWide {
-    const COLS: usize = 16;
-    const ROWS: usize = 10; // 20 accumulators: at 24 (12 states) LLVM spilled them
-    const TRANSPOSE_INPUTS: bool = false;
+    // 4 states x 32 columns: 16 accumulators, and per input 4 weight loads and 4 broadcasts
+    // for 16 multiply-adds. Measured at the paper's sizes: 72-89% of the peak over batches
+    // 2-26, where 10 x 16 ran at 55-65% (its ten row pointers did not fit the registers).
+    const COLS: usize = 32;
+    const ROWS: usize = 4;
     #[inline(always)]
     fn madd(a: f64, b: f64, c: f64) -> f64 {
         a.mul_add(b, c)
@@ -56,7 +53,6 @@ impl MulAdd for Fused {
 
 impl MulAdd for Separate {
     const ROWS: usize = 3; // SSE2: 16 registers of 2 values
-    const TRANSPOSE_INPUTS: bool = false;
     #[inline(always)]
     fn madd(a: f64, b: f64, c: f64) -> f64 {
         a * b + c
@@ -278,24 +274,28 @@ dispatched! {
 // forward
 
 /// Pre-activations of columns `c..c + CH` of `SB` states into rows of `h` values of `z`;
-/// `inputs` yields input `i` of each of the states, for `i` in `0..n_in`.
+/// `states` are the states' rows of `n_in` inputs.
 #[inline(always)]
 fn linear_block<M: MulAdd, const SB: usize, const CH: usize>(
     w: &[f64],
-    n_in: usize,
     h: usize,
-    inputs: impl Iterator<Item = [f64; SB]>,
+    states: &[&[f64]; SB],
     c: usize,
     z: &mut [f64],
 ) {
+    let n_in = states[0].len();
     let bias: &[f64; CH] = w[n_in * h + c..n_in * h + c + CH].try_into().unwrap();
     let mut acc = [*bias; SB];
-    for (row, xs) in w.chunks_exact(h).take(n_in).zip(inputs) {
+    for (i, row) in w.chunks_exact(h).take(n_in).enumerate() {
         let w_c: &[f64; CH] = row[c..c + CH].try_into().unwrap();
         // In groups of four states: a loop over all of them, when as long as a vector, was
         // vectorised across the states (with gathers and scatters) instead of the columns.
-        for (acc4, x4) in acc.chunks_mut(4).zip(xs.chunks(4)) {
-            for (acc_s, &x_s) in acc4.iter_mut().zip(x4) {
+        for (acc4, x4) in acc.chunks_mut(4).zip(states.chunks(4)) {
+            for (acc_s, x) in acc4.iter_mut().zip(x4) {
+                // Read at the point of use, so that it is broadcast from memory (a load)
+                // rather than loaded and then broadcast from a register (an instruction on
+                // a port the multiply-adds need): measured 10-25% faster.
+                let x_s = x[i];
                 for l in 0..CH {
                     acc_s[l] = M::madd(x_s, w_c[l], acc_s[l]);
                 }
@@ -307,89 +307,49 @@ fn linear_block<M: MulAdd, const SB: usize, const CH: usize>(
     }
 }
 
-/// Every column for a block of `SB` states: the weights stream through once, each multiplied by
-/// the inputs of all the block's states (`SB x CH` accumulators in registers).
-#[inline(always)]
-fn linear_rows<M: MulAdd, const SB: usize>(
-    w: &[f64],
-    n_in: usize,
-    h: usize,
-    inputs: impl Iterator<Item = [f64; SB]> + Clone,
-    z: &mut [f64],
-) {
-    let mut c = 0;
-    if M::COLS == 16 {
-        while c + 16 <= h {
-            linear_block::<M, SB, 16>(w, n_in, h, inputs.clone(), c, z);
-            c += 16;
-        }
-    }
-    while c + 8 <= h {
-        linear_block::<M, SB, 8>(w, n_in, h, inputs.clone(), c, z);
-        c += 8;
-    }
-    while c < h {
-        linear_block::<M, SB, 1>(w, n_in, h, inputs.clone(), c, z);
-        c += 1;
-    }
-}
-
-/// The block of `SB` states from state `s` of the batch: its inputs read from `xt` (the batch
-/// transposed, `batch` values per input) when given, else in place from the rows of `x`.
+/// Every column for the `SB` states of `x` from state `s`: the weights stream through once,
+/// each multiplied by the inputs of all the block's states (`SB x CH` accumulators).
 #[inline(always)]
 fn linear_states<M: MulAdd, const SB: usize>(
     w: &[f64],
     n_in: usize,
     h: usize,
     x: &[f64],
-    xt: Option<&[f64]>,
     s: usize,
     z: &mut [f64],
 ) {
+    // Rows of exactly n_in values: the compiler then drops the bounds checks of x[i].
+    let states: [&[f64]; SB] = std::array::from_fn(|r| &x[(s + r) * n_in..][..n_in]);
     let z = &mut z[s * h..];
-    match xt {
-        Some(xt) => {
-            let batch = xt.len() / n_in;
-            let rows = xt[s..]
-                .chunks(batch)
-                .map(|r| -> [f64; SB] { r[..SB].try_into().unwrap() });
-            linear_rows::<M, SB>(w, n_in, h, rows, z);
+    let mut c = 0;
+    if M::COLS >= 32 {
+        while c + 32 <= h {
+            linear_block::<M, SB, 32>(w, h, &states, c, z);
+            c += 32;
         }
-        None => {
-            let x = &x[s * n_in..];
-            let rows = (0..n_in).map(|i| -> [f64; SB] { std::array::from_fn(|r| x[r * n_in + i]) });
-            linear_rows::<M, SB>(w, n_in, h, rows, z);
+    }
+    if M::COLS >= 16 {
+        while c + 16 <= h {
+            linear_block::<M, SB, 16>(w, h, &states, c, z);
+            c += 16;
         }
+    }
+    while c + 8 <= h {
+        linear_block::<M, SB, 8>(w, h, &states, c, z);
+        c += 8;
+    }
+    while c < h {
+        linear_block::<M, SB, 1>(w, h, &states, c, z);
+        c += 1;
     }
 }
 
-/// Layers this narrow or narrower read their inputs in place: with few columns each input is
-/// read once or a few times, and transposing the inputs would cost as much as the layer.
-const NARROW: usize = 8;
-
 #[inline(always)]
-fn linear_layer_generic<M: MulAdd>(
-    w: &[f64],
-    n_in: usize,
-    h: usize,
-    x: &[f64],
-    xt: &mut Vec<f64>,
-    z: &mut [f64],
-) {
+fn linear_layer_generic<M: MulAdd>(w: &[f64], n_in: usize, h: usize, x: &[f64], z: &mut [f64]) {
     let batch = x.len() / n_in;
     if batch == 0 {
         return;
     }
-    let transposed = M::TRANSPOSE_INPUTS && h > NARROW;
-    if transposed {
-        xt.resize(n_in * batch, 0.0); // every value is written below
-        for (i, row) in xt.chunks_exact_mut(batch).enumerate() {
-            for (t, &v) in row.iter_mut().zip(x[i..].iter().step_by(n_in)) {
-                *t = v;
-            }
-        }
-    }
-    let xt = transposed.then_some(&xt[..]);
     // Blocks of nearly equal sizes: a short last block would leave too few independent
     // accumulators to cover the multiply-add latency.
     const {
@@ -402,17 +362,18 @@ fn linear_layer_generic<M: MulAdd>(
     let mut s = 0;
     for b in 0..blocks {
         let sb = (batch - s) / (blocks - b);
-        match sb {
-            1 => linear_states::<M, 1>(w, n_in, h, x, xt, s, z),
-            2 => linear_states::<M, 2>(w, n_in, h, x, xt, s, z),
-            3 => linear_states::<M, 3>(w, n_in, h, x, xt, s, z),
-            4 => linear_states::<M, 4>(w, n_in, h, x, xt, s, z),
-            5 => linear_states::<M, 5>(w, n_in, h, x, xt, s, z),
-            6 => linear_states::<M, 6>(w, n_in, h, x, xt, s, z),
-            7 => linear_states::<M, 7>(w, n_in, h, x, xt, s, z),
-            8 => linear_states::<M, 8>(w, n_in, h, x, xt, s, z),
-            9 => linear_states::<M, 9>(w, n_in, h, x, xt, s, z),
-            _ => linear_states::<M, 10>(w, n_in, h, x, xt, s, z),
+        // sb <= ROWS always; the min tells the compiler so, and it drops the larger arms.
+        match sb.min(M::ROWS) {
+            1 => linear_states::<M, 1>(w, n_in, h, x, s, z),
+            2 => linear_states::<M, 2>(w, n_in, h, x, s, z),
+            3 => linear_states::<M, 3>(w, n_in, h, x, s, z),
+            4 => linear_states::<M, 4>(w, n_in, h, x, s, z),
+            5 => linear_states::<M, 5>(w, n_in, h, x, s, z),
+            6 => linear_states::<M, 6>(w, n_in, h, x, s, z),
+            7 => linear_states::<M, 7>(w, n_in, h, x, s, z),
+            8 => linear_states::<M, 8>(w, n_in, h, x, s, z),
+            9 => linear_states::<M, 9>(w, n_in, h, x, s, z),
+            _ => linear_states::<M, 10>(w, n_in, h, x, s, z),
         }
         s += sb;
     }
@@ -420,8 +381,8 @@ fn linear_layer_generic<M: MulAdd>(
 
 dispatched! {
     /// A linear layer over a batch: `z = [x 1] W` for input-major `W` of `(n_in + 1) x h` (row
-    /// `n_in` the bias), `n_in` values per row of `x` and `h` per row of `z`; `xt` is scratch.
-    pub fn linear_layer(w: &[f64], n_in: usize, h: usize, x: &[f64], xt: &mut Vec<f64>, z: &mut [f64]) => linear_layer_generic
+    /// `n_in` the bias), `n_in` values per row of `x` and `h` per row of `z`.
+    pub fn linear_layer(w: &[f64], n_in: usize, h: usize, x: &[f64], z: &mut [f64]) => linear_layer_generic
 }
 
 #[inline(always)]
@@ -430,19 +391,18 @@ fn hidden_layer_generic<M: MulAdd>(
     n_in: usize,
     h: usize,
     x: &[f64],
-    xt: &mut Vec<f64>,
     z: &mut [f64],
     a: &mut [f64],
 ) {
     let batch = x.len() / n_in;
-    linear_layer_generic::<M>(&params[..(n_in + 1) * h], n_in, h, x, xt, z);
+    linear_layer_generic::<M>(&params[..(n_in + 1) * h], n_in, h, x, z);
     atan_slice_generic::<M>(&z[..batch * h], &mut a[..batch * h]);
 }
 
 dispatched! {
     /// Hidden layer over a batch: `z = [x 1] W1` and `a = atan(z)`, for the rows of `x`
-    /// (`n_in` values each); `z` and `a` get `h` values per row; `xt` is scratch.
-    pub fn hidden_layer(params: &[f64], n_in: usize, h: usize, x: &[f64], xt: &mut Vec<f64>, z: &mut [f64], a: &mut [f64]) => hidden_layer_generic
+    /// (`n_in` values each); `z` and `a` get `h` values per row.
+    pub fn hidden_layer(params: &[f64], n_in: usize, h: usize, x: &[f64], z: &mut [f64], a: &mut [f64]) => hidden_layer_generic
 }
 
 /// Dot product in four chains of four lanes (Rust will not reassociate a plain sum into vector
@@ -822,7 +782,7 @@ mod tests {
                         vec![0.0; batch * h],
                         vec![0.0; batch * n_out],
                     );
-                    hidden_layer(simd, &params, n_in, h, &x, &mut Vec::new(), &mut z, &mut a);
+                    hidden_layer(simd, &params, n_in, h, &x, &mut z, &mut a);
                     output_layer(simd, &params, n_in, h, n_out, &a, &mut y);
                     for s in 0..batch {
                         let want = reference::forward(&params, n_in, h, n_out, &x[s * n_in..]);
@@ -845,8 +805,8 @@ mod tests {
     #[test]
     fn a_row_does_not_depend_on_its_batch() {
         // Bit-identical results whatever block a state lands in: replays and act() agree exactly.
-        // Across the variants too where they all fuse multiply-adds: AVX2 reads a transposed
-        // copy of the inputs, AVX-512 reads them in place, and both must give the same bits.
+        // Across the variants too where they all fuse multiply-adds: AVX2 and AVX-512 block the
+        // states and columns differently, and both must give the same bits.
         let mut rng = Rng::new(2, 0);
         let n_in = 31;
         for h in [80, 25, 7] {
@@ -855,7 +815,7 @@ mod tests {
             let layer = |simd: Simd, x: &[f64]| {
                 let rows = x.len() / n_in;
                 let (mut z, mut a) = (vec![0.0; rows * h], vec![0.0; rows * h]);
-                hidden_layer(simd, &params, n_in, h, x, &mut Vec::new(), &mut z, &mut a);
+                hidden_layer(simd, &params, n_in, h, x, &mut z, &mut a);
                 (z, a)
             };
             let singles: Vec<Vec<(Vec<f64>, Vec<f64>)>> = variants()

@@ -25,8 +25,7 @@ pub struct Forward {
     pub a: Vec<f64>,
     /// outputs, `n_out` per state
     pub y: Vec<f64>,
-    /// scratch: the inputs transposed, the output layer transposed, and its padded outputs
-    xt: Vec<f64>,
+    /// scratch: the output layer transposed, and its padded outputs
     w2t: Vec<f64>,
     y_pad: Vec<f64>,
 }
@@ -74,7 +73,6 @@ impl Mlp {
             self.n_in,
             self.n_hidden,
             x,
-            &mut out.xt,
             &mut out.z[..hidden],
             &mut out.a[..hidden],
         );
@@ -102,7 +100,6 @@ impl Mlp {
                 h,
                 TRANSPOSED_OUT,
                 &out.a[..hidden],
-                &mut out.xt,
                 &mut out.y_pad[..batch * TRANSPOSED_OUT],
             );
             for (y, padded) in out.y[..outputs]
