@@ -407,32 +407,23 @@ dispatched! {
 
 /// Dot product in four chains of four lanes (Rust will not reassociate a plain sum into vector
 /// lanes by itself, and one chain would wait on the multiply-add latency), reduced in a fixed
-/// order so that results do not depend on the batch.
+/// order so that results do not depend on the batch. Lane `4k + l` of `acc` is lane `l` of
+/// chain `k`: one flat array, which the compiler keeps in whole vector registers.
 #[inline(always)]
 fn dot<M: MulAdd>(x: &[f64], y: &[f64]) -> f64 {
-    const L: usize = 4;
-    let n = x.len();
-    let full = n / 16 * 16;
-    let mut acc = [[0.0f64; L]; 4];
-    let mut c = 0;
-    while c < full {
-        for k in 0..4 {
-            let xa: &[f64; L] = x[c + 4 * k..c + 4 * k + L].try_into().unwrap();
-            let ya: &[f64; L] = y[c + 4 * k..c + 4 * k + L].try_into().unwrap();
-            for l in 0..L {
-                acc[k][l] = M::madd(xa[l], ya[l], acc[k][l]);
-            }
+    let (xc, x_tail) = x.as_chunks::<16>();
+    let (yc, y_tail) = y.as_chunks::<16>();
+    let mut acc = [0.0f64; 16];
+    for (xa, ya) in xc.iter().zip(yc) {
+        for j in 0..16 {
+            acc[j] = M::madd(xa[j], ya[j], acc[j]);
         }
-        c += 16;
     }
-    let mut tail = 0.0;
-    for j in full..n {
-        tail = M::madd(x[j], y[j], tail);
-    }
-    let mut v = [0.0; L];
-    for l in 0..L {
-        v[l] = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]);
-    }
+    let tail = x_tail
+        .iter()
+        .zip(y_tail)
+        .fold(0.0, |t, (&a, &b)| M::madd(a, b, t));
+    let v: [f64; 4] = std::array::from_fn(|l| (acc[l] + acc[4 + l]) + (acc[8 + l] + acc[12 + l]));
     ((v[0] + v[2]) + (v[1] + v[3])) + tail
 }
 
