@@ -32,8 +32,8 @@ pub struct FusedWide;
 
 impl MulAdd for FusedWide {
     // 4 states x 32 columns: 16 accumulators, and per input 4 weight loads and 4 broadcasts
-    // for 16 multiply-adds. Measured at the paper's sizes: 72-89% of the peak over batches
-    // 2-26, where 10 x 16 ran at 55-65% (its ten row pointers did not fit the registers).
+    // for 16 multiply-adds. Measured at the paper's sizes: 63-90% of the peak for batches of
+    // 4-26 states, where 10 x 16 ran at 55-65% (its ten row pointers did not fit the registers).
     const COLS: usize = 32;
     const ROWS: usize = 4;
     #[inline(always)]
