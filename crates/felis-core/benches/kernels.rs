@@ -34,11 +34,10 @@ fn main() {
                 || kernels::hidden_layer(simd, &net.params, 31, h, black_box(&x), &mut z, &mut a),
                 20_000,
             );
-            // The output layer as the network runs it (the actor's transposed, the critic's
-            // as dot products): a whole forward pass less its hidden layer.
+            // A whole forward pass, with the output layer as the network runs it (the actor's
+            // transposed into a linear layer, the critic's as dot products).
             let mut f2 = Forward::default();
             let forward_ns = time_ns(|| net.forward(simd, black_box(&x), &mut f2), 20_000);
-            let out_ns = forward_ns - hidden_ns;
             let zc = z.clone();
             let atan_ns = time_ns(|| kernels::atan_slice(simd, black_box(&zc), &mut a), 20_000);
             let mut net2 = net.clone();
@@ -50,7 +49,7 @@ fn main() {
             );
             let macs = (32 * h * batch) as f64;
             println!(
-                "{{\"kernels\":\"{}\",\"hidden\":{h},\"batch\":{batch},\"hidden_layer_ns\":{hidden_ns:.0},\"hidden_gflops\":{:.2},\"output_layer_ns\":{out_ns:.0},\"atan_ns_per_value\":{:.3},\"gradient_step_ns\":{grad_ns:.0}}}",
+                "{{\"kernels\":\"{}\",\"hidden\":{h},\"batch\":{batch},\"hidden_layer_ns\":{hidden_ns:.0},\"hidden_gflops\":{:.2},\"forward_ns\":{forward_ns:.0},\"atan_ns_per_value\":{:.3},\"gradient_step_ns\":{grad_ns:.0}}}",
                 simd.name(),
                 2.0 * macs / hidden_ns,
                 atan_ns / (h * batch) as f64

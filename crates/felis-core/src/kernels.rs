@@ -16,23 +16,23 @@
 /// contracts `a * b + c` into an FMA on its own, and `f64::mul_add` without hardware FMA is a
 /// slow library call: so each compiled variant of a kernel chooses explicitly.
 pub trait MulAdd {
-    /// Hidden-layer columns per register block: two AVX2 registers per state (four SSE2 or
-    /// NEON ones).
+    /// Columns of the widest register block of a layer (8, 16 or 32; narrower blocks take the
+    /// rest): by default two AVX2 registers per state (four SSE2 or NEON ones).
     const COLS: usize = 8;
-    /// States per register block: `ROWS x COLS` accumulators fill most of the vector registers
-    /// (16 on AVX2, 32 on AVX-512 and NEON) and leave room for the weights.
+    /// States per register block: by default `ROWS x COLS` accumulators fill most of the 16
+    /// AVX2 (or NEON) registers and leave room for the weights.
     const ROWS: usize = 6;
     fn madd(a: f64, b: f64, c: f64) -> f64;
 }
 
 /// One fused multiply-add instruction (x86-64 with FMA, aarch64).
 pub struct Fused;
-/// Fused, on 512-bit registers (x86-64 with AVX-512): blocks twice as wide.
+/// Fused, on 512-bit registers (x86-64 with AVX-512): blocks of four registers per state.
 pub struct FusedWide;
 
 impl MulAdd for FusedWide {
-    // 4 states x 32 columns: 16 accumulators, and per input 4 weight loads and 4 broadcasts
-    // for 16 multiply-adds. Measured at the paper's sizes: 63-90% of the peak for batches of
+    // 4 states x 32 columns: 16 of the 32 registers accumulate, and per input 4 weight loads
+    // and 4 broadcasts feed 16 multiply-adds. Measured at the paper's sizes: 63-90% of the peak for batches of
     // 4-26 states, where 10 x 16 ran at 55-65% (its ten row pointers did not fit the registers).
     const COLS: usize = 32;
     const ROWS: usize = 4;
@@ -274,7 +274,7 @@ dispatched! {
 // forward
 
 /// Pre-activations of columns `c..c + CH` of `SB` states into rows of `h` values of `z`;
-/// `states` are the states' rows of `n_in` inputs.
+/// `states` are the states' rows, each of all `n_in` inputs (so `n_in` is their length).
 #[inline(always)]
 fn linear_block<M: MulAdd, const SB: usize, const CH: usize>(
     w: &[f64],
@@ -294,7 +294,8 @@ fn linear_block<M: MulAdd, const SB: usize, const CH: usize>(
             for (acc_s, x) in acc4.iter_mut().zip(x4) {
                 // Read at the point of use, so that it is broadcast from memory (a load)
                 // rather than loaded and then broadcast from a register (an instruction on
-                // a port the multiply-adds need): measured 10-25% faster.
+                // a port the multiply-adds need): the first layer ran 10-25% faster with
+                // AVX-512 and AVX2 at the paper's sizes. (NEON was not measured.)
                 let x_s = x[i];
                 for l in 0..CH {
                     acc_s[l] = M::madd(x_s, w_c[l], acc_s[l]);
@@ -304,6 +305,21 @@ fn linear_block<M: MulAdd, const SB: usize, const CH: usize>(
     }
     for (s, acc_s) in acc.iter().enumerate() {
         z[s * h + c..s * h + c + CH].copy_from_slice(acc_s);
+    }
+}
+
+/// Columns from `*c` on, in blocks of `CH`, for as many whole blocks as fit in `h`.
+#[inline(always)]
+fn linear_blocks<M: MulAdd, const SB: usize, const CH: usize>(
+    w: &[f64],
+    h: usize,
+    states: &[&[f64]; SB],
+    c: &mut usize,
+    z: &mut [f64],
+) {
+    while *c + CH <= h {
+        linear_block::<M, SB, CH>(w, h, states, *c, z);
+        *c += CH;
     }
 }
 
@@ -318,30 +334,24 @@ fn linear_states<M: MulAdd, const SB: usize>(
     s: usize,
     z: &mut [f64],
 ) {
-    // Rows of exactly n_in values: the compiler then drops the bounds checks of x[i].
+    const {
+        assert!(
+            matches!(M::COLS, 8 | 16 | 32),
+            "blocks of 8, 16 or 32 columns"
+        )
+    };
+    // Rows of exactly n_in values: the compiler then drops most bounds checks of x[i].
     let states: [&[f64]; SB] = std::array::from_fn(|r| &x[(s + r) * n_in..][..n_in]);
     let z = &mut z[s * h..];
     let mut c = 0;
     if M::COLS >= 32 {
-        while c + 32 <= h {
-            linear_block::<M, SB, 32>(w, h, &states, c, z);
-            c += 32;
-        }
+        linear_blocks::<M, SB, 32>(w, h, &states, &mut c, z);
     }
     if M::COLS >= 16 {
-        while c + 16 <= h {
-            linear_block::<M, SB, 16>(w, h, &states, c, z);
-            c += 16;
-        }
+        linear_blocks::<M, SB, 16>(w, h, &states, &mut c, z);
     }
-    while c + 8 <= h {
-        linear_block::<M, SB, 8>(w, h, &states, c, z);
-        c += 8;
-    }
-    while c < h {
-        linear_block::<M, SB, 1>(w, h, &states, c, z);
-        c += 1;
-    }
+    linear_blocks::<M, SB, 8>(w, h, &states, &mut c, z);
+    linear_blocks::<M, SB, 1>(w, h, &states, &mut c, z);
 }
 
 #[inline(always)]
@@ -362,8 +372,8 @@ fn linear_layer_generic<M: MulAdd>(w: &[f64], n_in: usize, h: usize, x: &[f64], 
     let mut s = 0;
     for b in 0..blocks {
         let sb = (batch - s) / (blocks - b);
-        // sb <= ROWS always; the min tells the compiler so, and it drops the larger arms.
-        match sb.min(M::ROWS) {
+        // 1 <= sb <= ROWS always; the clamp tells the compiler so, and it drops the other arms.
+        match sb.clamp(1, M::ROWS) {
             1 => linear_states::<M, 1>(w, n_in, h, x, s, z),
             2 => linear_states::<M, 2>(w, n_in, h, x, s, z),
             3 => linear_states::<M, 3>(w, n_in, h, x, s, z),
@@ -411,6 +421,7 @@ dispatched! {
 /// chain `k`: one flat array, which the compiler keeps in whole vector registers.
 #[inline(always)]
 fn dot<M: MulAdd>(x: &[f64], y: &[f64]) -> f64 {
+    debug_assert_eq!(x.len(), y.len(), "a dot product of equal lengths");
     let (xc, x_tail) = x.as_chunks::<16>();
     let (yc, y_tail) = y.as_chunks::<16>();
     let mut acc = [0.0f64; 16];
@@ -787,6 +798,56 @@ mod tests {
                                 want[o]
                             );
                         }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn dot_products_sum_in_their_stated_order() {
+        // The order is part of the results (a checkpoint continues bit for bit): lane l of
+        // chain k takes j = 16 m + 4 k + l, chains are added (0 + 1) + (2 + 3), then lanes
+        // (0 + 2) + (1 + 3), then the tail of fewer than 16 values.
+        let mut rng = Rng::new(5, 0);
+        for simd in variants() {
+            let fused = !matches!(simd.name(), "sse2" | "baseline");
+            let madd = |a: f64, b: f64, c: f64| if fused { a.mul_add(b, c) } else { a * b + c };
+            for h in [1, 15, 16, 17, 80, 160, 37] {
+                let n_in = 2;
+                let params = random(&mut rng, (n_in + 1) * h + 3 * (h + 1));
+                let batch = 5;
+                let a = random(&mut rng, batch * h);
+                let mut y = vec![0.0; batch * 3];
+                output_layer(simd, &params, n_in, h, 3, &a, &mut y);
+                let w2 = &params[(n_in + 1) * h..];
+                for s in 0..batch {
+                    for o in 0..3 {
+                        let (x, w) = (&a[s * h..(s + 1) * h], &w2[o * (h + 1)..(o + 1) * (h + 1)]);
+                        let full = h / 16 * 16;
+                        let mut acc = [[0.0; 4]; 4];
+                        for m in (0..full).step_by(16) {
+                            for k in 0..4 {
+                                for l in 0..4 {
+                                    let j = m + 4 * k + l;
+                                    acc[k][l] = madd(x[j], w[j], acc[k][l]);
+                                }
+                            }
+                        }
+                        let mut tail = 0.0;
+                        for j in full..h {
+                            tail = madd(x[j], w[j], tail);
+                        }
+                        let v: Vec<f64> = (0..4)
+                            .map(|l| (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]))
+                            .collect();
+                        let want = (((v[0] + v[2]) + (v[1] + v[3])) + tail) + w[h];
+                        assert_eq!(
+                            y[s * 3 + o],
+                            want,
+                            "{} h {h} state {s} output {o}",
+                            simd.name()
+                        );
                     }
                 }
             }

@@ -307,6 +307,37 @@ mod tests {
     }
 
     #[test]
+    fn fused_variants_give_the_same_forward_bits() {
+        // A checkpoint continues identically on an AVX2 machine and an AVX-512 one: their
+        // blocks split batches and columns differently, the arithmetic of each value is one.
+        let fused: Vec<Simd> = Simd::available()
+            .into_iter()
+            .filter(|s| !matches!(s.name(), "sse2" | "baseline"))
+            .collect();
+        let mut rng = Rng::new(8, 0);
+        for (h, n_out) in [(80, 6), (160, 1), (19, 9)] {
+            let mut net = Mlp::new(31, h, n_out, &mut rng);
+            for p in net.params.iter_mut() {
+                *p += 0.3 * rng.normal();
+            }
+            for batch in 1..=26 {
+                let x: Vec<f64> = (0..31 * batch).map(|_| rng.normal()).collect();
+                let outputs: Vec<Vec<f64>> = fused
+                    .iter()
+                    .map(|&simd| {
+                        let mut f = Forward::default();
+                        net.forward(simd, &x, &mut f);
+                        f.y[..batch * n_out].to_vec()
+                    })
+                    .collect();
+                for (simd, y) in fused.iter().zip(&outputs) {
+                    assert_eq!(y, &outputs[0], "{} h {h} batch {batch}", simd.name());
+                }
+            }
+        }
+    }
+
+    #[test]
     fn trace_step_is_decay_add_then_step() {
         let mut rng = Rng::new(12, 0);
         for simd in Simd::available() {
