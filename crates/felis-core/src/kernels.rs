@@ -32,8 +32,9 @@ pub struct FusedWide;
 
 impl MulAdd for FusedWide {
     // 4 states x 32 columns: 16 of the 32 registers accumulate, and per input 4 weight loads
-    // and 4 broadcasts feed 16 multiply-adds. Measured at the paper's sizes: 65-90% of the peak for batches of
-    // 4-26 states, where 10 x 16 ran at 55-65% (its ten row pointers did not fit the registers).
+    // and 4 broadcasts feed 16 multiply-adds. Measured at the paper's sizes: 65-90% of the
+    // peak for batches of 4-26 states, where 10 x 16 ran at 55-65% (its ten row pointers did
+    // not fit the registers).
     const COLS: usize = 32;
     const ROWS: usize = 4;
     #[inline(always)]
