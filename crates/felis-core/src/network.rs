@@ -25,13 +25,7 @@ pub struct Forward {
     pub a: Vec<f64>,
     /// outputs, `n_out` per state
     pub y: Vec<f64>,
-    /// scratch: the output layer transposed, and its padded outputs
-    w2t: Vec<f64>,
-    y_pad: Vec<f64>,
 }
-
-/// Output layers of 2 to this many outputs run as a transposed linear layer (one vector wide).
-const TRANSPOSED_OUT: usize = 8;
 
 impl Mlp {
     pub fn n_params(n_in: usize, n_hidden: usize, n_out: usize) -> usize {
@@ -76,49 +70,15 @@ impl Mlp {
             &mut out.z[..hidden],
             &mut out.a[..hidden],
         );
-        if (2..=TRANSPOSED_OUT).contains(&self.n_out) {
-            // Several outputs (the actor's): the output layer as a linear layer over the
-            // hidden activations, with W2 transposed to hidden-major and padded to a full
-            // vector of outputs. Each output alone is too short a dot product to fill the
-            // vector units.
-            let h = self.n_hidden;
-            let w2 = &self.params[(self.n_in + 1) * h..];
-            if out.w2t.len() != (h + 1) * TRANSPOSED_OUT {
-                out.w2t = vec![0.0; (h + 1) * TRANSPOSED_OUT]; // the padding stays 0
-            }
-            for (o, w2_o) in w2.chunks_exact(h + 1).enumerate() {
-                for (row, &w) in out.w2t.chunks_exact_mut(TRANSPOSED_OUT).zip(w2_o) {
-                    row[o] = w;
-                }
-            }
-            if out.y_pad.len() < batch * TRANSPOSED_OUT {
-                out.y_pad.resize(batch * TRANSPOSED_OUT, 0.0);
-            }
-            kernels::linear_layer(
-                simd,
-                &out.w2t,
-                h,
-                TRANSPOSED_OUT,
-                &out.a[..hidden],
-                &mut out.y_pad[..batch * TRANSPOSED_OUT],
-            );
-            for (y, padded) in out.y[..outputs]
-                .chunks_exact_mut(self.n_out)
-                .zip(out.y_pad.chunks_exact(TRANSPOSED_OUT))
-            {
-                y.copy_from_slice(&padded[..self.n_out]);
-            }
-        } else {
-            kernels::output_layer(
-                simd,
-                &self.params,
-                self.n_in,
-                self.n_hidden,
-                self.n_out,
-                &out.a[..hidden],
-                &mut out.y[..outputs],
-            );
-        }
+        kernels::output_layer(
+            simd,
+            &self.params,
+            self.n_in,
+            self.n_hidden,
+            self.n_out,
+            &out.a[..hidden],
+            &mut out.y[..outputs],
+        );
     }
 
     /// Back-propagates `delta_out` at row `row` of `fwd` to the hidden deltas `g`, before any
@@ -272,7 +232,7 @@ mod tests {
 
     #[test]
     fn forward_matches_the_definition_for_any_number_of_outputs() {
-        // 1 output and more than 8 take the dot-product path, 2..=8 the transposed one.
+        // Any number of outputs, h not a multiple of 16 (the dot products' tails).
         let mut rng = Rng::new(6, 0);
         for n_out in [1, 2, 6, 8, 9] {
             let mut net = Mlp::new(5, 19, n_out, &mut rng);
