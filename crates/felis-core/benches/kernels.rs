@@ -34,8 +34,7 @@ fn main() {
                 || kernels::hidden_layer(simd, &net.params, 31, h, black_box(&x), &mut z, &mut a),
                 20_000,
             );
-            // A whole forward pass, with the output layer as the network runs it (the actor's
-            // transposed into a linear layer, the critic's as dot products).
+            // A whole forward pass: the hidden layer, then the output layer's dot products.
             let mut f2 = Forward::default();
             let forward_ns = time_ns(|| net.forward(simd, black_box(&x), &mut f2), 20_000);
             let zc = z.clone();

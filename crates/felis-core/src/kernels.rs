@@ -5,8 +5,10 @@
 //! weights with register blocking ran 5-8x faster than dot products, and a plain SSE2 build
 //! 2.5-3.8x slower than AVX2+FMA). Every kernel is written once, generic over how a multiply-add
 //! is done and how wide its register blocks are ([`MulAdd`]), and compiled three times: for the
-//! baseline target, with AVX2+FMA, and with AVX-512. [`Simd`] picks the widest the CPU has.
-//! `reference` beside them holds naive versions the tests compare against.
+//! baseline target, with AVX2+FMA, and with AVX-512. [`Simd`] picks the widest the CPU has. The
+//! output layer alone is also written in x86-64 intrinsics (the compiler did not vectorise its
+//! dot products well), with the portable version's arithmetic to the bit. `reference` beside
+//! them holds naive versions the tests compare against.
 //!
 //! Parameter layout of one perceptron with `n_in` inputs, `h` hidden units and `n_out` outputs,
 //! as one flat vector: first the hidden layer, input-major, `(n_in + 1) x h` (row `n_in` is the
@@ -150,8 +152,8 @@ impl Simd {
 
 /// Defines `pub fn $name(simd, args...)` that runs `$generic` compiled for the variant `simd`
 /// names: with AVX-512, with AVX2+FMA, or for the baseline target. A kernel marked `narrow` runs
-/// its AVX2 code on the AVX-512 level too: its short vector loops (axpy over 80 values, dot
-/// products) measured slower on 512-bit registers than on 256-bit ones.
+/// its AVX2 code on the AVX-512 level too: its short vector loops (axpy over 80 values)
+/// measured slower on 512-bit registers than on 256-bit ones.
 macro_rules! dispatched {
     ($(#[$meta:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => narrow $generic:ident) => {
         dispatched!(@ true, $(#[$meta])* pub fn $name($($arg: $ty),*) $(-> $ret)? => $generic);
@@ -478,7 +480,8 @@ fn output_layer_generic<M: MulAdd>(
 }
 
 dispatched! {
-    /// [`output_layer`] in portable code (x86-64's AVX2 and AVX-512 levels have their own).
+    /// [`output_layer`] in portable code: what the baseline level runs, and the reference for
+    /// the intrinsics of x86-64's AVX2 and AVX-512 levels.
     pub fn output_layer_portable(params: &[f64], n_in: usize, h: usize, n_out: usize, a: &[f64], y: &mut [f64]) => narrow output_layer_generic
 }
 
@@ -492,6 +495,11 @@ pub fn output_layer(
     a: &[f64],
     y: &mut [f64],
 ) {
+    // One contract for every level (the portable code and the intrinsics fail differently).
+    assert_eq!(y.len(), a.len() / h * n_out, "n_out outputs per row of a");
+    if n_out == 0 {
+        return;
+    }
     match simd.0 {
         // SAFETY (both arms): as in `dispatched!`, a `Simd` holds these levels only when the
         // CPU reported the instructions they use.
@@ -1015,38 +1023,49 @@ mod tests {
             for h in [1, 15, 16, 17, 80, 160, 37] {
                 let n_in = 2;
                 let params = random(&mut rng, (n_in + 1) * h + 3 * (h + 1));
-                let batch = 5;
-                let a = random(&mut rng, batch * h);
-                let mut y = vec![0.0; batch * 3];
-                output_layer(simd, &params, n_in, h, 3, &a, &mut y);
-                let w2 = &params[(n_in + 1) * h..];
-                for s in 0..batch {
-                    for o in 0..3 {
-                        let (x, w) = (&a[s * h..(s + 1) * h], &w2[o * (h + 1)..(o + 1) * (h + 1)]);
-                        let full = h / 16 * 16;
-                        let mut acc = [[0.0; 4]; 4];
-                        for m in (0..full).step_by(16) {
-                            for k in 0..4 {
-                                for l in 0..4 {
-                                    let j = m + 4 * k + l;
-                                    acc[k][l] = madd(x[j], w[j], acc[k][l]);
+                // batches 1-9: every block size of every level
+                for batch in 1..=9 {
+                    let a = random(&mut rng, batch * h);
+                    let mut y = vec![0.0; batch * 3];
+                    output_layer(simd, &params, n_in, h, 3, &a, &mut y);
+                    let mut portable = vec![0.0; batch * 3];
+                    output_layer_portable(simd, &params, n_in, h, 3, &a, &mut portable);
+                    assert_eq!(
+                        y,
+                        portable,
+                        "{} h {h} batch {batch}: intrinsics",
+                        simd.name()
+                    );
+                    let w2 = &params[(n_in + 1) * h..];
+                    for s in 0..batch {
+                        for o in 0..3 {
+                            let (x, w) =
+                                (&a[s * h..(s + 1) * h], &w2[o * (h + 1)..(o + 1) * (h + 1)]);
+                            let full = h / 16 * 16;
+                            let mut acc = [[0.0; 4]; 4];
+                            for m in (0..full).step_by(16) {
+                                for k in 0..4 {
+                                    for l in 0..4 {
+                                        let j = m + 4 * k + l;
+                                        acc[k][l] = madd(x[j], w[j], acc[k][l]);
+                                    }
                                 }
                             }
+                            let mut tail = 0.0;
+                            for j in full..h {
+                                tail = madd(x[j], w[j], tail);
+                            }
+                            let v: Vec<f64> = (0..4)
+                                .map(|l| (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]))
+                                .collect();
+                            let want = (((v[0] + v[2]) + (v[1] + v[3])) + tail) + w[h];
+                            assert_eq!(
+                                y[s * 3 + o],
+                                want,
+                                "{} h {h} state {s} output {o}",
+                                simd.name()
+                            );
                         }
-                        let mut tail = 0.0;
-                        for j in full..h {
-                            tail = madd(x[j], w[j], tail);
-                        }
-                        let v: Vec<f64> = (0..4)
-                            .map(|l| (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]))
-                            .collect();
-                        let want = (((v[0] + v[2]) + (v[1] + v[3])) + tail) + w[h];
-                        assert_eq!(
-                            y[s * 3 + o],
-                            want,
-                            "{} h {h} state {s} output {o}",
-                            simd.name()
-                        );
                     }
                 }
             }
