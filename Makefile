@@ -2,12 +2,12 @@
 PYTHON ?= python3
 export MUJOCO_GL ?= egl
 
-.PHONY: install train figures test test-rust test-python lint bench wheel check-wheel
+.PHONY: install train figures test test-rust test-python test-aarch64 lint bench wheel check-wheel
 
 install:
 	$(PYTHON) -m pip install -q -e '.[test]'
 
-# Replaying BAC on felis/HalfCheetah-v0 with the paper's settings, 7 robot hours (about 14 minutes
+# Replaying BAC on felis/HalfCheetah-v0 with the paper's settings, 7 robot hours (about 12 minutes
 # on one core of the README's machine); the run folder is runs/replaying-bac-HalfCheetah-v0-seed0.
 train: install
 	$(PYTHON) -m felis.cli train
@@ -29,6 +29,14 @@ test-rust:
 
 test-python:
 	$(PYTHON) -m pytest -q
+
+# felis-core's tests built for aarch64 (the portable kernels an ARM CPU runs) and run under
+# QEMU's user mode. Needs Debian's qemu-user, gcc-aarch64-linux-gnu and libc6-dev-arm64-cross,
+# and `rustup target add aarch64-unknown-linux-gnu`.
+test-aarch64:
+	CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc \
+	CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu" \
+	  cargo test -p felis-core --release --target aarch64-unknown-linux-gnu
 
 lint: install
 	cargo fmt --all --check
