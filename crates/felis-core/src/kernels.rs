@@ -518,6 +518,37 @@ pub fn output_layer(
 /// of 160 values). Measured over a replay's window (10 states, 6 outputs of 80; 11 states, 1
 /// output of 160): 875 and 311 ns in plain Rust with AVX2, 562 and 181 ns in AVX2 intrinsics,
 /// 410 and 118 ns in AVX-512 ones.
+/// Defines, in a module with a `dots::<SB>` kernel, `output_layer` compiled with `$features`: for
+/// each output, the batch in blocks of at most the last of the block sizes `$sb`. (A macro, as
+/// the block size must be a constant and the call must stay within the target features.)
+#[cfg(target_arch = "x86_64")]
+macro_rules! output_layer_in_blocks {
+    ($features:literal, $($sb:literal),+) => {
+        #[target_feature(enable = $features)]
+        pub(super) fn output_layer(
+            params: &[f64],
+            n_in: usize,
+            h: usize,
+            n_out: usize,
+            a: &[f64],
+            y: &mut [f64],
+        ) {
+            const MAX: usize = [$($sb),+][[$($sb),+].len() - 1];
+            let batch = a.len() / h;
+            let w2 = &params[(n_in + 1) * h..];
+            for (o, w_o) in w2.chunks_exact(h + 1).take(n_out).enumerate() {
+                for (s, sb) in super::blocks(batch, MAX) {
+                    // 1 <= sb <= MAX: the clamp tells the compiler so, and `_` is never taken.
+                    match sb.clamp(1, MAX) {
+                        $($sb => dots::<$sb>(a, h, s, w_o, n_out, o, y),)+
+                        _ => unreachable!(),
+                    }
+                }
+            }
+        }
+    };
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx512_output {
     use std::arch::x86_64::*;
@@ -570,28 +601,7 @@ mod avx512_output {
         }
     }
 
-    #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-    pub(super) fn output_layer(
-        params: &[f64],
-        n_in: usize,
-        h: usize,
-        n_out: usize,
-        a: &[f64],
-        y: &mut [f64],
-    ) {
-        let batch = a.len() / h;
-        let w2 = &params[(n_in + 1) * h..];
-        for (o, w_o) in w2.chunks_exact(h + 1).take(n_out).enumerate() {
-            for (s, sb) in super::blocks(batch, 4) {
-                match sb.clamp(1, 4) {
-                    1 => dots::<1>(a, h, s, w_o, n_out, o, y),
-                    2 => dots::<2>(a, h, s, w_o, n_out, o, y),
-                    3 => dots::<3>(a, h, s, w_o, n_out, o, y),
-                    _ => dots::<4>(a, h, s, w_o, n_out, o, y),
-                }
-            }
-        }
-    }
+    output_layer_in_blocks!("avx512f,avx512vl,avx512dq,avx2,fma", 1, 2, 3, 4);
 }
 
 /// [`avx512_output`] on AVX2: four 256-bit registers per state, blocks of two states.
@@ -645,26 +655,7 @@ mod avx2_output {
         }
     }
 
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn output_layer(
-        params: &[f64],
-        n_in: usize,
-        h: usize,
-        n_out: usize,
-        a: &[f64],
-        y: &mut [f64],
-    ) {
-        let batch = a.len() / h;
-        let w2 = &params[(n_in + 1) * h..];
-        for (o, w_o) in w2.chunks_exact(h + 1).take(n_out).enumerate() {
-            for (s, sb) in super::blocks(batch, 2) {
-                match sb.clamp(1, 2) {
-                    1 => dots::<1>(a, h, s, w_o, n_out, o, y),
-                    _ => dots::<2>(a, h, s, w_o, n_out, o, y),
-                }
-            }
-        }
-    }
+    output_layer_in_blocks!("avx2,fma", 1, 2);
 }
 
 // ---------------------------------------------------------------------------------------------
