@@ -254,3 +254,14 @@ def test_sigterm_stops_the_whole_sweep_and_it_resumes(uninterrupted: Path, tmp_p
     report = run_sweep(tiny_sweep(), folder, workers=2)
     assert report.complete(), report.outcomes
     assert results(folder) == results(uninterrupted)
+
+
+def test_results_state_each_settings_budget() -> None:
+    from felis.experiments import paper
+    from felis.experiments.reproduce import budgets
+
+    text = budgets(paper.paper_sweep(extended=("bac-seed3",)))
+    assert text == (
+        "bac 42 or 100 h, replaying-bac-c0-10 7 h, replaying-bac-c0-30 7 h, "
+        "replaying-bac-c0-100 7 h, replaying-bac-c0-300 5 h"
+    )

@@ -145,6 +145,17 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def budgets(sweep: Sweep) -> str:
+    """Each setting's robot hours per run, in the sweep's order: "bac 42 or 100 h, ..." (a
+    setting is a run's name without its seed; BAC runs continued past 42 hours add a budget)."""
+    hours: dict[str, set[float]] = {}
+    for spec in sweep.runs:
+        hours.setdefault(spec.name.rsplit("-seed", 1)[0], set()).add(spec.config.robot_hours)
+    return ", ".join(
+        f"{setting} {' or '.join(f'{h:g}' for h in sorted(hs))} h" for setting, hs in hours.items()
+    )
+
+
 def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
     """Figures, the table and compressed per-trial CSVs of what `folder` holds."""
     definition = folder / SWEEP_FILE
@@ -228,11 +239,8 @@ def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
     text = [
         "# Results of the paper's experiments on felis/HalfCheetah-v0",
         "",
-        f"Made by `{command}` (and `--report-only` to redraw). Budgets per run, from "
-        f"{SWEEP_FILE}: "
-        + ", ".join(
-            sorted({f"{s.config.algorithm} {s.config.robot_hours:g} h" for s in sweep.runs})
-        ),
+        f"Made by `{command}` (and `--report-only` to redraw). Robot hours per run, from "
+        f"{SWEEP_FILE}: {budgets(sweep)}.",
         "",
         provenance(folder / "runs", [s.name for s in sweep.runs]),
         "",
