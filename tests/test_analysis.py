@@ -14,8 +14,9 @@ from felis.experiments.analysis import (
     first_crossing,
     learning_curve,
     load_run,
+    peak_and_last,
 )
-from felis.experiments.report import provenance
+from felis.experiments.report import provenance, runs_table
 from felis.runner import Trial, write_trials_csv
 
 
@@ -43,6 +44,21 @@ def test_a_run_that_never_crosses_is_censored_at_its_length() -> None:
     run = synthetic("b", [0.1] * 720)  # one robot hour of 5-second trials
     c = first_crossing(run, level=0.5, window=10)
     assert c.censored and c.trials == 720 and c.robot_hours == pytest.approx(1.0)
+
+
+def test_peak_and_last_show_a_run_that_falls_back() -> None:
+    # 0 for 20 trials, 3 for 10, then 1 for 20: a window of 10 peaks at 3 when trial 30 ends
+    run = synthetic("c", [0.0] * 20 + [3.0] * 10 + [1.0] * 20)
+    peak = peak_and_last(run, window=10)
+    assert peak.best == pytest.approx(3.0)
+    assert peak.best_robot_hours == pytest.approx(30 * 5.0 / 3600)
+    assert peak.last == pytest.approx(1.0)
+    assert np.isnan(peak_and_last(synthetic("d", [1.0] * 9), window=10).best)
+    row = runs_table({"fast": [run]}, level=0.5, window=10).splitlines()[-1]
+    # the window of 10 first reaches 0.5 at trial 22 (two 3s): 22 x 5 s = 0.03 robot hours
+    assert row == "| fast | c | 0.03 | 3.00 (0.04) | 1.00 | 0.07 |"
+    with pytest.raises(ValueError):
+        peak_and_last(run, window=0)
 
 
 def test_learning_curve_averages_blocks_then_runs() -> None:

@@ -96,16 +96,41 @@ class Crossing:
 def first_crossing(run: Run, level: float, window: int) -> Crossing:
     """The first trial at which the mean reward per step, averaged over the last `window`
     trials, reaches `level`. A run that never does is censored at its length."""
+    hits = np.flatnonzero(moving_mean(run.mean_reward, window) >= level)
+    if hits.size:
+        k = int(hits[0]) + window - 1  # index of the trial that completes the window
+        return Crossing(float(run.robot_time[k]) / SECONDS_PER_HOUR, float(run.trial[k]), False)
+    return Crossing(run.robot_hours, float(run.trial[-1]) if len(run.trial) else 0.0, True)
+
+
+def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """The mean of every `window` consecutive values; element i ends at value i + window - 1
+    (empty when there are fewer than `window` values)."""
     if window < 1:
         raise ValueError("window must be >= 1")
-    r = run.mean_reward
-    if len(r) >= window:
-        moving = np.convolve(r, np.ones(window) / window, mode="valid")
-        hits = np.flatnonzero(moving >= level)
-        if hits.size:
-            k = int(hits[0]) + window - 1  # index of the trial that completes the window
-            return Crossing(float(run.robot_time[k]) / SECONDS_PER_HOUR, float(run.trial[k]), False)
-    return Crossing(run.robot_hours, float(run.trial[-1]) if len(r) else 0.0, True)
+    if len(values) < window:
+        return np.empty(0)
+    return np.convolve(values, np.ones(window) / window, mode="valid")
+
+
+@dataclass(frozen=True)
+class Peak:
+    """A run's best and final level: whether it holds what it learned."""
+
+    best: float  # the highest mean reward per step over `window` consecutive trials
+    best_robot_hours: float  # when the best window ended
+    last: float  # the mean over the run's last `window` trials
+
+
+def peak_and_last(run: Run, window: int) -> Peak:
+    """The best and the last mean reward per step over `window` consecutive trials (NaN for a
+    run shorter than the window)."""
+    moving = moving_mean(run.mean_reward, window)
+    if not moving.size:
+        return Peak(float("nan"), float("nan"), float("nan"))
+    k = int(np.argmax(moving))
+    at = float(run.robot_time[k + window - 1]) / SECONDS_PER_HOUR
+    return Peak(float(moving[k]), at, float(moving[-1]))
 
 
 def bootstrap_median(

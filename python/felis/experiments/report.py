@@ -25,6 +25,7 @@ from felis.experiments.analysis import (  # noqa: E402
     first_crossing,
     learning_curve,
     load_run,
+    peak_and_last,
 )
 
 
@@ -176,4 +177,25 @@ def results_table(
         )
     if missing:
         lines += ["", "Runs not finished yet (not in the table): " + ", ".join(missing) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def runs_table(groups: Mapping[str, list[Run]], *, level: float, window: int) -> str:
+    """Markdown, one row a run: when it reached the level, its best mean reward per step over
+    `window` consecutive trials and when, and the mean over its last `window` trials (a run
+    that falls back from its best shows here, where the medians of the table cannot)."""
+    lines = [
+        f"| setting | run | robot hours to level | best mean over {window} trials "
+        f"(robot hours) | last {window} trials | robot hours run |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, runs in groups.items():
+        for run in runs:
+            crossing = first_crossing(run, level, window)
+            peak = peak_and_last(run, window)
+            lines.append(
+                f"| {label} | {run.name} | {_fmt(crossing.robot_hours, crossing.censored)} | "
+                f"{peak.best:.2f} ({peak.best_robot_hours:.2f}) | {peak.last:.2f} | "
+                f"{run.robot_hours:.2f} |"
+            )
     return "\n".join(lines) + "\n"

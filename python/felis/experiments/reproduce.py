@@ -21,6 +21,7 @@ from felis.experiments.report import (
     load_runs,
     provenance,
     results_table,
+    runs_table,
 )
 from felis.experiments.sweep import SWEEP_FILE, Outcome, Report, Sweep, is_finished, run_sweep
 
@@ -245,7 +246,9 @@ def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
         provenance(folder / "runs", [s.name for s in sweep.runs]),
         "",
         table,
+        "Each run:",
         "",
+        runs_table(groups, level=paper.LEVEL, window=paper.WINDOW),
         "Figures: " + (", ".join(p.name for p in made) or "none yet") + ".",
     ]
     (out / "results.md").write_text("\n".join(text) + "\n", encoding="utf-8")
