@@ -511,13 +511,6 @@ pub fn output_layer(
     }
 }
 
-/// The output layer on AVX-512 (and below, on AVX2), in intrinsics: [`dot`]'s arithmetic to the
-/// bit (its four chains of four lanes are two 512-bit registers per state, or four 256-bit
-/// ones), for blocks of states that share each load of the weights. Written as plain Rust, the
-/// compiler kept these dot products in 128-bit registers, bound by their loads (25 ns for one
-/// of 160 values). Measured over a replay's window (10 states, 6 outputs of 80; 11 states, 1
-/// output of 160): 875 and 311 ns in plain Rust with AVX2, 562 and 181 ns in AVX2 intrinsics,
-/// 410 and 118 ns in AVX-512 ones.
 /// Defines, in a module with a `dots::<SB>` kernel, `output_layer` compiled with `$features`: for
 /// each output, the batch in blocks of at most the last of the block sizes `$sb`. (A macro, as
 /// the block size must be a constant and the call must stay within the target features.)
@@ -549,6 +542,13 @@ macro_rules! output_layer_in_blocks {
     };
 }
 
+/// The output layer on AVX-512 (and below, on AVX2), in intrinsics: [`dot`]'s arithmetic to the
+/// bit (its four chains of four lanes are two 512-bit registers per state, or four 256-bit
+/// ones), for blocks of states that share each load of the weights. Written as plain Rust, the
+/// compiler kept these dot products in 128-bit registers, bound by their loads (25 ns for one
+/// of 160 values). Measured over a replay's window (10 states, 6 outputs of 80; 11 states, 1
+/// output of 160): 875 and 311 ns in plain Rust with AVX2, 562 and 181 ns in AVX2 intrinsics,
+/// 410 and 118 ns in AVX-512 ones.
 #[cfg(target_arch = "x86_64")]
 mod avx512_output {
     use std::arch::x86_64::*;

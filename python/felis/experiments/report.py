@@ -151,22 +151,23 @@ def results_table(
         "| speed-up vs BAC [95% CI] | wall time per run | real-time factor |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    hours: dict[str, np.ndarray] = {}
-    for label, runs in groups.items():
-        if runs:
-            hours[label] = np.array([first_crossing(r, level, window).robot_hours for r in runs])
+    crossings = {
+        label: [first_crossing(r, level, window) for r in runs]
+        for label, runs in groups.items()
+        if runs
+    }
+    hours = {label: np.array([c.robot_hours for c in cs]) for label, cs in crossings.items()}
     for label, runs in groups.items():
         if not runs:
             lines.append(f"| {label} | 0 | | | | | | |")
             continue
-        crossings = [first_crossing(r, level, window) for r in runs]
-        censored = sum(c.censored for c in crossings)
+        censored = sum(c.censored for c in crossings[label])
         median, low, high = bootstrap_median(hours[label])
-        trials = float(np.median([c.trials for c in crossings]))
+        trials = float(np.median([c.trials for c in crossings[label]]))
         ratio = ""
         if label != baseline and baseline in hours:
             r, lo, hi = bootstrap_ratio(hours[baseline], hours[label])
-            base_censored = any(first_crossing(x, level, window).censored for x in groups[baseline])
+            base_censored = any(c.censored for c in crossings[baseline])
             ratio = f"{_fmt(r, base_censored)} [{lo:.2f}, {hi:.2f}]"
         wall = float(np.median([r.wall_time[-1] for r in runs])) / 3600
         factor = float(np.median([r.robot_time[-1] / r.wall_time[-1] for r in runs]))
