@@ -94,9 +94,9 @@ fn replay_bench() {
         .map(|s| (s, 30_000))
         .chain([(Simd::detect(), 1_000)])
     {
-        let mut settings = Settings::paper(Algorithm::ReplayingBac);
-        settings.database_size = n_db;
-        let mut agent = Agent::new(Algorithm::ReplayingBac, 31, 6, settings, 0, simd).unwrap();
+        let mut settings = Settings::paper(Algorithm::parse("replaying-bac").unwrap());
+        settings.set("database_size", n_db as f64).unwrap();
+        let mut agent = Agent::new(settings, 31, 6, 0, simd).unwrap();
         let mut s: Vec<f64> = (0..31).map(|_| 0.5 * rng.normal()).collect();
         for t in 0..30_000u64 {
             agent.act(&s, true).unwrap();

@@ -1,9 +1,16 @@
 //! The Basic Actor-Critic (Algorithm 1): sequential, with eligibility traces; it learns in
 //! `observe`, once per step.
+use crate::codec::{Reader, Writer};
 use crate::database::End;
+use crate::error::Result;
 use crate::kernels::Simd;
+use crate::learner::{check_network_sizes, Build, GaussianActor, Learner, Transition};
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
+use crate::replay::ReplayStats;
+use crate::rng::Rng;
+use crate::settings::Settings;
+use std::time::Instant;
 
 #[derive(Clone, Debug)]
 pub struct BasicActorCritic {
@@ -24,16 +31,16 @@ pub struct BasicActorCritic {
 }
 
 impl BasicActorCritic {
-    pub fn new(critic: Mlp, n_actor_params: usize, settings: &crate::Settings) -> Self {
+    pub fn new(critic: Mlp, n_actor_params: usize, settings: &Settings) -> Self {
         let n_critic = critic.params.len();
         BasicActorCritic {
             critic,
             y_theta: vec![0.0; n_actor_params],
             y_v: vec![0.0; n_critic],
-            gamma: settings.gamma,
-            lambda: settings.lambda,
-            beta_theta: settings.beta_theta,
-            beta_v: settings.beta_v,
+            gamma: settings.value("gamma"),
+            lambda: settings.value("lambda"),
+            beta_theta: settings.value("beta_theta"),
+            beta_v: settings.value("beta_v"),
             actor_fwd: Forward::default(),
             critic_fwd: Forward::default(),
             pair: Vec::new(),
@@ -107,5 +114,91 @@ impl BasicActorCritic {
     pub fn restart_traces(&mut self) {
         self.y_theta.fill(0.0);
         self.y_v.fill(0.0);
+    }
+}
+
+/// The sequential BAC as the agent's learner: the actor and Algorithm 1's critic and traces.
+#[derive(Clone, Debug)]
+pub struct Bac {
+    actor: GaussianActor,
+    bac: BasicActorCritic,
+}
+
+impl Bac {
+    /// The actor (initialised first), then the critic V(s; v) of `critic_hidden` units.
+    pub fn build(b: &mut Build) -> Result<Box<dyn Learner>> {
+        let critic_hidden = b.settings.count("critic_hidden");
+        check_network_sizes(b, b.obs_dim, critic_hidden)?;
+        let actor = GaussianActor::build(b);
+        let critic = Mlp::new(b.obs_dim, critic_hidden, 1, b.init);
+        let bac = BasicActorCritic::new(critic, actor.mlp.params.len(), b.settings);
+        Ok(Box::new(Bac { actor, bac }))
+    }
+}
+
+impl Learner for Bac {
+    fn mean_action(&mut self, simd: Simd, state: &[f64]) -> &[f64] {
+        self.actor.mean_action(simd, state)
+    }
+    fn sample(&self, mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
+        self.actor.policy.sample(mean, rng, action)
+    }
+    fn observe(&mut self, simd: Simd, t: &Transition) -> f64 {
+        let actor = &mut self.actor;
+        let (state, action) = (t.state, t.action);
+        let (reward, next) = (t.reward, t.next_state);
+        self.bac.update(
+            simd,
+            &mut actor.mlp,
+            &actor.policy,
+            state,
+            action,
+            reward,
+            next,
+            t.end,
+        )
+    }
+    fn cut_trial(&mut self) {
+        self.bac.restart_traces();
+    }
+    fn replays_due(&self, _steps: u64) -> u64 {
+        0
+    }
+    fn learn(&mut self, _: Simd, _: u64, _: Option<Instant>, _: &mut Rng) -> ReplayStats {
+        ReplayStats::default()
+    }
+    fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)> {
+        Some((&self.actor.mlp, &self.actor.policy))
+    }
+    fn value(&self, simd: Simd, state: &[f64]) -> Option<f64> {
+        let mut f = Forward::default();
+        self.bac.critic.forward(simd, state, &mut f);
+        Some(f.y[0])
+    }
+    fn n_parameters(&self) -> usize {
+        self.actor.mlp.params.len() + self.bac.critic.params.len()
+    }
+    fn is_finite(&self, simd: Simd) -> bool {
+        self.actor.mlp.is_finite(simd) && self.bac.critic.is_finite(simd)
+    }
+    fn database_len(&self) -> usize {
+        0
+    }
+    fn write(&self, w: &mut Writer) {
+        self.actor.write(w);
+        w.f64s(&self.bac.critic.params);
+        w.f64s(&self.bac.y_theta);
+        w.f64s(&self.bac.y_v);
+    }
+    fn read(&mut self, r: &mut Reader, _steps: u64) -> Result<()> {
+        self.actor.read(r)?;
+        let (n_actor, n) = (self.actor.mlp.params.len(), self.bac.critic.params.len());
+        self.bac.critic.params = r.f64s_of(n, "critic parameters")?.into();
+        self.bac.y_theta = r.f64s_of(n_actor, "actor trace")?;
+        self.bac.y_v = r.f64s_of(n, "critic trace")?;
+        Ok(())
+    }
+    fn clone_box(&self) -> Box<dyn Learner> {
+        Box::new(self.clone())
     }
 }

@@ -3,7 +3,8 @@
 use crate::error::{Error, Result};
 
 pub const MAGIC: &[u8; 8] = b"FELISAGT";
-pub const FORMAT_VERSION: u32 = 1;
+/// 2: settings by name ([`crate::checkpoint`]). 1: settings by position, in a fixed order.
+pub const FORMAT_VERSION: u32 = 2;
 
 pub fn fnv1a(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
@@ -95,6 +96,11 @@ impl<'a> Reader<'a> {
             pos: MAGIC.len(),
         };
         let version = r.u32()?;
+        if version == 1 {
+            return Err(Error::Checkpoint(format!(
+                "this is a felis checkpoint of format 1, which stores the settings by position (felis 0.1.0 before they were stored by name); this felis reads format {FORMAT_VERSION} only: load it with the felis build that wrote it, or start the run again"
+            )));
+        }
         if version != FORMAT_VERSION {
             return Err(Error::Checkpoint(format!(
                 "felis checkpoint format {version} is not supported by this version (format {FORMAT_VERSION}); load it with the felis that wrote it"
@@ -163,36 +169,6 @@ impl<'a> Reader<'a> {
             Err(corrupt("unexpected bytes after the last field"))
         }
     }
-}
-
-/// Writes `bytes` to `path` atomically: a temporary file beside it, flushed to disk, then renamed
-/// over the target, so an interrupted save leaves the previous file whole.
-pub fn write_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    use std::io::Write;
-    let io = |e: std::io::Error| Error::Io(format!("cannot write {}: {e}", path.display()));
-    let name = path
-        .file_name()
-        .ok_or_else(|| Error::Io(format!("{} is not a file path", path.display())))?;
-    let mut tmp_name = name.to_os_string();
-    tmp_name.push(format!(".tmp{}", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io)?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        // Make the rename itself durable where the platform allows opening a directory.
-        if let Ok(d) = std::fs::File::open(dir) {
-            let _ = d.sync_all();
-        }
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -6,12 +6,16 @@
 //! Algorithm 2 over a ring database ([`replay`], [`database`]) with its estimators: Replaying BAC
 //! (Algorithm 3) and OLPOMDP. [`Agent`] ties them to the act / observe / learn loop.
 pub mod agent;
+pub mod algorithms;
 pub mod aligned;
+pub mod atomic;
 pub mod bac;
+pub mod checkpoint;
 pub mod codec;
 pub mod database;
 pub mod error;
 pub mod kernels;
+pub mod learner;
 pub mod network;
 pub mod policy;
 pub mod replay;
@@ -19,9 +23,10 @@ pub mod rng;
 pub mod settings;
 
 pub use agent::Agent;
+pub use algorithms::Algorithm;
 pub use error::{Error, Result};
 pub use kernels::Simd;
 pub use replay::ReplayStats;
-pub use settings::{Algorithm, Settings};
+pub use settings::Settings;
 
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -1,11 +1,16 @@
 //! Actor-Critic with Experience Replay (Algorithm 2): the generic engine. An estimator of the
 //! form (6) plugs in by giving the terms z_{i,k} and the adjustment of its auxiliary parameters
 //! v; the engine draws i and K, computes the truncated density-ratio products and adjusts theta.
+use crate::codec::{Reader, Writer};
 use crate::database::{Database, End};
+use crate::error::{Error, Result};
 use crate::kernels::Simd;
+use crate::learner::{check_network_sizes, Build, GaussianActor, Learner, Transition};
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
 use crate::rng::Rng;
+use crate::settings::Settings;
+use std::time::Instant;
 
 /// The engine's settings (Algorithm 2 and eq. (6)).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -14,6 +19,24 @@ pub struct ReplaySettings {
     pub rho: f64,
     pub b: f64,
     pub beta_theta: f64,
+}
+
+impl ReplaySettings {
+    pub fn of(settings: &Settings) -> Self {
+        ReplaySettings {
+            alpha: settings.value("alpha"),
+            rho: settings.value("rho"),
+            b: settings.value("b"),
+            beta_theta: settings.value("beta_theta"),
+        }
+    }
+}
+
+/// nu(t) = min(c0, floor(c1 t)) replays after the t-th step [floor: ours]. The tiny relative
+/// nudge keeps products such as 0.3 * 30 = 8.999... from rounding down a whole step.
+pub fn replays_per_step(c0: usize, c1: f64, t: u64) -> u64 {
+    let ramp = (c1 * t as f64 * (1.0 + 1e-12)).floor();
+    ramp.min(c0 as f64) as u64
 }
 
 /// The stretch of the database one replay reads: tuples i, i+1, ..., i+len-1 and the state after
@@ -73,7 +96,18 @@ impl Window {
 
 /// An estimator of the form (6): the actor direction G_i is the policy score, z_{i,k} and the
 /// adjustment of the auxiliary parameters v are the estimator's.
-pub trait Estimator {
+pub trait Estimator: Clone + std::fmt::Debug + Send + 'static {
+    /// The inputs and hidden units of the critic, for the estimators that have one.
+    fn critic_shape(obs_dim: usize, act_dim: usize, settings: &Settings) -> Option<(usize, usize)>;
+    /// The estimator with `critic` (initialised from the shape above) and `settings`.
+    fn build(critic: Option<Mlp>, settings: &Settings) -> Self;
+    /// Its critic, if it has one.
+    fn critic(&self) -> Option<&Mlp>;
+    fn critic_mut(&mut self) -> Option<&mut Mlp>;
+    /// Whether its critic is of the state alone, V(s; v).
+    fn critic_of_state(&self) -> bool {
+        false
+    }
     /// chi of eq. (6): 1 where z_{i,k} depends on a_{i+k+1}, so that the density-ratio product
     /// of term k runs to k + 1 and a sum stops where that action is not known.
     fn chi(&self) -> usize {
@@ -269,6 +303,23 @@ impl ReplayingBac {
 }
 
 impl Estimator for ReplayingBac {
+    fn critic_shape(obs_dim: usize, _: usize, settings: &Settings) -> Option<(usize, usize)> {
+        Some((obs_dim, settings.count("critic_hidden")))
+    }
+    fn build(critic: Option<Mlp>, s: &Settings) -> Self {
+        let critic = critic.expect("a critic of critic_shape");
+        ReplayingBac::new(critic, s.value("gamma"), s.value("beta_v"))
+    }
+    fn critic(&self) -> Option<&Mlp> {
+        Some(&self.critic)
+    }
+    fn critic_mut(&mut self) -> Option<&mut Mlp> {
+        Some(&mut self.critic)
+    }
+    fn critic_of_state(&self) -> bool {
+        true
+    }
+
     fn terms(&mut self, simd: Simd, w: &Window, z: &mut Vec<f64>) {
         // V over s_i .. s_{i+len}: one batched pass.
         self.critic.forward(simd, &w.states, &mut self.fwd);
@@ -303,6 +354,19 @@ impl Estimator for ReplayingBac {
 pub struct Olpomdp;
 
 impl Estimator for Olpomdp {
+    fn critic_shape(_: usize, _: usize, _: &Settings) -> Option<(usize, usize)> {
+        None
+    }
+    fn build(_: Option<Mlp>, _: &Settings) -> Self {
+        Olpomdp
+    }
+    fn critic(&self) -> Option<&Mlp> {
+        None
+    }
+    fn critic_mut(&mut self) -> Option<&mut Mlp> {
+        None
+    }
+
     fn terms(&mut self, _simd: Simd, w: &Window, z: &mut Vec<f64>) {
         z.clear();
         z.extend_from_slice(&w.rewards[..w.len]);
@@ -339,6 +403,20 @@ impl ReplayingQac {
 }
 
 impl Estimator for ReplayingQac {
+    fn critic_shape(obs_dim: usize, act_dim: usize, s: &Settings) -> Option<(usize, usize)> {
+        Some((obs_dim + act_dim, s.count("critic_hidden")))
+    }
+    fn build(critic: Option<Mlp>, s: &Settings) -> Self {
+        let critic = critic.expect("a critic of critic_shape");
+        ReplayingQac::new(critic, s.value("gamma"), s.value("beta_v"))
+    }
+    fn critic(&self) -> Option<&Mlp> {
+        Some(&self.critic)
+    }
+    fn critic_mut(&mut self) -> Option<&mut Mlp> {
+        Some(&mut self.critic)
+    }
+
     fn chi(&self) -> usize {
         1
     }
@@ -389,10 +467,156 @@ impl Estimator for ReplayingQac {
     }
 }
 
+/// A replaying learner (Algorithm 2 with `E`'s estimator): the actor, the engine with its
+/// database, and the estimator; it learns in `learn`, nu(t) replays per step by default.
+#[derive(Clone, Debug)]
+pub struct Replaying<E: Estimator> {
+    actor: GaussianActor,
+    engine: Box<ReplayEngine>,
+    estimator: E,
+    settings: ReplaySettings,
+    c0: usize,
+    c1: f64,
+}
+
+impl<E: Estimator> Replaying<E> {
+    /// The actor (initialised first), the estimator's critic, and a database of
+    /// `database_size` tuples; sizes that cannot be allocated are refused first.
+    pub fn build(b: &mut Build) -> Result<Box<dyn Learner>> {
+        let s = b.settings;
+        let shape = E::critic_shape(b.obs_dim, b.act_dim, s);
+        let (inputs, hidden) = shape.unwrap_or((0, 0));
+        check_network_sizes(b, inputs, hidden)?;
+        let n = s.count("database_size");
+        let bytes = n as f64 * (2 * b.obs_dim + b.act_dim + 3) as f64 * 8.0;
+        if bytes > 64e9 {
+            return Err(Error::Setting(format!(
+                "database_size {n} would take {:.0} GB for these state sizes; lower it",
+                bytes / 1e9
+            )));
+        }
+        let actor = GaussianActor::build(b);
+        let critic = shape.map(|(inputs, hidden)| Mlp::new(inputs, hidden, 1, b.init));
+        Ok(Box::new(Replaying {
+            actor,
+            engine: Box::new(ReplayEngine::new(Database::new(n, b.obs_dim, b.act_dim))),
+            estimator: E::build(critic, s),
+            settings: ReplaySettings::of(s),
+            c0: s.count("c0"),
+            c1: s.value("c1"),
+        }))
+    }
+}
+
+impl<E: Estimator> Learner for Replaying<E> {
+    fn mean_action(&mut self, simd: Simd, state: &[f64]) -> &[f64] {
+        self.actor.mean_action(simd, state)
+    }
+    fn sample(&self, mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
+        self.actor.policy.sample(mean, rng, action)
+    }
+    /// Alg. 2, steps 2-3: the tuple goes into the database.
+    fn observe(&mut self, _simd: Simd, t: &Transition) -> f64 {
+        let db = &mut self.engine.db;
+        db.push(t.state, t.action, t.logp, t.reward, t.next_state, t.end);
+        0.0
+    }
+    fn cut_trial(&mut self) {
+        self.engine.db.cut_newest();
+    }
+    fn replays_due(&self, steps: u64) -> u64 {
+        replays_per_step(self.c0, self.c1, steps)
+    }
+    /// Alg. 2, step 4: `n` replays, stopping early at `deadline`.
+    fn learn(
+        &mut self,
+        simd: Simd,
+        n: u64,
+        deadline: Option<Instant>,
+        rng: &mut Rng,
+    ) -> ReplayStats {
+        let mut stats = ReplayStats::default();
+        if self.engine.db.is_empty() {
+            return stats;
+        }
+        let (actor, policy) = (&mut self.actor.mlp, &self.actor.policy);
+        for _ in 0..n {
+            if deadline.is_some_and(|d| Instant::now() >= d) {
+                break;
+            }
+            let (e, s) = (&mut self.estimator, &self.settings);
+            self.engine
+                .replay_once(simd, actor, policy, e, s, rng, &mut stats);
+        }
+        stats
+    }
+    fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)> {
+        Some((&self.actor.mlp, &self.actor.policy))
+    }
+    fn value(&self, simd: Simd, state: &[f64]) -> Option<f64> {
+        let critic = self.estimator.critic()?;
+        if !self.estimator.critic_of_state() {
+            return None;
+        }
+        let mut f = Forward::default();
+        critic.forward(simd, state, &mut f);
+        Some(f.y[0])
+    }
+    fn n_parameters(&self) -> usize {
+        self.actor.mlp.params.len() + self.estimator.critic().map_or(0, |c| c.params.len())
+    }
+    fn is_finite(&self, simd: Simd) -> bool {
+        self.actor.mlp.is_finite(simd) && self.estimator.critic().is_none_or(|c| c.is_finite(simd))
+    }
+    fn database_len(&self) -> usize {
+        self.engine.db.len()
+    }
+    fn write(&self, w: &mut Writer) {
+        self.actor.write(w);
+        self.engine.db.write(w);
+        if let Some(critic) = self.estimator.critic() {
+            w.f64s(&critic.params);
+        }
+    }
+    fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()> {
+        self.actor.read(r)?;
+        let db = Database::read(r)?;
+        let (obs_dim, act_dim) = (self.actor.mlp.n_in, self.actor.mlp.n_out);
+        if db.capacity() != self.engine.db.capacity()
+            || db.len() as u64 > steps
+            || db.dims() != (obs_dim, act_dim)
+        {
+            return Err(Error::Checkpoint(
+                "corrupt felis checkpoint (database does not match the settings)".into(),
+            ));
+        }
+        self.engine.db = db;
+        if let Some(critic) = self.estimator.critic_mut() {
+            let n = critic.params.len();
+            critic.params = r.f64s_of(n, "critic parameters")?.into();
+        }
+        Ok(())
+    }
+    fn clone_box(&self) -> Box<dyn Learner> {
+        Box::new(self.clone())
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::needless_range_loop)] // index loops read best beside the formulas
 mod tests {
     use super::*;
+
+    #[test]
+    fn nu_ramps_then_saturates() {
+        // the paper's c0 = 30, c1 = 0.3
+        let nu = |t| replays_per_step(30, 0.3, t);
+        assert_eq!(nu(1), 0);
+        assert_eq!(nu(4), 1);
+        assert_eq!(nu(30), 9);
+        assert_eq!(nu(100), 30);
+        assert_eq!(nu(1_000_000), 30);
+    }
 
     const OBS: usize = 3;
     const ACT: usize = 2;

@@ -1,274 +1,345 @@
-//! The learners' settings, with the paper's values as defaults, in one place.
+//! The learners' settings: one table of every setting (its paper symbol, meaning, kind, valid
+//! range, and each algorithm's default), from which reading, writing, checking, the bindings,
+//! the configuration schema, the command line and the checkpoints all take them.
+use crate::algorithms::Algorithm;
 use crate::error::{Error, Result};
-use std::fmt;
 
-/// The learning algorithms felis implements.
+/// Whether a setting is a count or a real number.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Algorithm {
-    /// The Basic Actor-Critic, sequential (Algorithm 1).
-    Bac,
-    /// The Basic Actor-Critic with experience replay (Algorithm 3).
-    ReplayingBac,
-    /// OLPOMDP (Baxter and Bartlett's online policy gradient) in the replay engine (Algorithm 2).
-    Olpomdp,
-    /// An actor-critic with a critic of state and action, Q(s, a; v), and SARSA temporal
-    /// differences, in the replay engine: the chi = 1 case of eq. (6).
-    ReplayingQac,
+pub enum Kind {
+    Whole,
+    Real,
 }
 
-impl Algorithm {
-    pub const ALL: [Algorithm; 4] = [
-        Algorithm::Bac,
-        Algorithm::ReplayingBac,
-        Algorithm::Olpomdp,
-        Algorithm::ReplayingQac,
-    ];
-
+impl Kind {
     pub fn name(self) -> &'static str {
         match self {
-            Algorithm::Bac => "bac",
-            Algorithm::ReplayingBac => "replaying-bac",
-            Algorithm::Olpomdp => "olpomdp",
-            Algorithm::ReplayingQac => "replaying-qac",
-        }
-    }
-
-    pub fn parse(name: &str) -> Result<Self> {
-        Self::ALL
-            .into_iter()
-            .find(|a| a.name() == name)
-            .ok_or_else(|| {
-                let names: Vec<&str> = Self::ALL.iter().map(|a| a.name()).collect();
-                Error::Setting(format!(
-                    "unknown algorithm '{name}'; choose one of: {}",
-                    names.join(", ")
-                ))
-            })
-    }
-
-    /// Whether the algorithm learns by replaying a database (Algorithm 2) or sequentially.
-    pub fn replays(self) -> bool {
-        self != Algorithm::Bac
-    }
-
-    /// The names of this algorithm's settings.
-    pub fn keys(self) -> &'static [&'static str] {
-        match self {
-            Algorithm::Bac => &[
-                "actor_hidden",
-                "critic_hidden",
-                "sigma",
-                "beta_theta",
-                "beta_v",
-                "gamma",
-                "lambda",
-            ],
-            Algorithm::ReplayingBac | Algorithm::ReplayingQac => &[
-                "actor_hidden",
-                "critic_hidden",
-                "sigma",
-                "beta_theta",
-                "beta_v",
-                "gamma",
-                "alpha",
-                "rho",
-                "database_size",
-                "c0",
-                "c1",
-                "b",
-            ],
-            Algorithm::Olpomdp => &[
-                "actor_hidden",
-                "sigma",
-                "beta_theta",
-                "alpha",
-                "rho",
-                "database_size",
-                "c0",
-                "c1",
-                "b",
-            ],
+            Kind::Whole => "whole",
+            Kind::Real => "real",
         }
     }
 }
 
-impl fmt::Display for Algorithm {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
+/// The values a setting may take: finite, from `min` to `max`, each end open or closed, as
+/// `rule` says in words.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Range {
+    pub min: f64,
+    pub min_open: bool,
+    pub max: f64,
+    pub max_open: bool,
+    /// what the error message says the value must be
+    pub rule: &'static str,
+}
+
+impl Range {
+    pub fn contains(&self, v: f64) -> bool {
+        let above = if self.min_open {
+            v > self.min
+        } else {
+            v >= self.min
+        };
+        let below = if self.max_open {
+            v < self.max
+        } else {
+            v <= self.max
+        };
+        v.is_finite() && above && below
     }
 }
 
-/// All settings of all learners; each algorithm reads those its [`Algorithm::keys`] name.
+/// The largest count a whole setting takes (sizes past it cannot be allocated anyway).
+const MAX_WHOLE: f64 = 1e12;
+
+const fn at_least(min: f64, rule: &'static str) -> Range {
+    Range {
+        min,
+        min_open: false,
+        max: f64::INFINITY,
+        max_open: true,
+        rule,
+    }
+}
+
+const fn count(min: f64, rule: &'static str) -> Range {
+    Range {
+        max: MAX_WHOLE,
+        max_open: false,
+        ..at_least(min, rule)
+    }
+}
+
+const fn above(min: f64, rule: &'static str) -> Range {
+    Range {
+        min_open: true,
+        ..at_least(min, rule)
+    }
+}
+
+const fn unit(max_open: bool, rule: &'static str) -> Range {
+    Range {
+        min: 0.0,
+        min_open: false,
+        max: 1.0,
+        max_open,
+        rule,
+    }
+}
+
+/// One setting: a row of [`TABLE`].
+#[derive(Debug)]
+pub struct Setting {
+    pub name: &'static str,
+    /// the paper's symbol
+    pub symbol: &'static str,
+    /// what it is, in one line
+    pub doc: &'static str,
+    pub kind: Kind,
+    pub range: Range,
+    /// `(algorithm, default)` for each algorithm that has this setting
+    pub defaults: &'static [(&'static str, f64)],
+    /// why an algorithm without this setting has none (empty: no reason to give)
+    pub absent: &'static str,
+}
+
+impl Setting {
+    /// The default of `algorithm`, if it has this setting.
+    pub fn default_of(&self, algorithm: &str) -> Option<f64> {
+        self.defaults
+            .iter()
+            .find(|(a, _)| *a == algorithm)
+            .map(|&(_, v)| v)
+    }
+
+    /// Checks `value` against the kind and the range.
+    pub fn check(&self, value: f64) -> Result<f64> {
+        let whole = self.kind == Kind::Real || value.fract() == 0.0;
+        if whole && self.range.contains(value) {
+            Ok(value)
+        } else {
+            Err(Error::Setting(format!(
+                "{} must be {} (got {value})",
+                self.name, self.range.rule
+            )))
+        }
+    }
+}
+
+const BAC: &str = "bac";
+const RBAC: &str = "replaying-bac";
+const OLPOMDP: &str = "olpomdp";
+const RQAC: &str = "replaying-qac";
+
+/// Every setting of every learner, with the paper's values as defaults (section 4; b and
+/// OLPOMDP's step size are ours). The order is the one settings are listed in.
+pub static TABLE: &[Setting] = &[
+    Setting {
+        name: "actor_hidden",
+        symbol: "M^A",
+        doc: "hidden arctan units of the actor mu(s; theta)",
+        kind: Kind::Whole,
+        range: count(1.0, "a whole number >= 1"),
+        defaults: &[(BAC, 80.0), (RBAC, 80.0), (OLPOMDP, 80.0), (RQAC, 80.0)],
+        absent: "",
+    },
+    Setting {
+        name: "critic_hidden",
+        symbol: "M^C",
+        doc: "hidden arctan units of the critic V(s; v) (Q(s, a; v) in Replaying QAC)",
+        kind: Kind::Whole,
+        range: count(1.0, "a whole number >= 1"),
+        defaults: &[(BAC, 160.0), (RBAC, 160.0), (RQAC, 160.0)],
+        absent: " (it has no critic)",
+    },
+    Setting {
+        name: "sigma",
+        symbol: "sigma",
+        doc: "the policy's standard deviation: C = sigma^2 I",
+        kind: Kind::Real,
+        range: above(0.0, "a finite number > 0"),
+        defaults: &[(BAC, 5.0), (RBAC, 5.0), (OLPOMDP, 5.0), (RQAC, 5.0)],
+        absent: "",
+    },
+    Setting {
+        name: "beta_theta",
+        symbol: "beta^theta",
+        doc: "the actor's step size (a constant, as in the paper)",
+        kind: Kind::Real,
+        range: at_least(0.0, "a finite number >= 0"),
+        defaults: &[
+            (BAC, 5e-5),
+            (RBAC, 2.1e-5),
+            (OLPOMDP, 2.1e-5),
+            (RQAC, 2.1e-5),
+        ],
+        absent: "",
+    },
+    Setting {
+        name: "beta_v",
+        symbol: "beta^v",
+        doc: "the critic's step size",
+        kind: Kind::Real,
+        range: at_least(0.0, "a finite number >= 0"),
+        defaults: &[(BAC, 5e-5), (RBAC, 2.1e-5), (RQAC, 2.1e-5)],
+        absent: " (it has no critic)",
+    },
+    Setting {
+        name: "gamma",
+        symbol: "gamma",
+        doc: "the discount factor",
+        kind: Kind::Real,
+        range: unit(true, "in [0, 1)"),
+        defaults: &[(BAC, 0.99), (RBAC, 0.99), (RQAC, 0.99)],
+        absent: " (alpha is its discount)",
+    },
+    Setting {
+        name: "lambda",
+        symbol: "lambda",
+        doc: "the eligibility traces' decay (BAC only; in replay rho plays its role)",
+        kind: Kind::Real,
+        range: unit(false, "in [0, 1]"),
+        defaults: &[(BAC, 0.9)],
+        absent: " (replay has no lambda: rho plays its role, alpha rho matching gamma lambda)",
+    },
+    Setting {
+        name: "alpha",
+        symbol: "alpha",
+        doc: "the discount of the replayed sum (equal to gamma in Replaying BAC)",
+        kind: Kind::Real,
+        range: unit(false, "in [0, 1]"),
+        defaults: &[(RBAC, 0.99), (OLPOMDP, 0.99), (RQAC, 0.99)],
+        absent: "",
+    },
+    Setting {
+        name: "rho",
+        symbol: "rho",
+        doc: "K ~ Geom(rho), P(K = m) = (1 - rho) rho^m: the replayed sum's length",
+        kind: Kind::Real,
+        range: unit(true, "in [0, 1)"),
+        defaults: &[(RBAC, 0.9), (OLPOMDP, 0.9), (RQAC, 0.9)],
+        absent: "",
+    },
+    Setting {
+        name: "database_size",
+        symbol: "N",
+        doc: "the database keeps the N most recent transitions",
+        kind: Kind::Whole,
+        range: count(1.0, "a whole number >= 1"),
+        defaults: &[(RBAC, 30_000.0), (OLPOMDP, 30_000.0), (RQAC, 30_000.0)],
+        absent: "",
+    },
+    Setting {
+        name: "c0",
+        symbol: "c0",
+        doc: "nu(t) = min(c0, floor(c1 t)) replays per step: c0 at full intensity",
+        kind: Kind::Whole,
+        range: count(0.0, "a whole number >= 0"),
+        defaults: &[(RBAC, 30.0), (OLPOMDP, 30.0), (RQAC, 30.0)],
+        absent: "",
+    },
+    Setting {
+        name: "c1",
+        symbol: "c1",
+        doc: "nu(t) = min(c0, floor(c1 t)) replays per step: c1 the ramp at the start",
+        kind: Kind::Real,
+        range: at_least(0.0, "a finite number >= 0"),
+        defaults: &[(RBAC, 0.3), (OLPOMDP, 0.3), (RQAC, 0.3)],
+        absent: "",
+    },
+    Setting {
+        name: "b",
+        symbol: "b",
+        doc: "the cap of the cumulative density-ratio product",
+        kind: Kind::Real,
+        range: above(
+            1.0,
+            "a finite number > 1 (it caps the cumulative density ratio)",
+        ),
+        defaults: &[(RBAC, 3.0), (OLPOMDP, 3.0), (RQAC, 3.0)],
+        absent: "",
+    },
+];
+
+/// The row of the setting called `name`.
+pub fn setting(name: &str) -> Option<&'static Setting> {
+    TABLE.iter().find(|s| s.name == name)
+}
+
+/// The settings of one algorithm: a value for each row of [`TABLE`] that has a default for it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Settings {
-    /// M^A: arctan units of the actor's hidden layer.
-    pub actor_hidden: usize,
-    /// M^C: arctan units of the critic's hidden layer.
-    pub critic_hidden: usize,
-    /// Standard deviation of the Gaussian policy, C = sigma^2 I.
-    pub sigma: f64,
-    /// Actor step size beta^theta (a constant, as in the paper).
-    pub beta_theta: f64,
-    /// Critic step size beta^v.
-    pub beta_v: f64,
-    /// Discount factor gamma.
-    pub gamma: f64,
-    /// Trace decay lambda (BAC only; in replay rho plays its role).
-    pub lambda: f64,
-    /// N: the database keeps the N most recent transitions.
-    pub database_size: usize,
-    /// alpha of the replayed sum (equal to gamma in Replaying BAC).
-    pub alpha: f64,
-    /// rho of K ~ Geom(rho).
-    pub rho: f64,
-    /// c0 of nu(t) = min(c0, c1 t): replays per step at full intensity.
-    pub c0: usize,
-    /// c1 of nu(t) = min(c0, c1 t): the ramp at the start of a run.
-    pub c1: f64,
-    /// b > 1 caps the cumulative product of density ratios.
-    pub b: f64,
+    algorithm: Algorithm,
+    /// in the order of `algorithm.settings()`
+    values: Vec<f64>,
 }
 
 impl Settings {
-    /// Every setting's name, in a fixed order (the checkpoint's).
-    pub const KEYS: [&'static str; 13] = [
-        "actor_hidden",
-        "critic_hidden",
-        "sigma",
-        "beta_theta",
-        "beta_v",
-        "gamma",
-        "lambda",
-        "database_size",
-        "alpha",
-        "rho",
-        "c0",
-        "c1",
-        "b",
-    ];
-
-    /// The paper's settings for `algorithm` (section 4; b and OLPOMDP's step size are ours).
+    /// The paper's settings for `algorithm`.
     pub fn paper(algorithm: Algorithm) -> Settings {
-        let replaying = Settings {
-            actor_hidden: 80,
-            critic_hidden: 160,
-            sigma: 5.0,
-            beta_theta: 2.1e-5,
-            beta_v: 2.1e-5,
-            gamma: 0.99,
-            lambda: 0.9,
-            database_size: 30_000,
-            alpha: 0.99,
-            rho: 0.9,
-            c0: 30,
-            c1: 0.3,
-            b: 3.0,
-        };
-        match algorithm {
-            Algorithm::Bac => Settings {
-                beta_theta: 5e-5,
-                beta_v: 5e-5,
-                ..replaying
-            },
-            Algorithm::ReplayingBac | Algorithm::Olpomdp | Algorithm::ReplayingQac => replaying,
-        }
+        let values = algorithm
+            .settings()
+            .map(|s| s.default_of(algorithm.name()).expect("a setting of it"))
+            .collect();
+        Settings { algorithm, values }
     }
 
-    pub fn get(&self, key: &str) -> Option<f64> {
-        Some(match key {
-            "actor_hidden" => self.actor_hidden as f64,
-            "critic_hidden" => self.critic_hidden as f64,
-            "sigma" => self.sigma,
-            "beta_theta" => self.beta_theta,
-            "beta_v" => self.beta_v,
-            "gamma" => self.gamma,
-            "lambda" => self.lambda,
-            "database_size" => self.database_size as f64,
-            "alpha" => self.alpha,
-            "rho" => self.rho,
-            "c0" => self.c0 as f64,
-            "c1" => self.c1,
-            "b" => self.b,
-            _ => return None,
+    pub fn algorithm(&self) -> Algorithm {
+        self.algorithm
+    }
+
+    /// `(setting, value)` of each of the algorithm's settings, in the table's order.
+    pub fn iter(&self) -> impl Iterator<Item = (&'static Setting, f64)> + '_ {
+        self.algorithm.settings().zip(self.values.iter().copied())
+    }
+
+    fn index(&self, name: &str) -> Option<usize> {
+        self.algorithm.settings().position(|s| s.name == name)
+    }
+
+    /// The value of `name`, if it is a setting of this algorithm.
+    pub fn get(&self, name: &str) -> Option<f64> {
+        self.index(name).map(|i| self.values[i])
+    }
+
+    /// The value of a setting this algorithm has; for the learners, whose settings the table
+    /// guarantees (a name it lacks is a bug, found by the learner's first test).
+    pub fn value(&self, name: &str) -> f64 {
+        self.get(name).unwrap_or_else(|| {
+            panic!(
+                "{name} is not a setting of {}: add it to the table",
+                self.algorithm
+            )
         })
     }
 
-    /// Sets one setting of `algorithm`, refusing keys the algorithm does not have.
-    pub fn set(&mut self, algorithm: Algorithm, key: &str, value: f64) -> Result<()> {
-        if !algorithm.keys().contains(&key) {
-            let hint = if key == "lambda" {
-                " (replay has no lambda: rho plays its role, alpha rho matching gamma lambda)"
-                    .to_string()
-            } else if self.get(key).is_some() {
-                String::new()
-            } else {
-                format!("; its settings are: {}", algorithm.keys().join(", "))
-            };
-            return Err(Error::Setting(format!(
-                "'{key}' is not a setting of {algorithm}{hint}"
-            )));
-        }
-        let whole = |min: f64| -> Result<usize> {
-            if value.is_finite() && value.fract() == 0.0 && value >= min && value <= 1e12 {
-                Ok(value as usize)
-            } else {
-                Err(Error::Setting(format!(
-                    "{key} must be a whole number >= {min} (got {value})"
-                )))
-            }
-        };
-        match key {
-            "actor_hidden" => self.actor_hidden = whole(1.0)?,
-            "critic_hidden" => self.critic_hidden = whole(1.0)?,
-            "database_size" => self.database_size = whole(1.0)?,
-            "c0" => self.c0 = whole(0.0)?,
-            "sigma" => self.sigma = value,
-            "beta_theta" => self.beta_theta = value,
-            "beta_v" => self.beta_v = value,
-            "gamma" => self.gamma = value,
-            "lambda" => self.lambda = value,
-            "alpha" => self.alpha = value,
-            "rho" => self.rho = value,
-            "c1" => self.c1 = value,
-            "b" => self.b = value,
-            _ => unreachable!("every key of Algorithm::keys is handled"),
-        }
-        self.validate(algorithm)
+    /// A whole setting as a count.
+    pub fn count(&self, name: &str) -> usize {
+        self.value(name) as usize
     }
 
-    /// Checks every setting `algorithm` uses.
-    pub fn validate(&self, algorithm: Algorithm) -> Result<()> {
-        for &key in algorithm.keys() {
-            let v = self.get(key).expect("known key");
-            let ok = match key {
-                "sigma" => v > 0.0,
-                "beta_theta" | "beta_v" | "c1" => v >= 0.0,
-                "gamma" | "rho" => (0.0..1.0).contains(&v),
-                "lambda" | "alpha" => (0.0..=1.0).contains(&v),
-                "b" => v > 1.0,
-                "actor_hidden" | "critic_hidden" | "database_size" => v >= 1.0,
-                _ => v >= 0.0,
+    /// Sets one setting, refusing names the algorithm does not have and values out of range.
+    pub fn set(&mut self, name: &str, value: f64) -> Result<()> {
+        let algorithm = self.algorithm;
+        let Some(i) = self.index(name) else {
+            let hint = match setting(name) {
+                Some(s) => s.absent.to_string(),
+                None => format!("; its settings are: {}", algorithm.keys().join(", ")),
             };
-            if !(ok && v.is_finite()) {
-                let rule = match key {
-                    "sigma" => "a finite number > 0",
-                    "beta_theta" | "beta_v" | "c1" => "a finite number >= 0",
-                    "gamma" | "rho" => "in [0, 1)",
-                    "lambda" | "alpha" => "in [0, 1]",
-                    "b" => "a finite number > 1 (it caps the cumulative density ratio)",
-                    _ => "a whole number >= 1",
-                };
-                return Err(Error::Setting(format!("{key} must be {rule} (got {v})")));
-            }
-        }
+            return Err(Error::Setting(format!(
+                "'{name}' is not a setting of {algorithm}{hint}"
+            )));
+        };
+        let row = algorithm.settings().nth(i).expect("found above");
+        self.values[i] = row.check(value)?;
         Ok(())
     }
 
-    /// nu(t) = min(c0, floor(c1 t)) replays after the t-th step [floor: ours]. The tiny
-    /// relative nudge keeps products such as 0.3 * 30 = 8.999... from rounding down a whole step.
-    pub fn replays_per_step(&self, t: u64) -> u64 {
-        let ramp = (self.c1 * t as f64 * (1.0 + 1e-12)).floor();
-        ramp.min(self.c0 as f64) as u64
+    /// Checks every value (a value `set` refused cannot be here; this guards the others).
+    pub fn validate(&self) -> Result<()> {
+        for (row, v) in self.iter() {
+            row.check(v)?;
+        }
+        Ok(())
     }
 }
 
@@ -276,33 +347,49 @@ impl Settings {
 mod tests {
     use super::*;
 
+    fn named(name: &str) -> Algorithm {
+        Algorithm::parse(name).unwrap()
+    }
+
     #[test]
     fn paper_defaults_are_the_papers() {
-        let r = Settings::paper(Algorithm::ReplayingBac);
-        assert_eq!((r.actor_hidden, r.critic_hidden, r.sigma), (80, 160, 5.0));
+        let r = Settings::paper(named("replaying-bac"));
+        let v = |s: &Settings, names: &[&str]| -> Vec<f64> {
+            names.iter().map(|n| s.value(n)).collect()
+        };
         assert_eq!(
-            (r.beta_theta, r.beta_v, r.database_size),
-            (2.1e-5, 2.1e-5, 30_000)
+            v(
+                &r,
+                &[
+                    "actor_hidden",
+                    "critic_hidden",
+                    "sigma",
+                    "beta_theta",
+                    "beta_v"
+                ]
+            ),
+            [80.0, 160.0, 5.0, 2.1e-5, 2.1e-5]
         );
         assert_eq!(
-            (r.gamma, r.alpha, r.rho, r.c0, r.c1),
-            (0.99, 0.99, 0.9, 30, 0.3)
+            v(
+                &r,
+                &["database_size", "gamma", "alpha", "rho", "c0", "c1", "b"]
+            ),
+            [30_000.0, 0.99, 0.99, 0.9, 30.0, 0.3, 3.0]
         );
-        let b = Settings::paper(Algorithm::Bac);
+        let b = Settings::paper(named("bac"));
         assert_eq!(
-            (b.beta_theta, b.beta_v, b.gamma, b.lambda),
-            (5e-5, 5e-5, 0.99, 0.9)
+            v(&b, &["beta_theta", "beta_v", "gamma", "lambda"]),
+            [5e-5, 5e-5, 0.99, 0.9]
         );
-        for a in Algorithm::ALL {
-            Settings::paper(a).validate(a).unwrap();
-            assert_eq!(Algorithm::parse(a.name()).unwrap(), a);
+        for a in Algorithm::all() {
+            Settings::paper(a).validate().unwrap();
         }
     }
 
     #[test]
     fn nonsense_is_refused_with_a_reason() {
-        let a = Algorithm::ReplayingBac;
-        let mut s = Settings::paper(a);
+        let mut s = Settings::paper(named("replaying-bac"));
         for (key, bad) in [
             ("sigma", 0.0),
             ("sigma", f64::NAN),
@@ -311,48 +398,48 @@ mod tests {
             ("b", 1.0),
             ("database_size", 0.0),
             ("database_size", 2.5),
+            ("database_size", 1e13),
             ("c0", -1.0),
             ("gamma", 1.0),
+            ("beta_v", f64::INFINITY),
         ] {
             let mut t = s.clone();
-            let err = t.set(a, key, bad).unwrap_err().to_string();
+            let err = t.set(key, bad).unwrap_err().to_string();
             assert!(err.starts_with(key), "{key}={bad}: {err}");
+            assert_eq!(t, s, "{key}={bad} left the settings as they were");
         }
+        assert_eq!(
+            s.set("c0", -1.0).unwrap_err().to_string(),
+            "c0 must be a whole number >= 0 (got -1)"
+        );
         assert!(s
-            .set(a, "lambda", 0.9)
+            .set("lambda", 0.9)
             .unwrap_err()
             .to_string()
             .contains("rho"));
-        assert!(s
-            .set(a, "nonsense", 1.0)
-            .unwrap_err()
-            .to_string()
-            .contains("database_size"));
-        assert!(Algorithm::parse("ppo").is_err());
+        let err = s.set("nonsense", 1.0).unwrap_err().to_string();
+        assert!(err.contains("database_size"), "{err}");
+        s.set("c0", 0.0).unwrap();
+        assert_eq!(s.get("c0"), Some(0.0));
     }
 
     #[test]
-    fn every_key_is_listed_once() {
-        let s = Settings::paper(Algorithm::Bac);
-        for key in Settings::KEYS {
-            assert!(s.get(key).is_some(), "{key}");
+    fn the_table_is_consistent() {
+        let mut names: Vec<&str> = TABLE.iter().map(|s| s.name).collect();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), TABLE.len(), "a setting is listed twice");
+        for s in TABLE {
+            for &(a, v) in s.defaults {
+                let algorithm = Algorithm::parse(a).unwrap_or_else(|e| panic!("{}: {e}", s.name));
+                s.check(v)
+                    .unwrap_or_else(|e| panic!("{a}'s default of {}: {e}", s.name));
+                assert_eq!(Settings::paper(algorithm).get(s.name), Some(v));
+            }
+            assert!(!s.doc.is_empty() && !s.symbol.is_empty(), "{}", s.name);
         }
-        let mut sorted = Settings::KEYS.to_vec();
-        sorted.sort();
-        sorted.dedup();
-        assert_eq!(sorted.len(), Settings::KEYS.len());
-        for a in Algorithm::ALL {
-            assert!(a.keys().iter().all(|k| Settings::KEYS.contains(k)));
+        for a in Algorithm::all() {
+            assert!(a.settings().next().is_some(), "{a} has no settings");
         }
-    }
-
-    #[test]
-    fn nu_ramps_then_saturates() {
-        let s = Settings::paper(Algorithm::ReplayingBac);
-        assert_eq!(s.replays_per_step(1), 0);
-        assert_eq!(s.replays_per_step(4), 1);
-        assert_eq!(s.replays_per_step(30), 9);
-        assert_eq!(s.replays_per_step(100), 30);
-        assert_eq!(s.replays_per_step(1_000_000), 30);
     }
 }

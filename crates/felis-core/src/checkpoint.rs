@@ -1,0 +1,197 @@
+//! An agent's checkpoint, in [`crate::codec`]'s records: everything needed to continue exactly.
+//!
+//! Format 2, field by field: the algorithm's name, obs_dim, act_dim, the seed; the settings as
+//! name/value pairs (a count, then each name and value); t, the trials; the exploration and
+//! replay generators' states; the action in flight and the state the next `act` should start
+//! from (each behind a flag); then the learner's own record ([`crate::learner::Learner::write`]).
+//! Settings go by name, so that a setting added later does not shift the fields after it: one
+//! the file lacks takes its default, one this build does not know is refused.
+use crate::agent::{Agent, Pending};
+use crate::algorithms::Algorithm;
+use crate::codec::{Reader, Writer};
+use crate::error::{Error, Result};
+use crate::kernels::Simd;
+use crate::rng::Rng;
+use crate::settings::{self, Settings};
+
+/// More settings than any algorithm could have: a count past it is corruption.
+const MAX_SETTINGS: usize = 1_000;
+
+pub fn encode(agent: &Agent) -> Vec<u8> {
+    let pairs: Vec<(&str, f64)> = agent.settings.iter().map(|(s, v)| (s.name, v)).collect();
+    encode_with_settings(agent, &pairs)
+}
+
+fn encode_with_settings(agent: &Agent, settings: &[(&str, f64)]) -> Vec<u8> {
+    let mut w = Writer::new();
+    w.str(agent.algorithm().name());
+    w.u64(agent.obs_dim as u64);
+    w.u64(agent.act_dim as u64);
+    w.u64(agent.seed);
+    w.u64(settings.len() as u64);
+    for &(name, value) in settings {
+        w.str(name);
+        w.f64(value);
+    }
+    w.u64(agent.steps);
+    w.u64(agent.trials);
+    for rng in [&agent.act_rng, &agent.replay_rng] {
+        for word in rng.state() {
+            w.u64(word);
+        }
+    }
+    w.bool(agent.pending.is_some());
+    if let Some(p) = &agent.pending {
+        w.f64s(&p.state);
+        w.f64s(&p.action);
+        w.f64(p.logp);
+    }
+    w.bool(agent.expected_state.is_some());
+    if let Some(s) = &agent.expected_state {
+        w.f64s(s);
+    }
+    agent.learner.write(&mut w);
+    w.finish()
+}
+
+fn corrupt(e: Error) -> Error {
+    Error::Checkpoint(format!("corrupt felis checkpoint: {e}"))
+}
+
+/// The settings of `algorithm` as the checkpoint names them.
+fn read_settings(r: &mut Reader, algorithm: Algorithm) -> Result<Settings> {
+    let n = r.usize()?;
+    if n > MAX_SETTINGS {
+        return Err(corrupt(Error::Setting(format!("{n} settings"))));
+    }
+    let mut s = Settings::paper(algorithm);
+    let mut seen: Vec<String> = Vec::with_capacity(n);
+    for _ in 0..n {
+        let (name, value) = (r.str()?, r.f64()?);
+        if settings::setting(&name).is_none() {
+            return Err(Error::Checkpoint(format!(
+                "the checkpoint has a setting '{name}' that this felis does not know: it was written by another version of felis; load it with that version"
+            )));
+        }
+        if seen.contains(&name) {
+            return Err(corrupt(Error::Setting(format!("'{name}' is listed twice"))));
+        }
+        s.set(&name, value).map_err(corrupt)?;
+        seen.push(name);
+    }
+    Ok(s)
+}
+
+pub fn decode(bytes: &[u8], simd: Simd) -> Result<Agent> {
+    let mut r = Reader::open(bytes)?;
+    let algorithm = Algorithm::parse(&r.str()?).map_err(corrupt)?;
+    let (obs_dim, act_dim, seed) = (r.usize()?, r.usize()?, r.u64()?);
+    let settings = read_settings(&mut r, algorithm)?;
+    let mut agent = Agent::new(settings, obs_dim, act_dim, seed, simd).map_err(corrupt)?;
+    agent.steps = r.u64()?;
+    agent.trials = r.u64()?;
+    let mut rng = || -> Result<Rng> {
+        let s = [r.u64()?, r.u64()?, r.u64()?, r.u64()?];
+        Rng::from_state(s).ok_or_else(|| Error::Checkpoint("corrupt felis checkpoint (rng)".into()))
+    };
+    agent.act_rng = rng()?;
+    agent.replay_rng = rng()?;
+    if r.bool()? {
+        agent.pending = Some(Pending {
+            state: r.f64s_of(obs_dim, "pending state")?,
+            action: r.f64s_of(act_dim, "pending action")?,
+            logp: r.f64()?,
+        });
+    }
+    if r.bool()? {
+        agent.expected_state = Some(r.f64s_of(obs_dim, "expected state")?);
+    }
+    let steps = agent.steps;
+    agent.learner.read(&mut r, steps)?;
+    r.done()?;
+    Ok(agent)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::FORMAT_VERSION;
+
+    fn agent(name: &str) -> Agent {
+        let mut s = Settings::paper(Algorithm::parse(name).unwrap());
+        s.set("actor_hidden", 3.0).unwrap();
+        if s.get("database_size").is_some() {
+            s.set("database_size", 8.0).unwrap();
+        }
+        let mut a = Agent::new(s, 2, 1, 7, Simd::baseline()).unwrap();
+        let mut state = vec![0.1, -0.2];
+        for t in 0..12 {
+            a.act(&state, true).unwrap();
+            let next: Vec<f64> = state.iter().map(|x| x + 0.1).collect();
+            a.observe(0.5, &next, false, t == 4).unwrap();
+            a.learn(None, None).unwrap();
+            state = next;
+        }
+        a.act(&state, true).unwrap(); // an action in flight
+        a
+    }
+
+    #[test]
+    fn every_algorithm_round_trips_exactly() {
+        for algorithm in Algorithm::all() {
+            let a = agent(algorithm.name());
+            let bytes = a.to_bytes();
+            let b = Agent::from_bytes(&bytes, Simd::baseline()).unwrap();
+            assert_eq!(b.to_bytes(), bytes, "{algorithm}");
+            assert_eq!(b.settings(), a.settings());
+        }
+    }
+
+    /// A checkpoint of `agent("bac")` whose settings' record is `pairs`.
+    fn with_settings(pairs: &[(&str, f64)]) -> Vec<u8> {
+        encode_with_settings(&agent("bac"), pairs)
+    }
+
+    #[test]
+    fn settings_are_read_by_name() {
+        // Another order, and a setting left out (it takes its default).
+        let bytes = with_settings(&[("gamma", 0.5), ("actor_hidden", 3.0)]);
+        let b = Agent::from_bytes(&bytes, Simd::baseline()).unwrap();
+        assert_eq!(b.settings().get("gamma"), Some(0.5));
+        assert_eq!(b.settings().get("lambda"), Some(0.9));
+
+        let unknown = with_settings(&[("actor_hidden", 3.0), ("tau", 0.005)]);
+        let err = Agent::from_bytes(&unknown, Simd::baseline()).unwrap_err();
+        assert!(
+            matches!(&err, Error::Checkpoint(m) if m.contains("'tau'") && m.contains("does not know")),
+            "{err}"
+        );
+        let foreign = with_settings(&[("actor_hidden", 3.0), ("rho", 0.5)]);
+        let err = Agent::from_bytes(&foreign, Simd::baseline()).unwrap_err();
+        assert!(err.to_string().contains("not a setting of bac"), "{err}");
+        let twice = with_settings(&[("actor_hidden", 3.0), ("actor_hidden", 3.0)]);
+        let err = Agent::from_bytes(&twice, Simd::baseline()).unwrap_err();
+        assert!(err.to_string().contains("twice"), "{err}");
+    }
+
+    #[test]
+    fn a_checkpoint_of_the_first_format_is_refused_with_what_to_do() {
+        // Written by felis at the last commit of format 1 (settings by position), with
+        // actor_hidden 3, critic_hidden 4, database_size 8, c0 2, after five steps.
+        for bytes in [
+            &include_bytes!("../tests/data/replaying-bac-format1.ckpt")[..],
+            &include_bytes!("../tests/data/bac-format1.ckpt")[..],
+        ] {
+            assert_eq!(&bytes[8..12], &1u32.to_le_bytes());
+            let err = Agent::from_bytes(bytes, Simd::baseline()).unwrap_err();
+            let Error::Checkpoint(m) = &err else {
+                panic!("{err:?}")
+            };
+            assert!(m.contains("format 1") && m.contains(&format!("format {FORMAT_VERSION}")));
+            assert!(
+                m.contains("by position") && m.contains("load it with"),
+                "{m}"
+            );
+        }
+    }
+}

@@ -1,0 +1,136 @@
+//! What the agent asks of a learner, and the Gaussian arctan-perceptron actor felis's learners
+//! share. A learner owns its policy and everything it adjusts; the agent owns the run around it
+//! (counters, random streams, the action in flight), so a new learner is one module and one
+//! row of [`crate::algorithms::REGISTRY`].
+use crate::codec::{Reader, Writer};
+use crate::database::End;
+use crate::error::{Error, Result};
+use crate::kernels::Simd;
+use crate::network::{Forward, Mlp};
+use crate::policy::Gaussian;
+use crate::replay::ReplayStats;
+use crate::rng::Rng;
+use crate::settings::Settings;
+use std::time::Instant;
+
+/// What a learner is built from: the sizes, its settings, and the random stream that
+/// initialises its parameters.
+pub struct Build<'a> {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub settings: &'a Settings,
+    pub init: &'a mut Rng,
+}
+
+/// One completed transition (s_t, a_t, r_t, s_{t+1}) with ln pi(a_t; s_t, theta_t) at drawing.
+pub struct Transition<'a> {
+    pub state: &'a [f64],
+    pub action: &'a [f64],
+    pub logp: f64,
+    pub reward: f64,
+    pub next_state: &'a [f64],
+    pub end: End,
+}
+
+/// A learner: its policy, what it learns from each transition, and its state in a checkpoint.
+pub trait Learner: std::fmt::Debug + Send {
+    /// mu(s), the policy's mean action for `state`.
+    fn mean_action(&mut self, simd: Simd, state: &[f64]) -> &[f64];
+    /// Draws an exploring action around `mean` into `action`; returns its log-density.
+    fn sample(&self, mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64;
+    /// Learns from (or stores) one transition. Returns a number that is non-finite if learning
+    /// diverged (the sequential BAC's d_t; 0 for learners that learn in `learn`).
+    fn observe(&mut self, simd: Simd, t: &Transition) -> f64;
+    /// The next state does not follow the last transition: its trial ended there.
+    fn cut_trial(&mut self);
+    /// Replays (or updates) due after `steps` transitions, by default (0: it learns in observe).
+    fn replays_due(&self, steps: u64) -> u64;
+    /// Up to `n` replays, stopping at `deadline`.
+    fn learn(
+        &mut self,
+        simd: Simd,
+        n: u64,
+        deadline: Option<Instant>,
+        rng: &mut Rng,
+    ) -> ReplayStats;
+    /// The arctan-perceptron actor and its Gaussian, for the learners that have them.
+    fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)>;
+    /// V(state; v), for the learners whose critic is of the state alone.
+    fn value(&self, simd: Simd, state: &[f64]) -> Option<f64>;
+    /// Learned parameters (actor and critic).
+    fn n_parameters(&self) -> usize;
+    /// Whether every learned parameter is finite.
+    fn is_finite(&self, simd: Simd) -> bool;
+    /// Transitions kept for replay (0 for a learner without a database).
+    fn database_len(&self) -> usize;
+    /// Appends everything the learner needs to continue exactly.
+    fn write(&self, w: &mut Writer);
+    /// Reads what `write` wrote into this freshly built learner; `steps` is the agent's t.
+    fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()>;
+    fn clone_box(&self) -> Box<dyn Learner>;
+}
+
+impl Clone for Box<dyn Learner> {
+    fn clone(&self) -> Self {
+        self.clone_box()
+    }
+}
+
+/// The paper's actor: a ~ N(mu(s; theta), sigma^2 I) with an arctan perceptron mu.
+#[derive(Clone, Debug)]
+pub struct GaussianActor {
+    pub mlp: Mlp,
+    pub policy: Gaussian,
+    fwd: Forward,
+}
+
+impl GaussianActor {
+    /// The actor of `b`'s sizes (`actor_hidden` units, `sigma`), initialised first from
+    /// `b.init`.
+    pub fn build(b: &mut Build) -> Self {
+        let hidden = b.settings.count("actor_hidden");
+        GaussianActor {
+            mlp: Mlp::new(b.obs_dim, hidden, b.act_dim, b.init),
+            policy: Gaussian {
+                sigma: b.settings.value("sigma"),
+            },
+            fwd: Forward::default(),
+        }
+    }
+
+    pub fn mean_action(&mut self, simd: Simd, state: &[f64]) -> &[f64] {
+        self.mlp.forward(simd, state, &mut self.fwd);
+        &self.fwd.y[..self.mlp.n_out]
+    }
+
+    pub fn write(&self, w: &mut Writer) {
+        w.f64s(&self.mlp.params);
+    }
+
+    pub fn read(&mut self, r: &mut Reader) -> Result<()> {
+        let n = self.mlp.params.len();
+        self.mlp.params = r.f64s_of(n, "actor parameters")?.into();
+        Ok(())
+    }
+}
+
+/// Refuses networks too large to allocate, before an abort of the process would: an actor of
+/// `actor_hidden` units and a critic of `critic_hidden` units over `critic_inputs` inputs.
+pub fn check_network_sizes(b: &Build, critic_inputs: usize, critic_hidden: usize) -> Result<()> {
+    let (o, a) = (b.obs_dim as f64, b.act_dim as f64);
+    let ha = b.settings.count("actor_hidden") as f64;
+    let (ci, hc) = (critic_inputs as f64, critic_hidden as f64);
+    let critic = if critic_hidden == 0 {
+        0.0
+    } else {
+        (ci + 1.0) * hc + (hc + 1.0)
+    };
+    let parameters = (o + 1.0) * ha + a * (ha + 1.0) + critic;
+    if parameters > 1e9 {
+        return Err(Error::Setting(format!(
+            "networks of {parameters:.3e} parameters for obs_dim {}, act_dim {}, actor_hidden {ha}, critic_hidden {hc}: more than 1e9; use smaller sizes",
+            b.obs_dim, b.act_dim
+        )));
+    }
+    Ok(())
+}
