@@ -385,3 +385,10 @@ def test_value_needs_a_critic_of_the_state() -> None:
     for algorithm in ("olpomdp", "replaying-qac"):
         with pytest.raises(RuntimeError, match="critic"):
             felis.Agent(algorithm, 3, 2).value(np.zeros(3))
+
+
+def test_a_checkpoint_of_the_first_format_says_what_it_is_and_what_to_do() -> None:
+    # Written by felis when checkpoints stored the settings by position (format 1).
+    old = Path(__file__).resolve().parents[1] / "crates/felis-core/tests/data/bac-format1.ckpt"
+    with pytest.raises(felis.CheckpointError, match="format 1.*by position.*load it with"):
+        felis.Agent.load(old)

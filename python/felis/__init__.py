@@ -24,10 +24,13 @@ from felis._core import (
     CheckpointError,
     DivergenceError,
     __version__,
+    algorithm_schema,
     algorithms,
     default_settings,
     kernel_name,
+    kernel_names,
     peak_gflops,
+    settings_schema,
 )
 from felis.bench import bench
 from felis.config import Config, ConfigError, load_config
@@ -53,6 +56,7 @@ __all__ = [
     "TrainResult",
     "Trial",
     "__version__",
+    "algorithm_schema",
     "algorithms",
     "bench",
     "default_settings",
@@ -60,6 +64,7 @@ __all__ = [
     "evaluate",
     "export_policy",
     "kernel_name",
+    "kernel_names",
     "learning_curves",
     "load_agent",
     "load_config",
@@ -67,5 +72,6 @@ __all__ = [
     "peak_gflops",
     "render_trial",
     "resume",
+    "settings_schema",
     "train",
 ]

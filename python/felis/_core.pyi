@@ -10,6 +10,21 @@ __version__: str
 
 AlgorithmName = Literal["bac", "replaying-bac", "olpomdp", "replaying-qac"]
 Kernels = Literal["auto", "avx512", "avx2+fma", "baseline"]
+SettingName = Literal[
+    "actor_hidden",
+    "critic_hidden",
+    "sigma",
+    "beta_theta",
+    "beta_v",
+    "gamma",
+    "lambda",
+    "alpha",
+    "rho",
+    "database_size",
+    "c0",
+    "c1",
+    "b",
+]
 
 class CheckpointError(ValueError):
     """A checkpoint that is not felis's, is damaged, or is of another format version."""
@@ -28,6 +43,30 @@ class LearnStats(TypedDict):
     mean_terms: float
     capped_share: float
     mean_abs_d: float
+
+class SettingSchema(TypedDict):
+    """One row of the core's settings table: the setting's name, paper symbol and meaning, its
+    kind (``"whole"`` or ``"real"``), its valid range (finite, from ``min`` to ``max``, each end
+    open or closed) with the rule in words, and the default of each algorithm that has it."""
+
+    name: SettingName
+    symbol: str
+    doc: str
+    kind: Literal["whole", "real"]
+    min: float
+    min_open: bool
+    max: float
+    max_open: bool
+    rule: str
+    defaults: dict[AlgorithmName, float]
+
+class AlgorithmSchema(TypedDict):
+    """One row of the core's algorithm registry."""
+
+    name: AlgorithmName
+    doc: str
+    replays: bool
+    settings: list[SettingName]
 
 class PolicyParameters(TypedDict):
     hidden: NDArray[np.float64]
@@ -115,6 +154,15 @@ def default_settings(algorithm: AlgorithmName) -> dict[str, float]:
     """The paper's settings of ``algorithm`` (b = 3 and OLPOMDP's step sizes are felis's)."""
 
 def algorithms() -> list[AlgorithmName]: ...
+def algorithm_schema() -> list[AlgorithmSchema]:
+    """The registry of algorithms, in its order."""
+
+def settings_schema() -> list[SettingSchema]:
+    """The table of every learner setting, in its order."""
+
+def kernel_names() -> list[Kernels]:
+    """What ``kernels`` may be: ``"auto"``, then each level, widest first."""
+
 def kernel_name(kernels: Kernels = "auto") -> str: ...
 def peak_gflops(kernels: Kernels = "auto") -> float:
     """Measured peak f64 multiply-add throughput of one core with the selected kernels."""

@@ -113,7 +113,7 @@ def _add_train(sub: Any) -> None:
     )
     run.add_argument(
         "--kernels",
-        choices=("auto", "avx512", "avx2+fma", "baseline"),
+        choices=felis.kernel_names(),
         help="cap the Rust kernels (default auto: the fastest the CPU runs)",
     )
     files = p.add_argument_group("files")

@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from felis import _core
+
 __all__ = [
     "CLOCKS",
     "DEFAULT_ROBOT_HOURS",
@@ -48,22 +50,11 @@ DEFAULT_ROBOT_HOURS = 7.0
 
 CLOCKS = ("simulated", "real-time")
 
-#: Every learner setting: its meaning and whether it is a whole number. Each algorithm has a
-#: subset of them; the defaults are the paper's, from :func:`felis.default_settings`.
+#: Every learner setting: its meaning and whether it is a whole number, from the core's table
+#: (:func:`felis._core.settings_schema`). Each algorithm has a subset of them; the defaults are
+#: the paper's, from :func:`felis.default_settings`.
 SETTINGS: dict[str, tuple[str, bool]] = {
-    "actor_hidden": ("M^A, hidden arctan units of the actor mu(s; theta)", True),
-    "critic_hidden": ("M^C, hidden arctan units of the critic V(s; v)", True),
-    "sigma": ("the policy's standard deviation: C = sigma^2 I", False),
-    "beta_theta": ("beta^theta, the actor's step size", False),
-    "beta_v": ("beta^v, the critic's step size", False),
-    "gamma": ("gamma, the discount factor", False),
-    "lambda": ("lambda, the eligibility traces' decay (BAC only)", False),
-    "alpha": ("alpha, the discount of the replayed sum (replay)", False),
-    "rho": ("rho: K ~ Geom(rho), P(K = m) = (1 - rho) rho^m (replay)", False),
-    "database_size": ("N, tuples the database keeps (replay)", True),
-    "c0": ("c0: nu(t) = min(c0, floor(c1 t)) replays per step (replay)", True),
-    "c1": ("c1: nu(t) = min(c0, floor(c1 t)) replays per step (replay)", False),
-    "b": ("b, the cap of the cumulative density-ratio product (replay)", False),
+    s["name"]: (f"{s['symbol']}: {s['doc']}", s["kind"] == "whole") for s in _core.settings_schema()
 }
 
 _RUN_KEYS = {
@@ -77,7 +68,7 @@ _RUN_KEYS = {
     "keep_checkpoints": int,
     "kernels": str,
 }
-_KERNELS = ("auto", "avx512", "avx2+fma", "baseline")
+_KERNELS = tuple(_core.kernel_names())
 
 
 class ConfigError(ValueError):

@@ -84,17 +84,31 @@ enum Level {
 pub struct Simd(Level);
 
 impl Simd {
+    /// The names of the levels a caller may cap the kernels at, narrowest first.
+    pub const LEVELS: [&'static str; 3] = ["baseline", "avx2+fma", "avx512"];
+
+    /// What a user may choose: `"auto"` (the fastest this CPU runs), then each level, widest
+    /// first.
+    pub const CHOICES: [&'static str; 4] = ["auto", "avx512", "avx2+fma", "baseline"];
+
     /// The fastest variant this CPU runs.
     pub fn detect() -> Self {
         Self::at_most("avx512").expect("a known name")
     }
 
-    /// The fastest variant this CPU runs that is no wider than `name` (`"avx512"`,
-    /// `"avx2+fma"` or `"baseline"`); `None` for another name.
+    /// The variant a user's choice (one of [`Simd::CHOICES`]) selects on this CPU.
+    pub fn choose(choice: &str) -> Option<Self> {
+        if choice == "auto" {
+            Some(Self::detect())
+        } else {
+            Self::at_most(choice)
+        }
+    }
+
+    /// The fastest variant this CPU runs that is no wider than `name` (one of
+    /// [`Simd::LEVELS`]); `None` for another name.
     pub fn at_most(name: &str) -> Option<Self> {
-        let rank = ["baseline", "avx2+fma", "avx512"]
-            .iter()
-            .position(|n| *n == name)?;
+        let rank = Self::LEVELS.iter().position(|n| *n == name)?;
         #[cfg(target_arch = "x86_64")]
         {
             use std::is_x86_feature_detected as has;
@@ -112,7 +126,7 @@ impl Simd {
 
     /// Every variant this CPU runs, narrowest first.
     pub fn available() -> Vec<Simd> {
-        let mut v: Vec<Simd> = ["baseline", "avx2+fma", "avx512"]
+        let mut v: Vec<Simd> = Self::LEVELS
             .iter()
             .map(|n| Simd::at_most(n).expect("a known name"))
             .collect();

@@ -33,7 +33,7 @@ pub struct Transition<'a> {
 }
 
 /// A learner: its policy, what it learns from each transition, and its state in a checkpoint.
-pub trait Learner: std::fmt::Debug + Send {
+pub trait Learner: std::fmt::Debug + Send + Sync {
     /// mu(s), the policy's mean action for `state`.
     fn mean_action(&mut self, simd: Simd, state: &[f64]) -> &[f64];
     /// Draws an exploring action around `mean` into `action`; returns its log-density.

@@ -96,7 +96,7 @@ impl Window {
 
 /// An estimator of the form (6): the actor direction G_i is the policy score, z_{i,k} and the
 /// adjustment of the auxiliary parameters v are the estimator's.
-pub trait Estimator: Clone + std::fmt::Debug + Send + 'static {
+pub trait Estimator: Clone + std::fmt::Debug + Send + Sync + 'static {
     /// The inputs and hidden units of the critic, for the estimators that have one.
     fn critic_shape(obs_dim: usize, act_dim: usize, settings: &Settings) -> Option<(usize, usize)>;
     /// The estimator with `critic` (initialised from the shape above) and `settings`.

@@ -1,4 +1,5 @@
 //! Python bindings of felis-core (module `felis._core`): type conversion and nothing else.
+use felis_core::settings::{Kind, TABLE};
 use felis_core::{Agent, Algorithm, Error, ReplayStats, Settings, Simd};
 use numpy::{
     PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods,
@@ -65,10 +66,11 @@ fn read_vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
 }
 
 fn parse_kernels(kernels: &str) -> PyResult<Simd> {
-    let name = if kernels == "auto" { "avx512" } else { kernels };
-    Simd::at_most(name).ok_or_else(|| {
+    Simd::choose(kernels).ok_or_else(|| {
+        let [auto, levels @ ..] = Simd::CHOICES;
         PyValueError::new_err(format!(
-            "kernels must be 'auto' (the fastest this CPU runs), 'avx512', 'avx2+fma' or 'baseline' (the fastest no wider than that), got '{kernels}'"
+            "kernels must be '{auto}' (the fastest this CPU runs) or one of '{}' (the fastest no wider than that), got '{kernels}'",
+            levels.join("', '")
         ))
     })
 }
@@ -77,20 +79,18 @@ fn nonnegative(v: i64, name: &str) -> PyResult<u64> {
     u64::try_from(v).map_err(|_| PyValueError::new_err(format!("{name} must be >= 0, got {v}")))
 }
 
-fn settings_dict<'py>(
-    py: Python<'py>,
-    algorithm: Algorithm,
-    s: &Settings,
-) -> PyResult<Bound<'py, PyDict>> {
+/// A setting's value as Python has it: an int for a whole setting, else a float.
+fn setting_value<'py>(py: Python<'py>, kind: Kind, v: f64) -> PyResult<Bound<'py, PyAny>> {
+    Ok(match kind {
+        Kind::Whole => (v as u64).into_pyobject(py)?.into_any(),
+        Kind::Real => v.into_pyobject(py)?.into_any(),
+    })
+}
+
+fn settings_dict<'py>(py: Python<'py>, s: &Settings) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    for &key in algorithm.keys() {
-        let v = s.get(key).expect("known key");
-        match key {
-            "actor_hidden" | "critic_hidden" | "database_size" | "c0" => {
-                d.set_item(key, v as u64)?
-            }
-            _ => d.set_item(key, v)?,
-        }
+    for (setting, v) in s.iter() {
+        d.set_item(setting.name, setting_value(py, setting.kind, v)?)?;
     }
     Ok(d)
 }
@@ -137,21 +137,14 @@ impl PyAgent {
                 let value: f64 = v.extract().map_err(|_| {
                     PyTypeError::new_err(format!("setting {key} must be a number, got {v}"))
                 })?;
-                s.set(algorithm, &key, value).map_err(to_py)?;
+                s.set(&key, value).map_err(to_py)?;
             }
         }
         let obs_dim = nonnegative(obs_dim, "obs_dim")? as usize;
         let act_dim = nonnegative(act_dim, "act_dim")? as usize;
         let seed = nonnegative(seed, "seed")?;
-        let inner = Agent::new(
-            algorithm,
-            obs_dim,
-            act_dim,
-            s,
-            seed,
-            parse_kernels(kernels)?,
-        )
-        .map_err(to_py)?;
+        let inner =
+            Agent::new(s, obs_dim, act_dim, seed, parse_kernels(kernels)?).map_err(to_py)?;
         Ok(PyAgent { inner })
     }
 
@@ -247,7 +240,12 @@ impl PyAgent {
     /// The actor's weights: `hidden` (obs_dim + 1, actor_hidden), last row the bias; `output`
     /// (act_dim, actor_hidden + 1), last column the bias; and `sigma`.
     fn policy_parameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let net = self.inner.actor();
+        let (net, policy) = self.inner.gaussian_actor().ok_or_else(|| {
+            PyRuntimeError::new_err(format!(
+                "{} has no arctan-perceptron actor to export",
+                self.inner.algorithm()
+            ))
+        })?;
         let (n, h, o) = (net.n_in, net.n_hidden, net.n_out);
         let d = PyDict::new(py);
         let split = (n + 1) * h;
@@ -256,7 +254,7 @@ impl PyAgent {
             PyArray1::from_slice(py, &net.params[split..]).reshape([o, h + 1])?;
         d.set_item("hidden", hidden)?;
         d.set_item("output", output)?;
-        d.set_item("sigma", self.inner.settings().sigma)?;
+        d.set_item("sigma", policy.sigma)?;
         Ok(d)
     }
 
@@ -298,11 +296,11 @@ impl PyAgent {
     }
     #[getter]
     fn settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        settings_dict(py, self.inner.algorithm(), self.inner.settings())
+        settings_dict(py, self.inner.settings())
     }
     #[getter]
     fn n_parameters(&self) -> usize {
-        self.inner.actor().params.len() + self.inner.critic().map_or(0, |c| c.params.len())
+        self.inner.n_parameters()
     }
 
     fn __repr__(&self) -> String {
@@ -322,13 +320,60 @@ impl PyAgent {
 #[pyfunction]
 fn default_settings<'py>(py: Python<'py>, algorithm: &str) -> PyResult<Bound<'py, PyDict>> {
     let a = Algorithm::parse(algorithm).map_err(to_py)?;
-    settings_dict(py, a, &Settings::paper(a))
+    settings_dict(py, &Settings::paper(a))
 }
 
 /// The algorithms' names.
 #[pyfunction]
 fn algorithms() -> Vec<&'static str> {
-    Algorithm::ALL.iter().map(|a| a.name()).collect()
+    Algorithm::all().map(|a| a.name()).collect()
+}
+
+/// The registry of algorithms: name, doc, whether it replays, and its settings' names.
+#[pyfunction]
+fn algorithm_schema(py: Python<'_>) -> PyResult<Vec<Bound<'_, PyDict>>> {
+    Algorithm::all()
+        .map(|a| {
+            let d = PyDict::new(py);
+            d.set_item("name", a.name())?;
+            d.set_item("doc", a.doc())?;
+            d.set_item("replays", a.replays())?;
+            d.set_item("settings", a.keys())?;
+            Ok(d)
+        })
+        .collect()
+}
+
+/// The table of every setting: name, symbol, doc, kind, range and each algorithm's default.
+#[pyfunction]
+fn settings_schema(py: Python<'_>) -> PyResult<Vec<Bound<'_, PyDict>>> {
+    TABLE
+        .iter()
+        .map(|s| {
+            let d = PyDict::new(py);
+            d.set_item("name", s.name)?;
+            d.set_item("symbol", s.symbol)?;
+            d.set_item("doc", s.doc)?;
+            d.set_item("kind", s.kind.name())?;
+            d.set_item("min", s.range.min)?;
+            d.set_item("min_open", s.range.min_open)?;
+            d.set_item("max", s.range.max)?;
+            d.set_item("max_open", s.range.max_open)?;
+            d.set_item("rule", s.range.rule)?;
+            let defaults = PyDict::new(py);
+            for &(a, v) in s.defaults {
+                defaults.set_item(a, setting_value(py, s.kind, v)?)?;
+            }
+            d.set_item("defaults", defaults)?;
+            Ok(d)
+        })
+        .collect()
+}
+
+/// What `kernels` may be: "auto", then the levels, widest first.
+#[pyfunction]
+fn kernel_names() -> Vec<&'static str> {
+    Simd::CHOICES.to_vec()
 }
 
 /// The name of the kernels `kernels` selects on this CPU ("avx512", "avx2+fma", "sse2", "neon").
@@ -354,6 +399,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DivergenceError", m.py().get_type::<DivergenceError>())?;
     m.add_function(wrap_pyfunction!(default_settings, m)?)?;
     m.add_function(wrap_pyfunction!(algorithms, m)?)?;
+    m.add_function(wrap_pyfunction!(algorithm_schema, m)?)?;
+    m.add_function(wrap_pyfunction!(settings_schema, m)?)?;
+    m.add_function(wrap_pyfunction!(kernel_names, m)?)?;
     m.add_function(wrap_pyfunction!(kernel_name, m)?)?;
     m.add_function(wrap_pyfunction!(peak_gflops, m)?)?;
     Ok(())
