@@ -79,7 +79,7 @@ fn main() {
         println!(
             "{{\"kernels\":\"{}\",\"peak_gflops\":{:.2}}}",
             simd.name(),
-            kernels::peak_gflops(simd)
+            kernels::peak::peak_gflops(simd)
         );
     }
 }
