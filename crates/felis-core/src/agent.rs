@@ -293,3 +293,95 @@ impl Agent {
         Self::from_bytes(&bytes, simd)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn agent(name: &str) -> Agent {
+        let mut s = Settings::paper(Algorithm::parse(name).unwrap());
+        s.set("actor_hidden", 4.0).unwrap();
+        if s.get("database_size").is_some() {
+            s.set("database_size", 50.0).unwrap();
+        }
+        Agent::new(s, 3, 2, 5, Simd::detect()).unwrap()
+    }
+
+    /// `n` transitions of a made-up task from `state`, ending as `end_at(t)` says.
+    fn run(a: &mut Agent, n: u64, end_at: impl Fn(u64) -> (bool, bool)) {
+        let mut rng = Rng::new(9, 0);
+        let mut state: Vec<f64> = (0..3).map(|_| rng.normal()).collect();
+        for t in 0..n {
+            a.act(&state, true).unwrap();
+            let next: Vec<f64> = (0..3).map(|_| rng.normal()).collect();
+            let (terminal, truncated) = end_at(t);
+            a.observe(rng.normal(), &next, terminal, truncated).unwrap();
+            a.learn(None, None).unwrap();
+            state = next;
+        }
+    }
+
+    #[test]
+    fn calls_out_of_order_and_bad_input_are_refused() {
+        let mut a = agent("bac");
+        let before = a.to_bytes();
+        assert!(matches!(
+            a.observe(0.0, &[0.0; 3], false, false),
+            Err(Error::Usage(_))
+        ));
+        a.act(&[0.0; 3], true).unwrap();
+        assert!(matches!(a.act(&[0.0; 3], true), Err(Error::Usage(_))));
+        assert!(matches!(a.act(&[0.0; 2], false), Err(Error::Input(_))));
+        assert!(matches!(
+            a.observe(f64::NAN, &[0.0; 3], false, false),
+            Err(Error::Input(_))
+        ));
+        a.observe(0.0, &[0.0; 3], false, false).unwrap();
+        assert_eq!(a.steps(), 1);
+        assert_ne!(a.to_bytes(), before);
+    }
+
+    #[test]
+    fn terminal_and_truncated_transitions_end_a_trial_and_a_jump_ends_one_too() {
+        for name in ["bac", "replaying-bac"] {
+            let mut a = agent(name);
+            run(&mut a, 30, |t| (t % 10 == 9, t % 10 == 4));
+            assert_eq!((a.steps(), a.trials()), (30, 6), "{name}");
+            assert!(
+                a.expected_state.is_none(),
+                "a terminal transition expects no state"
+            );
+            // A continuing transition, then a state elsewhere: the trial ended there.
+            run(&mut a, 1, |_| (false, false));
+            assert!(a.expected_state.is_some());
+            run(&mut a, 1, |_| (false, false));
+            assert_eq!(a.trials(), 7, "{name}");
+        }
+    }
+
+    #[test]
+    fn a_restored_agent_continues_bit_for_bit() {
+        for algorithm in Algorithm::all() {
+            let mut a = agent(algorithm.name());
+            run(&mut a, 40, |t| (t == 17, t == 31));
+            let mut b = Agent::from_bytes(&a.to_bytes(), a.simd()).unwrap();
+            run(&mut a, 25, |t| (false, t == 12));
+            run(&mut b, 25, |t| (false, t == 12));
+            assert_eq!(a.to_bytes(), b.to_bytes(), "{algorithm}");
+        }
+    }
+
+    #[test]
+    fn a_critic_of_state_and_action_has_no_value_of_a_state() {
+        assert!(agent("bac").value(&[0.0; 3]).is_ok());
+        assert!(agent("replaying-bac").value(&[0.0; 3]).is_ok());
+        assert!(matches!(
+            agent("replaying-qac").value(&[0.0; 3]),
+            Err(Error::Usage(_))
+        ));
+        assert!(matches!(
+            agent("olpomdp").value(&[0.0; 3]),
+            Err(Error::Usage(_))
+        ));
+    }
+}

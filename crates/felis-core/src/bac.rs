@@ -202,3 +202,87 @@ impl Learner for Bac {
         Box::new(self.clone())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algorithms::Algorithm;
+
+    const OBS: usize = 3;
+    const ACT: usize = 2;
+
+    /// A BAC whose critic is random everywhere (the paper's zero output layer would make every
+    /// V(s) = 0 and hide which value a rule used), with traces already under way.
+    fn setup() -> (BasicActorCritic, Mlp, Gaussian) {
+        let mut rng = Rng::new(11, 0);
+        let settings = Settings::paper(Algorithm::parse("bac").unwrap());
+        let mut actor = Mlp::new(OBS, 5, ACT, &mut rng);
+        let mut critic = Mlp::new(OBS, 7, 1, &mut rng);
+        for p in actor.params.iter_mut().chain(critic.params.iter_mut()) {
+            *p = 0.5 * rng.normal();
+        }
+        let mut bac = BasicActorCritic::new(critic, actor.params.len(), &settings);
+        bac.y_theta.iter_mut().for_each(|y| *y = rng.normal());
+        bac.y_v.iter_mut().for_each(|y| *y = rng.normal());
+        (bac, actor, Gaussian { sigma: 5.0 })
+    }
+
+    fn v(bac: &BasicActorCritic, s: &[f64]) -> f64 {
+        let mut f = Forward::default();
+        bac.critic.forward(Simd::detect(), s, &mut f);
+        f.y[0]
+    }
+
+    /// d_t of one update from (s, a, r, s') ending as `end`, with the traces after it.
+    fn step(end: End) -> (f64, f64, f64, BasicActorCritic) {
+        let (mut bac, mut actor, policy) = setup();
+        let (s, a, s_next) = ([0.3, -1.0, 0.5], [1.0, -2.0], [0.8, 0.1, -0.4]);
+        let (v_s, v_next) = (v(&bac, &s), v(&bac, &s_next));
+        let r = 0.7;
+        let d = bac.update(Simd::detect(), &mut actor, &policy, &s, &a, r, &s_next, end);
+        (d, r - v_s, r + bac.gamma * v_next - v_s, bac)
+    }
+
+    #[test]
+    fn a_terminal_next_state_has_value_zero_and_restarts_the_traces() {
+        let (d, without_next, with_next, bac) = step(End::Terminal);
+        assert_ne!(
+            without_next, with_next,
+            "the setup must tell the two rules apart"
+        );
+        assert_eq!(d, without_next, "Alg. 1, step 4 with V(terminal) = 0");
+        assert!(bac.y_theta.iter().chain(&bac.y_v).all(|&y| y == 0.0));
+    }
+
+    #[test]
+    fn a_truncated_trial_bootstraps_from_the_next_state_and_restarts_the_traces() {
+        let (d, without_next, with_next, bac) = step(End::Truncated);
+        assert_ne!(without_next, with_next);
+        assert_eq!(d, with_next, "a cut trial's next state keeps its value");
+        assert!(bac.y_theta.iter().chain(&bac.y_v).all(|&y| y == 0.0));
+    }
+
+    #[test]
+    fn a_continuing_trial_bootstraps_and_keeps_its_traces() {
+        let (d, _, with_next, bac) = step(End::Continues);
+        assert_eq!(d, with_next);
+        assert!(bac.y_theta.iter().any(|&y| y != 0.0));
+        assert!(bac.y_v.iter().any(|&y| y != 0.0));
+    }
+
+    #[test]
+    fn traces_decay_by_gamma_lambda_then_take_the_gradient() {
+        // Alg. 1, step 9: y_v := gamma lambda y_v + beta_v grad_v V(s_t; v). The bias of the
+        // critic's output has gradient 1, so its trace entry is gamma lambda y + beta_v.
+        let (before, _, _) = setup();
+        let last = before.y_v.len() - 1;
+        let y0 = before.y_v[last];
+        let (_, _, _, after) = step(End::Continues);
+        let want = before.gamma * before.lambda * y0 + before.beta_v;
+        assert!(
+            (after.y_v[last] - want).abs() < 1e-15,
+            "{} vs {want}",
+            after.y_v[last]
+        );
+    }
+}
