@@ -81,12 +81,61 @@ pub fn output_layer(
     }
 }
 
-/// Defines, in a module with a `dots::<SB>` kernel, `output_layer` compiled with `$features`: for
-/// each output, the batch in blocks of at most the last of the block sizes `$sb`. (A macro, as
-/// the block size must be a constant and the call must stay within the target features.)
+/// Defines, in a module of x86-64 intrinsics, the output layer compiled with `$features`:
+/// `dots::<SB>`, output `o` of `SB` states at once (each load of the weights shared by the
+/// block), in [`dot`]'s arithmetic to the bit, with its four chains of four lanes held in
+/// `$per16` registers of type `$vec` per state (`$load` fills one from a slice, `$zero` clears
+/// one, `$fmadd` is the multiply-add, `$reduce` adds one state's registers in `dot`'s order);
+/// then `output_layer`, for each output the batch in blocks of at most the last of the block
+/// sizes `$sb`. (A macro, as the block size must be a constant and the calls must stay within
+/// the target features.)
 #[cfg(target_arch = "x86_64")]
 macro_rules! output_layer_in_blocks {
-    ($features:literal, $($sb:literal),+) => {
+    (
+        $features:literal,
+        $vec:ty,
+        $per16:literal,
+        $load:ident,
+        $zero:ident,
+        $fmadd:ident,
+        $reduce:ident,
+        $($sb:literal),+
+    ) => {
+        /// Output `o` of the `SB` states of `a` from state `s`.
+        #[target_feature(enable = $features)]
+        #[allow(clippy::too_many_arguments)]
+        fn dots<const SB: usize>(
+            a: &[f64],
+            h: usize,
+            s: usize,
+            w_o: &[f64],
+            n_out: usize,
+            o: usize,
+            y: &mut [f64],
+        ) {
+            const LANES: usize = 16 / $per16;
+            let rows = super::state_rows::<SB>(a, h, s);
+            let (chunks, w_tail) = w_o[..h].as_chunks::<16>();
+            let mut acc: [[$vec; $per16]; SB] = [[$zero(); $per16]; SB];
+            for (k, w) in chunks.iter().enumerate() {
+                let mut wc: [$vec; $per16] = [$zero(); $per16];
+                for c in 0..$per16 {
+                    wc[c] = $load(&w[LANES * c..]);
+                }
+                for r in 0..SB {
+                    let x = &rows[r][16 * k..];
+                    for c in 0..$per16 {
+                        acc[r][c] = $fmadd($load(&x[LANES * c..]), wc[c], acc[r][c]);
+                    }
+                }
+            }
+            let full = chunks.len() * 16;
+            for r in 0..SB {
+                let tail = super::dot_tail::<super::Fused>(&rows[r][full..], w_tail);
+                y[(s + r) * n_out + o] = ($reduce(acc[r]) + tail) + w_o[h];
+            }
+        }
+
         #[target_feature(enable = $features)]
         pub(super) fn output_layer(
             params: &[f64],
@@ -129,49 +178,28 @@ mod avx512_output {
         _mm512_set_pd(x[7], x[6], x[5], x[4], x[3], x[2], x[1], x[0])
     }
 
-    /// Output `o` of the `SB` states of `a` from state `s`.
+    /// One state's sum: lanes 0-7 are chains 0 and 1 of `dot`, lanes 8-15 chains 2 and 3;
+    /// `v[l] = (chain 0 + chain 1) + (chain 2 + chain 3)`, lane by lane, then the lanes.
     #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    fn dots<const SB: usize>(
-        a: &[f64],
-        h: usize,
-        s: usize,
-        w_o: &[f64],
-        n_out: usize,
-        o: usize,
-        y: &mut [f64],
-    ) {
-        let rows = super::state_rows::<SB>(a, h, s);
-        let (chunks, w_tail) = w_o[..h].as_chunks::<16>();
-        // lanes 0-7: chains 0 and 1 of `dot`; lanes 8-15: chains 2 and 3
-        let mut lo = [_mm512_setzero_pd(); SB];
-        let mut hi = [_mm512_setzero_pd(); SB];
-        for (k, w) in chunks.iter().enumerate() {
-            let (w_lo, w_hi) = (load8(&w[..8]), load8(&w[8..]));
-            for r in 0..SB {
-                let x = &rows[r][16 * k..];
-                lo[r] = _mm512_fmadd_pd(load8(x), w_lo, lo[r]);
-                hi[r] = _mm512_fmadd_pd(load8(&x[8..]), w_hi, hi[r]);
-            }
-        }
-        let full = chunks.len() * 16;
-        for r in 0..SB {
-            let tail = super::dot_tail::<super::Fused>(&rows[r][full..], w_tail);
-            // v[l] = (chain 0 + chain 1) + (chain 2 + chain 3), lane by lane
-            let c01 = _mm256_add_pd(
-                _mm512_castpd512_pd256(lo[r]),
-                _mm512_extractf64x4_pd::<1>(lo[r]),
-            );
-            let c23 = _mm256_add_pd(
-                _mm512_castpd512_pd256(hi[r]),
-                _mm512_extractf64x4_pd::<1>(hi[r]),
-            );
-            let sum = super::avx2_output::lanes_sum(_mm256_add_pd(c01, c23));
-            y[(s + r) * n_out + o] = (sum + tail) + w_o[h];
-        }
+    fn reduce([lo, hi]: [__m512d; 2]) -> f64 {
+        let c01 = _mm256_add_pd(_mm512_castpd512_pd256(lo), _mm512_extractf64x4_pd::<1>(lo));
+        let c23 = _mm256_add_pd(_mm512_castpd512_pd256(hi), _mm512_extractf64x4_pd::<1>(hi));
+        super::avx2_output::lanes_sum(_mm256_add_pd(c01, c23))
     }
 
-    output_layer_in_blocks!("avx512f,avx512vl,avx512dq,avx2,fma", 1, 2, 3, 4);
+    output_layer_in_blocks!(
+        "avx512f,avx512vl,avx512dq,avx2,fma",
+        __m512d,
+        2,
+        load8,
+        _mm512_setzero_pd,
+        _mm512_fmadd_pd,
+        reduce,
+        1,
+        2,
+        3,
+        4
+    );
 }
 
 /// [`avx512_output`] on AVX2: four 256-bit registers per state, blocks of two states.
@@ -192,38 +220,21 @@ mod avx2_output {
         _mm256_set_pd(x[3], x[2], x[1], x[0])
     }
 
-    /// Output `o` of the `SB` states of `a` from state `s`.
+    /// One state's sum: the four chains of `dot`, `(c0 + c1) + (c2 + c3)`, then the lanes.
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    fn dots<const SB: usize>(
-        a: &[f64],
-        h: usize,
-        s: usize,
-        w_o: &[f64],
-        n_out: usize,
-        o: usize,
-        y: &mut [f64],
-    ) {
-        let rows = super::state_rows::<SB>(a, h, s);
-        let (chunks, w_tail) = w_o[..h].as_chunks::<16>();
-        let mut acc = [[_mm256_setzero_pd(); 4]; SB]; // the four chains of `dot`
-        for (k, w) in chunks.iter().enumerate() {
-            let wc = [load4(w), load4(&w[4..]), load4(&w[8..]), load4(&w[12..])];
-            for r in 0..SB {
-                let x = &rows[r][16 * k..];
-                for c in 0..4 {
-                    acc[r][c] = _mm256_fmadd_pd(load4(&x[4 * c..]), wc[c], acc[r][c]);
-                }
-            }
-        }
-        let full = chunks.len() * 16;
-        for r in 0..SB {
-            let tail = super::dot_tail::<super::Fused>(&rows[r][full..], w_tail);
-            let [c0, c1, c2, c3] = acc[r];
-            let sum = lanes_sum(_mm256_add_pd(_mm256_add_pd(c0, c1), _mm256_add_pd(c2, c3)));
-            y[(s + r) * n_out + o] = (sum + tail) + w_o[h];
-        }
+    fn reduce([c0, c1, c2, c3]: [__m256d; 4]) -> f64 {
+        lanes_sum(_mm256_add_pd(_mm256_add_pd(c0, c1), _mm256_add_pd(c2, c3)))
     }
 
-    output_layer_in_blocks!("avx2,fma", 1, 2);
+    output_layer_in_blocks!(
+        "avx2,fma",
+        __m256d,
+        4,
+        load4,
+        _mm256_setzero_pd,
+        _mm256_fmadd_pd,
+        reduce,
+        1,
+        2
+    );
 }
