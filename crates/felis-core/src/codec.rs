@@ -98,7 +98,7 @@ impl<'a> Reader<'a> {
         let version = r.u32()?;
         if version == 1 {
             return Err(Error::Checkpoint(format!(
-                "this is a felis checkpoint of format 1, which stores the settings by position (felis 0.1.0 before they were stored by name); this felis reads format {FORMAT_VERSION} only: load it with the felis build that wrote it, or start the run again"
+                "this felis agent checkpoint has format 1, which stores the settings by position (felis 0.1.0 before they were stored by name); this felis reads agent format {FORMAT_VERSION} only: load it with the felis build that wrote it, or start the run again"
             )));
         }
         if version != FORMAT_VERSION {

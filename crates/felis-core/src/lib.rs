@@ -4,7 +4,12 @@
 //! arctan perceptrons ([`network`], on the kernels of [`kernels`]), the Gaussian policy
 //! ([`policy`]), the Basic Actor-Critic of Algorithm 1 ([`bac`]), and the replay engine of
 //! Algorithm 2 over a ring database ([`replay`], [`database`]) with its estimators: Replaying BAC
-//! (Algorithm 3) and OLPOMDP. [`Agent`] ties them to the act / observe / learn loop.
+//! (Algorithm 3), OLPOMDP and Replaying QAC. [`Agent`] ties a [`learner::Learner`] to the
+//! act / observe / learn loop and [`checkpoint`] writes all of it.
+//!
+//! The algorithms are the rows of [`algorithms::REGISTRY`], their settings the rows of
+//! [`settings::TABLE`]: a new learner is its module, one registry row and a table row for each
+//! of its settings.
 pub mod agent;
 pub mod algorithms;
 pub mod aligned;

@@ -10,9 +10,9 @@
 //! dot products well), with the portable version's arithmetic to the bit. `reference` beside
 //! them holds naive versions the tests compare against.
 //!
-//! By concern: [`arctan`], the forward pass ([`forward`]: the hidden layer; [`output`]: the
-//! output layer, with its intrinsics), [`backward`] (back-propagation and the updates),
-//! [`reference`] (the naive versions), and [`peak`] (the machine's peak throughput, which only
+//! By concern: `arctan`, the forward pass (`forward`: the hidden layer; `output`: the output
+//! layer, with its intrinsics), `backward` (back-propagation and the updates), [`reference`](mod@reference)
+//! (the naive versions), and [`peak`] (the machine's peak throughput, which only
 //! the benchmarks measure). This file holds the dispatch: [`MulAdd`], [`Simd`], `dispatched!`.
 //!
 //! Parameter layout of one perceptron with `n_in` inputs, `h` hidden units and `n_out` outputs,
@@ -89,12 +89,14 @@ enum Level {
 pub struct Simd(Level);
 
 impl Simd {
-    /// The names of the levels a caller may cap the kernels at, narrowest first.
-    pub const LEVELS: [&'static str; 3] = ["baseline", "avx2+fma", "avx512"];
-
-    /// What a user may choose: `"auto"` (the fastest this CPU runs), then each level, widest
-    /// first.
+    /// What a user may choose: `"auto"` (the fastest this CPU runs), then the levels to cap the
+    /// kernels at, widest first.
     pub const CHOICES: [&'static str; 4] = ["auto", "avx512", "avx2+fma", "baseline"];
+
+    /// The levels of [`Simd::CHOICES`], narrowest first.
+    fn levels() -> impl Iterator<Item = &'static str> {
+        Self::CHOICES[1..].iter().rev().copied()
+    }
 
     /// The fastest variant this CPU runs.
     pub fn detect() -> Self {
@@ -111,9 +113,9 @@ impl Simd {
     }
 
     /// The fastest variant this CPU runs that is no wider than `name` (one of
-    /// [`Simd::LEVELS`]); `None` for another name.
+    /// [`Simd::CHOICES`] but `"auto"`); `None` for another name.
     pub fn at_most(name: &str) -> Option<Self> {
-        let rank = Self::LEVELS.iter().position(|n| *n == name)?;
+        let rank = Self::levels().position(|n| n == name)?;
         #[cfg(target_arch = "x86_64")]
         {
             use std::is_x86_feature_detected as has;
@@ -131,8 +133,7 @@ impl Simd {
 
     /// Every variant this CPU runs, narrowest first.
     pub fn available() -> Vec<Simd> {
-        let mut v: Vec<Simd> = Self::LEVELS
-            .iter()
+        let mut v: Vec<Simd> = Self::levels()
             .map(|n| Simd::at_most(n).expect("a known name"))
             .collect();
         v.dedup();

@@ -223,14 +223,13 @@ fn a_row_does_not_depend_on_its_batch() {
 }
 
 #[test]
-fn the_choices_are_auto_then_the_levels_widest_first() {
-    let mut levels = Simd::LEVELS.to_vec();
-    levels.reverse();
+fn every_choice_selects_a_level_and_auto_the_widest() {
     assert_eq!(Simd::CHOICES[0], "auto");
-    assert_eq!(&Simd::CHOICES[1..], &levels[..]);
     for choice in Simd::CHOICES {
         assert!(Simd::choose(choice).is_some(), "{choice}");
     }
     assert_eq!(Simd::choose("auto"), Some(Simd::detect()));
+    assert_eq!(Simd::choose("baseline"), Some(Simd::baseline()));
     assert_eq!(Simd::choose("avx1024"), None);
+    assert_eq!(Simd::at_most("auto"), None, "auto is not a level");
 }
