@@ -360,6 +360,27 @@ mod tests {
     }
 
     #[test]
+    fn bac_takes_v_terminal_0_and_bootstraps_a_truncated_trial() {
+        // Past the first steps the critic's output layer (0 at the start) gives V(s) != 0.
+        let mut a = agent("bac");
+        run(&mut a, 20, |_| (false, false));
+        let (s, next, elsewhere) = ([0.2, 0.4, -0.1], [0.5, -0.3, 0.9], [-1.0, 0.0, 1.0]);
+        let after = |terminal: bool, truncated: bool| {
+            let mut b = a.clone();
+            b.act(&s, true).unwrap();
+            b.observe(0.3, &next, terminal, truncated).unwrap();
+            b.act(&elsewhere, true).unwrap();
+            b.to_bytes()
+        };
+        // Truncated: d_t bootstraps from V(s_{t+1}) and the traces restart, as when the trial
+        // goes on but the next state is elsewhere. Terminal: d_t takes V(s_{t+1}) = 0.
+        let (terminal, truncated, continued) =
+            (after(true, false), after(false, true), after(false, false));
+        assert_eq!(truncated, continued);
+        assert_ne!(terminal, truncated);
+    }
+
+    #[test]
     fn a_restored_agent_continues_bit_for_bit() {
         for algorithm in Algorithm::all() {
             let mut a = agent(algorithm.name());
