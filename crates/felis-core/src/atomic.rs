@@ -28,16 +28,21 @@ pub fn write(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Flushes the folder of `path` (its entry for the file). Windows cannot open a folder as a
-/// file; there the rename is as durable as the platform makes it.
+/// file, and some file systems cannot flush one (they say so with `InvalidInput` or
+/// `Unsupported`): there the rename is as durable as the platform makes it.
 fn sync_folder(path: &Path) -> std::io::Result<()> {
+    use std::io::ErrorKind::{InvalidInput, Unsupported};
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    if cfg!(unix) {
-        std::fs::File::open(dir)?.sync_all()?;
+    if !cfg!(unix) {
+        return Ok(());
     }
-    Ok(())
+    match std::fs::File::open(dir)?.sync_all() {
+        Err(e) if matches!(e.kind(), InvalidInput | Unsupported) => Ok(()),
+        other => other,
+    }
 }
 
 #[cfg(test)]

@@ -113,8 +113,8 @@ impl Setting {
 
     /// Checks `value` against the kind and the range.
     pub fn check(&self, value: f64) -> Result<f64> {
-        let whole = self.kind == Kind::Real || value.fract() == 0.0;
-        if whole && self.range.contains(value) {
+        let of_its_kind = self.kind == Kind::Real || value.fract() == 0.0;
+        if of_its_kind && self.range.contains(value) {
             Ok(value)
         } else {
             Err(Error::Setting(format!(
