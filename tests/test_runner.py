@@ -14,6 +14,7 @@ from felis.runner import (
     FunctionEnv,
     RealTimeClock,
     Runner,
+    SimulatedClock,
     Trial,
     control_period,
     run,
@@ -169,7 +170,7 @@ class FakeAgent:
         pass
 
     def learn(self, max_replays=None, time_budget=None):
-        deadline = self.clock.t + time_budget
+        deadline = self.clock.t + (time_budget if time_budget is not None else float("inf"))
         n = 0
         for _ in range(max_replays):
             if self.clock.t >= deadline:
@@ -294,6 +295,21 @@ def test_a_robot_paces_the_loop_and_learns_while_it_moves() -> None:
     assert clock.sleeps == [], "the robot's receive() waits, not the runner"
     assert [n for _, _, n in agent.calls] == [10, 8, 9, 9]
     assert stats.deadline_misses == 1 and stats.steps == 4
+
+
+def test_simulated_clock_asks_the_agent_how_many_replays_are_due() -> None:
+    # No algorithm name is consulted: an agent with nothing due (as BAC, which learns in
+    # observe()) is not asked to learn, one with nu(t) due is asked for exactly that.
+    for due, calls in ((0, []), (3, [(3, None, 3)] * 4)):
+        clock = FakeClock()
+        agent = FakeAgent(clock, due)
+        agent.algorithm = "bac"
+        runner = Runner(FakeEnv(clock, [2.0]), agent, clock=SimulatedClock(now=clock.now))
+        stats = runner.run(4)
+        assert agent.calls == calls
+        assert stats.replays == 3 * len(calls)
+        assert stats.wall_time == 4 * 2.0 + stats.replays, "steps and replays, as they took"
+        assert clock.sleeps == [], "the simulated clock never waits"
 
 
 def test_function_env_runs_a_users_step_function() -> None:

@@ -11,6 +11,11 @@ step starts:
   physical machine. After acting the agent replays until the period's deadline (never more than
   nu(t)); the runner counts the replays, the deadline misses and the real-time factor.
 
+Both clocks drive the same loop: each brings its pacing (how much to learn after a step, when
+the next step starts), and each takes its time from an injected ``now`` (and ``sleep``), so
+tests can run either on a fake clock. How many replays are due the agent says
+(``agent.replays_due``: 0 for BAC, which learns in ``observe``).
+
 The environment is anything with Gymnasium's ``reset(seed=...)`` and ``step(action)``: a
 Gymnasium environment, a :class:`FunctionEnv` around two plain functions, or a :class:`Robot`,
 which splits the step into ``send(action)`` and ``receive()`` so that a physical machine keeps
@@ -186,8 +191,13 @@ class Robot(Protocol):
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SimulatedClock:
-    """As fast as possible: exactly nu(t) replays after every step; reproducible."""
+    """As fast as possible: exactly nu(t) replays after every step; reproducible.
 
+    Args:
+        now: A monotonic clock in seconds, for the wall time the trials record.
+    """
+
+    now: Callable[[], float] = time.perf_counter
     name: str = field(default="simulated", init=False)
 
 
@@ -234,6 +244,134 @@ class RealTimeStats:
     def real_time_factor(self) -> float:
         """Robot seconds per wall-clock second."""
         return self.robot_time / self.wall_time if self.wall_time > 0 else 0.0
+
+
+class _Pacing(Protocol):
+    """How a clock paces the runner's one loop: how much the agent learns after each step, and
+    when the next step starts."""
+
+    now: Callable[[], float]
+    #: Seconds per replay, as last measured (kept in snapshots: a resumed run starts with it).
+    replay_cost: float
+    #: Whether a :class:`Robot` keeps moving while the agent learns (send, learn, receive);
+    #: otherwise the step's outcome is received before the agent learns.
+    learns_while_moving: bool
+
+    def start(self) -> None:
+        """Called when :meth:`Runner.run` begins: the first period starts now."""
+
+    def learn(self, agent: Any) -> dict[str, Any] | None:
+        """Lets the agent learn after a step; its statistics, or ``None`` if it did not."""
+
+    def overran(self) -> bool:
+        """Whether the step's work so far has overrun its period."""
+
+    def next_period(self, overran: bool, ticked: bool) -> None:
+        """Waits for the next period unless the machine's tick already has (``ticked``)."""
+
+
+class _AsFastAsPossible:
+    """The simulated clock: nu(t) replays after every step, no waiting."""
+
+    learns_while_moving = False
+
+    def __init__(self, clock: SimulatedClock) -> None:
+        self.now = clock.now
+        self.replay_cost = 0.0  # not measured, only kept for a clock that measures it
+
+    def start(self) -> None:
+        pass
+
+    def learn(self, agent: Any) -> dict[str, Any] | None:
+        due = agent.replays_due  # 0 for an agent that learns in observe(), as BAC does
+        return agent.learn(max_replays=due) if due else None
+
+    def overran(self) -> bool:
+        return False
+
+    def next_period(self, overran: bool, ticked: bool) -> None:
+        pass
+
+
+class _Deadlines:
+    """The real-time clock: replays until the period's deadline (never more than nu(t)), then
+    sleeps to the deadline or, late, starts the next period at once."""
+
+    learns_while_moving = True
+
+    def __init__(self, clock: RealTimeClock, period: float) -> None:
+        self.now, self._sleep, self._margin, self._period = (
+            clock.now,
+            clock.sleep,
+            clock.margin,
+            period,
+        )
+        self.deadline = self._finished = 0.0
+        self.replay_cost = 0.0  # seconds per replay, as last measured
+
+    def start(self) -> None:
+        self.deadline = self.now() + self._period
+
+    def learn(self, agent: Any) -> dict[str, Any] | None:
+        due = agent.replays_due
+        if not due:
+            return None
+        begun = self.now()
+        # Stop one replay early: a replay that has started runs to its end.
+        budget = self.deadline - self._margin - begun - self.replay_cost
+        if budget <= 0:
+            return None
+        stats = agent.learn(max_replays=due, time_budget=budget)
+        if stats["replays"]:
+            self.replay_cost = (self.now() - begun) / stats["replays"]
+        return stats
+
+    def overran(self) -> bool:
+        self._finished = self.now()
+        return self._finished > self.deadline
+
+    def next_period(self, overran: bool, ticked: bool) -> None:
+        if ticked:
+            # On time, receive() returned at the tick; late, the tick was at the deadline.
+            self.deadline = self.deadline + self._period if overran else self.now() + self._period
+        elif overran:
+            # Start the next period now rather than catch up with a burst of short ones.
+            self.deadline = self._finished + self._period
+        else:
+            self._sleep(self.deadline - self._finished)
+            self.deadline += self._period
+
+
+@dataclass
+class _Learned:
+    """A trial's learning so far: the sums behind its replay diagnostics."""
+
+    replays: int = 0
+    k_sum: float = 0.0  # of the K drawn
+    terms: float = 0.0  # terms summed over the replays
+    capped_terms: float = 0.0  # of those, terms whose density-ratio product was capped
+    abs_d_sum: float = 0.0  # of |d| (or |z|) over the terms
+
+    def add(self, stats: dict[str, Any]) -> int:
+        """Adds a learn() call's diagnostics; returns its replays."""
+        n = stats["replays"]
+        if n:
+            terms = stats["mean_terms"] * n
+            self.replays += n
+            self.k_sum += stats["mean_k"] * n
+            self.terms += terms
+            self.capped_terms += stats["capped_share"] * terms
+            self.abs_d_sum += stats["mean_abs_d"] * terms
+        return n
+
+    def as_list(self) -> list[float]:
+        """The snapshot's form: the five sums in the order above."""
+        return [self.replays, self.k_sum, self.terms, self.capped_terms, self.abs_d_sum]
+
+    @classmethod
+    def from_list(cls, values: Sequence[float]) -> _Learned:
+        replays, *sums = values
+        return cls(int(replays), *(float(x) for x in sums))
 
 
 # --------------------------------------------------------------------------------------------
@@ -283,6 +421,11 @@ class Runner:
         self.on_trial_end = on_trial_end
         self.dt = control_period(env)
         self.period = clock.period if isinstance(clock, RealTimeClock) and clock.period else self.dt
+        self._pacing: _Pacing = (
+            _Deadlines(clock, self.period)
+            if isinstance(clock, RealTimeClock)
+            else _AsFastAsPossible(clock)
+        )
         base = getattr(env, "unwrapped", env)
         # Environments without get_state() are checkpointed between trials; a resume redoes
         # the last reset from the RNG state it drew from, kept here.
@@ -293,8 +436,6 @@ class Runner:
         self.steps = 0
         self.trials = 0
         self.wall_time = float(start_wall_time)
-        # Sequential BAC learns in observe(): learn() would only return empty statistics.
-        self._replays = getattr(agent, "algorithm", None) != "bac"
         self._is_robot = isinstance(env, Robot) and not hasattr(env, "step")
         self._obs: Any = None
         self._term_keys: tuple[str, ...] | None = None
@@ -302,7 +443,6 @@ class Runner:
         self._has_speed = False
         self._term_count = 0
         self._getter: Callable[[dict[str, Any]], tuple[float, ...]] | None = None
-        self._replay_cost = 0.0  # seconds per replay, as last measured by the real-time clock
         self._reset_trial()
 
     # ------------------------------------------------------------------------------------
@@ -319,7 +459,7 @@ class Runner:
     def _reset_trial(self) -> None:
         self._rewards: list[float] = []
         self._rows: list[tuple[float, ...]] = []  # per step: the reward terms, then the speed
-        self._learned = [0, 0.0, 0.0, 0.0, 0.0]  # replays, sum K, terms, capped terms, sum |d|
+        self._learned = _Learned()
         self._misses = 0
 
     def _start(self) -> None:
@@ -357,7 +497,8 @@ class Runner:
         keys = self._term_keys or ()
         terms = {k: sum(c) / n for k, c in zip(keys, columns[: self._term_count], strict=True)}
         speed = sum(columns[-1]) / n if self._has_speed and columns else math.nan
-        replays, k_sum, terms_sum, capped_sum, abs_d_sum = self._learned
+        learned = self._learned
+        replays, terms_sum = learned.replays, learned.terms
         self.trials += 1
         trial = Trial(
             trial=self.trials,
@@ -366,9 +507,9 @@ class Runner:
             mean_reward=sum(rewards) / n,
             mean_speed=speed,
             replays=replays,
-            mean_k=k_sum / replays if replays else 0.0,
-            capped_share=capped_sum / terms_sum if terms_sum else 0.0,
-            mean_abs_d=abs_d_sum / terms_sum if terms_sum else 0.0,
+            mean_k=learned.k_sum / replays if replays else 0.0,
+            capped_share=learned.capped_terms / terms_sum if terms_sum else 0.0,
+            mean_abs_d=learned.abs_d_sum / terms_sum if terms_sum else 0.0,
             wall_time=self.wall_time + (now() - started),
             deadline_misses=self._misses,
             terms=terms,
@@ -390,57 +531,65 @@ class Runner:
             raise ValueError(f"steps must be >= 0, got {steps}")
         if self._obs is None:
             self._start()
-        if isinstance(self.clock, RealTimeClock):
-            return self._run_real_time(steps, to_trial_end)
-        return self._run_simulated(steps, to_trial_end)
-
-    def _run_simulated(self, steps: int, to_trial_end: bool) -> RealTimeStats:
-        # The hot loop: locals for the agent's and environment's methods, one branch per optional
-        # piece, no dict built; the bookkeeping shared with the real-time loop is two calls.
-        env, agent = self.env, self.agent
-        act, observe, learn = agent.act, agent.observe, agent.learn
-        is_robot = self._is_robot
-        env_step = None if is_robot else env.step
-        replaying = self._replays
-        now = time.perf_counter
-        started = now()
+        # The hot loop: locals for the agent's and environment's methods, no dict built; the
+        # clock's pacing decides how much the agent learns and when the next step starts.
+        pacing, env, agent = self._pacing, self.env, self.agent
+        act, observe = agent.act, agent.observe
+        learn, overran, next_period, now = (
+            pacing.learn,
+            pacing.overran,
+            pacing.next_period,
+            pacing.now,
+        )
+        # A robot in real time moves through the period while the agent learns, and its
+        # receive() waits for the machine's next tick; otherwise a step is one call.
+        moving = self._is_robot and pacing.learns_while_moving
+        step = self._step_function()
         start_steps = self.steps
-        total_replays = 0
+        total_replays = total_misses = 0
         obs = self._obs
+        started = now()
+        pacing.start()
         remaining = steps
         while remaining > 0 or (to_trial_end and self._rewards):
             remaining -= 1
             action = act(obs)
-            if is_robot:
+            if moving:
                 env.send(action)
-                next_obs, reward, terminal, truncated, info = env.receive()
             else:
-                next_obs, reward, terminal, truncated, info = env_step(action)
-            terminal, truncated = bool(terminal), bool(truncated)
-            observe(reward, next_obs, terminal, truncated)
-            if replaying:
-                total_replays += self._tally(learn())
-            obs = self._book_step(reward, info, terminal or truncated, next_obs, started, now)
+                next_obs, reward, terminal, truncated, info = step(action)
+                observe(reward, next_obs, bool(terminal), bool(truncated))
+            stats = learn(agent)
+            late = overran()
+            if moving:
+                next_obs, reward, terminal, truncated, info = env.receive()
+                observe(reward, next_obs, bool(terminal), bool(truncated))
+            next_period(late, moving)
+            if stats is not None:
+                total_replays += self._learned.add(stats)
+            if late:
+                total_misses += 1
+                self._misses += 1
+            obs = self._book_step(reward, info, bool(terminal or truncated), next_obs, started, now)
             if self.stop_requested:
                 break
         self._obs = obs
         wall = now() - started
         self.wall_time += wall
         done = self.steps - start_steps
-        return RealTimeStats(done, total_replays, 0, done * self.dt, wall)
+        return RealTimeStats(done, total_replays, total_misses, done * self.dt, wall)
 
-    def _tally(self, stats: dict[str, Any]) -> int:
-        """Adds a learn() call's diagnostics to the trial's accounts; returns its replays."""
-        n = stats["replays"]
-        if n:
-            terms = stats["mean_terms"] * n
-            learned = self._learned
-            learned[0] += n
-            learned[1] += stats["mean_k"] * n
-            learned[2] += terms
-            learned[3] += stats["capped_share"] * terms
-            learned[4] += stats["mean_abs_d"] * terms
-        return n
+    def _step_function(self) -> Callable[[np.ndarray], tuple[Any, float, bool, bool, dict]]:
+        """One step of the environment as one call (a robot's send then receive)."""
+        env = self.env
+        if not self._is_robot:
+            return env.step
+
+        def send_and_receive(action: np.ndarray) -> tuple[Any, float, bool, bool, dict]:
+            env.send(action)
+            return env.receive()
+
+        return send_and_receive
 
     def _book_step(
         self,
@@ -463,71 +612,6 @@ class Runner:
             return self._reset()
         return next_obs
 
-    def _run_real_time(self, steps: int, to_trial_end: bool) -> RealTimeStats:
-        clock = self.clock
-        assert isinstance(clock, RealTimeClock)
-        now, sleep, margin, period = clock.now, clock.sleep, clock.margin, self.period
-        env, agent = self.env, self.agent
-        act, observe, learn = agent.act, agent.observe, agent.learn
-        is_robot = self._is_robot
-        replaying = self._replays
-        start_steps = self.steps
-        total_replays = total_misses = 0
-        obs = self._obs
-        started = now()
-        deadline = started + period
-        remaining = steps
-        while remaining > 0 or (to_trial_end and self._rewards):
-            remaining -= 1
-            action = act(obs)
-            if is_robot:
-                # The machine moves through the period by itself: learn while it does.
-                env.send(action)
-                next_obs = None
-            else:
-                next_obs, reward, terminal, truncated, info = env.step(action)
-                terminal, truncated = bool(terminal), bool(truncated)
-                observe(reward, next_obs, terminal, truncated)
-            n = 0
-            if replaying:
-                due = agent.replays_due
-                begun = now()
-                # Stop one replay early: a replay that has started runs to its end.
-                budget = deadline - margin - begun - self._replay_cost
-                if due and budget > 0:
-                    stats = learn(max_replays=due, time_budget=budget)
-                    ended = now()
-                    n = self._tally(stats)
-                    if n:
-                        self._replay_cost = (ended - begun) / n
-            total_replays += n
-            finished = now()
-            missed = finished > deadline
-            if is_robot:
-                # receive() waits for the machine's tick; its return starts the next period.
-                next_obs, reward, terminal, truncated, info = env.receive()
-                terminal, truncated = bool(terminal), bool(truncated)
-                observe(reward, next_obs, terminal, truncated)
-                # On time, receive() returned at the tick; late, the tick was at the deadline.
-                deadline = deadline + period if missed else now() + period
-            elif missed:
-                # Start the next period now rather than catch up with a burst of short ones.
-                deadline = finished + period
-            else:
-                sleep(deadline - finished)
-                deadline += period
-            if missed:
-                total_misses += 1
-                self._misses += 1
-            obs = self._book_step(reward, info, terminal or truncated, next_obs, started, now)
-            if self.stop_requested:
-                break
-        self._obs = obs
-        wall = now() - started
-        self.wall_time += wall
-        done = self.steps - start_steps
-        return RealTimeStats(done, total_replays, total_misses, done * self.dt, wall)
-
     # ------------------------------------------------------------------------------------
     def snapshot(self) -> dict[str, Any]:
         """The runner's state between steps (plain numbers, lists and one array)."""
@@ -541,11 +625,11 @@ class Runner:
             "obs_dtype": str(np.asarray(self._obs).dtype),
             "rewards": [float(r) for r in self._rewards],
             "rows": [[float(x) for x in row] for row in self._rows],
-            "learned": list(self._learned),
+            "learned": self._learned.as_list(),
             "misses": self._misses,
             "term_keys": None if self._term_keys is None else list(self._term_keys),
             "speed_key": self._speed_key,
-            "replay_cost": self._replay_cost,
+            "replay_cost": self._pacing.replay_cost,
         }
 
     def restore(self, snapshot: dict[str, Any]) -> None:
@@ -556,10 +640,9 @@ class Runner:
         self._obs = np.asarray(snapshot["obs"]).astype(snapshot.get("obs_dtype", "float64"))
         self._rewards = [float(r) for r in snapshot["rewards"]]
         self._rows = [tuple(row) for row in snapshot["rows"]]
-        learned = snapshot["learned"]
-        self._learned = [int(learned[0]), *(float(x) for x in learned[1:])]
+        self._learned = _Learned.from_list(snapshot["learned"])
         self._misses = int(snapshot["misses"])
-        self._replay_cost = float(snapshot.get("replay_cost", 0.0))
+        self._pacing.replay_cost = float(snapshot.get("replay_cost", 0.0))
         keys = snapshot["term_keys"]
         if keys is None:
             self._term_keys, self._speed_key, self._getter = None, None, None
