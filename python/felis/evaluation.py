@@ -7,6 +7,7 @@ learns nothing; the environment is a new one, seeded apart from training.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -15,6 +16,7 @@ import numpy as np
 
 import felis
 from felis.config import Config, parse_toml
+from felis.envs.rollout import Step, rollout
 from felis.runner import SPEED_KEYS
 
 __all__ = ["EvalTrial", "Evaluation", "evaluate", "policy_source"]
@@ -114,35 +116,36 @@ def evaluate(
             f"{env_id} has {obs_dim} and {act_dim}"
         )
     result = Evaluation(env=env_id)
-    obs, info = environment.reset(seed=seed)
     try:
-        for _ in range(trials):
-            result.trials.append(_trial(environment, agent, obs, info, max_steps))
-            obs, info = environment.reset()
+        for i in range(trials):
+            # The first trial is seeded; later ones continue the environment's RNG.
+            steps = rollout(
+                environment,
+                lambda s: agent.act(s, explore=False),
+                seed=seed if i == 0 else None,
+                max_steps=max_steps,
+            )
+            result.trials.append(_summary(steps))
     finally:
         environment.close()
     return result
 
 
-def _trial(env: Any, agent: felis.Agent, obs: Any, info: dict[str, Any], max_steps: int | None):
-    start_x = info.get("x_position", math.nan)
-    rewards, speeds, steps, fell = 0.0, 0.0, 0, False
+def _summary(steps: Iterator[Step]) -> EvalTrial:
+    last = next(steps)  # the reset
+    start_x = last.info.get("x_position", math.nan)
+    rewards, speeds = 0.0, 0.0
     speed_key = None
-    while max_steps is None or steps < max_steps:
-        obs, reward, terminal, truncated, info = env.step(agent.act(obs, explore=False))
-        steps += 1
-        rewards += float(reward)
+    for last in steps:
+        rewards += last.reward
         if speed_key is None:
-            speed_key = next((k for k in SPEED_KEYS if k in info), "")
-        speeds += float(info[speed_key]) if speed_key else math.nan
-        if terminal or truncated:
-            fell = bool(terminal)
-            break
-    x = info.get("x_position", math.nan)
+            speed_key = next((k for k in SPEED_KEYS if k in last.info), "")
+        speeds += float(last.info[speed_key]) if speed_key else math.nan
+    x = last.info.get("x_position", math.nan)
     return EvalTrial(
-        steps=steps,
-        mean_reward=rewards / steps,
-        mean_speed=speeds / steps,
+        steps=last.index,
+        mean_reward=rewards / last.index,
+        mean_speed=speeds / last.index,
         distance=float(x - start_x),
-        fell=fell,
+        fell=last.terminal,
     )

@@ -50,6 +50,7 @@ def render_trial(
     import felis
     from felis.envs.render import filmstrip as draw_filmstrip
     from felis.envs.render import save_clip, save_pose_clip
+    from felis.envs.rollout import rollout
     from felis.evaluation import policy_source
     from felis.runner import control_period
 
@@ -74,30 +75,24 @@ def render_trial(
     max_steps = None if seconds is None else first + max(1, int(round(seconds / dt)))
     stride = max(1, round(1.0 / (fps * dt)))
 
-    def policy(state: np.ndarray) -> np.ndarray:
-        return agent.act(state, explore=False)
-
     written: dict[str, Path] = {}
+    frames: list[np.ndarray] = []
+    trace: list[np.ndarray] = []
+    base = environment.unwrapped
+    steps = 0
     try:
-        frames: list[np.ndarray] = []
-        trace: list[np.ndarray] = []
-        base = environment.unwrapped
-        obs, _ = environment.reset(seed=seed)
-        steps = 0
-        while True:
-            drawing = steps >= first
-            if half_cheetah and drawing:
+        for step in rollout(
+            environment, lambda s: agent.act(s, explore=False), seed=seed, max_steps=max_steps
+        ):
+            if step.info.get("unstable"):  # the state is the last good one: already drawn
+                break
+            steps = step.index
+            if steps < first:
+                continue
+            if half_cheetah:
                 trace.append(base.chain_points())
-            if use_frames and drawing and (steps - first) % stride == 0:
+            if use_frames and (steps - first) % stride == 0:
                 frames.append(environment.render())
-            if max_steps is not None and steps >= max_steps:
-                break
-            obs, _, terminal, truncated, info = environment.step(policy(obs))
-            steps += 1
-            if info.get("unstable") or terminal or truncated:
-                if half_cheetah and not info.get("unstable") and steps >= first:
-                    trace.append(base.chain_points())
-                break
     finally:
         environment.close()
     if (half_cheetah and not trace) or (use_frames and not frames):

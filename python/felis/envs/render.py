@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from felis.envs.rollout import rollout
+
 __all__ = [
     "StickFigureRenderer",
     "filmstrip",
@@ -231,17 +233,11 @@ def record_poses(
     base = env.unwrapped
     if not hasattr(base, "chain_points"):
         raise TypeError(f"{base!r} has no chain_points(); record_poses needs felis/HalfCheetah-v0")
-    obs, _ = env.reset(seed=seed)
-    poses = [base.chain_points()]
-    steps = 0
-    while max_steps is None or steps < max_steps:
-        obs, _, terminated, truncated, info = env.step(policy(obs))
-        steps += 1
-        if info.get("unstable"):
+    poses = []
+    for step in rollout(env, policy, seed=seed, max_steps=max_steps):
+        if step.info.get("unstable"):  # the state is the last good one: already drawn
             break
         poses.append(base.chain_points())
-        if terminated or truncated:
-            break
     return np.stack(poses)
 
 
