@@ -330,28 +330,45 @@ while True:
 """
 
 
+def _temporaries(folder: Path) -> list[str]:
+    """The temporary files of checkpoint writes under way (or cut short) in `folder`."""
+    return [p for p in os.listdir(folder) if p.startswith("agent.ckpt") and ".tmp" in p]
+
+
+@pytest.mark.slow
 def test_a_killed_save_leaves_the_previous_checkpoint_whole(tmp_path: Path) -> None:
     path = tmp_path / "agent.ckpt"
     small_agent("replaying-bac").save(path)
-    saver = subprocess.Popen(
-        [sys.executable, "-c", SAVER, str(path)], stdout=subprocess.PIPE, text=True
-    )
-    try:
-        assert saver.stdout.readline().strip() == "ready"
-        for _ in range(5):  # kill it somewhere in the middle of writing a 10 MB checkpoint
-            time.sleep(0.13)
-            felis.Agent.load(path)  # never a partial file
-        saver.send_signal(signal.SIGKILL)
-        saver.wait()
-    finally:
-        if saver.poll() is None:
-            saver.kill()
+    # A kill between two writes would prove nothing: kill the moment a write's temporary file
+    # exists, and try again (rarely needed) if that write still got to its rename.
+    for _ in range(5):
+        saver = subprocess.Popen(
+            [sys.executable, "-c", SAVER, str(path)], stdout=subprocess.PIPE, text=True
+        )
+        try:
+            assert saver.stdout.readline().strip() == "ready"
+            for _ in range(3):  # loads while the saver writes: never a partial file
+                time.sleep(0.1)
+                felis.Agent.load(path)
+            deadline = time.monotonic() + 30
+            while not _temporaries(tmp_path) and time.monotonic() < deadline:
+                pass
+            saver.send_signal(signal.SIGKILL)
             saver.wait()
-        saver.stdout.close()
-    loaded = felis.Agent.load(path)
+        finally:
+            if saver.poll() is None:
+                saver.kill()
+                saver.wait()
+            saver.stdout.close()
+        if _temporaries(tmp_path):
+            break
+    else:
+        pytest.fail("no kill in 5 landed during a checkpoint write")
+    assert saver.returncode == -signal.SIGKILL
+    loaded = felis.Agent.load(path)  # the previous checkpoint, whole
     assert loaded.steps in (0, 20000)
     leftovers = [p for p in os.listdir(tmp_path) if p != "agent.ckpt"]
-    assert all(".tmp" in p for p in leftovers)
+    assert leftovers == _temporaries(tmp_path), "nothing but the cut write's temporary file"
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from felis.config import Config
 from felis.experiments.analysis import Run
 from felis.experiments.paper import paper_sweep, runs_of
 from felis.experiments.report import curves_figure, results_table
-from felis.experiments.sweep import RunSpec, Sweep, prepare, run_sweep
+from felis.experiments.sweep import RunSpec, Sweep, is_finished, prepare, run_sweep
 
 SECONDS = 12.0  # robot seconds per run: two or three trials
 
@@ -83,6 +84,29 @@ run_sweep(tiny_sweep(), Path(sys.argv[1]), workers=2)
 """
 
 
+def _interrupt_once_checkpointed(proc: subprocess.Popen, folder: Path, send: Callable) -> None:
+    """Calls `send()` (a signal to the sweep `proc`) once a run of `folder` has written a
+    checkpoint, and fails if the sweep ended first: then nothing was interrupted."""
+    deadline = time.monotonic() + 120
+    while not any((folder / "runs").glob("*/checkpoints/*.ckpt")):
+        assert proc.poll() is None, "the sweep ended before it was interrupted"
+        assert time.monotonic() < deadline, "no checkpoint after 120 s"
+        time.sleep(0.05)
+    assert proc.poll() is None, "the sweep ended before it was interrupted"
+    send()
+
+
+def _cut_short(folder: Path) -> list[str]:
+    """The runs of `folder` that have a checkpoint but did not finish: those a signal cut."""
+    return [
+        spec.name
+        for spec in tiny_sweep().runs
+        if any((folder / "runs" / spec.name / "checkpoints").glob("*.ckpt"))
+        and not is_finished(spec, folder / "runs" / spec.name)
+    ]
+
+
+@pytest.mark.slow
 def test_an_interrupted_sweep_resumes_to_the_same_results(
     uninterrupted: Path, tmp_path: Path
 ) -> None:
@@ -90,16 +114,14 @@ def test_an_interrupted_sweep_resumes_to_the_same_results(
     code = RUNNER.format(tests=str(Path(__file__).parent))
     proc = subprocess.Popen([sys.executable, "-c", code, str(folder)], start_new_session=True)
     # Kill the whole sweep (its workers too) once a checkpoint exists, wherever it is then.
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if any((folder / "runs").glob("*/checkpoints/*.ckpt")):
-            break
-        time.sleep(0.05)
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+    _interrupt_once_checkpointed(proc, folder, lambda: os.killpg(proc.pid, signal.SIGKILL))
+    assert proc.wait() == -signal.SIGKILL
+    cut = _cut_short(folder)
+    assert cut, "no run was in progress when the sweep was killed"
     report = run_sweep(tiny_sweep(), folder, workers=2)
     assert report.complete(), report.outcomes
+    states = {o.name: o.state for o in report.outcomes}
+    assert all(states[name] == "finished" for name in cut), "the cut runs were resumed"
     assert results(folder) == results(uninterrupted)
 
 
@@ -237,22 +259,24 @@ def _open_under(folder: Path) -> list[str]:
     return holders
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/fd").exists(), reason="needs Linux /proc")
 def test_sigterm_stops_the_whole_sweep_and_it_resumes(uninterrupted: Path, tmp_path: Path) -> None:
     folder = tmp_path / "sweep-c"
     code = RUNNER.format(tests=str(Path(__file__).parent))
     proc = subprocess.Popen([sys.executable, "-c", code, str(folder)])
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if any((folder / "runs").glob("*/checkpoints/*.ckpt")):
-            break
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
+    _interrupt_once_checkpointed(proc, folder, lambda: proc.send_signal(signal.SIGTERM))
     assert proc.wait(timeout=120) == 0
     time.sleep(0.5)
     assert _open_under(folder) == [], "a worker outlived the sweep"
+    cut = _cut_short(folder)
+    assert cut, "no run was in progress when the sweep was stopped"
+    status = json.loads((folder / "status.json").read_text())
+    assert all(status[name]["state"] == "stopped" for name in cut), status
     report = run_sweep(tiny_sweep(), folder, workers=2)
     assert report.complete(), report.outcomes
+    states = {o.name: o.state for o in report.outcomes}
+    assert all(states[name] == "finished" for name in cut), "the cut runs were resumed"
     assert results(folder) == results(uninterrupted)
 
 
