@@ -83,7 +83,7 @@ def test_filmstrip_and_clips(tmp_path):
     np.testing.assert_array_equal(poses[0][4], poses[0][6])
 
     fig = filmstrip(poses, count=6, dt=0.01, title="test")
-    assert len(fig.axes[0].lines) >= 12  # two artists per pose
+    assert sum(len(ax.lines) for ax in fig.axes) >= 12  # two artists per pose
     fig.savefig(tmp_path / "strip.png")
     strip = iio.imread(tmp_path / "strip.png")
     assert strip.shape[1] > strip.shape[0] and link_pixels(strip).sum() > 0
@@ -151,3 +151,42 @@ def test_headless_backend_prefers_egl_then_osmesa(monkeypatch, libraries, expect
     # A user's choice is kept.
     monkeypatch.setenv("MUJOCO_GL", "glfw")
     assert _gl.configure_headless_gl() == "glfw"
+
+
+def _labels_clear(fig) -> int:
+    """Asserts that no time label of `fig` overlaps another or the ground; returns how many."""
+    renderer = fig.canvas.get_renderer()
+    count = 0
+    for ax in fig.axes:
+        boxes = [t.get_window_extent(renderer) for t in ax.texts]
+        ground = ax.transData.transform((0.0, 0.0))[1]
+        for i, box in enumerate(boxes):
+            assert box.y1 < ground - 1, f"label {ax.texts[i].get_text()!r} touches the ground"
+            for other in boxes[i + 1 :]:
+                assert not box.overlaps(other), "two time labels overlap"
+        count += len(boxes)
+    return count
+
+
+def test_filmstrip_defaults_give_a_readable_picture_of_any_trial(tmp_path):
+    env = HalfCheetahEnv()
+    env.reset(seed=0)
+    stand = env.chain_points()
+    body = np.ptp(stand[:, 0])
+    t = np.arange(501) * 0.01
+    running = [stand + [5.0 * s, 0.0] for s in t]  # a 5-second trial at 5 m/s: 25 m
+    standing = [stand] * 201
+    for poses in (running, standing):
+        fig = filmstrip(poses, dt=0.01, title="trial")
+        fig.savefig(tmp_path / "strip.png")
+        labels = _labels_clear(fig)
+        drawn = sum((len(ax.lines) - 1) // 2 for ax in fig.axes)  # two plots a pose, a ground
+        assert labels >= drawn - 1 >= 4, "almost every pose keeps its time label"
+        for ax in fig.axes:  # the robot at a size one can see: about 1.2 inches long
+            (x0, _), (x1, _) = ax.transData.transform([(0.0, 0.0), (body, 0.0)])
+            assert x1 - x0 >= 1.0 * fig.dpi
+        assert fig.get_size_inches()[0] == 10.0
+    assert len(filmstrip(running, dt=0.01).axes) >= 3, "a 25 m strip is wrapped into rows"
+    # Poses crowded on purpose (a still robot, no spread): the labels that would collide go.
+    crowded = filmstrip(standing, count=12, spread=0.0, dt=0.01)
+    assert _labels_clear(crowded) == 1

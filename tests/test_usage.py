@@ -41,3 +41,21 @@ def test_the_export_snippet_is_the_agents_mean_action(tmp_path: Path, monkeypatc
     exec(compile(snippet, str(USAGE), "exec"), namespace)  # noqa: S102
     state = rng.normal(size=31)
     np.testing.assert_allclose(namespace["mu"](state), agent.act(state, explore=False), atol=1e-12)
+
+
+def test_every_command_and_algorithm_is_documented() -> None:
+    import argparse
+
+    import felis.cli
+
+    parser = felis.cli.build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    commands = set(sub.choices)
+    assert "reproduce" in commands
+    table = USAGE.read_text(encoding="utf-8").split("## Commands", 1)[1].split("###", 1)[0]
+    listed = set(re.findall(r"^\| `felis (\w+)", table, flags=re.M))
+    assert listed == commands, "docs/usage.md's table of commands"
+    first_line = felis.cli.__doc__.splitlines()[0]
+    assert all(c in first_line for c in commands), "the CLI's docstring"
+    for algorithm in felis.algorithms():
+        assert f'``"{algorithm}"``' in felis.__doc__, f"the package docstring omits {algorithm}"

@@ -1,10 +1,11 @@
-"""The ``felis`` command: train, evaluate, render, plot, export, bench.
+"""The ``felis`` command: train, evaluate, render, plot, export, bench, reproduce.
 
 A thin layer over :func:`felis.train`, :func:`felis.resume`, :func:`felis.evaluate`,
-:func:`felis.render_trial`, :func:`felis.learning_curves`, :func:`felis.export_policy` and
-:func:`felis.bench`. Bad input (an unknown algorithm or environment, a setting out of range, an
-unreadable or mismatched config or checkpoint, an existing run folder) is one line on standard
-error and exit code 2, with nothing written.
+:func:`felis.render_trial`, :func:`felis.learning_curves`, :func:`felis.export_policy`,
+:func:`felis.bench` and :mod:`felis.experiments.reproduce` (the paper's experiments). Bad input
+(an unknown algorithm or environment, a setting out of range, an unreadable or mismatched
+config or checkpoint, an existing run folder) is one line on standard error and exit code 2,
+with nothing written.
 """
 
 from __future__ import annotations
@@ -233,14 +234,19 @@ def _add_others(sub: Any) -> None:
         help="robot seconds of the trial to run before drawing (default 0)",
     )
     p.add_argument(
-        "--poses", type=int, default=12, metavar="N", help="poses in the filmstrip (default 12)"
+        "--poses",
+        type=int,
+        default=None,
+        metavar="N",
+        help="poses in the filmstrip (default: about one per body length of track)",
     )
     p.add_argument(
         "--spread",
         type=float,
-        default=0.0,
+        default=None,
         metavar="M",
-        help="extra metres between the filmstrip's poses, to separate them (default 0)",
+        help="extra metres between the filmstrip's poses, to separate them (default: what "
+        "keeps them about a body length apart)",
     )
     p.add_argument("--fps", type=float, default=25.0, help="clip frame rate (default 25)")
     p.add_argument(

@@ -21,8 +21,8 @@ def render_trial(
     seconds: float | None = None,
     start: float = 0.0,
     renderer: str = "stick",
-    poses: int = 12,
-    spread: float = 0.0,
+    poses: int | None = None,
+    spread: float | None = None,
     fps: float = 25.0,
     title: str | None = None,
 ) -> dict[str, Path]:
@@ -39,8 +39,9 @@ def render_trial(
         renderer: ``"stick"`` (matplotlib, no OpenGL) or ``"mujoco"`` (MuJoCo's renderer,
             headless through EGL); environments other than felis/HalfCheetah-v0 always use
             their own ``rgb_array`` rendering.
-        poses: Poses in the filmstrip.
-        spread: Extra metres between consecutive poses of the filmstrip, to separate them.
+        poses: Poses in the filmstrip; by default about one per body length of track covered.
+        spread: Extra metres between consecutive poses of the filmstrip, to separate them; by
+            default what keeps them about a body length apart.
         fps: Frame rate of the clip (robot time runs at real speed).
         title: The filmstrip's title (says the run's robot time by default).
 
@@ -110,23 +111,14 @@ def render_trial(
         if path.suffix.lower() != ".png":
             raise ValueError(f"the filmstrip must be a .png, got {path.name!r}")
         if half_cheetah:
-            fig = draw_filmstrip(trace, count=poses, spread=spread, dt=dt, title=caption)
-            if first:
-                _shift_time_labels(fig, first * dt)
+            fig = draw_filmstrip(
+                trace, count=poses, spread=spread, dt=dt, start=first * dt, title=caption
+            )
         else:
-            fig = _frame_strip(frames, poses, caption)
+            fig = _frame_strip(frames, poses or 12, caption)
         fig.savefig(path, dpi=100)
         written["filmstrip"] = path
     return written
-
-
-def _shift_time_labels(fig: Any, offset: float) -> None:
-    # filmstrip() labels poses from 0 s; with a start offset, relabel them with trial time.
-    for ax in fig.axes:
-        for text in ax.texts:
-            label = text.get_text()
-            if label.endswith(" s"):
-                text.set_text(f"{float(label[:-2]) + offset:.2f} s")
 
 
 def _frame_strip(frames: list[np.ndarray], count: int, title: str) -> Any:

@@ -5,7 +5,8 @@ paper's chain points 0..9 (see :meth:`felis.envs.half_cheetah.HalfCheetahEnv.cha
 trial can be recorded cheaply and drawn later.
 
 - :class:`StickFigureRenderer` draws one pose as an RGB frame, side view, following the robot.
-- :func:`filmstrip` draws a sequence of poses along the ground, in the style of the paper's Fig. 3.
+- :func:`filmstrip` draws a sequence of poses along the ground, in the style of the paper's Fig. 3;
+  :func:`filmstrips` draws several, one under the other at one scale.
 - :func:`record_poses` runs a policy for a trial and returns its poses.
 - :func:`save_clip` writes frames as a GIF (imageio) or MP4 (needs the optional imageio-ffmpeg);
   :func:`save_pose_clip` renders poses to frames at a real-time frame rate and writes them.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import importlib.util
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +27,7 @@ from felis.envs.rollout import rollout
 __all__ = [
     "StickFigureRenderer",
     "filmstrip",
+    "filmstrips",
     "record_poses",
     "save_clip",
     "save_pose_clip",
@@ -132,87 +135,212 @@ class StickFigureRenderer:
         self._fig.clear()
 
 
+#: Inches of picture per metre of track: the robot (about 1 m long) is drawn about 1.2 in long.
+_INCHES_PER_METRE = 1.2
+_LABEL_POINTS = 8.0
+_MARGIN = 0.3  # inches left and right of the rows
+_TICKS = 0.45  # inches under each row for its x ticks
+_TITLE = 0.35  # inches over a row that has a title
+
+
 def filmstrip(
     poses: Sequence[Any],
     *,
-    count: int | None = 12,
-    spread: float = 0.0,
+    count: int | None = None,
+    spread: float | None = None,
     dt: float | None = None,
-    ax: Any = None,
+    start: float = 0.0,
     title: str | None = None,
     width: float = 10.0,
 ) -> Any:
     """Draw a sequence of poses along the ground, as in the paper's Fig. 3.
 
     Each pose is drawn at its own x position, so a running robot's poses spread out along the
-    track; ``spread`` adds a further horizontal offset per drawn pose to separate the poses of a
-    slow one. Later poses are drawn darker.
+    track; ``spread`` adds a further horizontal offset per drawn pose to separate the poses of
+    a slow one. Later poses are drawn darker. The scale is fixed (the robot about 1.2 in long):
+    a strip longer than ``width`` is wrapped into rows. Time labels that would overlap are
+    left out.
 
     Args:
         poses: Poses of shape (10, 2), e.g. from :func:`record_poses`, in time order.
-        count: How many poses to draw, evenly spaced over the sequence (all if ``None``).
-        spread: Extra horizontal offset in metres between consecutive drawn poses.
+        count: How many poses to draw, evenly spaced over the sequence (all if it is larger);
+            by default about one per body length of track covered (6 at least).
+        spread: Extra horizontal offset in metres between consecutive drawn poses; by default
+            what keeps consecutive poses about a body length apart.
         dt: Time between consecutive poses in seconds; if given, the drawn poses' times are
             written under them.
-        ax: A matplotlib Axes to draw into; a new figure is made if ``None``.
+        start: The time of the first pose (for the labels).
         title: Optional title.
-        width: Width in inches of a new figure.
+        width: Width of the figure in inches.
 
     Returns:
         The matplotlib Figure (save it with ``fig.savefig(path)``).
     """
-    if len(poses) == 0:
-        raise ValueError("filmstrip needs at least one pose")
+    return filmstrips([(title, poses)], count=count, spread=spread, dt=dt, start=start, width=width)
+
+
+def filmstrips(
+    strips: Sequence[tuple[str | None, Sequence[Any]]],
+    *,
+    count: int | None = None,
+    spread: float | None = None,
+    dt: float | None = None,
+    start: float = 0.0,
+    width: float = 10.0,
+) -> Any:
+    """Several sequences of poses (title, poses), each a :func:`filmstrip` of its own, one
+    under the other at the same scale (the paper's Fig. 3: one trial per stage of learning)."""
+    if not strips:
+        raise ValueError("filmstrips needs at least one (title, poses) strip")
     if count is not None and count < 1:
         raise ValueError(f"count must be at least 1, got {count}")
-    stack = np.stack([_check_pose(p) for p in poses])
+    if not width > 2 * _MARGIN + 1:
+        raise ValueError(f"width must be more than {2 * _MARGIN + 1:g} inches, got {width!r}")
+    row_length = (width - 2 * _MARGIN) / _INCHES_PER_METRE
+    rows: list[_Row] = []
+    for title, poses in strips:
+        if len(poses) == 0:
+            raise ValueError("filmstrip needs at least one pose")
+        stack = np.stack([_check_pose(p) for p in poses])
+        chosen, offset = _choose(stack, count, spread, row_length)
+        drawn = stack[chosen].copy()
+        drawn[:, :, 0] += offset * np.arange(len(chosen))[:, None]
+        times = None if dt is None else start + chosen * dt
+        strip = _wrap(drawn, times, title, row_length)
+        strip[-1].x_label = "x (m)" + (
+            f", each pose shifted {offset:.2f} m further than the one before" if offset else ""
+        )
+        rows += strip
+    return _draw(rows, width, row_length)
+
+
+@dataclass
+class _Row:
+    """Poses drawn on one stretch of ground."""
+
+    poses: np.ndarray  # (n, 10, 2), as drawn
+    times: np.ndarray | None  # seconds, for the labels
+    left: float  # metres: the row's left edge
+    title: str | None
+    shades: np.ndarray  # one colour per pose, darker later in the strip
+    x_label: str | None = None  # under a strip's last row
+
+
+def _choose(
+    stack: np.ndarray, count: int | None, spread: float | None, row_length: float
+) -> tuple[np.ndarray, float]:
+    # Which poses to draw and how far to shift each from the last: about a body length apart,
+    # and at least a row's worth of poses for a robot that hardly moves.
     n = len(stack)
+    centre = stack[:, :, 0].mean(axis=1)
+    body = max(float(np.median(np.ptp(stack[:, :, 0], axis=1))), 0.3)
+    gap = 1.1 * body
+    if count is None:
+        fewest = max(2, int((row_length - body - 0.3) / gap) + 1)
+        count = int(np.clip(round(abs(centre[-1] - centre[0]) / gap) + 1, fewest, 40))
     chosen = (
         np.arange(n)
-        if count is None or count >= n
+        if count >= n
         else np.unique(np.round(np.linspace(0, n - 1, count)).astype(int))
     )
-    drawn = stack[chosen].copy()
-    drawn[:, :, 0] += spread * np.arange(len(chosen))[:, None]
+    if spread is None:
+        advance = np.diff(centre[chosen])
+        spread = max(0.0, gap - float(np.median(advance))) if len(advance) else 0.0
+        spread = spread if spread > 0.25 * gap else 0.0  # a running robot: its true positions
+    return chosen, float(spread)
 
-    if ax is None:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
 
-        x_extent = float(np.ptp(drawn[:, :, 0])) + 0.4
-        z_extent = max(float(drawn[:, :, 1].max()), 0.8) + 0.3
-        height = max(1.5, min(6.0, width * z_extent / x_extent + 0.6))
-        fig = Figure(figsize=(width, height), facecolor="white")
-        FigureCanvasAgg(fig)
-        ax = fig.add_subplot()
-    fig = ax.figure
-
+def _wrap(drawn: np.ndarray, times: Any, title: str | None, row_length: float) -> list[_Row]:
+    # As few rows as the strip needs, with about as many poses in each; a row starts just left
+    # of its first pose, so every row fits however unevenly the robot moved.
     from matplotlib import colormaps
 
-    shades = colormaps["copper"](np.linspace(0.75, 0.15, len(chosen)))
-    for pose, shade in zip(drawn, shades, strict=True):
-        ax.plot(pose[:, 0], pose[:, 1], color=shade, linewidth=2.0, solid_capstyle="round")
-        ax.plot(pose[:, 0], pose[:, 1], linestyle="none", marker="o", markersize=2.5, color=shade)
-    x_low, x_high = float(drawn[:, :, 0].min()) - 0.2, float(drawn[:, :, 0].max()) + 0.2
-    ax.axhline(0.0, color=_GROUND_COLOR, linewidth=1.0)
-    if dt is not None:
-        last_label = -np.inf
-        for index, pose in zip(chosen, drawn, strict=True):
-            x = float(pose[:, 0].mean())
-            if x - last_label < 0.3:  # overlapping poses: label only the first of a cluster
-                continue
-            last_label = x
-            ax.text(x, -0.08, f"{index * dt:.2f} s", ha="center", va="top", fontsize=7)
-    ax.set_xlim(x_low, x_high)
-    ax.set_ylim(-0.2 if dt is not None else -0.05, max(float(drawn[:, :, 1].max()), 0.8) + 0.1)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_yticks([])
-    for side in ("left", "right", "top"):
-        ax.spines[side].set_visible(False)
-    if title:
-        ax.set_title(title)
+    shades = colormaps["copper"](np.linspace(0.75, 0.15, len(drawn)))
+    pad = 0.15
+    rows_needed = np.ceil((np.ptp(drawn[:, :, 0]) + 2 * pad) / row_length)
+    per_row = int(np.ceil(len(drawn) / max(1, rows_needed)))
+    rows, first = [], 0
+    while first < len(drawn):
+        left = float(drawn[first, :, 0].min()) - pad
+        last = first + 1
+        while (
+            last < min(len(drawn), first + per_row)
+            and float(drawn[last, :, 0].max()) + pad <= left + row_length
+        ):
+            last += 1
+        part = slice(first, last)
+        times_part = None if times is None else times[part]
+        rows.append(
+            _Row(drawn[part], times_part, left, title if first == 0 else None, shades[part])
+        )
+        first = last
+    return rows
+
+
+def _draw(rows: list[_Row], width: float, row_length: float) -> Any:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    scale = _INCHES_PER_METRE
+    label_band = 1.6 * _LABEL_POINTS / 72 / scale + 0.04  # metres under the ground for labels
+    layout = []  # per row: its z range and its height in inches with ticks and title
+    for row in rows:
+        top = max(float(row.poses[:, :, 1].max()), 0.8) + 0.05
+        bottom = -label_band if row.times is not None else -0.05
+        layout.append((bottom, top, (top - bottom) * scale + _TICKS + (_TITLE if row.title else 0)))
+    height = sum(h for _, _, h in layout) + 0.1
+    fig = Figure(figsize=(width, height), facecolor="white")
+    FigureCanvasAgg(fig)
+    y = height
+    axes = []
+    for row, (bottom, top, h) in zip(rows, layout, strict=True):
+        y -= h
+        ax = fig.add_axes(
+            (
+                _MARGIN / width,
+                (y + _TICKS) / height,
+                row_length * scale / width,
+                (top - bottom) * scale / height,
+            )
+        )
+        # The box is sized in inches from the limits, so a metre is as long across as up.
+        ax.set_xlim(row.left, row.left + row_length)
+        ax.set_ylim(bottom, top)
+        for pose, shade in zip(row.poses, row.shades, strict=True):
+            ax.plot(pose[:, 0], pose[:, 1], color=shade, linewidth=2.0, solid_capstyle="round")
+            ax.plot(
+                pose[:, 0], pose[:, 1], linestyle="none", marker="o", markersize=2.5, color=shade
+            )
+        ax.axhline(0.0, color=_GROUND_COLOR, linewidth=1.0)
+        if row.times is not None:
+            for pose, t in zip(row.poses, row.times, strict=True):
+                x = float(pose[:, 0].mean())
+                ax.text(x, -0.03, f"{t:.2f} s", ha="center", va="top", fontsize=_LABEL_POINTS)
+        ax.set_yticks([])
+        for side in ("left", "right", "top"):
+            ax.spines[side].set_visible(False)
+        if row.title:
+            ax.set_title(row.title, fontsize=10)
+        axes.append(ax)
+    for ax, row in zip(axes, rows, strict=True):
+        ax.tick_params(labelsize=7)
+        if row.x_label:
+            ax.set_xlabel(row.x_label, fontsize=8, labelpad=1)
+    _drop_overlapping_labels(fig)
     return fig
+
+
+def _drop_overlapping_labels(fig: Any) -> None:
+    # A label that would touch the one before it (close poses of a slow gait) is left out.
+    renderer = fig.canvas.get_renderer()
+    for ax in fig.axes:
+        kept = None
+        for text in list(ax.texts):
+            box = text.get_window_extent(renderer).expanded(1.15, 1.0)
+            if kept is not None and box.overlaps(kept):
+                text.remove()
+            else:
+                kept = box
 
 
 def record_poses(

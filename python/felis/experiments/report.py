@@ -108,23 +108,21 @@ def gaits_figure(snapshots: Mapping[str, Path], path: str | Path, seed: int = 1)
     """Fig. 3: the mean policy's gait at each snapshot (label -> agent checkpoint)."""
     import gymnasium as gym
 
-    from felis.envs.render import filmstrip, record_poses
+    from felis.envs.render import filmstrips, record_poses
     from felis.training import load_agent
 
-    fig, axes = plt.subplots(
-        len(snapshots), 1, figsize=(11, 2.2 * len(snapshots)), dpi=100, squeeze=False
-    )
-    for ax, (label, checkpoint) in zip(axes[:, 0], snapshots.items(), strict=True):
+    strips = []
+    for label, checkpoint in snapshots.items():
         agent, _ = load_agent(checkpoint)
         env = gym.make("felis/HalfCheetah-v0")
         poses = record_poses(
             env, lambda s, agent=agent: agent.act(s, explore=False), seed=seed, max_steps=200
         )
         env.close()
-        filmstrip(poses, count=10, dt=0.01, ax=ax, title=label)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+        strips.append((label, poses))
+    # One scale for every stage of learning; poses and time labels spaced from each trial.
+    fig = filmstrips(strips, dt=0.01, width=11.0)
+    fig.savefig(path, dpi=100)
     return Path(path)
 
 
