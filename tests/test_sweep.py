@@ -226,6 +226,7 @@ def test_reproduce_command_end_to_end(tmp_path: Path) -> None:
     ]
     assert main(args) == 0
     table = (out / "results.md").read_text()
+    assert str(tmp_path) not in table, "the page names no folder of this machine"
     assert "| Replaying BAC, c0 = 30 | 1 |" in table
     assert "bac-seed0" in table, "runs not made yet are listed, not dropped"
     assert (out / "runs" / "replaying-bac-c0-30-seed0.csv.gz").stat().st_size > 100

@@ -59,3 +59,13 @@ def test_every_command_and_algorithm_is_documented() -> None:
     assert all(c in first_line for c in commands), "the CLI's docstring"
     for algorithm in felis.algorithms():
         assert f'``"{algorithm}"``' in felis.__doc__, f"the package docstring omits {algorithm}"
+
+
+def test_docs_name_no_machine_paths_or_tracker_items() -> None:
+    # The docs are read away from the machine the project was made on, without its tracker.
+    root = USAGE.parents[1]
+    for page in [root / "README.md", *sorted((root / "docs").rglob("*.md"))]:
+        text = page.read_text(encoding="utf-8")
+        for pattern in (r"/work/", r"/home/\w", r"/tmp/", r"\bissue \d", r"the issue's"):
+            assert not re.search(pattern, text), f"{page.name}: {pattern}"
+    assert "felis.demo" not in (root / "README.md").read_text(encoding="utf-8")

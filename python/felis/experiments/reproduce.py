@@ -236,12 +236,13 @@ def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
     table = results_table(
         groups, level=paper.LEVEL, window=paper.WINDOW, baseline="BAC", missing=missing
     )
-    command = " ".join(["felis reproduce", args.experiment, "--sweep-dir", str(folder)])
+    # The sweep folder is named, never its path: this page is read away from the machine.
+    command = f"felis reproduce {args.experiment} --sweep-dir SWEEP"
     text = [
         "# Results of the paper's experiments on felis/HalfCheetah-v0",
         "",
-        f"Made by `{command}` (and `--report-only` to redraw). Robot hours per run, from "
-        f"{SWEEP_FILE}: {budgets(sweep)}.",
+        f"Made by `{command}` in a sweep folder SWEEP (and `--report-only` to redraw from it). "
+        f"Robot hours per run, from {SWEEP_FILE}: {budgets(sweep)}.",
         "",
         provenance(folder / "runs", [s.name for s in sweep.runs]),
         "",
