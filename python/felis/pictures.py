@@ -21,8 +21,8 @@ def render_trial(
     seconds: float | None = None,
     start: float = 0.0,
     renderer: str = "stick",
-    poses: int = 12,
-    spread: float = 0.0,
+    poses: int | None = None,
+    spread: float | None = None,
     fps: float = 25.0,
     title: str | None = None,
 ) -> dict[str, Path]:
@@ -39,8 +39,9 @@ def render_trial(
         renderer: ``"stick"`` (matplotlib, no OpenGL) or ``"mujoco"`` (MuJoCo's renderer,
             headless through EGL); environments other than felis/HalfCheetah-v0 always use
             their own ``rgb_array`` rendering.
-        poses: Poses in the filmstrip.
-        spread: Extra metres between consecutive poses of the filmstrip, to separate them.
+        poses: Poses in the filmstrip; by default about one per body length of track covered.
+        spread: Extra metres between consecutive poses of the filmstrip, to separate them; by
+            default what keeps them about a body length apart.
         fps: Frame rate of the clip (robot time runs at real speed).
         title: The filmstrip's title (says the run's robot time by default).
 
@@ -50,6 +51,7 @@ def render_trial(
     import felis
     from felis.envs.render import filmstrip as draw_filmstrip
     from felis.envs.render import save_clip, save_pose_clip
+    from felis.envs.rollout import rollout
     from felis.evaluation import policy_source
     from felis.runner import control_period
 
@@ -74,30 +76,24 @@ def render_trial(
     max_steps = None if seconds is None else first + max(1, int(round(seconds / dt)))
     stride = max(1, round(1.0 / (fps * dt)))
 
-    def policy(state: np.ndarray) -> np.ndarray:
-        return agent.act(state, explore=False)
-
     written: dict[str, Path] = {}
+    frames: list[np.ndarray] = []
+    trace: list[np.ndarray] = []
+    base = environment.unwrapped
+    steps = 0
     try:
-        frames: list[np.ndarray] = []
-        trace: list[np.ndarray] = []
-        base = environment.unwrapped
-        obs, _ = environment.reset(seed=seed)
-        steps = 0
-        while True:
-            drawing = steps >= first
-            if half_cheetah and drawing:
+        for step in rollout(
+            environment, lambda s: agent.act(s, explore=False), seed=seed, max_steps=max_steps
+        ):
+            if step.info.get("unstable"):  # the state is the last good one: already drawn
+                break
+            steps = step.index
+            if steps < first:
+                continue
+            if half_cheetah:
                 trace.append(base.chain_points())
-            if use_frames and drawing and (steps - first) % stride == 0:
+            if use_frames and (steps - first) % stride == 0:
                 frames.append(environment.render())
-            if max_steps is not None and steps >= max_steps:
-                break
-            obs, _, terminal, truncated, info = environment.step(policy(obs))
-            steps += 1
-            if info.get("unstable") or terminal or truncated:
-                if half_cheetah and not info.get("unstable") and steps >= first:
-                    trace.append(base.chain_points())
-                break
     finally:
         environment.close()
     if (half_cheetah and not trace) or (use_frames and not frames):
@@ -115,23 +111,14 @@ def render_trial(
         if path.suffix.lower() != ".png":
             raise ValueError(f"the filmstrip must be a .png, got {path.name!r}")
         if half_cheetah:
-            fig = draw_filmstrip(trace, count=poses, spread=spread, dt=dt, title=caption)
-            if first:
-                _shift_time_labels(fig, first * dt)
+            fig = draw_filmstrip(
+                trace, count=poses, spread=spread, dt=dt, start=first * dt, title=caption
+            )
         else:
-            fig = _frame_strip(frames, poses, caption)
+            fig = _frame_strip(frames, poses or 12, caption)
         fig.savefig(path, dpi=100)
         written["filmstrip"] = path
     return written
-
-
-def _shift_time_labels(fig: Any, offset: float) -> None:
-    # filmstrip() labels poses from 0 s; with a start offset, relabel them with trial time.
-    for ax in fig.axes:
-        for text in ax.texts:
-            label = text.get_text()
-            if label.endswith(" s"):
-                text.set_text(f"{float(label[:-2]) + offset:.2f} s")
 
 
 def _frame_strip(frames: list[np.ndarray], count: int, title: str) -> Any:
