@@ -154,7 +154,7 @@ def test_the_paper_sweep_has_the_papers_runs() -> None:
     assert budgets["bac-seed0"] == 42.0 and budgets["replaying-bac-c0-300-seed2"] == 5.0
     assert "replaying-bac-c0-300-seed3" not in budgets
     assert next(s for s in sweep.runs if s.snapshots_at).name == "replaying-bac-c0-30-seed0"
-    assert Sweep.from_json(sweep.to_json()) == sweep
+    assert Sweep.from_toml(sweep.to_toml()) == sweep
 
 
 def synthetic(name: str, cross_trial: int, n: int, trial_seconds: float = 5.0) -> Run:

@@ -185,12 +185,11 @@ def test_source_commit_only_describes_a_checkout_of_felis(tmp_path, monkeypatch)
     package = tmp_path / "felis"
     package.mkdir()
     (package / "__init__.py").write_text("", encoding="utf-8")
-    monkeypatch.setattr(felis, "__file__", str(package / "__init__.py"))
     git = ["git", "-c", "user.name=t", "-c", "user.email=t@t.invalid", "-C", str(tmp_path)]
     subprocess.run([*git, "init", "-q"], check=True)
     subprocess.run([*git, "commit", "-q", "--allow-empty", "-m", "other"], check=True)
-    assert source_commit() is None, "an untracked felis inside another repository"
+    assert source_commit(package) is None, "an untracked felis inside another repository"
     subprocess.run([*git, "add", "felis"], check=True)
     subprocess.run([*git, "commit", "-q", "-m", "felis"], check=True)
     head = subprocess.run([*git, "rev-parse", "--short=7", "HEAD"], capture_output=True, text=True)
-    assert source_commit() == head.stdout.strip()
+    assert source_commit(package) == head.stdout.strip()

@@ -30,13 +30,14 @@ from felis._core import (
     peak_gflops,
 )
 from felis.bench import bench
+from felis.checkpoint import load_agent
 from felis.config import Config, ConfigError, load_config
 from felis.evaluation import Evaluation, evaluate
 from felis.export import export_policy, load_policy
 from felis.pictures import render_trial
 from felis.plots import learning_curves
 from felis.runner import FunctionEnv, RealTimeClock, Robot, Runner, SimulatedClock, Trial
-from felis.training import TrainResult, load_agent, resume, train
+from felis.training import TrainResult, resume, train
 
 __all__ = [
     "Agent",

@@ -12,6 +12,11 @@ import os
 import time
 from typing import Any
 
+from felis import envs
+from felis._core import Agent
+from felis.runner import RealTimeClock, Runner
+from felis.runs import versions
+
 __all__ = ["TARGETS", "bench"]
 
 #: Simulated-clock real-time factors felis aims at on one core, and the real-time clock's
@@ -24,11 +29,8 @@ _CASES += (("replaying-bac c0=100", "replaying-bac", {"c0": 100}),)
 
 
 def _runner(algorithm: str, settings: dict[str, Any], seed: int) -> Any:
-    import felis
-    from felis.runner import Runner
-
-    env = felis.envs.make(felis.envs.HALF_CHEETAH_ID)
-    agent = felis.Agent(algorithm, 31, 6, seed=seed, **settings)
+    env = envs.make(envs.HALF_CHEETAH_ID)
+    agent = Agent(algorithm, 31, 6, seed=seed, **settings)
     return Runner(env, agent, seed=seed)
 
 
@@ -41,9 +43,6 @@ def bench(
     ``robot_minutes`` timed. The real-time case continues the c0 = 100 run for
     ``real_time_seconds`` of wall-clock time.
     """
-    from felis.runner import RealTimeClock
-    from felis.runs import versions
-
     machine = versions()
     machine.pop("command")
     affinity = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None

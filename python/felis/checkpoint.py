@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import re
 import zipfile
 from pathlib import Path
@@ -27,13 +26,25 @@ from typing import Any
 
 import numpy as np
 
-from felis._core import CheckpointError
+from felis._core import Agent, CheckpointError
+from felis.atomic import atomic_file
+from felis.config import Config
 
-__all__ = ["FORMAT_VERSION", "CheckpointStore", "read_checkpoint", "write_checkpoint"]
+__all__ = [
+    "CHECKPOINTS_DIR",
+    "FORMAT_VERSION",
+    "CheckpointStore",
+    "load_agent",
+    "policy_source",
+    "read_checkpoint",
+    "write_checkpoint",
+]
 
 FORMAT_VERSION = 1
 _META = "checkpoint.json"
 _AGENT = "agent.bin"
+#: The folder of a run folder that holds its checkpoints.
+CHECKPOINTS_DIR = "checkpoints"
 _NAME = re.compile(r"^step-(\d{12})\.ckpt$")
 
 
@@ -66,37 +77,14 @@ def _decode(obj: Any) -> Any:
 
 
 def write_checkpoint(path: str | Path, meta: dict[str, Any], agent_bytes: bytes) -> Path:
-    """Writes a checkpoint atomically: a temporary file, fsync'ed, renamed over ``path``."""
+    """Writes a checkpoint atomically (:func:`felis.atomic.atomic_file`)."""
     path = Path(path)
     text = json.dumps({"format": FORMAT_VERSION, **_encode(meta)}, allow_nan=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED) as archive:
-                archive.writestr(_META, text)
-                archive.writestr(_AGENT, agent_bytes)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
+    with atomic_file(path) as f:
+        with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED) as archive:
+            archive.writestr(_META, text)
+            archive.writestr(_AGENT, agent_bytes)
     return path
-
-
-def _fsync_dir(directory: Path) -> None:
-    # The rename itself is durable only once the directory is; not every platform allows it.
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], bytes]:
@@ -161,3 +149,38 @@ class CheckpointStore:
             match = _NAME.match(path.name)
             if match and int(match.group(1)) > step:
                 path.unlink(missing_ok=True)
+
+
+def load_agent(path: str | Path, *, kernels: str = "auto") -> tuple[Agent, dict[str, Any]]:
+    """The agent of a checkpoint file or of a run folder's latest checkpoint, and the
+    checkpoint's metadata.
+
+    Raises:
+        CheckpointError: no checkpoint there, or a damaged one.
+    """
+    path = Path(path)
+    if path.is_dir():
+        store = CheckpointStore(path / CHECKPOINTS_DIR)
+        if not store.directory.is_dir():
+            raise CheckpointError(f"{path} is not a felis run folder (no {CHECKPOINTS_DIR}/)")
+        latest = store.latest()
+        if latest is None:
+            raise CheckpointError(f"run folder {path} has no checkpoint yet")
+        path = latest
+    meta, agent_bytes = read_checkpoint(path)
+    try:
+        agent = Agent.from_bytes(agent_bytes, kernels=kernels)
+    except ValueError as err:
+        raise CheckpointError(f"{path}: {err}") from None
+    return agent, meta
+
+
+def policy_source(source: Any, *, kernels: str = "auto") -> tuple[Agent, Config | None, int | None]:
+    """An agent, its run's config and the run's step count at the checkpoint, from an
+    :class:`felis.Agent` (config and steps are ``None``), a run folder or a checkpoint file."""
+    if isinstance(source, Agent):
+        return source, None, None
+    path = Path(source)
+    agent, meta = load_agent(path, kernels=kernels)
+    config = Config.from_toml(meta["config"], source=f"{path} (config)")
+    return agent, config, int(meta["runner"]["steps"])

@@ -24,12 +24,15 @@ A run folder's ``config.toml`` also has a ``[versions]`` table (felis, Python, N
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args, get_type_hints
+
+import tomli_w
+
+from felis._core import algorithms
 
 __all__ = [
     "CLOCKS",
@@ -37,7 +40,6 @@ __all__ = [
     "SETTINGS",
     "Config",
     "ConfigError",
-    "dumps_toml",
     "load_config",
     "parse_toml",
 ]
@@ -66,17 +68,7 @@ SETTINGS: dict[str, tuple[str, bool]] = {
     "b": ("b, the cap of the cumulative density-ratio product (replay)", False),
 }
 
-_RUN_KEYS = {
-    "algorithm": str,
-    "env": str,
-    "seed": int,
-    "clock": str,
-    "robot_hours": float,
-    "steps": int,
-    "checkpoint_minutes": float,
-    "keep_checkpoints": int,
-    "kernels": str,
-}
+_TABLES = ("settings", "env_options")  # the fields that are TOML tables of their own
 _KERNELS = ("auto", "avx512", "avx2+fma", "baseline")
 
 
@@ -121,12 +113,9 @@ class Config:
         Settings are checked by :class:`felis.Agent` itself, whose messages name the setting
         and its range.
         """
-        import felis
-
-        if self.algorithm not in felis.algorithms():
+        if self.algorithm not in algorithms():
             raise ConfigError(
-                f"unknown algorithm {self.algorithm!r}; choose one of "
-                + ", ".join(felis.algorithms())
+                f"unknown algorithm {self.algorithm!r}; choose one of " + ", ".join(algorithms())
             )
         if self.clock not in CLOCKS:
             raise ConfigError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
@@ -172,41 +161,41 @@ class Config:
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)
 
+    def spelt_out(self, settings: dict[str, float]) -> Config:
+        """This run with nothing left to felis' defaults: every setting (``settings``, e.g.
+        ``agent.settings``) and the budget, so that its config.toml means the same to a later
+        felis."""
+        hours = self.robot_hours
+        if hours is None and self.steps is None:
+            hours = DEFAULT_ROBOT_HOURS
+        return self.replace(robot_hours=hours, settings=dict(settings))
+
     # -- TOML ---------------------------------------------------------------------------
-    def to_toml(
-        self,
-        *,
-        full_settings: dict[str, float] | None = None,
-        versions: dict[str, Any] | None = None,
-    ) -> str:
-        """The configuration as TOML; ``full_settings`` (e.g. ``agent.settings``) writes every
-        setting, so that the file does not depend on the defaults of a later felis."""
-        run: dict[str, Any] = {
-            "algorithm": self.algorithm,
-            "env": self.env,
-            "seed": self.seed,
-            "clock": self.clock,
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """The TOML document's tables: ``run`` (every field that is set), ``settings`` and
+        ``env_options``; :meth:`from_dict` reads them back to an equal Config."""
+        run = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name not in _TABLES and getattr(self, f.name) is not None
         }
-        if self.steps is not None:
-            run["steps"] = self.steps
-        else:
-            run["robot_hours"] = (
-                DEFAULT_ROBOT_HOURS if self.robot_hours is None else float(self.robot_hours)
-            )
-        run["checkpoint_minutes"] = float(self.checkpoint_minutes)
-        run["keep_checkpoints"] = self.keep_checkpoints
-        run["kernels"] = self.kernels
-        tables: dict[str, dict[str, Any]] = {
-            "run": run,
-            "settings": dict(full_settings if full_settings is not None else self.settings),
-            "env_options": dict(self.env_options),
-        }
+        return {"run": run, "settings": dict(self.settings), "env_options": dict(self.env_options)}
+
+    def to_toml(self, *, versions: dict[str, Any] | None = None) -> str:
+        """The configuration as TOML, with a ``[versions]`` table if ``versions`` are given
+        (ignored when it is read back)."""
+        tables: dict[str, Any] = self.to_dict()
         if versions:
             tables["versions"] = dict(versions)
         header = (
             "# felis run configuration. Repeat the run with: felis train --config config.toml\n"
         )
-        return header + dumps_toml(tables)
+        return header + tomli_w.dumps(tables)
+
+    @classmethod
+    def from_toml(cls, text: str, *, source: str = "config") -> Config:
+        """Reads :meth:`to_toml`'s text (``source`` names it in errors)."""
+        return cls.from_dict(parse_toml(text, source=source), source=source)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, source: str = "config") -> Config:
@@ -245,6 +234,14 @@ class Config:
             raise ConfigError(f"{source}: {err}") from None
 
 
+#: The ``[run]`` table's keys and types: every field of :class:`Config` but its tables.
+_RUN_KEYS: dict[str, type] = {
+    name: next(kind for kind in (str, int, float) if hint is kind or kind in get_args(hint))
+    for name, hint in get_type_hints(Config).items()
+    if name not in _TABLES
+}
+
+
 def _typed(where: str, value: Any, kind: type) -> Any:
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -274,42 +271,4 @@ def load_config(path: str | Path) -> Config:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigError(f"cannot read config {path}: {err}") from None
-    return Config.from_dict(parse_toml(text, source=str(path)), source=str(path))
-
-
-# -- writing TOML (the subset felis needs: tables of scalars and lists of scalars) -------------
-def _toml_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        text = repr(value)  # the shortest text that reads back to the same float
-        return text if any(c in text for c in ".en") else text + ".0"
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False)  # JSON's escapes are TOML's
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    raise TypeError(f"cannot write {type(value).__name__} {value!r} as TOML")
-
-
-def _toml_key(key: str) -> str:
-    bare = key.replace("_", "").replace("-", "").isalnum() and key.isascii()
-    return key if bare else json.dumps(key)
-
-
-def dumps_toml(tables: dict[str, dict[str, Any]]) -> str:
-    """Writes tables of scalars (and lists of scalars) as TOML."""
-    parts = []
-    for name, table in tables.items():
-        lines = [f"[{_toml_key(name)}]"]
-        for key, value in table.items():
-            if isinstance(value, dict):
-                raise TypeError(f"nested table {name}.{key} is not supported")
-            lines.append(f"{_toml_key(key)} = {_toml_value(value)}")
-        parts.append("\n".join(lines) + "\n")
-    return "\n".join(parts)
+    return Config.from_toml(text, source=str(path))

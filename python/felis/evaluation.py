@@ -8,16 +8,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-import felis
-from felis.config import Config, parse_toml
+from felis import envs
+from felis._core import Agent, CheckpointError
+from felis.checkpoint import policy_source
 from felis.runner import SPEED_KEYS
 
-__all__ = ["EvalTrial", "Evaluation", "evaluate", "policy_source"]
+__all__ = ["EvalTrial", "Evaluation", "evaluate"]
 
 #: Seed of the first evaluation trial: far from the small seeds runs are trained with.
 EVAL_SEED = 1_000_000
@@ -65,21 +65,6 @@ class Evaluation:
         }
 
 
-def policy_source(
-    source: Any, *, kernels: str = "auto"
-) -> tuple[felis.Agent, Config | None, int | None]:
-    """An agent, its run's config and the run's step count at the checkpoint, from an
-    :class:`felis.Agent` (config and steps are ``None``), a run folder or a checkpoint file."""
-    if isinstance(source, felis.Agent):
-        return source, None, None
-    from felis.training import load_agent  # training imports this module's users
-
-    path = Path(source)
-    agent, meta = load_agent(path, kernels=kernels)
-    config = Config.from_dict(parse_toml(meta["config"], source=f"{path} (config)"))
-    return agent, config, int(meta["runner"]["steps"])
-
-
 def evaluate(
     source: Any,
     *,
@@ -92,7 +77,7 @@ def evaluate(
     """Runs the mean action of a policy for ``trials`` trials.
 
     Args:
-        source: A :class:`felis.Agent`, a run folder (its latest checkpoint) or a checkpoint.
+        source: A :class:`Agent`, a run folder (its latest checkpoint) or a checkpoint.
         trials: How many trials.
         seed: Seed of the first trial's reset; later trials continue the environment's RNG.
         env: Environment id; the run's by default (required for a bare agent).
@@ -106,10 +91,10 @@ def evaluate(
     if env_id is None:
         raise ValueError("evaluating a bare agent needs env=... (an environment id)")
     options = env_options if env_options is not None else (config.env_options if config else {})
-    environment = felis.envs.make(env_id, **options)
+    environment = envs.make(env_id, **options)
     obs_dim, act_dim = environment.observation_space.shape[0], environment.action_space.shape[0]
     if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
-        raise felis.CheckpointError(
+        raise CheckpointError(
             f"the agent is for {agent.obs_dim} observations and {agent.act_dim} actions; "
             f"{env_id} has {obs_dim} and {act_dim}"
         )
@@ -124,7 +109,7 @@ def evaluate(
     return result
 
 
-def _trial(env: Any, agent: felis.Agent, obs: Any, info: dict[str, Any], max_steps: int | None):
+def _trial(env: Any, agent: Agent, obs: Any, info: dict[str, Any], max_steps: int | None):
     start_x = info.get("x_position", math.nan)
     rewards, speeds, steps, fell = 0.0, 0.0, 0, False
     speed_key = None

@@ -28,6 +28,10 @@ from typing import Any
 
 import numpy as np
 
+from felis import envs
+from felis.atomic import atomic_file
+from felis.checkpoint import policy_source
+
 __all__ = ["export_policy", "load_policy"]
 
 
@@ -38,9 +42,6 @@ def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> P
     ``algorithm``, ``env`` and, for environments behind the action adapter, ``action_low``,
     ``action_high`` and ``action_scale``.
     """
-    import felis
-    from felis.evaluation import policy_source
-
     agent, config, _ = policy_source(source)
     env_id = env or (config.env if config else "")
     params = agent.policy_parameters()
@@ -53,10 +54,10 @@ def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> P
         "algorithm": np.str_(agent.algorithm),
         "env": np.str_(env_id),
     }
-    if env_id and env_id != felis.envs.HALF_CHEETAH_ID:
-        environment = felis.envs.make(env_id, **(config.env_options if config else {}))
+    if env_id and env_id != envs.HALF_CHEETAH_ID:
+        environment = envs.make(env_id, **(config.env_options if config else {}))
         try:
-            if isinstance(environment, felis.envs.ScaleAction):
+            if isinstance(environment, envs.ScaleAction):
                 box = environment.env.action_space
                 arrays["action_low"] = box.low.astype(np.float64)
                 arrays["action_high"] = box.high.astype(np.float64)
@@ -67,9 +68,8 @@ def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> P
     if path.suffix != ".npz":
         raise ValueError(f"the policy file must end in .npz, got {path.name!r}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
+    with atomic_file(path) as f:
+        np.savez(f, **arrays)
     return path
 
 

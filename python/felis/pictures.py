@@ -8,6 +8,12 @@ from typing import Any
 
 import numpy as np
 
+from felis import envs
+from felis.checkpoint import policy_source
+from felis.envs.render import filmstrip as draw_filmstrip
+from felis.envs.render import save_clip, save_pose_clip
+from felis.runner import control_period
+
 __all__ = ["render_trial"]
 
 
@@ -47,12 +53,6 @@ def render_trial(
     Returns:
         The paths written, by kind (``"video"``, ``"filmstrip"``).
     """
-    import felis
-    from felis.envs.render import filmstrip as draw_filmstrip
-    from felis.envs.render import save_clip, save_pose_clip
-    from felis.evaluation import policy_source
-    from felis.runner import control_period
-
     if renderer not in ("stick", "mujoco"):
         raise ValueError(f"renderer must be 'stick' or 'mujoco', got {renderer!r}")
     if video is None and filmstrip is None:
@@ -62,11 +62,11 @@ def render_trial(
     if env_id is None:
         raise ValueError("rendering a bare agent needs env=... (an environment id)")
     options = dict(config.env_options) if config and env_id == config.env else {}
-    half_cheetah = env_id == felis.envs.HALF_CHEETAH_ID
+    half_cheetah = env_id == envs.HALF_CHEETAH_ID
     use_frames = not half_cheetah or renderer == "mujoco"
     if use_frames:
         options["render_mode"] = "rgb_array"
-    environment = felis.envs.make(env_id, **options)
+    environment = envs.make(env_id, **options)
     dt = control_period(environment)
     if not start >= 0:
         raise ValueError(f"start must be >= 0 seconds, got {start!r}")

@@ -20,17 +20,21 @@ import datetime
 import os
 import platform
 import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from felis.checkpoint import CheckpointStore
+from felis import atomic
+from felis._core import __version__, kernel_name
+from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore
 from felis.config import Config, ConfigError, load_config
 from felis.runner import TRIAL_COLUMNS, Trial
 
 __all__ = ["RunFolder", "TensorBoardLog", "TrialLog", "default_run_dir", "versions"]
 
+_PACKAGE = Path(__file__).parent  # felis' own folder
 CONFIG_FILE = "config.toml"
 TRIALS_FILE = "trials.csv"
 
@@ -48,15 +52,13 @@ def versions(kernels: str | None = None) -> dict[str, str]:
     import mujoco
     import numpy
 
-    import felis
-
     out = {
-        "felis": felis.__version__,
+        "felis": __version__,
         "python": platform.python_version(),
         "numpy": numpy.__version__,
         "gymnasium": gymnasium.__version__,
         "mujoco": mujoco.__version__,
-        "kernels": kernels or felis.kernel_name("auto"),
+        "kernels": kernels or kernel_name("auto"),
         "platform": platform.platform(),
         "cpu": cpu_model(),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
@@ -68,15 +70,10 @@ def versions(kernels: str | None = None) -> dict[str, str]:
     return out
 
 
-def source_commit() -> str | None:
+def source_commit(package: Path = _PACKAGE) -> str | None:
     """The git commit felis runs from (``-dirty`` with uncommitted changes) when it is installed
     from a checkout of felis, as in development; None otherwise (an installed wheel, even one in a
-    virtual environment inside some other git repository)."""
-    import subprocess
-
-    import felis
-
-    package = Path(felis.__file__).parent
+    virtual environment inside some other git repository). ``package``: felis' folder."""
 
     def git(*args: str) -> str | None:
         try:
@@ -103,12 +100,6 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 class RunFolder:
@@ -161,10 +152,10 @@ class RunFolder:
         return load_config(self.config_path)
 
     def write_config(self, text: str) -> None:
-        _atomic_write_text(self.config_path, text)
+        atomic.write_text(self.config_path, text)
 
     def checkpoints(self, keep: int = 3) -> CheckpointStore:
-        return CheckpointStore(self.path / "checkpoints", keep=keep)
+        return CheckpointStore(self.path / CHECKPOINTS_DIR, keep=keep)
 
 
 class TrialLog:
@@ -205,7 +196,7 @@ class TrialLog:
         if not kept[-1].endswith("\n"):  # a row cut short by a crash
             raise ConfigError(f"{self.path}: row {rows} is incomplete")
         self._header = next(csv.reader([kept[0]]))
-        _atomic_write_text(self.path, "".join(kept))
+        atomic.write_text(self.path, "".join(kept))
 
     def append(self, trial: Trial) -> None:
         row = trial.row()

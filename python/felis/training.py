@@ -26,15 +26,15 @@ from typing import Any
 
 import numpy as np
 
-import felis
-from felis._core import CheckpointError
-from felis.checkpoint import CheckpointStore, read_checkpoint
-from felis.config import Config, ConfigError
+from felis import atomic, envs
+from felis._core import Agent, CheckpointError
+from felis.checkpoint import CheckpointStore, load_agent
+from felis.config import Config, ConfigError, parse_toml
 from felis.progress import Progress
 from felis.runner import RealTimeClock, Runner, SimulatedClock, Trial
 from felis.runs import RunFolder, TensorBoardLog, TrialLog, versions
 
-__all__ = ["TrainResult", "load_agent", "make_agent", "make_env", "resume", "train"]
+__all__ = ["TrainResult", "make_agent", "make_env", "resume", "train"]
 
 
 @dataclass
@@ -54,7 +54,7 @@ class TrainResult:
         replays: Replays done in this call.
     """
 
-    agent: felis.Agent
+    agent: Agent
     trials: list[Trial]
     run_dir: Path | None
     steps: int
@@ -79,7 +79,7 @@ class TrainResult:
 def make_env(config: Config) -> Any:
     """The run's environment; a bad id or option raises :class:`ConfigError`."""
     try:
-        return felis.envs.make(config.env, **config.env_options)
+        return envs.make(config.env, **config.env_options)
     except (ValueError, TypeError) as err:
         raise ConfigError(str(err).splitlines()[0]) from None
     except Exception as err:  # Gymnasium raises its own error types for bad ids and versions
@@ -96,11 +96,11 @@ def _dims(env: Any) -> tuple[int, int]:
     return int(obs[0]), int(act[0])
 
 
-def make_agent(config: Config, env: Any) -> felis.Agent:
+def make_agent(config: Config, env: Any) -> Agent:
     """A new agent for ``env``; a setting out of range raises :class:`ConfigError`."""
     obs_dim, act_dim = _dims(env)
     try:
-        return felis.Agent(
+        return Agent(
             config.algorithm,
             obs_dim,
             act_dim,
@@ -125,25 +125,7 @@ def _exact_anywhere(env: Any) -> bool:
     return hasattr(getattr(env, "unwrapped", env), "get_state")
 
 
-def load_agent(path: str | Path, *, kernels: str = "auto") -> tuple[felis.Agent, dict[str, Any]]:
-    """The agent of a checkpoint file or of a run folder's latest checkpoint, and the
-    checkpoint's metadata."""
-    path = Path(path)
-    if path.is_dir():
-        store = RunFolder.open(path).checkpoints()
-        latest = store.latest()
-        if latest is None:
-            raise CheckpointError(f"run folder {path} has no checkpoint yet")
-        path = latest
-    meta, agent_bytes = read_checkpoint(path)
-    try:
-        agent = felis.Agent.from_bytes(agent_bytes, kernels=kernels)
-    except ValueError as err:
-        raise CheckpointError(f"{path}: {err}") from None
-    return agent, meta
-
-
-def _check_match(what: str, agent: felis.Agent, config: Config, env: Any) -> None:
+def _check_match(what: str, agent: Agent, config: Config, env: Any) -> None:
     obs_dim, act_dim = _dims(env)
     if agent.algorithm != config.algorithm:
         raise CheckpointError(
@@ -173,7 +155,7 @@ class _Session:
         self,
         config: Config,
         env: Any,
-        agent: felis.Agent,
+        agent: Agent,
         folder: RunFolder | None,
         *,
         on_trial_end: Callable[[Trial], bool | None] | None,
@@ -377,13 +359,12 @@ def train(
     config.validate()
     env = make_env(config)
     agent = make_agent(config, env)
+    config = config.spelt_out(agent.settings)
     folder = None
     if run_dir is not None:
         RunFolder.check_new(run_dir, force=force)
         folder = RunFolder.create(run_dir, force=force)
-        folder.write_config(
-            config.to_toml(full_settings=agent.settings, versions=versions(agent.kernels))
-        )
+        folder.write_config(config.to_toml(versions=versions(agent.kernels)))
     session = _Session(
         config,
         env,
@@ -421,6 +402,7 @@ def resume(
         CheckpointError: no checkpoint, a damaged one, or one of another run.
     """
     folder = RunFolder.open(run_dir)
+    atomic.remove_leftovers(folder.path)  # of writes that a crash cut short
     config = folder.read_config()
     if robot_hours is not None or steps is not None:
         config = config.replace(robot_hours=robot_hours, steps=steps).validate()
@@ -429,20 +411,17 @@ def resume(
     latest = store.latest()
     if latest is None:
         raise CheckpointError(f"run folder {folder.path} has no checkpoint to resume from")
-    meta, agent_bytes = read_checkpoint(latest)
+    agent, meta = load_agent(latest, kernels=config.kernels)
     if meta.get("algorithm") != config.algorithm or meta.get("env_id") != config.env:
         raise CheckpointError(
             f"{latest} is a checkpoint of {meta.get('algorithm')} on {meta.get('env_id')}, "
             f"but {folder.config_path} says {config.algorithm} on {config.env}"
         )
-    try:
-        agent = felis.Agent.from_bytes(agent_bytes, kernels=config.kernels)
-    except ValueError as err:
-        raise CheckpointError(f"{latest}: {err}") from None
     _check_match(str(latest), agent, config, env)
     if robot_hours is not None or steps is not None:
         text = folder.config_path.read_text(encoding="utf-8")
-        folder.write_config(_with_budget(text, config))
+        recorded = parse_toml(text, source=str(folder.config_path)).get("versions")
+        folder.write_config(config.to_toml(versions=recorded))
     session = _Session(
         config,
         env,
@@ -457,24 +436,3 @@ def resume(
         resume_meta=meta,
     )
     return session.run()
-
-
-def _with_budget(text: str, new: Config) -> str:
-    # Rewrites only the budget line of config.toml, keeping its settings and versions as they are.
-    lines = [
-        line
-        for line in text.splitlines()
-        if not line.startswith("robot_hours =") and not line.startswith("steps =")
-    ]
-    budget = (
-        f"steps = {new.steps}"
-        if new.steps is not None
-        else f"robot_hours = {float(new.robot_hours or 0.0)!r}"
-    )
-    out, inserted = [], False
-    for line in lines:
-        out.append(line)
-        if not inserted and line.startswith("clock ="):
-            out.append(budget)
-            inserted = True
-    return "\n".join(out) + "\n"

@@ -18,6 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from felis.checkpoint import load_agent  # noqa: E402
+from felis.envs.render import filmstrip, record_poses  # noqa: E402
 from felis.experiments.analysis import (  # noqa: E402
     Run,
     bootstrap_median,
@@ -107,9 +109,6 @@ def curves_figure(
 def gaits_figure(snapshots: Mapping[str, Path], path: str | Path, seed: int = 1) -> Path:
     """Fig. 3: the mean policy's gait at each snapshot (label -> agent checkpoint)."""
     import gymnasium as gym
-
-    from felis.envs.render import filmstrip, record_poses
-    from felis.training import load_agent
 
     fig, axes = plt.subplots(
         len(snapshots), 1, figsize=(11, 2.2 * len(snapshots)), dpi=100, squeeze=False

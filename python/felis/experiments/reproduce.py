@@ -13,6 +13,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from felis import atomic
 from felis.experiments import paper
 from felis.experiments.analysis import first_crossing
 from felis.experiments.report import (
@@ -23,7 +24,15 @@ from felis.experiments.report import (
     results_table,
     runs_table,
 )
-from felis.experiments.sweep import SWEEP_FILE, Outcome, Report, Sweep, is_finished, run_sweep
+from felis.experiments.sweep import (
+    SWEEP_FILE,
+    Outcome,
+    Report,
+    Sweep,
+    is_finished,
+    read_sweep,
+    run_sweep,
+)
 
 
 def add_parser(sub: Any) -> None:
@@ -81,10 +90,9 @@ def add_parser(sub: Any) -> None:
 
 def _extended(folder: Path) -> tuple[str, ...]:
     # BAC runs already continued past 42 hours, as the sweep folder records them.
-    path = folder / SWEEP_FILE
-    if not path.exists():
+    sweep = read_sweep(folder)
+    if sweep is None:
         return ()
-    sweep = Sweep.from_json(path.read_text(encoding="utf-8"))
     return tuple(
         s.name
         for s in sweep.runs
@@ -142,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
                 "run the same command again to retry them",
                 file=sys.stderr,
             )
-    write_report(folder, Path(args.results_dir), args)
+    write_report(folder, Path(args.results_dir), args.experiment)
     return 0
 
 
@@ -157,14 +165,14 @@ def budgets(sweep: Sweep) -> str:
     )
 
 
-def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
-    """Figures, the table and compressed per-trial CSVs of what `folder` holds."""
-    definition = folder / SWEEP_FILE
-    if not definition.exists():
+def write_report(folder: Path, out: Path, experiment: str) -> None:
+    """Figures, the table and compressed per-trial CSVs of what the sweep `folder` holds, into
+    `out`; `experiment` (one of :data:`paper.EXPERIMENTS`) is named in the table's command."""
+    sweep = read_sweep(folder)
+    if sweep is None:
         raise ValueError(
             f"{folder} holds no sweep yet: run 'felis reproduce' without --report-only"
         )
-    sweep = Sweep.from_json(definition.read_text(encoding="utf-8"))
     # Only finished runs enter the figures and the table; the others are listed with how far
     # they got, so that a run in progress is neither dropped nor mistaken for a finished one.
     finished = [s.name for s in sweep.runs if is_finished(s, folder / "runs" / s.name)]
@@ -182,7 +190,7 @@ def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
     for name in runs:
         data = (folder / "runs" / name / "trials.csv").read_bytes()
         # mtime 0: the same trials give the same bytes, so an unchanged run shows no git diff
-        (out / "runs" / f"{name}.csv.gz").write_bytes(gzip.compress(data, mtime=0))
+        atomic.write_bytes(out / "runs" / f"{name}.csv.gz", gzip.compress(data, mtime=0))
 
     def group(prefix: str) -> list:
         return [r for n, r in runs.items() if n.startswith(prefix)]
@@ -236,7 +244,7 @@ def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
     table = results_table(
         groups, level=paper.LEVEL, window=paper.WINDOW, baseline="BAC", missing=missing
     )
-    command = " ".join(["felis reproduce", args.experiment, "--sweep-dir", str(folder)])
+    command = " ".join(["felis reproduce", experiment, "--sweep-dir", str(folder)])
     text = [
         "# Results of the paper's experiments on felis/HalfCheetah-v0",
         "",
@@ -251,5 +259,5 @@ def write_report(folder: Path, out: Path, args: argparse.Namespace) -> None:
         runs_table(groups, level=paper.LEVEL, window=paper.WINDOW),
         "Figures: " + (", ".join(p.name for p in made) or "none yet") + ".",
     ]
-    (out / "results.md").write_text("\n".join(text) + "\n", encoding="utf-8")
+    atomic.write_text(out / "results.md", "\n".join(text) + "\n")
     print(f"wrote {out}/results.md and {len(made)} figures", flush=True)

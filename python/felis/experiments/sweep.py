@@ -1,6 +1,7 @@
 """Sweeps: many runs over seeds and settings, resumable, on a process pool or on Ray.
 
-A sweep folder holds ``sweep.json`` (the runs it is made of), ``runs/<name>/`` (one felis run
+A sweep folder holds ``sweep.toml`` (the runs it is made of: each one's full configuration, as
+in a run folder's config.toml), ``runs/<name>/`` (one felis run
 folder each) and ``status.json`` (what happened to each run). Running a sweep again skips the
 finished runs, resumes the interrupted ones from their checkpoints, and retries the failed ones;
 a run that failed is reported, never left out silently.
@@ -17,14 +18,21 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from multiprocessing import get_context
+from multiprocessing import active_children, get_context
 from pathlib import Path
 from typing import Any
 
-from felis.config import Config
+import tomli_w
+
+from felis import atomic
+from felis.checkpoint import CheckpointStore
+from felis.config import Config, parse_toml
+from felis.runner import control_period
+from felis.training import make_env, resume, train
 
 DONE = "DONE.json"
-SWEEP_FILE = "sweep.json"
+SWEEP_FILE = "sweep.toml"
+OLD_SWEEP_FILE = "sweep.json"  # felis 0.1's definition (a subset of each config): read, replaced
 STOP = "STOP"  # made by a stopped sweep, removed when it runs again
 
 
@@ -45,35 +53,48 @@ class Sweep:
     name: str
     runs: tuple[RunSpec, ...]
 
-    def to_json(self) -> str:
-        runs = {}
-        for spec in self.runs:
-            c = spec.config
-            runs[spec.name] = {
-                "run": {
-                    "algorithm": c.algorithm,
-                    "env": c.env,
-                    "seed": c.seed,
-                    "robot_hours": c.robot_hours,
-                    "checkpoint_minutes": c.checkpoint_minutes,
-                },
-                "settings": dict(c.settings),
-                "snapshots_at": list(spec.snapshots_at),
-            }
-        return json.dumps({"sweep": self.name, "runs": runs}, indent=1)
+    def to_toml(self) -> str:
+        """The sweep as TOML: a ``[runs.<name>]`` table per run with its config's tables
+        (:meth:`Config.to_dict`) and ``snapshots_at``."""
+        runs = {
+            spec.name: {"snapshots_at": list(spec.snapshots_at), **spec.config.to_dict()}
+            for spec in self.runs
+        }
+        return tomli_w.dumps({"sweep": self.name, "runs": runs})
 
     @classmethod
-    def from_json(cls, text: str, source: str = SWEEP_FILE) -> Sweep:
+    def from_toml(cls, text: str, source: str = SWEEP_FILE) -> Sweep:
+        """Reads :meth:`to_toml`'s text."""
+        return cls.from_dict(parse_toml(text, source=source), source)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = SWEEP_FILE) -> Sweep:
+        """Builds a Sweep from parsed TOML (or the JSON of :data:`OLD_SWEEP_FILE`)."""
         try:
-            data = json.loads(text)
             runs = []
             for name, table in data["runs"].items():
                 table = dict(table)
                 snapshots = tuple(table.pop("snapshots_at", ()))
-                runs.append(RunSpec(name, Config.from_dict(table, source=source), snapshots))
+                config = Config.from_dict(table, source=f"{source}: runs.{name}")
+                runs.append(RunSpec(name, config, snapshots))
             return cls(str(data["sweep"]), tuple(runs))
         except (ValueError, KeyError, TypeError, AttributeError) as err:
             raise ValueError(f"{source} is not a felis sweep definition ({err})") from None
+
+
+def read_sweep(folder: str | Path) -> Sweep | None:
+    """The sweep a sweep folder holds, or ``None`` for a folder without one."""
+    path = Path(folder) / SWEEP_FILE
+    if path.exists():
+        return Sweep.from_toml(path.read_text(encoding="utf-8"), str(path))
+    old = Path(folder) / OLD_SWEEP_FILE
+    if old.exists():
+        try:
+            data = json.loads(old.read_text(encoding="utf-8"))
+        except ValueError as err:
+            raise ValueError(f"{old} is not a felis sweep definition ({err})") from None
+        return Sweep.from_dict(data, str(old))
+    return None
 
 
 @dataclass
@@ -99,29 +120,21 @@ class Report:
         return all(o.state in ("finished", "skipped") for o in self.outcomes)
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def prepare(sweep: Sweep, folder: str | Path) -> Path:
     """Creates the sweep folder, or checks that an existing one holds this same sweep."""
     folder = Path(folder)
+    atomic.remove_leftovers(folder, recursive=False)  # of writes that a crash cut short
+    existing = read_sweep(folder)
+    if existing is not None and not _extends(sweep, existing):
+        raise ValueError(
+            f"{folder} holds another sweep ('{existing.name}', {len(existing.runs)} runs): "
+            "give a new --sweep-dir, or delete that folder to start over"
+        )
+    (folder / "runs").mkdir(parents=True, exist_ok=True)
     definition = folder / SWEEP_FILE
-    if definition.exists():
-        existing = Sweep.from_json(definition.read_text(encoding="utf-8"), str(definition))
-        if not _extends(sweep, existing):
-            raise ValueError(
-                f"{folder} holds another sweep ('{existing.name}', {len(existing.runs)} runs): "
-                "give a new --sweep-dir, or delete that folder to start over"
-            )
-        if sweep != existing:
-            _atomic_write(definition, sweep.to_json())
-    else:
-        (folder / "runs").mkdir(parents=True, exist_ok=True)
-        _atomic_write(definition, sweep.to_json())
-    (folder / "runs").mkdir(exist_ok=True)
+    if sweep != existing or not definition.exists():
+        atomic.write_text(definition, sweep.to_toml())
+    (folder / OLD_SWEEP_FILE).unlink(missing_ok=True)
     return folder
 
 
@@ -149,7 +162,8 @@ def is_finished(spec: RunSpec, run_dir: Path) -> bool:
     if not done.exists():
         return False
     record = json.loads(done.read_text(encoding="utf-8"))
-    return record.get("robot_hours") == spec.config.robot_hours
+    budget = (record.get("robot_hours"), record.get("steps"))
+    return budget == (spec.config.robot_hours, spec.config.steps)
 
 
 def _snapshot_hook(spec: RunSpec, run_dir: Path) -> Callable[[Path], None] | None:
@@ -157,9 +171,6 @@ def _snapshot_hook(spec: RunSpec, run_dir: Path) -> Callable[[Path], None] | Non
     gaits); periodic checkpoints fall on them when they are multiples of the period."""
     if not spec.snapshots_at:
         return None
-    from felis.runner import control_period
-    from felis.training import make_env
-
     dt = control_period(make_env(spec.config))
     wanted = {int(round(h * 3600 / dt)): h for h in spec.snapshots_at}
 
@@ -169,9 +180,8 @@ def _snapshot_hook(spec: RunSpec, run_dir: Path) -> Callable[[Path], None] | Non
             # made here, not before: the run folder must not exist before felis.train makes it
             (run_dir / "snapshots").mkdir(exist_ok=True)
             target = run_dir / "snapshots" / f"agent-{wanted[step]:g}h.ckpt"
-            tmp = target.with_name(target.name + ".tmp")
-            shutil.copyfile(checkpoint, tmp)
-            os.replace(tmp, target)
+            with open(checkpoint, "rb") as source, atomic.atomic_file(target) as copy:
+                shutil.copyfileobj(source, copy)
 
     return hook
 
@@ -179,9 +189,6 @@ def _snapshot_hook(spec: RunSpec, run_dir: Path) -> Callable[[Path], None] | Non
 def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
     """Trains, resumes or skips one run; an error becomes a "failed" outcome, not a crash of the
     sweep."""
-    import felis
-    from felis.checkpoint import CheckpointStore
-
     run_dir = Path(run_dir)
     try:
         if is_finished(spec, run_dir):
@@ -189,32 +196,34 @@ def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
         hook = _snapshot_hook(spec, run_dir)
         started = (run_dir / "config.toml").exists()
         if started and CheckpointStore(run_dir / "checkpoints").latest() is not None:
-            result = felis.resume(run_dir, robot_hours=spec.config.robot_hours, on_checkpoint=hook)
+            budget = {"robot_hours": spec.config.robot_hours, "steps": spec.config.steps}
+            result = resume(run_dir, **budget, on_checkpoint=hook)
         else:
             # A folder without a checkpoint holds nothing worth keeping: start it over.
-            result = felis.train(spec.config, run_dir=run_dir, force=started, on_checkpoint=hook)
+            result = train(spec.config, run_dir=run_dir, force=started, on_checkpoint=hook)
         if result.stopped != "budget":
             return Outcome(
                 spec.name, "stopped", result.robot_time / 3600, result.wall_time, result.stopped
             )
         record = {
             "robot_hours": spec.config.robot_hours,
+            "steps": spec.config.steps,
             "wall_seconds": result.wall_time,
             "trials": result.agent.trials,
         }
-        _atomic_write(run_dir / DONE, json.dumps(record))
+        atomic.write_text(run_dir / DONE, json.dumps(record))
         return Outcome(spec.name, "finished", result.robot_time / 3600, result.wall_time)
     except Exception as err:  # noqa: BLE001 - reported in status.json, never dropped
         message = f"{type(err).__name__}: {err}\n{traceback.format_exc(limit=3)}"
         return Outcome(spec.name, "failed", message=message)
 
 
-def _execute_by_name(sweep_json: str, name: str, run_dir: str) -> Outcome:
+def _execute_by_name(sweep_toml: str, name: str, run_dir: str) -> Outcome:
     # What a worker process (or a Ray task) runs: the spec travels as text. A run that a worker
     # takes up after the sweep was told to stop does not start (the pool hands out tasks ahead).
     if (Path(run_dir).parent.parent / STOP).exists():
         return Outcome(name, "stopped", message="the sweep was stopped before this run started")
-    sweep = Sweep.from_json(sweep_json)
+    sweep = Sweep.from_toml(sweep_toml)
     return execute(next(s for s in sweep.runs if s.name == name), run_dir)
 
 
@@ -229,9 +238,8 @@ def _local(jobs: list[tuple[str, str, str]], workers: int) -> Iterable[Outcome]:
             (Path(jobs[0][2]).parent.parent / STOP).touch()
             for future in futures:
                 future.cancel()
-            for process in list(getattr(pool, "_processes", {}).values()):
-                if process.is_alive():
-                    os.kill(process.pid, signal.SIGTERM)
+            for process in active_children():  # the pool's workers: a sweep starts no others
+                process.terminate()
 
         previous = signal.signal(signal.SIGTERM, stop)
         try:
@@ -301,7 +309,7 @@ def run_sweep(
             "wall_seconds": outcome.wall_seconds,
             "message": outcome.message,
         }
-        _atomic_write(status_path, json.dumps(status, indent=1, sort_keys=True))
+        atomic.write_text(status_path, json.dumps(status, indent=1, sort_keys=True))
         if on_outcome is not None:
             on_outcome(outcome)
     report.outcomes.sort(key=lambda o: o.name)

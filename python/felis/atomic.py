@@ -1,0 +1,83 @@
+"""Atomic file writes: a reader sees the old file or the new one, never half of either.
+
+Every file felis writes goes through :func:`atomic_file`: the data goes to a temporary file in
+the same folder (``.<name>.tmp<pid>``), which is fsync'ed and renamed over the target, and then
+the folder is fsync'ed so that the rename itself survives a power cut. A process killed midway
+leaves only the temporary file, which :func:`remove_leftovers` deletes at the next start.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import BinaryIO
+
+__all__ = ["atomic_file", "remove_leftovers", "temporary_name", "write_bytes", "write_text"]
+
+# `.name.tmp<pid>` as written here; also `name.tmp<pid>` and `name.tmp` of earlier felis.
+_LEFTOVER = re.compile(r"^.+\.tmp\d*$")
+
+
+def temporary_name(path: Path) -> Path:
+    """Where :func:`atomic_file` writes before the rename."""
+    return path.with_name(f".{path.name}.tmp{os.getpid()}")
+
+
+@contextmanager
+def atomic_file(path: str | Path) -> Iterator[BinaryIO]:
+    """A binary file to write ``path`` through; it replaces ``path`` only if the block ends
+    without an exception (the temporary file is removed otherwise)."""
+    path = Path(path)
+    tmp = temporary_name(path)
+    try:
+        with open(tmp, "wb") as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    """Writes ``data`` to ``path`` atomically."""
+    with atomic_file(path) as f:
+        f.write(data)
+    return Path(path)
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Writes ``text`` (UTF-8) to ``path`` atomically."""
+    return write_bytes(path, text.encode("utf-8"))
+
+
+def remove_leftovers(folder: str | Path, *, recursive: bool = True) -> list[Path]:
+    """Deletes the temporary files that writes killed midway left in ``folder`` (and its
+    subfolders); returns what it deleted. Call it only where no write is under way."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    found = folder.rglob("*") if recursive else folder.iterdir()
+    removed = [p for p in found if _LEFTOVER.match(p.name) and p.is_file()]
+    for path in removed:
+        path.unlink(missing_ok=True)
+    return removed
+
+
+def _fsync_dir(directory: Path) -> None:
+    # The rename is durable only once the folder is; not every platform can open a folder.
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
