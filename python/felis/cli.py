@@ -4,19 +4,32 @@ A thin layer over :func:`felis.train`, :func:`felis.resume`, :func:`felis.evalua
 :func:`felis.render_trial`, :func:`felis.learning_curves`, :func:`felis.export_policy` and
 :func:`felis.bench`. Bad input (an unknown algorithm or environment, a setting out of range, an
 unreadable or mismatched config or checkpoint, an existing run folder) is one line on standard
-error and exit code 2, with nothing written.
+error and exit code 2, with nothing written. Anything else is a bug in felis: its traceback is
+shown, exit code 1. ``felis --debug`` (or ``FELIS_DEBUG=1``) shows the traceback of every error.
+Ctrl-C exits with 130: during a run after a checkpoint, before it without a word more.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import traceback
 from pathlib import Path
 from typing import Any, NoReturn
 
 import felis
+from felis.bench import bench
 from felis.config import CLOCKS, SETTINGS, Config, ConfigError, load_config, parse_toml
+from felis.errors import USER_ERRORS, FelisError
+from felis.evaluation import evaluate
+from felis.experiments import reproduce
+from felis.export import export_policy
+from felis.pictures import render_trial
+from felis.plots import learning_curves
+from felis.runs import RunFolder, default_run_dir
+from felis.training import make_agent, make_env, resume, train
 
 __all__ = ["main"]
 
@@ -336,12 +349,15 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--version", action="version", version=f"felis {felis.__version__}")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="show the traceback of every error, not only of bugs (or set FELIS_DEBUG=1)",
+    )
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     _add_train(sub)
     _add_others(sub)
-    from felis.experiments import reproduce  # matplotlib and friends: only when asked for
-
     reproduce.add_parser(sub)
     return parser
 
@@ -383,13 +399,18 @@ def _settings_of(algorithm: str) -> dict[str, float]:
         return {}
 
 
-_RESUME_ALLOWED = {"robot_hours", "steps", "progress", "no_tensorboard", "resume", "command"}
+_RESUME_ALLOWED = {
+    "robot_hours",
+    "steps",
+    "progress",
+    "no_tensorboard",
+    "resume",
+    "command",
+    "debug",
+}
 
 
 def _train(args: argparse.Namespace) -> int:
-    from felis.runs import RunFolder, default_run_dir
-    from felis.training import make_agent, make_env, resume, train
-
     tensorboard: bool | str = False if args.no_tensorboard else "auto"
     if args.resume:
         given = [
@@ -454,8 +475,6 @@ def _report(result: Any, run_dir: str | Path) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from felis.evaluation import evaluate
-
     result = evaluate(
         args.source, trials=args.trials, seed=args.seed, env=args.env, max_steps=args.max_steps
     )
@@ -482,8 +501,6 @@ def _run_folder_of(source: str) -> Path:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from felis.pictures import render_trial
-
     folder = _run_folder_of(args.source)
     video = None if args.no_video else (args.video or folder / "trial.gif")
     strip = None if args.no_filmstrip else (args.filmstrip or folder / "filmstrip.png")
@@ -506,8 +523,6 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from felis.plots import learning_curves
-
     fig = learning_curves(
         args.sources,
         x=args.x,
@@ -518,23 +533,19 @@ def _plot(args: argparse.Namespace) -> int:
     )
     output = Path(args.output)
     if output.suffix.lower() not in (".png", ".pdf", ".svg"):
-        raise ValueError(f"the plot must be a .png, .pdf or .svg file, got {output.name!r}")
+        raise FelisError(f"the plot must be a .png, .pdf or .svg file, got {output.name!r}")
     fig.savefig(output, dpi=110)
     print(f"plot: {output}")
     return 0
 
 
 def _export(args: argparse.Namespace) -> int:
-    from felis.export import export_policy
-
     output = args.output or _run_folder_of(args.source) / "policy.npz"
     print(f"policy: {export_policy(args.source, output)}")
     return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from felis.bench import bench
-
     result = bench(robot_minutes=args.robot_minutes, real_time_seconds=args.real_time_seconds)
     text = json.dumps(result, indent=2)
     print(text)
@@ -544,21 +555,42 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Runs the ``felis`` command; returns its exit code."""
-    parser = build_parser()
+    """Runs the ``felis`` command; returns its exit code. A bug's exception propagates (its
+    traceback, exit code 1)."""
+    debug = os.environ.get("FELIS_DEBUG", "") not in ("", "0")
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as done:  # --help, --version, or a usage error (already printed)
-        return int(done.code or 0) if not isinstance(done.code, str) else EXIT_BAD_INPUT
-    try:
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as done:  # --help, --version, or a usage error (already printed)
+            return int(done.code or 0) if not isinstance(done.code, str) else EXIT_BAD_INPUT
+        debug = debug or args.debug
         return args.command(args)
-    except (ConfigError, felis.CheckpointError, ValueError, OSError, ImportError) as err:
+    except KeyboardInterrupt:
+        # Ctrl-C before a run's own handler is in place (which checkpoints and returns 130).
+        _traceback_if(debug)
+        return EXIT_SIGNAL["SIGINT"]
+    except felis.DivergenceError as err:
+        _traceback_if(debug)
+        print(f"felis: learning diverged: {err}", file=sys.stderr)
+        return 1
+    except USER_ERRORS as err:
+        _traceback_if(debug)
         message = str(err).splitlines()[0] if str(err) else type(err).__name__
         print(f"felis: error: {message}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except felis.DivergenceError as err:
-        print(f"felis: learning diverged: {err}", file=sys.stderr)
-        return 1
+    except OSError as err:
+        if err.filename is None:  # not a file the user named: a bug
+            raise
+        # A file or folder that cannot be read or written (missing, no permission, disk full).
+        _traceback_if(debug)
+        print(f"felis: error: {err.filename}: {err.strerror or err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+def _traceback_if(debug: bool) -> None:
+    if debug:
+        traceback.print_exc(file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,9 @@ from typing import Any, get_args, get_type_hints
 
 import tomli_w
 
+from felis import envs
 from felis._core import algorithms
+from felis.errors import FelisError
 
 __all__ = [
     "CLOCKS",
@@ -41,6 +43,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "load_config",
+    "make_env",
     "parse_toml",
 ]
 
@@ -72,7 +75,7 @@ _TABLES = ("settings", "env_options")  # the fields that are TOML tables of thei
 _KERNELS = ("auto", "avx512", "avx2+fma", "baseline")
 
 
-class ConfigError(ValueError):
+class ConfigError(FelisError):
     """A configuration that cannot run: the message names the key or file at fault."""
 
 
@@ -262,6 +265,17 @@ def parse_toml(text: str, *, source: str = "config") -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source} is not valid TOML: {err}") from None
+
+
+def make_env(env: str, options: dict[str, Any] | None = None) -> Any:
+    """The environment ``env`` (a Gymnasium id) made with the keyword arguments ``options``; a
+    bad id or option raises :class:`ConfigError`."""
+    try:
+        return envs.make(env, **(options or {}))
+    except (ValueError, TypeError) as err:
+        raise ConfigError(str(err).splitlines()[0]) from None
+    except Exception as err:  # Gymnasium raises its own error types for bad ids and versions
+        raise ConfigError(f"cannot make environment {env!r}: {err}") from None
 
 
 def load_config(path: str | Path) -> Config:

@@ -12,9 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from felis import envs
 from felis._core import Agent, CheckpointError
 from felis.checkpoint import policy_source
+from felis.config import make_env
+from felis.errors import FelisError
 from felis.runner import SPEED_KEYS
 
 __all__ = ["EvalTrial", "Evaluation", "evaluate"]
@@ -85,13 +86,13 @@ def evaluate(
         max_steps: Cut each trial after this many steps.
     """
     if trials < 1:
-        raise ValueError(f"trials must be >= 1, got {trials}")
+        raise FelisError(f"trials must be >= 1, got {trials}")
     agent, config, _ = policy_source(source)
     env_id = env or (config.env if config else None)
     if env_id is None:
-        raise ValueError("evaluating a bare agent needs env=... (an environment id)")
+        raise FelisError("evaluating a bare agent needs env=... (an environment id)")
     options = env_options if env_options is not None else (config.env_options if config else {})
-    environment = envs.make(env_id, **options)
+    environment = make_env(env_id, options)
     obs_dim, act_dim = environment.observation_space.shape[0], environment.action_space.shape[0]
     if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
         raise CheckpointError(

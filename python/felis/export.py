@@ -31,6 +31,8 @@ import numpy as np
 from felis import envs
 from felis.atomic import atomic_file
 from felis.checkpoint import policy_source
+from felis.config import make_env
+from felis.errors import FelisError
 
 __all__ = ["export_policy", "load_policy"]
 
@@ -55,7 +57,7 @@ def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> P
         "env": np.str_(env_id),
     }
     if env_id and env_id != envs.HALF_CHEETAH_ID:
-        environment = envs.make(env_id, **(config.env_options if config else {}))
+        environment = make_env(env_id, config.env_options if config else {})
         try:
             if isinstance(environment, envs.ScaleAction):
                 box = environment.env.action_space
@@ -66,7 +68,7 @@ def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> P
             environment.close()
     path = Path(path)
     if path.suffix != ".npz":
-        raise ValueError(f"the policy file must end in .npz, got {path.name!r}")
+        raise FelisError(f"the policy file must end in .npz, got {path.name!r}")
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(path) as f:
         np.savez(f, **arrays)

@@ -10,8 +10,10 @@ import numpy as np
 
 from felis import envs
 from felis.checkpoint import policy_source
+from felis.config import make_env
 from felis.envs.render import filmstrip as draw_filmstrip
 from felis.envs.render import save_clip, save_pose_clip
+from felis.errors import FelisError
 from felis.runner import control_period
 
 __all__ = ["render_trial"]
@@ -54,22 +56,24 @@ def render_trial(
         The paths written, by kind (``"video"``, ``"filmstrip"``).
     """
     if renderer not in ("stick", "mujoco"):
-        raise ValueError(f"renderer must be 'stick' or 'mujoco', got {renderer!r}")
+        raise FelisError(f"renderer must be 'stick' or 'mujoco', got {renderer!r}")
     if video is None and filmstrip is None:
-        raise ValueError("nothing to render: give a video path, a filmstrip path or both")
+        raise FelisError("nothing to render: give a video path, a filmstrip path or both")
+    if video is not None and Path(video).suffix.lower() not in (".gif", ".mp4"):
+        raise FelisError(f"the clip must be a .gif or .mp4, got {Path(video).name!r}")
     agent, config, run_steps = policy_source(source)
     env_id = env or (config.env if config else None)
     if env_id is None:
-        raise ValueError("rendering a bare agent needs env=... (an environment id)")
+        raise FelisError("rendering a bare agent needs env=... (an environment id)")
     options = dict(config.env_options) if config and env_id == config.env else {}
     half_cheetah = env_id == envs.HALF_CHEETAH_ID
     use_frames = not half_cheetah or renderer == "mujoco"
     if use_frames:
         options["render_mode"] = "rgb_array"
-    environment = envs.make(env_id, **options)
+    environment = make_env(env_id, options)
     dt = control_period(environment)
     if not start >= 0:
-        raise ValueError(f"start must be >= 0 seconds, got {start!r}")
+        raise FelisError(f"start must be >= 0 seconds, got {start!r}")
     first = int(round(start / dt))
     max_steps = None if seconds is None else first + max(1, int(round(seconds / dt)))
     stride = max(1, round(1.0 / (fps * dt)))
@@ -101,19 +105,22 @@ def render_trial(
     finally:
         environment.close()
     if (half_cheetah and not trace) or (use_frames and not frames):
-        raise ValueError(f"the trial ended after {steps * dt:g} s, before start={start:g} s")
+        raise FelisError(f"the trial ended after {steps * dt:g} s, before start={start:g} s")
 
     robot = "" if run_steps is None else f" after {run_steps * dt / 3600:.2f} robot hours"
     caption = title or f"{agent.algorithm}, mean action{robot}"
     if video is not None:
-        if use_frames:
-            written["video"] = save_clip(video, frames, fps=1.0 / (stride * dt))
-        else:
-            written["video"] = save_pose_clip(video, trace, dt=dt, fps=fps)
+        try:
+            if use_frames:
+                written["video"] = save_clip(video, frames, fps=1.0 / (stride * dt))
+            else:
+                written["video"] = save_pose_clip(video, trace, dt=dt, fps=fps)
+        except ImportError as err:  # MP4 without imageio-ffmpeg: the message says what to install
+            raise FelisError(str(err)) from None
     if filmstrip is not None:
         path = Path(filmstrip)
         if path.suffix.lower() != ".png":
-            raise ValueError(f"the filmstrip must be a .png, got {path.name!r}")
+            raise FelisError(f"the filmstrip must be a .png, got {path.name!r}")
         if half_cheetah:
             fig = draw_filmstrip(trace, count=poses, spread=spread, dt=dt, title=caption)
             if first:

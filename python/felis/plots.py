@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from felis.errors import FelisError
+
 __all__ = ["X_AXES", "learning_curves", "load_trials", "moving_average"]
 
 #: x-axis choices: the CSV column and its label.
@@ -42,11 +44,11 @@ def load_trials(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
         with open(csv_path, newline="", encoding="utf-8") as f:
             rows = list(csv.DictReader(f))
     except OSError as err:
-        raise ValueError(f"cannot read trials from {source}: {err}") from None
+        raise FelisError(f"cannot read trials from {source}: {err}") from None
     if not rows:
-        raise ValueError(f"{csv_path} has no trials yet")
+        raise FelisError(f"{csv_path} has no trials yet")
     if "trial" not in rows[0] or "mean_reward" not in rows[0]:
-        raise ValueError(f"{csv_path} is not a per-trial CSV (no trial and mean_reward columns)")
+        raise FelisError(f"{csv_path} is not a per-trial CSV (no trial and mean_reward columns)")
     columns = {}
     for key in rows[0]:
         try:
@@ -88,16 +90,16 @@ def learning_curves(
     from matplotlib.figure import Figure
 
     if x not in X_AXES:
-        raise ValueError(f"x must be one of {', '.join(X_AXES)}, got {x!r}")
+        raise FelisError(f"x must be one of {', '.join(X_AXES)}, got {x!r}")
     if not sources:
-        raise ValueError("plot needs at least one run folder or CSV file")
+        raise FelisError("plot needs at least one run folder or CSV file")
     if labels is not None and len(labels) != len(sources):
-        raise ValueError(f"{len(labels)} labels for {len(sources)} runs")
+        raise FelisError(f"{len(labels)} labels for {len(sources)} runs")
     runs = [load_trials(s) for s in sources]
     shown = [c for c in y if any(c in cols for _, cols in runs)]
     missing = [c for c in y if c not in shown]
     if not shown:
-        raise ValueError(f"none of the columns {', '.join(y)} is in the runs")
+        raise FelisError(f"none of the columns {', '.join(y)} is in the runs")
     x_key, x_label = X_AXES[x]
     fig = Figure(figsize=(7.5, 2.6 * len(shown) + 0.6), layout="constrained")
     FigureCanvasAgg(fig)

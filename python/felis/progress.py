@@ -11,6 +11,7 @@ import sys
 from collections import deque
 from typing import IO
 
+from felis.errors import FelisError
 from felis.runner import Trial
 
 __all__ = ["Progress"]
@@ -44,7 +45,7 @@ class Progress:
         stream: IO[str] | None = None,
     ) -> None:
         if mode not in MODES:
-            raise ValueError(f"progress must be one of {', '.join(MODES)}, got {mode!r}")
+            raise FelisError(f"progress must be one of {', '.join(MODES)}, got {mode!r}")
         self.stream = stream if stream is not None else sys.stderr
         if mode == "auto":
             mode = "bar" if getattr(self.stream, "isatty", lambda: False)() else "lines"

@@ -26,10 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from felis import atomic, envs
+from felis import atomic
 from felis._core import Agent, CheckpointError
 from felis.checkpoint import CheckpointStore, load_agent
 from felis.config import Config, ConfigError, parse_toml
+from felis.config import make_env as make_environment
 from felis.progress import Progress
 from felis.runner import RealTimeClock, Runner, SimulatedClock, Trial
 from felis.runs import RunFolder, TensorBoardLog, TrialLog, versions
@@ -78,12 +79,7 @@ class TrainResult:
 
 def make_env(config: Config) -> Any:
     """The run's environment; a bad id or option raises :class:`ConfigError`."""
-    try:
-        return envs.make(config.env, **config.env_options)
-    except (ValueError, TypeError) as err:
-        raise ConfigError(str(err).splitlines()[0]) from None
-    except Exception as err:  # Gymnasium raises its own error types for bad ids and versions
-        raise ConfigError(f"cannot make environment {config.env!r}: {err}") from None
+    return make_environment(config.env, config.env_options)
 
 
 def _dims(env: Any) -> tuple[int, int]:

@@ -9,6 +9,7 @@ is a mean speed of about 1 m/s: the trot of the paper's Fig. 3, middle).
 from __future__ import annotations
 
 from felis.config import Config
+from felis.errors import FelisError
 from felis.experiments.sweep import RunSpec, Sweep
 
 LEVEL = 1.0
@@ -42,7 +43,7 @@ def paper_sweep(
     seeds per setting (for trials of the machinery); `extended` names BAC runs continued to
     :data:`BAC_EXTENDED_HOURS`."""
     if scale <= 0:
-        raise ValueError("scale must be > 0")
+        raise FelisError("scale must be > 0")
 
     def n(count: int) -> int:
         return count if seeds is None else min(count, seeds)
@@ -81,4 +82,4 @@ def runs_of(experiment: str, sweep: Sweep) -> list[str]:
         return [replay_name(30, 0)]
     if experiment == "all":
         return names
-    raise ValueError(f"unknown experiment '{experiment}': choose one of {', '.join(EXPERIMENTS)}")
+    raise FelisError(f"unknown experiment '{experiment}': choose one of {', '.join(EXPERIMENTS)}")

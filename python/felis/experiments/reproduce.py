@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from felis import atomic
+from felis.errors import FelisError
 from felis.experiments import paper
 from felis.experiments.analysis import first_crossing
 from felis.experiments.report import (
@@ -170,7 +171,7 @@ def write_report(folder: Path, out: Path, experiment: str) -> None:
     `out`; `experiment` (one of :data:`paper.EXPERIMENTS`) is named in the table's command."""
     sweep = read_sweep(folder)
     if sweep is None:
-        raise ValueError(
+        raise FelisError(
             f"{folder} holds no sweep yet: run 'felis reproduce' without --report-only"
         )
     # Only finished runs enter the figures and the table; the others are listed with how far

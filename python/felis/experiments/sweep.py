@@ -27,6 +27,7 @@ import tomli_w
 from felis import atomic
 from felis.checkpoint import CheckpointStore
 from felis.config import Config, parse_toml
+from felis.errors import FelisError
 from felis.runner import control_period
 from felis.training import make_env, resume, train
 
@@ -79,7 +80,7 @@ class Sweep:
                 runs.append(RunSpec(name, config, snapshots))
             return cls(str(data["sweep"]), tuple(runs))
         except (ValueError, KeyError, TypeError, AttributeError) as err:
-            raise ValueError(f"{source} is not a felis sweep definition ({err})") from None
+            raise FelisError(f"{source} is not a felis sweep definition ({err})") from None
 
 
 def read_sweep(folder: str | Path) -> Sweep | None:
@@ -92,7 +93,7 @@ def read_sweep(folder: str | Path) -> Sweep | None:
         try:
             data = json.loads(old.read_text(encoding="utf-8"))
         except ValueError as err:
-            raise ValueError(f"{old} is not a felis sweep definition ({err})") from None
+            raise FelisError(f"{old} is not a felis sweep definition ({err})") from None
         return Sweep.from_dict(data, str(old))
     return None
 
@@ -126,7 +127,7 @@ def prepare(sweep: Sweep, folder: str | Path) -> Path:
     atomic.remove_leftovers(folder, recursive=False)  # of writes that a crash cut short
     existing = read_sweep(folder)
     if existing is not None and not _extends(sweep, existing):
-        raise ValueError(
+        raise FelisError(
             f"{folder} holds another sweep ('{existing.name}', {len(existing.runs)} runs): "
             "give a new --sweep-dir, or delete that folder to start over"
         )
@@ -259,7 +260,7 @@ def _ray(jobs: list[tuple[str, str, str]], address: str | None) -> Iterable[Outc
     try:
         import ray
     except ImportError:
-        raise RuntimeError(
+        raise FelisError(
             "--backend ray needs Ray: pip install 'felis[ray]' (or pip install ray)"
         ) from None
     if not ray.is_initialized():
@@ -299,7 +300,7 @@ def run_sweep(
     elif backend == "ray":
         outcomes = _ray(jobs, ray_address)
     else:
-        raise ValueError(f"unknown backend '{backend}': use 'local' or 'ray'")
+        raise FelisError(f"unknown backend '{backend}': use 'local' or 'ray'")
     report = Report()
     for outcome in outcomes:
         report.outcomes.append(outcome)
