@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from felis.checkpoint import CheckpointStore, read_checkpoint
-from felis.config import Config
+from felis.config import Config, load_config
 from felis.experiments.analysis import Run
 from felis.experiments.paper import paper_sweep, runs_of
 from felis.experiments.report import curves_figure, results_table
@@ -265,3 +265,80 @@ def test_results_state_each_settings_budget() -> None:
         "bac 42 or 100 h, replaying-bac-c0-10 7 h, replaying-bac-c0-30 7 h, "
         "replaying-bac-c0-100 7 h, replaying-bac-c0-300 5 h"
     )
+
+
+def _full_spec() -> RunSpec:
+    # Everything a worker must not lose: environment options, the clock, the kernels, how many
+    # checkpoints to keep, and a budget in steps (0.3 s of the real-time clock).
+    config = Config(
+        algorithm="bac",
+        env_options={"fall_penalty": 250.0},
+        seed=3,
+        clock="real-time",
+        steps=30,
+        checkpoint_minutes=0.001,  # every 6 steps
+        keep_checkpoints=1,
+        kernels="baseline",
+    )
+    return RunSpec("pendulum", config)
+
+
+def test_a_sweep_keeps_every_field_of_its_configs() -> None:
+    sweep = Sweep("full", (_full_spec(), *tiny_sweep().runs))
+    assert Sweep.from_toml(sweep.to_toml()) == sweep
+
+
+def test_workers_rebuild_runs_from_the_full_config(tmp_path: Path) -> None:
+    from felis.experiments.sweep import SWEEP_FILE, _execute_by_name
+
+    spec = _full_spec()
+    folder = prepare(Sweep("full", (spec,)), tmp_path)
+    run_dir = folder / "runs" / spec.name
+    outcome = _execute_by_name((folder / SWEEP_FILE).read_text(), spec.name, str(run_dir))
+    assert outcome.state == "finished", outcome.message
+    written = load_config(run_dir / "config.toml")
+    assert written.env_options == {"fall_penalty": 250.0} and written.clock == "real-time"
+    assert written.kernels == "baseline" and written.keep_checkpoints == 1
+    assert (written.steps, written.robot_hours) == (30, None)
+    kept = CheckpointStore(run_dir / "checkpoints").paths()
+    assert [p.name for p in kept] == ["step-000000000030.ckpt"], "five were written, one kept"
+    meta, _ = read_checkpoint(kept[0])
+    assert Config.from_toml(meta["config"]) == written, "the checkpoint holds the same run"
+    again = _execute_by_name((folder / SWEEP_FILE).read_text(), spec.name, str(run_dir))
+    assert again.state == "skipped", "a steps budget is recognised as finished"
+
+
+def test_a_sweep_folder_of_felis_0_1_is_taken_up(tmp_path: Path) -> None:
+    from felis.experiments.sweep import OLD_SWEEP_FILE, SWEEP_FILE, read_sweep
+
+    sweep = tiny_sweep()
+    old = {
+        "sweep": sweep.name,
+        "runs": {
+            s.name: {
+                "run": {
+                    "algorithm": s.config.algorithm,
+                    "env": s.config.env,
+                    "seed": s.config.seed,
+                    "robot_hours": s.config.robot_hours,
+                    "checkpoint_minutes": s.config.checkpoint_minutes,
+                },
+                "settings": s.config.settings,
+                "snapshots_at": [],
+            }
+            for s in sweep.runs
+        },
+    }
+    (tmp_path / OLD_SWEEP_FILE).write_text(json.dumps(old))
+    assert read_sweep(tmp_path) == sweep
+    prepare(sweep, tmp_path)
+    assert not (tmp_path / OLD_SWEEP_FILE).exists() and (tmp_path / SWEEP_FILE).exists()
+    assert read_sweep(tmp_path) == sweep
+
+
+def test_a_sweep_removes_the_leftovers_of_a_killed_write(tmp_path: Path) -> None:
+    prepare(tiny_sweep(), tmp_path)
+    leftover = tmp_path / ".status.json.tmp4242"
+    leftover.write_text("{")
+    prepare(tiny_sweep(), tmp_path)
+    assert not leftover.exists() and (tmp_path / "sweep.toml").exists()

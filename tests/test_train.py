@@ -76,6 +76,26 @@ def test_resume_mid_trial_is_exact(reference, tmp_path: Path) -> None:
     assert "steps = 2600" in (tmp_path / "run" / "config.toml").read_text()
 
 
+def test_resume_removes_the_leftovers_of_killed_writes(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    train(run_dir, 600)
+    before = (run_dir / "config.toml").read_text()
+    leftovers = [
+        run_dir / "checkpoints" / ".step-000000000900.ckpt.tmp4242",  # a checkpoint cut short
+        run_dir / ".trials.csv.tmp4242",
+        run_dir / ".config.toml.tmp17",
+    ]
+    for path in leftovers:
+        path.write_bytes(b"half a file")
+    (run_dir / "notes.txt").write_text("mine")
+    felis.resume(run_dir, steps=900)
+    assert [p for p in leftovers if p.exists()] == []
+    assert (run_dir / "notes.txt").read_text() == "mine", "only felis' own temporary files go"
+    # The new budget is the one change to config.toml: settings and versions stay as written.
+    after = (run_dir / "config.toml").read_text()
+    assert after.replace("steps = 900", "steps = 600") == before
+
+
 def test_resume_from_an_older_checkpoint_rolls_the_log_back(reference, tmp_path: Path) -> None:
     # As after a crash: the log went on past the last checkpoint that survived.
     ref_dir, ref_bytes = reference

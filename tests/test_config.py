@@ -1,0 +1,99 @@
+"""A Config survives its TOML: parse(dump(c)) == c for every field, nested tables included."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from felis import algorithms
+from felis.config import CLOCKS, SETTINGS, Config, ConfigError
+
+_INT64 = st.integers(-(2**63), 2**63 - 1)
+_POSITIVE = st.floats(min_value=1e-9, max_value=1e12, allow_nan=False)
+_TEXT = st.text(st.characters(exclude_categories=("Cs",)), max_size=20)
+# Any TOML value an environment's keyword argument can take: tables and arrays nest.
+_TOML_SCALAR = st.one_of(st.booleans(), _INT64, st.floats(allow_nan=False), _TEXT)
+_TOML_VALUE = st.recursive(
+    _TOML_SCALAR,
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(_TEXT, inner, max_size=4),
+    max_leaves=12,
+)
+
+
+@st.composite
+def _budget(draw: st.DrawFn) -> tuple[float | None, int | None]:
+    # robot hours, or steps, or neither (the default): never both
+    return draw(
+        st.one_of(
+            st.just((None, None)),
+            st.tuples(_POSITIVE, st.none()),
+            st.tuples(st.none(), st.integers(1, 2**63 - 1)),
+        )
+    )
+
+
+#: A value for every field of Config. A field added to Config must be added here too
+#: (test_every_field_is_generated), and then the round trip proves that it is serialised.
+FIELDS = {
+    "algorithm": st.sampled_from(algorithms()),
+    "env": _TEXT,
+    "seed": st.integers(0, 2**63 - 1),
+    "clock": st.sampled_from(CLOCKS),
+    "checkpoint_minutes": _POSITIVE,
+    "keep_checkpoints": st.integers(1, 2**63 - 1),
+    "kernels": st.sampled_from(["auto", "baseline"]),
+    "settings": st.dictionaries(
+        st.sampled_from(sorted(SETTINGS)),
+        st.one_of(_INT64, st.floats(allow_nan=False)),
+    ),
+    "env_options": st.dictionaries(_TEXT, _TOML_VALUE, max_size=5),
+}
+_BUDGET_FIELDS = ("robot_hours", "steps")
+
+
+@st.composite
+def configs(draw: st.DrawFn) -> Config:
+    values = {name: draw(strategy) for name, strategy in FIELDS.items()}
+    values.update(zip(_BUDGET_FIELDS, draw(_budget()), strict=True))
+    return Config(**values)
+
+
+def test_every_field_is_generated() -> None:
+    fields = {f.name for f in dataclasses.fields(Config)}
+    generated = set(FIELDS) | set(_BUDGET_FIELDS)
+    assert generated == fields, (
+        f"Config fields without a generator here: {sorted(fields - generated)}; make sure "
+        "Config.to_dict and Config.from_dict carry them, then add them to FIELDS"
+    )
+
+
+@settings(max_examples=100, deadline=None)
+@given(configs())
+def test_every_config_round_trips_through_toml(config: Config) -> None:
+    text = config.to_toml(versions={"felis": "0.0.0", "date": "2026-01-01"})
+    assert Config.from_toml(text) == config
+    # and the file is plain TOML that other tools read
+    assert tomllib.loads(text)["run"]["algorithm"] == config.algorithm
+
+
+def test_a_field_without_serialisation_fails_the_round_trip() -> None:
+    # What the property test catches: a field that to_dict writes and from_dict does not know.
+    @dataclasses.dataclass
+    class Grown(Config):
+        replay_ratio: float = 1.0
+
+    with pytest.raises(ConfigError, match="unknown key run.replay_ratio"):
+        Grown.from_toml(Grown(replay_ratio=2.0).to_toml())
+
+
+def test_spelt_out_makes_the_budget_and_every_setting_explicit() -> None:
+    full = {"c0": 30, "rho": 0.5}
+    config = Config(settings={"c0": 30}).spelt_out(full)
+    assert (config.robot_hours, config.steps, config.settings) == (7.0, None, full)
+    assert Config(steps=5).spelt_out(full).robot_hours is None
+    assert math.isclose(Config(robot_hours=0.5).spelt_out({}).robot_hours, 0.5)
