@@ -18,6 +18,7 @@ from felis.experiments.analysis import (
 )
 from felis.experiments.report import provenance, runs_table
 from felis.runner import Trial, write_trials_csv
+from felis.trials import load_trials, moving_average
 
 
 def synthetic(name: str, rewards: list[float], trial_seconds: float = 5.0) -> Run:
@@ -111,3 +112,26 @@ def test_provenance_sums_up_what_made_the_runs(tmp_path: Path) -> None:
         "Some CPU, begun 2026-12-13 to 2026-12-15."
     )
     assert provenance(tmp_path, ["not-started"]) == ""
+
+
+def test_one_moving_average_for_plots_and_the_table() -> None:
+    values = np.array([1.0, 2.0, 3.0, 4.0])
+    # plots: one point per trial, of the trials there are at the start
+    np.testing.assert_allclose(moving_average(values, 2), [1.0, 1.5, 2.5, 3.5])
+    np.testing.assert_allclose(moving_average(values, 9), [1.0, 1.5, 2.0, 2.5])
+    # the table: full windows only
+    np.testing.assert_allclose(moving_average(values, 3, partial=False), [2.0, 3.0])
+    assert moving_average(values, 5, partial=False).size == 0
+    with pytest.raises(ValueError, match="at least 1"):
+        moving_average(values, 0)
+
+
+def test_plots_and_the_analysis_read_trials_csv_alike(tmp_path: Path) -> None:
+    path = tmp_path / "run" / "trials.csv"
+    path.parent.mkdir()
+    path.write_text("trial,robot_time,mean_reward,note\n1,5.0,0.5,a\n2,10.0,,b\n")
+    label, columns = load_trials(path.parent)
+    assert label == "run" and "note" not in columns, "a text column is left out"
+    run = load_run(path)
+    np.testing.assert_array_equal(run.mean_reward, columns["mean_reward"])
+    assert np.isnan(run.mean_reward[1]) and np.isnan(run.wall_time).all()

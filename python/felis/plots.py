@@ -8,16 +8,14 @@ written by felis works, and so does a CSV with the pilot's columns (``trial``, `
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from felis.errors import FelisError
+from felis.trials import load_trials, moving_average
 
-__all__ = ["X_AXES", "learning_curves", "load_trials", "moving_average"]
+__all__ = ["X_AXES", "learning_curves"]
 
 #: x-axis choices: the CSV column and its label.
 X_AXES = {
@@ -34,37 +32,6 @@ _LABELS = {
     "replays": "replays per trial",
     "deadline_misses": "deadline misses per trial",
 }
-
-
-def load_trials(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
-    """The columns of a run folder's ``trials.csv`` (or of a CSV file) and a label for it."""
-    path = Path(source)
-    csv_path = path / "trials.csv" if path.is_dir() else path
-    try:
-        with open(csv_path, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
-    except OSError as err:
-        raise FelisError(f"cannot read trials from {source}: {err}") from None
-    if not rows:
-        raise FelisError(f"{csv_path} has no trials yet")
-    if "trial" not in rows[0] or "mean_reward" not in rows[0]:
-        raise FelisError(f"{csv_path} is not a per-trial CSV (no trial and mean_reward columns)")
-    columns = {}
-    for key in rows[0]:
-        try:
-            columns[key] = np.array([float(r[key]) for r in rows])
-        except (TypeError, ValueError):
-            continue  # a column that is not numeric
-    label = path.name if path.is_dir() else path.stem
-    return label, columns
-
-
-def moving_average(values: np.ndarray, window: int) -> np.ndarray:
-    """Mean of each value and the ``window - 1`` before it (fewer at the start)."""
-    window = max(1, int(window))
-    sums = np.cumsum(np.insert(values.astype(np.float64), 0, 0.0))
-    counts = np.minimum(np.arange(1, len(values) + 1), window)
-    return (sums[1:] - sums[np.maximum(np.arange(1, len(values) + 1) - window, 0)]) / counts
 
 
 def learning_curves(

@@ -8,11 +8,13 @@ runs that never do counted as censored at their length, never dropped.
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from felis.errors import FelisError
+from felis.trials import load_trials, moving_average
 
 SECONDS_PER_HOUR = 3600.0
 
@@ -33,23 +35,20 @@ class Run:
 
 
 def load_run(path: str | Path, name: str | None = None) -> Run:
-    """Reads a per-trial CSV; a file without trials, or without the columns, is an error."""
+    """Reads a per-trial CSV (:func:`felis.trials.load_trials`); a file without trials, or
+    without the columns, is an error."""
     path = Path(path)
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+    _, columns = load_trials(path)
     needed = ("trial", "robot_time", "mean_reward")
-    if not rows or any(k not in rows[0] for k in needed):
-        raise ValueError(f"{path} has no trials with columns {', '.join(needed)}")
-
-    def column(key: str) -> np.ndarray:
-        return np.array([float(r.get(key) or "nan") for r in rows])
-
+    if any(k not in columns for k in needed):
+        raise FelisError(f"{path} has no trials with columns {', '.join(needed)}")
+    rows = len(columns["trial"])
     return Run(
         name=name or path.parent.name,
-        trial=column("trial"),
-        robot_time=column("robot_time"),
-        mean_reward=column("mean_reward"),
-        wall_time=column("wall_time") if "wall_time" in rows[0] else np.full(len(rows), np.nan),
+        trial=columns["trial"],
+        robot_time=columns["robot_time"],
+        mean_reward=columns["mean_reward"],
+        wall_time=columns.get("wall_time", np.full(rows, np.nan)),
     )
 
 
@@ -96,21 +95,11 @@ class Crossing:
 def first_crossing(run: Run, level: float, window: int) -> Crossing:
     """The first trial at which the mean reward per step, averaged over the last `window`
     trials, reaches `level`. A run that never does is censored at its length."""
-    hits = np.flatnonzero(moving_mean(run.mean_reward, window) >= level)
+    hits = np.flatnonzero(moving_average(run.mean_reward, window, partial=False) >= level)
     if hits.size:
         k = int(hits[0]) + window - 1  # index of the trial that completes the window
         return Crossing(float(run.robot_time[k]) / SECONDS_PER_HOUR, float(run.trial[k]), False)
     return Crossing(run.robot_hours, float(run.trial[-1]) if len(run.trial) else 0.0, True)
-
-
-def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
-    """The mean of every `window` consecutive values; element i ends at value i + window - 1
-    (empty when there are fewer than `window` values)."""
-    if window < 1:
-        raise ValueError("window must be >= 1")
-    if len(values) < window:
-        return np.empty(0)
-    return np.convolve(values, np.ones(window) / window, mode="valid")
 
 
 @dataclass(frozen=True)
@@ -125,7 +114,7 @@ class Peak:
 def peak_and_last(run: Run, window: int) -> Peak:
     """The best and the last mean reward per step over `window` consecutive trials (NaN for a
     run shorter than the window)."""
-    moving = moving_mean(run.mean_reward, window)
+    moving = moving_average(run.mean_reward, window, partial=False)
     if not moving.size:
         return Peak(float("nan"), float("nan"), float("nan"))
     k = int(np.argmax(moving))

@@ -1,0 +1,67 @@
+"""Per-trial records read back: a run's ``trials.csv`` as columns, and the moving average that
+turns them into curves.
+
+The runner writes one row per trial (:class:`felis.runner.Trial`); ``felis plot``
+(:mod:`felis.plots`) and the paper's analysis (:mod:`felis.experiments.analysis`) read them here.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from felis.errors import FelisError
+
+__all__ = ["load_trials", "moving_average"]
+
+
+def load_trials(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
+    """The numeric columns of a run folder's ``trials.csv`` (or of a CSV file with at least the
+    ``trial`` and ``mean_reward`` columns), and a label for it: the run folder's name, or the
+    file's. An empty cell reads as NaN; a column that is not numeric is left out.
+
+    Raises:
+        FelisError: the file cannot be read, has no trials, or lacks those columns.
+    """
+    path = Path(source)
+    csv_path = path / "trials.csv" if path.is_dir() else path
+    try:
+        with open(csv_path, newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+    except (OSError, UnicodeDecodeError) as err:
+        raise FelisError(f"cannot read trials from {source}: {err}") from None
+    if not rows:
+        raise FelisError(f"{csv_path} has no trials yet")
+    if "trial" not in rows[0] or "mean_reward" not in rows[0]:
+        raise FelisError(f"{csv_path} is not a per-trial CSV (no trial and mean_reward columns)")
+    columns = {}
+    for key in rows[0]:
+        try:
+            columns[key] = np.array([float(r[key] or math.nan) for r in rows])
+        except (TypeError, ValueError):
+            continue  # a column that is not numeric
+    label = path.name if path.is_dir() else path.stem
+    return label, columns
+
+
+def moving_average(values: np.ndarray, window: int, *, partial: bool = True) -> np.ndarray:
+    """The mean of each value and the ``window - 1`` before it.
+
+    With ``partial`` one mean per value, of the fewer values there are at the start (a curve
+    from the first trial on); without, only the full windows: element ``i`` is the mean of
+    values ``i`` to ``i + window - 1`` (empty when there are fewer than ``window`` values).
+    """
+    if window < 1:
+        raise FelisError(f"the window must be at least 1 trial, got {window}")
+    values = np.asarray(values, dtype=np.float64)
+    if len(values) >= window:
+        full = np.convolve(values, np.ones(window) / window, mode="valid")
+    else:
+        full = np.empty(0)
+    if not partial:
+        return full
+    head = values[: window - 1]
+    return np.concatenate([np.cumsum(head) / np.arange(1, len(head) + 1), full])
