@@ -179,6 +179,7 @@ def test_real_time_clock_through_train(tmp_path: Path) -> None:
 
 
 def test_tensorboard_scalars_are_rolled_back_on_resume(tmp_path: Path) -> None:
+    pytest.importorskip("tensorboardX", reason="TensorBoard logs are the 'tensorboard' extra")
     pytest.importorskip("tensorboard")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

@@ -342,7 +342,8 @@ def train(
         on_checkpoint: Called with each checkpoint's path once it is written.
         progress: ``"bar"``, ``"lines"``, ``"none"`` or ``"auto"`` (see
             :class:`~felis.progress.Progress`).
-        tensorboard: ``"auto"`` writes TensorBoard scalars if the package is installed.
+        tensorboard: ``"auto"`` writes TensorBoard scalars if tensorboardX is installed (the
+            ``tensorboard`` extra); ``True`` requires it.
         handle_signals: On SIGINT/SIGTERM finish the step, checkpoint and return
             (``stopped="SIGINT"``); only in the main thread.
         clock: A clock object (e.g. a :class:`~felis.runner.RealTimeClock` with an injected
