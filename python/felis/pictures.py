@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from felis import envs
+from felis.atomic import atomic_file
 from felis.checkpoint import policy_source
 from felis.config import make_env
 from felis.envs.render import filmstrip as draw_filmstrip
@@ -127,7 +128,8 @@ def render_trial(
                 _shift_time_labels(fig, first * dt)
         else:
             fig = _frame_strip(frames, poses, caption)
-        fig.savefig(path, dpi=100)
+        with atomic_file(path) as f:
+            fig.savefig(f, dpi=100, format="png")
         written["filmstrip"] = path
     return written
 

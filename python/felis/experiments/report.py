@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from felis.atomic import atomic_file  # noqa: E402
 from felis.checkpoint import load_agent  # noqa: E402
 from felis.envs.render import filmstrip, record_poses  # noqa: E402
 from felis.experiments.analysis import (  # noqa: E402
@@ -101,7 +102,8 @@ def curves_figure(
     by_trial.legend(loc="upper left", fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path)
+    with atomic_file(path) as f:
+        fig.savefig(f, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
     return Path(path)
 
@@ -122,7 +124,8 @@ def gaits_figure(snapshots: Mapping[str, Path], path: str | Path, seed: int = 1)
         env.close()
         filmstrip(poses, count=10, dt=0.01, ax=ax, title=label)
     fig.tight_layout()
-    fig.savefig(path)
+    with atomic_file(path) as f:
+        fig.savefig(f, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
     return Path(path)
 
