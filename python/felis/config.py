@@ -43,7 +43,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "load_config",
-    "make_env",
+    "make_environment",
     "parse_toml",
 ]
 
@@ -267,7 +267,7 @@ def parse_toml(text: str, *, source: str = "config") -> dict[str, Any]:
         raise ConfigError(f"{source} is not valid TOML: {err}") from None
 
 
-def make_env(env: str, options: dict[str, Any] | None = None) -> Any:
+def make_environment(env: str, options: dict[str, Any] | None = None) -> Any:
     """The environment ``env`` (a Gymnasium id) made with the keyword arguments ``options``; a
     bad id or option raises :class:`ConfigError`."""
     try:

@@ -14,7 +14,7 @@ import numpy as np
 
 from felis._core import Agent, CheckpointError
 from felis.checkpoint import policy_source
-from felis.config import make_env
+from felis.config import make_environment
 from felis.errors import FelisError
 from felis.runner import SPEED_KEYS
 
@@ -92,7 +92,7 @@ def evaluate(
     if env_id is None:
         raise FelisError("evaluating a bare agent needs env=... (an environment id)")
     options = env_options if env_options is not None else (config.env_options if config else {})
-    environment = make_env(env_id, options)
+    environment = make_environment(env_id, options)
     obs_dim, act_dim = environment.observation_space.shape[0], environment.action_space.shape[0]
     if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
         raise CheckpointError(

@@ -31,7 +31,7 @@ import numpy as np
 from felis import envs
 from felis.atomic import atomic_file
 from felis.checkpoint import policy_source
-from felis.config import make_env
+from felis.config import make_environment
 from felis.errors import FelisError
 
 __all__ = ["export_policy", "load_policy"]
@@ -57,7 +57,7 @@ def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> P
         "env": np.str_(env_id),
     }
     if env_id and env_id != envs.HALF_CHEETAH_ID:
-        environment = make_env(env_id, config.env_options if config else {})
+        environment = make_environment(env_id, config.env_options if config else {})
         try:
             if isinstance(environment, envs.ScaleAction):
                 box = environment.env.action_space

@@ -11,7 +11,7 @@ import numpy as np
 from felis import envs
 from felis.atomic import atomic_file
 from felis.checkpoint import policy_source
-from felis.config import make_env
+from felis.config import make_environment
 from felis.envs.render import filmstrip as draw_filmstrip
 from felis.envs.render import save_clip, save_pose_clip
 from felis.errors import FelisError
@@ -71,7 +71,7 @@ def render_trial(
     use_frames = not half_cheetah or renderer == "mujoco"
     if use_frames:
         options["render_mode"] = "rgb_array"
-    environment = make_env(env_id, options)
+    environment = make_environment(env_id, options)
     dt = control_period(environment)
     if not start >= 0:
         raise FelisError(f"start must be >= 0 seconds, got {start!r}")

@@ -29,8 +29,7 @@ import numpy as np
 from felis import atomic
 from felis._core import Agent, CheckpointError
 from felis.checkpoint import CheckpointStore, load_agent
-from felis.config import Config, ConfigError, parse_toml
-from felis.config import make_env as make_environment
+from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.progress import Progress
 from felis.runner import RealTimeClock, Runner, SimulatedClock, Trial
 from felis.runs import RunFolder, TensorBoardLog, TrialLog, versions

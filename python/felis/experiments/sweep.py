@@ -1,10 +1,10 @@
 """Sweeps: many runs over seeds and settings, resumable, on a process pool or on Ray.
 
-A sweep folder holds ``sweep.toml`` (the runs it is made of: each one's full configuration, as
-in a run folder's config.toml), ``runs/<name>/`` (one felis run
-folder each) and ``status.json`` (what happened to each run). Running a sweep again skips the
-finished runs, resumes the interrupted ones from their checkpoints, and retries the failed ones;
-a run that failed is reported, never left out silently.
+A sweep folder holds ``sweep.toml`` (the runs it is made of, each with its whole configuration
+as in a run folder's config.toml), ``runs/<name>/`` (one felis run folder each) and
+``status.json`` (what happened to each run). Running a sweep again skips the finished runs,
+resumes the interrupted ones from their checkpoints, and retries the failed ones; a run that
+failed is reported, never left out silently.
 """
 
 from __future__ import annotations
