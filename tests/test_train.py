@@ -76,6 +76,26 @@ def test_resume_mid_trial_is_exact(reference, tmp_path: Path) -> None:
     assert "steps = 2600" in (tmp_path / "run" / "config.toml").read_text()
 
 
+def test_resume_removes_the_leftovers_of_killed_writes(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    train(run_dir, 600)
+    before = (run_dir / "config.toml").read_text()
+    leftovers = [
+        run_dir / "checkpoints" / ".step-000000000900.ckpt.tmp4242",  # a checkpoint cut short
+        run_dir / ".trials.csv.tmp4242",
+        run_dir / ".config.toml.tmp17",
+    ]
+    for path in leftovers:
+        path.write_bytes(b"half a file")
+    (run_dir / "notes.txt").write_text("mine")
+    felis.resume(run_dir, steps=900)
+    assert [p for p in leftovers if p.exists()] == []
+    assert (run_dir / "notes.txt").read_text() == "mine", "only felis' own temporary files go"
+    # The new budget is the one change to config.toml: settings and versions stay as written.
+    after = (run_dir / "config.toml").read_text()
+    assert after.replace("steps = 900", "steps = 600") == before
+
+
 def test_resume_from_an_older_checkpoint_rolls_the_log_back(reference, tmp_path: Path) -> None:
     # As after a crash: the log went on past the last checkpoint that survived.
     ref_dir, ref_bytes = reference
@@ -159,6 +179,7 @@ def test_real_time_clock_through_train(tmp_path: Path) -> None:
 
 
 def test_tensorboard_scalars_are_rolled_back_on_resume(tmp_path: Path) -> None:
+    pytest.importorskip("tensorboardX", reason="TensorBoard logs are the 'tensorboard' extra")
     pytest.importorskip("tensorboard")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -185,12 +206,11 @@ def test_source_commit_only_describes_a_checkout_of_felis(tmp_path, monkeypatch)
     package = tmp_path / "felis"
     package.mkdir()
     (package / "__init__.py").write_text("", encoding="utf-8")
-    monkeypatch.setattr(felis, "__file__", str(package / "__init__.py"))
     git = ["git", "-c", "user.name=t", "-c", "user.email=t@t.invalid", "-C", str(tmp_path)]
     subprocess.run([*git, "init", "-q"], check=True)
     subprocess.run([*git, "commit", "-q", "--allow-empty", "-m", "other"], check=True)
-    assert source_commit() is None, "an untracked felis inside another repository"
+    assert source_commit(package) is None, "an untracked felis inside another repository"
     subprocess.run([*git, "add", "felis"], check=True)
     subprocess.run([*git, "commit", "-q", "-m", "felis"], check=True)
     head = subprocess.run([*git, "rev-parse", "--short=7", "HEAD"], capture_output=True, text=True)
-    assert source_commit() == head.stdout.strip()
+    assert source_commit(package) == head.stdout.strip()

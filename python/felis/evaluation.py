@@ -9,17 +9,18 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-import felis
-from felis.config import Config, parse_toml
+from felis._core import CheckpointError
+from felis.checkpoint import policy_source
+from felis.config import make_environment
 from felis.envs.rollout import Step, rollout
+from felis.errors import FelisError
 from felis.runner import SPEED_KEYS
 
-__all__ = ["EvalTrial", "Evaluation", "evaluate", "policy_source"]
+__all__ = ["EvalTrial", "Evaluation", "evaluate"]
 
 #: Seed of the first evaluation trial: far from the small seeds runs are trained with.
 EVAL_SEED = 1_000_000
@@ -67,21 +68,6 @@ class Evaluation:
         }
 
 
-def policy_source(
-    source: Any, *, kernels: str = "auto"
-) -> tuple[felis.Agent, Config | None, int | None]:
-    """An agent, its run's config and the run's step count at the checkpoint, from an
-    :class:`felis.Agent` (config and steps are ``None``), a run folder or a checkpoint file."""
-    if isinstance(source, felis.Agent):
-        return source, None, None
-    from felis.training import load_agent  # training imports this module's users
-
-    path = Path(source)
-    agent, meta = load_agent(path, kernels=kernels)
-    config = Config.from_dict(parse_toml(meta["config"], source=f"{path} (config)"))
-    return agent, config, int(meta["runner"]["steps"])
-
-
 def evaluate(
     source: Any,
     *,
@@ -94,7 +80,7 @@ def evaluate(
     """Runs the mean action of a policy for ``trials`` trials.
 
     Args:
-        source: A :class:`felis.Agent`, a run folder (its latest checkpoint) or a checkpoint.
+        source: A :class:`Agent`, a run folder (its latest checkpoint) or a checkpoint.
         trials: How many trials.
         seed: Seed of the first trial's reset; later trials continue the environment's RNG.
         env: Environment id; the run's by default (required for a bare agent).
@@ -102,16 +88,16 @@ def evaluate(
         max_steps: Cut each trial after this many steps.
     """
     if trials < 1:
-        raise ValueError(f"trials must be >= 1, got {trials}")
+        raise FelisError(f"trials must be >= 1, got {trials}")
     agent, config, _ = policy_source(source)
     env_id = env or (config.env if config else None)
     if env_id is None:
-        raise ValueError("evaluating a bare agent needs env=... (an environment id)")
+        raise FelisError("evaluating a bare agent needs env=... (an environment id)")
     options = env_options if env_options is not None else (config.env_options if config else {})
-    environment = felis.envs.make(env_id, **options)
+    environment = make_environment(env_id, options)
     obs_dim, act_dim = environment.observation_space.shape[0], environment.action_space.shape[0]
     if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
-        raise felis.CheckpointError(
+        raise CheckpointError(
             f"the agent is for {agent.obs_dim} observations and {agent.act_dim} actions; "
             f"{env_id} has {obs_dim} and {act_dim}"
         )

@@ -6,7 +6,7 @@
         config.toml        the full configuration, the versions and the seed (felis.config)
         trials.csv         one row per trial (felis.runner.Trial), written as each trial ends
         checkpoints/       step-<step>.ckpt, the last few (felis.checkpoint)
-        tensorboard/       TensorBoard scalars per trial, if the tensorboard package is installed
+        tensorboard/       TensorBoard scalars per trial, if tensorboardX is installed
 
 On resume the logs are rolled back to the checkpoint: ``trials.csv`` is cut after the
 checkpoint's trial count, and TensorBoard is told to purge the later events, so the logs read as
@@ -20,17 +20,21 @@ import datetime
 import os
 import platform
 import shutil
+import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
-from felis.checkpoint import CheckpointStore
+from felis import atomic
+from felis._core import __version__, kernel_name
+from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore
 from felis.config import Config, ConfigError, load_config
+from felis.errors import FelisError
 from felis.runner import TRIAL_COLUMNS, Trial
 
 __all__ = ["RunFolder", "TensorBoardLog", "TrialLog", "default_run_dir", "versions"]
 
+_PACKAGE = Path(__file__).parent  # felis' own folder
 CONFIG_FILE = "config.toml"
 TRIALS_FILE = "trials.csv"
 
@@ -48,15 +52,13 @@ def versions(kernels: str | None = None) -> dict[str, str]:
     import mujoco
     import numpy
 
-    import felis
-
     out = {
-        "felis": felis.__version__,
+        "felis": __version__,
         "python": platform.python_version(),
         "numpy": numpy.__version__,
         "gymnasium": gymnasium.__version__,
         "mujoco": mujoco.__version__,
-        "kernels": kernels or felis.kernel_name("auto"),
+        "kernels": kernels or kernel_name("auto"),
         "platform": platform.platform(),
         "cpu": cpu_model(),
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
@@ -68,15 +70,10 @@ def versions(kernels: str | None = None) -> dict[str, str]:
     return out
 
 
-def source_commit() -> str | None:
+def source_commit(package: Path = _PACKAGE) -> str | None:
     """The git commit felis runs from (``-dirty`` with uncommitted changes) when it is installed
     from a checkout of felis, as in development; None otherwise (an installed wheel, even one in a
-    virtual environment inside some other git repository)."""
-    import subprocess
-
-    import felis
-
-    package = Path(felis.__file__).parent
+    virtual environment inside some other git repository). ``package``: felis' folder."""
 
     def git(*args: str) -> str | None:
         try:
@@ -103,12 +100,6 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 class RunFolder:
@@ -161,10 +152,10 @@ class RunFolder:
         return load_config(self.config_path)
 
     def write_config(self, text: str) -> None:
-        _atomic_write_text(self.config_path, text)
+        atomic.write_text(self.config_path, text)
 
     def checkpoints(self, keep: int = 3) -> CheckpointStore:
-        return CheckpointStore(self.path / "checkpoints", keep=keep)
+        return CheckpointStore(self.path / CHECKPOINTS_DIR, keep=keep)
 
 
 class TrialLog:
@@ -205,7 +196,7 @@ class TrialLog:
         if not kept[-1].endswith("\n"):  # a row cut short by a crash
             raise ConfigError(f"{self.path}: row {rows} is incomplete")
         self._header = next(csv.reader([kept[0]]))
-        _atomic_write_text(self.path, "".join(kept))
+        atomic.write_text(self.path, "".join(kept))
 
     def append(self, trial: Trial) -> None:
         row = trial.row()
@@ -226,34 +217,30 @@ class TrialLog:
 
 
 class TensorBoardLog:
-    """TensorBoard scalars per trial (step = trial number), if ``tensorboard`` is installed.
+    """TensorBoard scalars per trial (step = trial number), if ``tensorboardX`` is installed.
 
-    Uses TensorBoard's own event writer (no TensorFlow or PyTorch). ``purge_from`` (a resume)
-    writes TensorBoard's "session start" marker, which makes it discard the events of that step
-    and later that an earlier session wrote after its last checkpoint.
+    Written through tensorboardX's public ``SummaryWriter`` (no TensorFlow or PyTorch; the
+    ``tensorboard`` package shows them). ``purge_from`` (a resume) writes TensorBoard's "session
+    start" marker, which makes it discard the events of that step and later that an earlier
+    session wrote after its last checkpoint.
     """
 
     def __init__(self, directory: str | Path, *, purge_from: int | None = None) -> None:
-        from tensorboard.compat.proto.event_pb2 import Event, SessionLog
-        from tensorboard.compat.proto.summary_pb2 import Summary
-        from tensorboard.summary.writer.event_file_writer import EventFileWriter
-
-        self._event, self._summary = Event, Summary
-        self._writer = EventFileWriter(str(directory))
-        if purge_from is not None:
-            self._writer.add_event(
-                Event(
-                    wall_time=time.time(),
-                    step=purge_from,
-                    session_log=SessionLog(status=SessionLog.START),
-                )
-            )
+        try:
+            from tensorboardX import SummaryWriter
+        except ImportError:
+            raise FelisError(
+                "TensorBoard logs need tensorboardX: pip install 'felis[tensorboard]'"
+            ) from None
+        # A queue that holds many trials: a full one would stall the control loop (measured:
+        # 4.8 ms a trial with the default of 10 events, 1.3 ms with this one).
+        self._writer = SummaryWriter(str(directory), purge_step=purge_from, max_queue=1000)
 
     @staticmethod
     def available() -> bool:
         import importlib.util
 
-        return importlib.util.find_spec("tensorboard") is not None
+        return importlib.util.find_spec("tensorboardX") is not None
 
     def add_trial(self, trial: Trial) -> None:
         values = {
@@ -268,12 +255,8 @@ class TensorBoardLog:
             "time/deadline_misses": trial.deadline_misses,
         }
         values.update({f"reward_terms/{k}": v for k, v in trial.terms.items()})
-        summary = self._summary(
-            value=[self._summary.Value(tag=k, simple_value=float(v)) for k, v in values.items()]
-        )
-        self._writer.add_event(
-            self._event(wall_time=time.time(), step=trial.trial, summary=summary)
-        )
+        for tag, value in values.items():
+            self._writer.add_scalar(tag, float(value), trial.trial)
 
     def flush(self) -> None:
         self._writer.flush()

@@ -18,6 +18,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from felis.atomic import atomic_file  # noqa: E402
+from felis.checkpoint import load_agent  # noqa: E402
+from felis.envs.render import filmstrips, record_poses  # noqa: E402
 from felis.experiments.analysis import (  # noqa: E402
     Run,
     bootstrap_median,
@@ -99,7 +102,8 @@ def curves_figure(
     by_trial.legend(loc="upper left", fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path)
+    with atomic_file(path) as f:
+        fig.savefig(f, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
     return Path(path)
 
@@ -107,9 +111,6 @@ def curves_figure(
 def gaits_figure(snapshots: Mapping[str, Path], path: str | Path, seed: int = 1) -> Path:
     """Fig. 3: the mean policy's gait at each snapshot (label -> agent checkpoint)."""
     import gymnasium as gym
-
-    from felis.envs.render import filmstrips, record_poses
-    from felis.training import load_agent
 
     strips = []
     for label, checkpoint in snapshots.items():
@@ -122,7 +123,9 @@ def gaits_figure(snapshots: Mapping[str, Path], path: str | Path, seed: int = 1)
         strips.append((label, poses))
     # One scale for every stage of learning; poses and time labels spaced from each trial.
     fig = filmstrips(strips, dt=0.01, width=11.0)
-    fig.savefig(path, dpi=100)
+    with atomic_file(path) as f:
+        fig.savefig(f, dpi=100, format=Path(path).suffix.lstrip(".") or "png")
+    plt.close(fig)
     return Path(path)
 
 
