@@ -1,10 +1,28 @@
-"""Type stubs of felis._core, the Rust bindings (crates/felis-py)."""
+"""Type stubs of felis._core, the Rust bindings (crates/felis-py).
+
+`make lint` checks them against the compiled module with mypy.stubtest; the names that exist
+only here (the literal and TypedDict types) are listed in _core.stubtest-allowlist.
+"""
 
 from os import PathLike
-from typing import Literal, TypedDict
+from typing import Literal, Self, TypedDict, final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "__version__",
+    "Agent",
+    "CheckpointError",
+    "DivergenceError",
+    "default_settings",
+    "algorithms",
+    "algorithm_schema",
+    "settings_schema",
+    "kernel_names",
+    "kernel_name",
+    "peak_gflops",
+]
 
 __version__: str
 
@@ -73,6 +91,7 @@ class PolicyParameters(TypedDict):
     output: NDArray[np.float64]
     sigma: float
 
+@final
 class Agent:
     """An actor-critic agent: the Gaussian policy a ~ N(mu(s; theta), sigma^2 I) with an arctan
     perceptron mu, its learner, and the run's state.
@@ -88,8 +107,8 @@ class Agent:
     of order raise ``RuntimeError``.
     """
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         algorithm: AlgorithmName,
         obs_dim: int,
         act_dim: int,
@@ -97,7 +116,7 @@ class Agent:
         seed: int = 0,
         kernels: Kernels = "auto",
         **settings: float,
-    ) -> None: ...
+    ) -> Self: ...
     def act(self, state: ArrayLike, explore: bool = True) -> NDArray[np.float64]:
         """The action for ``state`` (float64 or float32, shape ``(obs_dim,)``). Exploring draws
         from the policy and records the draw for the ``observe`` that must follow; with

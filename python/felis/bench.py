@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import os
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from felis import envs
 from felis._core import Agent
 from felis.runner import RealTimeClock, Runner
 from felis.runs import versions
+
+if TYPE_CHECKING:
+    from felis._core import AlgorithmName
 
 __all__ = ["TARGETS", "bench"]
 
@@ -24,11 +27,15 @@ __all__ = ["TARGETS", "bench"]
 TARGETS = {"bac": 150.0, "replaying-bac c0=30": 30.0, "replaying-bac c0=100": 10.0}
 MAX_MISS_SHARE = 0.01
 
-_CASES = (("bac", "bac", {}), ("replaying-bac c0=30", "replaying-bac", {"c0": 30}))
-_CASES += (("replaying-bac c0=100", "replaying-bac", {"c0": 100}),)
+#: (name in TARGETS, algorithm, settings) of each simulated-clock case.
+_CASES: tuple[tuple[str, AlgorithmName, dict[str, float]], ...] = (
+    ("bac", "bac", {}),
+    ("replaying-bac c0=30", "replaying-bac", {"c0": 30}),
+    ("replaying-bac c0=100", "replaying-bac", {"c0": 100}),
+)
 
 
-def _runner(algorithm: str, settings: dict[str, Any], seed: int) -> Any:
+def _runner(algorithm: AlgorithmName, settings: dict[str, Any], seed: int) -> Any:
     env = envs.make(envs.HALF_CHEETAH_ID)
     agent = Agent(algorithm, 31, 6, seed=seed, **settings)
     return Runner(env, agent, seed=seed)

@@ -22,13 +22,16 @@ import json
 import re
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from felis._core import Agent, CheckpointError
 from felis.atomic import atomic_file
 from felis.config import Config
+
+if TYPE_CHECKING:
+    from felis._core import Kernels
 
 __all__ = [
     "CHECKPOINTS_DIR",
@@ -151,7 +154,7 @@ class CheckpointStore:
                 path.unlink(missing_ok=True)
 
 
-def load_agent(path: str | Path, *, kernels: str = "auto") -> tuple[Agent, dict[str, Any]]:
+def load_agent(path: str | Path, *, kernels: Kernels = "auto") -> tuple[Agent, dict[str, Any]]:
     """The agent of a checkpoint file or of a run folder's latest checkpoint, and the
     checkpoint's metadata.
 
@@ -175,7 +178,7 @@ def load_agent(path: str | Path, *, kernels: str = "auto") -> tuple[Agent, dict[
     return agent, meta
 
 
-def policy_source(source: Any, *, kernels: str = "auto") -> tuple[Agent, Config | None, int | None]:
+def policy_source(source: Any, *, kernels: Kernels = "auto") -> tuple[Agent, Config | None, int | None]:
     """An agent, its run's config and the run's step count at the checkpoint, from an
     :class:`felis.Agent` (config and steps are ``None``), a run folder or a checkpoint file."""
     if isinstance(source, Agent):

@@ -18,7 +18,7 @@ import os
 import sys
 import traceback
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import felis
 from felis.bench import bench
@@ -29,6 +29,9 @@ from felis.experiments import reproduce
 from felis.export import export_policy
 from felis.pictures import render_trial
 from felis.plots import learning_curves
+
+if TYPE_CHECKING:
+    from felis._core import AlgorithmName
 from felis.runs import RunFolder, default_run_dir
 from felis.training import make_agent, make_env, resume, train
 
@@ -398,7 +401,7 @@ def _config_from(args: argparse.Namespace) -> Config:
     return config.replace(**changes, settings=settings, env_options=options).validate()
 
 
-def _settings_of(algorithm: str) -> dict[str, float]:
+def _settings_of(algorithm: AlgorithmName) -> dict[str, float]:
     try:
         return felis.default_settings(algorithm)
     except ValueError:

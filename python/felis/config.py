@@ -28,13 +28,18 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, get_args, get_type_hints
+from typing import TYPE_CHECKING, Any, get_args, get_type_hints
 
 import tomli_w
 
 from felis import envs
 from felis._core import algorithms, kernel_names, settings_schema
 from felis.errors import FelisError
+
+if TYPE_CHECKING:
+    from felis._core import AlgorithmName, Kernels
+else:  # the stub's literal types; at run time they are strings, which validate() checks
+    AlgorithmName = Kernels = str
 
 __all__ = [
     "CLOCKS",
@@ -73,7 +78,7 @@ class Config:
     """Everything that defines a run (and nothing about where its files go).
 
     Attributes:
-        algorithm: ``"bac"``, ``"replaying-bac"`` or ``"olpomdp"``.
+        algorithm: ``"bac"``, ``"replaying-bac"``, ``"olpomdp"`` or ``"replaying-qac"``.
         env: A Gymnasium id: ``felis/HalfCheetah-v0`` or any Box/Box task.
         seed: Seeds the agent and the environment's first reset.
         clock: ``"simulated"`` (reproducible, as fast as possible) or ``"real-time"``.
@@ -87,7 +92,7 @@ class Config:
         env_options: Keyword arguments of the environment's constructor.
     """
 
-    algorithm: str = "replaying-bac"
+    algorithm: AlgorithmName = "replaying-bac"
     env: str = "felis/HalfCheetah-v0"
     seed: int = 0
     clock: str = "simulated"
@@ -95,7 +100,7 @@ class Config:
     steps: int | None = None
     checkpoint_minutes: float = 10.0
     keep_checkpoints: int = 3
-    kernels: str = "auto"
+    kernels: Kernels = "auto"
     settings: dict[str, float] = field(default_factory=dict)
     env_options: dict[str, Any] = field(default_factory=dict)
 

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from felis import envs
 from felis.atomic import atomic_file
@@ -61,6 +62,7 @@ def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> P
         try:
             if isinstance(environment, envs.ScaleAction):
                 box = environment.env.action_space
+                assert isinstance(box, spaces.Box)  # ScaleAction wraps only Box action spaces
                 arrays["action_low"] = box.low.astype(np.float64)
                 arrays["action_high"] = box.high.astype(np.float64)
                 arrays["action_scale"] = np.float64(environment.scale)

@@ -261,7 +261,7 @@ class _Session:
 
     def run(self) -> TrainResult:
         runner = self.runner
-        previous: dict[int, Any] = {}
+        previous: dict[signal.Signals, Any] = {}
         if self.handle_signals and threading.current_thread() is threading.main_thread():
             for signum in (signal.SIGINT, signal.SIGTERM):
                 previous[signum] = signal.signal(signum, self._signal)

@@ -144,7 +144,7 @@ _TITLE = 0.35  # inches over a row that has a title
 
 
 def filmstrip(
-    poses: Sequence[Any],
+    poses: Sequence[Any] | np.ndarray,
     *,
     count: int | None = None,
     spread: float | None = None,
@@ -180,7 +180,7 @@ def filmstrip(
 
 
 def filmstrips(
-    strips: Sequence[tuple[str | None, Sequence[Any]]],
+    strips: Sequence[tuple[str | None, Sequence[Any] | np.ndarray]],
     *,
     count: int | None = None,
     spread: float | None = None,
@@ -416,7 +416,7 @@ def save_clip(path: str | Path, frames: Iterable[np.ndarray], fps: float = 25.0)
 
 def save_pose_clip(
     path: str | Path,
-    poses: Sequence[Any],
+    poses: Sequence[Any] | np.ndarray,
     *,
     dt: float = 0.01,
     fps: float = 25.0,

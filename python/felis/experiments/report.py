@@ -10,6 +10,7 @@ as censored.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from functools import partial
 from pathlib import Path
 
 import matplotlib
@@ -116,9 +117,7 @@ def gaits_figure(snapshots: Mapping[str, Path], path: str | Path, seed: int = 1)
     for label, checkpoint in snapshots.items():
         agent, _ = load_agent(checkpoint)
         env = gym.make("felis/HalfCheetah-v0")
-        poses = record_poses(
-            env, lambda s, agent=agent: agent.act(s, explore=False), seed=seed, max_steps=200
-        )
+        poses = record_poses(env, partial(agent.act, explore=False), seed=seed, max_steps=200)
         env.close()
         strips.append((label, poses))
     # One scale for every stage of learning; poses and time labels spaced from each trial.

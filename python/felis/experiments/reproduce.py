@@ -160,7 +160,9 @@ def budgets(sweep: Sweep) -> str:
     setting is a run's name without its seed; BAC runs continued past 42 hours add a budget)."""
     hours: dict[str, set[float]] = {}
     for spec in sweep.runs:
-        hours.setdefault(spec.name.rsplit("-seed", 1)[0], set()).add(spec.config.robot_hours)
+        budget = spec.config.robot_hours
+        assert budget is not None, "the paper's runs have budgets in robot hours"
+        hours.setdefault(spec.name.rsplit("-seed", 1)[0], set()).add(budget)
     return ", ".join(
         f"{setting} {' or '.join(f'{h:g}' for h in sorted(hs))} h" for setting, hs in hours.items()
     )

@@ -197,8 +197,10 @@ def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
         hook = _snapshot_hook(spec, run_dir)
         started = (run_dir / "config.toml").exists()
         if started and CheckpointStore(run_dir / "checkpoints").latest() is not None:
-            budget = {"robot_hours": spec.config.robot_hours, "steps": spec.config.steps}
-            result = resume(run_dir, **budget, on_checkpoint=hook)
+            config = spec.config
+            result = resume(
+                run_dir, robot_hours=config.robot_hours, steps=config.steps, on_checkpoint=hook
+            )
         else:
             # A folder without a checkpoint holds nothing worth keeping: start it over.
             result = train(spec.config, run_dir=run_dir, force=started, on_checkpoint=hook)
