@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 TRIAL_STEPS = 30
@@ -56,7 +58,7 @@ _ACTOR_CRITIC = dict(
     sigma=0.5, actor_hidden=10, critic_hidden=20, beta_theta=1e-3, beta_v=1e-2, gamma=0.9
 )
 _REPLAY = dict(rho=0.5, c0=10, c1=1.0, database_size=2000)
-SMALL = {
+SMALL: dict[str, dict[str, Any]] = {
     "bac": dict(_ACTOR_CRITIC, lambda_=0.5),
     "replaying-bac": dict(_ACTOR_CRITIC, alpha=0.9, **_REPLAY),
     "replaying-qac": dict(_ACTOR_CRITIC, alpha=0.9, **_REPLAY),

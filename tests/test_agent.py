@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -16,15 +17,18 @@ from reach import SMALL, STEPS, Reach, evaluate, train
 
 import felis
 
-ALGORITHMS = ["bac", "replaying-bac", "olpomdp", "replaying-qac"]
+if TYPE_CHECKING:
+    from felis._core import AlgorithmName
+
+ALGORITHMS: list[AlgorithmName] = ["bac", "replaying-bac", "olpomdp", "replaying-qac"]
 
 
-def small_agent(algorithm: str, seed: int = 0) -> felis.Agent:
+def small_agent(algorithm: AlgorithmName, seed: int = 0) -> felis.Agent:
     return felis.Agent(algorithm, 1, 1, seed=seed, **SMALL[algorithm])
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_each_learner_improves_the_small_task(algorithm: str) -> None:
+def test_each_learner_improves_the_small_task(algorithm: AlgorithmName) -> None:
     agent = small_agent(algorithm)
     untrained = evaluate(agent)
     # The output layer starts at 0: mu = 0, the point never moves, about -0.5 per step.
@@ -73,7 +77,7 @@ def run(agent: felis.Agent, steps: int, seed: int = 5) -> list[np.ndarray]:
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_same_seed_gives_bit_identical_runs(algorithm: str) -> None:
+def test_same_seed_gives_bit_identical_runs(algorithm: AlgorithmName) -> None:
     a, b, c = small_agent(algorithm, 3), small_agent(algorithm, 3), small_agent(algorithm, 4)
     run_a, run_b, run_c = run(a, 500), run(b, 500), run(c, 500)
     np.testing.assert_array_equal(np.array(run_a), np.array(run_b))
@@ -82,7 +86,7 @@ def test_same_seed_gives_bit_identical_runs(algorithm: str) -> None:
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_resumed_checkpoint_continues_exactly(algorithm: str, tmp_path: Path) -> None:
+def test_resumed_checkpoint_continues_exactly(algorithm: AlgorithmName, tmp_path: Path) -> None:
     whole = small_agent(algorithm, 7)
     half = small_agent(algorithm, 7)
     env_whole, env_half = Reach(9), Reach(9)
@@ -226,17 +230,17 @@ def test_nonsensical_settings_are_refused(settings: dict, message: str) -> None:
 
 def test_unknown_algorithm_and_sizes_are_refused() -> None:
     with pytest.raises(ValueError, match="unknown algorithm 'ppo'"):
-        felis.Agent("ppo", 3, 2)
+        felis.Agent("ppo", 3, 2)  # type: ignore[arg-type]  # a bad name on purpose
     with pytest.raises(ValueError, match="obs_dim"):
         felis.Agent("bac", 0, 2)
     with pytest.raises(ValueError, match="seed"):
         felis.Agent("bac", 3, 2, seed=-1)
     with pytest.raises(TypeError, match="number"):
-        felis.Agent("bac", 3, 2, sigma="big")
+        felis.Agent("bac", 3, 2, sigma="big")  # type: ignore[arg-type]  # on purpose
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_bad_states_and_rewards_raise_and_leave_the_agent_intact(algorithm: str) -> None:
+def test_bad_states_and_rewards_raise_and_leave_the_agent_intact(algorithm: AlgorithmName) -> None:
     agent = felis.Agent(algorithm, 3, 2, seed=0)
     before = agent.to_bytes()
     good = np.array([0.1, 0.2, 0.3])
@@ -345,6 +349,7 @@ def test_a_killed_save_leaves_the_previous_checkpoint_whole(tmp_path: Path) -> N
         saver = subprocess.Popen(
             [sys.executable, "-c", SAVER, str(path)], stdout=subprocess.PIPE, text=True
         )
+        assert saver.stdout is not None  # stdout=PIPE
         try:
             assert saver.stdout.readline().strip() == "ready"
             for _ in range(3):  # loads while the saver writes: never a partial file
@@ -372,7 +377,7 @@ def test_a_killed_save_leaves_the_previous_checkpoint_whole(tmp_path: Path) -> N
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_acting_from_another_state_ends_the_trial_as_a_truncation(algorithm: str) -> None:
+def test_acting_from_another_state_ends_the_trial_as_a_truncation(algorithm: AlgorithmName) -> None:
     # The state after a transition is not where the next act() starts (an evaluation in between,
     # a reset without `truncated`): felis records it exactly as if the trial had been truncated.
     cut, truncated = small_agent(algorithm, 5), small_agent(algorithm, 5)

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -15,7 +15,7 @@ from felis.config import CLOCKS, SETTINGS, Config, ConfigError
 
 _INT64 = st.integers(-(2**63), 2**63 - 1)
 _POSITIVE = st.floats(min_value=1e-9, max_value=1e12, allow_nan=False)
-_TEXT = st.text(st.characters(exclude_categories=("Cs",)), max_size=20)
+_TEXT = st.text(st.characters(exclude_categories=["Cs"]), max_size=20)
 # Any TOML value an environment's keyword argument can take: tables and arrays nest.
 _TOML_SCALAR = st.one_of(st.booleans(), _INT64, st.floats(allow_nan=False), _TEXT)
 _TOML_VALUE = st.recursive(
@@ -58,7 +58,7 @@ _BUDGET_FIELDS = ("robot_hours", "steps")
 
 @st.composite
 def configs(draw: st.DrawFn) -> Config:
-    values = {name: draw(strategy) for name, strategy in FIELDS.items()}
+    values: dict[str, Any] = {name: draw(strategy) for name, strategy in FIELDS.items()}
     values.update(zip(_BUDGET_FIELDS, draw(_budget()), strict=True))
     return Config(**values)
 
@@ -96,4 +96,4 @@ def test_spelt_out_makes_the_budget_and_every_setting_explicit() -> None:
     config = Config(settings={"c0": 30}).spelt_out(full)
     assert (config.robot_hours, config.steps, config.settings) == (7.0, None, full)
     assert Config(steps=5).spelt_out(full).robot_hours is None
-    assert math.isclose(Config(robot_hours=0.5).spelt_out({}).robot_hours, 0.5)
+    assert Config(robot_hours=0.5).spelt_out({}).robot_hours == 0.5

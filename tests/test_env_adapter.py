@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from felis.envs._gl import configure_headless_gl
 
 configure_headless_gl()  # before anything imports mujoco (Gymnasium's HalfCheetah-v5 does)
@@ -21,7 +23,7 @@ class _BoxEnv(gymnasium.Env):
     def __init__(self, low, high):
         self.action_space = spaces.Box(np.asarray(low, np.float32), np.asarray(high, np.float32))
         self.observation_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self.last_action = None
+        self.last_action: np.ndarray | None = None
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -33,7 +35,8 @@ class _BoxEnv(gymnasium.Env):
 
 
 def test_scale_maps_paper_units_onto_the_box():
-    env = ScaleAction(_BoxEnv([0.0, -2.0], [1.0, 6.0]))  # centres 0.5 and 2, half-widths .5 and 4
+    box_env = _BoxEnv([0.0, -2.0], [1.0, 6.0])  # centres 0.5 and 2, half-widths .5 and 4
+    env = ScaleAction(box_env)
     assert env.action_space == spaces.Box(-30.0, 30.0, (2,), np.float64)
     env.reset(seed=0)
     cases = {
@@ -45,13 +48,13 @@ def test_scale_maps_paper_units_onto_the_box():
     }
     for agent_action, expected in cases.items():
         env.step(np.array(agent_action))
-        assert env.unwrapped.last_action.dtype == np.float32
-        np.testing.assert_allclose(env.unwrapped.last_action, expected, rtol=1e-6)
+        assert box_env.last_action is not None and box_env.last_action.dtype == np.float32
+        np.testing.assert_allclose(box_env.last_action, np.array(expected), rtol=1e-6)
 
 
 def test_scale_is_a_setting():
     env = ScaleAction(_BoxEnv([-2.0], [2.0]), scale=10.0)
-    assert env.action_space.high[0] == 10.0
+    assert isinstance(env.action_space, spaces.Box) and env.action_space.high[0] == 10.0
     np.testing.assert_allclose(env.action(np.array([5.0])), [1.0])
     with pytest.raises(ValueError, match="scale"):
         ScaleAction(_BoxEnv([-1.0], [1.0]), scale=0.0)
@@ -70,7 +73,7 @@ def test_scale_rejects_bad_actions_and_spaces():
 def test_make_returns_our_env_as_is():
     env = felis.envs.make(HALF_CHEETAH_ID)
     assert not any(isinstance(w, ScaleAction) for w in _wrappers(env))
-    assert env.action_space.high[0] == 60.0
+    assert isinstance(env.action_space, spaces.Box) and env.action_space.high[0] == 60.0
     env.close()
     with pytest.raises(ValueError, match="action_scale"):
         felis.envs.make(HALF_CHEETAH_ID, action_scale=30.0)
@@ -88,14 +91,16 @@ def _wrappers(env):
 def test_agents_run_unchanged_on_other_box_tasks(env_id, expected_high):
     env = felis.envs.make(env_id)
     assert isinstance(env, ScaleAction) and env.scale == 30.0
-    np.testing.assert_allclose(env.env.action_space.high, expected_high)
+    box = env.env.action_space
+    assert isinstance(box, spaces.Box)
+    np.testing.assert_allclose(box.high, expected_high)
     # An untrained felis policy: Gaussian, sigma 5, in paper units.
     rng = np.random.default_rng(0)
     obs, _ = env.reset(seed=0)
     for _ in range(20):
         a = rng.normal(0.0, 5.0, env.action_space.shape)
         obs, reward, terminated, truncated, _ = env.step(a)
-        assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+        assert np.all(np.isfinite(obs)) and math.isfinite(reward)
     np.testing.assert_allclose(env.action(np.full(env.action_space.shape, 30.0)), expected_high)
     env.close()
 

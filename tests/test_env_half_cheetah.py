@@ -22,6 +22,7 @@ import gymnasium  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from gymnasium import spaces  # noqa: E402
 from gymnasium.error import ResetNeeded  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
@@ -130,6 +131,7 @@ def test_make_through_gymnasium():
 def test_body_and_spaces_follow_the_design():
     env = make()
     assert env.action_space.shape == (6,)
+    assert isinstance(env.action_space, spaces.Box)
     assert np.all(env.action_space.low == -60) and np.all(env.action_space.high == 60)
     assert env.observation_space.shape == (31,) and len(OBSERVATION_NAMES) == 31
     assert mujoco.mj_getTotalmass(env.model) == pytest.approx(10.0)

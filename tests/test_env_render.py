@@ -64,7 +64,7 @@ def test_env_renders_stick_frames_without_opengl():
     env = HalfCheetahEnv(render_mode="rgb_array", renderer="stick", width=200, height=150)
     env.reset(seed=0)
     frame = env.render()
-    assert frame.shape == (150, 200, 3) and link_pixels(frame).sum() > 100
+    assert frame is not None and frame.shape == (150, 200, 3) and link_pixels(frame).sum() > 100
     env.close()
     assert HalfCheetahEnv().render() is None
 
@@ -97,14 +97,14 @@ def test_filmstrip_and_clips(tmp_path):
 
     renderer = StickFigureRenderer(65, 49)  # odd sizes, which H.264 cannot take as they are
     mp4 = tmp_path / "trial.mp4"
-    frames = [renderer.render(p) for p in poses[:5]]
+    stills = [renderer.render(p) for p in poses[:5]]
     if importlib.util.find_spec("imageio_ffmpeg") is None:
         with pytest.raises(ImportError, match="imageio-ffmpeg"):
-            save_clip(mp4, frames)
+            save_clip(mp4, stills)
     else:
         import imageio_ffmpeg
 
-        save_clip(mp4, frames)
+        save_clip(mp4, stills)
         # (Reading the clip back with imageio leaks ffmpeg's pipes: count frames instead.)
         assert imageio_ffmpeg.count_frames_and_secs(str(mp4))[0] == 5
     with pytest.raises(ValueError, match="gif or .mp4"):
@@ -121,7 +121,7 @@ def test_mujoco_renderer_shows_the_robot():
         frame = env.render()
     except RuntimeError as err:
         pytest.skip(f"MuJoCo's OpenGL renderer cannot start here: {err}")
-    assert frame.shape == (240, 320, 3) and frame.dtype == np.uint8
+    assert frame is not None and frame.shape == (240, 320, 3) and frame.dtype == np.uint8
     # The robot's capsules are the only warm colours in the scene (sky and floor are grey-blue).
     rgb = frame.astype(int)
     robot = (rgb[..., 0] - rgb[..., 2] > 40) & (rgb[..., 0] > 100)

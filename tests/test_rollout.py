@@ -11,7 +11,8 @@ class Counter:
     """State = steps taken; the trial ends (terminal) at `end`; reward = the action."""
 
     def __init__(self, end: int) -> None:
-        self.end, self.t, self.seeds = end, 0, []
+        self.end, self.t = end, 0
+        self.seeds: list[int | None] = []
 
     def reset(self, *, seed=None):
         self.seeds.append(seed)

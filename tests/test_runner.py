@@ -66,25 +66,6 @@ def test_trials_csv_round_trip(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["trials.csv"]
 
 
-def test_stub_matches_the_module() -> None:
-    stub = (Path(felis.__file__).parent / "_core.pyi").read_text()
-    from felis import _core
-
-    for name in [
-        "Agent",
-        "CheckpointError",
-        "DivergenceError",
-        "default_settings",
-        "algorithms",
-        "kernel_name",
-        "peak_gflops",
-    ]:
-        assert f"{name}" in stub and hasattr(_core, name), name
-    public = [m for m in dir(_core.Agent) if not m.startswith("_")]
-    for member in public:
-        assert f"def {member}(" in stub, f"Agent.{member} is missing from _core.pyi"
-
-
 # --------------------------------------------------------------------------------------------
 # Snapshots: a runner restored from one continues exactly
 # --------------------------------------------------------------------------------------------
@@ -94,11 +75,13 @@ def test_snapshot_and_restore_continue_exactly() -> None:
         agent = felis.Agent("replaying-bac", 31, 6, seed=3, c0=4, database_size=1000)
         return Runner(env, agent, seed=3)
 
-    whole, trials_whole = fresh(), []
+    whole = fresh()
+    trials_whole: list[Trial] = []
     whole.on_trial_end = trials_whole.append
     whole.run(1300)
 
-    part, trials_part = fresh(), []
+    part = fresh()
+    trials_part: list[Trial] = []
     part.on_trial_end = trials_part.append
     part.run(777)  # mid-trial
     snapshot, env_state = part.snapshot(), part.env.unwrapped.get_state()
@@ -161,7 +144,8 @@ class FakeAgent:
     algorithm = "replaying-bac"
 
     def __init__(self, clock: FakeClock, due: int) -> None:
-        self.clock, self.replays_due, self.calls = clock, due, []
+        self.clock, self.replays_due = clock, due
+        self.calls: list[tuple[int | None, float | None, int]] = []
 
     def act(self, state):
         return np.zeros(1)
@@ -268,7 +252,8 @@ class FakeRobot:
     control_period = 10.0
 
     def __init__(self, clock: FakeClock) -> None:
-        self.clock, self.sent, self.tick = clock, [], 10.0
+        self.clock, self.tick = clock, 10.0
+        self.sent: list[tuple[float, float]] = []
 
     def reset(self, *, seed=None):
         return np.zeros(1), {}

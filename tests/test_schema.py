@@ -38,7 +38,7 @@ def test_the_stubs_literals_are_the_modules_tables() -> None:
 
 
 def test_the_registry_and_the_table_agree() -> None:
-    table = {s["name"]: s for s in _core.settings_schema()}
+    table: dict[str, _core.SettingSchema] = {s["name"]: s for s in _core.settings_schema()}
     rows = _core.algorithm_schema()
     assert [a["name"] for a in rows] == _core.algorithms()
     for a in rows:

@@ -48,7 +48,9 @@ def results(folder: Path) -> dict[str, tuple[list[dict], bytes]]:
     for run in sorted((folder / "runs").iterdir()):
         with open(run / "trials.csv") as f:
             rows = [{k: v for k, v in row.items() if k != "wall_time"} for row in csv.DictReader(f)]
-        _, agent = read_checkpoint(CheckpointStore(run / "checkpoints").latest())
+        latest = CheckpointStore(run / "checkpoints").latest()
+        assert latest is not None, run
+        _, agent = read_checkpoint(latest)
         out[run.name] = (rows, agent)
     return out
 

@@ -69,7 +69,8 @@ def test_run_folder_holds_config_log_and_checkpoints(reference) -> None:
 def test_resume_mid_trial_is_exact(reference, tmp_path: Path) -> None:
     ref_dir, ref_bytes = reference
     first = train(tmp_path / "run", 1234)  # stops in the middle of trial 3
-    assert first.steps == 1234 and first.checkpoint.name == "step-000000001234.ckpt"
+    assert first.steps == 1234 and first.checkpoint is not None
+    assert first.checkpoint.name == "step-000000001234.ckpt"
     second = felis.resume(tmp_path / "run", steps=2600)
     assert second.agent.to_bytes() == ref_bytes
     assert rows(tmp_path / "run") == rows(ref_dir)
@@ -103,7 +104,8 @@ def test_resume_from_an_older_checkpoint_rolls_the_log_back(reference, tmp_path:
     store = CheckpointStore(tmp_path / "run" / "checkpoints")
     for path in store.paths()[1:]:
         path.unlink()
-    assert store.latest().name == "step-000000002100.ckpt"
+    latest = store.latest()
+    assert latest is not None and latest.name == "step-000000002100.ckpt"
     assert len(rows(tmp_path / "run")) == 5, "trial 5 ended after that checkpoint"
     resumed = felis.resume(tmp_path / "run")
     assert [t.trial for t in resumed.trials] == [5]
@@ -122,14 +124,15 @@ def test_sigterm_checkpoints_and_resume_is_exact(reference, tmp_path: Path) -> N
     stopped = train(tmp_path / "run", 2600, on_trial_end=terminate_at_trial_two)
     assert signal.getsignal(signal.SIGTERM) is before, "handlers are restored"
     assert stopped.stopped == "SIGTERM" and stopped.steps == 1000
-    assert stopped.checkpoint.name == "step-000000001000.ckpt"
+    assert stopped.checkpoint is not None and stopped.checkpoint.name == "step-000000001000.ckpt"
     resumed = felis.resume(tmp_path / "run")
     assert resumed.stopped == "budget" and resumed.agent.to_bytes() == ref_bytes
     assert rows(tmp_path / "run") == rows(ref_dir)
 
 
 def test_callbacks_see_trials_and_checkpoints_and_can_stop(tmp_path: Path) -> None:
-    seen, saved = [], []
+    seen: list[int] = []
+    saved: list[Path] = []
 
     def on_trial_end(trial: felis.Trial) -> bool:
         seen.append(trial.trial)
@@ -158,6 +161,7 @@ def test_other_environments_resume_exactly_between_trials(tmp_path: Path) -> Non
     whole = pendulum(tmp_path / "whole", 1000)
     part = pendulum(tmp_path / "part", 500)
     assert part.steps == 600, "the run ends at the first trial end after its budget"
+    assert part.checkpoint is not None
     meta, _ = read_checkpoint(part.checkpoint)
     assert meta["env"]["kind"] == "reset_rng"
     resumed = felis.resume(tmp_path / "part", steps=1000)

@@ -178,7 +178,9 @@ def load_agent(path: str | Path, *, kernels: Kernels = "auto") -> tuple[Agent, d
     return agent, meta
 
 
-def policy_source(source: Any, *, kernels: Kernels = "auto") -> tuple[Agent, Config | None, int | None]:
+def policy_source(
+    source: Any, *, kernels: Kernels = "auto"
+) -> tuple[Agent, Config | None, int | None]:
     """An agent, its run's config and the run's step count at the checkpoint, from an
     :class:`felis.Agent` (config and steps are ``None``), a run folder or a checkpoint file."""
     if isinstance(source, Agent):
