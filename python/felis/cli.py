@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
 
 import felis
+from felis.atomic import atomic_file, write_text
 from felis.bench import bench
 from felis.config import CLOCKS, SETTINGS, Config, ConfigError, load_config, parse_toml
 from felis.errors import USER_ERRORS, FelisError
@@ -543,7 +544,8 @@ def _plot(args: argparse.Namespace) -> int:
     output = Path(args.output)
     if output.suffix.lower() not in (".png", ".pdf", ".svg"):
         raise FelisError(f"the plot must be a .png, .pdf or .svg file, got {output.name!r}")
-    fig.savefig(output, dpi=110)
+    with atomic_file(output) as f:
+        fig.savefig(f, dpi=110, format=output.suffix.lower().lstrip("."))
     print(f"plot: {output}")
     return 0
 
@@ -559,7 +561,7 @@ def _bench(args: argparse.Namespace) -> int:
     text = json.dumps(result, indent=2)
     print(text)
     if args.output:
-        Path(args.output).write_text(text + "\n", encoding="utf-8")
+        write_text(args.output, text + "\n")
     return 0
 
 

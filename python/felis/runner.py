@@ -26,9 +26,9 @@ Data flows one way: environment -> runner -> agent.
 from __future__ import annotations
 
 import csv
+import io
 import math
 import operator
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
@@ -36,6 +36,8 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+
+from felis import atomic
 
 __all__ = [
     "SPEED_KEYS",
@@ -98,15 +100,13 @@ def trial_rows(trials: Sequence[Trial]) -> tuple[list[str], list[dict[str, Any]]
 
 
 def write_trials_csv(path: str | Path, trials: Sequence[Trial]) -> None:
-    """Writes the per-trial records atomically (a temporary file renamed over the target)."""
-    path = Path(path)
+    """Writes the per-trial records atomically (:func:`felis.atomic.write_text`)."""
     header, rows = trial_rows(trials)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=header)
-        writer.writeheader()
-        writer.writerows(rows)
-    os.replace(tmp, path)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=header)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic.write_text(path, text.getvalue())
 
 
 def control_period(env: Any) -> float:
