@@ -46,7 +46,7 @@ lint: install
 	$(PYTHON) -m ruff check python tests benchmarks
 	$(PYTHON) -m ruff format --check python tests benchmarks
 	$(PYTHON) -m mypy
-	$(PYTHON) -m mypy.stubtest felis._core --allowlist python/felis/_core.stubtest-allowlist
+	$(PYTHON) -m mypy.stubtest felis._core --allowlist stubtest-allowlist.txt
 
 bench: install
 	cargo bench -p felis-core

@@ -1,7 +1,8 @@
 """Type stubs of felis._core, the Rust bindings (crates/felis-py).
 
 `make lint` checks them against the compiled module with mypy.stubtest; the names that exist
-only here (the literal and TypedDict types) are listed in _core.stubtest-allowlist.
+only here (the literal and TypedDict types) are listed in the source tree's
+stubtest-allowlist.txt.
 """
 
 from os import PathLike
