@@ -222,19 +222,20 @@ def test_mismatched_and_damaged_checkpoints(run_dir: Path, tmp_path: Path, capsy
     err = one_line_error(capsys, "train", "--resume", other)
     assert "replaying-bac" in err and "bac" in err
     config.write_text(text.replace("c0 = 3", "c0 = 100"))
-    assert "c0 = 3, but the run's config says c0 = 100" in one_line_error(
-        capsys, "train", "--resume", other
-    )
+    err = one_line_error(capsys, "train", "--resume", other)
+    assert "c0 = 3, but" in err and "config.toml says c0 = 100" in err
     # Another environment's shapes.
     err = one_line_error(capsys, "evaluate", run_dir, "--env", "Pendulum-v1")
     assert "31 observations and 6 actions" in err and "Pendulum-v1 has 3 and 1" in err
-    # A damaged checkpoint.
+    # Every checkpoint damaged: nothing to fall back on.
     damaged = tmp_path / "damaged"
     shutil.copytree(run_dir, damaged)
-    latest = sorted((damaged / "checkpoints").iterdir())[-1]
-    latest.write_bytes(b"not a checkpoint")
+    for path in (damaged / "checkpoints").iterdir():
+        path.write_bytes(b"not a checkpoint")
     rows_before = (damaged / "trials.csv").read_bytes()
-    assert "not a readable felis checkpoint" in one_line_error(capsys, "train", "--resume", damaged)
+    err = one_line_error(capsys, "train", "--resume", damaged)
+    assert "no intact checkpoint" in err and "not a readable felis checkpoint" in err
+    assert "--force" in err
     assert (damaged / "trials.csv").read_bytes() == rows_before
     # Not a run folder; options that would change a resumed run.
     assert "not a felis run folder" in one_line_error(capsys, "train", "--resume", tmp_path)

@@ -15,7 +15,14 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_file", "remove_leftovers", "temporary_name", "write_bytes", "write_text"]
+__all__ = [
+    "atomic_file",
+    "is_leftover",
+    "remove_leftovers",
+    "temporary_name",
+    "write_bytes",
+    "write_text",
+]
 
 # `.name.tmp<pid>` as written here; also `name.tmp<pid>` and `name.tmp` of earlier felis.
 _LEFTOVER = re.compile(r"^.+\.tmp\d*$")
@@ -56,6 +63,11 @@ def write_text(path: str | Path, text: str) -> Path:
     return write_bytes(path, text.encode("utf-8"))
 
 
+def is_leftover(path: Path) -> bool:
+    """Whether ``path`` is the temporary file of a write that was killed midway (or under way)."""
+    return bool(_LEFTOVER.match(path.name)) and path.is_file()
+
+
 def remove_leftovers(folder: str | Path, *, recursive: bool = True) -> list[Path]:
     """Deletes the temporary files that writes killed midway left in ``folder`` (and its
     subfolders); returns what it deleted. Call it only where no write is under way."""
@@ -63,7 +75,7 @@ def remove_leftovers(folder: str | Path, *, recursive: bool = True) -> list[Path
     if not folder.is_dir():
         return []
     found = folder.rglob("*") if recursive else folder.iterdir()
-    removed = [p for p in found if _LEFTOVER.match(p.name) and p.is_file()]
+    removed = [p for p in found if is_leftover(p)]
     for path in removed:
         path.unlink(missing_ok=True)
     return removed

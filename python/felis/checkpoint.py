@@ -19,8 +19,11 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 import re
+import warnings
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,14 +31,14 @@ import numpy as np
 
 from felis._core import Agent, CheckpointError
 from felis.atomic import atomic_file
-from felis.config import Config
+from felis.errors import FelisWarning
 
 __all__ = [
     "CHECKPOINTS_DIR",
     "FORMAT_VERSION",
     "CheckpointStore",
+    "check_meta",
     "load_agent",
-    "policy_source",
     "read_checkpoint",
     "write_checkpoint",
 ]
@@ -111,6 +114,62 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], bytes]:
     return _decode(meta), agent_bytes
 
 
+def _whole(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _seconds(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
+
+
+#: What :func:`check_meta` requires of checkpoint.json: (key, test, what the value must be).
+_FIELDS: tuple[tuple[str, Callable[[Any], bool], str], ...] = (
+    ("algorithm", lambda v: isinstance(v, str), "a string"),
+    ("env_id", lambda v: isinstance(v, str), "a string"),
+    ("obs_dim", lambda v: _whole(v) and v > 0, "a whole number >= 1"),
+    ("act_dim", lambda v: _whole(v) and v > 0, "a whole number >= 1"),
+    ("config", lambda v: isinstance(v, str), "TOML text"),
+    ("runner.steps", _whole, "a whole number >= 0"),
+    ("runner.trials", _whole, "a whole number >= 0"),
+    ("runner.wall_time", _seconds, "seconds >= 0"),
+    ("runner.misses", _whole, "a whole number >= 0"),
+    ("runner.obs", lambda v: isinstance(v, np.ndarray), "an array"),
+    ("runner.rewards", lambda v: isinstance(v, list), "a list"),
+    ("runner.rows", lambda v: isinstance(v, list), "a list"),
+    ("runner.learned", lambda v: isinstance(v, list) and len(v) == 5, "a list of 5 sums"),
+    ("runner.term_keys", lambda v: v is None or isinstance(v, list), "a list or null"),
+    ("runner.speed_key", lambda v: v is None or isinstance(v, str), "a string or null"),
+    ("env.kind", lambda v: v in ("full", "reset_rng"), "'full' or 'reset_rng'"),
+    ("env.state", lambda v: True, "present"),
+)
+
+
+def check_meta(path: str | Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """Checks every field of a checkpoint's metadata that felis reads; returns ``meta``.
+
+    Raises:
+        CheckpointError: a field is missing or has a value felis never writes.
+    """
+    for dotted, test, want in _FIELDS:
+        value: Any = meta
+        for key in dotted.split("."):
+            if not isinstance(value, dict) or key not in value:
+                raise CheckpointError(f"{path} is damaged: its {_META} has no {dotted}")
+            value = value[key]
+        if not test(value):
+            shown = repr(value) if not isinstance(value, np.ndarray | list | dict) else "that"
+            raise CheckpointError(
+                f"{path} is damaged: its {_META} has {dotted} = {shown[:40]}, not {want}"
+            )
+    runner = meta["runner"]
+    if runner["trials"] > runner["steps"] or len(runner["rewards"]) > runner["steps"]:
+        raise CheckpointError(
+            f"{path} is damaged: its runner counts {runner['trials']} trials and "
+            f"{len(runner['rewards'])} steps in progress in {runner['steps']} steps"
+        )
+    return meta
+
+
 class CheckpointStore:
     """A folder of checkpoints named by step (``step-000000360000.ckpt``), keeping the last
     ``keep``."""
@@ -135,6 +194,31 @@ class CheckpointStore:
         paths = self.paths()
         return paths[-1] if paths else None
 
+    def load_newest(self, *, kernels: str = "auto") -> tuple[Path, Agent, dict[str, Any]]:
+        """The newest checkpoint that reads and checks (:func:`load_agent`), its agent and
+        metadata. Newer damaged ones are passed over with a :class:`~felis.errors.FelisWarning`
+        each.
+
+        Raises:
+            CheckpointError: no checkpoint, or none intact.
+        """
+        damaged: list[str] = []
+        for path in reversed(self.paths()):
+            try:
+                agent, meta = load_agent(path, kernels=kernels)
+            except CheckpointError as err:
+                damaged.append(str(err))
+                continue
+            for reason in damaged:
+                warnings.warn(f"{reason}; using the older {path.name}", FelisWarning, stacklevel=2)
+            return path, agent, meta
+        if damaged:
+            raise CheckpointError(
+                f"no intact checkpoint in {self.directory} ({damaged[0]}); start the run "
+                "afresh with --force"
+            )
+        raise CheckpointError(f"{self.directory.parent} has no checkpoint yet")
+
     def save(self, step: int, meta: dict[str, Any], agent_bytes: bytes) -> Path:
         """Writes the checkpoint of ``step`` and deletes all but the newest ``keep``."""
         self.directory.mkdir(parents=True, exist_ok=True)
@@ -155,6 +239,10 @@ def load_agent(path: str | Path, *, kernels: str = "auto") -> tuple[Agent, dict[
     """The agent of a checkpoint file or of a run folder's latest checkpoint, and the
     checkpoint's metadata.
 
+    A run folder's newest intact checkpoint is taken (:meth:`CheckpointStore.load_newest`).
+    The metadata is checked (:func:`check_meta`) and so is the agent against it: its kind,
+    shapes and step and trial counts.
+
     Raises:
         CheckpointError: no checkpoint there, or a damaged one.
     """
@@ -163,24 +251,22 @@ def load_agent(path: str | Path, *, kernels: str = "auto") -> tuple[Agent, dict[
         store = CheckpointStore(path / CHECKPOINTS_DIR)
         if not store.directory.is_dir():
             raise CheckpointError(f"{path} is not a felis run folder (no {CHECKPOINTS_DIR}/)")
-        latest = store.latest()
-        if latest is None:
-            raise CheckpointError(f"run folder {path} has no checkpoint yet")
-        path = latest
+        _, agent, meta = store.load_newest(kernels=kernels)
+        return agent, meta
     meta, agent_bytes = read_checkpoint(path)
+    check_meta(path, meta)
     try:
         agent = Agent.from_bytes(agent_bytes, kernels=kernels)
     except ValueError as err:
         raise CheckpointError(f"{path}: {err}") from None
+    runner = meta["runner"]
+    recorded = (meta["algorithm"], meta["obs_dim"], meta["act_dim"], runner["steps"], runner["trials"])
+    held = (agent.algorithm, agent.obs_dim, agent.act_dim, agent.steps, agent.trials)
+    if recorded != held:
+        raise CheckpointError(
+            f"{path} is damaged: its {_META} describes a {recorded[0]} agent ({recorded[1]} "
+            f"observations, {recorded[2]} actions) at step {recorded[3]}, trial {recorded[4]}, "
+            f"but it holds a {held[0]} agent ({held[1]}, {held[2]}) at step {held[3]}, "
+            f"trial {held[4]}"
+        )
     return agent, meta
-
-
-def policy_source(source: Any, *, kernels: str = "auto") -> tuple[Agent, Config | None, int | None]:
-    """An agent, its run's config and the run's step count at the checkpoint, from an
-    :class:`felis.Agent` (config and steps are ``None``), a run folder or a checkpoint file."""
-    if isinstance(source, Agent):
-        return source, None, None
-    path = Path(source)
-    agent, meta = load_agent(path, kernels=kernels)
-    config = Config.from_toml(meta["config"], source=f"{path} (config)")
-    return agent, config, int(meta["runner"]["steps"])

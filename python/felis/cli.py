@@ -17,13 +17,16 @@ import json
 import os
 import sys
 import traceback
+import warnings
 from pathlib import Path
 from typing import Any, NoReturn
+
+from tqdm import tqdm
 
 import felis
 from felis.bench import bench
 from felis.config import CLOCKS, SETTINGS, Config, ConfigError, load_config, parse_toml
-from felis.errors import USER_ERRORS, FelisError
+from felis.errors import USER_ERRORS, FelisError, FelisWarning
 from felis.evaluation import evaluate
 from felis.experiments import reproduce
 from felis.export import export_policy
@@ -564,6 +567,24 @@ def main(argv: list[str] | None = None) -> int:
     """Runs the ``felis`` command; returns its exit code. A bug's exception propagates (its
     traceback, exit code 1)."""
     debug = os.environ.get("FELIS_DEBUG", "") not in ("", "0")
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", FelisWarning)
+        warnings.showwarning = _one_line_warnings(warnings.showwarning)
+        return _main(argv, debug)
+
+
+def _one_line_warnings(default: Any) -> Any:
+    # felis' own warnings are one line, printed around a progress bar; others as Python does.
+    def show(message: Any, category: type[Warning], *args: Any, **kwargs: Any) -> None:
+        if issubclass(category, FelisWarning):
+            tqdm.write(f"felis: warning: {message}", file=sys.stderr)
+        else:
+            default(message, category, *args, **kwargs)
+
+    return show
+
+
+def _main(argv: list[str] | None, debug: bool) -> int:
     try:
         parser = build_parser()
         try:

@@ -267,11 +267,32 @@ def make_environment(env: str, options: dict[str, Any] | None = None) -> Any:
         raise ConfigError(f"cannot make environment {env!r}: {err}") from None
 
 
-def load_config(path: str | Path) -> Config:
-    """Reads a Config from a TOML file (a run folder's ``config.toml`` works as it is)."""
+#: The ``[run]`` keys that every run folder's config.toml spells out (:meth:`Config.spelt_out`).
+RUN_FOLDER_KEYS = ("algorithm", "env", "seed", "clock")
+
+
+def load_config(path: str | Path, *, spelt_out: bool = False) -> Config:
+    """Reads a Config from a TOML file (a run folder's ``config.toml`` works as it is).
+
+    ``spelt_out`` (a run folder's file) requires what felis writes there: :data:`RUN_FOLDER_KEYS`,
+    a budget and a ``[settings]`` table, so that an emptied file is not read as all defaults.
+    """
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigError(f"cannot read config {path}: {err}") from None
-    return Config.from_toml(text, source=str(path))
+    data = parse_toml(text, source=str(path))
+    if spelt_out:
+        run = data.get("run") if isinstance(data.get("run"), dict) else {}
+        missing = [f"run.{k}" for k in RUN_FOLDER_KEYS if k not in run]
+        if "robot_hours" not in run and "steps" not in run:
+            missing.append("run.robot_hours or run.steps")
+        if not data.get("settings"):
+            missing.append("[settings]")
+        if missing:
+            raise ConfigError(
+                f"{path} is incomplete (no {', '.join(missing)}): a run folder's config.toml "
+                "lists the whole run; restore it from a copy, or start the run afresh with --force"
+            )
+    return Config.from_dict(data, source=str(path))

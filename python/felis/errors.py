@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from felis._core import CheckpointError
 
-__all__ = ["USER_ERRORS", "FelisError"]
+__all__ = ["USER_ERRORS", "FelisError", "FelisWarning"]
 
 
 class FelisError(ValueError):
@@ -20,6 +20,12 @@ class FelisError(ValueError):
     A :class:`ValueError`, so that code written against felis' earlier ``ValueError``\\s still
     catches it.
     """
+
+
+class FelisWarning(UserWarning):
+    """Something the user should know that does not stop felis: a damaged checkpoint passed
+    over for an older one, a run started over, deadlines missed in the real-time clock. The
+    ``felis`` command prints it as one line."""
 
 
 #: What the ``felis`` command reports as one line: the user's mistakes, not felis' bugs.

@@ -13,12 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from felis._core import CheckpointError
-from felis.checkpoint import policy_source
 from felis.config import make_environment
 from felis.envs.rollout import Step, rollout
 from felis.errors import FelisError
 from felis.runner import SPEED_KEYS
+from felis.runs import check_fits_env, policy_source
 
 __all__ = ["EvalTrial", "Evaluation", "evaluate"]
 
@@ -95,12 +94,7 @@ def evaluate(
         raise FelisError("evaluating a bare agent needs env=... (an environment id)")
     options = env_options if env_options is not None else (config.env_options if config else {})
     environment = make_environment(env_id, options)
-    obs_dim, act_dim = environment.observation_space.shape[0], environment.action_space.shape[0]
-    if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
-        raise CheckpointError(
-            f"the agent is for {agent.obs_dim} observations and {agent.act_dim} actions; "
-            f"{env_id} has {obs_dim} and {act_dim}"
-        )
+    check_fits_env(source, agent, env_id, environment)
     result = Evaluation(env=env_id)
     try:
         for i in range(trials):

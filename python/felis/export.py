@@ -30,9 +30,9 @@ import numpy as np
 
 from felis import envs
 from felis.atomic import atomic_file
-from felis.checkpoint import policy_source
 from felis.config import make_environment
 from felis.errors import FelisError
+from felis.runs import policy_source
 
 __all__ = ["export_policy", "load_policy"]
 

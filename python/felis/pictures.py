@@ -7,16 +7,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium.error import DependencyNotInstalled
 
 from felis import envs
 from felis.atomic import atomic_file
-from felis.checkpoint import policy_source
 from felis.config import make_environment
 from felis.envs.render import filmstrip as draw_filmstrip
 from felis.envs.render import save_clip, save_pose_clip
 from felis.envs.rollout import rollout
 from felis.errors import FelisError
 from felis.runner import control_period
+from felis.runs import check_fits_env, policy_source
 
 __all__ = ["render_trial"]
 
@@ -74,6 +75,7 @@ def render_trial(
     if use_frames:
         options["render_mode"] = "rgb_array"
     environment = make_environment(env_id, options)
+    check_fits_env(source, agent, env_id, environment)
     dt = control_period(environment)
     if not start >= 0:
         raise FelisError(f"start must be >= 0 seconds, got {start!r}")
@@ -98,7 +100,7 @@ def render_trial(
             if half_cheetah:
                 trace.append(base.chain_points())
             if use_frames and (steps - first) % stride == 0:
-                frames.append(environment.render())
+                frames.append(_frame(environment, env_id))
     finally:
         environment.close()
     if (half_cheetah and not trace) or (use_frames and not frames):
@@ -128,6 +130,17 @@ def render_trial(
             fig.savefig(f, dpi=100, format="png")
         written["filmstrip"] = path
     return written
+
+
+def _frame(environment: Any, env_id: str) -> np.ndarray:
+    try:
+        return environment.render()
+    except DependencyNotInstalled as err:  # e.g. pygame, for Gymnasium's classic-control tasks
+        raise FelisError(
+            f"rendering {env_id} takes its own renderer, which needs a package that is not "
+            f"installed: {str(err).splitlines()[0]} (felis' stick renderer draws only "
+            f"{envs.HALF_CHEETAH_ID})"
+        ) from None
 
 
 def _frame_strip(frames: list[np.ndarray], count: int, title: str) -> Any:

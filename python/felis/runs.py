@@ -26,13 +26,23 @@ from pathlib import Path
 from typing import Any
 
 from felis import atomic
-from felis._core import __version__, kernel_name
-from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore
+from felis._core import Agent, CheckpointError, __version__, kernel_name
+from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore, load_agent
 from felis.config import Config, ConfigError, load_config
 from felis.errors import FelisError
 from felis.runner import TRIAL_COLUMNS, Trial
 
-__all__ = ["RunFolder", "TensorBoardLog", "TrialLog", "default_run_dir", "versions"]
+__all__ = [
+    "RunFolder",
+    "TensorBoardLog",
+    "TrialLog",
+    "check_agent",
+    "check_fits_env",
+    "default_run_dir",
+    "env_dims",
+    "policy_source",
+    "versions",
+]
 
 _PACKAGE = Path(__file__).parent  # felis' own folder
 CONFIG_FILE = "config.toml"
@@ -116,9 +126,15 @@ class RunFolder:
         """Raises :class:`ConfigError` unless a new run may be created at ``path``: it does not
         exist, or ``force`` is given and it is a felis run folder (or empty)."""
         path = Path(path)
-        if not path.exists():
+        if not path.exists() or _holds_only_leftovers(path):
             return
         if not force:
+            if (path / CONFIG_FILE).is_file() and not cls(path).checkpoints().paths():
+                raise ConfigError(
+                    f"run folder {path} exists but has no checkpoint (it stopped before its "
+                    f"first): start it over with --resume {path}, replace it with --force, or "
+                    "choose another --run-dir"
+                )
             raise ConfigError(
                 f"run folder {path} exists: continue it with --resume {path}, replace it with "
                 "--force, or choose another --run-dir"
@@ -149,13 +165,104 @@ class RunFolder:
         return folder
 
     def read_config(self) -> Config:
-        return load_config(self.config_path)
+        """The run's config.toml, which must spell out the whole run."""
+        return load_config(self.config_path, spelt_out=True)
+
+    def load_checkpoint(
+        self, config: Config, *, kernels: str = "auto"
+    ) -> tuple[Path, Agent, dict[str, Any]]:
+        """The run's newest intact checkpoint, its agent and metadata, checked against the
+        run's ``config`` (:func:`check_agent`).
+
+        Raises:
+            CheckpointError: no checkpoint, none intact, or one of another run.
+        """
+        path, agent, meta = self.checkpoints().load_newest(kernels=kernels)
+        check_agent(path, agent, meta, config, self.config_path)
+        return path, agent, meta
 
     def write_config(self, text: str) -> None:
         atomic.write_text(self.config_path, text)
 
     def checkpoints(self, keep: int = 3) -> CheckpointStore:
         return CheckpointStore(self.path / CHECKPOINTS_DIR, keep=keep)
+
+
+def _holds_only_leftovers(path: Path) -> bool:
+    # A folder whose first write was killed: nothing in it but temporary files (and folders).
+    files = [p for p in path.rglob("*") if not p.is_dir()]
+    return path.is_dir() and bool(files) and all(atomic.is_leftover(p) for p in files)
+
+
+def env_dims(env: Any) -> tuple[int, int]:
+    """The observation and action sizes of ``env``; :class:`ConfigError` unless its spaces are
+    flat boxes."""
+    obs, act = env.observation_space.shape, env.action_space.shape
+    if len(obs) != 1 or len(act) != 1:
+        raise ConfigError(
+            f"felis' agents need flat Box spaces; the environment has observation shape {obs} "
+            f"and action shape {act}"
+        )
+    return int(obs[0]), int(act[0])
+
+
+def check_fits_env(what: Any, agent: Agent, env_id: str, env: Any) -> None:
+    """Raises :class:`CheckpointError` unless ``agent`` (of ``what``) fits ``env``'s sizes."""
+    obs_dim, act_dim = env_dims(env)
+    if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
+        raise CheckpointError(
+            f"{what} holds an agent for {agent.obs_dim} observations and {agent.act_dim} "
+            f"actions; {env_id} has {obs_dim} and {act_dim}"
+        )
+
+
+def check_agent(
+    what: Any, agent: Agent, meta: dict[str, Any], config: Config, config_path: Any
+) -> None:
+    """Raises :class:`CheckpointError` unless the checkpoint ``what`` (its ``agent`` and
+    ``meta``) is one of the run that ``config`` (read from ``config_path``) describes: the
+    algorithm, environment and its options, settings and seed."""
+    own = Config.from_toml(meta["config"], source=f"{what} (config)")
+    recorded = {
+        "algorithm": (agent.algorithm, config.algorithm),
+        "env": (meta["env_id"], config.env),
+        "env_options": (own.env_options, config.env_options),
+        "seed": (agent.seed, config.seed),
+    }
+    recorded.update({name: (agent.settings.get(name), v) for name, v in config.settings.items()})
+    for name, (held, said) in recorded.items():
+        if held != said:
+            raise CheckpointError(
+                f"{what} is not a checkpoint of this run: it has {name} = {held!r}, but "
+                f"{config_path} says {name} = {said!r}; restore config.toml if it was edited, "
+                f"or move a checkpoint of another run out of {CHECKPOINTS_DIR}/"
+            )
+
+
+def policy_source(source: Any, *, kernels: str = "auto") -> tuple[Agent, Config | None, int | None]:
+    """An agent, its run's config and the run's step count at the checkpoint, from an
+    :class:`felis.Agent` (config and steps are ``None``), a run folder (its newest intact
+    checkpoint) or a checkpoint file. A run folder's checkpoint, and a checkpoint file inside
+    a run folder, are checked against the run's config.toml (:func:`check_agent`)."""
+    if isinstance(source, Agent):
+        return source, None, None
+    path = Path(source)
+    if path.is_dir():
+        folder = RunFolder.open(path)
+        config = folder.read_config()
+        _, agent, meta = folder.load_checkpoint(config, kernels=kernels)
+        return agent, config, int(meta["runner"]["steps"])
+    agent, meta = load_agent(path, kernels=kernels)
+    folder = RunFolder(path.parent.parent)
+    if path.parent.name == CHECKPOINTS_DIR and folder.config_path.is_file():
+        config = folder.read_config()
+        check_agent(path, agent, meta, config, folder.config_path)
+    else:  # a checkpoint on its own: its own record of the run
+        config = Config.from_toml(meta["config"], source=f"{path} (config)")
+    return agent, config, int(meta["runner"]["steps"])
+
+
+_LOG_ADVICE = "restore the file from a copy, or start the run afresh with --force"
 
 
 class TrialLog:
@@ -184,8 +291,11 @@ class TrialLog:
             lines = self.path.read_text(encoding="utf-8").splitlines(keepends=True)
         except FileNotFoundError:
             lines = []
+        except (OSError, UnicodeDecodeError) as err:
+            raise ConfigError(f"cannot read {self.path}: {err}; {_LOG_ADVICE}") from None
         if rows == 0 and not lines:
             return
+        self._check(lines[: rows + 1])
         if not lines or len(lines) - 1 < rows:
             have = max(0, len(lines) - 1)
             raise ConfigError(
@@ -197,6 +307,22 @@ class TrialLog:
             raise ConfigError(f"{self.path}: row {rows} is incomplete")
         self._header = next(csv.reader([kept[0]]))
         atomic.write_text(self.path, "".join(kept))
+
+    def _check(self, lines: list[str]) -> None:
+        # Every row that is kept: as felis wrote it, numbered from 1, under felis' header.
+        try:
+            table = list(csv.reader(lines))
+        except csv.Error as err:
+            raise ConfigError(f"{self.path} is damaged ({err}); {_LOG_ADVICE}") from None
+        header = table[0] if table else []
+        if tuple(header[: len(TRIAL_COLUMNS)]) != TRIAL_COLUMNS:
+            raise ConfigError(
+                f"{self.path} has a damaged header (it must start with "
+                f"{','.join(TRIAL_COLUMNS[:3])},...); {_LOG_ADVICE}"
+            )
+        for number, row in enumerate(table[1:], 1):
+            if len(row) != len(header) or row[0] != str(number):
+                raise ConfigError(f"{self.path}: row {number} is damaged; {_LOG_ADVICE}")
 
     def append(self, trial: Trial) -> None:
         row = trial.row()

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import signal
 import threading
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,12 +28,12 @@ from typing import Any
 import numpy as np
 
 from felis import atomic
-from felis._core import Agent, CheckpointError
-from felis.checkpoint import CheckpointStore, load_agent
+from felis._core import Agent
 from felis.config import Config, ConfigError, make_environment, parse_toml
+from felis.errors import FelisWarning
 from felis.progress import Progress
 from felis.runner import RealTimeClock, Runner, SimulatedClock, Trial
-from felis.runs import RunFolder, TensorBoardLog, TrialLog, versions
+from felis.runs import RunFolder, TensorBoardLog, TrialLog, check_fits_env, env_dims, versions
 
 __all__ = ["TrainResult", "make_agent", "make_env", "resume", "train"]
 
@@ -81,19 +82,9 @@ def make_env(config: Config) -> Any:
     return make_environment(config.env, config.env_options)
 
 
-def _dims(env: Any) -> tuple[int, int]:
-    obs, act = env.observation_space.shape, env.action_space.shape
-    if len(obs) != 1 or len(act) != 1:
-        raise ConfigError(
-            f"felis' agents need flat Box spaces; the environment has observation shape {obs} "
-            f"and action shape {act}"
-        )
-    return int(obs[0]), int(act[0])
-
-
 def make_agent(config: Config, env: Any) -> Agent:
     """A new agent for ``env``; a setting out of range raises :class:`ConfigError`."""
-    obs_dim, act_dim = _dims(env)
+    obs_dim, act_dim = env_dims(env)
     try:
         return Agent(
             config.algorithm,
@@ -118,29 +109,6 @@ def _env_state(env: Any, runner: Runner) -> dict[str, Any]:
 
 def _exact_anywhere(env: Any) -> bool:
     return hasattr(getattr(env, "unwrapped", env), "get_state")
-
-
-def _check_match(what: str, agent: Agent, config: Config, env: Any) -> None:
-    obs_dim, act_dim = _dims(env)
-    if agent.algorithm != config.algorithm:
-        raise CheckpointError(
-            f"{what} holds a {agent.algorithm} agent, but the run is {config.algorithm}"
-        )
-    if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
-        raise CheckpointError(
-            f"{what} holds an agent for {agent.obs_dim} observations and {agent.act_dim} "
-            f"actions; {config.env} has {obs_dim} and {act_dim}"
-        )
-    for name, value in config.settings.items():
-        if agent.settings.get(name) != value:
-            raise CheckpointError(
-                f"{what} holds an agent with {name} = {agent.settings.get(name)!r}, but the "
-                f"run's config says {name} = {value!r}"
-            )
-    if agent.seed != config.seed:
-        raise CheckpointError(
-            f"{what} holds an agent of seed {agent.seed}, but the run's config says {config.seed}"
-        )
 
 
 class _Session:
@@ -402,22 +370,28 @@ def resume(
     config = folder.read_config()
     if robot_hours is not None or steps is not None:
         config = config.replace(robot_hours=robot_hours, steps=steps).validate()
-    env = make_env(config)
-    store = folder.checkpoints(keep=config.keep_checkpoints)
-    latest = store.latest()
-    if latest is None:
-        raise CheckpointError(f"run folder {folder.path} has no checkpoint to resume from")
-    agent, meta = load_agent(latest, kernels=config.kernels)
-    if meta.get("algorithm") != config.algorithm or meta.get("env_id") != config.env:
-        raise CheckpointError(
-            f"{latest} is a checkpoint of {meta.get('algorithm')} on {meta.get('env_id')}, "
-            f"but {folder.config_path} says {config.algorithm} on {config.env}"
+    if not folder.checkpoints().paths():
+        # Stopped before its first checkpoint: nothing to lose, so the run starts over.
+        warnings.warn(
+            f"{folder.path} has no checkpoint (the run stopped before its first one): "
+            "starting it over from its config.toml",
+            FelisWarning,
+            stacklevel=2,
         )
-    _check_match(str(latest), agent, config, env)
-    if robot_hours is not None or steps is not None:
-        text = folder.config_path.read_text(encoding="utf-8")
-        recorded = parse_toml(text, source=str(folder.config_path)).get("versions")
-        folder.write_config(config.to_toml(versions=recorded))
+        return train(
+            config,
+            run_dir=folder.path,
+            force=True,
+            on_trial_end=on_trial_end,
+            on_checkpoint=on_checkpoint,
+            progress=progress,
+            tensorboard=tensorboard,
+            handle_signals=handle_signals,
+            clock=clock,
+        )
+    env = make_env(config)
+    latest, agent, meta = folder.load_checkpoint(config, kernels=config.kernels)
+    check_fits_env(latest, agent, config.env, env)
     session = _Session(
         config,
         env,
@@ -431,4 +405,9 @@ def resume(
         clock=clock,
         resume_meta=meta,
     )
+    # Only once the run folder has passed every check (trials.csv too): the new budget.
+    if robot_hours is not None or steps is not None:
+        text = folder.config_path.read_text(encoding="utf-8")
+        recorded = parse_toml(text, source=str(folder.config_path)).get("versions")
+        folder.write_config(config.to_toml(versions=recorded))
     return session.run()
