@@ -1,0 +1,265 @@
+"""Faults in run folders: killed writes, no checkpoint yet, damaged checkpoints, config.toml and
+trials.csv, checkpoints of another run, a missing renderer. Each gives one clear line (or a
+warning and the way round it), never a traceback, and never loses a checkpointed run."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+import felis
+from felis import cli
+from felis.checkpoint import CheckpointStore, read_checkpoint, write_checkpoint
+from felis.config import ConfigError
+from felis.errors import FelisError, FelisWarning
+
+FAST = {"c0": 3, "database_size": 2000}
+EVERY_300_STEPS = 0.05  # robot minutes between checkpoints at 100 Hz
+
+
+def train(run_dir: Path, steps: int, **kwargs) -> felis.TrainResult:
+    return felis.train(
+        steps=steps,
+        run_dir=run_dir,
+        settings=FAST,
+        checkpoint_minutes=EVERY_300_STEPS,
+        tensorboard=False,
+        **kwargs,
+    )
+
+
+@pytest.fixture(scope="module")
+def run900(tmp_path_factory) -> tuple[Path, bytes]:
+    """A run of 900 steps with checkpoints at 300, 600 and 900, and its agent's bytes."""
+    run_dir = tmp_path_factory.mktemp("faults") / "run"
+    return run_dir, train(run_dir, 900).agent.to_bytes()
+
+
+def copy(run: Path, tmp_path: Path, name: str = "copy") -> Path:
+    target = tmp_path / name
+    shutil.copytree(run, target)
+    return target
+
+
+def one_line_error(capsys, *argv: str | Path) -> str:
+    code = cli.main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1, err
+    return err
+
+
+def files(folder: Path) -> dict[Path, bytes]:
+    return {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+# -- 3: writes killed midway -----------------------------------------------------------------
+KILL_DURING = """
+import contextlib, os, signal, sys
+import felis, felis.atomic as atomic, felis.checkpoint as checkpoint
+
+real = atomic.atomic_file
+
+@contextlib.contextmanager
+def killed(path):
+    with real(path) as f:
+        if path.name == sys.argv[2]:
+            f.write(b"PK half a checkpoint")
+            f.flush()
+            os.kill(os.getpid(), signal.SIGKILL)
+        yield f
+
+atomic.atomic_file = checkpoint.atomic_file = killed
+felis.train(steps=900, run_dir=sys.argv[1], settings={"c0": 3, "database_size": 2000},
+            checkpoint_minutes=0.05, tensorboard=False)
+"""
+
+
+def test_a_checkpoint_write_killed_midway_trips_no_later_command(run900, tmp_path: Path) -> None:
+    ref_dir, ref_bytes = run900
+    run = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(KILL_DURING), str(run), "step-000000000900.ckpt"],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == -9, done.stderr
+    leftovers = list((run / "checkpoints").glob(".step-000000000900.ckpt.tmp*"))
+    assert len(leftovers) == 1, "the write was cut short"
+    # Read-only commands pass over it (a write may be under way) ...
+    assert len(felis.evaluate(run, trials=1, max_steps=20).trials) == 1
+    written = felis.render_trial(run, filmstrip=tmp_path / "strip.png", seconds=0.2)
+    assert written["filmstrip"].stat().st_size > 0
+    assert leftovers[0].exists()
+    # ... and the run continues from its last checkpoint, as if never killed.
+    resumed = felis.resume(run, tensorboard=False)
+    assert resumed.steps == 900 and resumed.agent.to_bytes() == ref_bytes
+    assert not leftovers[0].exists()
+
+
+def test_a_folder_whose_first_write_was_killed_takes_a_new_run(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(KILL_DURING), str(run), "config.toml"],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == -9, done.stderr
+    assert [p.name for p in run.iterdir()] and all(".tmp" in p.name for p in run.iterdir())
+    assert train(run, 300).steps == 300, "no --force needed: nothing was there"
+    assert not [p for p in run.iterdir() if ".tmp" in p.name]
+
+
+# -- 4: killed before the first checkpoint ---------------------------------------------------
+def test_a_run_without_checkpoint_is_started_over_by_resume(run900, tmp_path, capsys) -> None:
+    ref_dir, ref_bytes = run900
+    run = copy(ref_dir, tmp_path)
+    for path in (run / "checkpoints").iterdir():
+        path.unlink()  # as a kill before the first checkpoint leaves it
+    err = one_line_error(capsys, "train", "--run-dir", run, "--steps", "900")
+    assert "has no checkpoint" in err and f"--resume {run}" in err and "--force" in err
+    with pytest.warns(FelisWarning, match="no checkpoint.*starting it over"):
+        result = felis.resume(run, tensorboard=False)
+    assert result.steps == 900 and result.agent.to_bytes() == ref_bytes
+    assert (run / "trials.csv").read_text() != ""
+
+
+def test_a_run_with_only_damaged_checkpoints_is_never_started_over(run900, tmp_path) -> None:
+    run = copy(run900[0], tmp_path)
+    for path in (run / "checkpoints").iterdir():
+        path.write_bytes(b"garbage")
+    before = files(run)
+    with pytest.raises(felis.CheckpointError, match="no intact checkpoint.*--force"):
+        felis.resume(run)
+    assert files(run) == before
+
+
+# -- 5: a damaged newest checkpoint ----------------------------------------------------------
+def test_a_damaged_newest_checkpoint_falls_back_to_the_newest_intact_one(
+    run900, tmp_path: Path, capsys
+) -> None:
+    ref_dir, ref_bytes = run900
+    run = copy(ref_dir, tmp_path)
+    newest = run / "checkpoints" / "step-000000000900.ckpt"
+    newest.write_bytes(newest.read_bytes()[:5000])  # cut short
+    older = run / "checkpoints" / "step-000000000600.ckpt"
+    with pytest.warns(FelisWarning, match="step-000000000900.*using the older step-000000000600"):
+        evaluated = felis.evaluate(run, trials=1, max_steps=30)
+    assert evaluated.as_dict() == felis.evaluate(older, trials=1, max_steps=30).as_dict()
+    with pytest.warns(FelisWarning, match="using the older"):
+        felis.render_trial(run, filmstrip=tmp_path / "strip.png", seconds=0.2)
+    assert cli.main(["evaluate", str(run), "--trials", "1", "--max-steps", "10"]) == 0
+    assert "felis: warning:" in capsys.readouterr().err
+    with pytest.warns(FelisWarning, match="using the older"):
+        resumed = felis.resume(run, tensorboard=False)
+    # Resumed from step 600, with trials.csv rolled back to it: the same run to the bit.
+    assert resumed.agent.to_bytes() == ref_bytes
+    assert (run / "trials.csv").read_text().count("\n") == (
+        (ref_dir / "trials.csv").read_text().count("\n")
+    )
+    assert CheckpointStore(run / "checkpoints").latest().name == "step-000000000900.ckpt"
+
+
+# -- 6: fields read from a run folder --------------------------------------------------------
+def test_an_empty_config_toml_is_refused_and_never_rewritten(run900, tmp_path, capsys) -> None:
+    run = copy(run900[0], tmp_path)
+    (run / "config.toml").write_text("")
+    before = files(run)
+    err = one_line_error(capsys, "train", "--resume", run, "--steps", "2000")
+    assert "config.toml is incomplete" in err and "run.algorithm" in err
+    assert files(run) == before, "nothing rewritten, nothing trained"
+    with pytest.raises(ConfigError, match="incomplete"):
+        felis.evaluate(run, trials=1)
+    (run / "config.toml").write_text("[run]\nalgorithm = 'replaying-bac'\n")
+    with pytest.raises(ConfigError, match=r"run.env, run.seed, run.clock, run.robot_hours or"):
+        felis.resume(run)
+
+
+def edit_meta(path: Path, change) -> None:
+    meta, agent_bytes = read_checkpoint(path)
+    change(meta)
+    write_checkpoint(path, meta, agent_bytes)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda m: m.pop("runner"), "has no runner.steps"),
+        (lambda m: m.pop("env"), "has no env.kind"),
+        (lambda m: m["runner"].__setitem__("steps", -5), "runner.steps = -5, not a whole number"),
+        (lambda m: m["runner"].__setitem__("trials", "1"), "runner.trials = '1'"),
+        (lambda m: m["env"].__setitem__("kind", "???"), r"env.kind = '\?\?\?'"),
+        (lambda m: m["runner"].__setitem__("steps", 400), "at step 400.*but it holds .* at step 300"),
+    ],
+)
+def test_bad_checkpoint_fields_are_clear_errors(change, message, tmp_path: Path, capsys) -> None:
+    run = tmp_path / "run"
+    felis.train(steps=300, run_dir=run, settings=FAST, tensorboard=False)
+    edit_meta(run / "checkpoints" / "step-000000000300.ckpt", change)
+    with pytest.raises(felis.CheckpointError, match=message):
+        felis.resume(run, steps=600)
+    assert "is damaged" in one_line_error(capsys, "evaluate", run)
+    assert "steps = 300" in (run / "config.toml").read_text()
+
+
+# -- 7: a damaged trials.csv -----------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (lambda text: b"\x00\xff\xfe garbage \x81" + text, "cannot read .*trials.csv"),
+        (lambda text: b"trail,robot_tim" + text[14:], "trials.csv has a damaged header"),
+        (lambda text: text.replace(b"\n1,", b"\n7,", 1), "trials.csv: row 1 is damaged"),
+    ],
+)
+def test_a_damaged_trials_csv_is_refused_before_training(
+    damage, message, run900, tmp_path, capsys
+) -> None:
+    run = copy(run900[0], tmp_path)
+    for path in sorted((run / "checkpoints").iterdir())[2:]:
+        path.unlink()  # resume from step 600 (after trial 1), so there is something to train
+    log = run / "trials.csv"
+    log.write_bytes(damage(log.read_bytes()))
+    before = files(run)
+    err = one_line_error(capsys, "train", "--resume", run, "--steps", "1200")
+    assert pytest.importorskip("re").search(message, err), err
+    assert files(run) == before, "nothing trained, nothing rewritten"
+
+
+# -- 8: a renderer that is not installed -----------------------------------------------------
+def test_render_of_a_classic_control_run_says_what_to_install(tmp_path, monkeypatch, capsys):
+    run = tmp_path / "pendulum"
+    felis.train(
+        algorithm="bac", env="Pendulum-v1", steps=200, run_dir=run, tensorboard=False,
+        settings={"actor_hidden": 8, "critic_hidden": 8},
+    )  # fmt: skip
+    monkeypatch.setitem(sys.modules, "pygame", None)  # as where pygame is not installed
+    with pytest.raises(FelisError, match="pip install.*felis/HalfCheetah-v0"):
+        felis.render_trial(run, filmstrip=tmp_path / "strip.png", seconds=0.5)
+    err = one_line_error(capsys, "render", run, "--seconds", "0.5")
+    assert "pygame" in err and "stick renderer draws only felis/HalfCheetah-v0" in err
+    assert not (run / "trial.gif").exists()
+
+
+# -- 9: a checkpoint of another run ----------------------------------------------------------
+def test_a_foreign_checkpoint_is_refused_by_every_command(run900, tmp_path, capsys) -> None:
+    run = copy(run900[0], tmp_path)
+    other = tmp_path / "other"
+    train(other, 300, seed=1)
+    foreign = run / "checkpoints" / "step-000000001200.ckpt"
+    shutil.copy(other / "checkpoints" / "step-000000000300.ckpt", foreign)
+    for argv in (["evaluate", run], ["render", run], ["train", "--resume", run]):
+        err = one_line_error(capsys, *argv)
+        assert "is not a checkpoint of this run" in err and "seed = 1" in err, argv
+    err = one_line_error(capsys, "evaluate", foreign)
+    assert "is not a checkpoint of this run" in err
+    # The run's own environment options are the ones evaluated, and checked.
+    foreign.unlink()
+    config = run / "config.toml"
+    config.write_text(config.read_text().replace("[env_options]", "[env_options]\nfall_penalty = 1.0"))
+    err = one_line_error(capsys, "evaluate", run)
+    assert "env_options = {}" in err and "fall_penalty" in err
