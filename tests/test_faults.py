@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import pytest
@@ -194,7 +195,10 @@ def edit_meta(path: Path, change) -> None:
         (lambda m: m["runner"].__setitem__("steps", -5), "runner.steps = -5, not a whole number"),
         (lambda m: m["runner"].__setitem__("trials", "1"), "runner.trials = '1'"),
         (lambda m: m["env"].__setitem__("kind", "???"), r"env.kind = '\?\?\?'"),
-        (lambda m: m["runner"].__setitem__("steps", 400), "at step 400.*but it holds .* at step 300"),
+        (
+            lambda m: m["runner"].__setitem__("steps", 400),
+            "at step 400.*but it holds .* at step 300",
+        ),
     ],
 )
 def test_bad_checkpoint_fields_are_clear_errors(change, message, tmp_path: Path, capsys) -> None:
@@ -260,6 +264,67 @@ def test_a_foreign_checkpoint_is_refused_by_every_command(run900, tmp_path, caps
     # The run's own environment options are the ones evaluated, and checked.
     foreign.unlink()
     config = run / "config.toml"
-    config.write_text(config.read_text().replace("[env_options]", "[env_options]\nfall_penalty = 1.0"))
+    config.write_text(
+        config.read_text().replace("[env_options]", "[env_options]\nfall_penalty = 1.0")
+    )
     err = one_line_error(capsys, "evaluate", run)
     assert "env_options = {}" in err and "fall_penalty" in err
+
+
+# -- 10: missed deadlines --------------------------------------------------------------------
+def test_missed_deadlines_are_reported_and_warned_about_once() -> None:
+    # Fake time that moves 1 ms at every look while the periods are 0.1 ms: every one overruns.
+    now = [0.0]
+
+    def late() -> float:
+        now[0] += 1e-3
+        return now[0]
+
+    clock = felis.RealTimeClock(period=1e-4, now=late, sleep=lambda s: None)
+    with pytest.warns(FelisWarning) as caught:
+        result = felis.train(steps=2500, settings=FAST, clock=clock, tensorboard=False)
+    assert [str(w.message) for w in caught] == [str(caught[0].message)], (
+        "warned once, not at every trial"
+    )
+    assert "missed 100.0% of its deadlines" in str(caught[0].message)
+    assert result.miss_share == 1.0 and result.replays == 0
+    assert result.replays_due == sum(min(3, int(0.3 * t)) for t in range(1, 2501))
+    # On time: no warning.
+    on_time = [0.0]  # periods of 1 s: see test_real_time_clock_through_train
+    clock = felis.RealTimeClock(
+        period=1.0, now=lambda: on_time[0], sleep=lambda s: on_time.__setitem__(0, on_time[0] + s)
+    )
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        result = felis.train(steps=1500, settings=FAST, clock=clock, tensorboard=False)
+    assert [w for w in seen if issubclass(w.category, FelisWarning)] == []
+    assert result.replays == result.replays_due and result.miss_share == 0.0
+
+
+def test_progress_and_report_show_the_miss_share_and_replays_against_nu(capsys) -> None:
+    from felis.progress import Progress
+    from felis.runner import Trial
+
+    progress = Progress(10_000, 0.01, mode="lines", real_time=True)
+    progress.on_trial(
+        Trial(trial=1, robot_time=5.0, steps=500, mean_reward=0.1, mean_speed=1.0,
+              replays=320_000, mean_k=9.0, capped_share=0.0, mean_abs_d=1.0, wall_time=5.0,
+              deadline_misses=30, replays_due=500_000)
+    )  # fmt: skip
+    assert "6.0% deadlines missed | 640 of nu(t) 1000 replays/step" in capsys.readouterr().err
+    result = felis.TrainResult(
+        agent=None, trials=[], run_dir=None, steps=1000, robot_time=10.0, wall_time=10.0,
+        stopped="budget", deadline_misses=55, replays=640_000, replays_due=1_000_000,
+        clock="real-time", session_steps=1000, session_robot_time=10.0, session_wall_time=10.0,
+    )  # fmt: skip
+    cli._report(result, "runs/x")
+    out = capsys.readouterr().out
+    assert "missed 5.5% of the deadlines (55 of 1000), 640 of nu(t) 1000 replays per step" in out
+
+
+def test_bench_reports_the_replays_due_in_real_time() -> None:
+    result = felis.bench(robot_minutes=0.01, real_time_seconds=0.2)
+    real = result["real_time"]
+    assert real["replays_due_per_step"] == 100.0, "nu(t) saturated at c0 = 100"
+    assert real["replays_per_step"] <= real["replays_due_per_step"]
+    assert 0.0 <= real["miss_share"] <= 1.0

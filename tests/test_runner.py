@@ -336,3 +336,21 @@ def test_bad_clock_and_period() -> None:
         Runner(env, felis.Agent("bac", 1, 1), clock="wall")
     with pytest.raises(ValueError, match="control_period"):
         FunctionEnv(lambda: 0, lambda a: (0, 0, 0, 0), control_period=0.0)
+
+
+def test_real_time_counts_the_replays_due_beside_those_done() -> None:
+    runner, clock, agent = real_time_runner([2.0, 2.0, 13.0, 2.0, 2.0], due=50)
+    trials: list[Trial] = []
+    runner.on_trial_end = trials.append
+    stats = runner.run(3)
+    # A resumed runner carries on the count of the trial in progress.
+    resumed, _, _ = real_time_runner([2.0, 13.0, 2.0, 2.0, 2.0], due=50)
+    resumed.restore(runner.snapshot())
+    resumed.env.t = 3  # the environment's own state, restored beside the runner's
+    resumed.on_trial_end = trials.append
+    later = resumed.run(2)
+    assert (stats.replays_due, later.replays_due) == (150, 100), "nu(t) = 50 each period"
+    assert stats.replays_due_per_step == 50.0
+    assert stats.replays + later.replays == trials[0].replays == 8 + 7 + 0 + 7 + 0
+    assert trials[0].replays_due == 250 and trials[0].deadline_misses == 2
+    assert "replays_due" not in trials[0].row(), "a figure for reports, not a CSV column"

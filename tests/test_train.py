@@ -167,14 +167,18 @@ def test_other_environments_resume_exactly_between_trials(tmp_path: Path) -> Non
 
 
 def test_real_time_clock_through_train(tmp_path: Path) -> None:
-    # A fake clock that only moves when slept: every period has time for nu(t) replays.
+    # A fake clock that only moves when slept: every period has time for nu(t) replays. The
+    # periods are 1 s, a hundred times the control period: the core measures a learn call's time
+    # budget on the machine's own clock, and a loaded machine must not run out of it.
     now = [0.0]
-    clock = felis.RealTimeClock(now=lambda: now[0], sleep=lambda s: now.__setitem__(0, now[0] + s))
+    clock = felis.RealTimeClock(
+        period=1.0, now=lambda: now[0], sleep=lambda s: now.__setitem__(0, now[0] + s)
+    )
     result = felis.train(steps=600, settings=FAST, clock=clock, run_dir=tmp_path / "run")
     assert result.deadline_misses == 0 and result.steps == 600
     nu = [min(3, int(0.3 * t)) for t in range(1, 601)]  # nu(t) after each step's observe
     assert result.replays == sum(nu)
-    assert result.real_time_factor == pytest.approx(1.0)
+    assert result.real_time_factor == pytest.approx(0.01)
     assert rows(tmp_path / "run")[0]["deadline_misses"] == "0"
 
 

@@ -3,7 +3,8 @@
 Robot seconds per wall second on felis/HalfCheetah-v0 with the paper's settings, one process,
 one thread: BAC, and Replaying BAC at c0 = 30 and c0 = 100, in the simulated clock; then Replaying
 BAC at c0 = 100 in the real-time clock (10 ms periods), with its share of deadline misses and
-replays per step. The paper's computer ran c0 = 30 at 1x real time and c0 = 100 at about 0.23x.
+replays per step against the nu(t) due. The paper's computer ran c0 = 30 at 1x real time and
+c0 = 100 at about 0.23x.
 """
 
 from __future__ import annotations
@@ -14,15 +15,14 @@ from typing import Any
 
 from felis import envs
 from felis._core import Agent
-from felis.runner import RealTimeClock, Runner
+from felis.runner import MAX_MISS_SHARE, RealTimeClock, Runner
 from felis.runs import versions
 
-__all__ = ["TARGETS", "bench"]
+__all__ = ["MAX_MISS_SHARE", "TARGETS", "bench"]
 
 #: Simulated-clock real-time factors felis aims at on one core, and the real-time clock's
 #: deadline-miss share at c0 = 100.
 TARGETS = {"bac": 150.0, "replaying-bac c0=30": 30.0, "replaying-bac c0=100": 10.0}
-MAX_MISS_SHARE = 0.01
 
 _CASES = (("bac", "bac", {}), ("replaying-bac c0=30", "replaying-bac", {"c0": 30}))
 _CASES += (("replaying-bac c0=100", "replaying-bac", {"c0": 100}),)
@@ -78,6 +78,7 @@ def bench(
         "deadline_misses": stats.deadline_misses,
         "miss_share": round(stats.miss_share, 5),
         "replays_per_step": round(stats.replays_per_step, 2),
+        "replays_due_per_step": round(stats.replays_due_per_step, 2),
         "real_time_factor": round(stats.real_time_factor, 4),
         "target_miss_share": MAX_MISS_SHARE,
         "meets_target": stats.miss_share < MAX_MISS_SHARE,

@@ -119,7 +119,12 @@ def _whole(value: Any) -> bool:
 
 
 def _seconds(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and value >= 0
+    )
 
 
 #: What :func:`check_meta` requires of checkpoint.json: (key, test, what the value must be).
@@ -260,7 +265,13 @@ def load_agent(path: str | Path, *, kernels: str = "auto") -> tuple[Agent, dict[
     except ValueError as err:
         raise CheckpointError(f"{path}: {err}") from None
     runner = meta["runner"]
-    recorded = (meta["algorithm"], meta["obs_dim"], meta["act_dim"], runner["steps"], runner["trials"])
+    recorded = (
+        meta["algorithm"],
+        meta["obs_dim"],
+        meta["act_dim"],
+        runner["steps"],
+        runner["trials"],
+    )
     held = (agent.algorithm, agent.obs_dim, agent.act_dim, agent.steps, agent.trials)
     if recorded != held:
         raise CheckpointError(

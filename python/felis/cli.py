@@ -470,8 +470,13 @@ def _report(result: Any, run_dir: str | Path) -> int:
         f"{len(result.trials)} trials, robot time {result.robot_time / 3600:.3f} h in "
         f"{wall:.1f} s of wall time this session ({result.real_time_factor:.1f}x real time)"
     )
-    if result.deadline_misses:
-        line += f", {result.deadline_misses} deadline misses"
+    if result.clock == "real-time" and result.session_steps:
+        steps = result.session_steps
+        line += (
+            f"; missed {result.miss_share:.1%} of the deadlines ({result.deadline_misses} of "
+            f"{steps}), {result.replays / steps:.0f} of nu(t) {result.replays_due / steps:.0f} "
+            "replays per step"
+        )
     if result.stopped in EXIT_SIGNAL:
         print(
             f"felis: stopped by {result.stopped} at step {result.steps}: {line}. Checkpoint "

@@ -1,7 +1,9 @@
 """Progress of a training run: a bar (or a line every few trials) updated as trials end.
 
 Shows robot time, trials, the recent average reward per step, steps per second and the
-real-time factor (robot seconds per wall second), the last two over the recent trials. It is
+real-time factor (robot seconds per wall second), the last two over the recent trials; in the
+real-time clock also the share of missed deadlines and the replays per step done against the
+nu(t) due, over the recent trials. It is
 updated once per trial, never per step, so it costs the hot loop nothing.
 """
 
@@ -29,6 +31,7 @@ class Progress:
             each of the first few), ``"none"``, or ``"auto"``: a bar on a terminal, lines
             otherwise.
         start_steps: Steps already done (a resumed run).
+        real_time: The run is in the real-time clock: report its deadlines and replays.
         window: Trials the recent averages are taken over.
         stream: Where to write (standard error by default).
     """
@@ -43,6 +46,7 @@ class Progress:
         window: int = 100,
         report_every: int = 100,
         stream: IO[str] | None = None,
+        real_time: bool = False,
     ) -> None:
         if mode not in MODES:
             raise FelisError(f"progress must be one of {', '.join(MODES)}, got {mode!r}")
@@ -54,6 +58,7 @@ class Progress:
         self.total_steps = total_steps
         self.steps = start_steps
         self.report_every = report_every
+        self.real_time = real_time
         self._recent: deque[Trial] = deque(maxlen=window)
         self._bar = None
         if mode == "bar":
@@ -86,13 +91,19 @@ class Progress:
         if span_wall <= 0:  # one trial so far: measure from the run's start
             span_steps, span_wall = trial.steps, trial.wall_time
         rate = span_steps / span_wall if span_wall > 0 else 0.0
-        misses = sum(t.deadline_misses for t in recent)
         text = (
             f"{self._robot_time()} | trial {trial.trial} | reward/step {reward:.3f} "
             f"(last {len(recent)}) | {rate:,.0f} steps/s | {rate * self.dt:.1f}x real time"
         )
-        if misses:
-            text += f" | {misses} deadline misses"
+        if self.real_time:
+            steps = sum(t.steps for t in recent)
+            misses = sum(t.deadline_misses for t in recent)
+            replays = sum(t.replays for t in recent) / steps
+            due = sum(t.replays_due for t in recent) / steps
+            text += (
+                f" | {misses / steps:.1%} deadlines missed | {replays:.0f} of nu(t) {due:.0f} "
+                "replays/step"
+            )
         return text
 
     def on_trial(self, trial: Trial) -> None:

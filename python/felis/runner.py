@@ -38,6 +38,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 __all__ = [
+    "MAX_MISS_SHARE",
     "SPEED_KEYS",
     "TRIAL_COLUMNS",
     "FunctionEnv",
@@ -56,6 +57,10 @@ __all__ = [
 #: ``info`` keys that give the robot's forward speed, first found wins (felis/HalfCheetah-v0
 #: reports its speed term as ``reward_speed``; Gymnasium's MuJoCo tasks report ``x_velocity``).
 SPEED_KEYS = ("reward_speed", "x_velocity")
+
+#: The share of missed deadlines above which the real-time clock no longer keeps the pace the
+#: run was planned for (felis warns, and ``felis bench`` fails its target).
+MAX_MISS_SHARE = 0.01
 
 
 @dataclass
@@ -79,16 +84,17 @@ class Trial:
     wall_time: float  # wall-clock seconds since the run started, over every resume
     deadline_misses: int = 0  # real-time clock: control periods whose work overran
     terms: dict[str, float] = field(default_factory=dict)
+    replays_due: int = 0  # nu(t) summed over the trial's steps (not a CSV column)
 
     def row(self) -> dict[str, Any]:
         """The CSV row: the fields, with each reward term as a column of its own."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "terms"}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name in TRIAL_COLUMNS}
         out.update(self.terms)
         return out
 
 
 #: The CSV columns every run has, in order; reward-term columns follow.
-TRIAL_COLUMNS = tuple(f.name for f in fields(Trial) if f.name != "terms")
+TRIAL_COLUMNS = tuple(f.name for f in fields(Trial) if f.name not in ("terms", "replays_due"))
 
 
 def trial_rows(trials: Sequence[Trial]) -> tuple[list[str], list[dict[str, Any]]]:
@@ -231,6 +237,7 @@ class RealTimeStats:
     deadline_misses: int
     robot_time: float
     wall_time: float
+    replays_due: int = 0  # nu(t) summed over the steps: what the simulated clock would replay
 
     @property
     def miss_share(self) -> float:
@@ -239,6 +246,11 @@ class RealTimeStats:
     @property
     def replays_per_step(self) -> float:
         return self.replays / self.steps if self.steps else 0.0
+
+    @property
+    def replays_due_per_step(self) -> float:
+        """nu(t) per step, on average: what :attr:`replays_per_step` falls short of."""
+        return self.replays_due / self.steps if self.steps else 0.0
 
     @property
     def real_time_factor(self) -> float:
@@ -253,6 +265,8 @@ class _Pacing(Protocol):
     now: Callable[[], float]
     #: Seconds per replay, as last measured (kept in snapshots: a resumed run starts with it).
     replay_cost: float
+    #: nu(t) summed over the steps so far (the replays due, done or not).
+    due: int
     #: Whether a :class:`Robot` keeps moving while the agent learns (send, learn, receive);
     #: otherwise the step's outcome is received before the agent learns.
     learns_while_moving: bool
@@ -278,12 +292,14 @@ class _AsFastAsPossible:
     def __init__(self, clock: SimulatedClock) -> None:
         self.now = clock.now
         self.replay_cost = 0.0  # not measured, only kept for a clock that measures it
+        self.due = 0
 
     def start(self) -> None:
         pass
 
     def learn(self, agent: Any) -> dict[str, Any] | None:
         due = agent.replays_due  # 0 for an agent that learns in observe(), as BAC does
+        self.due += due
         return agent.learn(max_replays=due) if due else None
 
     def overran(self) -> bool:
@@ -308,12 +324,14 @@ class _Deadlines:
         )
         self.deadline = self._finished = 0.0
         self.replay_cost = 0.0  # seconds per replay, as last measured
+        self.due = 0
 
     def start(self) -> None:
         self.deadline = self.now() + self._period
 
     def learn(self, agent: Any) -> dict[str, Any] | None:
         due = agent.replays_due
+        self.due += due
         if not due:
             return None
         begun = self.now()
@@ -461,6 +479,7 @@ class Runner:
         self._rows: list[tuple[float, ...]] = []  # per step: the reward terms, then the speed
         self._learned = _Learned()
         self._misses = 0
+        self._due_from = self._pacing.due  # the pacing's count at the trial's start
 
     def _start(self) -> None:
         obs, _ = self.env.reset(seed=self.seed)
@@ -513,6 +532,7 @@ class Runner:
             wall_time=self.wall_time + (now() - started),
             deadline_misses=self._misses,
             terms=terms,
+            replays_due=self._pacing.due - self._due_from,
         )
         self._reset_trial()
         if self.on_trial_end is not None and self.on_trial_end(trial) is False:
@@ -547,6 +567,7 @@ class Runner:
         step = self._step_function()
         start_steps = self.steps
         total_replays = total_misses = 0
+        due_from = pacing.due
         obs = self._obs
         started = now()
         pacing.start()
@@ -577,7 +598,8 @@ class Runner:
         wall = now() - started
         self.wall_time += wall
         done = self.steps - start_steps
-        return RealTimeStats(done, total_replays, total_misses, done * self.dt, wall)
+        due = pacing.due - due_from
+        return RealTimeStats(done, total_replays, total_misses, done * self.dt, wall, due)
 
     def _step_function(self) -> Callable[[np.ndarray], tuple[Any, float, bool, bool, dict]]:
         """One step of the environment as one call (a robot's send then receive)."""
@@ -627,6 +649,7 @@ class Runner:
             "rows": [[float(x) for x in row] for row in self._rows],
             "learned": self._learned.as_list(),
             "misses": self._misses,
+            "replays_due": self._pacing.due - self._due_from,
             "term_keys": None if self._term_keys is None else list(self._term_keys),
             "speed_key": self._speed_key,
             "replay_cost": self._pacing.replay_cost,
@@ -642,6 +665,7 @@ class Runner:
         self._rows = [tuple(row) for row in snapshot["rows"]]
         self._learned = _Learned.from_list(snapshot["learned"])
         self._misses = int(snapshot["misses"])
+        self._due_from = self._pacing.due - int(snapshot.get("replays_due", 0))
         self._pacing.replay_cost = float(snapshot.get("replay_cost", 0.0))
         keys = snapshot["term_keys"]
         if keys is None:

@@ -28,14 +28,19 @@ from typing import Any
 import numpy as np
 
 from felis import atomic
-from felis._core import Agent
+from felis._core import Agent, CheckpointError
+from felis.checkpoint import CheckpointStore
 from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.errors import FelisWarning
 from felis.progress import Progress
-from felis.runner import RealTimeClock, Runner, SimulatedClock, Trial
+from felis.runner import MAX_MISS_SHARE, RealTimeClock, Runner, SimulatedClock, Trial
 from felis.runs import RunFolder, TensorBoardLog, TrialLog, check_fits_env, env_dims, versions
 
 __all__ = ["TrainResult", "make_agent", "make_env", "resume", "train"]
+
+#: Control periods of a session before felis judges its share of missed deadlines (10 s at
+#: 100 Hz: the first periods include the start-up).
+MISS_WARNING_STEPS = 1000
 
 
 @dataclass
@@ -53,6 +58,9 @@ class TrainResult:
         checkpoint: The last checkpoint written, or ``None``.
         deadline_misses: Control periods that overran in this call (real-time clock).
         replays: Replays done in this call.
+        replays_due: nu(t) summed over this call's steps: the replays the simulated clock
+            would have done (the real-time clock does fewer when the periods are too short).
+        clock: ``"simulated"`` or ``"real-time"``.
     """
 
     agent: Agent
@@ -65,9 +73,17 @@ class TrainResult:
     checkpoint: Path | None = None
     deadline_misses: int = 0
     replays: int = 0
+    replays_due: int = 0
+    clock: str = "simulated"
+    session_steps: int = 0
     session_robot_time: float = 0.0
     session_wall_time: float = 0.0
     env: Any = field(default=None, repr=False)
+
+    @property
+    def miss_share(self) -> float:
+        """The share of this call's control periods that overran (real-time clock)."""
+        return self.deadline_misses / self.session_steps if self.session_steps else 0.0
 
     @property
     def real_time_factor(self) -> float:
@@ -166,7 +182,16 @@ class _Session:
                     folder.tensorboard_path,
                     purge_from=self.runner.trials + 1 if resume_meta is not None else None,
                 )
-        self.progress = Progress(self.total, self.dt, mode=progress, start_steps=self.runner.steps)
+        self.real_time = isinstance(clock, RealTimeClock)
+        self.progress = Progress(
+            self.total,
+            self.dt,
+            mode=progress,
+            start_steps=self.runner.steps,
+            real_time=self.real_time,
+        )
+        self._late = [0, 0]  # this session's ended trials: missed deadlines, steps
+        self._warned = False
 
     def _restore(self, meta: dict[str, Any]) -> None:
         env_state = meta["env"]
@@ -195,6 +220,9 @@ class _Session:
         if self.tb is not None:
             self.tb.add_trial(trial)
         self.progress.on_trial(trial)
+        self._late[0] += trial.deadline_misses
+        self._late[1] += trial.steps
+        self._warn_if_late(*self._late)
         if self.user_on_trial_end is not None and self.user_on_trial_end(trial) is False:
             self.stopped = "callback"
             return False
@@ -221,6 +249,20 @@ class _Session:
         if self.on_checkpoint is not None:
             self.on_checkpoint(self.checkpoint)
 
+    def _warn_if_late(self, misses: int, steps: int) -> None:
+        # Once, and only over enough periods that start-up hiccups do not count.
+        if self._warned or steps < MISS_WARNING_STEPS or misses <= MAX_MISS_SHARE * steps:
+            return
+        self._warned = True
+        warnings.warn(
+            f"the real-time clock missed {misses / steps:.1%} of its deadlines ({misses} of "
+            f"{steps} control periods): this machine is too slow for these settings at "
+            f"{1 / self.runner.period:g} Hz; each missed period does fewer replays than nu(t) "
+            "(lower c0, or train in the simulated clock)",
+            FelisWarning,
+            stacklevel=2,
+        )
+
     def _signal(self, signum: int, frame: Any) -> None:
         self.stopped = signal.Signals(signum).name
         self.runner.stop_requested = True
@@ -234,7 +276,7 @@ class _Session:
             for signum in (signal.SIGINT, signal.SIGTERM):
                 previous[signum] = signal.signal(signum, self._signal)
         exact = _exact_anywhere(self.env)
-        replays = misses = 0
+        replays = misses = due = 0
         wall0 = runner.wall_time
         steps0 = runner.steps
         try:
@@ -244,16 +286,20 @@ class _Session:
                 stats = runner.run(target - runner.steps, to_trial_end=not exact)
                 replays += stats.replays
                 misses += stats.deadline_misses
+                due += stats.replays_due
                 if runner.stop_requested and not exact and not runner.at_trial_start:
                     # Checkpoints of such environments are taken between trials.
                     runner.stop_requested = False
                     stats = runner.run(0, to_trial_end=True)
                     replays += stats.replays
                     misses += stats.deadline_misses
+                    due += stats.replays_due
                     runner.stop_requested = True
                 if runner.steps < self.total and not runner.stop_requested:
                     self._save()
             self._save()
+            if self.real_time:
+                self._warn_if_late(misses, runner.steps - steps0)
         finally:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
@@ -273,6 +319,9 @@ class _Session:
             checkpoint=self.checkpoint,
             deadline_misses=misses,
             replays=replays,
+            replays_due=due,
+            clock="real-time" if self.real_time else "simulated",
+            session_steps=runner.steps - steps0,
             session_robot_time=(runner.steps - steps0) * self.dt,
             session_wall_time=runner.wall_time - wall0,
             env=self.env,
