@@ -144,8 +144,8 @@ def _add_train(sub: Any) -> None:
         "--resume",
         metavar="RUN_DIR",
         help="continue this run from its "
-        "latest checkpoint (exactly, in the simulated clock); only the budget, "
-        "--progress and --no-tensorboard may be given with it",
+        "newest intact checkpoint (exactly, in the simulated clock), or start it over if it "
+        "has none; only the budget, --progress and --no-tensorboard may be given with it",
     )
     files.add_argument(
         "--checkpoint-minutes",
@@ -188,7 +188,7 @@ def _add_train(sub: Any) -> None:
 
 
 def _add_others(sub: Any) -> None:
-    source_help = "a run folder (its latest checkpoint) or a checkpoint file"
+    source_help = "a run folder (its newest intact checkpoint) or a checkpoint file"
     p = sub.add_parser(
         "evaluate",
         help="average reward and speed of the mean action",
