@@ -219,8 +219,8 @@ class CheckpointStore:
             return path, agent, meta
         if damaged:
             raise CheckpointError(
-                f"no intact checkpoint in {self.directory} ({damaged[0]}); start the run "
-                "afresh with --force"
+                f"no intact checkpoint in {self.directory} (the newest: {damaged[0]}); none to "
+                "fall back on: start the run afresh with --force"
             )
         raise CheckpointError(f"{self.directory.parent} has no checkpoint yet")
 

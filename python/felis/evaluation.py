@@ -92,7 +92,8 @@ def evaluate(
     env_id = env or (config.env if config else None)
     if env_id is None:
         raise FelisError("evaluating a bare agent needs env=... (an environment id)")
-    options = env_options if env_options is not None else (config.env_options if config else {})
+    run_options = config.env_options if config and env_id == config.env else {}
+    options = env_options if env_options is not None else run_options
     environment = make_environment(env_id, options)
     check_fits_env(source, agent, env_id, environment)
     result = Evaluation(env=env_id)
