@@ -12,26 +12,13 @@ import warnings
 from pathlib import Path
 
 import pytest
+from test_train import FAST, train
 
 import felis
 from felis import cli
 from felis.checkpoint import CheckpointStore, read_checkpoint, write_checkpoint
 from felis.config import ConfigError
 from felis.errors import FelisError, FelisWarning
-
-FAST = {"c0": 3, "database_size": 2000}
-EVERY_300_STEPS = 0.05  # robot minutes between checkpoints at 100 Hz
-
-
-def train(run_dir: Path, steps: int, **kwargs) -> felis.TrainResult:
-    return felis.train(
-        steps=steps,
-        run_dir=run_dir,
-        settings=FAST,
-        checkpoint_minutes=EVERY_300_STEPS,
-        tensorboard=False,
-        **kwargs,
-    )
 
 
 @pytest.fixture(scope="module")
@@ -81,15 +68,20 @@ felis.train(steps=900, run_dir=sys.argv[1], settings={"c0": 3, "database_size": 
 """
 
 
-def test_a_checkpoint_write_killed_midway_trips_no_later_command(run900, tmp_path: Path) -> None:
-    ref_dir, ref_bytes = run900
-    run = tmp_path / "run"
+def kill_during_the_write_of(name: str, run: Path) -> None:
+    """Trains a run in a process of its own, killed (SIGKILL) halfway through writing ``name``."""
     done = subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(KILL_DURING), str(run), "step-000000000900.ckpt"],
+        [sys.executable, "-c", textwrap.dedent(KILL_DURING), str(run), name],
         capture_output=True,
         text=True,
     )
     assert done.returncode == -9, done.stderr
+
+
+def test_a_checkpoint_write_killed_midway_trips_no_later_command(run900, tmp_path: Path) -> None:
+    ref_dir, ref_bytes = run900
+    run = tmp_path / "run"
+    kill_during_the_write_of("step-000000000900.ckpt", run)
     leftovers = list((run / "checkpoints").glob(".step-000000000900.ckpt.tmp*"))
     assert len(leftovers) == 1, "the write was cut short"
     # Read-only commands pass over it (a write may be under way) ...
@@ -105,12 +97,7 @@ def test_a_checkpoint_write_killed_midway_trips_no_later_command(run900, tmp_pat
 
 def test_a_folder_whose_first_write_was_killed_takes_a_new_run(tmp_path: Path) -> None:
     run = tmp_path / "run"
-    done = subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(KILL_DURING), str(run), "config.toml"],
-        capture_output=True,
-        text=True,
-    )
-    assert done.returncode == -9, done.stderr
+    kill_during_the_write_of("config.toml", run)
     assert [p.name for p in run.iterdir()] and all(".tmp" in p.name for p in run.iterdir())
     assert train(run, 300).steps == 300, "no --force needed: nothing was there"
     assert not [p for p in run.iterdir() if ".tmp" in p.name]

@@ -419,6 +419,15 @@ def resume(
     config = folder.read_config()
     if robot_hours is not None or steps is not None:
         config = config.replace(robot_hours=robot_hours, steps=steps).validate()
+    # How the session reports and stops: the same whether it continues or starts over.
+    session_options: dict[str, Any] = dict(
+        on_trial_end=on_trial_end,
+        on_checkpoint=on_checkpoint,
+        progress=progress,
+        tensorboard=tensorboard,
+        handle_signals=handle_signals,
+        clock=clock,
+    )
     if not folder.checkpoints().paths():
         # Stopped before its first checkpoint: nothing to lose, so the run starts over.
         warnings.warn(
@@ -427,33 +436,11 @@ def resume(
             FelisWarning,
             stacklevel=2,
         )
-        return train(
-            config,
-            run_dir=folder.path,
-            force=True,
-            on_trial_end=on_trial_end,
-            on_checkpoint=on_checkpoint,
-            progress=progress,
-            tensorboard=tensorboard,
-            handle_signals=handle_signals,
-            clock=clock,
-        )
+        return train(config, run_dir=folder.path, force=True, **session_options)
     env = make_env(config)
     latest, agent, meta = folder.load_checkpoint(config, kernels=config.kernels)
     check_fits_env(latest, agent, config.env, env)
-    session = _Session(
-        config,
-        env,
-        agent,
-        folder,
-        on_trial_end=on_trial_end,
-        on_checkpoint=on_checkpoint,
-        progress=progress,
-        tensorboard=tensorboard,
-        handle_signals=handle_signals,
-        clock=clock,
-        resume_meta=meta,
-    )
+    session = _Session(config, env, agent, folder, resume_meta=meta, **session_options)
     # Only once the run folder has passed every check (trials.csv too): the new budget.
     if robot_hours is not None or steps is not None:
         text = folder.config_path.read_text(encoding="utf-8")
