@@ -17,14 +17,17 @@ import json
 import os
 import sys
 import traceback
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
+
+from tqdm import tqdm
 
 import felis
 from felis.atomic import atomic_file, write_text
 from felis.bench import bench
 from felis.config import CLOCKS, SETTINGS, Config, ConfigError, load_config, parse_toml
-from felis.errors import USER_ERRORS, FelisError
+from felis.errors import USER_ERRORS, FelisError, FelisWarning
 from felis.evaluation import evaluate
 from felis.experiments import reproduce
 from felis.export import export_policy
@@ -145,8 +148,8 @@ def _add_train(sub: Any) -> None:
         "--resume",
         metavar="RUN_DIR",
         help="continue this run from its "
-        "latest checkpoint (exactly, in the simulated clock); only the budget, "
-        "--progress and --no-tensorboard may be given with it",
+        "newest intact checkpoint (exactly, in the simulated clock), or start it over if it "
+        "has none; only the budget, --progress and --no-tensorboard may be given with it",
     )
     files.add_argument(
         "--checkpoint-minutes",
@@ -189,7 +192,7 @@ def _add_train(sub: Any) -> None:
 
 
 def _add_others(sub: Any) -> None:
-    source_help = "a run folder (its latest checkpoint) or a checkpoint file"
+    source_help = "a run folder (its newest intact checkpoint) or a checkpoint file"
     p = sub.add_parser(
         "evaluate",
         help="average reward and speed of the mean action",
@@ -471,8 +474,13 @@ def _report(result: Any, run_dir: str | Path) -> int:
         f"{len(result.trials)} trials, robot time {result.robot_time / 3600:.3f} h in "
         f"{wall:.1f} s of wall time this session ({result.real_time_factor:.1f}x real time)"
     )
-    if result.deadline_misses:
-        line += f", {result.deadline_misses} deadline misses"
+    if result.clock == "real-time" and result.session_steps:
+        steps = result.session_steps
+        line += (
+            f"; missed {result.miss_share:.1%} of the deadlines ({result.deadline_misses} of "
+            f"{steps}), {result.replays / steps:.0f} of nu(t) {result.replays_due / steps:.0f} "
+            "replays per step"
+        )
     if result.stopped in EXIT_SIGNAL:
         print(
             f"felis: stopped by {result.stopped} at step {result.steps}: {line}. Checkpoint "
@@ -569,6 +577,24 @@ def main(argv: list[str] | None = None) -> int:
     """Runs the ``felis`` command; returns its exit code. A bug's exception propagates (its
     traceback, exit code 1)."""
     debug = os.environ.get("FELIS_DEBUG", "") not in ("", "0")
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", FelisWarning)
+        warnings.showwarning = _one_line_warnings(warnings.showwarning)
+        return _main(argv, debug)
+
+
+def _one_line_warnings(default: Any) -> Any:
+    # felis' own warnings are one line, printed around a progress bar; others as Python does.
+    def show(message: Any, category: type[Warning], *args: Any, **kwargs: Any) -> None:
+        if issubclass(category, FelisWarning):
+            tqdm.write(f"felis: warning: {message}", file=sys.stderr)
+        else:
+            default(message, category, *args, **kwargs)
+
+    return show
+
+
+def _main(argv: list[str] | None, debug: bool) -> int:
     try:
         parser = build_parser()
         try:

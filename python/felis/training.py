@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import signal
 import threading
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,13 +29,18 @@ import numpy as np
 
 from felis import atomic
 from felis._core import Agent, CheckpointError
-from felis.checkpoint import CheckpointStore, load_agent
+from felis.checkpoint import CheckpointStore
 from felis.config import Config, ConfigError, make_environment, parse_toml
+from felis.errors import FelisWarning
 from felis.progress import Progress
-from felis.runner import RealTimeClock, Runner, SimulatedClock, Trial
-from felis.runs import RunFolder, TensorBoardLog, TrialLog, versions
+from felis.runner import MAX_MISS_SHARE, RealTimeClock, Runner, SimulatedClock, Trial
+from felis.runs import RunFolder, TensorBoardLog, TrialLog, check_fits_env, env_dims, versions
 
 __all__ = ["TrainResult", "make_agent", "make_env", "resume", "train"]
+
+#: Control periods of a session before felis judges its share of missed deadlines (10 s at
+#: 100 Hz: the first periods include the start-up).
+MISS_WARNING_STEPS = 1000
 
 
 @dataclass
@@ -52,6 +58,9 @@ class TrainResult:
         checkpoint: The last checkpoint written, or ``None``.
         deadline_misses: Control periods that overran in this call (real-time clock).
         replays: Replays done in this call.
+        replays_due: nu(t) summed over this call's steps: the replays the simulated clock
+            would have done (the real-time clock does fewer when the periods are too short).
+        clock: ``"simulated"`` or ``"real-time"``.
     """
 
     agent: Agent
@@ -64,9 +73,17 @@ class TrainResult:
     checkpoint: Path | None = None
     deadline_misses: int = 0
     replays: int = 0
+    replays_due: int = 0
+    clock: str = "simulated"
+    session_steps: int = 0
     session_robot_time: float = 0.0
     session_wall_time: float = 0.0
     env: Any = field(default=None, repr=False)
+
+    @property
+    def miss_share(self) -> float:
+        """The share of this call's control periods that overran (real-time clock)."""
+        return self.deadline_misses / self.session_steps if self.session_steps else 0.0
 
     @property
     def real_time_factor(self) -> float:
@@ -81,19 +98,9 @@ def make_env(config: Config) -> Any:
     return make_environment(config.env, config.env_options)
 
 
-def _dims(env: Any) -> tuple[int, int]:
-    obs, act = env.observation_space.shape, env.action_space.shape
-    if len(obs) != 1 or len(act) != 1:
-        raise ConfigError(
-            f"felis' agents need flat Box spaces; the environment has observation shape {obs} "
-            f"and action shape {act}"
-        )
-    return int(obs[0]), int(act[0])
-
-
 def make_agent(config: Config, env: Any) -> Agent:
     """A new agent for ``env``; a setting out of range raises :class:`ConfigError`."""
-    obs_dim, act_dim = _dims(env)
+    obs_dim, act_dim = env_dims(env)
     try:
         return Agent(
             config.algorithm,
@@ -118,29 +125,6 @@ def _env_state(env: Any, runner: Runner) -> dict[str, Any]:
 
 def _exact_anywhere(env: Any) -> bool:
     return hasattr(getattr(env, "unwrapped", env), "get_state")
-
-
-def _check_match(what: str, agent: Agent, config: Config, env: Any) -> None:
-    obs_dim, act_dim = _dims(env)
-    if agent.algorithm != config.algorithm:
-        raise CheckpointError(
-            f"{what} holds a {agent.algorithm} agent, but the run is {config.algorithm}"
-        )
-    if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
-        raise CheckpointError(
-            f"{what} holds an agent for {agent.obs_dim} observations and {agent.act_dim} "
-            f"actions; {config.env} has {obs_dim} and {act_dim}"
-        )
-    for name, value in config.settings.items():
-        if agent.settings.get(name) != value:
-            raise CheckpointError(
-                f"{what} holds an agent with {name} = {agent.settings.get(name)!r}, but the "
-                f"run's config says {name} = {value!r}"
-            )
-    if agent.seed != config.seed:
-        raise CheckpointError(
-            f"{what} holds an agent of seed {agent.seed}, but the run's config says {config.seed}"
-        )
 
 
 class _Session:
@@ -198,7 +182,16 @@ class _Session:
                     folder.tensorboard_path,
                     purge_from=self.runner.trials + 1 if resume_meta is not None else None,
                 )
-        self.progress = Progress(self.total, self.dt, mode=progress, start_steps=self.runner.steps)
+        self.real_time = isinstance(clock, RealTimeClock)
+        self.progress = Progress(
+            self.total,
+            self.dt,
+            mode=progress,
+            start_steps=self.runner.steps,
+            real_time=self.real_time,
+        )
+        self._late = [0, 0]  # this session's ended trials: missed deadlines, steps
+        self._warned = False
 
     def _restore(self, meta: dict[str, Any]) -> None:
         env_state = meta["env"]
@@ -227,6 +220,9 @@ class _Session:
         if self.tb is not None:
             self.tb.add_trial(trial)
         self.progress.on_trial(trial)
+        self._late[0] += trial.deadline_misses
+        self._late[1] += trial.steps
+        self._warn_if_late(*self._late)
         if self.user_on_trial_end is not None and self.user_on_trial_end(trial) is False:
             self.stopped = "callback"
             return False
@@ -253,6 +249,20 @@ class _Session:
         if self.on_checkpoint is not None:
             self.on_checkpoint(self.checkpoint)
 
+    def _warn_if_late(self, misses: int, steps: int) -> None:
+        # Once, and only over enough periods that start-up hiccups do not count.
+        if self._warned or steps < MISS_WARNING_STEPS or misses <= MAX_MISS_SHARE * steps:
+            return
+        self._warned = True
+        warnings.warn(
+            f"the real-time clock missed {misses / steps:.1%} of its deadlines ({misses} of "
+            f"{steps} control periods): this machine is too slow for these settings at "
+            f"{1 / self.runner.period:g} Hz; each missed period does fewer replays than nu(t) "
+            "(lower c0, or train in the simulated clock)",
+            FelisWarning,
+            stacklevel=2,
+        )
+
     def _signal(self, signum: int, frame: Any) -> None:
         self.stopped = signal.Signals(signum).name
         self.runner.stop_requested = True
@@ -266,7 +276,7 @@ class _Session:
             for signum in (signal.SIGINT, signal.SIGTERM):
                 previous[signum] = signal.signal(signum, self._signal)
         exact = _exact_anywhere(self.env)
-        replays = misses = 0
+        replays = misses = due = 0
         wall0 = runner.wall_time
         steps0 = runner.steps
         try:
@@ -276,16 +286,20 @@ class _Session:
                 stats = runner.run(target - runner.steps, to_trial_end=not exact)
                 replays += stats.replays
                 misses += stats.deadline_misses
+                due += stats.replays_due
                 if runner.stop_requested and not exact and not runner.at_trial_start:
                     # Checkpoints of such environments are taken between trials.
                     runner.stop_requested = False
                     stats = runner.run(0, to_trial_end=True)
                     replays += stats.replays
                     misses += stats.deadline_misses
+                    due += stats.replays_due
                     runner.stop_requested = True
                 if runner.steps < self.total and not runner.stop_requested:
                     self._save()
             self._save()
+            if self.real_time:
+                self._warn_if_late(misses, runner.steps - steps0)
         finally:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
@@ -305,6 +319,9 @@ class _Session:
             checkpoint=self.checkpoint,
             deadline_misses=misses,
             replays=replays,
+            replays_due=due,
+            clock="real-time" if self.real_time else "simulated",
+            session_steps=runner.steps - steps0,
             session_robot_time=(runner.steps - steps0) * self.dt,
             session_wall_time=runner.wall_time - wall0,
             env=self.env,
@@ -402,33 +419,31 @@ def resume(
     config = folder.read_config()
     if robot_hours is not None or steps is not None:
         config = config.replace(robot_hours=robot_hours, steps=steps).validate()
-    env = make_env(config)
-    store = folder.checkpoints(keep=config.keep_checkpoints)
-    latest = store.latest()
-    if latest is None:
-        raise CheckpointError(f"run folder {folder.path} has no checkpoint to resume from")
-    agent, meta = load_agent(latest, kernels=config.kernels)
-    if meta.get("algorithm") != config.algorithm or meta.get("env_id") != config.env:
-        raise CheckpointError(
-            f"{latest} is a checkpoint of {meta.get('algorithm')} on {meta.get('env_id')}, "
-            f"but {folder.config_path} says {config.algorithm} on {config.env}"
-        )
-    _check_match(str(latest), agent, config, env)
-    if robot_hours is not None or steps is not None:
-        text = folder.config_path.read_text(encoding="utf-8")
-        recorded = parse_toml(text, source=str(folder.config_path)).get("versions")
-        folder.write_config(config.to_toml(versions=recorded))
-    session = _Session(
-        config,
-        env,
-        agent,
-        folder,
+    # How the session reports and stops: the same whether it continues or starts over.
+    session_options: dict[str, Any] = dict(
         on_trial_end=on_trial_end,
         on_checkpoint=on_checkpoint,
         progress=progress,
         tensorboard=tensorboard,
         handle_signals=handle_signals,
         clock=clock,
-        resume_meta=meta,
     )
+    if not folder.checkpoints().paths():
+        # Stopped before its first checkpoint: nothing to lose, so the run starts over.
+        warnings.warn(
+            f"{folder.path} has no checkpoint (the run stopped before its first one): "
+            "starting it over from its config.toml",
+            FelisWarning,
+            stacklevel=2,
+        )
+        return train(config, run_dir=folder.path, force=True, **session_options)
+    env = make_env(config)
+    latest, agent, meta = folder.load_checkpoint(config, kernels=config.kernels)
+    check_fits_env(latest, agent, config.env, env)
+    session = _Session(config, env, agent, folder, resume_meta=meta, **session_options)
+    # Only once the run folder has passed every check (trials.csv too): the new budget.
+    if robot_hours is not None or steps is not None:
+        text = folder.config_path.read_text(encoding="utf-8")
+        recorded = parse_toml(text, source=str(folder.config_path)).get("versions")
+        folder.write_config(config.to_toml(versions=recorded))
     return session.run()
