@@ -16,6 +16,7 @@ pub mod network;
 pub mod policy;
 pub mod replay;
 pub mod rng;
+pub mod sac;
 pub mod settings;
 
 pub use agent::Agent;

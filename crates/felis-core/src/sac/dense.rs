@@ -1,0 +1,589 @@
+//! Batched f32 multilayer perceptrons for SAC's actor and critics.
+//!
+//! A hidden layer is `Linear -> [Dropout] -> [LayerNorm] -> ReLU`, the order of DroQ (Hiraoka et
+//! al. 2022, "Dropout Q-Functions for Doubly Efficient Reinforcement Learning"); the output layer is
+//! linear. Values are batch-major (`batch x width`, row-major); the parameters of a network are
+//! one flat vector, so Adam, the Polyak average and checkpoints treat them as one array. Every
+//! matrix product goes through [`matmul`].
+use super::matmul::{matmul, Op};
+use crate::rng::Rng;
+
+/// LayerNorm's variance floor (PyTorch's default).
+pub const LAYER_NORM_EPS: f32 = 1e-5;
+
+// ---------------------------------------------------------------------------------------------
+// The layers, each a forward and a backward function over a batch.
+
+/// `y = x W + b`: `x` is `batch x n_in`, `w` is `n_in x n_out` (input-major), `y` is `batch x n_out`.
+pub fn linear_forward(w: &[f32], b: &[f32], x: &[f32], batch: usize, y: &mut [f32]) {
+    let (n_out, n_in) = (b.len(), w.len() / b.len());
+    for row in y[..batch * n_out].chunks_exact_mut(n_out) {
+        row.copy_from_slice(b);
+    }
+    matmul(batch, n_in, n_out, x, Op::N, w, Op::N, 1.0, y);
+}
+
+/// Gradients of a linear layer from `dy = dL/dy`: `dw = x^T dy`, `db = sum over rows of dy`
+/// (when `dw_db` is given) and `dx = dy W^T` (when `dx` is given). Both are overwritten.
+pub fn linear_backward(
+    w: &[f32],
+    x: &[f32],
+    dy: &[f32],
+    batch: usize,
+    n_out: usize,
+    dw_db: Option<(&mut [f32], &mut [f32])>,
+    dx: Option<&mut [f32]>,
+) {
+    let n_in = w.len() / n_out;
+    if let Some((dw, db)) = dw_db {
+        matmul(n_in, batch, n_out, x, Op::T, dy, Op::N, 0.0, dw);
+        db.fill(0.0);
+        for row in dy[..batch * n_out].chunks_exact(n_out) {
+            for (d, g) in db.iter_mut().zip(row) {
+                *d += g;
+            }
+        }
+    }
+    if let Some(dx) = dx {
+        matmul(batch, n_out, n_in, dy, Op::N, w, Op::T, 0.0, dx);
+    }
+}
+
+/// ReLU in place.
+pub fn relu_forward(v: &mut [f32]) {
+    for x in v {
+        *x = x.max(0.0);
+    }
+}
+
+/// ReLU's backward pass in place: `dv` passes where the ReLU's output `a` is positive.
+pub fn relu_backward(a: &[f32], dv: &mut [f32]) {
+    for (d, &x) in dv.iter_mut().zip(a) {
+        if x <= 0.0 {
+            *d = 0.0;
+        }
+    }
+}
+
+/// Inverted dropout in place: each value is zeroed with probability `p` or scaled by
+/// `1 / (1 - p)`; `mask` keeps the factor for the backward pass. Two 32-bit draws per `u64`.
+pub fn dropout_forward(rng: &mut Rng, p: f32, v: &mut [f32], mask: &mut [f32]) {
+    let threshold = (p as f64 * 4_294_967_296.0) as u64;
+    let keep = 1.0 / (1.0 - p);
+    for pair in mask.chunks_mut(2) {
+        let r = rng.next_u64();
+        for (i, m) in pair.iter_mut().enumerate() {
+            *m = if (r >> (32 * i)) & 0xFFFF_FFFF < threshold {
+                0.0
+            } else {
+                keep
+            };
+        }
+    }
+    for (x, m) in v.iter_mut().zip(mask.iter()) {
+        *x *= m;
+    }
+}
+
+/// Dropout's backward pass in place: the same factors as forward.
+pub fn dropout_backward(mask: &[f32], dv: &mut [f32]) {
+    for (d, m) in dv.iter_mut().zip(mask) {
+        *d *= m;
+    }
+}
+
+/// LayerNorm over each row of `v` (`batch x n`), in place: `y = gain * (x - mean) / sqrt(var + eps)
+/// + bias` with the population variance; keeps the normalised `xhat` and each row's `1 / std`.
+pub fn layer_norm_forward(
+    gain: &[f32],
+    bias: &[f32],
+    v: &mut [f32],
+    xhat: &mut [f32],
+    inv_std: &mut [f32],
+) {
+    let n = gain.len();
+    for ((row, xh), r) in v
+        .chunks_exact_mut(n)
+        .zip(xhat.chunks_exact_mut(n))
+        .zip(inv_std)
+    {
+        let mean = row.iter().sum::<f32>() / n as f32;
+        let var = row.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / n as f32;
+        *r = 1.0 / (var + LAYER_NORM_EPS).sqrt();
+        for (((x, h), g), b) in row.iter_mut().zip(xh.iter_mut()).zip(gain).zip(bias) {
+            *h = (*x - mean) * *r;
+            *x = g * *h + b;
+        }
+    }
+}
+
+/// LayerNorm's backward pass in place (`dv`: `dL/dy` in, `dL/dx` out), with
+/// `dx = r (dxhat - mean(dxhat) - xhat mean(dxhat xhat))`, `dxhat = dy gain`; the gain's and bias's
+/// gradients are overwritten when given.
+pub fn layer_norm_backward(
+    gain: &[f32],
+    xhat: &[f32],
+    inv_std: &[f32],
+    dv: &mut [f32],
+    dgain_dbias: Option<(&mut [f32], &mut [f32])>,
+) {
+    let n = gain.len();
+    if let Some((dg, db)) = dgain_dbias {
+        dg.fill(0.0);
+        db.fill(0.0);
+        for (dy, xh) in dv.chunks_exact(n).zip(xhat.chunks_exact(n)) {
+            for j in 0..n {
+                dg[j] += dy[j] * xh[j];
+                db[j] += dy[j];
+            }
+        }
+    }
+    for ((dy, xh), r) in dv
+        .chunks_exact_mut(n)
+        .zip(xhat.chunks_exact(n))
+        .zip(inv_std)
+    {
+        let (mut mean_d, mut mean_dx) = (0.0f32, 0.0f32);
+        for j in 0..n {
+            let d = dy[j] * gain[j];
+            mean_d += d;
+            mean_dx += d * xh[j];
+        }
+        mean_d /= n as f32;
+        mean_dx /= n as f32;
+        for j in 0..n {
+            dy[j] = r * (dy[j] * gain[j] - mean_d - xh[j] * mean_dx);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The network.
+
+/// Where one linear layer's parameters sit in the flat vector: `W` (`n_in x n_out`), `b`, and for
+/// a hidden layer with LayerNorm its gain and bias (`n_out` each, from `norm`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Slots {
+    n_in: usize,
+    n_out: usize,
+    w: usize,
+    b: usize,
+    norm: Option<usize>,
+}
+
+/// The shape of a multilayer perceptron; its parameters live in a separate flat `Vec<f32>`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mlp {
+    layer_norm: bool,
+    dropout: f32,
+    slots: Vec<Slots>,
+    n_params: usize,
+}
+
+/// What a forward pass keeps for the backward pass, and its scratch; reused across calls.
+#[derive(Clone, Debug, Default)]
+pub struct Tape {
+    batch: usize,
+    /// The input of each linear layer (the network's input first), `batch x n_in`.
+    inputs: Vec<Vec<f32>>,
+    /// Per hidden layer: the dropout factors (empty without dropout).
+    masks: Vec<Vec<f32>>,
+    /// Per hidden layer: LayerNorm's normalised values and each row's `1 / std` (empty without).
+    xhat: Vec<Vec<f32>>,
+    inv_std: Vec<Vec<f32>>,
+    /// The network's output, `batch x n_out`.
+    pub out: Vec<f32>,
+    delta: Vec<f32>,
+    delta_prev: Vec<f32>,
+}
+
+impl Mlp {
+    /// `sizes` = `[n_in, hidden..., n_out]`, at least two entries, all positive; `dropout` in [0, 1).
+    pub fn new(sizes: &[usize], layer_norm: bool, dropout: f32) -> Self {
+        assert!(
+            sizes.len() >= 2 && sizes.iter().all(|&s| s > 0),
+            "bad sizes {sizes:?}"
+        );
+        let mut slots = Vec::new();
+        let mut at = 0;
+        for (l, pair) in sizes.windows(2).enumerate() {
+            let (n_in, n_out) = (pair[0], pair[1]);
+            let hidden = l + 2 < sizes.len();
+            let (w, b) = (at, at + n_in * n_out);
+            at = b + n_out;
+            let norm = (hidden && layer_norm).then(|| {
+                at += 2 * n_out;
+                at - 2 * n_out
+            });
+            slots.push(Slots {
+                n_in,
+                n_out,
+                w,
+                b,
+                norm,
+            });
+        }
+        Mlp {
+            layer_norm,
+            dropout,
+            slots,
+            n_params: at,
+        }
+    }
+
+    pub fn n_in(&self) -> usize {
+        self.slots[0].n_in
+    }
+    pub fn n_out(&self) -> usize {
+        self.slots[self.slots.len() - 1].n_out
+    }
+    pub fn n_params(&self) -> usize {
+        self.n_params
+    }
+
+    /// PyTorch's default initialisation: weights and biases uniform in `+-1 / sqrt(n_in)`;
+    /// LayerNorm gain 1, bias 0.
+    pub fn init(&self, rng: &mut Rng) -> Vec<f32> {
+        let mut p = vec![0.0f32; self.n_params];
+        for s in &self.slots {
+            let bound = 1.0 / (s.n_in as f64).sqrt();
+            for x in &mut p[s.w..s.b + s.n_out] {
+                *x = ((2.0 * rng.uniform() - 1.0) * bound) as f32;
+            }
+            if let Some(g) = s.norm {
+                p[g..g + s.n_out].fill(1.0);
+            }
+        }
+        p
+    }
+
+    /// The outputs for a batch of inputs (`batch x n_in`). Dropout acts only when `dropout_rng` is
+    /// given (training mode), drawing its masks from it.
+    pub fn forward<'t>(
+        &self,
+        params: &[f32],
+        x: &[f32],
+        batch: usize,
+        mut dropout_rng: Option<&mut Rng>,
+        tape: &'t mut Tape,
+    ) -> &'t [f32] {
+        assert_eq!(
+            params.len(),
+            self.n_params,
+            "parameter vector of another network"
+        );
+        assert_eq!(x.len(), batch * self.n_in(), "input of another shape");
+        let n_layers = self.slots.len();
+        tape.batch = batch;
+        tape.inputs.resize(n_layers, Vec::new());
+        for v in [&mut tape.masks, &mut tape.xhat, &mut tape.inv_std] {
+            v.resize(n_layers - 1, Vec::new());
+        }
+        tape.inputs[0].clear();
+        tape.inputs[0].extend_from_slice(x);
+        for (l, s) in self.slots.iter().enumerate() {
+            let (w, b) = (&params[s.w..s.b], &params[s.b..s.b + s.n_out]);
+            let (done, rest) = tape.inputs.split_at_mut(l + 1);
+            let y = match rest.first_mut() {
+                Some(next) => next,
+                None => &mut tape.out,
+            };
+            y.resize(batch * s.n_out, 0.0);
+            linear_forward(w, b, &done[l], batch, y);
+            if l + 1 == n_layers {
+                break;
+            }
+            if let (Some(rng), true) = (dropout_rng.as_deref_mut(), self.dropout > 0.0) {
+                tape.masks[l].resize(batch * s.n_out, 0.0);
+                dropout_forward(rng, self.dropout, y, &mut tape.masks[l]);
+            } else {
+                tape.masks[l].clear();
+            }
+            if let Some(g) = s.norm {
+                tape.xhat[l].resize(batch * s.n_out, 0.0);
+                tape.inv_std[l].resize(batch, 0.0);
+                let (gain, bias) = (
+                    &params[g..g + s.n_out],
+                    &params[g + s.n_out..g + 2 * s.n_out],
+                );
+                layer_norm_forward(gain, bias, y, &mut tape.xhat[l], &mut tape.inv_std[l]);
+            }
+            relu_forward(y);
+        }
+        &tape.out
+    }
+
+    /// Backward pass of the last [`forward`](Self::forward) from `dy = dL/d(output)`: writes
+    /// `dL/d(params)` into `grad` and `dL/d(input)` into `dx`, each when given.
+    pub fn backward(
+        &self,
+        params: &[f32],
+        tape: &mut Tape,
+        dy: &[f32],
+        mut grad: Option<&mut [f32]>,
+        dx: Option<&mut [f32]>,
+    ) {
+        let batch = tape.batch;
+        assert_eq!(
+            dy.len(),
+            batch * self.n_out(),
+            "output gradient of another shape"
+        );
+        if let Some(g) = grad.as_deref() {
+            assert_eq!(g.len(), self.n_params, "gradient vector of another network");
+        }
+        let want_dx = dx.is_some();
+        tape.delta.clear();
+        tape.delta.extend_from_slice(dy);
+        for (l, s) in self.slots.iter().enumerate().rev() {
+            let w = &params[s.w..s.b];
+            let dw_db = grad.as_deref_mut().map(|g| {
+                let (dw, rest) = g[s.w..s.b + s.n_out].split_at_mut(s.n_in * s.n_out);
+                (dw, rest)
+            });
+            if l == 0 && !want_dx {
+                linear_backward(w, &tape.inputs[0], &tape.delta, batch, s.n_out, dw_db, None);
+                break;
+            }
+            tape.delta_prev.resize(batch * s.n_in, 0.0);
+            let dprev = &mut tape.delta_prev;
+            linear_backward(
+                w,
+                &tape.inputs[l],
+                &tape.delta,
+                batch,
+                s.n_out,
+                dw_db,
+                Some(dprev),
+            );
+            if l > 0 {
+                // Back through hidden layer l - 1's ReLU, LayerNorm and dropout.
+                let h = l - 1;
+                relu_backward(&tape.inputs[l], dprev);
+                if let Some(g) = self.slots[h].norm {
+                    let n = self.slots[h].n_out;
+                    let dg_db = grad
+                        .as_deref_mut()
+                        .map(|gr| gr[g..g + 2 * n].split_at_mut(n));
+                    let gain = &params[g..g + n];
+                    layer_norm_backward(gain, &tape.xhat[h], &tape.inv_std[h], dprev, dg_db);
+                }
+                if !tape.masks[h].is_empty() {
+                    dropout_backward(&tape.masks[h], dprev);
+                }
+            }
+            std::mem::swap(&mut tape.delta, &mut tape.delta_prev);
+        }
+        if let Some(dx) = dx {
+            dx.copy_from_slice(&tape.delta);
+        }
+    }
+
+    /// Whether dropout is on in this network's hidden layers.
+    pub fn has_dropout(&self) -> bool {
+        self.dropout > 0.0
+    }
+    /// Whether the hidden layers have LayerNorm.
+    pub fn has_layer_norm(&self) -> bool {
+        self.layer_norm
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::needless_range_loop)]
+mod tests {
+    use super::*;
+
+    fn randn(rng: &mut Rng, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.normal() as f32).collect()
+    }
+
+    /// `L = sum(r * f(x))` in f64, for a fixed random `r`.
+    fn dot(r: &[f32], y: &[f32]) -> f64 {
+        r.iter().zip(y).map(|(a, b)| *a as f64 * *b as f64).sum()
+    }
+
+    /// Central differences of `loss` at `x`, one coordinate at a time.
+    fn numeric_grad(x: &[f32], eps: f32, mut loss: impl FnMut(&[f32]) -> f64) -> Vec<f64> {
+        (0..x.len())
+            .map(|i| {
+                let mut p = x.to_vec();
+                p[i] = x[i] + eps;
+                let up = loss(&p);
+                p[i] = x[i] - eps;
+                let down = loss(&p);
+                (up - down) / (2.0 * eps as f64)
+            })
+            .collect()
+    }
+
+    /// Relative error `|a - b| / |b|` of two gradient vectors.
+    fn rel_err(a: &[f32], b: &[f64]) -> f64 {
+        let diff: f64 = a.iter().zip(b).map(|(x, y)| (*x as f64 - y).powi(2)).sum();
+        let norm: f64 = b.iter().map(|y| y * y).sum();
+        (diff / norm).sqrt()
+    }
+
+    #[test]
+    fn linear_gradients_match_finite_differences() {
+        let mut rng = Rng::new(1, 0);
+        let (batch, n_in, n_out) = (5, 4, 3);
+        let (w, b, x, r) = (
+            randn(&mut rng, n_in * n_out),
+            randn(&mut rng, n_out),
+            randn(&mut rng, batch * n_in),
+            randn(&mut rng, batch * n_out),
+        );
+        let f = |w: &[f32], b: &[f32], x: &[f32]| {
+            let mut y = vec![0.0; batch * n_out];
+            linear_forward(w, b, x, batch, &mut y);
+            dot(&r, &y)
+        };
+        let (mut dw, mut db, mut dx) = (vec![0.0; w.len()], vec![0.0; b.len()], vec![0.0; x.len()]);
+        linear_backward(
+            &w,
+            &x,
+            &r,
+            batch,
+            n_out,
+            Some((&mut dw, &mut db)),
+            Some(&mut dx),
+        );
+        assert!(rel_err(&dw, &numeric_grad(&w, 1e-2, |p| f(p, &b, &x))) < 1e-4);
+        assert!(rel_err(&db, &numeric_grad(&b, 1e-2, |p| f(&w, p, &x))) < 1e-4);
+        assert!(rel_err(&dx, &numeric_grad(&x, 1e-2, |p| f(&w, &b, p))) < 1e-4);
+    }
+
+    #[test]
+    fn relu_and_dropout_gradients_match_finite_differences() {
+        let mut rng = Rng::new(2, 0);
+        // Inputs away from the kink, so a step of 1e-2 never crosses it.
+        let x: Vec<f32> = (0..40)
+            .map(|i| (0.1 + rng.uniform() as f32) * if i % 3 == 0 { -1.0 } else { 1.0 })
+            .collect();
+        let r = randn(&mut rng, 40);
+        let relu = |x: &[f32]| {
+            let mut y = x.to_vec();
+            relu_forward(&mut y);
+            dot(&r, &y)
+        };
+        let mut a = x.clone();
+        relu_forward(&mut a);
+        let mut d = r.clone();
+        relu_backward(&a, &mut d);
+        assert!(rel_err(&d, &numeric_grad(&x, 1e-2, relu)) < 1e-4);
+
+        let drop_rng = Rng::new(3, 0);
+        let dropout = |x: &[f32]| {
+            let (mut y, mut mask) = (x.to_vec(), vec![0.0; x.len()]);
+            dropout_forward(&mut drop_rng.clone(), 0.25, &mut y, &mut mask);
+            dot(&r, &y)
+        };
+        let (mut y, mut mask) = (x.clone(), vec![0.0; 40]);
+        dropout_forward(&mut drop_rng.clone(), 0.25, &mut y, &mut mask);
+        let zeros = mask.iter().filter(|&&m| m == 0.0).count();
+        assert!(
+            (4..=18).contains(&zeros),
+            "{zeros} of 40 dropped at p = 0.25"
+        );
+        assert!(mask.iter().all(|&m| m == 0.0 || m == 1.0 / 0.75));
+        let mut d = r.clone();
+        dropout_backward(&mask, &mut d);
+        assert!(rel_err(&d, &numeric_grad(&x, 1e-2, dropout)) < 1e-4);
+    }
+
+    #[test]
+    fn layer_norm_normalises_and_its_gradients_match_finite_differences() {
+        let mut rng = Rng::new(4, 0);
+        let (batch, n) = (3, 6);
+        let (gain, bias, x, r) = (
+            randn(&mut rng, n),
+            randn(&mut rng, n),
+            randn(&mut rng, batch * n),
+            randn(&mut rng, batch * n),
+        );
+        let f = |g: &[f32], b: &[f32], x: &[f32]| {
+            let (mut y, mut xh, mut is) = (x.to_vec(), vec![0.0; batch * n], vec![0.0; batch]);
+            layer_norm_forward(g, b, &mut y, &mut xh, &mut is);
+            dot(&r, &y)
+        };
+        let (mut y, mut xh, mut is) = (x.clone(), vec![0.0; batch * n], vec![0.0; batch]);
+        layer_norm_forward(&[1.0; 6], &[0.0; 6], &mut y, &mut xh, &mut is);
+        for row in y.chunks(n) {
+            let mean = row.iter().sum::<f32>() / n as f32;
+            let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / n as f32;
+            assert!(
+                mean.abs() < 1e-6 && (var - 1.0).abs() < 1e-4,
+                "mean {mean} var {var}"
+            );
+        }
+        let mut y = x.clone();
+        layer_norm_forward(&gain, &bias, &mut y, &mut xh, &mut is);
+        let (mut dg, mut db, mut dx) = (vec![0.0; n], vec![0.0; n], r.clone());
+        layer_norm_backward(&gain, &xh, &is, &mut dx, Some((&mut dg, &mut db)));
+        assert!(rel_err(&dg, &numeric_grad(&gain, 1e-2, |p| f(p, &bias, &x))) < 1e-3);
+        assert!(rel_err(&db, &numeric_grad(&bias, 1e-2, |p| f(&gain, p, &x))) < 1e-3);
+        assert!(rel_err(&dx, &numeric_grad(&x, 1e-2, |p| f(&gain, &bias, p))) < 1e-3);
+    }
+
+    #[test]
+    fn mlp_gradients_match_finite_differences_in_every_variant() {
+        let (batch, sizes) = (7, [5usize, 8, 6, 3]);
+        for (layer_norm, dropout) in [(false, 0.0), (true, 0.0), (false, 0.2), (true, 0.1)] {
+            let net = Mlp::new(&sizes, layer_norm, dropout);
+            let mut rng = Rng::new(5, 0);
+            let params = net.init(&mut rng);
+            let x = randn(&mut rng, batch * 5);
+            let r = randn(&mut rng, batch * 3);
+            let drop_rng = Rng::new(6, 0);
+            let loss = |p: &[f32], x: &[f32]| {
+                let mut tape = Tape::default();
+                dot(
+                    &r,
+                    net.forward(p, x, batch, Some(&mut drop_rng.clone()), &mut tape),
+                )
+            };
+            let mut tape = Tape::default();
+            net.forward(&params, &x, batch, Some(&mut drop_rng.clone()), &mut tape);
+            let (mut grad, mut dx) = (vec![0.0; net.n_params()], vec![0.0; x.len()]);
+            net.backward(&params, &mut tape, &r, Some(&mut grad), Some(&mut dx));
+            // A step small enough not to cross a ReLU's kink (1e-3 crossed one at this seed), large
+            // enough that f32 rounding stays under the tolerance (a wrong formula is off by tens of
+            // percent).
+            let eg = rel_err(&grad, &numeric_grad(&params, 2e-4, |p| loss(p, &x)));
+            let ex = rel_err(&dx, &numeric_grad(&x, 2e-4, |v| loss(&params, v)));
+            assert!(
+                eg < 1e-2 && ex < 1e-2,
+                "ln {layer_norm} dropout {dropout}: {eg} {ex}"
+            );
+
+            // Parameter gradients alone, and input gradients alone, are the same numbers.
+            let mut grad_only = vec![0.0; net.n_params()];
+            net.forward(&params, &x, batch, Some(&mut drop_rng.clone()), &mut tape);
+            net.backward(&params, &mut tape, &r, Some(&mut grad_only), None);
+            assert_eq!(grad_only, grad);
+            let mut dx_only = vec![0.0; x.len()];
+            net.forward(&params, &x, batch, Some(&mut drop_rng.clone()), &mut tape);
+            net.backward(&params, &mut tape, &r, None, Some(&mut dx_only));
+            assert_eq!(dx_only, dx);
+        }
+    }
+
+    #[test]
+    fn layout_and_initialisation() {
+        let net = Mlp::new(&[3, 4, 2], true, 0.0);
+        // W1 3x4 + b1 4 + gain 4 + bias 4 + W2 4x2 + b2 2
+        assert_eq!(net.n_params(), 12 + 4 + 8 + 8 + 2);
+        let p = net.init(&mut Rng::new(0, 0));
+        assert!(p[..16].iter().all(|x| x.abs() <= 1.0 / 3f32.sqrt()));
+        assert_eq!(&p[16..20], &[1.0; 4]);
+        assert_eq!(&p[20..24], &[0.0; 4]);
+        assert!(p[24..].iter().all(|x| x.abs() <= 0.5) && p[24..].iter().any(|&x| x != 0.0));
+        // Without a dropout generator the network is deterministic (evaluation mode).
+        let net = Mlp::new(&[3, 4, 2], true, 0.5);
+        let x = [0.3, -1.0, 2.0];
+        let mut t = Tape::default();
+        let y1 = net.forward(&p, &x, 1, None, &mut t).to_vec();
+        assert_eq!(net.forward(&p, &x, 1, None, &mut t), &y1[..]);
+    }
+}

@@ -1,0 +1,159 @@
+//! The one matrix product of the SAC networks: every layer's forward and backward pass goes
+//! through [`matmul`], so the GEMM behind it can be swapped in one place.
+//!
+//! Behind it: `matrixmultiply`'s sgemm (pure Rust, runtime CPU dispatch up to AVX-512, one thread,
+//! so the same CPU and build give the same bits). `benches/dense.rs` compares it with the `gemm`
+//! crate and a hand-written blocked kernel at the learner's shapes.
+
+/// How a row-major operand is read: as stored, or transposed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Op {
+    /// The matrix as stored.
+    N,
+    /// Its transpose (no copy: only the strides change).
+    T,
+}
+
+/// `c = beta * c + op(a) * op(b)` for row-major matrices: `op(a)` is `m x k`, `op(b)` is `k x n`,
+/// `c` is `m x n`. With `beta = 0` the old contents of `c` are ignored (NaN included).
+///
+/// # Panics
+/// If a slice is shorter than its shape says: the callers size them, so that is a bug.
+#[allow(clippy::too_many_arguments)] // the BLAS signature, kept for readability beside it
+pub fn matmul(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    op_a: Op,
+    b: &[f32],
+    op_b: Op,
+    beta: f32,
+    c: &mut [f32],
+) {
+    assert!(
+        a.len() >= m * k,
+        "matmul: a has {} values, needs {}",
+        a.len(),
+        m * k
+    );
+    assert!(
+        b.len() >= k * n,
+        "matmul: b has {} values, needs {}",
+        b.len(),
+        k * n
+    );
+    assert!(
+        c.len() >= m * n,
+        "matmul: c has {} values, needs {}",
+        c.len(),
+        m * n
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    // Row and column strides of op(a) and op(b) in their row-major storage.
+    let (rsa, csa) = match op_a {
+        Op::N => (k as isize, 1),
+        Op::T => (1, m as isize),
+    };
+    let (rsb, csb) = match op_b {
+        Op::N => (n as isize, 1),
+        Op::T => (1, k as isize),
+    };
+    // SAFETY: the asserts above bound every element the strides reach: op(a)'s (i, p) sits at
+    // i * rsa + p * csa <= m * k - 1 in both layouts, likewise for op(b) and c, and `c` is a unique
+    // borrow that does not alias `a` or `b`.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa,
+            csa,
+            b.as_ptr(),
+            rsb,
+            csb,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// The definition, for the tests.
+#[cfg(test)]
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_reference(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    op_a: Op,
+    b: &[f32],
+    op_b: Op,
+    beta: f32,
+    c: &mut [f32],
+) {
+    let at = |i: usize, p: usize| match op_a {
+        Op::N => a[i * k + p],
+        Op::T => a[p * m + i],
+    };
+    let bt = |p: usize, j: usize| match op_b {
+        Op::N => b[p * n + j],
+        Op::T => b[j * k + p],
+    };
+    for i in 0..m {
+        for j in 0..n {
+            let sum: f64 = (0..k).map(|p| at(i, p) as f64 * bt(p, j) as f64).sum();
+            let old = if beta == 0.0 {
+                0.0
+            } else {
+                beta * c[i * n + j]
+            };
+            c[i * n + j] = old + sum as f32;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    #[test]
+    fn matches_the_definition_in_every_transposition() {
+        let mut rng = Rng::new(3, 0);
+        for &(m, k, n) in &[(1, 1, 1), (3, 5, 7), (64, 17, 32), (9, 33, 1)] {
+            let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
+            let c0: Vec<f32> = (0..m * n).map(|_| rng.normal() as f32).collect();
+            for op_a in [Op::N, Op::T] {
+                for op_b in [Op::N, Op::T] {
+                    for beta in [0.0, 1.0] {
+                        let mut c = c0.clone();
+                        let mut want = c0.clone();
+                        matmul(m, k, n, &a, op_a, &b, op_b, beta, &mut c);
+                        matmul_reference(m, k, n, &a, op_a, &b, op_b, beta, &mut want);
+                        for (x, y) in c.iter().zip(&want) {
+                            assert!(
+                                (x - y).abs() < 1e-4 * (1.0 + y.abs()),
+                                "{m}x{k}x{n}: {x} vs {y}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn beta_zero_ignores_nan_in_the_output() {
+        let mut c = vec![f32::NAN; 4];
+        matmul(2, 1, 2, &[1.0, 2.0], Op::N, &[3.0, 4.0], Op::N, 0.0, &mut c);
+        assert_eq!(c, vec![3.0, 4.0, 6.0, 8.0]);
+    }
+}
