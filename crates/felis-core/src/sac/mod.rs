@@ -4,6 +4,10 @@
 //! tanh-squashed Gaussian policy ([`squashed`]), a ring replay buffer ([`buffer`]), the settings
 //! ([`settings`]) and the learner ([`learner`]).
 pub mod adam;
+pub mod buffer;
 pub mod dense;
 mod f32_codec;
+pub mod learner;
 pub mod matmul;
+pub mod settings;
+pub mod squashed;

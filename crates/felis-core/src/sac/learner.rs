@@ -1,0 +1,905 @@
+//! The SAC learner: Algorithm 1 of Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and
+//! Applications" (twin critics, target critics, automatic temperature), with DroQ's dropout and
+//! LayerNorm in the critics as an option (Hiraoka et al. 2022). `[ours]` marks what felis decided.
+//!
+//! Networks are f32 (the API is f64). Four random streams of one seed: initialisation,
+//! exploration (the actions' noise, which so does not depend on how many updates ran), the
+//! updates' draws (minibatch indices and the reparameterisation noise), and dropout masks.
+use super::adam::Adam;
+use super::buffer::{Minibatch, ReplayBuffer};
+use super::dense::{Mlp, Tape};
+use super::f32_codec;
+use super::settings::SacSettings;
+use super::squashed;
+use crate::codec::{Reader, Writer};
+use crate::error::{Error, Result};
+use crate::rng::Rng;
+
+const STREAM_INIT: u64 = 0x5AC0;
+const STREAM_EXPLORE: u64 = 0x5AC1;
+const STREAM_UPDATE: u64 = 0x5AC2;
+const STREAM_DROPOUT: u64 = 0x5AC3;
+
+/// What one [`Sac::update`] did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UpdateStats {
+    /// `J_Q = 0.5 (mean (Q1 - y)^2 + mean (Q2 - y)^2)` (SB3's critic loss) before the step.
+    pub critic_loss: f64,
+    /// The minibatch's mean of `(Q1 + Q2) / 2`.
+    pub mean_q: f64,
+    /// The temperature after the update.
+    pub alpha: f64,
+    /// `J_pi = mean(alpha log pi - min Q)`, when the actor updated.
+    pub actor_loss: Option<f64>,
+    /// The policy's entropy estimate `-mean log pi` on the minibatch, when the actor updated.
+    pub entropy: Option<f64>,
+}
+
+/// Buffers reused by every update (not state: never saved).
+#[derive(Clone, Debug, Default)]
+struct Work {
+    mb: Minibatch,
+    /// Soft Bellman targets y.
+    y: Vec<f32>,
+    /// Critic inputs `[s | a]`.
+    sa: Vec<f32>,
+    eps: Vec<f32>,
+    a_pi: Vec<f32>,
+    log_pi: Vec<f32>,
+    q: [Vec<f32>; 2],
+    dq: [Vec<f32>; 2],
+    dsa: [Vec<f32>; 2],
+    d_a: Vec<f32>,
+    d_log_pi: Vec<f32>,
+    d_out: Vec<f32>,
+    q_grad: [Vec<f32>; 2],
+    pi_grad: Vec<f32>,
+    pi_tape: Tape,
+    q_tape: [Tape; 2],
+}
+
+/// A SAC learner: act, observe, update; all of its state encodes and decodes bit for bit.
+#[derive(Clone, Debug)]
+pub struct Sac {
+    obs_dim: usize,
+    act_dim: usize,
+    settings: SacSettings,
+    target_entropy: f32,
+    actor: Mlp,
+    critic: Mlp,
+    /// The policy's parameters phi.
+    phi: Vec<f32>,
+    /// The twin critics theta_1, theta_2 and their targets theta_bar_1, theta_bar_2.
+    theta: [Vec<f32>; 2],
+    theta_bar: [Vec<f32>; 2],
+    log_alpha: f32,
+    adam_phi: Adam,
+    adam_theta: [Adam; 2],
+    adam_alpha: Adam,
+    buffer: ReplayBuffer,
+    /// Transitions observed and critic updates done.
+    steps: u64,
+    updates: u64,
+    explore_rng: Rng,
+    update_rng: Rng,
+    dropout_rng: Rng,
+    work: Work,
+}
+
+/// `y = r + gamma (1 - d) (min(Q_bar_1, Q_bar_2) - alpha log pi(a'|s'))` (Haarnoja et al. 2018,
+/// eqs. 3 and 5, with the twin minimum of their Sec. 5): a terminal state bootstraps 0.
+pub fn soft_target(
+    r: f32,
+    terminal: f32,
+    gamma: f32,
+    q1: f32,
+    q2: f32,
+    alpha: f32,
+    log_pi: f32,
+) -> f32 {
+    r + gamma * (1.0 - terminal) * (q1.min(q2) - alpha * log_pi)
+}
+
+/// `theta_bar <- tau theta + (1 - tau) theta_bar` (Alg. 1, the target update).
+pub fn polyak(theta_bar: &mut [f32], theta: &[f32], tau: f32) {
+    for (t, s) in theta_bar.iter_mut().zip(theta) {
+        *t = tau * s + (1.0 - tau) * *t;
+    }
+}
+
+/// Row-wise `[x | y]` of two batch-major matrices.
+fn concat_rows(x: &[f32], nx: usize, y: &[f32], ny: usize, out: &mut Vec<f32>) {
+    out.clear();
+    for (a, b) in x.chunks_exact(nx).zip(y.chunks_exact(ny)) {
+        out.extend_from_slice(a);
+        out.extend_from_slice(b);
+    }
+}
+
+fn normals(rng: &mut Rng, n: usize, out: &mut Vec<f32>) {
+    out.clear();
+    out.extend((0..n).map(|_| rng.normal() as f32));
+}
+
+fn check_input(what: &str, v: &[f64], len: usize) -> Result<()> {
+    if v.len() != len {
+        return Err(Error::Input(format!(
+            "{what} has {} values, but this learner was made for {len}: pass a vector of length {len}",
+            v.len()
+        )));
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(Error::Input(format!(
+            "{what}[{i}] = {} is not finite: check the environment's output before passing it",
+            v[i]
+        )));
+    }
+    Ok(())
+}
+
+impl Sac {
+    /// A learner for `obs_dim`-dimensional states and `act_dim`-dimensional actions.
+    pub fn new(obs_dim: usize, act_dim: usize, settings: SacSettings, seed: u64) -> Result<Self> {
+        settings.validate()?;
+        if obs_dim == 0 || act_dim == 0 {
+            return Err(Error::Setting(format!(
+                "a SAC learner needs at least one state and one action dimension (got {obs_dim} and {act_dim})"
+            )));
+        }
+        let sizes = |n_in: usize, hidden: &[usize], n_out: usize| {
+            let mut s = vec![n_in];
+            s.extend_from_slice(hidden);
+            s.push(n_out);
+            s
+        };
+        let actor = Mlp::new(
+            &sizes(obs_dim, &settings.actor_hidden, 2 * act_dim),
+            false,
+            0.0,
+        );
+        let critic = Mlp::new(
+            &sizes(obs_dim + act_dim, &settings.critic_hidden, 1),
+            settings.layer_norm,
+            settings.dropout as f32,
+        );
+        // Initialise phi, theta_1, theta_2; the targets start as copies (Alg. 1, line 1).
+        let mut init = Rng::new(seed, STREAM_INIT);
+        let phi = actor.init(&mut init);
+        let theta = [critic.init(&mut init), critic.init(&mut init)];
+        let target_entropy = settings.target_entropy.unwrap_or(-(act_dim as f64)) as f32;
+        Ok(Sac {
+            obs_dim,
+            act_dim,
+            target_entropy,
+            adam_phi: Adam::new(actor.n_params()),
+            adam_theta: [Adam::new(critic.n_params()), Adam::new(critic.n_params())],
+            adam_alpha: Adam::new(1),
+            log_alpha: settings.initial_alpha.ln() as f32,
+            buffer: ReplayBuffer::new(obs_dim, act_dim, settings.buffer_size),
+            theta_bar: theta.clone(),
+            theta,
+            phi,
+            actor,
+            critic,
+            settings,
+            steps: 0,
+            updates: 0,
+            explore_rng: Rng::new(seed, STREAM_EXPLORE),
+            update_rng: Rng::new(seed, STREAM_UPDATE),
+            dropout_rng: Rng::new(seed, STREAM_DROPOUT),
+            work: Work::default(),
+        })
+    }
+
+    pub fn settings(&self) -> &SacSettings {
+        &self.settings
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+    /// Transitions observed so far.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+    /// Critic updates done so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+    /// The temperature alpha.
+    pub fn alpha(&self) -> f64 {
+        (self.log_alpha as f64).exp()
+    }
+
+    /// The action for `state`, in the caller's units (`tanh(.) * action_bound`). Exploring: uniform
+    /// random actions for the first `learning_starts` steps (as SB3), then `tanh(mu + sigma eps)`;
+    /// not exploring: the deterministic `tanh(mu)`.
+    pub fn act(&mut self, state: &[f64], explore: bool) -> Result<Vec<f64>> {
+        check_input("state", state, self.obs_dim)?;
+        let bound = self.settings.action_bound;
+        if explore && self.steps < self.settings.learning_starts {
+            let rng = &mut self.explore_rng;
+            return Ok((0..self.act_dim)
+                .map(|_| (2.0 * rng.uniform() - 1.0) * bound)
+                .collect());
+        }
+        let s: Vec<f32> = state.iter().map(|&x| x as f32).collect();
+        let w = &mut self.work;
+        let out = self.actor.forward(&self.phi, &s, 1, None, &mut w.pi_tape);
+        let mut a = vec![0.0f32; self.act_dim];
+        if explore {
+            normals(&mut self.explore_rng, self.act_dim, &mut w.eps);
+            squashed::sample(out, &w.eps, self.act_dim, &mut a, &mut [0.0]);
+        } else {
+            squashed::mean_action(out, self.act_dim, &mut a);
+        }
+        Ok(a.iter().map(|&x| x as f64 * bound).collect())
+    }
+
+    /// Stores the transition (state, action, reward, next_state) in the replay buffer D.
+    /// `terminal`: the episode ended in a state of no future reward (the target bootstraps 0);
+    /// `truncated`: it was cut off (a time limit), which bootstraps from `next_state` like any other
+    /// step, so only `terminal` is stored. Actions are in the caller's units, within the bound.
+    pub fn observe(
+        &mut self,
+        state: &[f64],
+        action: &[f64],
+        reward: f64,
+        next_state: &[f64],
+        terminal: bool,
+        truncated: bool,
+    ) -> Result<()> {
+        let _ = truncated; // see the doc: a truncation is a non-terminal step for the target
+        check_input("state", state, self.obs_dim)?;
+        check_input("action", action, self.act_dim)?;
+        check_input("next_state", next_state, self.obs_dim)?;
+        if !reward.is_finite() {
+            return Err(Error::Input(format!(
+                "reward = {reward} is not finite: check the environment's reward before passing it"
+            )));
+        }
+        let bound = self.settings.action_bound;
+        // [ours] A little slack for actions that went through another float type on the way.
+        if let Some(i) = action.iter().position(|a| a.abs() > bound * (1.0 + 1e-6)) {
+            return Err(Error::Input(format!(
+                "action[{i}] = {} is outside [-{bound}, {bound}] (the learner's action_bound): pass the action act returned, or raise action_bound",
+                action[i]
+            )));
+        }
+        let a: Vec<f32> = action
+            .iter()
+            .map(|&x| (x / bound).clamp(-1.0, 1.0) as f32)
+            .collect();
+        self.buffer.push(state, &a, reward, next_state, terminal);
+        self.steps += 1;
+        Ok(())
+    }
+
+    /// Whether [`update`](Self::update) may run: `learning_starts` transitions (and at least one)
+    /// have been observed.
+    pub fn can_update(&self) -> bool {
+        self.steps >= self.settings.learning_starts.max(1)
+    }
+
+    /// One gradient update (Alg. 1's gradient step): the twin critics on a minibatch, then every
+    /// `actor_every` critic updates the policy and the temperature, then the target critics.
+    pub fn update(&mut self) -> Result<UpdateStats> {
+        if !self.can_update() {
+            return Err(Error::Usage(format!(
+                "SAC update before learning_starts = {} transitions were observed ({} so far): observe more first, or check can_update()",
+                self.settings.learning_starts, self.steps
+            )));
+        }
+        let alpha = self.log_alpha.exp();
+        // Alg. 1: sample a minibatch from D ([ours]: uniformly, with replacement, as SB3).
+        let batch = self.settings.batch_size;
+        self.buffer
+            .sample(&mut self.update_rng, batch, &mut self.work.mb);
+        // Alg. 1: theta_i <- theta_i - lambda_Q grad J_Q(theta_i), i in {1, 2}.
+        self.soft_targets(alpha);
+        let (critic_loss, mean_q) = self.critic_gradients();
+        for i in 0..2 {
+            self.adam_theta[i].step(
+                &mut self.theta[i],
+                &self.work.q_grad[i],
+                self.settings.critic_lr,
+            );
+        }
+        let (mut actor_loss, mut entropy) = (None, None);
+        if (self.updates + 1).is_multiple_of(self.settings.actor_every as u64) {
+            // Alg. 1: phi <- phi - lambda_pi grad J_pi(phi).
+            let (loss, mean_log_pi) = self.actor_gradients(alpha);
+            self.adam_phi
+                .step(&mut self.phi, &self.work.pi_grad, self.settings.actor_lr);
+            // Alg. 1: alpha <- alpha - lambda grad J(alpha), J(alpha) = E[-alpha (log pi + H_bar)]
+            // (eq. 18); [ours, as SB3] on log alpha, so alpha stays positive.
+            let grad = -(mean_log_pi + self.target_entropy);
+            let log_alpha = std::slice::from_mut(&mut self.log_alpha);
+            self.adam_alpha
+                .step(log_alpha, &[grad], self.settings.alpha_lr);
+            actor_loss = Some(loss as f64);
+            entropy = Some(-mean_log_pi as f64);
+        }
+        // Alg. 1: theta_bar_i <- tau theta_i + (1 - tau) theta_bar_i.
+        for i in 0..2 {
+            polyak(
+                &mut self.theta_bar[i],
+                &self.theta[i],
+                self.settings.tau as f32,
+            );
+        }
+        self.updates += 1;
+        self.check_finite(critic_loss, actor_loss)?;
+        Ok(UpdateStats {
+            critic_loss,
+            mean_q,
+            alpha: self.alpha(),
+            actor_loss,
+            entropy,
+        })
+    }
+
+    /// The soft Bellman targets y of the minibatch into `work.y`, with a' ~ pi(.|s') drawn afresh.
+    fn soft_targets(&mut self, alpha: f32) {
+        let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
+        let b = w.mb.len;
+        let out = self
+            .actor
+            .forward(&self.phi, &w.mb.next_obs, b, None, &mut w.pi_tape);
+        normals(&mut self.update_rng, b * ad, &mut w.eps);
+        w.a_pi.resize(b * ad, 0.0);
+        w.log_pi.resize(b, 0.0);
+        squashed::sample(out, &w.eps, ad, &mut w.a_pi, &mut w.log_pi);
+        concat_rows(&w.mb.next_obs, od, &w.a_pi, ad, &mut w.sa);
+        for i in 0..2 {
+            // DroQ: the target critics keep dropout on, as the critics.
+            let rng = Some(&mut self.dropout_rng);
+            let q = self
+                .critic
+                .forward(&self.theta_bar[i], &w.sa, b, rng, &mut w.q_tape[i]);
+            w.q[i].clear();
+            w.q[i].extend_from_slice(q);
+        }
+        let gamma = self.settings.gamma as f32;
+        w.y.clear();
+        for k in 0..b {
+            let (r, d) = (w.mb.reward[k], w.mb.terminal[k]);
+            w.y.push(soft_target(
+                r,
+                d,
+                gamma,
+                w.q[0][k],
+                w.q[1][k],
+                alpha,
+                w.log_pi[k],
+            ));
+        }
+    }
+
+    /// `J_Q` and its gradient for each critic into `work.q_grad` (the targets y held fixed);
+    /// returns `J_Q` and the mean Q.
+    fn critic_gradients(&mut self) -> (f64, f64) {
+        let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
+        let b = w.mb.len;
+        concat_rows(&w.mb.obs, od, &w.mb.act, ad, &mut w.sa);
+        let (mut loss, mut sum_q) = (0.0f64, 0.0f64);
+        for i in 0..2 {
+            let rng = Some(&mut self.dropout_rng);
+            let q = self
+                .critic
+                .forward(&self.theta[i], &w.sa, b, rng, &mut w.q_tape[i]);
+            // J_Q(theta_i) = 0.5 mean (Q_i - y)^2: dJ/dQ_i = (Q_i - y) / B.
+            w.dq[i].clear();
+            for (qk, yk) in q.iter().zip(&w.y) {
+                let e = qk - yk;
+                loss += 0.5 * (e as f64) * (e as f64) / b as f64;
+                sum_q += *qk as f64 / 2.0;
+                w.dq[i].push(e / b as f32);
+            }
+            w.q_grad[i].resize(self.critic.n_params(), 0.0);
+            let grad = Some(&mut w.q_grad[i][..]);
+            self.critic
+                .backward(&self.theta[i], &mut w.q_tape[i], &w.dq[i], grad, None);
+        }
+        (loss, sum_q / b as f64)
+    }
+
+    /// `J_pi(phi) = mean(alpha log pi(a|s) - min_i Q_i(s, a))`, `a = tanh(mu + sigma eps)` (eq. 7
+    /// reparameterised, with the twin minimum), and its gradient into `work.pi_grad`, through the
+    /// critics' dQ/da; returns `J_pi` and the mean log pi.
+    fn actor_gradients(&mut self, alpha: f32) -> (f32, f32) {
+        let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
+        let b = w.mb.len;
+        let out = self
+            .actor
+            .forward(&self.phi, &w.mb.obs, b, None, &mut w.pi_tape);
+        normals(&mut self.update_rng, b * ad, &mut w.eps);
+        w.a_pi.resize(b * ad, 0.0);
+        w.log_pi.resize(b, 0.0);
+        squashed::sample(out, &w.eps, ad, &mut w.a_pi, &mut w.log_pi);
+        concat_rows(&w.mb.obs, od, &w.a_pi, ad, &mut w.sa);
+        for i in 0..2 {
+            let rng = Some(&mut self.dropout_rng);
+            let q = self
+                .critic
+                .forward(&self.theta[i], &w.sa, b, rng, &mut w.q_tape[i]);
+            w.q[i].clear();
+            w.q[i].extend_from_slice(q);
+        }
+        // dJ/dQ_i = -1/B on the row's smaller critic, 0 on the other.
+        let (mut loss, mut sum_log_pi) = (0.0f32, 0.0f32);
+        for i in 0..2 {
+            w.dq[i].clear();
+        }
+        for k in 0..b {
+            let first = w.q[0][k] <= w.q[1][k];
+            let q_min = w.q[0][k].min(w.q[1][k]);
+            loss += (alpha * w.log_pi[k] - q_min) / b as f32;
+            sum_log_pi += w.log_pi[k];
+            w.dq[0].push(if first { -1.0 / b as f32 } else { 0.0 });
+            w.dq[1].push(if first { 0.0 } else { -1.0 / b as f32 });
+        }
+        for i in 0..2 {
+            w.dsa[i].resize(b * (od + ad), 0.0);
+            let dx = Some(&mut w.dsa[i][..]);
+            self.critic
+                .backward(&self.theta[i], &mut w.q_tape[i], &w.dq[i], None, dx);
+        }
+        w.d_a.clear();
+        for (r1, r2) in w.dsa[0]
+            .chunks_exact(od + ad)
+            .zip(w.dsa[1].chunks_exact(od + ad))
+        {
+            w.d_a
+                .extend(r1[od..].iter().zip(&r2[od..]).map(|(x, y)| x + y));
+        }
+        w.d_log_pi.clear();
+        w.d_log_pi.resize(b, alpha / b as f32);
+        w.d_out.resize(b * 2 * ad, 0.0);
+        let out = &w.pi_tape.out;
+        squashed::backward(out, &w.eps, &w.a_pi, ad, &w.d_a, &w.d_log_pi, &mut w.d_out);
+        w.pi_grad.resize(self.actor.n_params(), 0.0);
+        let grad = Some(&mut w.pi_grad[..]);
+        self.actor
+            .backward(&self.phi, &mut w.pi_tape, &w.d_out, grad, None);
+        (loss, sum_log_pi / b as f32)
+    }
+
+    fn check_finite(&self, critic_loss: f64, actor_loss: Option<f64>) -> Result<()> {
+        let params = [
+            ("actor", &self.phi),
+            ("critic 1", &self.theta[0]),
+            ("critic 2", &self.theta[1]),
+        ];
+        let bad_param = params
+            .iter()
+            .find(|(_, p)| p.iter().any(|x| !x.is_finite()));
+        let what = if !critic_loss.is_finite() || actor_loss.is_some_and(|l| !l.is_finite()) {
+            Some("a loss")
+        } else if !self.log_alpha.is_finite() {
+            Some("the temperature")
+        } else {
+            bad_param.map(|(name, _)| *name)
+        };
+        match what {
+            None => Ok(()),
+            Some(what) => Err(Error::Diverged(format!(
+                "SAC diverged after {} updates: {what} is not finite; lower the learning rates or the update ratio, and resume from an earlier checkpoint",
+                self.updates
+            ))),
+        }
+    }
+
+    /// All state: shapes and settings, parameters, targets, Adam moments, the buffer, counters and
+    /// the generators, so that [`decode`](Self::decode) continues bit for bit.
+    pub fn encode(&self, w: &mut Writer) {
+        w.str("sac");
+        w.u64(self.obs_dim as u64);
+        w.u64(self.act_dim as u64);
+        self.settings.encode(w);
+        for p in [
+            &self.phi,
+            &self.theta[0],
+            &self.theta[1],
+            &self.theta_bar[0],
+            &self.theta_bar[1],
+        ] {
+            f32_codec::write(w, p);
+        }
+        f32_codec::write(w, &[self.log_alpha]);
+        for adam in [
+            &self.adam_phi,
+            &self.adam_theta[0],
+            &self.adam_theta[1],
+            &self.adam_alpha,
+        ] {
+            adam.encode(w);
+        }
+        self.buffer.encode(w);
+        w.u64(self.steps);
+        w.u64(self.updates);
+        for rng in [&self.explore_rng, &self.update_rng, &self.dropout_rng] {
+            for x in rng.state() {
+                w.u64(x);
+            }
+        }
+    }
+
+    /// A learner as [`encode`](Self::encode) wrote it.
+    pub fn decode(r: &mut Reader) -> Result<Self> {
+        let corrupt = |what: &str| {
+            Error::Checkpoint(format!(
+                "corrupt felis checkpoint ({what}); it cannot be loaded: use an earlier checkpoint"
+            ))
+        };
+        if r.str()? != "sac" {
+            return Err(corrupt("not a SAC learner's record"));
+        }
+        let (obs_dim, act_dim) = (r.usize()?, r.usize()?);
+        if obs_dim == 0 || act_dim == 0 || obs_dim > 1 << 20 || act_dim > 1 << 20 {
+            return Err(corrupt("bad state or action dimension"));
+        }
+        let settings = SacSettings::decode(r)?;
+        let mut s = Sac::new(obs_dim, act_dim, settings, 0)?;
+        let (na, nc) = (s.actor.n_params(), s.critic.n_params());
+        s.phi = f32_codec::read(r, na, "the actor")?;
+        for (i, what) in ["critic 1", "critic 2"].iter().enumerate() {
+            s.theta[i] = f32_codec::read(r, nc, what)?;
+        }
+        for (i, what) in ["target critic 1", "target critic 2"].iter().enumerate() {
+            s.theta_bar[i] = f32_codec::read(r, nc, what)?;
+        }
+        s.log_alpha = f32_codec::read(r, 1, "log alpha")?[0];
+        s.adam_phi = Adam::decode(r, na, "the actor")?;
+        s.adam_theta = [
+            Adam::decode(r, nc, "critic 1")?,
+            Adam::decode(r, nc, "critic 2")?,
+        ];
+        s.adam_alpha = Adam::decode(r, 1, "log alpha")?;
+        s.buffer = ReplayBuffer::decode(r, obs_dim, act_dim, s.settings.buffer_size)?;
+        s.steps = r.u64()?;
+        s.updates = r.u64()?;
+        let mut rng = || -> Result<Rng> {
+            let st = [r.u64()?, r.u64()?, r.u64()?, r.u64()?];
+            Rng::from_state(st).ok_or_else(|| corrupt("a random generator's state is zero"))
+        };
+        (s.explore_rng, s.update_rng, s.dropout_rng) = (rng()?, rng()?, rng()?);
+        Ok(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> SacSettings {
+        SacSettings {
+            actor_hidden: vec![8],
+            critic_hidden: vec![8, 6],
+            batch_size: 5,
+            learning_starts: 10,
+            buffer_size: 30,
+            ..SacSettings::default()
+        }
+    }
+
+    /// A learner that acted and observed `n` steps of random transitions (3-d states, 2-d actions,
+    /// episodes of 7 steps cut by time limits, an occasional terminal state), updating once per
+    /// step once it can.
+    fn run(mut sac: Sac, n: usize, data_seed: u64) -> Sac {
+        let mut rng = Rng::new(data_seed, 99);
+        let mut s: Vec<f64> = (0..3).map(|_| rng.normal()).collect();
+        for t in 0..n {
+            let a = sac.act(&s, true).unwrap();
+            let next: Vec<f64> = (0..3).map(|_| rng.normal()).collect();
+            let terminal = t % 11 == 10;
+            sac.observe(&s, &a, rng.normal(), &next, terminal, t % 7 == 6)
+                .unwrap();
+            s = next;
+            if sac.can_update() {
+                sac.update().unwrap();
+            }
+        }
+        sac
+    }
+
+    fn bytes(sac: &Sac) -> Vec<u8> {
+        let mut w = Writer::new();
+        sac.encode(&mut w);
+        w.finish()
+    }
+
+    #[test]
+    fn soft_target_and_polyak_match_hand_computed_values() {
+        // y = 1 + 0.9 (min(2, 3) - 0.5 (-1)) = 1 + 0.9 * 2.5
+        assert_eq!(soft_target(1.0, 0.0, 0.9, 2.0, 3.0, 0.5, -1.0), 3.25);
+        assert_eq!(soft_target(1.0, 0.0, 0.9, 3.0, 2.0, 0.5, -1.0), 3.25);
+        assert_eq!(soft_target(1.0, 1.0, 0.9, 2.0, 3.0, 0.5, -1.0), 1.0);
+        let mut target = [0.0f32, 1.0, -2.0];
+        polyak(&mut target, &[1.0, 3.0, -2.0], 0.25);
+        assert_eq!(target, [0.25, 1.5, -2.0]);
+    }
+
+    #[test]
+    fn critic_targets_come_from_the_target_critics_and_the_fresh_action() {
+        // Targets and critics differ after some updates; y must use the targets.
+        let mut sac = run(Sac::new(3, 2, tiny(), 1).unwrap(), 25, 0);
+        sac.buffer
+            .sample(&mut sac.update_rng.clone(), 20, &mut sac.work.mb);
+        let alpha = 0.7f32;
+        let before = sac.clone();
+        sac.soft_targets(alpha);
+        // By hand: a' = tanh(mu + sigma eps) with the same eps, the targets' Q, the formula.
+        let mut upd = before.update_rng.clone();
+        let mb = &before.work.mb;
+        let mut tape = Tape::default();
+        let out = before
+            .actor
+            .forward(&before.phi, &mb.next_obs, 20, None, &mut tape)
+            .to_vec();
+        let (mut a, mut lp) = (vec![0.0; 40], vec![0.0; 20]);
+        let eps: Vec<f32> = (0..40).map(|_| upd.normal() as f32).collect();
+        squashed::sample(&out, &eps, 2, &mut a, &mut lp);
+        let mut sa = Vec::new();
+        concat_rows(&mb.next_obs, 3, &a, 2, &mut sa);
+        let q1 = before
+            .critic
+            .forward(&before.theta_bar[0], &sa, 20, None, &mut tape)
+            .to_vec();
+        let q2 = before
+            .critic
+            .forward(&before.theta_bar[1], &sa, 20, None, &mut tape)
+            .to_vec();
+        assert_ne!(before.theta_bar[0], before.theta[0]);
+        for k in 0..20 {
+            let want =
+                mb.reward[k] + 0.99 * (1.0 - mb.terminal[k]) * (q1[k].min(q2[k]) - alpha * lp[k]);
+            assert!(
+                (sac.work.y[k] - want).abs() < 1e-5,
+                "{k}: {} vs {want}",
+                sac.work.y[k]
+            );
+        }
+        assert!(
+            mb.terminal.contains(&1.0),
+            "the minibatch has a terminal state"
+        );
+    }
+
+    #[test]
+    fn temperature_moves_toward_the_target_entropy() {
+        for (target, sign) in [(50.0, 1.0f32), (-50.0, -1.0)] {
+            let settings = SacSettings {
+                target_entropy: Some(target),
+                alpha_lr: 0.01,
+                ..tiny()
+            };
+            let mut sac = run(Sac::new(3, 2, settings, 2).unwrap(), 9, 0);
+            sac.observe(&[0.1; 3], &[0.2, 0.3], 1.0, &[0.0; 3], false, false)
+                .unwrap();
+            assert_eq!(sac.updates(), 0);
+            let stats = sac.update().unwrap();
+            // J(alpha)'s gradient in log alpha is -(mean log pi + H_bar) = entropy - H_bar; Adam's
+            // first step moves log alpha by the learning rate against its sign, from ln 1 = 0.
+            let entropy = stats.entropy.unwrap() as f32;
+            assert_eq!((entropy - target as f32).signum(), -sign);
+            assert!(
+                (sac.log_alpha - sign * 0.01).abs() < 1e-6,
+                "{}",
+                sac.log_alpha
+            );
+            assert!((stats.alpha - (sign as f64 * 0.01).exp()).abs() < 1e-6);
+        }
+    }
+
+    /// Central differences of `loss` in each of `params`' first `n` coordinates.
+    fn relative_error(
+        grad: &[f32],
+        params: &[f32],
+        n: usize,
+        mut loss: impl FnMut(&[f32]) -> f64,
+    ) -> f64 {
+        let h = 1e-3;
+        let (mut diff, mut norm) = (0.0, 0.0);
+        for j in 0..n {
+            let (mut up, mut down) = (params.to_vec(), params.to_vec());
+            up[j] += h;
+            down[j] -= h;
+            let fd = (loss(&up) - loss(&down)) / (2.0 * h as f64);
+            diff += (grad[j] as f64 - fd).powi(2);
+            norm += fd * fd;
+        }
+        (diff / norm).sqrt()
+    }
+
+    #[test]
+    fn sac_loss_gradients_match_finite_differences() {
+        for (layer_norm, dropout) in [(false, 0.0), (true, 0.1)] {
+            let settings = SacSettings {
+                layer_norm,
+                dropout,
+                ..tiny()
+            };
+            let mut sac = run(Sac::new(3, 2, settings, 3).unwrap(), 20, 1);
+            // Critic 2 near critic 1, so that each is the smaller on some rows.
+            let mut noise = Rng::new(0, 1);
+            sac.theta[1] = sac.theta[0]
+                .iter()
+                .map(|x| x + 0.05 * noise.normal() as f32)
+                .collect();
+            sac.buffer.sample(&mut sac.update_rng, 16, &mut sac.work.mb);
+            sac.soft_targets(0.5);
+            let base = sac.clone();
+
+            sac.critic_gradients();
+            let n = base.critic.n_params();
+            let e = relative_error(&sac.work.q_grad[0], &base.theta[0], n, |p| {
+                let mut s = base.clone();
+                s.theta[0] = p.to_vec();
+                s.critic_gradients().0
+            });
+            assert!(e < 1e-2, "critic: {e}");
+
+            // alpha = 0.5: the entropy term leads; alpha = 1e-3: the critics' dQ/da leads.
+            for alpha in [0.5, 1e-3] {
+                let mut sac = base.clone();
+                sac.actor_gradients(alpha);
+                let n = base.actor.n_params();
+                let e = relative_error(&sac.work.pi_grad, &base.phi, n, |p| {
+                    let mut s = base.clone();
+                    s.phi = p.to_vec();
+                    s.actor_gradients(alpha).0 as f64
+                });
+                let firsts = (0..16)
+                    .filter(|&k| sac.work.q[0][k] <= sac.work.q[1][k])
+                    .count();
+                assert!(
+                    (1..16).contains(&firsts),
+                    "each critic is the smaller on some rows"
+                );
+                assert!(e < 1e-2, "actor at alpha {alpha}: {e}");
+            }
+        }
+    }
+
+    #[test]
+    fn same_seed_same_bits_and_other_seeds_differ() {
+        let a = run(Sac::new(3, 2, tiny(), 4).unwrap(), 40, 0);
+        let b = run(Sac::new(3, 2, tiny(), 4).unwrap(), 40, 0);
+        assert_eq!(bytes(&a), bytes(&b));
+        assert_eq!(a.updates(), 31);
+        let c = run(Sac::new(3, 2, tiny(), 5).unwrap(), 40, 0);
+        assert_ne!(a.phi, c.phi);
+    }
+
+    #[test]
+    fn decoded_learner_continues_bit_for_bit() {
+        for settings in [
+            tiny(),
+            SacSettings {
+                dropout: 0.1,
+                layer_norm: true,
+                actor_every: 3,
+                ..tiny()
+            },
+        ] {
+            // Mid-run: the ring has wrapped (buffer 30 < 45 steps) and Adam has moments.
+            let sac = run(Sac::new(3, 2, settings, 6).unwrap(), 45, 0);
+            let saved = bytes(&sac);
+            let mut r = Reader::open(&saved).unwrap();
+            let loaded = Sac::decode(&mut r).unwrap();
+            r.done().unwrap();
+            assert_eq!(bytes(&loaded), saved);
+            let (a, b) = (run(sac, 30, 7), run(loaded, 30, 7));
+            assert_eq!(bytes(&a), bytes(&b));
+        }
+        let mut bad = bytes(&Sac::new(3, 2, tiny(), 0).unwrap());
+        bad.truncate(bad.len() - 9);
+        assert!(Reader::open(&bad).is_err());
+    }
+
+    #[test]
+    fn exploration_noise_does_not_depend_on_the_updates() {
+        let mut with = Sac::new(3, 2, tiny(), 8).unwrap();
+        let mut without = with.clone();
+        let s = [0.1, -0.2, 0.3];
+        for t in 0..30 {
+            let a = with.act(&s, true).unwrap();
+            without.act(&s, true).unwrap();
+            with.observe(&s, &a, 1.0, &s, false, false).unwrap();
+            without.observe(&s, &a, 1.0, &s, false, false).unwrap();
+            if t >= 10 {
+                with.update().unwrap();
+            }
+        }
+        assert_eq!(with.explore_rng, without.explore_rng);
+        // Before learning_starts: uniform actions within the bound; after: the mean action is tanh(mu).
+        let mut sac = Sac::new(
+            3,
+            2,
+            SacSettings {
+                action_bound: 2.0,
+                ..tiny()
+            },
+            0,
+        )
+        .unwrap();
+        let acts: Vec<f64> = (0..50).flat_map(|_| sac.act(&s, true).unwrap()).collect();
+        assert!(acts.iter().all(|a| a.abs() <= 2.0) && acts.iter().any(|a| a.abs() > 1.0));
+        let mean = sac.act(&s, false).unwrap();
+        assert_eq!(mean, sac.act(&s, false).unwrap());
+        assert!(mean.iter().all(|a| a.abs() < 2.0));
+    }
+
+    #[test]
+    fn terminal_states_are_stored_and_truncations_bootstrap() {
+        let mut sac = Sac::new(3, 2, tiny(), 0).unwrap();
+        let s = [0.0; 3];
+        sac.observe(&s, &[0.5, -0.5], 1.0, &s, true, false).unwrap();
+        sac.observe(&s, &[0.5, -0.5], 1.0, &s, false, true).unwrap();
+        let mut mb = Minibatch::default();
+        let (mut terminals, mut rng) = ([0usize; 2], Rng::new(0, 0));
+        for _ in 0..50 {
+            sac.buffer.sample(&mut rng, 1, &mut mb);
+            terminals[(mb.terminal[0] == 1.0) as usize] += 1;
+        }
+        assert!(terminals[0] > 0 && terminals[1] > 0, "{terminals:?}");
+    }
+
+    #[test]
+    fn bad_input_and_usage_are_errors() {
+        assert!(matches!(Sac::new(0, 2, tiny(), 0), Err(Error::Setting(_))));
+        assert!(matches!(
+            Sac::new(
+                3,
+                2,
+                SacSettings {
+                    gamma: 2.0,
+                    ..tiny()
+                },
+                0
+            ),
+            Err(Error::Setting(_))
+        ));
+        let mut sac = Sac::new(3, 2, tiny(), 0).unwrap();
+        let s = [0.0; 3];
+        let input = |r: Result<()>| matches!(r, Err(Error::Input(_)));
+        assert!(matches!(sac.act(&[0.0; 2], true), Err(Error::Input(_))));
+        assert!(matches!(
+            sac.act(&[0.0, f64::NAN, 0.0], true),
+            Err(Error::Input(_))
+        ));
+        assert!(input(sac.observe(&s, &[0.0], 0.0, &s, false, false)));
+        assert!(input(sac.observe(
+            &s,
+            &[0.0, 0.0],
+            f64::INFINITY,
+            &s,
+            false,
+            false
+        )));
+        assert!(input(sac.observe(&s, &[0.0, 1.5], 0.0, &s, false, false)));
+        assert!(input(sac.observe(
+            &s,
+            &[0.0, 0.0],
+            0.0,
+            &[0.0, 0.0, f64::NAN],
+            false,
+            false
+        )));
+        assert_eq!(sac.steps(), 0);
+        assert!(matches!(sac.update(), Err(Error::Usage(_))));
+    }
+
+    #[test]
+    fn divergence_is_an_error() {
+        let mut sac = run(Sac::new(3, 2, tiny(), 0).unwrap(), 12, 0);
+        sac.theta[0][0] = f32::NAN;
+        match sac.update() {
+            Err(Error::Diverged(m)) => assert!(m.contains("not finite"), "{m}"),
+            other => panic!("{other:?}"),
+        }
+    }
+}

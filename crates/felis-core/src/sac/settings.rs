@@ -1,0 +1,384 @@
+//! The settings of the SAC learner, in one struct with each default's source.
+use crate::codec::{Reader, Writer};
+use crate::error::{Error, Result};
+
+/// Settings of [`Sac`](super::learner::Sac). [`Default`] is Stable-Baselines3's SAC with
+/// rl-zoo3's HalfCheetah hyperparameters; [`SacSettings::droq`] is DroQ's.
+///
+/// | setting | default | source | DroQ |
+/// | --- | --- | --- | --- |
+/// | `actor_hidden`, `critic_hidden` | [256, 256] | SB3 `net_arch` for SAC | [256, 256] (DroQ paper, Table 2) |
+/// | `batch_size` | 256 | SB3 | 256 |
+/// | `actor_lr`, `critic_lr`, `alpha_lr` | 3e-4 | SB3 `learning_rate` (one for all) | 3e-4 |
+/// | `gamma` | 0.99 | SB3 | 0.99 |
+/// | `tau` | 0.005 | SB3 | 0.005 |
+/// | `updates_per_step` | 1 | SB3 `gradient_steps = train_freq = 1` | 20 (the update-to-data ratio G) |
+/// | `actor_every` | 1 | SB3 (actor and alpha every critic update) | 20 (policy once per environment step, as REDQ) |
+/// | `learning_starts` | 10,000 | rl-zoo3 HalfCheetah (SB3's own default: 100) | 5,000 |
+/// | `buffer_size` | 1,000,000 | SB3 | 1,000,000 |
+/// | `initial_alpha` | 1.0 | SB3 `ent_coef = "auto"` starts at 1 | 1.0 |
+/// | `target_entropy` | `None` = -act_dim | Haarnoja et al. 2018 (Sec. 5), SB3 `"auto"` | -act_dim |
+/// | `dropout` | 0 (plain SAC) | - | 0.01 (DroQ paper, HalfCheetah) |
+/// | `layer_norm` | false (plain SAC) | - | true |
+/// | `action_bound` | 1.0 | Gymnasium's MuJoCo tasks act in [-1, 1] | 1.0 |
+///
+/// `updates_per_step` is the update ratio of the simulated clock: the caller runs that many
+/// [`update`](super::learner::Sac::update)s per environment step (in the real-time clock, as many
+/// as fit before the deadline, at most that many).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SacSettings {
+    /// Hidden layer widths of the actor.
+    pub actor_hidden: Vec<usize>,
+    /// Hidden layer widths of each of the twin critics.
+    pub critic_hidden: Vec<usize>,
+    /// Transitions per minibatch.
+    pub batch_size: usize,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    /// Adam's learning rate for log alpha.
+    pub alpha_lr: f64,
+    /// Discount factor.
+    pub gamma: f64,
+    /// Polyak averaging rate of the target critics.
+    pub tau: f64,
+    /// Critic updates per environment step (the update-to-data ratio).
+    pub updates_per_step: usize,
+    /// The actor and alpha update once every this many critic updates.
+    pub actor_every: usize,
+    /// Transitions acted by uniform random actions, and observed, before updates may start.
+    pub learning_starts: u64,
+    /// The replay buffer keeps this many most recent transitions.
+    pub buffer_size: usize,
+    /// The entropy temperature alpha at the start.
+    pub initial_alpha: f64,
+    /// The entropy alpha is tuned toward; `None` means `-act_dim`.
+    pub target_entropy: Option<f64>,
+    /// Dropout probability in the critics' hidden layers (0 = none).
+    pub dropout: f64,
+    /// LayerNorm in the critics' hidden layers.
+    pub layer_norm: bool,
+    /// Actions are `tanh(.) * action_bound` in the caller's units.
+    pub action_bound: f64,
+}
+
+impl Default for SacSettings {
+    fn default() -> Self {
+        SacSettings {
+            actor_hidden: vec![256, 256],
+            critic_hidden: vec![256, 256],
+            batch_size: 256,
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            alpha_lr: 3e-4,
+            gamma: 0.99,
+            tau: 0.005,
+            updates_per_step: 1,
+            actor_every: 1,
+            learning_starts: 10_000,
+            buffer_size: 1_000_000,
+            initial_alpha: 1.0,
+            target_entropy: None,
+            dropout: 0.0,
+            layer_norm: false,
+            action_bound: 1.0,
+        }
+    }
+}
+
+fn bad(msg: String) -> Error {
+    Error::Setting(msg)
+}
+
+impl SacSettings {
+    /// DroQ (Hiraoka et al. 2022): dropout 0.01 and LayerNorm in the critics, 20 critic updates
+    /// per step, the policy once per step, 5,000 random steps first.
+    pub fn droq() -> Self {
+        SacSettings {
+            updates_per_step: 20,
+            actor_every: 20,
+            learning_starts: 5_000,
+            dropout: 0.01,
+            layer_norm: true,
+            ..SacSettings::default()
+        }
+    }
+
+    /// Checks every setting; the error names the setting, its value and the range it must be in.
+    pub fn validate(&self) -> Result<()> {
+        for (name, widths) in [
+            ("actor_hidden", &self.actor_hidden),
+            ("critic_hidden", &self.critic_hidden),
+        ] {
+            if widths.is_empty() || widths.iter().any(|&w| w == 0 || w > 65_536) {
+                return Err(bad(format!(
+                    "sac setting {name} = {widths:?}: give one or more hidden widths, each 1 to 65536 (e.g. [256, 256])"
+                )));
+            }
+        }
+        let positive_count = [
+            ("batch_size", self.batch_size),
+            ("updates_per_step", self.updates_per_step),
+            ("actor_every", self.actor_every),
+            ("buffer_size", self.buffer_size),
+        ];
+        for (name, v) in positive_count {
+            if v == 0 {
+                return Err(bad(format!(
+                    "sac setting {name} = 0: it must be at least 1"
+                )));
+            }
+        }
+        let positive = [
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("alpha_lr", self.alpha_lr),
+            ("initial_alpha", self.initial_alpha),
+            ("action_bound", self.action_bound),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(format!(
+                    "sac setting {name} = {v}: it must be a finite number above 0"
+                )));
+            }
+        }
+        let in_range = [
+            ("gamma", self.gamma, 0.0, 1.0, "[0, 1)"),
+            ("dropout", self.dropout, 0.0, 1.0, "[0, 1)"),
+        ];
+        for (name, v, lo, hi, range) in in_range {
+            if !(v >= lo && v < hi) {
+                return Err(bad(format!(
+                    "sac setting {name} = {v}: it must be in {range}"
+                )));
+            }
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return Err(bad(format!(
+                "sac setting tau = {}: it must be in (0, 1] (1 copies the critics into the targets)",
+                self.tau
+            )));
+        }
+        if let Some(h) = self.target_entropy.filter(|h| !h.is_finite()) {
+            return Err(bad(format!(
+                "sac setting target_entropy = {h}: give a finite number, or none for -act_dim"
+            )));
+        }
+        Ok(())
+    }
+
+    pub fn encode(&self, w: &mut Writer) {
+        for widths in [&self.actor_hidden, &self.critic_hidden] {
+            w.u64(widths.len() as u64);
+            for &x in widths {
+                w.u64(x as u64);
+            }
+        }
+        for n in [
+            self.batch_size,
+            self.updates_per_step,
+            self.actor_every,
+            self.buffer_size,
+        ] {
+            w.u64(n as u64);
+        }
+        w.u64(self.learning_starts);
+        for x in [
+            self.actor_lr,
+            self.critic_lr,
+            self.alpha_lr,
+            self.gamma,
+            self.tau,
+        ] {
+            w.f64(x);
+        }
+        w.f64(self.initial_alpha);
+        w.bool(self.target_entropy.is_some());
+        w.f64(self.target_entropy.unwrap_or(0.0));
+        w.f64(self.dropout);
+        w.bool(self.layer_norm);
+        w.f64(self.action_bound);
+    }
+
+    /// Settings as [`encode`](Self::encode) wrote them, validated.
+    pub fn decode(r: &mut Reader) -> Result<Self> {
+        let mut widths = || -> Result<Vec<usize>> {
+            let n = r.usize()?;
+            if n > 64 {
+                return Err(Error::Checkpoint(format!(
+                    "corrupt felis checkpoint ({n} hidden layers); it cannot be loaded: use an earlier checkpoint"
+                )));
+            }
+            (0..n).map(|_| r.usize()).collect()
+        };
+        let (actor_hidden, critic_hidden) = (widths()?, widths()?);
+        let s = SacSettings {
+            actor_hidden,
+            critic_hidden,
+            batch_size: r.usize()?,
+            updates_per_step: r.usize()?,
+            actor_every: r.usize()?,
+            buffer_size: r.usize()?,
+            learning_starts: r.u64()?,
+            actor_lr: r.f64()?,
+            critic_lr: r.f64()?,
+            alpha_lr: r.f64()?,
+            gamma: r.f64()?,
+            tau: r.f64()?,
+            initial_alpha: r.f64()?,
+            target_entropy: {
+                let some = r.bool()?;
+                let h = r.f64()?;
+                some.then_some(h)
+            },
+            dropout: r.f64()?,
+            layer_norm: r.bool()?,
+            action_bound: r.f64()?,
+        };
+        s.validate()
+            .map_err(|e| Error::Checkpoint(format!("a checkpoint with bad settings: {e}")))?;
+        Ok(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_bad_values_are_named() {
+        SacSettings::default().validate().unwrap();
+        SacSettings::droq().validate().unwrap();
+        let cases: Vec<(SacSettings, &str)> = vec![
+            (
+                SacSettings {
+                    critic_hidden: vec![],
+                    ..Default::default()
+                },
+                "critic_hidden",
+            ),
+            (
+                SacSettings {
+                    actor_hidden: vec![64, 0],
+                    ..Default::default()
+                },
+                "actor_hidden",
+            ),
+            (
+                SacSettings {
+                    batch_size: 0,
+                    ..Default::default()
+                },
+                "batch_size",
+            ),
+            (
+                SacSettings {
+                    updates_per_step: 0,
+                    ..Default::default()
+                },
+                "updates_per_step",
+            ),
+            (
+                SacSettings {
+                    actor_every: 0,
+                    ..Default::default()
+                },
+                "actor_every",
+            ),
+            (
+                SacSettings {
+                    buffer_size: 0,
+                    ..Default::default()
+                },
+                "buffer_size",
+            ),
+            (
+                SacSettings {
+                    critic_lr: f64::NAN,
+                    ..Default::default()
+                },
+                "critic_lr",
+            ),
+            (
+                SacSettings {
+                    actor_lr: -1.0,
+                    ..Default::default()
+                },
+                "actor_lr",
+            ),
+            (
+                SacSettings {
+                    alpha_lr: 0.0,
+                    ..Default::default()
+                },
+                "alpha_lr",
+            ),
+            (
+                SacSettings {
+                    gamma: 1.0,
+                    ..Default::default()
+                },
+                "gamma",
+            ),
+            (
+                SacSettings {
+                    tau: 0.0,
+                    ..Default::default()
+                },
+                "tau",
+            ),
+            (
+                SacSettings {
+                    initial_alpha: 0.0,
+                    ..Default::default()
+                },
+                "initial_alpha",
+            ),
+            (
+                SacSettings {
+                    target_entropy: Some(f64::INFINITY),
+                    ..Default::default()
+                },
+                "target_entropy",
+            ),
+            (
+                SacSettings {
+                    dropout: 1.0,
+                    ..Default::default()
+                },
+                "dropout",
+            ),
+            (
+                SacSettings {
+                    action_bound: f64::INFINITY,
+                    ..Default::default()
+                },
+                "action_bound",
+            ),
+        ];
+        for (s, name) in cases {
+            match s.validate() {
+                Err(Error::Setting(m)) => assert!(m.contains(name), "{m} should name {name}"),
+                other => panic!("{name}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn round_trips() {
+        for s in [
+            SacSettings::droq(),
+            SacSettings {
+                target_entropy: Some(-2.5),
+                ..Default::default()
+            },
+        ] {
+            let mut w = Writer::new();
+            s.encode(&mut w);
+            let bytes = w.finish();
+            let mut r = Reader::open(&bytes).unwrap();
+            assert_eq!(SacSettings::decode(&mut r).unwrap(), s);
+            r.done().unwrap();
+        }
+    }
+}
