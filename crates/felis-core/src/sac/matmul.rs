@@ -52,6 +52,11 @@ pub fn matmul(
     if m == 0 || n == 0 {
         return;
     }
+    if m == 1 || k == 1 || n == 1 {
+        // Vector shapes (a critic's output layer, one state's action): sgemm would pad them to
+        // its register blocks and pack both operands, several times the work (measured).
+        return matmul_vector(m, k, n, a, op_a, b, op_b, beta, c);
+    }
     // Row and column strides of op(a) and op(b) in their row-major storage.
     let (rsa, csa) = match op_a {
         Op::N => (k as isize, 1),
@@ -81,6 +86,39 @@ pub fn matmul(
             n as isize,
             1,
         );
+    }
+}
+
+/// `matmul` by plain loops over `c`'s entries, summing over `k` in order.
+#[allow(clippy::too_many_arguments)]
+fn matmul_vector(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    op_a: Op,
+    b: &[f32],
+    op_b: Op,
+    beta: f32,
+    c: &mut [f32],
+) {
+    let (rsa, csa) = match op_a {
+        Op::N => (k, 1),
+        Op::T => (1, m),
+    };
+    let (rsb, csb) = match op_b {
+        Op::N => (n, 1),
+        Op::T => (1, k),
+    };
+    for i in 0..m {
+        for j in 0..n {
+            let mut sum = 0.0f32;
+            for p in 0..k {
+                sum += a[i * rsa + p * csa] * b[p * rsb + j * csb];
+            }
+            let old = &mut c[i * n + j];
+            *old = if beta == 0.0 { sum } else { beta * *old + sum };
+        }
     }
 }
 
@@ -127,7 +165,14 @@ mod tests {
     #[test]
     fn matches_the_definition_in_every_transposition() {
         let mut rng = Rng::new(3, 0);
-        for &(m, k, n) in &[(1, 1, 1), (3, 5, 7), (64, 17, 32), (9, 33, 1)] {
+        for &(m, k, n) in &[
+            (1, 1, 1),
+            (3, 5, 7),
+            (64, 17, 32),
+            (9, 33, 1),
+            (1, 20, 6),
+            (8, 1, 5),
+        ] {
             let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
             let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
             let c0: Vec<f32> = (0..m * n).map(|_| rng.normal() as f32).collect();

@@ -9,5 +9,7 @@ pub mod dense;
 mod f32_codec;
 pub mod learner;
 pub mod matmul;
+#[cfg(test)]
+mod pendulum;
 pub mod settings;
 pub mod squashed;
