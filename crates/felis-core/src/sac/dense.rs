@@ -5,7 +5,7 @@
 //! linear. Values are batch-major (`batch x width`, row-major); the parameters of a network are
 //! one flat vector, so Adam, the Polyak average and checkpoints treat them as one array. Every
 //! matrix product goes through [`matmul`].
-use super::matmul::{matmul, Op};
+use super::matmul::{dot, matmul, Op};
 use crate::rng::Rng;
 
 /// LayerNorm's variance floor (PyTorch's default).
@@ -107,8 +107,8 @@ pub fn layer_norm_forward(
         .zip(xhat.chunks_exact_mut(n))
         .zip(inv_std)
     {
-        let mean = row.iter().sum::<f32>() / n as f32;
-        let var = row.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / n as f32;
+        let mean = lane_sum(row, |x| x) / n as f32;
+        let var = lane_sum(row, |x| (x - mean) * (x - mean)) / n as f32;
         *r = 1.0 / (var + LAYER_NORM_EPS).sqrt();
         for (((x, h), g), b) in row.iter_mut().zip(xh.iter_mut()).zip(gain).zip(bias) {
             *h = (*x - mean) * *r;
@@ -143,18 +143,44 @@ pub fn layer_norm_backward(
         .zip(xhat.chunks_exact(n))
         .zip(inv_std)
     {
-        let (mut mean_d, mut mean_dx) = (0.0f32, 0.0f32);
-        for j in 0..n {
-            let d = dy[j] * gain[j];
-            mean_d += d;
-            mean_dx += d * xh[j];
-        }
-        mean_d /= n as f32;
-        mean_dx /= n as f32;
+        let mean_d = dot(dy, gain) / n as f32;
+        let mean_dx = lane_sum3(dy, gain, xh) / n as f32;
         for j in 0..n {
             dy[j] = r * (dy[j] * gain[j] - mean_d - xh[j] * mean_dx);
         }
     }
+}
+
+/// `sum f(x_i)` in 8 independent lanes (which the compiler vectorises), in a fixed order.
+fn lane_sum(x: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = x.chunks_exact(8);
+    let tail: f32 = chunks.remainder().iter().map(|&v| f(v)).sum();
+    for c in chunks {
+        for l in 0..8 {
+            acc[l] += f(c[l]);
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `sum x_i y_i z_i` in 8 lanes.
+fn lane_sum3(x: &[f32], y: &[f32], z: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (xc, yc, zc) = (x.chunks_exact(8), y.chunks_exact(8), z.chunks_exact(8));
+    let tail: f32 = (xc
+        .remainder()
+        .iter()
+        .zip(yc.remainder())
+        .zip(zc.remainder()))
+    .map(|((a, b), c)| a * b * c)
+    .sum();
+    for ((a, b), c) in xc.zip(yc).zip(zc) {
+        for l in 0..8 {
+            acc[l] += a[l] * b[l] * c[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -89,7 +89,8 @@ pub fn matmul(
     }
 }
 
-/// `matmul` by plain loops over `c`'s entries, summing over `k` in order.
+/// `matmul` for vector shapes by plain loops, ordered so that the innermost one runs over
+/// contiguous values (which the compiler vectorises).
 #[allow(clippy::too_many_arguments)]
 fn matmul_vector(
     m: usize,
@@ -102,24 +103,72 @@ fn matmul_vector(
     beta: f32,
     c: &mut [f32],
 ) {
-    let (rsa, csa) = match op_a {
-        Op::N => (k, 1),
-        Op::T => (1, m),
+    let c = &mut c[..m * n];
+    if beta == 0.0 {
+        c.fill(0.0);
+    } else {
+        c.iter_mut().for_each(|x| *x *= beta);
+    }
+    let a_at = |i: usize, p: usize| match op_a {
+        Op::N => a[i * k + p],
+        Op::T => a[p * m + i],
     };
-    let (rsb, csb) = match op_b {
-        Op::N => (n, 1),
-        Op::T => (1, k),
-    };
-    for i in 0..m {
-        for j in 0..n {
-            let mut sum = 0.0f32;
-            for p in 0..k {
-                sum += a[i * rsa + p * csa] * b[p * rsb + j * csb];
+    match (n, op_a, op_b) {
+        (1, Op::N, _) => {
+            // Dot products of a's rows with b, in 8 lanes.
+            for (ci, row) in c.iter_mut().zip(a.chunks_exact(k)) {
+                *ci += dot(row, &b[..k]);
             }
-            let old = &mut c[i * n + j];
-            *old = if beta == 0.0 { sum } else { beta * *old + sum };
+        }
+        (1, Op::T, _) => {
+            // c += a[p, :] b[p] over p: a's stored rows are contiguous.
+            for (p, &bp) in b[..k].iter().enumerate() {
+                for (ci, ap) in c.iter_mut().zip(&a[p * m..(p + 1) * m]) {
+                    *ci += ap * bp;
+                }
+            }
+        }
+        (_, _, Op::N) => {
+            // Row i of c += a(i, p) times row p of b.
+            for p in 0..k {
+                let b_row = &b[p * n..(p + 1) * n];
+                for (i, c_row) in c.chunks_exact_mut(n).enumerate() {
+                    let aip = a_at(i, p);
+                    for (x, bv) in c_row.iter_mut().zip(b_row) {
+                        *x += aip * bv;
+                    }
+                }
+            }
+        }
+        (_, _, Op::T) => {
+            for p in 0..k {
+                for (i, c_row) in c.chunks_exact_mut(n).enumerate() {
+                    let aip = a_at(i, p);
+                    for (j, x) in c_row.iter_mut().enumerate() {
+                        *x += aip * b[j * k + p];
+                    }
+                }
+            }
         }
     }
+}
+
+/// `sum x_i y_i` in 8 independent lanes, added up in a fixed order.
+pub fn dot(x: &[f32], y: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
+    let tail: f32 = xc
+        .remainder()
+        .iter()
+        .zip(yc.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    for (a, b) in xc.zip(yc) {
+        for l in 0..8 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 /// The definition, for the tests.

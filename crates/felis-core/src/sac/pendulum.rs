@@ -96,7 +96,8 @@ mod tests {
     }
 
     /// Small networks and minibatches, so that the test takes seconds: measured returns of the last
-    /// 10 of 40 episodes -142, -209 and -133 for seeds 0, 1, 2 (x86-64, AVX-512).
+    /// 10 of 40 episodes -141, -169 and -147 for seeds 0, 1, 2 (x86-64, AVX-512; about 4 s each on
+    /// a shared core).
     fn pendulum_settings() -> SacSettings {
         SacSettings {
             actor_hidden: vec![32, 32],
