@@ -58,6 +58,42 @@ struct Work {
     q_tape: [Tape; 2],
 }
 
+impl Work {
+    /// `a ~ pi(.|s)` reparameterised, with its `log pi`, for the minibatch's states (`next`: its
+    /// next states) into `a_pi` and `log_pi`, the noise `eps` drawn from `rng`; then the critics'
+    /// input `[s | a]` into `sa`.
+    fn sample_policy(&mut self, actor: &Mlp, phi: &[f32], rng: &mut Rng, next: bool, ad: usize) {
+        let (b, od) = (self.mb.len, actor.n_in());
+        let s = if next {
+            &self.mb.next_obs
+        } else {
+            &self.mb.obs
+        };
+        let out = actor.forward(phi, s, b, None, &mut self.pi_tape);
+        normals(rng, b * ad, &mut self.eps);
+        self.a_pi.resize(b * ad, 0.0);
+        self.log_pi.resize(b, 0.0);
+        squashed::sample(out, &self.eps, ad, &mut self.a_pi, &mut self.log_pi);
+        concat_rows(s, od, &self.a_pi, ad, &mut self.sa);
+    }
+
+    /// Both critics (parameters `thetas`) on `sa` into `q`, dropout on as in training.
+    fn critic_values(&mut self, critic: &Mlp, thetas: &[Vec<f32>; 2], rng: &mut Rng) {
+        let b = self.mb.len;
+        for i in 0..2 {
+            let q = critic.forward(
+                &thetas[i],
+                &self.sa,
+                b,
+                Some(&mut *rng),
+                &mut self.q_tape[i],
+            );
+            self.q[i].clear();
+            self.q[i].extend_from_slice(q);
+        }
+    }
+}
+
 /// A SAC learner: act, observe, update; all of its state encodes and decodes bit for bit.
 #[derive(Clone, Debug)]
 pub struct Sac {
@@ -343,25 +379,17 @@ impl Sac {
 
     /// The soft Bellman targets y of the minibatch into `work.y`, with a' ~ pi(.|s') drawn afresh.
     fn soft_targets(&mut self, alpha: f32) {
-        let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
+        let w = &mut self.work;
+        w.sample_policy(
+            &self.actor,
+            &self.phi,
+            &mut self.update_rng,
+            true,
+            self.act_dim,
+        );
+        // DroQ: the target critics keep dropout on, as the critics.
+        w.critic_values(&self.critic, &self.theta_bar, &mut self.dropout_rng);
         let b = w.mb.len;
-        let out = self
-            .actor
-            .forward(&self.phi, &w.mb.next_obs, b, None, &mut w.pi_tape);
-        normals(&mut self.update_rng, b * ad, &mut w.eps);
-        w.a_pi.resize(b * ad, 0.0);
-        w.log_pi.resize(b, 0.0);
-        squashed::sample(out, &w.eps, ad, &mut w.a_pi, &mut w.log_pi);
-        concat_rows(&w.mb.next_obs, od, &w.a_pi, ad, &mut w.sa);
-        for i in 0..2 {
-            // DroQ: the target critics keep dropout on, as the critics.
-            let rng = Some(&mut self.dropout_rng);
-            let q = self
-                .critic
-                .forward(&self.theta_bar[i], &w.sa, b, rng, &mut w.q_tape[i]);
-            w.q[i].clear();
-            w.q[i].extend_from_slice(q);
-        }
         let gamma = self.settings.gamma as f32;
         w.y.clear();
         for k in 0..b {
@@ -412,22 +440,8 @@ impl Sac {
     fn actor_gradients(&mut self, alpha: f32) -> (f32, f32) {
         let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
         let b = w.mb.len;
-        let out = self
-            .actor
-            .forward(&self.phi, &w.mb.obs, b, None, &mut w.pi_tape);
-        normals(&mut self.update_rng, b * ad, &mut w.eps);
-        w.a_pi.resize(b * ad, 0.0);
-        w.log_pi.resize(b, 0.0);
-        squashed::sample(out, &w.eps, ad, &mut w.a_pi, &mut w.log_pi);
-        concat_rows(&w.mb.obs, od, &w.a_pi, ad, &mut w.sa);
-        for i in 0..2 {
-            let rng = Some(&mut self.dropout_rng);
-            let q = self
-                .critic
-                .forward(&self.theta[i], &w.sa, b, rng, &mut w.q_tape[i]);
-            w.q[i].clear();
-            w.q[i].extend_from_slice(q);
-        }
+        w.sample_policy(&self.actor, &self.phi, &mut self.update_rng, false, ad);
+        w.critic_values(&self.critic, &self.theta, &mut self.dropout_rng);
         // dJ/dQ_i = -1/B on the row's smaller critic, 0 on the other.
         let (mut loss, mut sum_log_pi) = (0.0f32, 0.0f32);
         for i in 0..2 {

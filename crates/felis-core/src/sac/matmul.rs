@@ -14,6 +14,16 @@ pub enum Op {
     T,
 }
 
+impl Op {
+    /// The row and column strides of `op(x)`, a `rows x cols` matrix, in `x`'s row-major storage.
+    fn strides(self, rows: usize, cols: usize) -> (usize, usize) {
+        match self {
+            Op::N => (cols, 1),
+            Op::T => (1, rows),
+        }
+    }
+}
+
 /// `c = beta * c + op(a) * op(b)` for row-major matrices: `op(a)` is `m x k`, `op(b)` is `k x n`,
 /// `c` is `m x n`. With `beta = 0` the old contents of `c` are ignored (NaN included).
 ///
@@ -57,15 +67,8 @@ pub fn matmul(
         // its register blocks and pack both operands, several times the work (measured).
         return matmul_vector(m, k, n, a, op_a, b, op_b, beta, c);
     }
-    // Row and column strides of op(a) and op(b) in their row-major storage.
-    let (rsa, csa) = match op_a {
-        Op::N => (k as isize, 1),
-        Op::T => (1, m as isize),
-    };
-    let (rsb, csb) = match op_b {
-        Op::N => (n as isize, 1),
-        Op::T => (1, k as isize),
-    };
+    let (rsa, csa) = op_a.strides(m, k);
+    let (rsb, csb) = op_b.strides(k, n);
     // SAFETY: the asserts above bound every element the strides reach: op(a)'s (i, p) sits at
     // i * rsa + p * csa <= m * k - 1 in both layouts, likewise for op(b) and c, and `c` is a unique
     // borrow that does not alias `a` or `b`.
@@ -76,11 +79,11 @@ pub fn matmul(
             n,
             1.0,
             a.as_ptr(),
-            rsa,
-            csa,
+            rsa as isize,
+            csa as isize,
             b.as_ptr(),
-            rsb,
-            csb,
+            rsb as isize,
+            csb as isize,
             beta,
             c.as_mut_ptr(),
             n as isize,
@@ -109,10 +112,8 @@ fn matmul_vector(
     } else {
         c.iter_mut().for_each(|x| *x *= beta);
     }
-    let a_at = |i: usize, p: usize| match op_a {
-        Op::N => a[i * k + p],
-        Op::T => a[p * m + i],
-    };
+    let (rsa, csa) = op_a.strides(m, k);
+    let a_at = |i: usize, p: usize| a[i * rsa + p * csa];
     match (n, op_a, op_b) {
         (1, Op::N, _) => {
             // Dot products of a's rows with b, in 8 lanes.
