@@ -80,16 +80,10 @@ impl Work {
     /// Both critics (parameters `thetas`) on `sa` into `q`, dropout on as in training.
     fn critic_values(&mut self, critic: &Mlp, thetas: &[Vec<f32>; 2], rng: &mut Rng) {
         let b = self.mb.len;
-        for i in 0..2 {
-            let q = critic.forward(
-                &thetas[i],
-                &self.sa,
-                b,
-                Some(&mut *rng),
-                &mut self.q_tape[i],
-            );
-            self.q[i].clear();
-            self.q[i].extend_from_slice(q);
+        for ((theta, tape), q_out) in thetas.iter().zip(&mut self.q_tape).zip(&mut self.q) {
+            let q = critic.forward(theta, &self.sa, b, Some(&mut *rng), tape);
+            q_out.clear();
+            q_out.extend_from_slice(q);
         }
     }
 }
