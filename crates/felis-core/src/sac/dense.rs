@@ -1,8 +1,8 @@
 //! Batched f32 multilayer perceptrons for SAC's actor and critics.
 //!
 //! A hidden layer is `Linear -> [Dropout] -> [LayerNorm] -> ReLU`, the order of DroQ (Hiraoka et
-//! al. 2022, "Dropout Q-Functions for Doubly Efficient Reinforcement Learning"); the output layer is
-//! linear. Values are batch-major (`batch x width`, row-major); the parameters of a network are
+//! al. 2022, "Dropout Q-Functions for Doubly Efficient Reinforcement Learning"); the output layer
+//! is linear. Values are batch-major (`batch x width`, row-major); the parameters of a network are
 //! one flat vector, so Adam, the Polyak average and checkpoints treat them as one array. Every
 //! matrix product goes through [`matmul`].
 use super::matmul::{dot, matmul, Op};
@@ -14,7 +14,8 @@ pub const LAYER_NORM_EPS: f32 = 1e-5;
 // ---------------------------------------------------------------------------------------------
 // The layers, each a forward and a backward function over a batch.
 
-/// `y = x W + b`: `x` is `batch x n_in`, `w` is `n_in x n_out` (input-major), `y` is `batch x n_out`.
+/// `y = x W + b`: `x` is `batch x n_in`, `w` is `n_in x n_out` (input-major), `y` is
+/// `batch x n_out`.
 pub fn linear_forward(w: &[f32], b: &[f32], x: &[f32], batch: usize, y: &mut [f32]) {
     let (n_out, n_in) = (b.len(), w.len() / b.len());
     for row in y[..batch * n_out].chunks_exact_mut(n_out) {
@@ -224,7 +225,8 @@ pub struct Tape {
 }
 
 impl Mlp {
-    /// `sizes` = `[n_in, hidden..., n_out]`, at least two entries, all positive; `dropout` in [0, 1).
+    /// `sizes` = `[n_in, hidden..., n_out]`, at least two entries, all positive; `dropout` in
+    /// [0, 1).
     pub fn new(sizes: &[usize], layer_norm: bool, dropout: f32) -> Self {
         assert!(
             sizes.len() >= 2 && sizes.iter().all(|&s| s > 0),

@@ -117,7 +117,8 @@ pub struct Sac {
 }
 
 /// `y = r + gamma (1 - d) (min(Q_bar_1, Q_bar_2) - alpha log pi(a'|s'))` (Haarnoja et al. 2018,
-/// eqs. 3 and 5, with the twin minimum of their Sec. 5): a terminal state bootstraps 0.
+/// the soft value of the next state with the smaller of the two target critics, as in their
+/// practical algorithm): a terminal state bootstraps 0.
 pub fn soft_target(
     r: f32,
     terminal: f32,
@@ -270,7 +271,7 @@ impl Sac {
 
     /// Stores the transition (state, action, reward, next_state) in the replay buffer D.
     /// `terminal`: the episode ended in a state of no future reward (the target bootstraps 0);
-    /// `truncated`: it was cut off (a time limit), which bootstraps from `next_state` like any other
+    /// `truncated`: it was cut off (a time limit), which bootstraps from `next_state` like other
     /// step, so only `terminal` is stored. Actions are in the caller's units, within the bound.
     pub fn observe(
         &mut self,
@@ -344,7 +345,7 @@ impl Sac {
             self.adam_phi
                 .step(&mut self.phi, &self.work.pi_grad, self.settings.actor_lr);
             // Alg. 1: alpha <- alpha - lambda grad J(alpha), J(alpha) = E[-alpha (log pi + H_bar)]
-            // (eq. 18); [ours, as SB3] on log alpha, so alpha stays positive.
+            // (Sec. 5, automating entropy adjustment); [ours, as SB3] on log alpha, so alpha > 0.
             let grad = -(mean_log_pi + self.target_entropy);
             let log_alpha = std::slice::from_mut(&mut self.log_alpha);
             self.adam_alpha
@@ -428,9 +429,9 @@ impl Sac {
         (loss, sum_q / b as f64)
     }
 
-    /// `J_pi(phi) = mean(alpha log pi(a|s) - min_i Q_i(s, a))`, `a = tanh(mu + sigma eps)` (eq. 7
-    /// reparameterised, with the twin minimum), and its gradient into `work.pi_grad`, through the
-    /// critics' dQ/da; returns `J_pi` and the mean log pi.
+    /// `J_pi(phi) = mean(alpha log pi(a|s) - min_i Q_i(s, a))`, `a = tanh(mu + sigma eps)` (the
+    /// policy objective reparameterised, with the twin minimum), and its gradient into
+    /// `work.pi_grad`, through the critics' dQ/da; returns `J_pi` and the mean log pi.
     fn actor_gradients(&mut self, alpha: f32) -> (f32, f32) {
         let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
         let b = w.mb.len;
@@ -823,7 +824,7 @@ mod tests {
             }
         }
         assert_eq!(with.explore_rng, without.explore_rng);
-        // Before learning_starts: uniform actions within the bound; after: the mean action is tanh(mu).
+        // Before learning_starts: uniform actions within the bound; the mean action is tanh(mu).
         let mut sac = Sac::new(
             3,
             2,

@@ -3,6 +3,31 @@
 //! option: batched f32 networks ([`dense`], on the one product of [`matmul`]), [`adam`], the
 //! tanh-squashed Gaussian policy ([`squashed`]), a ring replay buffer ([`buffer`]), the settings
 //! ([`settings`]) and the learner ([`learner`]).
+//!
+//! ```
+//! use felis_core::sac::{Sac, SacSettings};
+//! let settings = SacSettings { learning_starts: 2, batch_size: 2, ..SacSettings::default() };
+//! let mut sac = Sac::new(3, 1, settings, 0).unwrap();
+//! let mut s = vec![0.1, -0.2, 0.3];
+//! for _ in 0..4 {
+//!     let a = sac.act(&s, true).unwrap(); // in [-action_bound, action_bound]
+//!     let next = vec![s[1], s[2], a[0]];
+//!     sac.observe(&s, &a, -a[0] * a[0], &next, false, false).unwrap();
+//!     s = next;
+//!     for _ in 0..sac.settings().updates_per_step {
+//!         if sac.can_update() {
+//!             let stats = sac.update().unwrap();
+//!             assert!(stats.critic_loss.is_finite());
+//!         }
+//!     }
+//! }
+//! let mut w = felis_core::codec::Writer::new();
+//! sac.encode(&mut w);
+//! let bytes = w.finish();
+//! let mut r = felis_core::codec::Reader::open(&bytes).unwrap();
+//! let resumed = Sac::decode(&mut r).unwrap();
+//! assert_eq!(resumed.updates(), sac.updates());
+//! ```
 pub mod adam;
 pub mod buffer;
 pub mod dense;
@@ -13,3 +38,6 @@ pub mod matmul;
 mod pendulum;
 pub mod settings;
 pub mod squashed;
+
+pub use learner::{Sac, UpdateStats};
+pub use settings::SacSettings;

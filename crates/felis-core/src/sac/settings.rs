@@ -7,7 +7,7 @@ use crate::error::{Error, Result};
 ///
 /// | setting | default | source | DroQ |
 /// | --- | --- | --- | --- |
-/// | `actor_hidden`, `critic_hidden` | [256, 256] | SB3 `net_arch` for SAC | [256, 256] (DroQ paper, Table 2) |
+/// | `actor_hidden`, `critic_hidden` | [256, 256] | SB3 `net_arch` for SAC | [256, 256] (DroQ paper) |
 /// | `batch_size` | 256 | SB3 | 256 |
 /// | `actor_lr`, `critic_lr`, `alpha_lr` | 3e-4 | SB3 `learning_rate` (one for all) | 3e-4 |
 /// | `gamma` | 0.99 | SB3 | 0.99 |
@@ -17,7 +17,7 @@ use crate::error::{Error, Result};
 /// | `learning_starts` | 10,000 | rl-zoo3 HalfCheetah (SB3's own default: 100) | 5,000 |
 /// | `buffer_size` | 1,000,000 | SB3 | 1,000,000 |
 /// | `initial_alpha` | 1.0 | SB3 `ent_coef = "auto"` starts at 1 | 1.0 |
-/// | `target_entropy` | `None` = -act_dim | Haarnoja et al. 2018 (Sec. 5), SB3 `"auto"` | -act_dim |
+/// | `target_entropy` | `None` = -act_dim | Haarnoja et al. 2018 (their hyperparameters), SB3 `"auto"` | -act_dim |
 /// | `dropout` | 0 (plain SAC) | - | 0.01 (DroQ paper, HalfCheetah) |
 /// | `layer_norm` | false (plain SAC) | - | true |
 /// | `action_bound` | 1.0 | Gymnasium's MuJoCo tasks act in [-1, 1] | 1.0 |

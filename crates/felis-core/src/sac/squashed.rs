@@ -1,6 +1,7 @@
 //! SAC's tanh-squashed Gaussian policy (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and
 //! Applications", Appendix C): `u ~ N(mu, sigma^2)`, `a = tanh(u)`, and
-//! `log pi(a|s) = sum_i [log N(u_i; mu_i, sigma_i) - log(1 - tanh(u_i)^2)]` (their eq. 26).
+//! `log pi(a|s) = sum_i [log N(u_i; mu_i, sigma_i) - log(1 - tanh(u_i)^2)]` (the change of
+//! variables).
 //!
 //! The actor's output row is `[mu (act_dim) | log sigma (act_dim)]`; the log-std is clamped to
 //! [`LOG_STD_MIN`, `LOG_STD_MAX`] (SB3's bounds), with no gradient where the clamp acts.
