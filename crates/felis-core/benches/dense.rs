@@ -75,14 +75,15 @@ mod peak {
 
     /// The f32 peak in GFLOP/s of the widest vectors this CPU has, and their name.
     pub fn gflops() -> (f64, &'static str) {
-        let n = 2_000_000u64;
+        // Many short rounds: on a shared CPU some of them get the core to themselves.
+        let n = 200_000u64;
         let mut best = 0.0f64;
         let avx512 = is_x86_feature_detected!("avx512f");
         let fma = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
         if !avx512 && !fma {
             return (f64::NAN, "none");
         }
-        for _ in 0..5 {
+        for _ in 0..40 {
             let t = std::time::Instant::now();
             // SAFETY: the features these functions enable were detected just above.
             let (r, madds) = unsafe {
@@ -173,10 +174,26 @@ fn blocked(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
     blocked_generic(m, k, n, a, b, c)
 }
 
-/// The `gemm` crate on one thread: `c = a b`, row-major.
-fn gemm_crate(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
+/// The `gemm` crate on one thread: `c = op(a) op(b)`, row-major (`matmul`'s contract, beta 0).
+#[allow(clippy::too_many_arguments)]
+fn gemm_crate(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    op_a: Op,
+    b: &[f32],
+    op_b: Op,
+    c: &mut [f32],
+) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
-    // SAFETY: the slices hold the row-major matrices the strides describe (checked above).
+    // (row stride, column stride) of op(x), a rows x cols matrix, in x's row-major storage.
+    let strides = |op: Op, rows: usize, cols: usize| match op {
+        Op::N => (cols as isize, 1),
+        Op::T => (1, rows as isize),
+    };
+    let ((ars, acs), (brs, bcs)) = (strides(op_a, m, k), strides(op_b, k, n));
+    // SAFETY: the slices hold the matrices the strides describe (checked above).
     unsafe {
         gemm::gemm(
             m,
@@ -187,11 +204,11 @@ fn gemm_crate(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32])
             n as isize,
             false,
             a.as_ptr(),
-            1,
-            k as isize,
+            acs,
+            ars,
             b.as_ptr(),
-            1,
-            n as isize,
+            bcs,
+            brs,
             0.0,
             1.0,
             false,
@@ -202,45 +219,89 @@ fn gemm_crate(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32])
     }
 }
 
-fn gemm_comparison(peak: f64) {
+/// Best GFLOP/s of each of `fs` on one product of `flop` FLOPs, over rounds that take turns, so
+/// that a shared CPU's load falls on all alike.
+fn rates(flop: f64, fs: &mut [&mut dyn FnMut()]) -> Vec<f64> {
+    let reps = (2e7 / flop).clamp(5.0, 2_000.0) as u32;
+    let mut best = vec![f64::INFINITY; fs.len()];
+    for _ in 0..7 {
+        for (f, b) in fs.iter_mut().zip(&mut best) {
+            let t = Instant::now();
+            for _ in 0..reps {
+                f();
+            }
+            *b = b.min(t.elapsed().as_nanos() as f64 / reps as f64);
+        }
+    }
+    best.iter().map(|ns| flop / ns).collect()
+}
+
+/// GFLOP/s of matrixmultiply, the gemm crate and the hand-written kernel (forward shape only) for
+/// each layer shape (batch x n_in x n_out) and product.
+fn gemm_comparison() -> Vec<(String, &'static str, Vec<f64>)> {
+    let mut rows = Vec::new();
     let mut rng = Rng::new(0, 0);
+    let mut randn = |n: usize| (0..n).map(|_| rng.normal() as f32).collect::<Vec<f32>>();
     for batch in [64usize, 128, 256] {
-        for (k, n) in [
+        for (n_in, n_out) in [
             (23usize, 64usize),
             (32, 32),
             (64, 64),
             (128, 128),
             (256, 256),
         ] {
-            let a: Vec<f32> = (0..batch * k).map(|_| rng.normal() as f32).collect();
-            let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
-            let mut c = vec![0.0f32; batch * n];
-            let flop = 2.0 * (batch * k * n) as f64;
-            let reps = (2e8 / flop).clamp(20.0, 20_000.0) as u32;
-            let rate = |f: &mut dyn FnMut(&mut [f32])| {
-                let mut out = vec![0.0f32; batch * n];
-                let ns = time_ns(|| f(black_box(&mut out)), reps);
-                flop / ns
-            };
-            let mm = rate(&mut |c| matmul(batch, k, n, &a, Op::N, &b, Op::N, 0.0, c));
-            let gm = rate(&mut |c| gemm_crate(batch, k, n, &a, &b, c));
-            let hand = rate(&mut |c| blocked(batch, k, n, &a, &b, c));
-            // The three agree (the hand kernel is checked against matmul).
-            let mut want = vec![0.0f32; batch * n];
-            matmul(batch, k, n, &a, Op::N, &b, Op::N, 0.0, &mut want);
-            blocked(batch, k, n, &a, &b, &mut c);
-            let err = c
-                .iter()
-                .zip(&want)
-                .map(|(x, y)| (x - y).abs())
-                .fold(0.0, f32::max);
-            assert!(err < 1e-3, "hand-written kernel off by {err}");
-            println!(
-                "{{\"gemm\":\"{batch}x{k}x{n}\",\"matrixmultiply_gflops\":{mm:.1},\"gemm_crate_gflops\":{gm:.1},\"blocked_gflops\":{hand:.1},\"matrixmultiply_of_peak\":{:.2}}}",
-                mm / peak
+            // A layer's three products: forward x W, the weights' gradient x^T dy, dy W^T.
+            let (x, w, dy) = (
+                randn(batch * n_in),
+                randn(n_in * n_out),
+                randn(batch * n_out),
             );
+            let size = batch.max(n_in) * n_in.max(n_out);
+            let flop = 2.0 * (batch * n_in * n_out) as f64;
+            let products = [
+                ("forward", batch, n_in, n_out, &x, Op::N, &w, Op::N),
+                ("weights", n_in, batch, n_out, &x, Op::T, &dy, Op::N),
+                ("inputs", batch, n_out, n_in, &dy, Op::N, &w, Op::T),
+            ];
+            for (name, m, k, n, a, op_a, b, op_b) in products {
+                let (mut out, mut out2, mut out3) =
+                    (vec![0.0; size], vec![0.0; size], vec![0.0; size]);
+                let mut mm = || matmul(m, k, n, a, op_a, b, op_b, 0.0, black_box(&mut out));
+                let mut gm = || gemm_crate(m, k, n, a, op_a, b, op_b, black_box(&mut out2));
+                let mut hand = || blocked(m, k, n, a, b, black_box(&mut out3));
+                let r = if op_a == Op::N && op_b == Op::N {
+                    rates(flop, &mut [&mut mm, &mut gm, &mut hand])
+                } else {
+                    let mut r = rates(flop, &mut [&mut mm, &mut gm]);
+                    r.push(f64::NAN);
+                    r
+                };
+                // The others agree with matmul.
+                let mut want = vec![0.0f32; m * n];
+                matmul(m, k, n, a, op_a, b, op_b, 0.0, &mut want);
+                let mut got = vec![0.0f32; m * n];
+                gemm_crate(m, k, n, a, op_a, b, op_b, &mut got);
+                if op_a == Op::N && op_b == Op::N {
+                    let mut hand_out = vec![0.0f32; m * n];
+                    blocked(m, k, n, a, b, &mut hand_out);
+                    let err = hand_out
+                        .iter()
+                        .zip(&want)
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0, f32::max);
+                    assert!(err < 1e-3, "hand-written kernel off by {err}");
+                }
+                let err = got
+                    .iter()
+                    .zip(&want)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0, f32::max);
+                assert!(err < 1e-3, "gemm crate off by {err}");
+                rows.push((format!("{batch}x{n_in}x{n_out}"), name, r));
+            }
         }
     }
+    rows
 }
 
 fn update_timing() {
@@ -285,8 +346,21 @@ fn update_timing() {
 }
 
 fn main() {
-    let (peak, isa) = peak::gflops();
+    let before = peak::gflops();
+    let rows = gemm_comparison();
+    // The peak measured before and after the products: the best of both (the load varies).
+    let (peak, isa) = (before.0.max(peak::gflops().0), before.1);
     println!("{{\"f32_peak_gflops\":{peak:.1},\"vectors\":\"{isa}\"}}");
-    gemm_comparison(peak);
+    for (shape, product, r) in rows {
+        let hand = if r[2].is_nan() {
+            "null".to_string()
+        } else {
+            format!("{:.1}", r[2])
+        };
+        println!(
+            "{{\"gemm\":\"{shape}\",\"product\":\"{product}\",\"matrixmultiply_gflops\":{:.1},\"gemm_crate_gflops\":{:.1},\"blocked_gflops\":{hand},\"matrixmultiply_of_peak\":{:.2},\"gemm_crate_of_peak\":{:.2}}}",
+            r[0], r[1], r[0] / peak, r[1] / peak
+        );
+    }
     update_timing();
 }

@@ -60,9 +60,8 @@ pub fn relu_forward(v: &mut [f32]) {
 /// ReLU's backward pass in place: `dv` passes where the ReLU's output `a` is positive.
 pub fn relu_backward(a: &[f32], dv: &mut [f32]) {
     for (d, &x) in dv.iter_mut().zip(a) {
-        if x <= 0.0 {
-            *d = 0.0;
-        }
+        // A select, not a branch: the compiler vectorises it.
+        *d = if x > 0.0 { *d } else { 0.0 };
     }
 }
 
@@ -71,15 +70,15 @@ pub fn relu_backward(a: &[f32], dv: &mut [f32]) {
 pub fn dropout_forward(rng: &mut Rng, p: f32, v: &mut [f32], mask: &mut [f32]) {
     let threshold = (p as f64 * 4_294_967_296.0) as u64;
     let keep = 1.0 / (1.0 - p);
-    for pair in mask.chunks_mut(2) {
+    let factor = |u: u32| if (u as u64) < threshold { 0.0 } else { keep };
+    let mut pairs = mask.chunks_exact_mut(2);
+    for pair in &mut pairs {
         let r = rng.next_u64();
-        for (i, m) in pair.iter_mut().enumerate() {
-            *m = if (r >> (32 * i)) & 0xFFFF_FFFF < threshold {
-                0.0
-            } else {
-                keep
-            };
-        }
+        pair[0] = factor(r as u32);
+        pair[1] = factor((r >> 32) as u32);
+    }
+    if let [last] = pairs.into_remainder() {
+        *last = factor(rng.next_u64() as u32);
     }
     for (x, m) in v.iter_mut().zip(mask.iter()) {
         *x *= m;
