@@ -5,6 +5,7 @@ use crate::bac::Bac;
 use crate::error::{Error, Result};
 use crate::learner::{Build, Learner};
 use crate::replay::{Olpomdp, Replaying, ReplayingBac, ReplayingQac};
+use crate::sac::adapter::SacLearner;
 use crate::settings::{Setting, TABLE};
 use std::fmt;
 
@@ -44,6 +45,12 @@ pub static REGISTRY: &[Entry] = &[
         doc: "a critic of state and action Q(s, a; v) with SARSA differences in the replay engine (chi = 1 in eq. (6))",
         replays: true,
         build: Replaying::<ReplayingQac>::build,
+    },
+    Entry {
+        name: "sac",
+        doc: "Soft Actor-Critic with twin critics and a tuned temperature (Haarnoja et al. 2018), f32 minibatches; DroQ's dropout and LayerNorm as options",
+        replays: true,
+        build: SacLearner::build,
     },
 ];
 

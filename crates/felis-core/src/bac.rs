@@ -140,7 +140,7 @@ impl Learner for Bac {
     fn mean_action(&mut self, simd: Simd, state: &[f64]) -> &[f64] {
         self.actor.mean_action(simd, state)
     }
-    fn sample(&self, mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
+    fn sample(&mut self, _state: &[f64], mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
         self.actor.policy.sample(mean, rng, action)
     }
     fn observe(&mut self, simd: Simd, t: &Transition) -> f64 {

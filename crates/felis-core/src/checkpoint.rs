@@ -160,10 +160,10 @@ mod tests {
         assert_eq!(b.settings().get("gamma"), Some(0.5));
         assert_eq!(b.settings().get("lambda"), Some(0.9));
 
-        let unknown = with_settings(&[("actor_hidden", 3.0), ("tau", 0.005)]);
+        let unknown = with_settings(&[("actor_hidden", 3.0), ("zeta", 0.005)]);
         let err = Agent::from_bytes(&unknown, Simd::baseline()).unwrap_err();
         assert!(
-            matches!(&err, Error::Checkpoint(m) if m.contains("'tau'") && m.contains("does not know")),
+            matches!(&err, Error::Checkpoint(m) if m.contains("'zeta'") && m.contains("does not know")),
             "{err}"
         );
         let foreign = with_settings(&[("actor_hidden", 3.0), ("rho", 0.5)]);

@@ -36,8 +36,9 @@ pub struct Transition<'a> {
 pub trait Learner: std::fmt::Debug + Send + Sync {
     /// mu(s), the policy's mean action for `state`.
     fn mean_action(&mut self, simd: Simd, state: &[f64]) -> &[f64];
-    /// Draws an exploring action around `mean` into `action`; returns its log-density.
-    fn sample(&self, mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64;
+    /// Draws an exploring action for `state` (whose mean action is `mean`) into `action`;
+    /// returns its log-density.
+    fn sample(&mut self, state: &[f64], mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64;
     /// Learns from (or stores) one transition. Returns a number that is non-finite if learning
     /// diverged (the sequential BAC's d_t; 0 for learners that learn in `learn`).
     fn observe(&mut self, simd: Simd, t: &Transition) -> f64;

@@ -512,7 +512,7 @@ impl<E: Estimator> Learner for Replaying<E> {
     fn mean_action(&mut self, simd: Simd, state: &[f64]) -> &[f64] {
         self.actor.mean_action(simd, state)
     }
-    fn sample(&self, mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
+    fn sample(&mut self, _state: &[f64], mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
         self.actor.policy.sample(mean, rng, action)
     }
     /// Alg. 2, steps 2-3: the tuple goes into the database.

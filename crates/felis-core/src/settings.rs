@@ -129,6 +129,7 @@ const BAC: &str = "bac";
 const RBAC: &str = "replaying-bac";
 const OLPOMDP: &str = "olpomdp";
 const RQAC: &str = "replaying-qac";
+const SAC: &str = "sac";
 
 /// Every setting of every learner, with the paper's values as defaults (section 4; b and
 /// OLPOMDP's step size are ours). The order is the one settings are listed in.
@@ -136,19 +137,25 @@ pub static TABLE: &[Setting] = &[
     Setting {
         name: "actor_hidden",
         symbol: "M^A",
-        doc: "hidden arctan units of the actor mu(s; theta)",
+        doc: "hidden units of the actor: arctan units of its one hidden layer (ReLU units of each in sac)",
         kind: Kind::Whole,
         range: count(1.0, "a whole number >= 1"),
-        defaults: &[(BAC, 80.0), (RBAC, 80.0), (OLPOMDP, 80.0), (RQAC, 80.0)],
+        defaults: &[
+            (BAC, 80.0),
+            (RBAC, 80.0),
+            (OLPOMDP, 80.0),
+            (RQAC, 80.0),
+            (SAC, 256.0),
+        ],
         absent: "",
     },
     Setting {
         name: "critic_hidden",
         symbol: "M^C",
-        doc: "hidden arctan units of the critic V(s; v) (Q(s, a; v) in Replaying QAC)",
+        doc: "hidden units of the critic V(s; v) (Q(s, a; v) in Replaying QAC; each twin Q and each hidden layer in sac)",
         kind: Kind::Whole,
         range: count(1.0, "a whole number >= 1"),
-        defaults: &[(BAC, 160.0), (RBAC, 160.0), (RQAC, 160.0)],
+        defaults: &[(BAC, 160.0), (RBAC, 160.0), (RQAC, 160.0), (SAC, 256.0)],
         absent: " (it has no critic)",
     },
     Setting {
@@ -189,7 +196,7 @@ pub static TABLE: &[Setting] = &[
         doc: "the discount factor",
         kind: Kind::Real,
         range: unit(true, "in [0, 1)"),
-        defaults: &[(BAC, 0.99), (RBAC, 0.99), (RQAC, 0.99)],
+        defaults: &[(BAC, 0.99), (RBAC, 0.99), (RQAC, 0.99), (SAC, 0.99)],
         absent: " (alpha is its discount)",
     },
     Setting {
@@ -222,10 +229,15 @@ pub static TABLE: &[Setting] = &[
     Setting {
         name: "database_size",
         symbol: "N",
-        doc: "the database keeps the N most recent transitions",
+        doc: "the database (sac: the replay buffer) keeps the N most recent transitions",
         kind: Kind::Whole,
         range: count(1.0, "a whole number >= 1"),
-        defaults: &[(RBAC, 30_000.0), (OLPOMDP, 30_000.0), (RQAC, 30_000.0)],
+        defaults: &[
+            (RBAC, 30_000.0),
+            (OLPOMDP, 30_000.0),
+            (RQAC, 30_000.0),
+            (SAC, 1_000_000.0),
+        ],
         absent: "",
     },
     Setting {
@@ -257,6 +269,149 @@ pub static TABLE: &[Setting] = &[
         ),
         defaults: &[(RBAC, 3.0), (OLPOMDP, 3.0), (RQAC, 3.0)],
         absent: "",
+    },
+    // Soft Actor-Critic (Haarnoja et al. 2018) with DroQ's options (Hiraoka et al. 2022); the
+    // defaults are Stable-Baselines3's SAC with rl-zoo3's HalfCheetah hyperparameters.
+    Setting {
+        name: "hidden_layers",
+        symbol: "L",
+        doc: "hidden layers of the actor and of each critic (SB3: 2)",
+        kind: Kind::Whole,
+        range: Range {
+            max: 16.0,
+            ..count(1.0, "a whole number from 1 to 16")
+        },
+        defaults: &[(SAC, 2.0)],
+        absent: " (its networks have one hidden layer)",
+    },
+    Setting {
+        name: "batch_size",
+        symbol: "B",
+        doc: "transitions per minibatch (SB3: 256)",
+        kind: Kind::Whole,
+        range: count(1.0, "a whole number >= 1"),
+        defaults: &[(SAC, 256.0)],
+        absent: "",
+    },
+    Setting {
+        name: "actor_lr",
+        symbol: "lambda_pi",
+        doc: "Adam's learning rate of the policy (SB3: 3e-4)",
+        kind: Kind::Real,
+        range: above(0.0, "a finite number > 0"),
+        defaults: &[(SAC, 3e-4)],
+        absent: " (its steps are beta_theta)",
+    },
+    Setting {
+        name: "critic_lr",
+        symbol: "lambda_Q",
+        doc: "Adam's learning rate of the twin critics (SB3: 3e-4)",
+        kind: Kind::Real,
+        range: above(0.0, "a finite number > 0"),
+        defaults: &[(SAC, 3e-4)],
+        absent: " (its steps are beta_v)",
+    },
+    Setting {
+        name: "alpha_lr",
+        symbol: "lambda_alpha",
+        doc: "Adam's learning rate of the temperature's logarithm (SB3: 3e-4)",
+        kind: Kind::Real,
+        range: above(0.0, "a finite number > 0"),
+        defaults: &[(SAC, 3e-4)],
+        absent: "",
+    },
+    Setting {
+        name: "tau",
+        symbol: "tau",
+        doc: "the target critics' Polyak averaging rate (SB3: 0.005)",
+        kind: Kind::Real,
+        range: Range {
+            min_open: true,
+            ..unit(false, "in (0, 1]")
+        },
+        defaults: &[(SAC, 0.005)],
+        absent: "",
+    },
+    Setting {
+        name: "updates_per_step",
+        symbol: "G",
+        doc: "critic updates per control step, the update-to-data ratio (SB3: 1; DroQ: 20)",
+        kind: Kind::Whole,
+        range: count(1.0, "a whole number >= 1"),
+        defaults: &[(SAC, 1.0)],
+        absent: " (its replays per step are c0 and c1)",
+    },
+    Setting {
+        name: "actor_every",
+        symbol: "d",
+        doc: "the policy and temperature update once every d critic updates (SB3: 1; DroQ: G)",
+        kind: Kind::Whole,
+        range: count(1.0, "a whole number >= 1"),
+        defaults: &[(SAC, 1.0)],
+        absent: "",
+    },
+    Setting {
+        name: "learning_starts",
+        symbol: "T_0",
+        doc: "steps of uniform random actions before updates start (rl-zoo3 HalfCheetah: 10000)",
+        kind: Kind::Whole,
+        range: count(0.0, "a whole number >= 0"),
+        defaults: &[(SAC, 10_000.0)],
+        absent: "",
+    },
+    Setting {
+        name: "initial_alpha",
+        symbol: "alpha_0",
+        doc: "the entropy temperature at the start, tuned from there (SB3: 1)",
+        kind: Kind::Real,
+        range: above(0.0, "a finite number > 0"),
+        defaults: &[(SAC, 1.0)],
+        absent: "",
+    },
+    Setting {
+        name: "target_entropy",
+        symbol: "H_bar / |A|",
+        doc: "the entropy the temperature aims at, per action dimension (SB3: -1, i.e. -dim A)",
+        kind: Kind::Real,
+        range: Range {
+            min: -1e6,
+            min_open: false,
+            max: 1e6,
+            max_open: false,
+            rule: "a number from -1e6 to 1e6",
+        },
+        defaults: &[(SAC, -1.0)],
+        absent: "",
+    },
+    Setting {
+        name: "dropout",
+        symbol: "p",
+        doc: "dropout probability in the critics' hidden layers (0: SAC; DroQ: 0.01)",
+        kind: Kind::Real,
+        range: unit(true, "in [0, 1)"),
+        defaults: &[(SAC, 0.0)],
+        absent: "",
+    },
+    Setting {
+        name: "layer_norm",
+        symbol: "LN",
+        doc: "1: LayerNorm in the critics' hidden layers (0: SAC; DroQ: 1)",
+        kind: Kind::Whole,
+        range: Range {
+            max: 1.0,
+            ..count(0.0, "0 or 1")
+        },
+        defaults: &[(SAC, 0.0)],
+        absent: "",
+    },
+    Setting {
+        name: "action_bound",
+        symbol: "a_max",
+        doc: "actions are tanh(.) a_max (felis train: the environment's bound)",
+        kind: Kind::Real,
+        range: above(0.0, "a finite number > 0"),
+        defaults: &[(SAC, 1.0)],
+        absent: " (its Gaussian actions are not bounded)",
     },
 ];
 

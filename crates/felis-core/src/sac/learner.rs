@@ -579,6 +579,25 @@ impl Sac {
     }
 }
 
+/// What the agent's adapter ([`super::adapter`]) reads of a learner.
+impl Sac {
+    /// Learned parameters: the policy's and the twin critics' (not their targets).
+    pub fn n_parameters(&self) -> usize {
+        self.phi.len() + self.theta[0].len() + self.theta[1].len()
+    }
+    /// Whether every learned parameter and the temperature are finite.
+    pub fn is_finite(&self) -> bool {
+        self.log_alpha.is_finite()
+            && [&self.phi, &self.theta[0], &self.theta[1]]
+                .iter()
+                .all(|p| p.iter().all(|x| x.is_finite()))
+    }
+    /// Transitions in the replay buffer.
+    pub fn buffer_len(&self) -> usize {
+        self.buffer.len()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

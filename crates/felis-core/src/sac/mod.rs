@@ -29,6 +29,7 @@
 //! assert_eq!(resumed.updates(), sac.updates());
 //! ```
 pub mod adam;
+pub mod adapter;
 pub mod buffer;
 pub mod dense;
 mod f32_codec;

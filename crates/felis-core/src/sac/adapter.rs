@@ -1,0 +1,177 @@
+//! SAC as one of the agent's learners: the [`Learner`] the agent drives, built from the rows of
+//! the settings table that give `sac` a default. The update ratio is the replay count of the
+//! other learners: `learn` runs up to `updates_per_step` updates (what the simulated clock asks),
+//! or as many as fit before the deadline (the real-time clock).
+use super::{Sac, SacSettings};
+use crate::codec::{Reader, Writer};
+use crate::error::{Error, Result};
+use crate::kernels::Simd;
+use crate::learner::{Build, Learner, Transition};
+use crate::network::Mlp;
+use crate::policy::Gaussian;
+use crate::replay::ReplayStats;
+use crate::rng::Rng;
+use crate::settings::Settings;
+use std::time::Instant;
+
+/// The SAC learner inside an [`crate::Agent`].
+#[derive(Clone, Debug)]
+pub struct SacLearner {
+    sac: Box<Sac>,
+    /// the last deterministic action, which `mean_action` lends out
+    mean: Vec<f64>,
+    /// set when an update diverged: the agent then refuses to go on
+    diverged: bool,
+}
+
+/// The learner's settings from the agent's (the table's names; widths repeat per layer).
+pub fn sac_settings(s: &Settings) -> SacSettings {
+    let layers = s.count("hidden_layers");
+    SacSettings {
+        actor_hidden: vec![s.count("actor_hidden"); layers],
+        critic_hidden: vec![s.count("critic_hidden"); layers],
+        batch_size: s.count("batch_size"),
+        actor_lr: s.value("actor_lr"),
+        critic_lr: s.value("critic_lr"),
+        alpha_lr: s.value("alpha_lr"),
+        gamma: s.value("gamma"),
+        tau: s.value("tau"),
+        updates_per_step: s.count("updates_per_step"),
+        actor_every: s.count("actor_every"),
+        learning_starts: s.count("learning_starts") as u64,
+        buffer_size: s.count("database_size"),
+        initial_alpha: s.value("initial_alpha"),
+        target_entropy: None,
+        dropout: s.value("dropout"),
+        layer_norm: s.value("layer_norm") != 0.0,
+        action_bound: s.value("action_bound"),
+    }
+}
+
+impl SacLearner {
+    /// A SAC learner of `b`'s sizes and settings, seeded from `b.init` (one draw of it).
+    pub fn build(b: &mut Build) -> Result<Box<dyn Learner>> {
+        let mut settings = sac_settings(b.settings);
+        settings.target_entropy =
+            Some(b.settings.value("target_entropy") * b.act_dim as f64);
+        let seed = b.init.next_u64();
+        let sac = Sac::new(b.obs_dim, b.act_dim, settings, seed)?;
+        Ok(Box::new(SacLearner {
+            sac: Box::new(sac),
+            mean: vec![0.0; b.act_dim],
+            diverged: false,
+        }))
+    }
+}
+
+/// A vector of NaNs where the learner refused input the agent had already checked: the agent
+/// then reports divergence rather than a panic.
+fn or_nan(v: Result<Vec<f64>>, n: usize) -> Vec<f64> {
+    v.unwrap_or_else(|_| vec![f64::NAN; n])
+}
+
+impl Learner for SacLearner {
+    /// tanh(mu(s)) times the action bound: the deterministic action.
+    fn mean_action(&mut self, _simd: Simd, state: &[f64]) -> &[f64] {
+        self.mean = or_nan(self.sac.act(state, false), self.mean.len());
+        &self.mean
+    }
+    /// Uniform actions for the first `learning_starts` steps, then tanh(mu + sigma eps), from
+    /// the learner's own exploration stream (the log-density is not needed: 0).
+    fn sample(
+        &mut self,
+        state: &[f64],
+        _mean: &[f64],
+        _rng: &mut Rng,
+        action: &mut [f64],
+    ) -> f64 {
+        action.copy_from_slice(&or_nan(self.sac.act(state, true), action.len()));
+        0.0
+    }
+    /// Stores the transition in the replay buffer (a time limit bootstraps, a terminal not).
+    fn observe(&mut self, _simd: Simd, t: &Transition) -> f64 {
+        use crate::database::End;
+        let terminal = t.end == End::Terminal;
+        let truncated = t.end == End::Truncated;
+        let stored = self
+            .sac
+            .observe(t.state, t.action, t.reward, t.next_state, terminal, truncated);
+        if stored.is_ok() {
+            0.0
+        } else {
+            f64::NAN
+        }
+    }
+    /// Transitions keep their own next states: a cut trial changes nothing.
+    fn cut_trial(&mut self) {}
+    fn replays_due(&self, _steps: u64) -> u64 {
+        if self.sac.can_update() {
+            self.sac.settings().updates_per_step as u64
+        } else {
+            0
+        }
+    }
+    /// Up to `n` gradient updates, stopping at `deadline`; `replays` counts them.
+    fn learn(
+        &mut self,
+        _simd: Simd,
+        n: u64,
+        deadline: Option<Instant>,
+        _rng: &mut Rng,
+    ) -> ReplayStats {
+        let mut stats = ReplayStats::default();
+        for _ in 0..n {
+            if self.diverged
+                || !self.sac.can_update()
+                || deadline.is_some_and(|d| Instant::now() >= d)
+            {
+                break;
+            }
+            match self.sac.update() {
+                Ok(_) => stats.replays += 1,
+                Err(_) => self.diverged = true,
+            }
+        }
+        stats
+    }
+    fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)> {
+        None
+    }
+    fn value(&self, _simd: Simd, _state: &[f64]) -> Option<f64> {
+        None
+    }
+    fn n_parameters(&self) -> usize {
+        self.sac.n_parameters()
+    }
+    fn is_finite(&self, _simd: Simd) -> bool {
+        !self.diverged && self.sac.is_finite()
+    }
+    fn database_len(&self) -> usize {
+        self.sac.buffer_len()
+    }
+    fn write(&self, w: &mut Writer) {
+        w.u64(self.diverged as u64);
+        self.sac.encode(w);
+    }
+    fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()> {
+        let diverged = r.u64()? != 0;
+        let sac = Sac::decode(r)?;
+        if sac.steps() != steps || (sac.obs_dim(), sac.act_dim()) != (self.sac.obs_dim(), self.sac.act_dim()) {
+            return Err(Error::Checkpoint(format!(
+                "corrupt felis checkpoint: its SAC learner has seen {} steps of {}x{}, the agent {steps} of {}x{}; use an earlier checkpoint",
+                sac.steps(), sac.obs_dim(), sac.act_dim(), self.sac.obs_dim(), self.sac.act_dim()
+            )));
+        }
+        if sac.settings() != self.sac.settings() {
+            return Err(Error::Checkpoint(
+                "corrupt felis checkpoint: its SAC learner's settings differ from the agent's; use an earlier checkpoint".into(),
+            ));
+        }
+        self.sac = Box::new(sac);
+        self.diverged = diverged;
+        Ok(())
+    }
+    fn clone_box(&self) -> Box<dyn Learner> {
+        Box::new(self.clone())
+    }
+}
