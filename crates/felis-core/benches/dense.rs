@@ -9,13 +9,14 @@ use felis_core::sac::settings::SacSettings;
 use std::hint::black_box;
 use std::time::Instant;
 
-/// Best time per call in nanoseconds over a few rounds of `reps` calls.
+/// Best time per call in nanoseconds over 20 short rounds of `reps` calls (after one warm-up
+/// round): on a shared CPU some rounds get the core to themselves.
 fn time_ns(mut f: impl FnMut(), reps: u32) -> f64 {
-    for _ in 0..reps / 10 + 1 {
+    for _ in 0..reps {
         f();
     }
     let mut best = f64::INFINITY;
-    for _ in 0..5 {
+    for _ in 0..20 {
         let t = Instant::now();
         for _ in 0..reps {
             f();
@@ -331,7 +332,9 @@ fn update_timing() {
                     .unwrap();
                 s = next;
             }
-            let reps = (2e6 / (width * width * batch) as f64 * 50.0).clamp(10.0, 500.0) as u32;
+            // Rounds of about 20 ms.
+            let reps = (10.0 * (64 * 64 * 128) as f64 / (width * width * batch) as f64)
+                .clamp(1.0, 50.0) as u32;
             let us = time_ns(
                 || {
                     sac.update().unwrap();
