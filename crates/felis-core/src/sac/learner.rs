@@ -165,6 +165,13 @@ fn check_input(what: &str, v: &[f64], len: usize) -> Result<()> {
             v[i]
         )));
     }
+    // The networks and the buffer are f32.
+    if let Some(i) = v.iter().position(|x| x.abs() > f32::MAX as f64) {
+        return Err(Error::Input(format!(
+            "{what}[{i}] = {} is beyond f32's range (the learner's precision): scale it down",
+            v[i]
+        )));
+    }
     Ok(())
 }
 
@@ -266,6 +273,12 @@ impl Sac {
         } else {
             squashed::mean_action(out, self.act_dim, &mut a);
         }
+        if a.iter().any(|x| !x.is_finite()) {
+            return Err(Error::Diverged(format!(
+                "the SAC actor's output is not finite for this state (after {} updates): scale the states down, or resume from an earlier checkpoint",
+                self.updates
+            )));
+        }
         Ok(a.iter().map(|&x| x as f64 * bound).collect())
     }
 
@@ -286,9 +299,9 @@ impl Sac {
         check_input("state", state, self.obs_dim)?;
         check_input("action", action, self.act_dim)?;
         check_input("next_state", next_state, self.obs_dim)?;
-        if !reward.is_finite() {
+        if !(reward.is_finite() && reward.abs() <= f32::MAX as f64) {
             return Err(Error::Input(format!(
-                "reward = {reward} is not finite: check the environment's reward before passing it"
+                "reward = {reward} is not a finite f32 (the learner's precision): check the environment's reward before passing it"
             )));
         }
         let bound = self.settings.action_bound;
@@ -898,6 +911,24 @@ mod tests {
             false,
             false
         )));
+        let huge = [0.0, 1e300, 0.0];
+        assert!(input(sac.observe(
+            &s,
+            &[0.0, 0.0],
+            0.0,
+            &huge,
+            false,
+            false
+        )));
+        assert!(input(sac.observe(
+            &s,
+            &[0.0, 0.0],
+            -1e300,
+            &s,
+            false,
+            false
+        )));
+        assert!(matches!(sac.act(&huge, false), Err(Error::Input(_))));
         assert_eq!(sac.steps(), 0);
         assert!(matches!(sac.update(), Err(Error::Usage(_))));
     }
@@ -910,5 +941,9 @@ mod tests {
             Err(Error::Diverged(m)) => assert!(m.contains("not finite"), "{m}"),
             other => panic!("{other:?}"),
         }
+        // An actor whose output is not finite says so rather than return NaN actions.
+        let mu_bias = sac.phi.len() - 4; // the output layer's biases are [mu (2) | log std (2)]
+        sac.phi[mu_bias] = f32::NAN;
+        assert!(matches!(sac.act(&[1.0; 3], false), Err(Error::Diverged(_))));
     }
 }
