@@ -196,7 +196,7 @@ def test_default_settings_are_the_papers() -> None:
     assert (b["beta_theta"], b["beta_v"], b["gamma"], b["lambda"]) == (5e-5, 5e-5, 0.99, 0.9)
     assert "lambda" not in r
     assert felis.Agent("replaying-bac", 31, 6).settings == r
-    assert sorted(felis.algorithms()) == sorted(ALGORITHMS)
+    assert sorted(felis.algorithms()) == sorted([*ALGORITHMS, "sac"])
 
 
 # ---------------------------------------------------------------------------------------------

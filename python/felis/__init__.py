@@ -3,8 +3,9 @@
 The learners of P. Wawrzynski, "A Cat-Like Robot Real-Time Learning to Run": the Basic
 Actor-Critic (``"bac"``), the Basic Actor-Critic with experience replay (``"replaying-bac"``),
 and in the same replay engine OLPOMDP (``"olpomdp"``) and an actor-critic whose critic is of
-state and action (``"replaying-qac"``), with a Rust core (``algorithms()`` lists them). A
-control loop drives an :class:`Agent` with three calls::
+state and action (``"replaying-qac"``); beside them the Soft Actor-Critic (``"sac"``) on f32
+minibatches; all with a Rust core (``algorithms()`` lists them). A control loop drives an
+:class:`Agent` with three calls::
 
     import felis
     agent = felis.Agent("replaying-bac", obs_dim=31, act_dim=6, seed=0)

@@ -8,7 +8,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __version__: str
 
-AlgorithmName = Literal["bac", "replaying-bac", "olpomdp", "replaying-qac"]
+AlgorithmName = Literal["bac", "replaying-bac", "olpomdp", "replaying-qac", "sac"]
 Kernels = Literal["auto", "avx512", "avx2+fma", "baseline"]
 SettingName = Literal[
     "actor_hidden",
@@ -24,6 +24,20 @@ SettingName = Literal[
     "c0",
     "c1",
     "b",
+    "hidden_layers",
+    "batch_size",
+    "actor_lr",
+    "critic_lr",
+    "alpha_lr",
+    "tau",
+    "updates_per_step",
+    "actor_every",
+    "learning_starts",
+    "initial_alpha",
+    "target_entropy",
+    "dropout",
+    "layer_norm",
+    "action_bound",
 ]
 
 class CheckpointError(ValueError):

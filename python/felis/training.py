@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from felis import atomic
-from felis._core import Agent, CheckpointError
+from felis._core import Agent, CheckpointError, default_settings
 from felis.checkpoint import CheckpointStore, load_agent
 from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.progress import Progress
@@ -94,6 +94,10 @@ def _dims(env: Any) -> tuple[int, int]:
 def make_agent(config: Config, env: Any) -> Agent:
     """A new agent for ``env``; a setting out of range raises :class:`ConfigError`."""
     obs_dim, act_dim = _dims(env)
+    settings = config.agent_settings()
+    # A learner with bounded actions (sac) acts over the environment's whole Box unless told.
+    if "action_bound" in default_settings(config.algorithm) and "action_bound" not in settings:
+        settings["action_bound"] = _action_bound(env)
     try:
         return Agent(
             config.algorithm,
@@ -101,10 +105,21 @@ def make_agent(config: Config, env: Any) -> Agent:
             act_dim,
             seed=config.seed,
             kernels=config.kernels,
-            **config.agent_settings(),
+            **settings,
         )
     except (ValueError, TypeError) as err:
         raise ConfigError(str(err)) from None
+
+
+def _action_bound(env: Any) -> float:
+    """The largest magnitude of the action Box's bounds, where they are finite."""
+    bound = float(np.max(np.abs(np.concatenate([env.action_space.low, env.action_space.high]))))
+    if not np.isfinite(bound) or bound <= 0:
+        raise ConfigError(
+            f"the environment's action space {env.action_space} has no finite bound: "
+            "give --action-bound (actions are tanh(.) times it)"
+        )
+    return bound
 
 
 def _env_state(env: Any, runner: Runner) -> dict[str, Any]:

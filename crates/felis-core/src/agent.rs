@@ -181,7 +181,8 @@ impl Agent {
             }
         }
         let mut action = vec![0.0; self.act_dim];
-        let logp = self.learner
+        let logp = self
+            .learner
             .sample(state, &mu, &mut self.act_rng, &mut action);
         self.pending = Some(Pending {
             state: state.to_vec(),

@@ -52,8 +52,7 @@ impl SacLearner {
     /// A SAC learner of `b`'s sizes and settings, seeded from `b.init` (one draw of it).
     pub fn build(b: &mut Build) -> Result<Box<dyn Learner>> {
         let mut settings = sac_settings(b.settings);
-        settings.target_entropy =
-            Some(b.settings.value("target_entropy") * b.act_dim as f64);
+        settings.target_entropy = Some(b.settings.value("target_entropy") * b.act_dim as f64);
         let seed = b.init.next_u64();
         let sac = Sac::new(b.obs_dim, b.act_dim, settings, seed)?;
         Ok(Box::new(SacLearner {
@@ -78,13 +77,7 @@ impl Learner for SacLearner {
     }
     /// Uniform actions for the first `learning_starts` steps, then tanh(mu + sigma eps), from
     /// the learner's own exploration stream (the log-density is not needed: 0).
-    fn sample(
-        &mut self,
-        state: &[f64],
-        _mean: &[f64],
-        _rng: &mut Rng,
-        action: &mut [f64],
-    ) -> f64 {
+    fn sample(&mut self, state: &[f64], _mean: &[f64], _rng: &mut Rng, action: &mut [f64]) -> f64 {
         action.copy_from_slice(&or_nan(self.sac.act(state, true), action.len()));
         0.0
     }
@@ -93,9 +86,14 @@ impl Learner for SacLearner {
         use crate::database::End;
         let terminal = t.end == End::Terminal;
         let truncated = t.end == End::Truncated;
-        let stored = self
-            .sac
-            .observe(t.state, t.action, t.reward, t.next_state, terminal, truncated);
+        let stored = self.sac.observe(
+            t.state,
+            t.action,
+            t.reward,
+            t.next_state,
+            terminal,
+            truncated,
+        );
         if stored.is_ok() {
             0.0
         } else {
@@ -156,7 +154,9 @@ impl Learner for SacLearner {
     fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()> {
         let diverged = r.u64()? != 0;
         let sac = Sac::decode(r)?;
-        if sac.steps() != steps || (sac.obs_dim(), sac.act_dim()) != (self.sac.obs_dim(), self.sac.act_dim()) {
+        if sac.steps() != steps
+            || (sac.obs_dim(), sac.act_dim()) != (self.sac.obs_dim(), self.sac.act_dim())
+        {
             return Err(Error::Checkpoint(format!(
                 "corrupt felis checkpoint: its SAC learner has seen {} steps of {}x{}, the agent {steps} of {}x{}; use an earlier checkpoint",
                 sac.steps(), sac.obs_dim(), sac.act_dim(), self.sac.obs_dim(), self.sac.act_dim()
@@ -167,7 +167,7 @@ impl Learner for SacLearner {
                 "corrupt felis checkpoint: its SAC learner's settings differ from the agent's; use an earlier checkpoint".into(),
             ));
         }
-        self.sac = Box::new(sac);
+        *self.sac = sac;
         self.diverged = diverged;
         Ok(())
     }
