@@ -25,7 +25,7 @@ fn main() {
     let mut rng = Rng::new(0, 0);
     for simd in Simd::available() {
         for &(h, n_out, batch) in &[(80usize, 6usize, 10usize), (160, 1, 11)] {
-            let net = Mlp::new(31, h, n_out, &mut rng);
+            let net = Mlp::new(31, h, n_out, &mut rng).unwrap();
             let x: Vec<f64> = (0..31 * batch).map(|_| rng.normal()).collect();
             let mut f = Forward::default();
             net.forward(simd, &x, &mut f);
@@ -57,7 +57,7 @@ fn main() {
         // The first layer's rate against the batch size (a replay's K + 1 or K + 2 states):
         // the register blocks split a batch, and some splits used to fall off a cliff.
         for h in [80usize, 160] {
-            let net = Mlp::new(31, h, 1, &mut rng);
+            let net = Mlp::new(31, h, 1, &mut rng).unwrap();
             let rates: Vec<String> = (1..=26usize)
                 .map(|batch| {
                     let x: Vec<f64> = (0..31 * batch).map(|_| rng.normal()).collect();

@@ -10,7 +10,25 @@ use crate::policy::Gaussian;
 use crate::replay::ReplayStats;
 use crate::rng::Rng;
 use crate::settings::Settings;
-use std::time::Instant;
+use std::time::{Duration, Instant};
+
+/// The longest `learn` time budget, in seconds (about 32 years): longer ones would overflow the
+/// clock; `None` is the way to ask for no limit.
+pub const MAX_TIME_BUDGET: f64 = 1e9;
+
+/// The deadline `seconds` after `now`, for `learn`.
+pub fn deadline_after(now: Instant, seconds: f64) -> Result<Instant> {
+    let refuse = || {
+        Error::Input(format!(
+            "time_budget must be a number of seconds from 0 to {MAX_TIME_BUDGET:e} (about 32 years), got {seconds}; pass None for no time limit"
+        ))
+    };
+    if !(0.0..=MAX_TIME_BUDGET).contains(&seconds) {
+        return Err(refuse());
+    }
+    now.checked_add(Duration::from_secs_f64(seconds))
+        .ok_or_else(refuse)
+}
 
 // Random streams of one seed: network initialisation, exploration noise, replay draws. Keeping
 // exploration apart from replay makes the actions' noise independent of how many replays the
@@ -45,6 +63,9 @@ pub struct Agent {
     pub(crate) expected_state: Option<Vec<f64>>,
     pub(crate) act_rng: Rng,
     pub(crate) replay_rng: Rng,
+    /// Learning diverged: the agent refuses to go on or to be saved (never checkpointed, as a
+    /// diverged agent is never written).
+    pub(crate) diverged: bool,
 }
 
 fn check_vector(name: &str, v: &[f64], len: usize) -> Result<()> {
@@ -98,6 +119,7 @@ impl Agent {
             expected_state: None,
             act_rng: Rng::new(seed, STREAM_ACT),
             replay_rng: Rng::new(seed, STREAM_REPLAY),
+            diverged: false,
         })
     }
 
@@ -159,10 +181,11 @@ impl Agent {
     /// Alg. 1/2/3, step 1: the action for `state`. Exploring draws a ~ pi(.; s, theta) and
     /// records it for the `observe` that must follow; otherwise returns mu(s) and records nothing.
     pub fn act(&mut self, state: &[f64], explore: bool) -> Result<Vec<f64>> {
+        self.check_not_diverged()?;
         check_vector("state", state, self.obs_dim)?;
         let mu = self.learner.mean_action(self.simd, state).to_vec();
         if mu.iter().any(|m| !m.is_finite()) {
-            return Err(Self::diverged());
+            return Err(self.mark_diverged());
         }
         if !explore {
             return Ok(mu);
@@ -192,6 +215,7 @@ impl Agent {
 
     /// Alg. 1/2, step 2: the outcome of the last exploring action. BAC learns here (Alg. 1 steps
     /// 3-10); the replaying algorithms register the tuple in the database (Alg. 2 steps 2-3).
+    /// A transition ends its trial one way: `terminal` and `truncated` are not both true.
     pub fn observe(
         &mut self,
         reward: f64,
@@ -199,6 +223,7 @@ impl Agent {
         terminal: bool,
         truncated: bool,
     ) -> Result<()> {
+        self.check_not_diverged()?;
         if self.pending.is_none() {
             return Err(Error::Usage(
                 "observe() without a preceding act(state, explore=True): nothing to complete"
@@ -207,6 +232,11 @@ impl Agent {
         }
         check_vector("reward", &[reward], 1)?;
         check_vector("next_state", next_state, self.obs_dim)?;
+        if terminal && truncated {
+            return Err(Error::Input(
+                "terminal and truncated are both true, but a transition ends its trial one way: terminal=True if the next state is terminal (its value is 0), else truncated=True if the trial was cut (a time limit)".into(),
+            ));
+        }
         let p = self.pending.take().expect("checked above");
         let end = if terminal {
             End::Terminal
@@ -215,7 +245,7 @@ impl Agent {
         } else {
             End::Continues
         };
-        let d = self.learner.observe(
+        self.learner.observe(
             self.simd,
             &Transition {
                 state: &p.state,
@@ -226,10 +256,9 @@ impl Agent {
                 end,
             },
         );
-        // A non-finite parameter makes V, and so d, non-finite: a scan of all the parameters
-        // every step would cost more than the update itself.
-        if !d.is_finite() {
-            return Err(Self::diverged());
+        // A learner that learned here is checked here, as the replaying ones are after `learn`.
+        if !self.algorithm().replays() {
+            self.check_finite()?;
         }
         self.steps += 1;
         if end == End::Continues {
@@ -247,6 +276,7 @@ impl Agent {
         max_replays: Option<u64>,
         deadline: Option<Instant>,
     ) -> Result<ReplayStats> {
+        self.check_not_diverged()?;
         let n = max_replays.unwrap_or_else(|| self.replays_due());
         let stats = self
             .learner
@@ -258,22 +288,41 @@ impl Agent {
         Ok(stats)
     }
 
-    fn check_finite(&self) -> Result<()> {
+    /// One rule for every learner, after each learning step: the parameters, and the discounted
+    /// sum of temporal differences the step took, must be finite; else the agent has diverged.
+    fn check_finite(&mut self) -> Result<()> {
         if self.learner.is_finite(self.simd) {
             Ok(())
         } else {
-            Err(Self::diverged())
+            Err(self.mark_diverged())
         }
     }
 
-    fn diverged() -> Error {
+    fn mark_diverged(&mut self) -> Error {
+        self.diverged = true;
         Error::Diverged(
-            "learning diverged: the parameters are no longer finite; lower beta_theta / beta_v or scale the rewards down, and restart from a checkpoint".into(),
+            "learning diverged: the parameters or the sums of temporal differences are no longer finite; lower beta_theta / beta_v or scale the rewards down, and restart from a checkpoint".into(),
         )
     }
 
-    /// Everything needed to continue exactly, in [`crate::checkpoint`]'s format.
-    pub fn to_bytes(&self) -> Vec<u8> {
+    fn check_not_diverged(&self) -> Result<()> {
+        if self.diverged {
+            return Err(Error::Diverged(
+                "this agent's learning diverged (its parameters are no longer finite): it cannot go on or be saved; restart from a checkpoint with lower beta_theta / beta_v or smaller rewards".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Whether learning diverged (the agent then refuses to act, learn or be saved).
+    pub fn diverged(&self) -> bool {
+        self.diverged
+    }
+
+    /// Everything needed to continue exactly, in [`crate::checkpoint`]'s format. A diverged
+    /// agent is refused: its checkpoint could only restart the divergence.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        self.check_not_diverged()?;
         crate::checkpoint::encode(self)
     }
 
@@ -282,14 +331,19 @@ impl Agent {
         crate::checkpoint::decode(bytes, simd)
     }
 
-    /// Saves atomically: an interrupted save leaves the previous file at `path` whole.
+    /// Saves atomically: an interrupted save leaves the previous file at `path` whole. A
+    /// diverged agent is refused, and the file at `path` kept.
     pub fn save(&self, path: &std::path::Path) -> Result<()> {
-        crate::atomic::write(path, &self.to_bytes())
+        crate::atomic::write(path, &self.to_bytes()?)
     }
 
     pub fn load(path: &std::path::Path, simd: Simd) -> Result<Self> {
-        let bytes = std::fs::read(path)
-            .map_err(|e| Error::Io(format!("cannot read {}: {e}", path.display())))?;
+        let bytes = std::fs::read(path).map_err(|e| match e.kind() {
+            std::io::ErrorKind::OutOfMemory => {
+                Error::Memory(format!("out of memory reading {}", path.display()))
+            }
+            _ => Error::Io(format!("cannot read {}: {e}", path.display())),
+        })?;
         Self::from_bytes(&bytes, simd)
     }
 }
@@ -324,7 +378,7 @@ mod tests {
     #[test]
     fn calls_out_of_order_and_bad_input_are_refused() {
         let mut a = agent("bac");
-        let before = a.to_bytes();
+        let before = a.to_bytes().unwrap();
         assert!(matches!(
             a.observe(0.0, &[0.0; 3], false, false),
             Err(Error::Usage(_))
@@ -338,7 +392,7 @@ mod tests {
         ));
         a.observe(0.0, &[0.0; 3], false, false).unwrap();
         assert_eq!(a.steps(), 1);
-        assert_ne!(a.to_bytes(), before);
+        assert_ne!(a.to_bytes().unwrap(), before);
     }
 
     #[test]
@@ -370,7 +424,7 @@ mod tests {
             b.act(&s, true).unwrap();
             b.observe(0.3, &next, terminal, truncated).unwrap();
             b.act(&elsewhere, true).unwrap();
-            b.to_bytes()
+            b.to_bytes().unwrap()
         };
         // Truncated: d_t bootstraps from V(s_{t+1}) and the traces restart, as when the trial
         // goes on but the next state is elsewhere. Terminal: d_t takes V(s_{t+1}) = 0.
@@ -385,10 +439,10 @@ mod tests {
         for algorithm in Algorithm::all() {
             let mut a = agent(algorithm.name());
             run(&mut a, 40, |t| (t == 17, t == 31));
-            let mut b = Agent::from_bytes(&a.to_bytes(), a.simd()).unwrap();
+            let mut b = Agent::from_bytes(&a.to_bytes().unwrap(), a.simd()).unwrap();
             run(&mut a, 25, |t| (false, t == 12));
             run(&mut b, 25, |t| (false, t == 12));
-            assert_eq!(a.to_bytes(), b.to_bytes(), "{algorithm}");
+            assert_eq!(a.to_bytes().unwrap(), b.to_bytes().unwrap(), "{algorithm}");
         }
     }
 
@@ -404,5 +458,76 @@ mod tests {
             agent("olpomdp").value(&[0.0; 3]),
             Err(Error::Usage(_))
         ));
+    }
+
+    #[test]
+    fn a_transition_ends_its_trial_one_way() {
+        let mut a = agent("replaying-bac");
+        a.act(&[0.0; 3], true).unwrap();
+        let err = a.observe(0.0, &[0.0; 3], true, true).unwrap_err();
+        assert!(
+            matches!(&err, Error::Input(m) if m.contains("one way")),
+            "{err}"
+        );
+        a.observe(0.0, &[0.0; 3], true, false).unwrap();
+        assert_eq!((a.steps(), a.trials()), (1, 1));
+    }
+
+    #[test]
+    fn time_budgets_past_the_clock_are_refused_not_a_panic() {
+        let now = Instant::now();
+        assert_eq!(deadline_after(now, 0.0).unwrap(), now);
+        assert!(deadline_after(now, MAX_TIME_BUDGET).is_ok());
+        for t in [
+            9.2e18,
+            1e300,
+            f64::INFINITY,
+            -1.0,
+            f64::NAN,
+            MAX_TIME_BUDGET * 1.01,
+        ] {
+            let err = deadline_after(now, t).unwrap_err();
+            assert!(
+                matches!(&err, Error::Input(m) if m.contains("None")),
+                "{t}: {err}"
+            );
+        }
+    }
+
+    /// Exploring steps from one state with `reward`, until the first error.
+    fn rewarded(a: &mut Agent, reward: f64, steps: usize) -> Result<()> {
+        for _ in 0..steps {
+            a.act(&[0.0; 3], true)?;
+            a.observe(reward, &[0.0; 3], false, false)?;
+            a.learn(None, None)?;
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn every_learner_diverges_on_huge_rewards_and_a_diverged_agent_is_not_saved() {
+        for name in ["bac", "replaying-bac"] {
+            let mut a = agent(name);
+            rewarded(&mut a, 1.0, 5).unwrap();
+            assert!(!a.diverged());
+            // 1e308 is finite, but the values it asks the critic for are not.
+            let err = rewarded(&mut a, 1e308, 20).unwrap_err();
+            assert!(matches!(err, Error::Diverged(_)), "{name}: {err}");
+            assert!(a.diverged());
+            for err in [
+                a.to_bytes().unwrap_err(),
+                a.act(&[0.0; 3], false).unwrap_err(),
+                a.learn(Some(1), None).unwrap_err(),
+            ] {
+                assert!(matches!(err, Error::Diverged(_)), "{name}: {err}");
+            }
+            // What an earlier felis would have saved is refused on load.
+            let bytes = crate::checkpoint::encode(&a).unwrap();
+            // (BAC's diverged TD error is not in its checkpoint: its parameters may be finite.)
+            match Agent::from_bytes(&bytes, a.simd()) {
+                Err(Error::Checkpoint(m)) => assert!(m.contains("diverged"), "{m}"),
+                other => assert!(name == "bac" && other.is_ok(), "{name}: {other:?}"),
+            }
+        }
     }
 }

@@ -5,6 +5,8 @@
 //! `cargo bench -p felis-core`: replays ran 3-5% faster with the critic's weights aligned than
 //! 32 bytes off. Plain safe code: the buffer holds up to 7 spare values in front, and the
 //! offset to the first aligned one is computed from the buffer's address.
+use crate::error::Result;
+use crate::memory;
 use std::ops::{Deref, DerefMut};
 
 /// Bytes of alignment: one cache line, one AVX-512 vector.
@@ -19,23 +21,23 @@ pub struct AlignedVec {
 }
 
 impl AlignedVec {
-    /// `len` zeros.
-    pub fn zeros(len: usize) -> Self {
-        Self::from_slice(&vec![0.0; len])
+    /// `len` zeros, allocated fallibly (`what` names them in the error).
+    pub fn zeros(len: usize, what: &str) -> Result<Self> {
+        let buf = memory::filled(len.saturating_add(SPARE), 0.0, what)?;
+        Ok(Self::aligned(buf, len))
     }
 
     /// A copy of `values`.
     pub fn from_slice(values: &[f64]) -> Self {
-        let buf = vec![0.0; values.len() + SPARE];
-        let misalign = buf.as_ptr() as usize % ALIGN;
-        let start = ((ALIGN - misalign) % ALIGN) / std::mem::size_of::<f64>();
-        let mut v = AlignedVec {
-            buf,
-            start,
-            len: values.len(),
-        };
+        let mut v = Self::aligned(vec![0.0; values.len() + SPARE], values.len());
         v.copy_from_slice(values);
         v
+    }
+
+    fn aligned(buf: Vec<f64>, len: usize) -> Self {
+        let misalign = buf.as_ptr() as usize % ALIGN;
+        let start = ((ALIGN - misalign) % ALIGN) / std::mem::size_of::<f64>();
+        AlignedVec { buf, start, len }
     }
 }
 
@@ -90,7 +92,7 @@ mod tests {
                 let v = AlignedVec::from_slice(&values);
                 let c = v.clone();
                 let f = AlignedVec::from(values.clone());
-                let mut z = AlignedVec::zeros(len);
+                let mut z = AlignedVec::zeros(len, "test").unwrap();
                 z.copy_from_slice(&values);
                 for w in [&v, &c, &f, &z] {
                     assert_eq!(w.as_ptr() as usize % ALIGN, 0, "len {len}");

@@ -5,6 +5,7 @@ use crate::database::End;
 use crate::error::Result;
 use crate::kernels::Simd;
 use crate::learner::{check_network_sizes, Build, GaussianActor, Learner, Transition};
+use crate::memory;
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
 use crate::replay::ReplayStats;
@@ -31,22 +32,25 @@ pub struct BasicActorCritic {
 }
 
 impl BasicActorCritic {
-    pub fn new(critic: Mlp, n_actor_params: usize, settings: &Settings) -> Self {
+    /// Allocates the traces (and the scratch the size of a state) fallibly.
+    pub fn new(critic: Mlp, n_actor_params: usize, settings: &Settings) -> Result<Self> {
         let n_critic = critic.params.len();
-        BasicActorCritic {
+        let mut pair = Vec::new();
+        memory::reserve(&mut pair, 2 * critic.n_in, "two states")?;
+        Ok(BasicActorCritic {
+            y_theta: memory::filled(n_actor_params, 0.0, "the actor's eligibility trace")?,
+            y_v: memory::filled(n_critic, 0.0, "the critic's eligibility trace")?,
             critic,
-            y_theta: vec![0.0; n_actor_params],
-            y_v: vec![0.0; n_critic],
             gamma: settings.value("gamma"),
             lambda: settings.value("lambda"),
             beta_theta: settings.value("beta_theta"),
             beta_v: settings.value("beta_v"),
             actor_fwd: Forward::default(),
             critic_fwd: Forward::default(),
-            pair: Vec::new(),
+            pair,
             delta: Vec::new(),
             g: Vec::new(),
-        }
+        })
     }
 
     /// Steps 3-10 of Algorithm 1 for the transition (s_t, a_t, r_t, s_{t+1}); returns d_t.
@@ -122,6 +126,9 @@ impl BasicActorCritic {
 pub struct Bac {
     actor: GaussianActor,
     bac: BasicActorCritic,
+    /// d_t of the last update, for the divergence check (not checkpointed: a diverged agent
+    /// is never saved)
+    last_d: f64,
 }
 
 impl Bac {
@@ -129,10 +136,14 @@ impl Bac {
     pub fn build(b: &mut Build) -> Result<Box<dyn Learner>> {
         let critic_hidden = b.settings.count("critic_hidden");
         check_network_sizes(b, b.obs_dim, critic_hidden)?;
-        let actor = GaussianActor::build(b);
-        let critic = Mlp::new(b.obs_dim, critic_hidden, 1, b.init);
-        let bac = BasicActorCritic::new(critic, actor.mlp.params.len(), b.settings);
-        Ok(Box::new(Bac { actor, bac }))
+        let actor = GaussianActor::build(b)?;
+        let critic = Mlp::new(b.obs_dim, critic_hidden, 1, b.init)?;
+        let bac = BasicActorCritic::new(critic, actor.mlp.params.len(), b.settings)?;
+        Ok(Box::new(Bac {
+            actor,
+            bac,
+            last_d: 0.0,
+        }))
     }
 }
 
@@ -143,11 +154,11 @@ impl Learner for Bac {
     fn sample(&self, mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
         self.actor.policy.sample(mean, rng, action)
     }
-    fn observe(&mut self, simd: Simd, t: &Transition) -> f64 {
+    fn observe(&mut self, simd: Simd, t: &Transition) {
         let actor = &mut self.actor;
         let (state, action) = (t.state, t.action);
         let (reward, next) = (t.reward, t.next_state);
-        self.bac.update(
+        self.last_d = self.bac.update(
             simd,
             &mut actor.mlp,
             &actor.policy,
@@ -156,7 +167,7 @@ impl Learner for Bac {
             reward,
             next,
             t.end,
-        )
+        );
     }
     fn cut_trial(&mut self) {
         self.bac.restart_traces();
@@ -178,8 +189,13 @@ impl Learner for Bac {
     fn n_parameters(&self) -> usize {
         self.actor.mlp.params.len() + self.bac.critic.params.len()
     }
+    /// The parameters, and the discounted sum d_t / (1 - gamma) of a TD error this large: the
+    /// scale of the values the critic must learn (the replayed SUM of the replaying learners).
     fn is_finite(&self, simd: Simd) -> bool {
-        self.actor.mlp.is_finite(simd) && self.bac.critic.is_finite(simd)
+        let horizon = 1.0 / (1.0 - self.bac.gamma);
+        (self.last_d * horizon).is_finite()
+            && self.actor.mlp.is_finite(simd)
+            && self.bac.critic.is_finite(simd)
     }
     fn database_len(&self) -> usize {
         0
@@ -192,11 +208,9 @@ impl Learner for Bac {
     }
     fn read(&mut self, r: &mut Reader, _steps: u64) -> Result<()> {
         self.actor.read(r)?;
-        let (n_actor, n) = (self.actor.mlp.params.len(), self.bac.critic.params.len());
-        self.bac.critic.params = r.f64s_of(n, "critic parameters")?.into();
-        self.bac.y_theta = r.f64s_of(n_actor, "actor trace")?;
-        self.bac.y_v = r.f64s_of(n, "critic trace")?;
-        Ok(())
+        r.f64s_into(&mut self.bac.critic.params, "critic parameters")?;
+        r.f64s_into(&mut self.bac.y_theta, "actor trace")?;
+        r.f64s_into(&mut self.bac.y_v, "critic trace")
     }
     fn clone_box(&self) -> Box<dyn Learner> {
         Box::new(self.clone())
@@ -216,12 +230,12 @@ mod tests {
     fn setup() -> (BasicActorCritic, Mlp, Gaussian) {
         let mut rng = Rng::new(11, 0);
         let settings = Settings::paper(Algorithm::parse("bac").unwrap());
-        let mut actor = Mlp::new(OBS, 5, ACT, &mut rng);
-        let mut critic = Mlp::new(OBS, 7, 1, &mut rng);
+        let mut actor = Mlp::new(OBS, 5, ACT, &mut rng).unwrap();
+        let mut critic = Mlp::new(OBS, 7, 1, &mut rng).unwrap();
         for p in actor.params.iter_mut().chain(critic.params.iter_mut()) {
             *p = 0.5 * rng.normal();
         }
-        let mut bac = BasicActorCritic::new(critic, actor.params.len(), &settings);
+        let mut bac = BasicActorCritic::new(critic, actor.params.len(), &settings).unwrap();
         bac.y_theta.iter_mut().for_each(|y| *y = rng.normal());
         bac.y_v.iter_mut().for_each(|y| *y = rng.normal());
         (bac, actor, Gaussian { sigma: 5.0 })

@@ -17,12 +17,12 @@ use crate::settings::{self, Settings};
 /// More settings than any algorithm could have: a count past it is corruption.
 const MAX_SETTINGS: usize = 1_000;
 
-pub fn encode(agent: &Agent) -> Vec<u8> {
+pub fn encode(agent: &Agent) -> Result<Vec<u8>> {
     let pairs: Vec<(&str, f64)> = agent.settings.iter().map(|(s, v)| (s.name, v)).collect();
     encode_with_settings(agent, &pairs)
 }
 
-fn encode_with_settings(agent: &Agent, settings: &[(&str, f64)]) -> Vec<u8> {
+fn encode_with_settings(agent: &Agent, settings: &[(&str, f64)]) -> Result<Vec<u8>> {
     let mut w = Writer::new();
     w.str(agent.algorithm().name());
     w.u64(agent.obs_dim as u64);
@@ -87,7 +87,11 @@ pub fn decode(bytes: &[u8], simd: Simd) -> Result<Agent> {
     let algorithm = Algorithm::parse(&r.str()?).map_err(corrupt)?;
     let (obs_dim, act_dim, seed) = (r.usize()?, r.usize()?, r.u64()?);
     let settings = read_settings(&mut r, algorithm)?;
-    let mut agent = Agent::new(settings, obs_dim, act_dim, seed, simd).map_err(corrupt)?;
+    // Sizes the memory cannot hold stay a memory error: the file may be sound.
+    let mut agent = Agent::new(settings, obs_dim, act_dim, seed, simd).map_err(|e| match e {
+        Error::Memory(_) => e,
+        other => corrupt(other),
+    })?;
     agent.steps = r.u64()?;
     agent.trials = r.u64()?;
     let mut rng = || -> Result<Rng> {
@@ -109,6 +113,12 @@ pub fn decode(bytes: &[u8], simd: Simd) -> Result<Agent> {
     let steps = agent.steps;
     agent.learner.read(&mut r, steps)?;
     r.done()?;
+    // This felis never writes a diverged agent; an earlier one could have.
+    if !agent.learner.is_finite(simd) {
+        return Err(Error::Checkpoint(
+            "the checkpoint holds a diverged agent (parameters that are not finite): it cannot continue; use an earlier checkpoint".into(),
+        ));
+    }
     Ok(agent)
 }
 
@@ -140,16 +150,16 @@ mod tests {
     fn every_algorithm_round_trips_exactly() {
         for algorithm in Algorithm::all() {
             let a = agent(algorithm.name());
-            let bytes = a.to_bytes();
+            let bytes = a.to_bytes().unwrap();
             let b = Agent::from_bytes(&bytes, Simd::baseline()).unwrap();
-            assert_eq!(b.to_bytes(), bytes, "{algorithm}");
+            assert_eq!(b.to_bytes().unwrap(), bytes, "{algorithm}");
             assert_eq!(b.settings(), a.settings());
         }
     }
 
     /// A checkpoint of `agent("bac")` whose settings' record is `pairs`.
     fn with_settings(pairs: &[(&str, f64)]) -> Vec<u8> {
-        encode_with_settings(&agent("bac"), pairs)
+        encode_with_settings(&agent("bac"), pairs).unwrap()
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! The byte format of checkpoints: little-endian fields after a magic header, closed by an
 //! FNV-1a checksum so that a truncated or corrupted file is refused, never half-loaded.
 use crate::error::{Error, Result};
+use crate::memory;
 
 pub const MAGIC: &[u8; 8] = b"FELISAGT";
 /// 2: settings by name ([`crate::checkpoint`]). 1: settings by position, in a fixed order.
@@ -15,9 +16,11 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     h
 }
 
+/// Writes fallibly: a record too large for the memory makes `finish` an error.
 #[derive(Default)]
 pub struct Writer {
-    pub bytes: Vec<u8>,
+    bytes: Vec<u8>,
+    out_of_memory: Option<Error>,
 }
 
 impl Writer {
@@ -27,37 +30,58 @@ impl Writer {
         w.u32(FORMAT_VERSION);
         w
     }
+    /// Room for `n` more bytes; once refused, the rest of the record is not written.
+    fn room(&mut self, n: usize) -> bool {
+        if self.out_of_memory.is_none() && self.bytes.capacity() - self.bytes.len() < n {
+            // doubling, as Vec would, so that a record of many fields stays linear
+            let want = n.max(self.bytes.len());
+            if let Err(e) = memory::reserve(&mut self.bytes, want, "the checkpoint's bytes") {
+                self.out_of_memory = Some(e);
+            }
+        }
+        self.out_of_memory.is_none()
+    }
+    fn put(&mut self, b: &[u8]) {
+        if self.room(b.len()) {
+            self.bytes.extend_from_slice(b);
+        }
+    }
     pub fn u32(&mut self, v: u32) {
-        self.bytes.extend_from_slice(&v.to_le_bytes());
+        self.put(&v.to_le_bytes());
     }
     pub fn u64(&mut self, v: u64) {
-        self.bytes.extend_from_slice(&v.to_le_bytes());
+        self.put(&v.to_le_bytes());
     }
     pub fn f64(&mut self, v: f64) {
-        self.bytes.extend_from_slice(&v.to_le_bytes());
+        self.put(&v.to_le_bytes());
     }
     pub fn bool(&mut self, v: bool) {
-        self.bytes.push(v as u8);
+        self.put(&[v as u8]);
     }
     pub fn str(&mut self, s: &str) {
         self.u64(s.len() as u64);
-        self.bytes.extend_from_slice(s.as_bytes());
+        self.put(s.as_bytes());
     }
     pub fn f64s(&mut self, v: &[f64]) {
         self.u64(v.len() as u64);
-        for x in v {
-            self.f64(*x);
+        if self.room(v.len().saturating_mul(8)) {
+            for x in v {
+                self.bytes.extend_from_slice(&x.to_le_bytes());
+            }
         }
     }
     pub fn u8s(&mut self, v: &[u8]) {
         self.u64(v.len() as u64);
-        self.bytes.extend_from_slice(v);
+        self.put(v);
     }
     /// Closes the record with its checksum.
-    pub fn finish(mut self) -> Vec<u8> {
+    pub fn finish(mut self) -> Result<Vec<u8>> {
         let sum = fnv1a(&self.bytes);
         self.u64(sum);
-        self.bytes
+        match self.out_of_memory {
+            Some(e) => Err(e),
+            None => Ok(self.bytes),
+        }
     }
 }
 
@@ -139,24 +163,39 @@ impl<'a> Reader<'a> {
         let n = self.usize()?;
         String::from_utf8(self.take(n)?.to_vec()).map_err(|_| corrupt("a name is not UTF-8"))
     }
-    pub fn f64s(&mut self) -> Result<Vec<f64>> {
+    fn f64_run(&mut self) -> Result<&'a [u8]> {
         let n = self.usize()?;
-        let raw = self.take(n.checked_mul(8).ok_or_else(|| corrupt("huge array"))?)?;
-        Ok(raw
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
-            .collect())
+        self.take(n.checked_mul(8).ok_or_else(|| corrupt("huge array"))?)
+    }
+    fn decode_into(raw: &[u8], out: &mut [f64]) {
+        for (x, c) in out.iter_mut().zip(raw.chunks_exact(8)) {
+            *x = f64::from_le_bytes(c.try_into().unwrap());
+        }
+    }
+    pub fn f64s(&mut self) -> Result<Vec<f64>> {
+        let raw = self.f64_run()?;
+        let mut v = memory::filled(raw.len() / 8, 0.0, "a checkpoint's array")?;
+        Self::decode_into(raw, &mut v);
+        Ok(v)
     }
     /// An array that must have `len` values.
     pub fn f64s_of(&mut self, len: usize, what: &str) -> Result<Vec<f64>> {
-        let v = self.f64s()?;
-        if v.len() != len {
+        let mut v = memory::filled(len, 0.0, what)?;
+        self.f64s_into(&mut v, what)?;
+        Ok(v)
+    }
+    /// An array of exactly `out.len()` values, read into `out`.
+    pub fn f64s_into(&mut self, out: &mut [f64], what: &str) -> Result<()> {
+        let raw = self.f64_run()?;
+        if raw.len() / 8 != out.len() {
             return Err(corrupt(&format!(
-                "{what} has {} values, expected {len}",
-                v.len()
+                "{what} has {} values, expected {}",
+                raw.len() / 8,
+                out.len()
             )));
         }
-        Ok(v)
+        Self::decode_into(raw, out);
+        Ok(())
     }
     pub fn u8s(&mut self) -> Result<Vec<u8>> {
         let n = self.usize()?;
@@ -181,7 +220,7 @@ mod tests {
         w.str("replaying-bac");
         w.f64s(&[1.0, -2.5]);
         w.bool(true);
-        let bytes = w.finish();
+        let bytes = w.finish().unwrap();
         let mut r = Reader::open(&bytes).unwrap();
         assert_eq!(r.str().unwrap(), "replaying-bac");
         assert_eq!(r.f64s().unwrap(), vec![1.0, -2.5]);

@@ -3,6 +3,7 @@
 //! theta_t it keeps what the density ratio needs: the log-density of a_t when it was drawn.
 use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
+use crate::memory;
 
 /// How a transition relates to the next one.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -54,8 +55,11 @@ pub struct Database {
 }
 
 impl Database {
-    pub fn new(capacity: usize, obs_dim: usize, act_dim: usize) -> Self {
-        Database {
+    /// Reserves room for all N transitions, fallibly: a database the memory cannot hold is an
+    /// error here, not an abort hours into a run. Only the address space is taken: the pages
+    /// are touched as the database fills.
+    pub fn new(capacity: usize, obs_dim: usize, act_dim: usize) -> Result<Self> {
+        let mut db = Database {
             capacity,
             obs_dim,
             act_dim,
@@ -66,7 +70,16 @@ impl Database {
             rewards: Vec::new(),
             next_states: Vec::new(),
             ends: Vec::new(),
-        }
+        };
+        let what = "the database's transitions";
+        let room = |per: usize| capacity.checked_mul(per).unwrap_or(usize::MAX);
+        memory::reserve(&mut db.states, room(obs_dim), what)?;
+        memory::reserve(&mut db.actions, room(act_dim), what)?;
+        memory::reserve(&mut db.behaviour_logp, capacity, what)?;
+        memory::reserve(&mut db.rewards, capacity, what)?;
+        memory::reserve(&mut db.next_states, room(obs_dim), what)?;
+        memory::reserve(&mut db.ends, capacity, what)?;
+        Ok(db)
     }
 
     pub fn len(&self) -> usize {
@@ -240,26 +253,35 @@ impl Database {
         w.u8s(&self.ends);
     }
 
-    pub fn read(r: &mut Reader) -> Result<Self> {
-        let (capacity, obs_dim, act_dim) = (r.usize()?, r.usize()?, r.usize()?);
-        let total = r.u64()?;
-        let mut db = Database::new(capacity, obs_dim, act_dim);
-        db.total = total;
-        let n = db.len();
-        let bad = || Error::Checkpoint("corrupt felis checkpoint (database sizes)".into());
-        if capacity == 0 {
-            return Err(bad());
+    /// Reads what `write` wrote into this database, which must have its sizes (those of the
+    /// settings): they are checked before anything is read into the room it reserved.
+    pub fn read_into(&mut self, r: &mut Reader) -> Result<()> {
+        let sizes = (r.usize()?, r.usize()?, r.usize()?);
+        if sizes != (self.capacity, self.obs_dim, self.act_dim) {
+            return Err(Error::Checkpoint(
+                "corrupt felis checkpoint (database does not match the settings)".into(),
+            ));
         }
-        db.states = r.f64s_of(n * obs_dim, "database states")?;
-        db.actions = r.f64s_of(n * act_dim, "database actions")?;
-        db.behaviour_logp = r.f64s_of(n, "database densities")?;
-        db.rewards = r.f64s_of(n, "database rewards")?;
-        db.next_states = r.f64s_of(n * obs_dim, "database next states")?;
-        db.ends = r.u8s()?;
-        if db.ends.len() != n || db.ends.iter().any(|&e| End::from_u8(e).is_none()) {
-            return Err(bad());
+        self.total = r.u64()?;
+        let (n, o, a) = (self.len(), self.obs_dim, self.act_dim);
+        for (v, len, what) in [
+            (&mut self.states, n * o, "database states"),
+            (&mut self.actions, n * a, "database actions"),
+            (&mut self.behaviour_logp, n, "database densities"),
+            (&mut self.rewards, n, "database rewards"),
+            (&mut self.next_states, n * o, "database next states"),
+        ] {
+            v.resize(len, 0.0);
+            r.f64s_into(v, what)?;
         }
-        Ok(db)
+        let ends = r.u8s()?;
+        if ends.len() != n || ends.iter().any(|&e| End::from_u8(e).is_none()) {
+            return Err(Error::Checkpoint(
+                "corrupt felis checkpoint (database ends)".into(),
+            ));
+        }
+        self.ends = ends;
+        Ok(())
     }
 }
 
@@ -281,7 +303,7 @@ mod tests {
 
     #[test]
     fn keeps_exactly_the_n_most_recent() {
-        let mut db = Database::new(5, 2, 1);
+        let mut db = Database::new(5, 2, 1).unwrap();
         push_n(&mut db, 0, 3, 0);
         assert_eq!((db.len(), db.oldest(), db.newest()), (3, 0, 2));
         push_n(&mut db, 3, 9, 0);
@@ -296,7 +318,7 @@ mod tests {
 
     #[test]
     fn sums_stop_at_trial_ends_and_at_the_newest_tuple() {
-        let mut db = Database::new(100, 2, 1);
+        let mut db = Database::new(100, 2, 1).unwrap();
         push_n(&mut db, 0, 23, 10); // trials end at t = 9 and 19
         assert_eq!(db.terms_from(0, 3), 4);
         assert_eq!(db.terms_from(5, 100), 5, "5..=9 then the trial ends");
@@ -313,7 +335,7 @@ mod tests {
 
     #[test]
     fn sums_that_need_the_next_action_stop_before_it_is_missing() {
-        let mut db = Database::new(100, 2, 1);
+        let mut db = Database::new(100, 2, 1).unwrap();
         push_n(&mut db, 0, 23, 10); // terminal at t = 9 and 19; 22 the newest
         assert_eq!(db.terms_with_next_action_from(0, 3), 4);
         assert_eq!(
@@ -339,12 +361,16 @@ mod tests {
 
     #[test]
     fn checkpoint_round_trip() {
-        let mut db = Database::new(4, 2, 1);
+        let mut db = Database::new(4, 2, 1).unwrap();
         push_n(&mut db, 0, 6, 3);
         let mut w = Writer::new();
         db.write(&mut w);
-        let bytes = w.finish();
-        let back = Database::read(&mut Reader::open(&bytes).unwrap()).unwrap();
+        let bytes = w.finish().unwrap();
+        let mut back = Database::new(4, 2, 1).unwrap();
+        back.read_into(&mut Reader::open(&bytes).unwrap()).unwrap();
         assert_eq!(back, db);
+        let mut other = Database::new(5, 2, 1).unwrap();
+        let err = other.read_into(&mut Reader::open(&bytes).unwrap());
+        assert!(matches!(err, Err(Error::Checkpoint(_))), "{err:?}");
     }
 }

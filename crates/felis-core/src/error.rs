@@ -15,6 +15,8 @@ pub enum Error {
     Diverged(String),
     /// The file system said no.
     Io(String),
+    /// An allocation the system refused.
+    Memory(String),
 }
 
 impl fmt::Display for Error {
@@ -25,7 +27,8 @@ impl fmt::Display for Error {
             | Error::Usage(m)
             | Error::Checkpoint(m)
             | Error::Diverged(m)
-            | Error::Io(m) => f.write_str(m),
+            | Error::Io(m)
+            | Error::Memory(m) => f.write_str(m),
         }
     }
 }

@@ -38,9 +38,8 @@ pub trait Learner: std::fmt::Debug + Send + Sync {
     fn mean_action(&mut self, simd: Simd, state: &[f64]) -> &[f64];
     /// Draws an exploring action around `mean` into `action`; returns its log-density.
     fn sample(&self, mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64;
-    /// Learns from (or stores) one transition. Returns a number that is non-finite if learning
-    /// diverged (the sequential BAC's d_t; 0 for learners that learn in `learn`).
-    fn observe(&mut self, simd: Simd, t: &Transition) -> f64;
+    /// Learns from (or stores) one transition.
+    fn observe(&mut self, simd: Simd, t: &Transition);
     /// The next state does not follow the last transition: its trial ended there.
     fn cut_trial(&mut self);
     /// Replays (or updates) due after `steps` transitions, by default (0: it learns in observe).
@@ -59,7 +58,8 @@ pub trait Learner: std::fmt::Debug + Send + Sync {
     fn value(&self, simd: Simd, state: &[f64]) -> Option<f64>;
     /// Learned parameters (actor and critic).
     fn n_parameters(&self) -> usize;
-    /// Whether every learned parameter is finite.
+    /// Whether learning has not diverged: every learned parameter, and the discounted sum of
+    /// temporal differences the last update took, are finite.
     fn is_finite(&self, simd: Simd) -> bool;
     /// Transitions kept for replay (0 for a learner without a database).
     fn database_len(&self) -> usize;
@@ -87,15 +87,15 @@ pub struct GaussianActor {
 impl GaussianActor {
     /// The actor of `b`'s sizes (`actor_hidden` units, `sigma`), initialised first from
     /// `b.init`.
-    pub fn build(b: &mut Build) -> Self {
+    pub fn build(b: &mut Build) -> Result<Self> {
         let hidden = b.settings.count("actor_hidden");
-        GaussianActor {
-            mlp: Mlp::new(b.obs_dim, hidden, b.act_dim, b.init),
+        Ok(GaussianActor {
+            mlp: Mlp::new(b.obs_dim, hidden, b.act_dim, b.init)?,
             policy: Gaussian {
                 sigma: b.settings.value("sigma"),
             },
             fwd: Forward::default(),
-        }
+        })
     }
 
     pub fn mean_action(&mut self, simd: Simd, state: &[f64]) -> &[f64] {
@@ -108,9 +108,7 @@ impl GaussianActor {
     }
 
     pub fn read(&mut self, r: &mut Reader) -> Result<()> {
-        let n = self.mlp.params.len();
-        self.mlp.params = r.f64s_of(n, "actor parameters")?.into();
-        Ok(())
+        r.f64s_into(&mut self.mlp.params, "actor parameters")
     }
 }
 

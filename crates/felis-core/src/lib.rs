@@ -21,6 +21,7 @@ pub mod database;
 pub mod error;
 pub mod kernels;
 pub mod learner;
+pub mod memory;
 pub mod network;
 pub mod policy;
 pub mod replay;

@@ -1,6 +1,7 @@
 //! The paper's two-layer perceptron: arctan hidden units, linear outputs, a bias input in each
 //! layer; hidden weights start N(0, 1) and output weights 0 (section 4).
 use crate::aligned::AlignedVec;
+use crate::error::Result;
 use crate::kernels::{self, Simd};
 use crate::rng::Rng;
 
@@ -33,18 +34,20 @@ impl Mlp {
     }
 
     /// The paper's initialisation: hidden-layer weights (bias included) N(0, 1), output layer 0.
-    pub fn new(n_in: usize, n_hidden: usize, n_out: usize, rng: &mut Rng) -> Self {
+    /// Allocates fallibly: a network too large for the memory is an error.
+    pub fn new(n_in: usize, n_hidden: usize, n_out: usize, rng: &mut Rng) -> Result<Self> {
         let hidden = (n_in + 1) * n_hidden;
-        let mut params = AlignedVec::zeros(Self::n_params(n_in, n_hidden, n_out));
+        let n = Self::n_params(n_in, n_hidden, n_out);
+        let mut params = AlignedVec::zeros(n, "a network's parameters")?;
         for w in &mut params[..hidden] {
             *w = rng.normal();
         }
-        Mlp {
+        Ok(Mlp {
             n_in,
             n_hidden,
             n_out,
             params,
-        }
+        })
     }
 
     /// Forward pass over the states in `x` (`n_in` values each).
@@ -168,7 +171,7 @@ mod tests {
     /// Every parameter's gradient of `sum_o c_o y_o` against central finite differences.
     fn check_gradient(n_in: usize, h: usize, n_out: usize, simd: Simd) {
         let mut rng = Rng::new(4, 0);
-        let mut net = Mlp::new(n_in, h, n_out, &mut rng);
+        let mut net = Mlp::new(n_in, h, n_out, &mut rng).unwrap();
         for p in net.params.iter_mut() {
             *p += 0.3 * rng.normal(); // output weights too, so every path is exercised
         }
@@ -217,7 +220,7 @@ mod tests {
     #[test]
     fn weights_start_on_a_cache_line_through_clones() {
         let mut rng = Rng::new(7, 0);
-        let net = Mlp::new(31, 160, 1, &mut rng);
+        let net = Mlp::new(31, 160, 1, &mut rng).unwrap();
         let mut copies = vec![net.clone()];
         let mut others = Vec::new(); // allocations in between move the next buffers
         for _ in 0..8 {
@@ -235,7 +238,7 @@ mod tests {
         // Any number of outputs, h not a multiple of 16 (the dot products' tails).
         let mut rng = Rng::new(6, 0);
         for n_out in [1, 2, 6, 8, 9] {
-            let mut net = Mlp::new(5, 19, n_out, &mut rng);
+            let mut net = Mlp::new(5, 19, n_out, &mut rng).unwrap();
             for p in net.params.iter_mut() {
                 *p += 0.3 * rng.normal();
             }
@@ -276,7 +279,7 @@ mod tests {
             .collect();
         let mut rng = Rng::new(8, 0);
         for (h, n_out) in [(80, 6), (160, 1), (19, 9)] {
-            let mut net = Mlp::new(31, h, n_out, &mut rng);
+            let mut net = Mlp::new(31, h, n_out, &mut rng).unwrap();
             for p in net.params.iter_mut() {
                 *p += 0.3 * rng.normal();
             }
@@ -301,7 +304,7 @@ mod tests {
     fn trace_step_is_decay_add_then_step() {
         let mut rng = Rng::new(12, 0);
         for simd in Simd::available() {
-            let mut net = Mlp::new(4, 9, 3, &mut rng);
+            let mut net = Mlp::new(4, 9, 3, &mut rng).unwrap();
             for p in net.params.iter_mut() {
                 *p += 0.3 * rng.normal();
             }
@@ -351,7 +354,7 @@ mod tests {
     #[test]
     fn initialisation_is_the_papers() {
         let mut rng = Rng::new(0, 0);
-        let net = Mlp::new(31, 160, 1, &mut rng);
+        let net = Mlp::new(31, 160, 1, &mut rng).unwrap();
         let hidden = &net.params[..32 * 160];
         let mean = hidden.iter().sum::<f64>() / hidden.len() as f64;
         let var = hidden.iter().map(|w| (w - mean).powi(2)).sum::<f64>() / hidden.len() as f64;

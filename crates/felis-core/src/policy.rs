@@ -57,7 +57,7 @@ mod tests {
     fn score_through_the_network_matches_finite_differences() {
         let simd = Simd::detect();
         let mut rng = Rng::new(8, 0);
-        let mut actor = Mlp::new(4, 7, 3, &mut rng);
+        let mut actor = Mlp::new(4, 7, 3, &mut rng).unwrap();
         for p in actor.params.iter_mut() {
             *p += 0.2 * rng.normal();
         }

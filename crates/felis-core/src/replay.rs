@@ -495,11 +495,13 @@ impl<E: Estimator> Replaying<E> {
                 bytes / 1e9
             )));
         }
-        let actor = GaussianActor::build(b);
-        let critic = shape.map(|(inputs, hidden)| Mlp::new(inputs, hidden, 1, b.init));
+        let actor = GaussianActor::build(b)?;
+        let critic = shape
+            .map(|(inputs, hidden)| Mlp::new(inputs, hidden, 1, b.init))
+            .transpose()?;
         Ok(Box::new(Replaying {
             actor,
-            engine: Box::new(ReplayEngine::new(Database::new(n, b.obs_dim, b.act_dim))),
+            engine: Box::new(ReplayEngine::new(Database::new(n, b.obs_dim, b.act_dim)?)),
             estimator: E::build(critic, s),
             settings: ReplaySettings::of(s),
             c0: s.count("c0"),
@@ -516,10 +518,9 @@ impl<E: Estimator> Learner for Replaying<E> {
         self.actor.policy.sample(mean, rng, action)
     }
     /// Alg. 2, steps 2-3: the tuple goes into the database.
-    fn observe(&mut self, _simd: Simd, t: &Transition) -> f64 {
+    fn observe(&mut self, _simd: Simd, t: &Transition) {
         let db = &mut self.engine.db;
         db.push(t.state, t.action, t.logp, t.reward, t.next_state, t.end);
-        0.0
     }
     fn cut_trial(&mut self) {
         self.engine.db.cut_newest();
@@ -580,22 +581,16 @@ impl<E: Estimator> Learner for Replaying<E> {
     }
     fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()> {
         self.actor.read(r)?;
-        let db = Database::read(r)?;
-        let (obs_dim, act_dim) = (self.actor.mlp.n_in, self.actor.mlp.n_out);
-        if db.capacity() != self.engine.db.capacity()
-            || db.len() as u64 > steps
-            || db.dims() != (obs_dim, act_dim)
-        {
+        self.engine.db.read_into(r)?;
+        if self.engine.db.len() as u64 > steps {
             return Err(Error::Checkpoint(
-                "corrupt felis checkpoint (database does not match the settings)".into(),
+                "corrupt felis checkpoint (more transitions in the database than steps)".into(),
             ));
         }
-        self.engine.db = db;
-        if let Some(critic) = self.estimator.critic_mut() {
-            let n = critic.params.len();
-            critic.params = r.f64s_of(n, "critic parameters")?.into();
+        match self.estimator.critic_mut() {
+            Some(critic) => r.f64s_into(&mut critic.params, "critic parameters"),
+            None => Ok(()),
         }
-        Ok(())
     }
     fn clone_box(&self) -> Box<dyn Learner> {
         Box::new(self.clone())
@@ -633,13 +628,13 @@ mod tests {
     fn setup(steps: u64, trial: u64, capacity: usize) -> Setup {
         let simd = Simd::detect();
         let mut rng = Rng::new(21, 0);
-        let actor = Mlp::new(OBS, 6, ACT, &mut rng);
-        let mut critic = Mlp::new(OBS, 7, 1, &mut rng);
+        let actor = Mlp::new(OBS, 6, ACT, &mut rng).unwrap();
+        let mut critic = Mlp::new(OBS, 7, 1, &mut rng).unwrap();
         for p in critic.params.iter_mut() {
             *p += 0.5 * rng.normal(); // a critic that is not zero, so d has some shape
         }
         let policy = Gaussian { sigma: 0.5 };
-        let mut db = Database::new(capacity, OBS, ACT);
+        let mut db = Database::new(capacity, OBS, ACT).unwrap();
         let mut s: Vec<f64> = (0..OBS).map(|_| rng.normal()).collect();
         let mut fwd = Forward::default();
         for t in 0..steps {
@@ -798,7 +793,7 @@ mod tests {
     /// A state-action critic over the same database, and its SARSA difference at t.
     fn qac(s: &Setup) -> ReplayingQac {
         let mut rng = Rng::new(23, 0);
-        let mut critic = Mlp::new(OBS + ACT, 7, 1, &mut rng);
+        let mut critic = Mlp::new(OBS + ACT, 7, 1, &mut rng).unwrap();
         for p in critic.params.iter_mut() {
             *p += 0.5 * rng.normal();
         }
