@@ -245,7 +245,7 @@ def test_bad_states_and_rewards_raise_and_leave_the_agent_intact(algorithm: str)
     with pytest.raises(ValueError, match="1-D"):
         agent.act(np.zeros((1, 3)))
     with pytest.raises(TypeError, match="dtype"):
-        agent.act(np.zeros(3, dtype=np.int64))
+        agent.act(np.zeros(3, dtype=bool))
     with pytest.raises(TypeError):
         agent.act("state")
     with pytest.raises(ValueError, match="finite"):
@@ -332,7 +332,7 @@ while True:
 
 def _temporaries(folder: Path) -> list[str]:
     """The temporary files of checkpoint writes under way (or cut short) in `folder`."""
-    return [p for p in os.listdir(folder) if p.startswith("agent.ckpt") and ".tmp" in p]
+    return [p for p in os.listdir(folder) if "agent.ckpt.tmp" in p]
 
 
 @pytest.mark.slow

@@ -558,12 +558,13 @@ class Runner:
                 env.send(action)
             else:
                 next_obs, reward, terminal, truncated, info = step(action)
-                observe(reward, next_obs, bool(terminal), bool(truncated))
+                # Gymnasium may say both at a time limit; the agent takes one end: terminal.
+                observe(reward, next_obs, bool(terminal), bool(truncated and not terminal))
             stats = learn(agent)
             late = overran()
             if moving:
                 next_obs, reward, terminal, truncated, info = env.receive()
-                observe(reward, next_obs, bool(terminal), bool(truncated))
+                observe(reward, next_obs, bool(terminal), bool(truncated and not terminal))
             next_period(late, moving)
             if stats is not None:
                 total_replays += self._learned.add(stats)

@@ -1,14 +1,18 @@
 //! Python bindings of felis-core (module `felis._core`): type conversion and nothing else.
 use felis_core::settings::{Kind, TABLE};
+use felis_core::agent::deadline_after;
 use felis_core::{Agent, Algorithm, Error, ReplayStats, Settings, Simd};
 use numpy::{
-    PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods,
+    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray,
+    PyUntypedArrayMethods,
 };
 use pyo3::create_exception;
-use pyo3::exceptions::{PyOSError, PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{
+    PyMemoryError, PyOSError, PyOverflowError, PyRuntimeError, PyTypeError, PyValueError,
+};
 use pyo3::prelude::*;
-use pyo3::types::{PyBytes, PyDict};
-use std::time::{Duration, Instant};
+use pyo3::types::{PyBool, PyBytes, PyDict, PyFloat, PyInt, PySequence};
+use std::time::Instant;
 
 create_exception!(
     _core,
@@ -30,39 +34,151 @@ fn to_py(e: Error) -> PyErr {
         Error::Checkpoint(m) => CheckpointError::new_err(m),
         Error::Diverged(m) => DivergenceError::new_err(m),
         Error::Io(m) => PyOSError::new_err(m),
+        Error::Memory(m) => PyMemoryError::new_err(m),
     }
 }
 
-/// A 1-D float vector from a NumPy array (float64 or float32) or a sequence of numbers.
-fn read_vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
-    if let Ok(a) = obj.extract::<PyReadonlyArray1<'_, f64>>() {
-        // as_array() reads strided (non-contiguous) views too
-        return Ok(a.as_array().iter().copied().collect());
-    }
-    if let Ok(a) = obj.extract::<PyReadonlyArray1<'_, f32>>() {
-        return Ok(a.as_array().iter().map(|&x| x as f64).collect());
-    }
-    if let Ok(a) = obj.cast::<PyUntypedArray>() {
-        if a.ndim() != 1 {
-            return Err(PyValueError::new_err(format!(
-                "{name} must be a 1-D array, got shape {:?}",
-                a.shape()
-            )));
-        }
+fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_default()
+}
+
+/// Python's and NumPy's bools: flags, which felis does not take as numbers.
+fn is_bool(obj: &Bound<'_, PyAny>) -> bool {
+    obj.is_instance_of::<PyBool>()
+        || obj
+            .getattr("dtype")
+            .and_then(|d| d.getattr("kind"))
+            .is_ok_and(|k| k.eq("b").unwrap_or(false))
+}
+
+/// A count from 0 to 2**64 - 1: an int (Python's or NumPy's), not a bool or a float.
+fn read_count(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<u64> {
+    if is_bool(obj) {
         return Err(PyTypeError::new_err(format!(
-            "{name} has dtype {}; pass float64 (or float32)",
-            a.dtype()
+            "{name} must be an int, got the bool {obj}"
         )));
     }
-    obj.extract::<Vec<f64>>().map_err(|_| {
-        PyTypeError::new_err(format!(
-            "{name} must be a 1-D NumPy float array or a sequence of numbers, got {}",
-            obj.get_type()
-                .name()
-                .map(|n| n.to_string())
-                .unwrap_or_default()
-        ))
+    if let Ok(v) = obj.extract::<u64>() {
+        return Ok(v);
+    }
+    let int = obj.is_instance_of::<PyInt>() || obj.hasattr("__index__").unwrap_or(false);
+    if !int {
+        return Err(PyTypeError::new_err(format!(
+            "{name} must be an int, got {} {obj}",
+            type_name(obj)
+        )));
+    }
+    if obj.lt(0).unwrap_or(false) {
+        Err(PyValueError::new_err(format!(
+            "{name} must be >= 0, got {obj}"
+        )))
+    } else {
+        Err(PyOverflowError::new_err(format!(
+            "{name} must be at most 2**64 - 1, got {obj}"
+        )))
+    }
+}
+
+/// A real number (an int or a float, Python's or NumPy's; not a bool).
+fn read_number(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    if let Ok(f) = obj.cast::<PyFloat>() {
+        return Ok(f.value()); // the hot path: rewards are floats
+    }
+    if is_bool(obj) {
+        return Err(PyTypeError::new_err(format!(
+            "{name} must be a number, got the bool {obj}"
+        )));
+    }
+    obj.extract::<f64>().map_err(|e| {
+        if e.is_instance_of::<PyOverflowError>(obj.py()) {
+            PyOverflowError::new_err(format!("{name} is too large for a float64"))
+        } else {
+            PyTypeError::new_err(format!(
+                "{name} must be a number, got {} {obj}",
+                type_name(obj)
+            ))
+        }
     })
+}
+
+/// The largest integer magnitude a float64 holds exactly, with all the integers below it.
+const EXACT_INT: f64 = 9_007_199_254_740_992.0; // 2**53
+
+/// An integer state value as a float64: exactly, or refused.
+fn exact(x: f64, name: &str, k: usize) -> PyResult<f64> {
+    if x.abs() <= EXACT_INT {
+        Ok(x)
+    } else {
+        Err(PyValueError::new_err(format!(
+            "{name}[{k}] is an integer beyond 2**53, which float64 cannot hold exactly; pass floats"
+        )))
+    }
+}
+
+/// A 1-D float vector from a NumPy array or a sequence of numbers. Floats (float64, float32)
+/// and integers (any width; converted exactly, so of magnitude at most 2**53) are taken, the
+/// same in an array as in a list; bools and other types are refused.
+fn read_vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+    if let Ok(a) = obj.cast::<PyUntypedArray>() {
+        return read_array(a, name);
+    }
+    let seq = obj.cast::<PySequence>().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "{name} must be a 1-D NumPy array or a sequence of numbers, got {}",
+            type_name(obj)
+        ))
+    })?;
+    let mut v = Vec::with_capacity(seq.len().unwrap_or(0));
+    for (k, x) in seq.try_iter()?.enumerate() {
+        let x = x?;
+        let value = read_number(&x, &format!("{name}[{k}]"))?;
+        if x.is_instance_of::<PyInt>() {
+            exact(value, name, k)?;
+        }
+        v.push(value);
+    }
+    Ok(v)
+}
+
+/// `a` as floats, by its dtype (see `read_vector`).
+fn read_array(a: &Bound<'_, PyUntypedArray>, name: &str) -> PyResult<Vec<f64>> {
+    if a.ndim() != 1 {
+        return Err(PyValueError::new_err(format!(
+            "{name} must be a 1-D array, got shape {:?}",
+            a.shape()
+        )));
+    }
+    let py = a.py();
+    // as_array() reads strided (non-contiguous) views too
+    macro_rules! widen {
+        ($($t:ty),*) => {$(
+            if a.dtype().is_equiv_to(&numpy::dtype::<$t>(py)) {
+                let values = a.cast::<PyArray1<$t>>()?.readonly();
+                return values
+                    .as_array()
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &x)| exact(x as f64, name, k))
+                    .collect();
+            }
+        )*};
+    }
+    if a.dtype().is_equiv_to(&numpy::dtype::<f64>(py)) {
+        let values = a.cast::<PyArray1<f64>>()?.readonly();
+        return Ok(values.as_array().iter().copied().collect());
+    }
+    if a.dtype().is_equiv_to(&numpy::dtype::<f32>(py)) {
+        let values = a.cast::<PyArray1<f32>>()?.readonly();
+        return Ok(values.as_array().iter().map(|&x| x as f64).collect());
+    }
+    widen!(i8, i16, i32, i64, u8, u16, u32, u64);
+    Err(PyTypeError::new_err(format!(
+        "{name} has dtype {}; pass a float (float64, float32) or integer array",
+        a.dtype()
+    )))
 }
 
 fn parse_kernels(kernels: &str) -> PyResult<Simd> {
@@ -75,9 +191,6 @@ fn parse_kernels(kernels: &str) -> PyResult<Simd> {
     })
 }
 
-fn nonnegative(v: i64, name: &str) -> PyResult<u64> {
-    u64::try_from(v).map_err(|_| PyValueError::new_err(format!("{name} must be >= 0, got {v}")))
-}
 
 /// A setting's value as Python has it: an int for a whole setting, else a float.
 fn setting_value<'py>(py: Python<'py>, kind: Kind, v: f64) -> PyResult<Bound<'py, PyAny>> {
@@ -115,12 +228,13 @@ struct PyAgent {
 #[pymethods]
 impl PyAgent {
     #[new]
-    #[pyo3(signature = (algorithm, obs_dim, act_dim, *, seed = 0, kernels = "auto", **settings))]
+    #[pyo3(signature = (algorithm, obs_dim, act_dim, *, seed = None, kernels = "auto", **settings))]
     fn new(
+        py: Python<'_>,
         algorithm: &str,
-        obs_dim: i64,
-        act_dim: i64,
-        seed: i64,
+        obs_dim: &Bound<'_, PyAny>,
+        act_dim: &Bound<'_, PyAny>,
+        seed: Option<&Bound<'_, PyAny>>,
         kernels: &str,
         settings: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
@@ -134,17 +248,16 @@ impl PyAgent {
                 } else {
                     key
                 };
-                let value: f64 = v.extract().map_err(|_| {
-                    PyTypeError::new_err(format!("setting {key} must be a number, got {v}"))
-                })?;
-                s.set(&key, value).map_err(to_py)?;
+                s.set(&key, read_number(&v, &key)?).map_err(to_py)?;
             }
         }
-        let obs_dim = nonnegative(obs_dim, "obs_dim")? as usize;
-        let act_dim = nonnegative(act_dim, "act_dim")? as usize;
-        let seed = nonnegative(seed, "seed")?;
-        let inner =
-            Agent::new(s, obs_dim, act_dim, seed, parse_kernels(kernels)?).map_err(to_py)?;
+        let obs_dim = read_count(obs_dim, "obs_dim")? as usize;
+        let act_dim = read_count(act_dim, "act_dim")? as usize;
+        let seed = seed.map(|v| read_count(v, "seed")).transpose()?.unwrap_or(0);
+        let simd = parse_kernels(kernels)?;
+        let inner = py
+            .detach(|| Agent::new(s, obs_dim, act_dim, seed, simd))
+            .map_err(to_py)?;
         Ok(PyAgent { inner })
     }
 
@@ -163,11 +276,12 @@ impl PyAgent {
     #[pyo3(signature = (reward, next_state, terminal, truncated))]
     fn observe(
         &mut self,
-        reward: f64,
+        reward: &Bound<'_, PyAny>,
         next_state: &Bound<'_, PyAny>,
         terminal: bool,
         truncated: bool,
     ) -> PyResult<()> {
+        let reward = read_number(reward, "reward")?;
         let s = read_vector(next_state, "next_state")?;
         self.inner
             .observe(reward, &s, terminal, truncated)
@@ -178,23 +292,18 @@ impl PyAgent {
     fn learn<'py>(
         &mut self,
         py: Python<'py>,
-        max_replays: Option<i64>,
-        time_budget: Option<f64>,
+        max_replays: Option<&Bound<'py, PyAny>>,
+        time_budget: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let max = max_replays
-            .map(|n| nonnegative(n, "max_replays"))
+            .map(|n| read_count(n, "max_replays"))
             .transpose()?;
-        let deadline = match time_budget {
-            None => None,
-            Some(t) if t.is_finite() && t >= 0.0 => {
-                Some(Instant::now() + Duration::from_secs_f64(t))
-            }
-            Some(t) => {
-                return Err(PyValueError::new_err(format!(
-                    "time_budget must be a finite number of seconds >= 0, got {t}"
-                )))
-            }
-        };
+        let deadline = time_budget
+            .map(|t| -> PyResult<Instant> {
+                let t = read_number(t, "time_budget")?;
+                deadline_after(Instant::now(), t).map_err(to_py)
+            })
+            .transpose()?;
         let inner = &mut self.inner;
         let stats = py.detach(|| inner.learn(max, deadline)).map_err(to_py)?;
         stats_dict(py, &stats)
@@ -218,8 +327,13 @@ impl PyAgent {
         Ok(PyAgent { inner })
     }
 
-    fn to_bytes<'py>(&self, py: Python<'py>) -> Bound<'py, PyBytes> {
-        PyBytes::new(py, &self.inner.to_bytes())
+    fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let bytes = self.inner.to_bytes().map_err(to_py)?;
+        // new_with reports a failed allocation as MemoryError (PyBytes::new would panic)
+        PyBytes::new_with(py, bytes.len(), |b| {
+            b.copy_from_slice(&bytes);
+            Ok(())
+        })
     }
 
     #[staticmethod]
@@ -233,7 +347,7 @@ impl PyAgent {
         slf: &Bound<'py, Self>,
     ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
         let ctor = slf.get_type().getattr("from_bytes")?;
-        let bytes = slf.borrow().to_bytes(slf.py());
+        let bytes = slf.borrow().to_bytes(slf.py())?;
         Ok((ctor, (bytes,)))
     }
 
