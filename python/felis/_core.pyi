@@ -30,7 +30,12 @@ class CheckpointError(ValueError):
     """A checkpoint that is not felis's, is damaged, or is of another format version."""
 
 class DivergenceError(RuntimeError):
-    """Learning made the parameters non-finite (step sizes too large for the rewards' scale)."""
+    """Learning diverged (step sizes too large for the rewards' scale). One rule for every
+    learner, checked after each learning step (``observe`` for BAC, ``learn`` for the replaying
+    learners): the parameters, and the discounted sum of temporal differences the step took
+    (BAC's d_t / (1 - gamma), the replayed SUM), must be finite. A diverged agent then refuses
+    to act, observe, learn or be saved (``save``, ``to_bytes``, pickling), and ``load`` refuses
+    a checkpoint of one."""
 
 class LearnStats(TypedDict):
     """What one ``learn`` call did: replays done, mean K drawn, mean terms summed (K + 1 unless
@@ -85,7 +90,10 @@ class Agent:
     ``kernels`` caps the kernels used: ``"auto"`` is the fastest the CPU runs; ``"avx2+fma"``
     or ``"baseline"`` (portable) the fastest no wider than that.
     Wrong shapes, non-finite numbers and settings out of range raise ``ValueError``; calls out
-    of order raise ``RuntimeError``.
+    of order raise ``RuntimeError``. Types follow one rule each: ``obs_dim``, ``act_dim``,
+    ``seed`` and ``max_replays`` are ints from 0 to 2**64 - 1 (larger ones raise
+    ``OverflowError``); settings, rewards and time budgets are ints or floats; a bool is never
+    a number (``TypeError``). Sizes the memory cannot hold raise ``MemoryError``.
     """
 
     def __init__(
@@ -99,24 +107,31 @@ class Agent:
         **settings: float,
     ) -> None: ...
     def act(self, state: ArrayLike, explore: bool = True) -> NDArray[np.float64]:
-        """The action for ``state`` (float64 or float32, shape ``(obs_dim,)``). Exploring draws
+        """The action for ``state``, shape ``(obs_dim,)``: a float array (float64, float32), an
+        integer array of any width, or a sequence of numbers; integers are converted exactly, so
+        of magnitude at most 2**53 (in an array as in a list); bools are refused. Exploring draws
         from the policy and records the draw for the ``observe`` that must follow; with
         ``explore=False`` returns the mean action and records nothing."""
     def observe(
         self, reward: float, next_state: ArrayLike, terminal: bool, truncated: bool
     ) -> None:
         """Completes the transition of the last exploring ``act``. ``terminal``: the next state
-        has value 0; ``truncated``: the trial was cut (time limit) and still bootstraps."""
+        has value 0; ``truncated``: the trial was cut (time limit) and still bootstraps. A
+        transition ends its trial one way: both true raises ``ValueError``."""
     def learn(self, max_replays: int | None = None, time_budget: float | None = None) -> LearnStats:
         """Replays ``max_replays`` times (``None``: nu(t) = min(c0, floor(c1 t))), stopping
-        early when ``time_budget`` seconds of wall-clock time have passed. Releases the GIL."""
+        early when ``time_budget`` seconds of wall-clock time have passed (a number from 0 to
+        1e9; ``None`` for no limit). Releases the GIL."""
     def value(self, state: ArrayLike) -> float:
         """The critic's V(state) (BAC and Replaying BAC; Replaying QAC's critic is Q(s, a))."""
     def save(self, path: str | PathLike[str]) -> None:
-        """Writes everything needed to continue identically, atomically."""
+        """Writes everything needed to continue identically, atomically: through a temporary
+        file ``.<name>.tmp<pid>`` beside ``path``; the next save to ``path`` removes those that
+        killed saves left. A diverged agent raises ``DivergenceError`` and writes nothing."""
     @staticmethod
     def load(path: str | PathLike[str], *, kernels: Kernels = "auto") -> Agent: ...
-    def to_bytes(self) -> bytes: ...
+    def to_bytes(self) -> bytes:
+        """What ``save`` writes (``DivergenceError`` for a diverged agent)."""
     @staticmethod
     def from_bytes(data: bytes, *, kernels: Kernels = "auto") -> Agent: ...
     def policy_parameters(self) -> PolicyParameters:

@@ -1,10 +1,9 @@
 //! Python bindings of felis-core (module `felis._core`): type conversion and nothing else.
-use felis_core::settings::{Kind, TABLE};
 use felis_core::agent::deadline_after;
+use felis_core::settings::{Kind, TABLE};
 use felis_core::{Agent, Algorithm, Error, ReplayStats, Settings, Simd};
 use numpy::{
-    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray,
-    PyUntypedArrayMethods,
+    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::create_exception;
 use pyo3::exceptions::{
@@ -105,16 +104,15 @@ fn read_number(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
 }
 
 /// The largest integer magnitude a float64 holds exactly, with all the integers below it.
-const EXACT_INT: f64 = 9_007_199_254_740_992.0; // 2**53
+const EXACT_INT: i128 = 1 << 53;
 
-/// An integer state value as a float64: exactly, or refused.
-fn exact(x: f64, name: &str, k: usize) -> PyResult<f64> {
-    if x.abs() <= EXACT_INT {
-        Ok(x)
-    } else {
-        Err(PyValueError::new_err(format!(
+/// An integer state value as a float64: exactly, or refused (`None`: beyond 64 bits).
+fn exact(x: Option<i128>, name: &str, k: usize) -> PyResult<f64> {
+    match x {
+        Some(x) if x.abs() <= EXACT_INT => Ok(x as f64),
+        _ => Err(PyValueError::new_err(format!(
             "{name}[{k}] is an integer beyond 2**53, which float64 cannot hold exactly; pass floats"
-        )))
+        ))),
     }
 }
 
@@ -136,7 +134,8 @@ fn read_vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
         let x = x?;
         let value = read_number(&x, &format!("{name}[{k}]"))?;
         if x.is_instance_of::<PyInt>() {
-            exact(value, name, k)?;
+            let int = x.extract::<i64>().ok().map(i128::from);
+            exact(int, name, k)?;
         }
         v.push(value);
     }
@@ -161,7 +160,7 @@ fn read_array(a: &Bound<'_, PyUntypedArray>, name: &str) -> PyResult<Vec<f64>> {
                     .as_array()
                     .iter()
                     .enumerate()
-                    .map(|(k, &x)| exact(x as f64, name, k))
+                    .map(|(k, &x)| exact(Some(x as i128), name, k))
                     .collect();
             }
         )*};
@@ -190,7 +189,6 @@ fn parse_kernels(kernels: &str) -> PyResult<Simd> {
         ))
     })
 }
-
 
 /// A setting's value as Python has it: an int for a whole setting, else a float.
 fn setting_value<'py>(py: Python<'py>, kind: Kind, v: f64) -> PyResult<Bound<'py, PyAny>> {
@@ -253,7 +251,10 @@ impl PyAgent {
         }
         let obs_dim = read_count(obs_dim, "obs_dim")? as usize;
         let act_dim = read_count(act_dim, "act_dim")? as usize;
-        let seed = seed.map(|v| read_count(v, "seed")).transpose()?.unwrap_or(0);
+        let seed = seed
+            .map(|v| read_count(v, "seed"))
+            .transpose()?
+            .unwrap_or(0);
         let simd = parse_kernels(kernels)?;
         let inner = py
             .detach(|| Agent::new(s, obs_dim, act_dim, seed, simd))
