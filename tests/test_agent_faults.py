@@ -72,7 +72,7 @@ def agent(algorithm="replaying-bac"):
 for v in EXTREMES:
     for name in ("obs_dim", "act_dim"):
         sizes = {"obs_dim": 2, "act_dim": 1, name: v}
-        call(f"{name}={v!r}", lambda: felis.Agent("bac", sizes["obs_dim"], sizes["act_dim"], **SMALL))
+        call(f"{name}={v!r}", lambda: felis.Agent("bac", **sizes, **SMALL))
     call(f"seed={v!r}", lambda: felis.Agent("bac", 2, 1, seed=v, **SMALL))
     for algorithm in felis.algorithms():
         for s in felis.algorithm_schema()[felis.algorithms().index(algorithm)]["settings"]:
@@ -80,15 +80,16 @@ for v in EXTREMES:
             call(f"{algorithm} {key}={v!r}", lambda: felis.Agent(algorithm, 2, 1, **{key: v}))
     for algorithm in ("bac", "replaying-bac"):
         a = agent(algorithm)
-        call(f"{algorithm} learn(max_replays={v!r})", lambda: a.learn(max_replays=v, time_budget=0.01))
-        call(f"{algorithm} learn(time_budget={v!r})", lambda: a.learn(max_replays=3, time_budget=v))
-        call(f"{algorithm} learn({v!r}, {v!r})", lambda: a.learn(max_replays=v, time_budget=v) if not isinstance(v, int) or isinstance(v, bool) or v < 10**6 else None)
+        call(f"{algorithm} learn(max_replays={v!r})", lambda: a.learn(v, time_budget=0.01))
+        call(f"{algorithm} learn(time_budget={v!r})", lambda: a.learn(3, time_budget=v))
+        # (a count too large to run is also a budget past the limit: refused, no hang)
+        call(f"{algorithm} learn({v!r}, {v!r})", lambda: a.learn(v, time_budget=v))
         call(f"{algorithm} act([{v!r}, 0])", lambda: a.act([v, 0.0], explore=False))
         call(f"{algorithm} value([{v!r}, 0])", lambda: a.value([v, 0.0]))
         b = agent(algorithm)
         b.act([0.2, 0.3])
         call(f"{algorithm} observe(reward={v!r})", lambda: b.observe(v, [0.0, 0.0], False, False))
-        call(f"{algorithm} observe(next_state=[{v!r}, 0])", lambda: b.observe(0.0, [v, 0.0], False, False))
+        call(f"{algorithm} observe([{v!r}, 0])", lambda: b.observe(0.0, [v, 0.0], False, False))
     for dtype in (np.int8, np.int64, np.uint64, np.float32, np.float64):
         try:
             x = np.array([v, 0], dtype=dtype)
