@@ -72,7 +72,7 @@ impl Database {
             ends: Vec::new(),
         };
         let what = "the database's transitions";
-        let room = |per: usize| capacity.checked_mul(per).unwrap_or(usize::MAX);
+        let room = |per: usize| capacity.saturating_mul(per);
         memory::reserve(&mut db.states, room(obs_dim), what)?;
         memory::reserve(&mut db.actions, room(act_dim), what)?;
         memory::reserve(&mut db.behaviour_logp, capacity, what)?;
