@@ -369,6 +369,8 @@ def test_a_killed_save_leaves_the_previous_checkpoint_whole(tmp_path: Path) -> N
     assert loaded.steps in (0, 20000)
     leftovers = [p for p in os.listdir(tmp_path) if p != "agent.ckpt"]
     assert leftovers == _temporaries(tmp_path), "nothing but the cut write's temporary file"
+    small_agent("replaying-bac").save(path)
+    assert os.listdir(tmp_path) == ["agent.ckpt"], "the next save removed the cut one's file"
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
