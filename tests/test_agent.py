@@ -249,7 +249,7 @@ def test_bad_states_and_rewards_raise_and_leave_the_agent_intact(algorithm: Algo
     with pytest.raises(ValueError, match="1-D"):
         agent.act(np.zeros((1, 3)))
     with pytest.raises(TypeError, match="dtype"):
-        agent.act(np.zeros(3, dtype=np.int64))
+        agent.act(np.zeros(3, dtype=bool))
     with pytest.raises(TypeError):
         agent.act("state")
     with pytest.raises(ValueError, match="finite"):
@@ -336,7 +336,7 @@ while True:
 
 def _temporaries(folder: Path) -> list[str]:
     """The temporary files of checkpoint writes under way (or cut short) in `folder`."""
-    return [p for p in os.listdir(folder) if p.startswith("agent.ckpt") and ".tmp" in p]
+    return [p for p in os.listdir(folder) if "agent.ckpt.tmp" in p]
 
 
 @pytest.mark.slow
@@ -374,6 +374,8 @@ def test_a_killed_save_leaves_the_previous_checkpoint_whole(tmp_path: Path) -> N
     assert loaded.steps in (0, 20000)
     leftovers = [p for p in os.listdir(tmp_path) if p != "agent.ckpt"]
     assert leftovers == _temporaries(tmp_path), "nothing but the cut write's temporary file"
+    small_agent("replaying-bac").save(path)
+    assert os.listdir(tmp_path) == ["agent.ckpt"], "the next save removed the cut one's file"
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)

@@ -125,7 +125,7 @@ mod tests {
 
         let mut w = Writer::new();
         adam.encode(&mut w);
-        let bytes = w.finish();
+        let bytes = w.finish().unwrap();
         let mut r = Reader::open(&bytes).unwrap();
         assert_eq!(Adam::decode(&mut r, 2, "test").unwrap(), adam);
         let mut r = Reader::open(&bytes).unwrap();

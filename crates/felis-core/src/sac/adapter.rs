@@ -82,7 +82,9 @@ impl Learner for SacLearner {
         0.0
     }
     /// Stores the transition in the replay buffer (a time limit bootstraps, a terminal not).
-    fn observe(&mut self, _simd: Simd, t: &Transition) -> f64 {
+    /// The agent has checked the transition; a refusal would leave the learner unsound, so it
+    /// counts as divergence.
+    fn observe(&mut self, _simd: Simd, t: &Transition) {
         use crate::database::End;
         let terminal = t.end == End::Terminal;
         let truncated = t.end == End::Truncated;
@@ -94,11 +96,7 @@ impl Learner for SacLearner {
             terminal,
             truncated,
         );
-        if stored.is_ok() {
-            0.0
-        } else {
-            f64::NAN
-        }
+        self.diverged |= stored.is_err();
     }
     /// Transitions keep their own next states: a cut trial changes nothing.
     fn cut_trial(&mut self) {}

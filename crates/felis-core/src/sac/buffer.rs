@@ -179,7 +179,7 @@ mod tests {
 
         let mut w = Writer::new();
         b.encode(&mut w);
-        let bytes = w.finish();
+        let bytes = w.finish().unwrap();
         let back = ReplayBuffer::decode(&mut Reader::open(&bytes).unwrap(), 1, 1, 3).unwrap();
         assert_eq!(back, b);
         assert!(ReplayBuffer::decode(&mut Reader::open(&bytes).unwrap(), 1, 1, 2).is_err());

@@ -33,7 +33,7 @@ mod tests {
         let v = [1.5f32, -0.0, f32::MIN_POSITIVE, f32::from_bits(0x7fc0_1234)];
         let mut w = Writer::new();
         write(&mut w, &v);
-        let bytes = w.finish();
+        let bytes = w.finish().unwrap();
         let back = read(&mut Reader::open(&bytes).unwrap(), 4, "x").unwrap();
         assert_eq!(
             back.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),

@@ -649,7 +649,7 @@ mod tests {
     fn bytes(sac: &Sac) -> Vec<u8> {
         let mut w = Writer::new();
         sac.encode(&mut w);
-        w.finish()
+        w.finish().unwrap()
     }
 
     #[test]

@@ -23,7 +23,7 @@
 //! }
 //! let mut w = felis_core::codec::Writer::new();
 //! sac.encode(&mut w);
-//! let bytes = w.finish();
+//! let bytes = w.finish().unwrap();
 //! let mut r = felis_core::codec::Reader::open(&bytes).unwrap();
 //! let resumed = Sac::decode(&mut r).unwrap();
 //! assert_eq!(resumed.updates(), sac.updates());

@@ -375,7 +375,7 @@ mod tests {
         ] {
             let mut w = Writer::new();
             s.encode(&mut w);
-            let bytes = w.finish();
+            let bytes = w.finish().unwrap();
             let mut r = Reader::open(&bytes).unwrap();
             assert_eq!(SacSettings::decode(&mut r).unwrap(), s);
             r.done().unwrap();
