@@ -136,6 +136,8 @@ for algorithm, obs_dim, settings in [
     ("bac", 3_000_000, {}),  # about 11 GB of parameters and traces
     ("replaying-bac", 31, {"database_size": 50_000_000}),  # about 28 GB of database
     ("replaying-bac", 31, {"database_size": 10**12}),  # refused by the size check
+    ("sac", 31, {"database_size": 50_000_000}),  # about 14 GB of replay buffer
+    ("sac", 31, {"actor_hidden": 65_536, "critic_hidden": 65_536}),  # refused: 192 GB
 ]:
     try:
         felis.Agent(algorithm, obs_dim=obs_dim, act_dim=6, **settings)
@@ -150,18 +152,25 @@ print(json.dumps(outcomes))
 def test_an_allocation_the_system_refuses_is_a_memory_error_not_an_abort() -> None:
     child = run_child(ALLOCATIONS, address_space_gib=3)
     assert child.returncode == 0, f"the child died ({child.returncode}): {child.stderr[-2000:]}"
-    (bac, database, huge) = json.loads(child.stdout.strip().splitlines()[-1])
-    for kind, message in (bac, database):
+    (bac, database, huge, sac_buffer, sac_widths) = json.loads(
+        child.stdout.strip().splitlines()[-1]
+    )
+    for kind, message in (bac, database, sac_buffer):
         assert kind == "MemoryError", message
         assert "out of memory" in message and "use smaller sizes" in message, message
     assert huge[0] == "ValueError" and "database_size" in huge[1], huge
+    assert sac_widths[0] == "ValueError" and "hidden widths" in sac_widths[1], sac_widths
 
 
-@pytest.mark.parametrize("algorithm", ["bac", "replaying-bac", "replaying-qac"])
+SAC = {**SMALL, "database_size": 20, "batch_size": 4, "learning_starts": 2}
+SETTINGS_OF = {"bac": SMALL, "replaying-bac": REPLAY, "replaying-qac": REPLAY, "sac": SAC}
+
+
+@pytest.mark.parametrize("algorithm", SETTINGS_OF)
 def test_every_learner_diverges_on_huge_rewards_and_is_not_saved(
     algorithm: str, tmp_path: Path
 ) -> None:
-    agent = felis.Agent(algorithm, 1, 1, seed=0, **(SMALL if algorithm == "bac" else REPLAY))
+    agent = felis.Agent(algorithm, 1, 1, seed=0, **SETTINGS_OF[algorithm])
     path = tmp_path / "agent.ckpt"
     state = [0.0]
     for _ in range(5):

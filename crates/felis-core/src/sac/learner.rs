@@ -13,6 +13,7 @@ use super::settings::SacSettings;
 use super::squashed;
 use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
+use crate::memory;
 use crate::rng::Rng;
 
 const STREAM_INIT: u64 = 0x5AC0;
@@ -175,6 +176,47 @@ fn check_input(what: &str, v: &[f64], len: usize) -> Result<()> {
     Ok(())
 }
 
+/// Refuses sizes the machine cannot hold before anything is allocated, so that they are an
+/// error (a `MemoryError` in Python) and not an abort: the parameters with their targets and
+/// Adam moments, the full replay buffer and a minibatch's activations, all in f32.
+fn check_room(
+    s: &SacSettings,
+    obs_dim: usize,
+    act_dim: usize,
+    actor_params: usize,
+    critic_params: usize,
+) -> Result<()> {
+    let widest = s
+        .actor_hidden
+        .iter()
+        .chain(&s.critic_hidden)
+        .max()
+        .copied()
+        .unwrap_or(0);
+    let layers = s.actor_hidden.len().max(s.critic_hidden.len()) + 1;
+    // phi and its two moments; each twin, its target and its two moments.
+    let parameters = 3.0 * actor_params as f64 + 8.0 * critic_params as f64;
+    let buffer = s.buffer_size as f64 * (2 * obs_dim + act_dim + 2) as f64;
+    // Forward tapes and gradients of the actor and both critics, a few rows of each layer.
+    let batch = s.batch_size as f64 * ((widest + obs_dim + act_dim) * layers * 12) as f64;
+    let bytes = 4.0 * (parameters + buffer + batch);
+    if bytes > 64e9 {
+        return Err(Error::Setting(format!(
+            "a SAC learner of these sizes needs {:.0} GB (networks {actor_params} + 2 x {critic_params} parameters, a buffer of {} transitions, batches of {}); use smaller hidden widths, database_size or batch_size",
+            bytes / 1e9,
+            s.buffer_size,
+            s.batch_size
+        )));
+    }
+    // Address space for all of it, asked for once and given back.
+    let mut probe: Vec<u8> = Vec::new();
+    memory::reserve(
+        &mut probe,
+        bytes as usize,
+        "the SAC learner's networks, buffer and batches",
+    )
+}
+
 impl Sac {
     /// A learner for `obs_dim`-dimensional states and `act_dim`-dimensional actions.
     pub fn new(obs_dim: usize, act_dim: usize, settings: SacSettings, seed: u64) -> Result<Self> {
@@ -200,6 +242,13 @@ impl Sac {
             settings.layer_norm,
             settings.dropout as f32,
         );
+        check_room(
+            &settings,
+            obs_dim,
+            act_dim,
+            actor.n_params(),
+            critic.n_params(),
+        )?;
         // Initialise phi, theta_1, theta_2; the targets start as copies (Alg. 1, line 1).
         let mut init = Rng::new(seed, STREAM_INIT);
         let phi = actor.init(&mut init);
