@@ -10,14 +10,18 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pytest
 
 import felis
 
-SMALL = {"actor_hidden": 3, "critic_hidden": 3}
-REPLAY = {**SMALL, "database_size": 20}
+if TYPE_CHECKING:
+    from felis._core import AlgorithmName
+
+SMALL: dict[str, Any] = {"actor_hidden": 3, "critic_hidden": 3}
+REPLAY: dict[str, Any] = {**SMALL, "database_size": 20}
 
 
 def run_child(code: str, *, address_space_gib: float) -> subprocess.CompletedProcess[str]:
@@ -126,7 +130,7 @@ def test_time_budgets_and_counts_out_of_range_say_what_to_pass() -> None:
     with pytest.raises(OverflowError, match="seed must be at most"):
         felis.Agent("bac", 1, 1, seed=2**64, **SMALL)
     with pytest.raises(TypeError, match="obs_dim must be an int"):
-        felis.Agent("bac", 2.0, 1)
+        felis.Agent("bac", 2.0, 1)  # type: ignore[arg-type]
 
 
 ALLOCATIONS = """
@@ -162,13 +166,18 @@ def test_an_allocation_the_system_refuses_is_a_memory_error_not_an_abort() -> No
     assert sac_widths[0] == "ValueError" and "hidden widths" in sac_widths[1], sac_widths
 
 
-SAC = {**SMALL, "database_size": 20, "batch_size": 4, "learning_starts": 2}
-SETTINGS_OF = {"bac": SMALL, "replaying-bac": REPLAY, "replaying-qac": REPLAY, "sac": SAC}
+SAC: dict[str, Any] = {**SMALL, "database_size": 20, "batch_size": 4, "learning_starts": 2}
+SETTINGS_OF: dict[AlgorithmName, dict[str, Any]] = {
+    "bac": SMALL,
+    "replaying-bac": REPLAY,
+    "replaying-qac": REPLAY,
+    "sac": SAC,
+}
 
 
 @pytest.mark.parametrize("algorithm", SETTINGS_OF)
 def test_every_learner_diverges_on_huge_rewards_and_is_not_saved(
-    algorithm: str, tmp_path: Path
+    algorithm: AlgorithmName, tmp_path: Path
 ) -> None:
     agent = felis.Agent(algorithm, 1, 1, seed=0, **SETTINGS_OF[algorithm])
     path = tmp_path / "agent.ckpt"
@@ -201,12 +210,13 @@ def test_every_learner_diverges_on_huge_rewards_and_is_not_saved(
 def test_bools_are_not_numbers() -> None:
     for key in ("sigma", "actor_hidden", "gamma", "lambda_"):
         with pytest.raises(TypeError, match=f"{key.rstrip('_')} must be a number, got the bool"):
-            felis.Agent("bac", 1, 1, **{key: True})
+            felis.Agent("bac", 1, 1, **dict[str, Any]({key: True}))
     with pytest.raises(TypeError, match="bool"):
-        felis.Agent("bac", 1, 1, sigma=np.bool_(True))
-    for args in ({"seed": True}, {"obs_dim": True}):
+        felis.Agent("bac", 1, 1, sigma=np.bool_(True))  # type: ignore[arg-type]
+    bool_args: list[dict[str, Any]] = [{"seed": True}, {"obs_dim": True}]
+    for args in bool_args:
         with pytest.raises(TypeError, match="must be an int, got the bool"):
-            felis.Agent("bac", **{"obs_dim": 1, "act_dim": 1, **args})
+            felis.Agent("bac", **dict[str, Any]({"obs_dim": 1, "act_dim": 1, **args}))
     agent = felis.Agent("replaying-bac", 1, 1, **REPLAY)
     with pytest.raises(TypeError, match="max_replays must be an int, got the bool"):
         agent.learn(max_replays=True)
