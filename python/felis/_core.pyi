@@ -127,7 +127,8 @@ class Agent:
     of order raise ``RuntimeError``. Types follow one rule each: ``obs_dim``, ``act_dim``,
     ``seed`` and ``max_replays`` are ints from 0 to 2**64 - 1 (larger ones raise
     ``OverflowError``); settings, rewards and time budgets are ints or floats; a bool is never
-    a number (``TypeError``). Sizes the memory cannot hold raise ``MemoryError``.
+    a number (``TypeError``); ``seed=None`` is seed 0. Sizes the memory cannot hold raise
+    ``MemoryError``.
     """
 
     def __new__(
@@ -136,7 +137,7 @@ class Agent:
         obs_dim: int,
         act_dim: int,
         *,
-        seed: int = 0,
+        seed: int | None = None,
         kernels: Kernels = "auto",
         **settings: float,
     ) -> Self: ...
