@@ -26,7 +26,16 @@ from tqdm import tqdm
 import felis
 from felis.atomic import atomic_file, write_text
 from felis.bench import bench
-from felis.config import CLOCKS, SETTINGS, Config, ConfigError, load_config, parse_toml
+from felis.baselines import settings as baselines
+from felis.config import (
+    CLOCKS,
+    SETTINGS,
+    Config,
+    ConfigError,
+    all_algorithms,
+    load_config,
+    parse_toml,
+)
 from felis.errors import USER_ERRORS, FelisError, FelisWarning
 from felis.evaluation import evaluate
 from felis.experiments import reproduce
@@ -37,7 +46,7 @@ from felis.plots import learning_curves
 if TYPE_CHECKING:
     from felis._core import AlgorithmName
 from felis.runs import RunFolder, default_run_dir
-from felis.training import make_agent, make_env, resume, train
+from felis.training import check_run, resume, train
 
 __all__ = ["main"]
 
@@ -94,7 +103,8 @@ def _add_train(sub: Any) -> None:
     run.add_argument(
         "--algorithm",
         metavar="NAME",
-        help=f"one of {', '.join(felis.algorithms())} (default replaying-bac)",
+        help=f"one of {', '.join(all_algorithms())} (default replaying-bac; the sb3-* "
+        "ones are Stable-Baselines3's, with the baselines extra)",
     )
     run.add_argument(
         "--env",
@@ -188,7 +198,25 @@ def _add_train(sub: Any) -> None:
             metavar="N" if whole else "X",
             help=f"{meaning} (default: {_defaults_text(name)})",
         )
+    sb3 = p.add_argument_group(
+        "SB3 baseline settings",
+        "of sb3-sac, sb3-td3 and sb3-ppo (rl-zoo3's HalfCheetah values are the defaults); "
+        "--gamma, --tau, --batch-size and --learning-starts above apply to them too",
+    )
+    for name in _BASELINE_ONLY:
+        meaning, whole = baselines.SETTINGS[name]
+        sb3.add_argument(
+            f"--{name.replace('_', '-')}",
+            dest=f"setting_{name}",
+            type=int if whole else float,
+            metavar="N" if whole else "X",
+            help=meaning,
+        )
     p.set_defaults(command=_train)
+
+
+#: The SB3 baselines' settings that felis's own learners do not have (flags of their own).
+_BASELINE_ONLY = [name for name in baselines.SETTINGS if name not in SETTINGS]
 
 
 def _add_others(sub: Any) -> None:
@@ -394,7 +422,7 @@ def _config_from(args: argparse.Namespace) -> Config:
     if "algorithm" in changes and changes["algorithm"] != config.algorithm:
         # Settings of a config file for another algorithm would not apply.
         settings = {k: v for k, v in settings.items() if k in _settings_of(changes["algorithm"])}
-    for name in SETTINGS:
+    for name in [*SETTINGS, *_BASELINE_ONLY]:
         value = getattr(args, f"setting_{name}")
         if value is not None:
             settings[name] = value
@@ -406,6 +434,8 @@ def _config_from(args: argparse.Namespace) -> Config:
 
 
 def _settings_of(algorithm: AlgorithmName) -> dict[str, float]:
+    if baselines.is_baseline(algorithm):
+        return baselines.defaults(algorithm)
     try:
         return felis.default_settings(algorithm)
     except ValueError:
@@ -448,9 +478,7 @@ def _train(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(config)
     # Every check before the first line of output: bad input prints its one line only.
     RunFolder.check_new(run_dir, force=args.force)
-    env = make_env(config)
-    make_agent(config, env)
-    env.close()
+    check_run(config)
     hours = config.steps if config.steps is not None else (config.robot_hours or 7.0)
     unit = "steps" if config.steps is not None else "robot hours"
     print(
@@ -472,7 +500,8 @@ def _report(result: Any, run_dir: str | Path) -> int:
     wall = result.session_wall_time
     line = (
         f"{len(result.trials)} trials, robot time {result.robot_time / 3600:.3f} h in "
-        f"{wall:.1f} s of wall time this session ({result.real_time_factor:.1f}x real time)"
+        f"{wall:.1f} s of wall time this session ({result.real_time_factor:.1f}x real time, "
+        f"{1000 * result.wall_time_per_step:.2f} ms of wall time per step)"
     )
     if result.clock == "real-time" and result.session_steps:
         steps = result.session_steps

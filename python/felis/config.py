@@ -34,6 +34,7 @@ import tomli_w
 
 from felis import envs
 from felis._core import algorithms, kernel_names, settings_schema
+from felis.baselines import settings as baselines
 from felis.errors import FelisError
 
 if TYPE_CHECKING:
@@ -46,6 +47,7 @@ __all__ = [
     "DEFAULT_ROBOT_HOURS",
     "SETTINGS",
     "Config",
+    "all_algorithms",
     "ConfigError",
     "load_config",
     "make_environment",
@@ -78,7 +80,8 @@ class Config:
     """Everything that defines a run (and nothing about where its files go).
 
     Attributes:
-        algorithm: ``"bac"``, ``"replaying-bac"``, ``"olpomdp"`` or ``"replaying-qac"``.
+        algorithm: One of :func:`all_algorithms`: felis's learners (``"replaying-bac"``, ...)
+            or an SB3 baseline (``"sb3-sac"``, ``"sb3-td3"``, ``"sb3-ppo"``).
         env: A Gymnasium id: ``felis/HalfCheetah-v0`` or any Box/Box task.
         seed: Seeds the agent and the environment's first reset.
         clock: ``"simulated"`` (reproducible, as fast as possible) or ``"real-time"``.
@@ -110,9 +113,10 @@ class Config:
         Settings are checked by :class:`felis.Agent` itself, whose messages name the setting
         and its range.
         """
-        if self.algorithm not in algorithms():
+        if self.algorithm not in all_algorithms():
             raise ConfigError(
-                f"unknown algorithm {self.algorithm!r}; choose one of " + ", ".join(algorithms())
+                f"unknown algorithm {self.algorithm!r}; choose one of "
+                + ", ".join(all_algorithms())
             )
         if self.clock not in CLOCKS:
             raise ConfigError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
@@ -136,6 +140,16 @@ class Config:
             raise ConfigError(
                 f"keep_checkpoints must be a whole number >= 1, got {self.keep_checkpoints!r}"
             )
+        if baselines.is_baseline(self.algorithm):  # SB3's learners: their own table
+            if self.clock != "simulated":
+                raise ConfigError(
+                    f"{self.algorithm} runs in the simulated clock only (SB3's loop has no "
+                    "control deadlines): leave out clock = real-time"
+                )
+            problem = baselines.check_settings(self.algorithm, self.settings)
+            if problem:
+                raise ConfigError(problem)
+            return self
         for name in self.settings:
             if name not in SETTINGS:
                 raise ConfigError(
@@ -217,7 +231,7 @@ class Config:
             values[key] = _typed(f"{source}: run.{key}", value, kind)
         settings: dict[str, float] = {}
         for key, value in data.get("settings", {}).items():
-            if key not in SETTINGS:
+            if key not in SETTINGS and key not in baselines.SETTINGS:
                 raise ConfigError(
                     f"{source}: unknown setting settings.{key} (settings: "
                     + ", ".join(SETTINGS)
@@ -229,6 +243,11 @@ class Config:
             return config.validate()
         except ConfigError as err:
             raise ConfigError(f"{source}: {err}") from None
+
+
+def all_algorithms() -> list[str]:
+    """felis's learners (:func:`felis.algorithms`) and the SB3 baselines (``sb3-sac``, ...)."""
+    return [*algorithms(), *baselines.ALGORITHMS]
 
 
 #: The ``[run]`` table's keys and types: every field of :class:`Config` but its tables.

@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING, Any
 
 from felis import atomic
 from felis._core import Agent, CheckpointError, __version__, kernel_name
+from felis.baselines.policy import is_sb3_checkpoint, load_policy
+from felis.baselines.settings import is_baseline
 from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore, load_agent
 from felis.config import Config, ConfigError, load_config
 from felis.errors import FelisError
@@ -255,10 +257,15 @@ def policy_source(
     if path.is_dir():
         folder = RunFolder.open(path)
         config = folder.read_config()
+        if is_baseline(config.algorithm):  # an SB3 run: its own checkpoints
+            return load_policy(path / CHECKPOINTS_DIR, config)
         _, agent, meta = folder.load_checkpoint(config, kernels=kernels)
         return agent, config, int(meta["runner"]["steps"])
-    agent, meta = load_agent(path, kernels=kernels)
     folder = RunFolder(path.parent.parent)
+    if is_sb3_checkpoint(path):
+        in_run = path.parent.name == CHECKPOINTS_DIR and folder.config_path.is_file()
+        return load_policy(path, folder.read_config() if in_run else None)
+    agent, meta = load_agent(path, kernels=kernels)
     if path.parent.name == CHECKPOINTS_DIR and folder.config_path.is_file():
         config = folder.read_config()
         check_agent(path, agent, meta, config, folder.config_path)

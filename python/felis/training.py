@@ -29,6 +29,8 @@ import numpy as np
 
 from felis import atomic
 from felis._core import Agent, CheckpointError, default_settings
+from felis.baselines.settings import is_baseline
+from felis.baselines.training import check_installed, resume_baseline, train_baseline
 from felis.checkpoint import CheckpointStore
 from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.errors import FelisWarning
@@ -36,7 +38,7 @@ from felis.progress import Progress
 from felis.runner import MAX_MISS_SHARE, RealTimeClock, Runner, SimulatedClock, Trial
 from felis.runs import RunFolder, TensorBoardLog, TrialLog, check_fits_env, env_dims, versions
 
-__all__ = ["TrainResult", "make_agent", "make_env", "resume", "train"]
+__all__ = ["TrainResult", "check_run", "make_agent", "make_env", "resume", "train"]
 
 #: Control periods of a session before felis judges its share of missed deadlines (10 s at
 #: 100 Hz: the first periods include the start-up).
@@ -63,7 +65,7 @@ class TrainResult:
         clock: ``"simulated"`` or ``"real-time"``.
     """
 
-    agent: Agent
+    agent: Agent  # an SB3 baseline's: a felis.baselines.policy.Sb3Policy
     trials: list[Trial]
     run_dir: Path | None
     steps: int
@@ -84,6 +86,13 @@ class TrainResult:
     def miss_share(self) -> float:
         """The share of this call's control periods that overran (real-time clock)."""
         return self.deadline_misses / self.session_steps if self.session_steps else 0.0
+
+    @property
+    def wall_time_per_step(self) -> float:
+        """Wall-clock seconds per control step over this call (NaN without steps)."""
+        if self.session_steps <= 0:
+            return float("nan")
+        return self.session_wall_time / self.session_steps
 
     @property
     def real_time_factor(self) -> float:
@@ -116,6 +125,19 @@ def make_agent(config: Config, env: Any) -> Agent:
         )
     except (ValueError, TypeError) as err:
         raise ConfigError(str(err)) from None
+
+
+def check_run(config: Config) -> None:
+    """Builds the run's environment and agent (or checks that SB3 is installed, for a
+    baseline) and drops them: every error that :func:`train` would raise before writing."""
+    env = make_env(config)
+    try:
+        if is_baseline(config.algorithm):
+            check_installed()
+        else:
+            make_agent(config, env)
+    finally:
+        env.close()
 
 
 def _action_bound(env: Any) -> float:
@@ -385,6 +407,18 @@ def train(
     """
     config = (config or Config()).replace(**fields) if fields else (config or Config())
     config.validate()
+    if is_baseline(config.algorithm):  # SB3's learners (felis.baselines), in SB3's loop
+        fields_of = train_baseline(
+            config,
+            run_dir=run_dir,
+            force=force,
+            on_trial_end=on_trial_end,
+            on_checkpoint=on_checkpoint,
+            progress=progress,
+            tensorboard=tensorboard,
+            handle_signals=handle_signals,
+        )
+        return TrainResult(**fields_of)
     env = make_env(config)
     agent = make_agent(config, env)
     config = config.spelt_out(agent.settings)
@@ -443,6 +477,14 @@ def resume(
         handle_signals=handle_signals,
         clock=clock,
     )
+    if is_baseline(config.algorithm):
+        if clock is not None:
+            raise ConfigError(f"{config.algorithm} runs in SB3's own loop: give no clock")
+        del session_options["clock"]
+        new_budget = robot_hours is not None or steps is not None
+        return TrainResult(
+            **resume_baseline(folder, config, new_budget=new_budget, **session_options)
+        )
     if not folder.checkpoints().paths():
         # Stopped before its first checkpoint: nothing to lose, so the run starts over.
         warnings.warn(

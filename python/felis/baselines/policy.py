@@ -1,0 +1,92 @@
+"""An SB3 baseline's policy as felis's evaluate and render run it: its deterministic action.
+
+:func:`load_model` is also what a resumed run starts from; torch and SB3 are imported here, on
+first use, with a one-line error if the ``baselines`` extra is missing.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from felis._core import CheckpointError
+from felis.baselines.settings import ALGORITHMS
+from felis.baselines.store import SUFFIX, Sb3Checkpoint, Sb3Store, read_sb3_checkpoint
+from felis.config import Config
+from felis.errors import FelisError
+
+__all__ = ["Sb3Policy", "is_sb3_checkpoint", "load_model", "load_policy", "sb3"]
+
+_MISSING = "the SB3 baselines need stable-baselines3 and torch: pip install 'felis[baselines]'"
+
+
+def sb3() -> Any:
+    """The ``stable_baselines3`` module; :class:`FelisError` if the extra is not installed."""
+    try:
+        import stable_baselines3
+    except ImportError:
+        raise FelisError(_MISSING) from None
+    return stable_baselines3
+
+
+def load_model(algorithm: str, checkpoint: Sb3Checkpoint, env: Any = None) -> Any:
+    """The SB3 model of ``checkpoint`` (with its replay buffer, if it has one) on the CPU."""
+    cls = getattr(sb3(), ALGORITHMS[algorithm])
+    model = cls.load(io.BytesIO(checkpoint.model), env=env, device="cpu")
+    if checkpoint.replay_buffer is not None and hasattr(model, "load_replay_buffer"):
+        model.load_replay_buffer(io.BytesIO(checkpoint.replay_buffer))
+    return model
+
+
+class Sb3Policy:
+    """The part of :class:`felis.Agent` that evaluate and render use, for an SB3 model."""
+
+    def __init__(self, model: Any, config: Config) -> None:
+        self.model = model
+        self.algorithm = config.algorithm
+        self.seed = config.seed
+        self.settings = dict(config.settings)
+        self.obs_dim = int(model.observation_space.shape[0])
+        self.act_dim = int(model.action_space.shape[0])
+
+    def act(self, state: Any, explore: bool = False) -> np.ndarray:
+        """SB3's action for ``state``: deterministic unless ``explore``."""
+        action, _ = self.model.predict(np.asarray(state), deterministic=not explore)
+        return np.asarray(action, dtype=np.float64)
+
+    def policy_parameters(self) -> Any:
+        raise FelisError(
+            f"felis export writes the weights of felis's own actors; a {self.algorithm} "
+            "policy is in its run's checkpoint as SB3 saved it (model.zip)"
+        )
+
+
+def is_sb3_checkpoint(path: Path) -> bool:
+    """Whether ``path`` names an SB3 checkpoint file (by its suffix)."""
+    return path.suffix == SUFFIX
+
+
+def load_policy(source: Path, config: Config | None) -> tuple[Sb3Policy, Config, int]:
+    """The policy of a run folder's newest intact SB3 checkpoint (``source`` its
+    ``checkpoints/`` folder) or of one checkpoint file, its run's config and its step count.
+    ``config`` is the run folder's; a checkpoint of another run raises CheckpointError."""
+    if source.is_dir():
+        path, checkpoint = Sb3Store(source).load_newest()
+    else:
+        path, checkpoint = source, read_sb3_checkpoint(source)
+    own = Config.from_toml(checkpoint.counters["config"], source=f"{path} (config)")
+    if config is not None and (own.algorithm, own.env, own.seed) != (
+        config.algorithm,
+        config.env,
+        config.seed,
+    ):
+        raise CheckpointError(
+            f"{path} is not a checkpoint of this run: it is {own.algorithm} on {own.env}, "
+            f"seed {own.seed}; config.toml says {config.algorithm} on {config.env}, seed "
+            f"{config.seed}"
+        )
+    model = load_model(own.algorithm, checkpoint)
+    return Sb3Policy(model, config or own), config or own, int(checkpoint.counters["steps"])

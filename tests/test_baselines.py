@@ -1,0 +1,220 @@
+"""The SB3 baselines (``sb3-sac``, ``sb3-td3``, ``sb3-ppo``) as felis runs: their settings are
+checked without torch, felis's core never imports torch, and (with the ``baselines`` extra) a
+short run writes a run folder that resumes and that evaluate, render, plot and the paper's
+analysis read."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import felis
+from felis import cli
+from felis.baselines.settings import defaults
+from felis.baselines.store import Sb3Store, read_sb3_checkpoint
+from felis.config import Config, ConfigError, load_config
+from felis.errors import FelisError
+from felis.experiments.analysis import load_run
+from felis.runs import policy_source
+
+HAVE_SB3 = importlib.util.find_spec("stable_baselines3") is not None
+needs_sb3 = pytest.mark.skipif(
+    not HAVE_SB3, reason="stable-baselines3 is not installed (pip install 'felis[baselines]')"
+)
+
+# Pendulum-v1: 200 steps (10 robot seconds) a trial; small networks' worth of updates.
+SMALL: dict[str, float] = dict(learning_starts=100, batch_size=32, buffer_size=5000)
+
+
+def test_importing_felis_and_its_commands_imports_no_torch() -> None:
+    code = (
+        "import sys, felis, felis.cli, felis.baselines.training, felis.baselines.policy; "
+        "felis.cli.build_parser(); "
+        "print(sorted(m for m in ('torch', 'stable_baselines3', 'jax') if m in sys.modules))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
+def test_without_the_extra_a_baseline_is_a_one_line_error(tmp_path: Path) -> None:
+    # stable_baselines3 made unimportable, as on a core install.
+    code = (
+        "import sys; sys.modules['stable_baselines3'] = None; from felis.cli import main; "
+        f"sys.exit(main(['train', '--algorithm', 'sb3-sac', '--env', 'Pendulum-v1', "
+        f"'--steps', '10', '--run-dir', {str(tmp_path / 'run')!r}, '--progress', 'none']))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().splitlines() == [
+        "felis: error: the SB3 baselines need stable-baselines3 and torch: "
+        "pip install 'felis[baselines]'"
+    ]
+    assert not (tmp_path / "run").exists()
+
+
+def test_baseline_settings_are_checked_against_their_own_table() -> None:
+    Config(algorithm="sb3-td3", settings={"policy_delay": 3, "gamma": 0.98}).validate()
+    with pytest.raises(ConfigError, match="sb3-sac has no setting 'c0'"):
+        Config(algorithm="sb3-sac", settings={"c0": 30}).validate()
+    with pytest.raises(ConfigError, match="sb3-ppo has no setting 'buffer_size'"):
+        Config(algorithm="sb3-ppo", settings={"buffer_size": 10}).validate()
+    with pytest.raises(ConfigError, match="batch_size of sb3-sac must be a whole number >= 1"):
+        Config(algorithm="sb3-sac", settings={"batch_size": 0}).validate()
+    with pytest.raises(ConfigError, match=r"gamma of sb3-sac must be in \(0, 1\]"):
+        Config(algorithm="sb3-sac", settings={"gamma": 1.5}).validate()
+    # felis's learners do not take the baselines' settings.
+    with pytest.raises(ConfigError, match="unknown setting 'learning_rate'"):
+        Config(algorithm="sac", settings={"learning_rate": 1e-3}).validate()
+
+
+def test_the_defaults_are_rl_zoo3_halfcheetah() -> None:
+    assert defaults("sb3-sac")["learning_starts"] == 10_000
+    assert defaults("sb3-td3")["learning_rate"] == 1e-3
+    assert defaults("sb3-ppo")["n_steps"] == 512
+    assert all(d["torch_threads"] == 1 for d in map(defaults, ("sb3-sac", "sb3-td3", "sb3-ppo")))
+
+
+def test_the_cli_takes_baseline_flags_and_rejects_the_real_time_clock(tmp_path: Path) -> None:
+    args = cli.build_parser().parse_args(
+        ["train", "--algorithm", "sb3-td3", "--policy-delay", "3", "--learning-rate", "0.01"]
+    )
+    config = cli._config_from(args)
+    assert config.settings == {"policy_delay": 3, "learning_rate": 0.01}
+    code = cli.main(
+        ["train", "--algorithm", "sb3-sac", "--clock", "real-time", "--env", "Pendulum-v1"]
+        + ["--steps", "10", "--run-dir", str(tmp_path / "run"), "--progress", "none"]
+    )
+    assert code == 2
+    assert not (tmp_path / "run").exists()
+
+
+def _rows(run: Path) -> list[dict[str, str]]:
+    with open(run / "trials.csv", newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+@needs_sb3
+def test_a_short_sac_run_writes_a_run_folder_that_resumes(tmp_path: Path) -> None:
+    run = tmp_path / "sac"
+    result = felis.train(
+        algorithm="sb3-sac",
+        env="Pendulum-v1",
+        steps=400,
+        checkpoint_minutes=0.1,  # 6 robot seconds: a checkpoint at each trial's end
+        settings=SMALL,
+        run_dir=run,
+    )
+    assert (result.steps, len(result.trials), result.stopped) == (400, 2, "budget")
+    assert result.replays == 400 - 100  # one update a step after learning_starts
+    assert result.wall_time_per_step > 0 and result.real_time_factor > 0
+    config = load_config(run / "config.toml", spelt_out=True)
+    assert config.settings == {**defaults("sb3-sac"), **SMALL}
+    text = (run / "config.toml").read_text()
+    assert "stable_baselines3 = " in text and "torch = " in text and "[versions.sb3_fixed]" in text
+    rows = _rows(run)
+    assert [r["trial"] for r in rows] == ["1", "2"]
+    assert [float(r["robot_time"]) for r in rows] == [10.0, 20.0]
+    # SB3 updates after a step's callback: the first trial's 99 follow its steps 101-199.
+    assert [int(r["replays"]) for r in rows] == [99, 200]
+    assert all(r["mean_k"] == "nan" and r["deadline_misses"] == "0" for r in rows)
+    assert all(float(r["wall_time"]) > 0 for r in rows)
+    assert [p.name for p in Sb3Store(run / "checkpoints").paths()] == [
+        "step-000000000200.sb3",
+        "step-000000000400.sb3",
+    ]
+    first = read_sb3_checkpoint(run / "checkpoints" / "step-000000000400.sb3").counters
+    assert (first["steps"], first["trials"], first["buffer_size"]) == (400, 2, 400)
+
+    more = felis.resume(run, steps=600)
+    assert (more.steps, len(more.trials), more.replays) == (600, 1, 200)
+    counters = read_sb3_checkpoint(run / "checkpoints" / "step-000000000600.sb3").counters
+    assert (counters["steps"], counters["trials"], counters["buffer_size"]) == (600, 3, 600)
+    assert counters["updates"] == 500
+    assert counters["wall_time"] > first["wall_time"]
+    resumed = _rows(run)
+    assert resumed[:2] == rows  # the old rows as they were
+    assert (resumed[2]["trial"], float(resumed[2]["robot_time"])) == ("3", 30.0)
+    assert load_config(run / "config.toml", spelt_out=True).steps == 600
+
+    # Back from an older checkpoint: trials.csv is cut to its trials, then continues.
+    for path in Sb3Store(run / "checkpoints").paths()[1:]:
+        path.unlink()
+    again = felis.resume(run)
+    assert (again.steps, len(again.trials)) == (600, 2)
+    assert [r["trial"] for r in _rows(run)] == ["1", "2", "3"]
+    assert _rows(run)[0] == rows[0]
+
+    # Read by evaluate, plot and the paper's analysis, unchanged.
+    evaluation = felis.evaluate(run, trials=2, max_steps=50)
+    assert [t.steps for t in evaluation.trials] == [50, 50]
+    assert np.isfinite(evaluation.mean_reward)
+    figure = felis.learning_curves([run], window=2)
+    assert len(figure.axes[0].lines) == 1
+    loaded = load_run(run)
+    assert loaded.robot_hours == pytest.approx(30.0 / 3600)
+    assert cli.main(["evaluate", str(run), "--trials", "1", "--max-steps", "20"]) == 0
+    assert cli.main(["plot", str(run), "-o", str(tmp_path / "curve.png"), "--window", "2"]) == 0
+    assert (tmp_path / "curve.png").stat().st_size > 0
+
+
+@needs_sb3
+def test_the_policy_is_the_models_deterministic_action(tmp_path: Path) -> None:
+    run = tmp_path / "sac"
+    result = felis.train(
+        algorithm="sb3-sac", env="Pendulum-v1", steps=200, settings=SMALL, run_dir=run
+    )
+    policy, config, steps = policy_source(run)
+    assert config is not None and (config.algorithm, steps) == ("sb3-sac", 200)
+    state = np.array([0.3, -0.2, 0.5])
+    expected, _ = result.agent.model.predict(state, deterministic=True)
+    np.testing.assert_array_equal(policy.act(state, explore=False), expected)
+    with pytest.raises(FelisError, match="felis export"):
+        felis.export_policy(run, tmp_path / "p.npz")
+
+
+@needs_sb3
+@pytest.mark.parametrize(
+    ("algorithm", "settings"),
+    [
+        ("sb3-td3", SMALL),
+        ("sb3-ppo", dict(n_steps=64, batch_size=32, n_epochs=2)),
+    ],
+)
+def test_td3_and_ppo_train_and_resume(tmp_path: Path, algorithm: str, settings: Any) -> None:
+    run = tmp_path / algorithm
+    first = felis.train(
+        algorithm=algorithm, env="Pendulum-v1", steps=200, settings=settings, run_dir=run
+    )
+    assert first.replays > 0 and len(first.trials) == 1
+    more = felis.resume(run, steps=600)
+    # PPO collects whole rollouts of n_steps: past the budget, to a multiple of 64 for PPO.
+    assert more.steps == (600 if algorithm == "sb3-td3" else 640)
+    assert [r["trial"] for r in _rows(run)][:2] == ["1", "2"]
+
+
+@needs_sb3
+def test_render_draws_a_halfcheetah_baseline(tmp_path: Path) -> None:
+    run = tmp_path / "cheetah"
+    # No update within the budget: the run is a few seconds.
+    felis.train(algorithm="sb3-sac", steps=100, settings={"learning_starts": 1000}, run_dir=run)
+    code = cli.main(
+        [
+            "render",
+            str(run),
+            "--no-video",
+            "--seconds",
+            "0.3",
+            "--filmstrip",
+            str(tmp_path / "f.png"),
+        ]
+    )
+    assert code == 0
+    assert (tmp_path / "f.png").stat().st_size > 0
