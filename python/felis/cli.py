@@ -25,8 +25,8 @@ from tqdm import tqdm
 
 import felis
 from felis.atomic import atomic_file, write_text
-from felis.bench import bench
 from felis.baselines import settings as baselines
+from felis.bench import bench
 from felis.config import (
     CLOCKS,
     SETTINGS,
@@ -46,7 +46,7 @@ from felis.plots import learning_curves
 if TYPE_CHECKING:
     from felis._core import AlgorithmName
 from felis.runs import RunFolder, default_run_dir
-from felis.training import check_run, resume, train
+from felis.training import check_run, make_env, resume, train
 
 __all__ = ["main"]
 
@@ -478,7 +478,7 @@ def _train(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(config)
     # Every check before the first line of output: bad input prints its one line only.
     RunFolder.check_new(run_dir, force=args.force)
-    check_run(config)
+    check_run(config, make_env(config))
     hours = config.steps if config.steps is not None else (config.robot_hours or 7.0)
     unit = "steps" if config.steps is not None else "robot hours"
     print(

@@ -127,10 +127,9 @@ def make_agent(config: Config, env: Any) -> Agent:
         raise ConfigError(str(err)) from None
 
 
-def check_run(config: Config) -> None:
-    """Builds the run's environment and agent (or checks that SB3 is installed, for a
-    baseline) and drops them: every error that :func:`train` would raise before writing."""
-    env = make_env(config)
+def check_run(config: Config, env: Any) -> None:
+    """Builds the run's agent for ``env`` (for a baseline: checks that SB3 is installed) and
+    closes ``env``: every error that :func:`train` would raise before writing."""
     try:
         if is_baseline(config.algorithm):
             check_installed()
