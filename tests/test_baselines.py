@@ -174,7 +174,8 @@ def test_the_policy_is_the_models_deterministic_action(tmp_path: Path) -> None:
     policy, config, steps = policy_source(run)
     assert config is not None and (config.algorithm, steps) == ("sb3-sac", 200)
     state = np.array([0.3, -0.2, 0.5])
-    expected, _ = result.agent.model.predict(state, deterministic=True)
+    model = result.agent.model  # type: ignore[attr-defined]  # an Sb3Policy
+    expected, _ = model.predict(state, deterministic=True)
     np.testing.assert_array_equal(policy.act(state, explore=False), expected)
     with pytest.raises(FelisError, match="felis export"):
         felis.export_policy(run, tmp_path / "p.npz")

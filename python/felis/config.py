@@ -95,7 +95,7 @@ class Config:
         env_options: Keyword arguments of the environment's constructor.
     """
 
-    algorithm: AlgorithmName = "replaying-bac"
+    algorithm: AlgorithmName | baselines.BaselineName = "replaying-bac"
     env: str = "felis/HalfCheetah-v0"
     seed: int = 0
     clock: str = "simulated"

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 from felis import atomic
 from felis._core import Agent, CheckpointError, __version__, kernel_name
-from felis.baselines.policy import is_sb3_checkpoint, load_policy
+from felis.baselines.policy import Sb3Policy, is_sb3_checkpoint, load_policy
 from felis.baselines.settings import is_baseline
 from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore, load_agent
 from felis.config import Config, ConfigError, load_config
@@ -211,7 +211,7 @@ def env_dims(env: Any) -> tuple[int, int]:
     return int(obs[0]), int(act[0])
 
 
-def check_fits_env(what: Any, agent: Agent, env_id: str, env: Any) -> None:
+def check_fits_env(what: Any, agent: Agent | Sb3Policy, env_id: str, env: Any) -> None:
     """Raises :class:`CheckpointError` unless ``agent`` (of ``what``) fits ``env``'s sizes."""
     obs_dim, act_dim = env_dims(env)
     if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
@@ -246,9 +246,9 @@ def check_agent(
 
 def policy_source(
     source: Any, *, kernels: Kernels = "auto"
-) -> tuple[Agent, Config | None, int | None]:
-    """An agent, its run's config and the run's step count at the checkpoint, from an
-    :class:`felis.Agent` (config and steps are ``None``), a run folder (its newest intact
+) -> tuple[Agent | Sb3Policy, Config | None, int | None]:
+    """An agent (an SB3 baseline's policy, of such a run), its run's config and the run's step
+    count at the checkpoint, from an :class:`felis.Agent` (config and steps are ``None``), a run folder (its newest intact
     checkpoint) or a checkpoint file. A run folder's checkpoint, and a checkpoint file inside
     a run folder, are checked against the run's config.toml (:func:`check_agent`)."""
     if isinstance(source, Agent):

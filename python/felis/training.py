@@ -23,7 +23,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -37,6 +37,9 @@ from felis.errors import FelisWarning
 from felis.progress import Progress
 from felis.runner import MAX_MISS_SHARE, RealTimeClock, Runner, SimulatedClock, Trial
 from felis.runs import RunFolder, TensorBoardLog, TrialLog, check_fits_env, env_dims, versions
+
+if TYPE_CHECKING:
+    from felis._core import AlgorithmName
 
 __all__ = ["TrainResult", "check_run", "make_agent", "make_env", "resume", "train"]
 
@@ -109,14 +112,19 @@ def make_env(config: Config) -> Any:
 
 def make_agent(config: Config, env: Any) -> Agent:
     """A new agent for ``env``; a setting out of range raises :class:`ConfigError`."""
+    if is_baseline(config.algorithm):
+        raise ConfigError(
+            f"{config.algorithm} is SB3's learner, not a felis.Agent: felis.train runs it"
+        )
+    algorithm = cast("AlgorithmName", config.algorithm)
     obs_dim, act_dim = env_dims(env)
     settings = config.agent_settings()
     # A learner with bounded actions (sac) acts over the environment's whole Box unless told.
-    if "action_bound" in default_settings(config.algorithm) and "action_bound" not in settings:
+    if "action_bound" in default_settings(algorithm) and "action_bound" not in settings:
         settings["action_bound"] = _action_bound(env)
     try:
         return Agent(
-            config.algorithm,
+            algorithm,
             obs_dim,
             act_dim,
             seed=config.seed,

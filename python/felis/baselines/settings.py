@@ -10,9 +10,19 @@ would make the policy depend on running statistics outside SB3's checkpoint.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
-__all__ = ["ALGORITHMS", "FIXED", "SETTINGS", "defaults", "is_baseline", "check_settings"]
+__all__ = [
+    "ALGORITHMS",
+    "BaselineName",
+    "FIXED",
+    "SETTINGS",
+    "defaults",
+    "is_baseline",
+    "check_settings",
+]
+
+BaselineName = Literal["sb3-sac", "sb3-td3", "sb3-ppo"]
 
 #: felis's name of each baseline -> SB3's class name.
 ALGORITHMS = {"sb3-sac": "SAC", "sb3-td3": "TD3", "sb3-ppo": "PPO"}

@@ -123,7 +123,8 @@ def _updates(model: Any) -> int:
 
 def _versions() -> dict[str, Any]:
     torch, lib = _torch(), sb3()
-    return {**versions(), "torch": torch.__version__, "stable_baselines3": lib.__version__}
+    own = {k: v for k, v in versions().items() if k != "kernels"}  # felis's Rust kernels: unused
+    return {**own, "torch": torch.__version__, "stable_baselines3": lib.__version__}
 
 
 class _Session:
@@ -159,7 +160,9 @@ class _Session:
         self.start_wall = float(counters.get("wall_time", 0.0))
         self.on_trial_end, self.on_checkpoint = on_trial_end, on_checkpoint
         self.handle_signals = handle_signals
-        self.store = folder and Sb3Store(folder.path / "checkpoints", keep=config.keep_checkpoints)
+        self.store: Sb3Store | None = None
+        if folder is not None:
+            self.store = Sb3Store(folder.path / "checkpoints", keep=config.keep_checkpoints)
         self.log = self.tb = None
         if folder is not None:
             self.log = TrialLog(folder.trials_path, keep_rows=counters.get("trials"))
@@ -213,7 +216,7 @@ class _Session:
         def wall() -> float:
             return self.start_wall + time.perf_counter() - t0
 
-        class Trials(lib.common.callbacks.BaseCallback):  # type: ignore[misc, name-defined]
+        class Trials(lib.common.callbacks.BaseCallback):  # type: ignore[name-defined]
             """Sums each trial's rewards, speeds and reward terms; ends trials and saves."""
 
             def _on_training_start(self) -> None:
