@@ -25,7 +25,7 @@ import warnings
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -51,7 +51,7 @@ _META = "checkpoint.json"
 _AGENT = "agent.bin"
 #: The folder of a run folder that holds its checkpoints.
 CHECKPOINTS_DIR = "checkpoints"
-_NAME = re.compile(r"^step-(\d{12})\.ckpt$")
+_T = TypeVar("_T")
 
 
 def _encode(obj: Any) -> Any:
@@ -182,18 +182,22 @@ class CheckpointStore:
     """A folder of checkpoints named by step (``step-000000360000.ckpt``), keeping the last
     ``keep``."""
 
-    def __init__(self, directory: str | Path, keep: int = 3) -> None:
+    def __init__(self, directory: str | Path, keep: int = 3, *, suffix: str = ".ckpt") -> None:
         if keep < 1:
             raise ValueError(f"keep must be >= 1, got {keep}")
         self.directory = Path(directory)
         self.keep = keep
+        self.suffix = suffix  # another kind of checkpoint file (SB3's: felis.baselines.store)
+        self._name = re.compile(rf"^step-(\d{{12}}){re.escape(suffix)}$")
 
     def paths(self) -> list[Path]:
         """The checkpoints present, oldest first."""
         if not self.directory.is_dir():
             return []
         found = [
-            (int(m.group(1)), p) for p in self.directory.iterdir() if (m := _NAME.match(p.name))
+            (int(m.group(1)), p)
+            for p in self.directory.iterdir()
+            if (m := self._name.match(p.name))
         ]
         return [p for _, p in sorted(found)]
 
@@ -210,16 +214,26 @@ class CheckpointStore:
         Raises:
             CheckpointError: no checkpoint, or none intact.
         """
+        path, (agent, meta) = self.newest_intact(lambda p: load_agent(p, kernels=kernels))
+        return path, agent, meta
+
+    def newest_intact(self, read: Callable[[Path], _T]) -> tuple[Path, _T]:
+        """The newest checkpoint that ``read`` reads without a :class:`CheckpointError`, and
+        what it read; newer damaged ones are passed over with a warning each.
+
+        Raises:
+            CheckpointError: no checkpoint, or none intact.
+        """
         damaged: list[str] = []
         for path in reversed(self.paths()):
             try:
-                agent, meta = load_agent(path, kernels=kernels)
+                content = read(path)
             except CheckpointError as err:
                 damaged.append(str(err))
                 continue
             for reason in damaged:
-                warnings.warn(f"{reason}; using the older {path.name}", FelisWarning, stacklevel=2)
-            return path, agent, meta
+                warnings.warn(f"{reason}; using the older {path.name}", FelisWarning, stacklevel=3)
+            return path, content
         if damaged:
             raise CheckpointError(
                 f"no intact checkpoint in {self.directory} (the newest: {damaged[0]}); none to "
@@ -229,16 +243,24 @@ class CheckpointStore:
 
     def save(self, step: int, meta: dict[str, Any], agent_bytes: bytes) -> Path:
         """Writes the checkpoint of ``step`` and deletes all but the newest ``keep``."""
+        path = write_checkpoint(self.path_of(step), meta, agent_bytes)
+        self.prune()
+        return path
+
+    def path_of(self, step: int) -> Path:
+        """The file of step ``step``'s checkpoint (its folder made if need be)."""
         self.directory.mkdir(parents=True, exist_ok=True)
-        path = write_checkpoint(self.directory / f"step-{step:012d}.ckpt", meta, agent_bytes)
+        return self.directory / f"step-{step:012d}{self.suffix}"
+
+    def prune(self) -> None:
+        """Deletes all but the newest ``keep`` checkpoints."""
         for old in self.paths()[: -self.keep]:
             old.unlink(missing_ok=True)
-        return path
 
     def discard_after(self, step: int) -> None:
         """Deletes checkpoints of later steps than ``step`` (a run resumed from an older one)."""
         for path in self.paths():
-            match = _NAME.match(path.name)
+            match = self._name.match(path.name)
             if match and int(match.group(1)) > step:
                 path.unlink(missing_ok=True)
 

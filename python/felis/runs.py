@@ -248,9 +248,10 @@ def policy_source(
     source: Any, *, kernels: Kernels = "auto"
 ) -> tuple[Agent | Sb3Policy, Config | None, int | None]:
     """An agent (an SB3 baseline's policy, of such a run), its run's config and the run's step
-    count at the checkpoint, from an :class:`felis.Agent` (config and steps are ``None``), a run folder (its newest intact
-    checkpoint) or a checkpoint file. A run folder's checkpoint, and a checkpoint file inside
-    a run folder, are checked against the run's config.toml (:func:`check_agent`)."""
+    count at the checkpoint, from an :class:`felis.Agent` (config and steps are ``None``), a
+    run folder (its newest intact checkpoint) or a checkpoint file. A run folder's checkpoint,
+    and a checkpoint file inside a run folder, are checked against the run's config.toml
+    (:func:`check_agent`)."""
     if isinstance(source, Agent):
         return source, None, None
     path = Path(source)

@@ -414,18 +414,15 @@ def train(
     """
     config = (config or Config()).replace(**fields) if fields else (config or Config())
     config.validate()
+    options: dict[str, Any] = dict(
+        on_trial_end=on_trial_end,
+        on_checkpoint=on_checkpoint,
+        progress=progress,
+        tensorboard=tensorboard,
+        handle_signals=handle_signals,
+    )
     if is_baseline(config.algorithm):  # SB3's learners (felis.baselines), in SB3's loop
-        fields_of = train_baseline(
-            config,
-            run_dir=run_dir,
-            force=force,
-            on_trial_end=on_trial_end,
-            on_checkpoint=on_checkpoint,
-            progress=progress,
-            tensorboard=tensorboard,
-            handle_signals=handle_signals,
-        )
-        return TrainResult(**fields_of)
+        return TrainResult(**train_baseline(config, run_dir=run_dir, force=force, **options))
     env = make_env(config)
     agent = make_agent(config, env)
     config = config.spelt_out(agent.settings)
@@ -434,18 +431,7 @@ def train(
         RunFolder.check_new(run_dir, force=force)
         folder = RunFolder.create(run_dir, force=force)
         folder.write_config(config.to_toml(versions=versions(agent.kernels)))
-    session = _Session(
-        config,
-        env,
-        agent,
-        folder,
-        on_trial_end=on_trial_end,
-        on_checkpoint=on_checkpoint,
-        progress=progress,
-        tensorboard=tensorboard,
-        handle_signals=handle_signals,
-        clock=clock,
-    )
+    session = _Session(config, env, agent, folder, clock=clock, **options)
     return session.run()
 
 

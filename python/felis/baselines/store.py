@@ -11,8 +11,6 @@ the previous one intact; the last ``keep`` are kept.
 from __future__ import annotations
 
 import json
-import re
-import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,13 +18,12 @@ from typing import Any
 
 from felis._core import CheckpointError
 from felis.atomic import atomic_file
-from felis.errors import FelisWarning
+from felis.checkpoint import CheckpointStore
 
 __all__ = ["SUFFIX", "Sb3Checkpoint", "Sb3Store", "read_sb3_checkpoint"]
 
 SUFFIX = ".sb3"
 FORMAT_VERSION = 1
-_NAME = re.compile(r"^step-(\d{12})\.sb3$")
 _MODEL, _BUFFER, _COUNTERS = "model.zip", "replay_buffer.pkl", "counters.json"
 _COUNTER_KEYS = ("algorithm", "env_id", "config", "steps", "trials", "wall_time")
 
@@ -66,25 +63,19 @@ def read_sb3_checkpoint(path: str | Path) -> Sb3Checkpoint:
 
 
 class Sb3Store:
-    """A folder of SB3 checkpoints named by step, keeping the last ``keep``."""
+    """A folder of SB3 checkpoints named by step (:class:`felis.checkpoint.CheckpointStore`'s
+    names, suffix ``.sb3``), keeping the last ``keep``."""
 
     def __init__(self, directory: str | Path, keep: int = 3) -> None:
-        self.directory = Path(directory)
-        self.keep = keep
+        self.files = CheckpointStore(directory, keep, suffix=SUFFIX)
 
     def paths(self) -> list[Path]:
         """The checkpoints present, oldest first."""
-        if not self.directory.is_dir():
-            return []
-        found = [
-            (int(m.group(1)), p) for p in self.directory.iterdir() if (m := _NAME.match(p.name))
-        ]
-        return [p for _, p in sorted(found)]
+        return self.files.paths()
 
     def save(self, checkpoint: Sb3Checkpoint) -> Path:
         """Writes ``checkpoint`` (named by its step count) and deletes all but the newest."""
-        self.directory.mkdir(parents=True, exist_ok=True)
-        path = self.directory / f"step-{int(checkpoint.counters['steps']):012d}{SUFFIX}"
+        path = self.files.path_of(int(checkpoint.counters["steps"]))
         text = json.dumps({"format": FORMAT_VERSION, **checkpoint.counters})
         with atomic_file(path) as f:
             with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED) as archive:
@@ -92,8 +83,7 @@ class Sb3Store:
                 archive.writestr(_MODEL, checkpoint.model)
                 if checkpoint.replay_buffer is not None:
                     archive.writestr(_BUFFER, checkpoint.replay_buffer)
-        for old in self.paths()[: -self.keep]:
-            old.unlink(missing_ok=True)
+        self.files.prune()
         return path
 
     def load_newest(self) -> tuple[Path, Sb3Checkpoint]:
@@ -102,19 +92,4 @@ class Sb3Store:
         Raises:
             CheckpointError: none, or none intact.
         """
-        damaged: list[str] = []
-        for path in reversed(self.paths()):
-            try:
-                checkpoint = read_sb3_checkpoint(path)
-            except CheckpointError as err:
-                damaged.append(str(err))
-                continue
-            for reason in damaged:
-                warnings.warn(f"{reason}; using the older {path.name}", FelisWarning, stacklevel=2)
-            return path, checkpoint
-        if damaged:
-            raise CheckpointError(
-                f"no intact checkpoint in {self.directory} (the newest: {damaged[0]}); start "
-                "the run afresh with --force"
-            )
-        raise CheckpointError(f"{self.directory.parent} has no checkpoint yet")
+        return self.files.newest_intact(read_sb3_checkpoint)
