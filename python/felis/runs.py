@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING, Any
 
 from felis import atomic
 from felis._core import Agent, CheckpointError, __version__, kernel_name
+from felis.baselines.policy import Sb3Policy, is_sb3_checkpoint, load_policy
+from felis.baselines.settings import is_baseline
 from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore, load_agent
 from felis.config import Config, ConfigError, load_config
 from felis.errors import FelisError
@@ -209,7 +211,7 @@ def env_dims(env: Any) -> tuple[int, int]:
     return int(obs[0]), int(act[0])
 
 
-def check_fits_env(what: Any, agent: Agent, env_id: str, env: Any) -> None:
+def check_fits_env(what: Any, agent: Agent | Sb3Policy, env_id: str, env: Any) -> None:
     """Raises :class:`CheckpointError` unless ``agent`` (of ``what``) fits ``env``'s sizes."""
     obs_dim, act_dim = env_dims(env)
     if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim):
@@ -244,21 +246,27 @@ def check_agent(
 
 def policy_source(
     source: Any, *, kernels: Kernels = "auto"
-) -> tuple[Agent, Config | None, int | None]:
-    """An agent, its run's config and the run's step count at the checkpoint, from an
-    :class:`felis.Agent` (config and steps are ``None``), a run folder (its newest intact
-    checkpoint) or a checkpoint file. A run folder's checkpoint, and a checkpoint file inside
-    a run folder, are checked against the run's config.toml (:func:`check_agent`)."""
+) -> tuple[Agent | Sb3Policy, Config | None, int | None]:
+    """An agent (an SB3 baseline's policy, of such a run), its run's config and the run's step
+    count at the checkpoint, from an :class:`felis.Agent` (config and steps are ``None``), a
+    run folder (its newest intact checkpoint) or a checkpoint file. A run folder's checkpoint,
+    and a checkpoint file inside a run folder, are checked against the run's config.toml
+    (:func:`check_agent`)."""
     if isinstance(source, Agent):
         return source, None, None
     path = Path(source)
     if path.is_dir():
         folder = RunFolder.open(path)
         config = folder.read_config()
+        if is_baseline(config.algorithm):  # an SB3 run: its own checkpoints
+            return load_policy(path / CHECKPOINTS_DIR, config)
         _, agent, meta = folder.load_checkpoint(config, kernels=kernels)
         return agent, config, int(meta["runner"]["steps"])
-    agent, meta = load_agent(path, kernels=kernels)
     folder = RunFolder(path.parent.parent)
+    if is_sb3_checkpoint(path):
+        in_run = path.parent.name == CHECKPOINTS_DIR and folder.config_path.is_file()
+        return load_policy(path, folder.read_config() if in_run else None)
+    agent, meta = load_agent(path, kernels=kernels)
     if path.parent.name == CHECKPOINTS_DIR and folder.config_path.is_file():
         config = folder.read_config()
         check_agent(path, agent, meta, config, folder.config_path)

@@ -23,12 +23,14 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from felis import atomic
 from felis._core import Agent, CheckpointError, default_settings
+from felis.baselines.settings import is_baseline
+from felis.baselines.training import check_installed, resume_baseline, train_baseline
 from felis.checkpoint import CheckpointStore
 from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.errors import FelisWarning
@@ -36,7 +38,10 @@ from felis.progress import Progress
 from felis.runner import MAX_MISS_SHARE, RealTimeClock, Runner, SimulatedClock, Trial
 from felis.runs import RunFolder, TensorBoardLog, TrialLog, check_fits_env, env_dims, versions
 
-__all__ = ["TrainResult", "make_agent", "make_env", "resume", "train"]
+if TYPE_CHECKING:
+    from felis._core import AlgorithmName
+
+__all__ = ["TrainResult", "check_run", "make_agent", "make_env", "resume", "train"]
 
 #: Control periods of a session before felis judges its share of missed deadlines (10 s at
 #: 100 Hz: the first periods include the start-up).
@@ -63,7 +68,7 @@ class TrainResult:
         clock: ``"simulated"`` or ``"real-time"``.
     """
 
-    agent: Agent
+    agent: Agent  # an SB3 baseline's: a felis.baselines.policy.Sb3Policy
     trials: list[Trial]
     run_dir: Path | None
     steps: int
@@ -86,6 +91,13 @@ class TrainResult:
         return self.deadline_misses / self.session_steps if self.session_steps else 0.0
 
     @property
+    def wall_time_per_step(self) -> float:
+        """Wall-clock seconds per control step over this call (NaN without steps)."""
+        if self.session_steps <= 0:
+            return float("nan")
+        return self.session_wall_time / self.session_steps
+
+    @property
     def real_time_factor(self) -> float:
         """Robot seconds per wall second over this call."""
         if self.session_wall_time <= 0:
@@ -100,14 +112,19 @@ def make_env(config: Config) -> Any:
 
 def make_agent(config: Config, env: Any) -> Agent:
     """A new agent for ``env``; a setting out of range raises :class:`ConfigError`."""
+    if is_baseline(config.algorithm):
+        raise ConfigError(
+            f"{config.algorithm} is SB3's learner, not a felis.Agent: felis.train runs it"
+        )
+    algorithm = cast("AlgorithmName", config.algorithm)
     obs_dim, act_dim = env_dims(env)
     settings = config.agent_settings()
     # A learner with bounded actions (sac) acts over the environment's whole Box unless told.
-    if "action_bound" in default_settings(config.algorithm) and "action_bound" not in settings:
+    if "action_bound" in default_settings(algorithm) and "action_bound" not in settings:
         settings["action_bound"] = _action_bound(env)
     try:
         return Agent(
-            config.algorithm,
+            algorithm,
             obs_dim,
             act_dim,
             seed=config.seed,
@@ -116,6 +133,18 @@ def make_agent(config: Config, env: Any) -> Agent:
         )
     except (ValueError, TypeError) as err:
         raise ConfigError(str(err)) from None
+
+
+def check_run(config: Config, env: Any) -> None:
+    """Builds the run's agent for ``env`` (for a baseline: checks that SB3 is installed) and
+    closes ``env``: every error that :func:`train` would raise before writing."""
+    try:
+        if is_baseline(config.algorithm):
+            check_installed()
+        else:
+            make_agent(config, env)
+    finally:
+        env.close()
 
 
 def _action_bound(env: Any) -> float:
@@ -385,6 +414,15 @@ def train(
     """
     config = (config or Config()).replace(**fields) if fields else (config or Config())
     config.validate()
+    options: dict[str, Any] = dict(
+        on_trial_end=on_trial_end,
+        on_checkpoint=on_checkpoint,
+        progress=progress,
+        tensorboard=tensorboard,
+        handle_signals=handle_signals,
+    )
+    if is_baseline(config.algorithm):  # SB3's learners (felis.baselines), in SB3's loop
+        return TrainResult(**train_baseline(config, run_dir=run_dir, force=force, **options))
     env = make_env(config)
     agent = make_agent(config, env)
     config = config.spelt_out(agent.settings)
@@ -393,18 +431,7 @@ def train(
         RunFolder.check_new(run_dir, force=force)
         folder = RunFolder.create(run_dir, force=force)
         folder.write_config(config.to_toml(versions=versions(agent.kernels)))
-    session = _Session(
-        config,
-        env,
-        agent,
-        folder,
-        on_trial_end=on_trial_end,
-        on_checkpoint=on_checkpoint,
-        progress=progress,
-        tensorboard=tensorboard,
-        handle_signals=handle_signals,
-        clock=clock,
-    )
+    session = _Session(config, env, agent, folder, clock=clock, **options)
     return session.run()
 
 
@@ -443,6 +470,14 @@ def resume(
         handle_signals=handle_signals,
         clock=clock,
     )
+    if is_baseline(config.algorithm):
+        if clock is not None:
+            raise ConfigError(f"{config.algorithm} runs in SB3's own loop: give no clock")
+        del session_options["clock"]
+        new_budget = robot_hours is not None or steps is not None
+        return TrainResult(
+            **resume_baseline(folder, config, new_budget=new_budget, **session_options)
+        )
     if not folder.checkpoints().paths():
         # Stopped before its first checkpoint: nothing to lose, so the run starts over.
         warnings.warn(
