@@ -136,6 +136,19 @@ pub struct ReplayStats {
     pub capped: u64,
     /// sum of |z_{i,k}| (|d| for Replaying BAC)
     pub abs_z: f64,
+    /// sum over the replays of ln of the (uncapped) density-ratio product that weighs the last
+    /// term (0 for a sum without terms: the empty product)
+    pub ln_product_last: f64,
+    /// replays with at least one capped term
+    pub capped_replays: u64,
+    /// sum over those replays of the index k of their first capped term
+    pub first_capped_k: u64,
+    /// sum over the replays of the age of tuple i: steps from it to the newest tuple
+    pub age: u64,
+    /// replays whose sum stopped before its K + 1 terms at a trial's end
+    pub stopped_at_trial_end: u64,
+    /// replays whose sum stopped before its K + 1 terms at the newest tuple (inside a trial)
+    pub stopped_at_newest: u64,
 }
 
 /// The database plus the scratch buffers of a replay.
@@ -232,6 +245,13 @@ impl ReplayEngine {
         };
         stats.replays += 1;
         stats.k_drawn += k;
+        stats.age += self.db.newest() - i;
+        if (len as u64) < k.saturating_add(1) {
+            match self.stop_of(i, len, chi) {
+                End::Continues => stats.stopped_at_newest += 1,
+                _ => stats.stopped_at_trial_end += 1,
+            }
+        }
         if len == 0 {
             self.window.len = 0;
             return 0.0;
@@ -258,13 +278,20 @@ impl ReplayEngine {
         // Term k weighs its z by the product up to j = k + chi, capped at b.
         let ln_b = settings.b.ln();
         self.weights.clear();
+        let mut first_capped = None;
         for k in 0..len {
             let ln_p = self.ln_products[(k + chi).min(acted - 1)];
             if ln_p > ln_b {
                 stats.capped += 1;
+                first_capped.get_or_insert(k);
             }
             self.weights.push(ln_p.min(ln_b).exp());
         }
+        if let Some(k) = first_capped {
+            stats.capped_replays += 1;
+            stats.first_capped_k += k as u64;
+        }
+        stats.ln_product_last += self.ln_products[(len - 1 + chi).min(acted - 1)];
 
         estimator.terms(simd, &self.window, &mut self.z);
         let mut sum = 0.0;
@@ -276,6 +303,19 @@ impl ReplayEngine {
         }
         stats.terms += len as u64;
         sum
+    }
+
+    /// How the tuple that stopped a sum of `len` terms from `i` early ends: `Continues` where
+    /// it is the newest tuple inside a trial, else the trial's end (for chi = 1 the tuple after
+    /// the last term where that term is not terminal: its action is the one missing).
+    fn stop_of(&self, i: u64, len: usize, chi: usize) -> End {
+        let last = i + len as u64;
+        let stop = if chi == 0 || (len > 0 && self.db.end(last - 1) == End::Terminal) {
+            last - 1
+        } else {
+            last
+        };
+        self.db.end(stop)
     }
 }
 
@@ -873,6 +913,133 @@ mod tests {
         assert!(
             (got - want).abs() < 1e-9 * (1.0 + want.abs()),
             "{got} vs {want}"
+        );
+    }
+
+    /// A database whose density ratios are known: the actor's output layer is zero, so
+    /// mu(s) = 0 and each tuple's behaviour log-density is set to give ratio e^{ln_ratio[t]}.
+    /// Trials: a terminal tuple at 3, a truncated one at 6, the newest (11) inside a trial.
+    fn known_ratios() -> (ReplayEngine, Mlp, Gaussian, ReplaySettings) {
+        let ln_ratio = [0.5, 0.5, -0.2, 0.1, 0.7, 0.7, 0.7, 0.0, 0.3, 0.2, 0.1, 0.1];
+        let mut rng = Rng::new(3, 0);
+        let actor = Mlp::new(OBS, 4, ACT, &mut rng);
+        let policy = Gaussian { sigma: 0.7 };
+        let mut db = Database::new(100, OBS, ACT);
+        for (t, ln_r) in ln_ratio.iter().enumerate() {
+            let s: Vec<f64> = (0..OBS).map(|_| rng.normal()).collect();
+            let a: Vec<f64> = (0..ACT).map(|_| rng.normal()).collect();
+            let end = match t {
+                3 => End::Terminal,
+                6 => End::Truncated,
+                _ => End::Continues,
+            };
+            let logp = policy.log_density(&a, &[0.0; ACT]) - ln_r;
+            db.push(&s, &a, logp, 1.0, &s, end);
+        }
+        let settings = ReplaySettings {
+            alpha: 0.9,
+            rho: 0.5,
+            b: 0.95f64.exp(), // products above e^0.95 are capped
+            beta_theta: 0.0,
+        };
+        (ReplayEngine::new(db), actor, policy, settings)
+    }
+
+    /// Replays (i, K) one by one; each case's expected statistics are added to `want`.
+    fn replay_cases<E: Estimator>(estimator: &mut E, cases: &[(u64, u64, ReplayStats)]) {
+        let (mut engine, actor, policy, settings) = known_ratios();
+        let (mut got, mut want) = (ReplayStats::default(), ReplayStats::default());
+        for &(i, k, ref case) in cases {
+            let mut one = ReplayStats::default();
+            let simd = Simd::detect();
+            engine.replayed_sum(simd, &actor, &policy, estimator, &settings, i, k, &mut one);
+            let close = (one.ln_product_last - case.ln_product_last).abs() < 1e-12;
+            let one_exact = ReplayStats {
+                ln_product_last: case.ln_product_last,
+                abs_z: case.abs_z,
+                ..one
+            };
+            assert!(close, "i={i} K={k}: ln product {}", one.ln_product_last);
+            assert_eq!(one_exact, *case, "i={i} K={k}");
+            for (g, w) in [(&mut got, &one), (&mut want, case)] {
+                g.replays += w.replays;
+                g.capped_replays += w.capped_replays;
+                g.first_capped_k += w.first_capped_k;
+                g.age += w.age;
+                g.stopped_at_trial_end += w.stopped_at_trial_end;
+                g.stopped_at_newest += w.stopped_at_newest;
+            }
+        }
+        // Totals add up over a learn call's replays.
+        assert_eq!(
+            (got.replays, got.age, got.stopped_at_trial_end, got.stopped_at_newest),
+            (want.replays, want.age, want.stopped_at_trial_end, want.stopped_at_newest)
+        );
+    }
+
+    /// The statistics of one replay from tuple `i` (newest 11) with `k` drawn.
+    #[allow(clippy::too_many_arguments)]
+    fn one(
+        i: u64,
+        k: u64,
+        terms: u64,
+        capped: u64,
+        first_capped: Option<u64>,
+        ln_last: f64,
+        stopped: Option<End>,
+    ) -> (u64, u64, ReplayStats) {
+        let stats = ReplayStats {
+            replays: 1,
+            k_drawn: k,
+            terms,
+            capped,
+            abs_z: 0.0,
+            ln_product_last: ln_last,
+            capped_replays: first_capped.is_some() as u64,
+            first_capped_k: first_capped.unwrap_or(0),
+            age: 11 - i,
+            stopped_at_trial_end: matches!(stopped, Some(End::Terminal | End::Truncated)) as u64,
+            stopped_at_newest: (stopped == Some(End::Continues)) as u64,
+        };
+        (i, k, stats)
+    }
+
+    #[test]
+    fn statistics_count_products_caps_ages_and_early_stops() {
+        // chi = 0: term k weighs by the product of the ratios of i..=i+k.
+        let mut rng = Rng::new(4, 0);
+        let mut bac = ReplayingBac::new(Mlp::new(OBS, 3, 1, &mut rng), 0.9, 0.0);
+        replay_cases(
+            &mut bac,
+            &[
+                // 0..=3 then the terminal tuple: products e^{0.5, 1.0, 0.8, 0.9}
+                one(0, 5, 4, 1, Some(1), 0.9, Some(End::Terminal)),
+                // 4..=6 then the truncated tuple: e^{0.7, 1.4, 2.1}
+                one(4, 10, 3, 2, Some(1), 2.1, Some(End::Truncated)),
+                // the whole K = 1: e^{0.0, 0.3}
+                one(7, 1, 2, 0, None, 0.3, None),
+                // 9..=11, the newest: e^{0.2, 0.3, 0.4}
+                one(9, 8, 3, 0, None, 0.4, Some(End::Continues)),
+                one(11, 0, 1, 0, None, 0.1, None),
+            ],
+        );
+        // chi = 1: term k weighs by the product up to i+k+1; a truncated tuple and the newest
+        // have no next action and end the sum before them.
+        let mut qac = ReplayingQac::new(Mlp::new(OBS + ACT, 3, 1, &mut rng), 0.9, 0.0);
+        replay_cases(
+            &mut qac,
+            &[
+                // 0..=3, terminal: weights e^{1.0, 0.8, 0.9, 0.9} (no next action after 3)
+                one(0, 5, 4, 1, Some(0), 0.9, Some(End::Terminal)),
+                // 4, 5, then 6 is cut: e^{1.4, 2.1}
+                one(4, 10, 2, 2, Some(0), 2.1, Some(End::Truncated)),
+                one(6, 0, 0, 0, None, 0.0, Some(End::Truncated)),
+                // 7, 8 with a_9 known: e^{0.3, 0.5}
+                one(7, 1, 2, 0, None, 0.5, None),
+                // 9, 10; 11 is the newest: e^{0.3, 0.4}
+                one(9, 8, 2, 0, None, 0.4, Some(End::Continues)),
+                one(11, 0, 0, 0, None, 0.0, Some(End::Continues)),
+            ],
         );
     }
 
