@@ -131,6 +131,39 @@ impl Agent {
     pub fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)> {
         self.learner.gaussian_actor()
     }
+    /// The arctan-perceptron critic, for the learners that have one.
+    pub fn critic(&self) -> Option<&Mlp> {
+        self.learner.critic()
+    }
+    /// mu(s) of each of `states` (rows of obs_dim), as rows of act_dim: a batched read of the
+    /// arctan-perceptron actor that leaves the agent as it is.
+    pub fn mean_actions(&self, states: &[f64]) -> Result<Vec<f64>> {
+        let (mlp, _) = self.gaussian_actor().ok_or_else(|| {
+            Error::Usage(format!(
+                "{} has no arctan-perceptron actor",
+                self.algorithm()
+            ))
+        })?;
+        self.check_rows(states)?;
+        let mut f = crate::network::Forward::default();
+        mlp.forward(self.simd, states, &mut f);
+        Ok(f.y[..states.len() / self.obs_dim * self.act_dim].to_vec())
+    }
+    /// V(s) of each of `states` (rows of obs_dim).
+    pub fn values(&self, states: &[f64]) -> Result<Vec<f64>> {
+        self.check_rows(states)?;
+        states.chunks(self.obs_dim).map(|s| self.value(s)).collect()
+    }
+    fn check_rows(&self, states: &[f64]) -> Result<()> {
+        if states.len() % self.obs_dim != 0 {
+            return Err(Error::Input(format!(
+                "states hold {} values, not rows of obs_dim {}",
+                states.len(),
+                self.obs_dim
+            )));
+        }
+        check_vector("states", states, states.len())
+    }
     /// Learned parameters (actor and critic).
     pub fn n_parameters(&self) -> usize {
         self.learner.n_parameters()
@@ -392,6 +425,34 @@ mod tests {
             run(&mut b, 25, |t| (false, t == 12));
             assert_eq!(a.to_bytes(), b.to_bytes(), "{algorithm}");
         }
+    }
+
+    #[test]
+    fn batched_reads_match_one_state_at_a_time_and_change_nothing() {
+        let mut a = agent("replaying-bac");
+        run(&mut a, 60, |t| (t % 20 == 19, false)); // an output layer that is no longer 0
+        let before = a.to_bytes();
+        let states = [0.1, -0.4, 0.9, 1.5, 0.0, -2.0];
+        let (mu, v) = (a.mean_actions(&states).unwrap(), a.values(&states).unwrap());
+        for (row, s) in states.chunks(3).enumerate() {
+            assert_eq!(&mu[row * 2..row * 2 + 2], a.act(s, false).unwrap().as_slice());
+            assert_eq!(v[row], a.value(s).unwrap());
+        }
+        assert!(mu.iter().any(|&m| m != 0.0));
+        assert_eq!(a.to_bytes(), before);
+        assert!(matches!(a.values(&states[..4]), Err(Error::Input(_))));
+        assert!(matches!(
+            agent("sac").mean_actions(&states),
+            Err(Error::Usage(_))
+        ));
+        // Layer norms: the hidden layer's (obs_dim + 1) x hidden weights, then the rest.
+        let critic = a.critic().unwrap();
+        let split = 4 * critic.n_hidden;
+        let by_hand = |w: &[f64]| w.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let (hidden, output) = critic.layer_norms();
+        assert_eq!(hidden, by_hand(&critic.params[..split]));
+        assert_eq!(output, by_hand(&critic.params[split..]));
+        assert!(output > 0.0 && hidden > 0.0);
     }
 
     #[test]

@@ -175,6 +175,9 @@ impl Learner for Bac {
         self.bac.critic.forward(simd, state, &mut f);
         Some(f.y[0])
     }
+    fn critic(&self) -> Option<&Mlp> {
+        Some(&self.bac.critic)
+    }
     fn n_parameters(&self) -> usize {
         self.actor.mlp.params.len() + self.bac.critic.params.len()
     }

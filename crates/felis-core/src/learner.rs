@@ -58,6 +58,10 @@ pub trait Learner: std::fmt::Debug + Send + Sync {
     fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)>;
     /// V(state; v), for the learners whose critic is of the state alone.
     fn value(&self, simd: Simd, state: &[f64]) -> Option<f64>;
+    /// The arctan-perceptron critic, for the learners that have one (for diagnostics).
+    fn critic(&self) -> Option<&Mlp> {
+        None
+    }
     /// Learned parameters (actor and critic).
     fn n_parameters(&self) -> usize;
     /// Whether every learned parameter is finite.

@@ -48,6 +48,14 @@ impl Mlp {
     }
 
     /// Forward pass over the states in `x` (`n_in` values each).
+    /// The Euclidean norms of the hidden layer's and of the output layer's weights (biases
+    /// included).
+    pub fn layer_norms(&self) -> (f64, f64) {
+        let split = (self.n_in + 1) * self.n_hidden;
+        let norm = |w: &[f64]| w.iter().map(|x| x * x).sum::<f64>().sqrt();
+        (norm(&self.params[..split]), norm(&self.params[split..]))
+    }
+
     pub fn forward(&self, simd: Simd, x: &[f64], out: &mut Forward) {
         let batch = x.len() / self.n_in;
         let (hidden, outputs) = (batch * self.n_hidden, batch * self.n_out);

@@ -602,6 +602,9 @@ impl<E: Estimator> Learner for Replaying<E> {
         critic.forward(simd, state, &mut f);
         Some(f.y[0])
     }
+    fn critic(&self) -> Option<&Mlp> {
+        self.estimator.critic()
+    }
     fn n_parameters(&self) -> usize {
         self.actor.mlp.params.len() + self.estimator.critic().map_or(0, |c| c.params.len())
     }
