@@ -414,3 +414,72 @@ def test_a_checkpoint_of_the_first_format_says_what_it_is_and_what_to_do() -> No
     old = Path(__file__).resolve().parents[1] / "crates/felis-core/tests/data/bac-format1.ckpt"
     with pytest.raises(felis.CheckpointError, match="format 1.*by position.*load it with"):
         felis.Agent.load(old)
+
+
+def collect(agent: felis.Agent, steps: int, *, terminal: bool) -> None:
+    """``steps`` transitions without learning: one-step trials, or one trial going on."""
+    rng = np.random.default_rng(4)
+    state = rng.normal(size=agent.obs_dim)
+    for _ in range(steps):
+        agent.act(state)
+        state = rng.normal(size=agent.obs_dim)
+        agent.observe(float(rng.normal()), state, terminal, False)
+
+
+def test_learn_stats_count_early_stops_ages_and_products() -> None:
+    # One replay per call: mean_k is its K and mean_age its age, so each stop is known.
+    for terminal in (True, False):
+        agent = felis.Agent("replaying-bac", 2, 1, seed=3, rho=0.6, database_size=50)
+        collect(agent, 40, terminal=terminal)
+        first = agent.learn(max_replays=1)
+        # The policy has not changed since the data was drawn: every ratio is exactly 1.
+        assert (first["mean_ln_product"], first["capped_share"]) == (0.0, 0.0)
+        ages, stops = [], 0
+        for _ in range(400):
+            s = agent.learn(max_replays=1)
+            k, age = s["mean_k"], s["mean_age"]
+            ages.append(age)
+            if terminal:  # every tuple ends its trial: a sum with K >= 1 stops there
+                assert s["mean_terms"] == 1 and s["trial_end_share"] == (k >= 1)
+                assert s["newest_share"] == 0
+            else:  # one trial: the sum from tuple newest - age stops at the newest if K > age
+                assert s["mean_terms"] == min(k, age) + 1
+                assert s["newest_share"] == (k > age) and s["trial_end_share"] == 0
+            stops += s["trial_end_share"] + s["newest_share"]
+        assert set(ages) <= set(range(40)) and abs(np.mean(ages) - 19.5) < 2.0
+        assert stops > 5, "the cases stopped early were exercised"
+    # Several replays per call: shares and means over them.
+    s = agent.learn(max_replays=200)
+    assert s["replays"] == 200 and 0 < s["newest_share"] < 1 and 10 < s["mean_age"] < 30
+
+
+def test_capped_replays_and_the_first_capped_term() -> None:
+    # A policy moved far from the one that drew the data: most products pass b.
+    settings = {"rho": 0.9, "database_size": 500, "b": 1.05, "sigma": 1.0, "beta_theta": 1e-2}
+    agent = felis.Agent("replaying-bac", 2, 1, seed=3, **settings)
+    collect(agent, 300, terminal=False)
+    agent.learn(max_replays=2000)  # moves the actor
+    s = agent.learn(max_replays=2000)
+    assert 0 < s["capped_replay_share"] <= 1
+    # Each capped replay has at least one capped term, its first at an index it summed.
+    assert s["capped_share"] * s["mean_terms"] >= s["capped_replay_share"]
+    assert 0 <= s["mean_first_capped"] < s["mean_terms"] / s["capped_replay_share"]
+    assert np.isfinite(s["mean_ln_product"]) and s["mean_ln_product"] != 0.0
+
+
+def test_batched_reads_of_the_networks() -> None:
+    agent = small_agent("replaying-bac")
+    train(agent, 300)
+    states = np.array([[0.3], [-0.7], [1.2]])
+    mu = agent.mean_actions(states)
+    assert mu.shape == (3, 1)
+    for row, s in zip(mu, states, strict=True):
+        np.testing.assert_array_equal(row, agent.act(s, explore=False))
+    values = agent.values(states)
+    assert list(values) == [agent.value(s) for s in states]
+    norms = agent.layer_norms()
+    hidden = agent.policy_parameters()["hidden"]
+    assert norms["actor_hidden"] == pytest.approx(np.linalg.norm(hidden), rel=1e-12)
+    assert set(norms) == {"actor_hidden", "actor_output", "critic_hidden", "critic_output"}
+    with pytest.raises(ValueError, match="obs_dim"):
+        agent.values(np.zeros((2, 3)))

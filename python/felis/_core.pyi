@@ -69,13 +69,25 @@ class LearnStats(TypedDict):
     """What one ``learn`` call did: replays done, mean K drawn, mean terms summed (K + 1 unless
     the sum stopped at a trial's end or the newest tuple), the share of terms whose cumulative
     density-ratio product was capped at b, and the mean |z| of the terms (the temporal
-    difference |d| for Replaying BAC, the reward for OLPOMDP)."""
+    difference |d| for Replaying BAC, the reward for OLPOMDP).
+
+    Diagnostics of the same replays: the mean over them of ln of the (uncapped) density-ratio
+    product that weighs the last term (0 for a sum without terms); the share of replays with a
+    capped term and the mean index k of their first capped term (k = 0 the first term); the mean
+    age of the replayed tuple i (steps from it to the newest tuple); the shares of replays whose
+    sum stopped before its K + 1 terms at a trial's end and at the newest tuple."""
 
     replays: int
     mean_k: float
     mean_terms: float
     capped_share: float
     mean_abs_d: float
+    mean_ln_product: float
+    capped_replay_share: float
+    mean_first_capped: float
+    mean_age: float
+    trial_end_share: float
+    newest_share: float
 
 class SettingSchema(TypedDict):
     """One row of the core's settings table: the setting's name, paper symbol and meaning, its
@@ -100,6 +112,14 @@ class AlgorithmSchema(TypedDict):
     doc: str
     replays: bool
     settings: list[SettingName]
+
+class LayerNorms(TypedDict, total=False):
+    """The Euclidean norm of each layer's weights, biases included."""
+
+    actor_hidden: float
+    actor_output: float
+    critic_hidden: float
+    critic_output: float
 
 class PolicyParameters(TypedDict):
     hidden: NDArray[np.float64]
@@ -157,6 +177,13 @@ class Agent:
         """The actor's weights: ``hidden`` (obs_dim + 1, M^A) with the bias input last, and
         ``output`` (act_dim, M^A + 1) with the bias last; mu(s) = output @ [atan([s, 1] @
         hidden), 1]."""
+    def mean_actions(self, states: NDArray[np.float64]) -> NDArray[np.float64]:
+        """mu(s) of each row of ``states`` (n, obs_dim), as (n, act_dim); changes nothing."""
+    def values(self, states: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The critic's V(s) of each row of ``states`` (n, obs_dim)."""
+    def layer_norms(self) -> LayerNorms:
+        """The norm of each layer's weights: the actor's, and the critic's where it is an arctan
+        perceptron."""
     @property
     def algorithm(self) -> AlgorithmName: ...
     @property

@@ -435,7 +435,10 @@ mod tests {
         let states = [0.1, -0.4, 0.9, 1.5, 0.0, -2.0];
         let (mu, v) = (a.mean_actions(&states).unwrap(), a.values(&states).unwrap());
         for (row, s) in states.chunks(3).enumerate() {
-            assert_eq!(&mu[row * 2..row * 2 + 2], a.act(s, false).unwrap().as_slice());
+            assert_eq!(
+                &mu[row * 2..row * 2 + 2],
+                a.act(s, false).unwrap().as_slice()
+            );
             assert_eq!(v[row], a.value(s).unwrap());
         }
         assert!(mu.iter().any(|&m| m != 0.0));

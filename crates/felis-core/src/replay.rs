@@ -975,8 +975,18 @@ mod tests {
         }
         // Totals add up over a learn call's replays.
         assert_eq!(
-            (got.replays, got.age, got.stopped_at_trial_end, got.stopped_at_newest),
-            (want.replays, want.age, want.stopped_at_trial_end, want.stopped_at_newest)
+            (
+                got.replays,
+                got.age,
+                got.stopped_at_trial_end,
+                got.stopped_at_newest
+            ),
+            (
+                want.replays,
+                want.age,
+                want.stopped_at_trial_end,
+                want.stopped_at_newest
+            )
         );
     }
 

@@ -2,7 +2,8 @@
 use felis_core::settings::{Kind, TABLE};
 use felis_core::{Agent, Algorithm, Error, ReplayStats, Settings, Simd};
 use numpy::{
-    PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods,
+    PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArray,
+    PyUntypedArrayMethods,
 };
 use pyo3::create_exception;
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyTypeError, PyValueError};
@@ -65,6 +66,17 @@ fn read_vector(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
     })
 }
 
+/// The rows of a 2-D float64 array of `width` columns, flattened.
+fn read_rows(a: &PyReadonlyArray2<'_, f64>, width: usize) -> PyResult<(usize, Vec<f64>)> {
+    let shape = a.shape();
+    if shape[1] != width {
+        return Err(PyValueError::new_err(format!(
+            "states must have obs_dim = {width} columns, got shape {shape:?}"
+        )));
+    }
+    Ok((shape[0], a.as_array().iter().copied().collect()))
+}
+
 fn parse_kernels(kernels: &str) -> PyResult<Simd> {
     Simd::choose(kernels).ok_or_else(|| {
         let [auto, levels @ ..] = Simd::CHOICES;
@@ -103,6 +115,19 @@ fn stats_dict<'py>(py: Python<'py>, s: &ReplayStats) -> PyResult<Bound<'py, PyDi
     d.set_item("mean_terms", per(s.terms as f64, s.replays))?;
     d.set_item("capped_share", per(s.capped as f64, s.terms))?;
     d.set_item("mean_abs_d", per(s.abs_z, s.terms))?;
+    d.set_item("mean_ln_product", per(s.ln_product_last, s.replays))?;
+    let capped_replays = per(s.capped_replays as f64, s.replays);
+    d.set_item("capped_replay_share", capped_replays)?;
+    d.set_item(
+        "mean_first_capped",
+        per(s.first_capped_k as f64, s.capped_replays),
+    )?;
+    d.set_item("mean_age", per(s.age as f64, s.replays))?;
+    d.set_item(
+        "trial_end_share",
+        per(s.stopped_at_trial_end as f64, s.replays),
+    )?;
+    d.set_item("newest_share", per(s.stopped_at_newest as f64, s.replays))?;
     Ok(d)
 }
 
@@ -255,6 +280,43 @@ impl PyAgent {
         d.set_item("hidden", hidden)?;
         d.set_item("output", output)?;
         d.set_item("sigma", policy.sigma)?;
+        Ok(d)
+    }
+
+    /// mu(s) of each row of `states` (n, obs_dim), as (n, act_dim); changes nothing.
+    fn mean_actions<'py>(
+        &self,
+        py: Python<'py>,
+        states: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let (rows, flat) = read_rows(&states, self.inner.obs_dim())?;
+        let mu = self.inner.mean_actions(&flat).map_err(to_py)?;
+        Ok(PyArray1::from_vec(py, mu).reshape([rows, self.inner.act_dim()])?)
+    }
+
+    /// V(s) of each row of `states` (n, obs_dim).
+    fn values<'py>(
+        &self,
+        py: Python<'py>,
+        states: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (_, flat) = read_rows(&states, self.inner.obs_dim())?;
+        let v = self.inner.values(&flat).map_err(to_py)?;
+        Ok(PyArray1::from_vec(py, v))
+    }
+
+    /// The Euclidean norm of each layer's weights (biases included): actor_hidden,
+    /// actor_output, and critic_hidden, critic_output for the learners with such a critic.
+    fn layer_norms<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        let actor = self.inner.gaussian_actor().map(|(mlp, _)| mlp);
+        for (name, net) in [("actor", actor), ("critic", self.inner.critic())] {
+            if let Some(net) = net {
+                let (hidden, output) = net.layer_norms();
+                d.set_item(format!("{name}_hidden"), hidden)?;
+                d.set_item(format!("{name}_output"), output)?;
+            }
+        }
         Ok(d)
     }
 
