@@ -46,6 +46,7 @@ FIELDS = {
     "clock": st.sampled_from(CLOCKS),
     "checkpoint_minutes": _POSITIVE,
     "keep_checkpoints": st.integers(1, 2**63 - 1),
+    "diagnose_every": st.integers(0, 2**63 - 1),
     "kernels": st.sampled_from(["auto", "baseline"]),
     "settings": st.dictionaries(
         st.sampled_from(sorted(SETTINGS)),

@@ -87,6 +87,8 @@ class Config:
         steps: Budget in control steps, instead of ``robot_hours``.
         checkpoint_minutes: Robot minutes between periodic checkpoints.
         keep_checkpoints: How many of the latest checkpoints to keep.
+        diagnose_every: Trials between diagnoses of the networks in diagnostics.csv (0: never;
+            :mod:`felis.diagnostics`).
         kernels: Caps the Rust kernels used (``"auto"``: the fastest the CPU runs).
         settings: Learner settings that differ from the paper's (see :data:`SETTINGS`).
         env_options: Keyword arguments of the environment's constructor.
@@ -100,6 +102,7 @@ class Config:
     steps: int | None = None
     checkpoint_minutes: float = 10.0
     keep_checkpoints: int = 3
+    diagnose_every: int = 10
     kernels: Kernels = "auto"
     settings: dict[str, float] = field(default_factory=dict)
     env_options: dict[str, Any] = field(default_factory=dict)
@@ -135,6 +138,14 @@ class Config:
         if not isinstance(self.keep_checkpoints, int) or self.keep_checkpoints < 1:
             raise ConfigError(
                 f"keep_checkpoints must be a whole number >= 1, got {self.keep_checkpoints!r}"
+            )
+        if (
+            not isinstance(self.diagnose_every, int)
+            or isinstance(self.diagnose_every, bool)
+            or self.diagnose_every < 0
+        ):
+            raise ConfigError(
+                f"diagnose_every must be a whole number >= 0, got {self.diagnose_every!r}"
             )
         for name in self.settings:
             if name not in SETTINGS:

@@ -38,6 +38,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from felis import atomic
+from felis.diagnostics import NetworkProbe, ReplaySums
 
 __all__ = [
     "MAX_MISS_SHARE",
@@ -87,6 +88,8 @@ class Trial:
     deadline_misses: int = 0  # real-time clock: control periods whose work overran
     terms: dict[str, float] = field(default_factory=dict)
     replays_due: int = 0  # nu(t) summed over the trial's steps (not a CSV column)
+    #: the row of diagnostics.csv (felis.diagnostics) but its first two columns
+    diagnostics: dict[str, float] = field(default_factory=dict)
 
     def row(self) -> dict[str, Any]:
         """The CSV row: the fields, with each reward term as a column of its own."""
@@ -94,9 +97,15 @@ class Trial:
         out.update(self.terms)
         return out
 
+    def diagnostics_row(self) -> dict[str, Any]:
+        """The row of diagnostics.csv (a network column left out is an empty cell)."""
+        return {"trial": self.trial, "robot_time": self.robot_time, **self.diagnostics}
+
 
 #: The CSV columns every run has, in order; reward-term columns follow.
-TRIAL_COLUMNS = tuple(f.name for f in fields(Trial) if f.name not in ("terms", "replays_due"))
+TRIAL_COLUMNS = tuple(
+    f.name for f in fields(Trial) if f.name not in ("terms", "replays_due", "diagnostics")
+)
 
 
 def trial_rows(trials: Sequence[Trial]) -> tuple[list[str], list[dict[str, Any]]]:
@@ -369,11 +378,13 @@ class _Learned:
     terms: float = 0.0  # terms summed over the replays
     capped_terms: float = 0.0  # of those, terms whose density-ratio product was capped
     abs_d_sum: float = 0.0  # of |d| (or |z|) over the terms
+    diagnosed: ReplaySums = field(default_factory=ReplaySums)  # diagnostics.csv's sums
 
     def add(self, stats: dict[str, Any]) -> int:
         """Adds a learn() call's diagnostics; returns its replays."""
         n = stats["replays"]
         if n:
+            self.diagnosed.add(stats)
             terms = stats["mean_terms"] * n
             self.replays += n
             self.k_sum += stats["mean_k"] * n
@@ -413,6 +424,8 @@ class Runner:
         on_trial_end: Called with each :class:`Trial` as it ends; returning ``False`` stops the
             run after that step.
         start_wall_time: Wall-clock seconds already spent (a resumed run's).
+        diagnose_every: Trials between diagnoses of the networks (:mod:`felis.diagnostics`;
+            0: never). Each trial's :attr:`Trial.diagnostics` holds the replay diagnostics.
     """
 
     def __init__(
@@ -424,6 +437,7 @@ class Runner:
         seed: int | None = 0,
         on_trial_end: Callable[[Trial], bool | None] | None = None,
         start_wall_time: float = 0.0,
+        diagnose_every: int = 10,
     ) -> None:
         if isinstance(clock, str):
             if clock == "simulated":
@@ -461,6 +475,7 @@ class Runner:
         self._has_speed = False
         self._term_count = 0
         self._getter: Callable[[dict[str, Any]], tuple[float, ...]] | None = None
+        self._probe = NetworkProbe(diagnose_every, _action_scale(env))
         self._reset_trial()
 
     # ------------------------------------------------------------------------------------
@@ -478,6 +493,8 @@ class Runner:
         self._rewards: list[float] = []
         self._rows: list[tuple[float, ...]] = []  # per step: the reward terms, then the speed
         self._learned = _Learned()
+        # the trial's states, kept only for a diagnosis of the networks at its end
+        self._states: list[np.ndarray] | None = [] if self._probe.records(self.trials + 1) else None
         self._misses = 0
         self._due_from = self._pacing.due  # the pacing's count at the trial's start
 
@@ -510,7 +527,9 @@ class Runner:
         self._has_speed = speed is not None
         self._term_count = len(terms)
 
-    def _end_trial(self, started: float, now: Callable[[], float]) -> bool:
+    def _end_trial(
+        self, started: float, now: Callable[[], float], next_obs: Any, terminal: bool
+    ) -> bool:
         rewards, n = self._rewards, len(self._rewards)
         columns = list(zip(*self._rows, strict=True)) if self._rows else []
         keys = self._term_keys or ()
@@ -519,6 +538,18 @@ class Runner:
         learned = self._learned
         replays, terms_sum = learned.replays, learned.terms
         self.trials += 1
+        diagnostics = learned.diagnosed.means()
+        if self._states is not None:
+            diagnostics.update(
+                self._probe.diagnose(
+                    self.agent,
+                    self.trials,
+                    np.array(self._states, dtype=np.float64),
+                    rewards,
+                    np.asarray(next_obs, dtype=np.float64),
+                    terminal,
+                )
+            )
         trial = Trial(
             trial=self.trials,
             robot_time=self.steps * self.dt,
@@ -533,6 +564,7 @@ class Runner:
             deadline_misses=self._misses,
             terms=terms,
             replays_due=self._pacing.due - self._due_from,
+            diagnostics=diagnostics,
         )
         self._reset_trial()
         if self.on_trial_end is not None and self.on_trial_end(trial) is False:
@@ -591,7 +623,9 @@ class Runner:
             if late:
                 total_misses += 1
                 self._misses += 1
-            obs = self._book_step(reward, info, bool(terminal or truncated), next_obs, started, now)
+            obs = self._book_step(
+                obs, reward, info, bool(terminal), bool(truncated), next_obs, started, now
+            )
             if self.stop_requested:
                 break
         self._obs = obs
@@ -615,9 +649,11 @@ class Runner:
 
     def _book_step(
         self,
+        obs: Any,
         reward: float,
         info: dict[str, Any],
-        ends_trial: bool,
+        terminal: bool,
+        truncated: bool,
         next_obs: Any,
         started: float,
         now: Callable[[], float],
@@ -628,9 +664,11 @@ class Runner:
             self._keys_from(info)
         self._rewards.append(reward)
         self._rows.append(self._getter(info))  # type: ignore[misc]
+        if self._states is not None:
+            self._states.append(np.array(obs, dtype=np.float64))
         self.steps += 1
-        if ends_trial:
-            self._end_trial(started, now)
+        if terminal or truncated:
+            self._end_trial(started, now, next_obs, terminal)
             return self._reset()
         return next_obs
 
@@ -648,6 +686,9 @@ class Runner:
             "rewards": [float(r) for r in self._rewards],
             "rows": [[float(x) for x in row] for row in self._rows],
             "learned": self._learned.as_list(),
+            "learned_diagnostics": list(self._learned.diagnosed.sums),
+            "states": None if self._states is None else np.array(self._states, dtype=np.float64),
+            "probe": self._probe.snapshot(),
             "misses": self._misses,
             "replays_due": self._pacing.due - self._due_from,
             "term_keys": None if self._term_keys is None else list(self._term_keys),
@@ -664,6 +705,12 @@ class Runner:
         self._rewards = [float(r) for r in snapshot["rewards"]]
         self._rows = [tuple(row) for row in snapshot["rows"]]
         self._learned = _Learned.from_list(snapshot["learned"])
+        # What a checkpoint of felis before the diagnostics lacks starts afresh.
+        if "learned_diagnostics" in snapshot:
+            self._learned.diagnosed = ReplaySums(snapshot["learned_diagnostics"])
+        self._probe.restore(snapshot.get("probe"))
+        states = snapshot.get("states")
+        self._states = None if states is None else list(np.asarray(states, dtype=np.float64))
         self._misses = int(snapshot["misses"])
         self._due_from = self._pacing.due - int(snapshot.get("replays_due", 0))
         self._pacing.replay_cost = float(snapshot.get("replay_cost", 0.0))
@@ -672,6 +719,17 @@ class Runner:
             self._term_keys, self._speed_key, self._getter = None, None, None
         else:
             self._set_keys(tuple(keys), snapshot["speed_key"])
+
+
+def _action_scale(env: Any) -> float:
+    """The largest finite bound of ``env``'s action space (NaN if it has none)."""
+    space = getattr(env, "action_space", None)
+    try:
+        bounds = np.abs(np.concatenate([space.low, space.high]))  # type: ignore[union-attr]
+    except (AttributeError, TypeError, ValueError):
+        return math.nan
+    bound = float(np.max(bounds)) if bounds.size else math.nan
+    return bound if math.isfinite(bound) and bound > 0 else math.nan
 
 
 def run(

@@ -5,12 +5,13 @@
     runs/replaying-bac-HalfCheetah-v0-seed0/
         config.toml        the full configuration, the versions and the seed (felis.config)
         trials.csv         one row per trial (felis.runner.Trial), written as each trial ends
+        diagnostics.csv    one row per trial of the learner's diagnostics (felis.diagnostics)
         checkpoints/       step-<step>.ckpt, the last few (felis.checkpoint)
         tensorboard/       TensorBoard scalars per trial, if tensorboardX is installed
 
-On resume the logs are rolled back to the checkpoint: ``trials.csv`` is cut after the
-checkpoint's trial count, and TensorBoard is told to purge the later events, so the logs read as
-if the run had never stopped.
+On resume the logs are rolled back to the checkpoint: ``trials.csv`` and ``diagnostics.csv``
+are cut after the checkpoint's trial count, and TensorBoard is told to purge the later events,
+so the logs read as if the run had never stopped.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import platform
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,6 +31,7 @@ from felis import atomic
 from felis._core import Agent, CheckpointError, __version__, kernel_name
 from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore, load_agent
 from felis.config import Config, ConfigError, load_config
+from felis.diagnostics import DIAGNOSTIC_COLUMNS
 from felis.errors import FelisError
 from felis.runner import TRIAL_COLUMNS, Trial
 
@@ -42,6 +45,7 @@ __all__ = [
     "check_agent",
     "check_fits_env",
     "default_run_dir",
+    "diagnostics_log",
     "env_dims",
     "policy_source",
     "versions",
@@ -50,6 +54,7 @@ __all__ = [
 _PACKAGE = Path(__file__).parent  # felis' own folder
 CONFIG_FILE = "config.toml"
 TRIALS_FILE = "trials.csv"
+DIAGNOSTICS_FILE = "diagnostics.csv"
 
 
 def default_run_dir(config: Config, root: str | Path = "runs") -> Path:
@@ -122,6 +127,7 @@ class RunFolder:
         self.path = Path(path)
         self.config_path = self.path / CONFIG_FILE
         self.trials_path = self.path / TRIALS_FILE
+        self.diagnostics_path = self.path / DIAGNOSTICS_FILE
         self.tensorboard_path = self.path / "tensorboard"
 
     @classmethod
@@ -271,16 +277,26 @@ _LOG_ADVICE = "restore the file from a copy, or start the run afresh with --forc
 
 
 class TrialLog:
-    """``trials.csv``, a row appended and flushed as each trial ends.
+    """``trials.csv`` (or ``diagnostics.csv``), a row appended and flushed as each trial ends.
 
     Args:
         path: The CSV file.
         keep_rows: ``None`` starts a new file; a number continues an existing one, cut after
             that many rows (the trials of the checkpoint being resumed).
+        columns: The columns every row has, first; the header is the first row's keys.
+        row: A trial's row.
     """
 
-    def __init__(self, path: str | Path, *, keep_rows: int | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        keep_rows: int | None = None,
+        columns: tuple[str, ...] = TRIAL_COLUMNS,
+        row: Callable[[Trial], dict[str, Any]] = Trial.row,
+    ) -> None:
         self.path = Path(path)
+        self._columns, self._row = columns, row
         self._header: list[str] | None = None
         if keep_rows is None:
             self.path.write_text("", encoding="utf-8")
@@ -289,7 +305,7 @@ class TrialLog:
         self._file = open(self.path, "a", newline="", encoding="utf-8")  # noqa: SIM115
         self._writer: Any = None
         if self._header is not None:
-            self._writer = csv.DictWriter(self._file, fieldnames=self._header)
+            self._writer = csv.DictWriter(self._file, fieldnames=self._header, restval="")
 
     def _truncate(self, rows: int) -> None:
         try:
@@ -320,20 +336,20 @@ class TrialLog:
         except csv.Error as err:
             raise ConfigError(f"{self.path} is damaged ({err}); {_LOG_ADVICE}") from None
         header = table[0] if table else []
-        if tuple(header[: len(TRIAL_COLUMNS)]) != TRIAL_COLUMNS:
+        if tuple(header[: len(self._columns)]) != self._columns:
             raise ConfigError(
                 f"{self.path} has a damaged header (it must start with "
-                f"{','.join(TRIAL_COLUMNS[:3])},...); {_LOG_ADVICE}"
+                f"{','.join(self._columns[:3])},...); {_LOG_ADVICE}"
             )
         for number, row in enumerate(table[1:], 1):
             if len(row) != len(header) or row[0] != str(number):
                 raise ConfigError(f"{self.path}: row {number} is damaged; {_LOG_ADVICE}")
 
     def append(self, trial: Trial) -> None:
-        row = trial.row()
+        row = self._row(trial)
         if self._writer is None:
-            self._header = [*TRIAL_COLUMNS, *trial.terms]
-            self._writer = csv.DictWriter(self._file, fieldnames=self._header)
+            self._header = [*self._columns, *(k for k in row if k not in self._columns)]
+            self._writer = csv.DictWriter(self._file, fieldnames=self._header, restval="")
             self._writer.writeheader()
         self._writer.writerow(row)
         self._file.flush()
@@ -345,6 +361,13 @@ class TrialLog:
 
     def close(self) -> None:
         self._file.close()
+
+
+def diagnostics_log(path: str | Path, *, keep_rows: int | None = None) -> TrialLog:
+    """``diagnostics.csv``: :data:`felis.diagnostics.DIAGNOSTIC_COLUMNS`, a row per trial."""
+    return TrialLog(
+        path, keep_rows=keep_rows, columns=DIAGNOSTIC_COLUMNS, row=Trial.diagnostics_row
+    )
 
 
 class TensorBoardLog:
@@ -386,6 +409,7 @@ class TensorBoardLog:
             "time/deadline_misses": trial.deadline_misses,
         }
         values.update({f"reward_terms/{k}": v for k, v in trial.terms.items()})
+        values.update({f"diagnostics/{k}": v for k, v in trial.diagnostics.items()})
         for tag, value in values.items():
             self._writer.add_scalar(tag, float(value), trial.trial)
 

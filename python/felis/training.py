@@ -34,7 +34,15 @@ from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.errors import FelisWarning
 from felis.progress import Progress
 from felis.runner import MAX_MISS_SHARE, RealTimeClock, Runner, SimulatedClock, Trial
-from felis.runs import RunFolder, TensorBoardLog, TrialLog, check_fits_env, env_dims, versions
+from felis.runs import (
+    RunFolder,
+    TensorBoardLog,
+    TrialLog,
+    check_fits_env,
+    diagnostics_log,
+    env_dims,
+    versions,
+)
 
 __all__ = ["TrainResult", "make_agent", "make_env", "resume", "train"]
 
@@ -176,12 +184,14 @@ class _Session:
             seed=config.seed,
             on_trial_end=self._on_trial_end,
             start_wall_time=start_wall,
+            diagnose_every=config.diagnose_every,
         )
         self.dt = self.runner.dt
         self.total = config.total_steps(self.dt)
         self.every = max(1, int(round(config.checkpoint_minutes * 60.0 / self.dt)))
         self.store: CheckpointStore | None = None
         self.log: TrialLog | None = None
+        self.diagnostics: TrialLog | None = None
         self.tb: TensorBoardLog | None = None
         if resume_meta is not None:
             self._restore(resume_meta)
@@ -189,6 +199,9 @@ class _Session:
             self.store = folder.checkpoints(keep=config.keep_checkpoints)
             kept = self.runner.trials if resume_meta is not None else None
             self.log = TrialLog(folder.trials_path, keep_rows=kept)
+            # A run of a felis before the diagnostics goes on without them.
+            if resume_meta is None or folder.diagnostics_path.is_file():
+                self.diagnostics = diagnostics_log(folder.diagnostics_path, keep_rows=kept)
             if resume_meta is not None:
                 self.store.discard_after(self.runner.steps)
             use_tb = tensorboard is True or (tensorboard == "auto" and TensorBoardLog.available())
@@ -230,8 +243,9 @@ class _Session:
     # ----------------------------------------------------------------------------------
     def _on_trial_end(self, trial: Trial) -> bool | None:
         self.trials.append(trial)
-        if self.log is not None:
-            self.log.append(trial)
+        for log in (self.log, self.diagnostics):
+            if log is not None:
+                log.append(trial)
         if self.tb is not None:
             self.tb.add_trial(trial)
         self.progress.on_trial(trial)
@@ -247,8 +261,9 @@ class _Session:
         if self.store is None:
             return
         runner = self.runner
-        if self.log is not None:
-            self.log.sync()
+        for log in (self.log, self.diagnostics):
+            if log is not None:
+                log.sync()
         if self.tb is not None:
             self.tb.flush()
         meta = {
@@ -319,8 +334,9 @@ class _Session:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
             self.progress.close()
-            if self.log is not None:
-                self.log.close()
+            for log in (self.log, self.diagnostics):
+                if log is not None:
+                    log.close()
             if self.tb is not None:
                 self.tb.close()
         return TrainResult(

@@ -145,14 +145,27 @@ impl Agent {
             ))
         })?;
         self.check_rows(states)?;
-        let mut f = crate::network::Forward::default();
-        mlp.forward(self.simd, states, &mut f);
-        Ok(f.y[..states.len() / self.obs_dim * self.act_dim].to_vec())
+        Ok(Self::forward_rows(self.simd, mlp, states))
     }
     /// V(s) of each of `states` (rows of obs_dim).
     pub fn values(&self, states: &[f64]) -> Result<Vec<f64>> {
         self.check_rows(states)?;
-        states.chunks(self.obs_dim).map(|s| self.value(s)).collect()
+        self.value(&vec![0.0; self.obs_dim])?; // refuses learners without V(s)
+        match self.learner.critic() {
+            Some(critic) => Ok(Self::forward_rows(self.simd, critic, states)),
+            None => states.chunks(self.obs_dim).map(|s| self.value(s)).collect(),
+        }
+    }
+    /// `net` over rows of states, in batches of about a replay's window (a whole trial's 500
+    /// rows in one batch measured 2-3x slower per row).
+    fn forward_rows(simd: Simd, net: &Mlp, states: &[f64]) -> Vec<f64> {
+        let mut f = crate::network::Forward::default();
+        let mut out = Vec::with_capacity(states.len() / net.n_in * net.n_out);
+        for batch in states.chunks(32 * net.n_in) {
+            net.forward(simd, batch, &mut f);
+            out.extend_from_slice(&f.y[..batch.len() / net.n_in * net.n_out]);
+        }
+        out
     }
     fn check_rows(&self, states: &[f64]) -> Result<()> {
         if states.len() % self.obs_dim != 0 {
