@@ -52,6 +52,7 @@ def test_train_writes_a_run_folder(run_dir: Path, capsys) -> None:
     assert sorted(p.name for p in run_dir.iterdir() if p.name != "tensorboard") == [
         "checkpoints",
         "config.toml",
+        "diagnostics.csv",
         "trials.csv",
     ]
     assert len(csv_rows(run_dir / "trials.csv")) == 2

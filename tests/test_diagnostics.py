@@ -151,3 +151,27 @@ def test_the_runner_keeps_states_only_for_the_trials_it_diagnoses() -> None:
         kept.append(runner._states is not None)
         runner.run(1)
     assert kept == [True, False, True, False, False, True, False]
+
+
+def test_plot_draws_the_diagnostics_against_robot_hours(tmp_path: Path) -> None:
+    from felis.cli import main
+    from felis.plots import DIAGNOSTICS, learning_curves
+
+    run_dir = tmp_path / "run"
+    felis.train(steps=2000, run_dir=run_dir, settings=FAST, diagnose_every=2, tensorboard=False)
+    out = tmp_path / "diagnostics.png"
+    assert main(["plot", str(run_dir), "--diagnostics", "-o", str(out), "--window", "2"]) == 0
+    assert out.read_bytes()[:4] == b"\x89PNG"
+    fig = learning_curves([run_dir], x="robot-hours", y=DIAGNOSTICS, window=2, diagnostics=True)
+    shown = [ax for ax in fig.axes if ax.get_visible()]
+    assert [ax.get_ylabel() for ax in shown][:2] == [
+        "mean ln product (last term)",
+        "share of replays capped",
+    ]
+    assert len(shown) == len(DIAGNOSTICS)
+    rows = read(run_dir / "diagnostics.csv")
+    # A network column: one point per diagnosed trial, at its robot hours.
+    (line,) = shown[DIAGNOSTICS.index("critic_abs_error")].get_lines()
+    hours = [float(r["robot_time"]) / 3600 for r in rows if r["critic_abs_error"]]
+    np.testing.assert_allclose(line.get_xdata(), hours)
+    assert len(hours) == len(rows) // 2

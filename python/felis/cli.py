@@ -32,7 +32,7 @@ from felis.evaluation import evaluate
 from felis.experiments import reproduce
 from felis.export import export_policy
 from felis.pictures import render_trial
-from felis.plots import learning_curves
+from felis.plots import DIAGNOSTICS, learning_curves
 
 if TYPE_CHECKING:
     from felis._core import AlgorithmName
@@ -295,14 +295,22 @@ def _add_others(sub: Any) -> None:
         help="the picture to write (default learning-curve.png)",
     )
     p.add_argument(
-        "--x", choices=("trial", "robot-hours"), default="trial", help="x axis (default trial)"
+        "--x",
+        choices=("trial", "robot-hours"),
+        help="x axis (default trial; robot-hours with --diagnostics)",
     )
     p.add_argument(
         "--y",
         nargs="+",
-        default=["mean_reward", "mean_speed"],
         metavar="COLUMN",
-        help="CSV columns, one panel each (default mean_reward mean_speed)",
+        help="CSV columns, one panel each (default mean_reward mean_speed; with --diagnostics "
+        "every column of diagnostics.csv)",
+    )
+    p.add_argument(
+        "--diagnostics",
+        action="store_true",
+        help="plot the runs' diagnostics.csv (replay statistics, weight norms, saturation, "
+        "policy drift, the critic's error) instead of trials.csv",
     )
     p.add_argument(
         "--window",
@@ -541,13 +549,15 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    default_y = DIAGNOSTICS if args.diagnostics else ("mean_reward", "mean_speed")
     fig = learning_curves(
         args.sources,
-        x=args.x,
-        y=args.y,
+        x=args.x or ("robot-hours" if args.diagnostics else "trial"),
+        y=args.y or default_y,
         window=args.window,
         labels=args.labels,
         title=args.title,
+        diagnostics=args.diagnostics,
     )
     output = Path(args.output)
     if output.suffix.lower() not in (".png", ".pdf", ".svg"):

@@ -12,10 +12,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from felis.errors import FelisError
-from felis.trials import load_trials, moving_average
+import numpy as np
 
-__all__ = ["X_AXES", "learning_curves"]
+from felis.diagnostics import DIAGNOSTIC_COLUMNS
+from felis.errors import FelisError
+from felis.trials import load_diagnostics, load_trials, moving_average
+
+__all__ = ["DIAGNOSTICS", "X_AXES", "learning_curves"]
+
+#: The columns ``felis plot --diagnostics`` draws by default: all of diagnostics.csv's.
+DIAGNOSTICS = DIAGNOSTIC_COLUMNS[2:]
 
 #: x-axis choices: the CSV column and its label.
 X_AXES = {
@@ -31,6 +37,16 @@ _LABELS = {
     "mean_k": "mean K",
     "replays": "replays per trial",
     "deadline_misses": "deadline misses per trial",
+    "mean_ln_product": "mean ln product (last term)",
+    "capped_replay_share": "share of replays capped",
+    "mean_first_capped": "first capped term k",
+    "mean_age": "age of replayed tuple (steps)",
+    "trial_end_share": "share stopped at a trial end",
+    "newest_share": "share stopped at the newest",
+    "critic_error": "mean V(s) - G",
+    "critic_abs_error": "mean |V(s) - G|",
+    "policy_drift": "policy drift mean |dmu|",
+    "saturation": "share of |mu| > action bound",
 }
 
 
@@ -42,8 +58,13 @@ def learning_curves(
     window: int = 100,
     labels: Sequence[str] | None = None,
     title: str | None = None,
+    diagnostics: bool = False,
 ) -> Any:
     """A matplotlib Figure with one panel per ``y`` column and one curve per source.
+
+    With ``diagnostics`` the columns come from the runs' ``diagnostics.csv``; those measured
+    every few trials (the networks') are averaged over their own points, as many as fall in
+    ``window`` trials.
 
     Args:
         sources: Run folders or per-trial CSV files.
@@ -62,25 +83,38 @@ def learning_curves(
         raise FelisError("plot needs at least one run folder or CSV file")
     if labels is not None and len(labels) != len(sources):
         raise FelisError(f"{len(labels)} labels for {len(sources)} runs")
-    runs = [load_trials(s) for s in sources]
+    runs = [(load_diagnostics if diagnostics else load_trials)(s) for s in sources]
     shown = [c for c in y if any(c in cols for _, cols in runs)]
     missing = [c for c in y if c not in shown]
     if not shown:
         raise FelisError(f"none of the columns {', '.join(y)} is in the runs")
     x_key, x_label = X_AXES[x]
-    fig = Figure(figsize=(7.5, 2.6 * len(shown) + 0.6), layout="constrained")
+    across = 2 if len(shown) > 4 else 1  # many diagnostics: two panels a row
+    down = -(-len(shown) // across)
+    fig = Figure(figsize=(7.5 * across, 2.3 * down + 0.6), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(len(shown), 1, sharex=True, squeeze=False)[:, 0]
+    grid = fig.subplots(down, across, sharex=True, squeeze=False)
+    for ax in grid.flat[len(shown) :]:
+        ax.set_visible(False)
+    axes = list(grid.flat[: len(shown)])
     for i, (label, cols) in enumerate(runs):
         xs = cols[x_key] / 3600.0 if x_key == "robot_time" else cols[x_key]
         name = labels[i] if labels is not None else label
         for ax, column in zip(axes, shown, strict=True):
             if column in cols:
-                ax.plot(xs, moving_average(cols[column], window), label=name, linewidth=1.4)
+                curve = (
+                    _curve(xs, cols[column], window)
+                    if diagnostics
+                    else (xs, moving_average(cols[column], window))
+                )
+                ax.plot(*curve, label=name, linewidth=1.4)
     for ax, column in zip(axes, shown, strict=True):
         ax.set_ylabel(_LABELS.get(column, column))
         ax.grid(True, alpha=0.3)
-    axes[-1].set_xlabel(x_label)
+    for column_axes in grid.T:  # the x axis under each column's lowest panel
+        lowest = [ax for ax in column_axes if ax.get_visible()][-1]
+        lowest.set_xlabel(x_label)
+        lowest.xaxis.set_tick_params(labelbottom=True)
     if len(runs) > 1:
         axes[0].legend(fontsize=8)
     caption = title or f"learning curves (each point averages {window} trials)"
@@ -88,3 +122,13 @@ def learning_curves(
         caption += f"; not in the runs: {', '.join(missing)}"
     fig.suptitle(caption, fontsize=10)
     return fig
+
+
+def _curve(xs: np.ndarray, ys: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """The moving average of the measured points of a column (empty cells left out), over as
+    many of them as fall in ``window`` trials."""
+    kept = np.isfinite(ys)
+    if kept.all():
+        return xs, moving_average(ys, window)
+    per_point = len(ys) / max(1, int(kept.sum()))
+    return xs[kept], moving_average(ys[kept], max(1, round(window / per_point)))

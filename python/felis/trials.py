@@ -15,7 +15,7 @@ import numpy as np
 
 from felis.errors import FelisError
 
-__all__ = ["load_trials", "moving_average"]
+__all__ = ["load_diagnostics", "load_trials", "moving_average"]
 
 
 def load_trials(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
@@ -26,8 +26,18 @@ def load_trials(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
     Raises:
         FelisError: the file cannot be read, has no trials, or lacks those columns.
     """
+    return _load_columns(source, "trials.csv", "mean_reward")
+
+
+def load_diagnostics(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
+    """As :func:`load_trials`, for a run folder's ``diagnostics.csv`` (:mod:`felis.diagnostics`)
+    or a CSV file with its ``trial`` and ``robot_time`` columns."""
+    return _load_columns(source, "diagnostics.csv", "robot_time")
+
+
+def _load_columns(source: str | Path, name: str, column: str) -> tuple[str, dict[str, np.ndarray]]:
     path = Path(source)
-    csv_path = path / "trials.csv" if path.is_dir() else path
+    csv_path = path / name if path.is_dir() else path
     try:
         with open(csv_path, newline="", encoding="utf-8") as f:
             rows = list(csv.DictReader(f))
@@ -35,8 +45,8 @@ def load_trials(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
         raise FelisError(f"cannot read trials from {source}: {err}") from None
     if not rows:
         raise FelisError(f"{csv_path} has no trials yet")
-    if "trial" not in rows[0] or "mean_reward" not in rows[0]:
-        raise FelisError(f"{csv_path} is not a per-trial CSV (no trial and mean_reward columns)")
+    if "trial" not in rows[0] or column not in rows[0]:
+        raise FelisError(f"{csv_path} is not a per-trial CSV (no trial and {column} columns)")
     columns = {}
     for key in rows[0]:
         try:
