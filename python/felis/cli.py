@@ -164,6 +164,12 @@ def _add_train(sub: Any) -> None:
         help="how many of the latest checkpoints to keep (default 3)",
     )
     files.add_argument(
+        "--diagnose-every",
+        type=int,
+        metavar="N",
+        help="trials between diagnoses of the networks in diagnostics.csv (default 10; 0: never)",
+    )
+    files.add_argument(
         "--no-tensorboard",
         action="store_true",
         help="write no TensorBoard scalars (written when tensorboard is installed)",
@@ -398,6 +404,8 @@ def _config_from(args: argparse.Namespace) -> Config:
         changes["checkpoint_minutes"] = args.checkpoint_minutes
     if args.keep_checkpoints is not None:
         changes["keep_checkpoints"] = args.keep_checkpoints
+    if args.diagnose_every is not None:
+        changes["diagnose_every"] = args.diagnose_every
     settings = dict(config.settings)
     if "algorithm" in changes and changes["algorithm"] != config.algorithm:
         # Settings of a config file for another algorithm would not apply.

@@ -117,7 +117,8 @@ def learning_curves(
         lowest.xaxis.set_tick_params(labelbottom=True)
     if len(runs) > 1:
         axes[0].legend(fontsize=8)
-    caption = title or f"learning curves (each point averages {window} trials)"
+    kind = "diagnostics" if diagnostics else "learning curves"
+    caption = title or f"{kind} (each point averages {window} trials)"
     if missing:
         caption += f"; not in the runs: {', '.join(missing)}"
     fig.suptitle(caption, fontsize=10)
