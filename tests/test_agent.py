@@ -142,13 +142,10 @@ def test_learn_reports_its_diagnostics() -> None:
     assert 1.0 <= stats["mean_terms"] <= stats["mean_k"] + 1.0
     assert 0.0 <= stats["capped_share"] <= 1.0
     assert stats["mean_abs_d"] > 0.0
-    assert felis.Agent("bac", 1, 1).learn() == {
-        "replays": 0,
-        "mean_k": 0.0,
-        "mean_terms": 0.0,
-        "capped_share": 0.0,
-        "mean_abs_d": 0.0,
-    }
+    means = ["mean_k", "mean_terms", "capped_share", "mean_abs_d", "mean_ln_product"]
+    shares = ["capped_replay_share", "mean_first_capped", "mean_age", "trial_end_share"]
+    empty = {"replays": 0, **dict.fromkeys([*means, *shares, "newest_share"], 0.0)}
+    assert felis.Agent("bac", 1, 1).learn() == empty
 
 
 def test_time_budget_stops_replaying_early() -> None:

@@ -168,7 +168,7 @@ impl Agent {
         out
     }
     fn check_rows(&self, states: &[f64]) -> Result<()> {
-        if states.len() % self.obs_dim != 0 {
+        if !states.len().is_multiple_of(self.obs_dim) {
             return Err(Error::Input(format!(
                 "states hold {} values, not rows of obs_dim {}",
                 states.len(),

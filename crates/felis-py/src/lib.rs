@@ -291,7 +291,7 @@ impl PyAgent {
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let (rows, flat) = read_rows(&states, self.inner.obs_dim())?;
         let mu = self.inner.mean_actions(&flat).map_err(to_py)?;
-        Ok(PyArray1::from_vec(py, mu).reshape([rows, self.inner.act_dim()])?)
+        PyArray1::from_vec(py, mu).reshape([rows, self.inner.act_dim()])
     }
 
     /// V(s) of each row of `states` (n, obs_dim).
