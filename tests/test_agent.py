@@ -431,7 +431,7 @@ def test_learn_stats_count_early_stops_ages_and_products() -> None:
         first = agent.learn(max_replays=1)
         # The policy has not changed since the data was drawn: every ratio is exactly 1.
         assert (first["mean_ln_product"], first["capped_share"]) == (0.0, 0.0)
-        ages, stops = [], 0
+        ages, stops = [], 0.0
         for _ in range(400):
             s = agent.learn(max_replays=1)
             k, age = s["mean_k"], s["mean_age"]
@@ -452,8 +452,17 @@ def test_learn_stats_count_early_stops_ages_and_products() -> None:
 
 def test_capped_replays_and_the_first_capped_term() -> None:
     # A policy moved far from the one that drew the data: most products pass b.
-    settings = {"rho": 0.9, "database_size": 500, "b": 1.05, "sigma": 1.0, "beta_theta": 1e-2}
-    agent = felis.Agent("replaying-bac", 2, 1, seed=3, **settings)
+    agent = felis.Agent(
+        "replaying-bac",
+        2,
+        1,
+        seed=3,
+        rho=0.9,
+        database_size=500,
+        b=1.05,
+        sigma=1.0,
+        beta_theta=1e-2,
+    )
     collect(agent, 300, terminal=False)
     agent.learn(max_replays=2000)  # moves the actor
     s = agent.learn(max_replays=2000)

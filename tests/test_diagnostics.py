@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from felis.diagnostics import (
 )
 from felis.runner import FunctionEnv, Runner
 
-FAST = {"c0": 3, "database_size": 2000}
+FAST: dict[str, Any] = {"c0": 3, "database_size": 2000}
 
 
 def test_discounted_returns_by_hand() -> None:

@@ -399,8 +399,8 @@ class _Learned:
 
     @classmethod
     def from_list(cls, values: Sequence[float]) -> _Learned:
-        replays, *sums = values
-        return cls(int(replays), *(float(x) for x in sums))
+        replays, k_sum, terms, capped_terms, abs_d_sum = values
+        return cls(int(replays), float(k_sum), float(terms), float(capped_terms), float(abs_d_sum))
 
 
 # --------------------------------------------------------------------------------------------
