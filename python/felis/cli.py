@@ -41,7 +41,7 @@ from felis.evaluation import evaluate
 from felis.experiments import reproduce
 from felis.export import export_policy
 from felis.pictures import render_trial
-from felis.plots import learning_curves
+from felis.plots import DIAGNOSTICS, learning_curves
 
 if TYPE_CHECKING:
     from felis._core import AlgorithmName
@@ -172,6 +172,12 @@ def _add_train(sub: Any) -> None:
         type=int,
         metavar="K",
         help="how many of the latest checkpoints to keep (default 3)",
+    )
+    files.add_argument(
+        "--diagnose-every",
+        type=int,
+        metavar="N",
+        help="trials between diagnoses of the networks in diagnostics.csv (default 10; 0: never)",
     )
     files.add_argument(
         "--no-tensorboard",
@@ -323,14 +329,22 @@ def _add_others(sub: Any) -> None:
         help="the picture to write (default learning-curve.png)",
     )
     p.add_argument(
-        "--x", choices=("trial", "robot-hours"), default="trial", help="x axis (default trial)"
+        "--x",
+        choices=("trial", "robot-hours"),
+        help="x axis (default trial; robot-hours with --diagnostics)",
     )
     p.add_argument(
         "--y",
         nargs="+",
-        default=["mean_reward", "mean_speed"],
         metavar="COLUMN",
-        help="CSV columns, one panel each (default mean_reward mean_speed)",
+        help="CSV columns, one panel each (default mean_reward mean_speed; with --diagnostics "
+        "every column of diagnostics.csv)",
+    )
+    p.add_argument(
+        "--diagnostics",
+        action="store_true",
+        help="plot the runs' diagnostics.csv (replay statistics, weight norms, saturation, "
+        "policy drift, the critic's error) instead of trials.csv",
     )
     p.add_argument(
         "--window",
@@ -418,6 +432,8 @@ def _config_from(args: argparse.Namespace) -> Config:
         changes["checkpoint_minutes"] = args.checkpoint_minutes
     if args.keep_checkpoints is not None:
         changes["keep_checkpoints"] = args.keep_checkpoints
+    if args.diagnose_every is not None:
+        changes["diagnose_every"] = args.diagnose_every
     settings = dict(config.settings)
     if "algorithm" in changes and changes["algorithm"] != config.algorithm:
         # Settings of a config file for another algorithm would not apply.
@@ -570,13 +586,15 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    default_y = DIAGNOSTICS if args.diagnostics else ("mean_reward", "mean_speed")
     fig = learning_curves(
         args.sources,
-        x=args.x,
-        y=args.y,
+        x=args.x or ("robot-hours" if args.diagnostics else "trial"),
+        y=args.y or default_y,
         window=args.window,
         labels=args.labels,
         title=args.title,
+        diagnostics=args.diagnostics,
     )
     output = Path(args.output)
     if output.suffix.lower() not in (".png", ".pdf", ".svg"):
