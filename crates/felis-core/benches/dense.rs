@@ -1,7 +1,7 @@
 //! The SAC learner's matrix products and updates: `cargo bench -p felis-core --bench dense`
-//! (prints JSON lines). Compares, at the learner's shapes (batch x width x width), the GEMM behind
-//! `sac::matmul` (matrixmultiply's sgemm) with the `gemm` crate and a simple hand-written blocked
-//! kernel, against this core's measured f32 multiply-add peak; then times whole updates.
+//! (prints JSON lines). Compares, at the learner's layer shapes, `sac::matmul` (the crate's own
+//! register-blocked kernel) with matrixmultiply's sgemm and the `gemm` crate, against this core's
+//! measured f32 multiply-add peak; then times whole updates.
 use felis_core::rng::Rng;
 use felis_core::sac::learner::Sac;
 use felis_core::sac::matmul::{matmul, Op};
@@ -9,21 +9,12 @@ use felis_core::sac::settings::SacSettings;
 use std::hint::black_box;
 use std::time::Instant;
 
-/// Best time per call in nanoseconds over 20 short rounds of `reps` calls (after one warm-up
-/// round): on a shared CPU some rounds get the core to themselves.
-fn time_ns(mut f: impl FnMut(), reps: u32) -> f64 {
-    for _ in 0..reps {
-        f();
-    }
-    let mut best = f64::INFINITY;
-    for _ in 0..20 {
-        let t = Instant::now();
-        for _ in 0..reps {
-            f();
-        }
-        best = best.min(t.elapsed().as_nanos() as f64 / reps as f64);
-    }
-    best
+#[path = "common/timing.rs"]
+mod timing;
+
+/// Twenty rounds per timing (whole updates vary more on a shared CPU).
+fn time_ns(f: impl FnMut(), reps: u32) -> f64 {
+    timing::time_ns(f, reps, 20)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -108,71 +99,39 @@ mod peak {
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// A simple hand-written blocked kernel: `c = a b` (row-major, `m x k` times `k x n`), 4 rows by
-// 32 columns of accumulators held in registers while k runs; compiled for the detected vector
-// width (the compiler vectorises the 32-column rows).
-
-#[inline(always)]
-fn blocked_generic(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
-    const R: usize = 4;
-    const C: usize = 32;
-    for i0 in (0..m).step_by(R) {
-        let rows = R.min(m - i0);
-        for j0 in (0..n).step_by(C) {
-            let cols = C.min(n - j0);
-            let mut acc = [[0.0f32; C]; R];
-            if rows == R && cols == C {
-                for p in 0..k {
-                    let brow: &[f32; C] = b[p * n + j0..p * n + j0 + C].try_into().unwrap();
-                    for (r, acc_r) in acc.iter_mut().enumerate() {
-                        let av = a[(i0 + r) * k + p];
-                        for (x, bv) in acc_r.iter_mut().zip(brow) {
-                            *x = av.mul_add(*bv, *x);
-                        }
-                    }
-                }
-            } else {
-                for p in 0..k {
-                    for (r, acc_r) in acc.iter_mut().enumerate().take(rows) {
-                        let av = a[(i0 + r) * k + p];
-                        for (j, x) in acc_r.iter_mut().enumerate().take(cols) {
-                            *x = av.mul_add(b[p * n + j0 + j], *x);
-                        }
-                    }
-                }
-            }
-            for (r, acc_r) in acc.iter().enumerate().take(rows) {
-                c[(i0 + r) * n + j0..(i0 + r) * n + j0 + cols].copy_from_slice(&acc_r[..cols]);
-            }
-        }
+/// `matrixmultiply`'s sgemm (the products' former backend; it packs both operands on every call):
+/// `c = op(a) op(b)`, row-major.
+#[allow(clippy::too_many_arguments)]
+fn sgemm(m: usize, k: usize, n: usize, a: &[f32], op_a: Op, b: &[f32], op_b: Op, c: &mut [f32]) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    let ((ars, acs), (brs, bcs)) = (strides(op_a, m, k), strides(op_b, k, n));
+    // SAFETY: the slices hold the matrices the strides describe (checked above).
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            ars,
+            acs,
+            b.as_ptr(),
+            brs,
+            bcs,
+            0.0,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        )
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
-unsafe fn blocked_avx512(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
-    blocked_generic(m, k, n, a, b, c)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn blocked_avx2(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
-    blocked_generic(m, k, n, a, b, c)
-}
-
-fn blocked(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        // SAFETY: each variant runs only where its features were detected.
-        if is_x86_feature_detected!("avx512f") {
-            return unsafe { blocked_avx512(m, k, n, a, b, c) };
-        }
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-            return unsafe { blocked_avx2(m, k, n, a, b, c) };
-        }
+/// (row stride, column stride) of `op(x)`, a `rows x cols` matrix, in `x`'s row-major storage.
+fn strides(op: Op, rows: usize, cols: usize) -> (isize, isize) {
+    match op {
+        Op::N => (cols as isize, 1),
+        Op::T => (1, rows as isize),
     }
-    blocked_generic(m, k, n, a, b, c)
 }
 
 /// The `gemm` crate on one thread: `c = op(a) op(b)`, row-major (`matmul`'s contract, beta 0).
@@ -188,11 +147,6 @@ fn gemm_crate(
     c: &mut [f32],
 ) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
-    // (row stride, column stride) of op(x), a rows x cols matrix, in x's row-major storage.
-    let strides = |op: Op, rows: usize, cols: usize| match op {
-        Op::N => (cols as isize, 1),
-        Op::T => (1, rows as isize),
-    };
     let ((ars, acs), (brs, bcs)) = (strides(op_a, m, k), strides(op_b, k, n));
     // SAFETY: the slices hold the matrices the strides describe (checked above).
     unsafe {
@@ -237,27 +191,21 @@ fn rates(flop: f64, fs: &mut [&mut dyn FnMut()]) -> Vec<f64> {
     best.iter().map(|ns| flop / ns).collect()
 }
 
-/// GFLOP/s of matrixmultiply, the gemm crate and the hand-written kernel (forward shape only) for
-/// each layer shape (batch x n_in x n_out) and product.
-fn gemm_comparison() -> Vec<(String, &'static str, Vec<f64>)> {
+/// GFLOP/s of `sac::matmul` (the crate's kernel), matrixmultiply and the gemm crate for each layer
+/// shape (batch x n_in x n_out: a critic's first layer, 37 = 31 observations + 6 actions, and the
+/// hidden layers) and product.
+fn gemm_comparison() -> Vec<(String, &'static str, [f64; 3])> {
     let mut rows = Vec::new();
     let mut rng = Rng::new(0, 0);
     let mut randn = |n: usize| (0..n).map(|_| rng.normal() as f32).collect::<Vec<f32>>();
-    for batch in [64usize, 128, 256] {
-        for (n_in, n_out) in [
-            (23usize, 64usize),
-            (32, 32),
-            (64, 64),
-            (128, 128),
-            (256, 256),
-        ] {
+    for (batch, width) in [(128usize, 64usize), (128, 128), (256, 256)] {
+        for (n_in, n_out) in [(37usize, width), (width, width)] {
             // A layer's three products: forward x W, the weights' gradient x^T dy, dy W^T.
             let (x, w, dy) = (
                 randn(batch * n_in),
                 randn(n_in * n_out),
                 randn(batch * n_out),
             );
-            let size = batch.max(n_in) * n_in.max(n_out);
             let flop = 2.0 * (batch * n_in * n_out) as f64;
             let products = [
                 ("forward", batch, n_in, n_out, &x, Op::N, &w, Op::N),
@@ -265,40 +213,22 @@ fn gemm_comparison() -> Vec<(String, &'static str, Vec<f64>)> {
                 ("inputs", batch, n_out, n_in, &dy, Op::N, &w, Op::T),
             ];
             for (name, m, k, n, a, op_a, b, op_b) in products {
-                let (mut out, mut out2, mut out3) =
-                    (vec![0.0; size], vec![0.0; size], vec![0.0; size]);
-                let mut mm = || matmul(m, k, n, a, op_a, b, op_b, 0.0, black_box(&mut out));
-                let mut gm = || gemm_crate(m, k, n, a, op_a, b, op_b, black_box(&mut out2));
-                let mut hand = || blocked(m, k, n, a, b, black_box(&mut out3));
-                let r = if op_a == Op::N && op_b == Op::N {
-                    rates(flop, &mut [&mut mm, &mut gm, &mut hand])
-                } else {
-                    let mut r = rates(flop, &mut [&mut mm, &mut gm]);
-                    r.push(f64::NAN);
-                    r
-                };
-                // The others agree with matmul.
-                let mut want = vec![0.0f32; m * n];
-                matmul(m, k, n, a, op_a, b, op_b, 0.0, &mut want);
-                let mut got = vec![0.0f32; m * n];
-                gemm_crate(m, k, n, a, op_a, b, op_b, &mut got);
-                if op_a == Op::N && op_b == Op::N {
-                    let mut hand_out = vec![0.0f32; m * n];
-                    blocked(m, k, n, a, b, &mut hand_out);
-                    let err = hand_out
+                let mut outs = [vec![0.0; m * n], vec![0.0; m * n], vec![0.0; m * n]];
+                let [o0, o1, o2] = &mut outs;
+                let mut ours = || matmul(m, k, n, a, op_a, b, op_b, 0.0, black_box(o0));
+                let mut mm = || sgemm(m, k, n, a, op_a, b, op_b, black_box(o1));
+                let mut gm = || gemm_crate(m, k, n, a, op_a, b, op_b, black_box(o2));
+                let r = rates(flop, &mut [&mut ours, &mut mm, &mut gm]);
+                // The three agree.
+                for other in &outs[1..] {
+                    let err = other
                         .iter()
-                        .zip(&want)
+                        .zip(&outs[0])
                         .map(|(x, y)| (x - y).abs())
                         .fold(0.0, f32::max);
-                    assert!(err < 1e-3, "hand-written kernel off by {err}");
+                    assert!(err < 1e-3, "{name} {m}x{k}x{n}: products differ by {err}");
                 }
-                let err = got
-                    .iter()
-                    .zip(&want)
-                    .map(|(x, y)| (x - y).abs())
-                    .fold(0.0, f32::max);
-                assert!(err < 1e-3, "gemm crate off by {err}");
-                rows.push((format!("{batch}x{n_in}x{n_out}"), name, r));
+                rows.push((format!("{batch}x{n_in}x{n_out}"), name, [r[0], r[1], r[2]]));
             }
         }
     }
@@ -306,7 +236,7 @@ fn gemm_comparison() -> Vec<(String, &'static str, Vec<f64>)> {
 }
 
 fn update_timing() {
-    let (obs_dim, act_dim) = (17, 6); // HalfCheetah's
+    let (obs_dim, act_dim) = (31, 6); // felis/HalfCheetah-v0
     let mut rng = Rng::new(1, 0);
     for (width, batch) in [(64usize, 128usize), (128, 128), (256, 256)] {
         for droq in [false, true] {
@@ -348,21 +278,21 @@ fn update_timing() {
     }
 }
 
+/// `cargo bench -p felis-core --bench dense [-- updates]`: the products and the updates, or
+/// (with `updates`) only the updates, e.g. to profile them.
 fn main() {
+    if std::env::args().any(|a| a == "updates") {
+        return update_timing();
+    }
     let before = peak::gflops();
     let rows = gemm_comparison();
     // The peak measured before and after the products: the best of both (the load varies).
     let (peak, isa) = (before.0.max(peak::gflops().0), before.1);
     println!("{{\"f32_peak_gflops\":{peak:.1},\"vectors\":\"{isa}\"}}");
-    for (shape, product, r) in rows {
-        let hand = if r[2].is_nan() {
-            "null".to_string()
-        } else {
-            format!("{:.1}", r[2])
-        };
+    for (shape, product, [ours, mm, gm]) in rows {
         println!(
-            "{{\"gemm\":\"{shape}\",\"product\":\"{product}\",\"matrixmultiply_gflops\":{:.1},\"gemm_crate_gflops\":{:.1},\"blocked_gflops\":{hand},\"matrixmultiply_of_peak\":{:.2},\"gemm_crate_of_peak\":{:.2}}}",
-            r[0], r[1], r[0] / peak, r[1] / peak
+            "{{\"gemm\":\"{shape}\",\"product\":\"{product}\",\"felis_gflops\":{ours:.1},\"felis_of_peak\":{:.2},\"matrixmultiply_gflops\":{mm:.1},\"matrixmultiply_of_peak\":{:.2},\"gemm_crate_gflops\":{gm:.1},\"gemm_crate_of_peak\":{:.2}}}",
+            ours / peak, mm / peak, gm / peak
         );
     }
     update_timing();

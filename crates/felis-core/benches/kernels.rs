@@ -5,19 +5,12 @@ use felis_core::rng::Rng;
 use std::hint::black_box;
 use std::time::Instant;
 
-fn time_ns(mut f: impl FnMut(), reps: u32) -> f64 {
-    for _ in 0..reps / 10 {
-        f();
-    }
-    let mut best = f64::INFINITY;
-    for _ in 0..5 {
-        let t = Instant::now();
-        for _ in 0..reps {
-            f();
-        }
-        best = best.min(t.elapsed().as_nanos() as f64 / reps as f64);
-    }
-    best
+#[path = "common/timing.rs"]
+mod timing;
+
+/// Five rounds per timing (these kernels take microseconds).
+fn time_ns(f: impl FnMut(), reps: u32) -> f64 {
+    timing::time_ns(f, reps, 5)
 }
 
 fn main() {

@@ -1,9 +1,13 @@
 //! The one matrix product of the SAC networks: every layer's forward and backward pass goes
 //! through [`matmul`], so the GEMM behind it can be swapped in one place.
 //!
-//! Behind it: `matrixmultiply`'s sgemm (pure Rust, runtime CPU dispatch up to AVX-512, one thread,
-//! so the same CPU and build give the same bits). `benches/dense.rs` compares it with the `gemm`
-//! crate and a hand-written blocked kernel at the learner's shapes.
+//! Behind it: the crate's own register-blocked f32 kernel ([`gemm_f32`], runtime CPU dispatch up
+//! to AVX-512, one thread, so the same CPU and build give the same bits). It reads its operands
+//! in place, where `matrixmultiply`'s sgemm (measured at 15-45% of the f32 peak at these shapes)
+//! repacked both on every call; `benches/dense.rs` compares them and the `gemm` crate.
+use crate::kernels::{gemm_f32, Simd};
+use std::cell::RefCell;
+use std::sync::OnceLock;
 
 /// How a row-major operand is read: as stored, or transposed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -63,33 +67,47 @@ pub fn matmul(
         return;
     }
     if m == 1 || k == 1 || n == 1 {
-        // Vector shapes (a critic's output layer, one state's action): sgemm would pad them to
-        // its register blocks and pack both operands, several times the work (measured).
+        // Vector shapes (a critic's output layer, one state's action): plain loops, which a
+        // register-blocked kernel would not beat.
         return matmul_vector(m, k, n, a, op_a, b, op_b, beta, c);
     }
-    let (rsa, csa) = op_a.strides(m, k);
-    let (rsb, csb) = op_b.strides(k, n);
-    // SAFETY: the asserts above bound every element the strides reach: op(a)'s (i, p) sits at
-    // i * rsa + p * csa <= m * k - 1 in both layouts, likewise for op(b) and c, and `c` is a unique
-    // borrow that does not alias `a` or `b`.
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            rsa as isize,
-            csa as isize,
-            b.as_ptr(),
-            rsb as isize,
-            csb as isize,
-            beta,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
+    let simd = *SIMD.get_or_init(Simd::detect);
+    let accumulate = beta != 0.0;
+    if accumulate && beta != 1.0 {
+        c[..m * n].iter_mut().for_each(|x| *x *= beta);
     }
+    match op_b {
+        Op::N => gemm_f32(simd, m, k, n, a, op_a == Op::T, b, accumulate, c),
+        Op::T => TRANSPOSED.with_borrow_mut(|bt| {
+            // The kernel reads `b` by rows of `n`: a transposed `b` (`n x k`, a layer's weights
+            // in the input gradient) is copied once, `k n` moves against `m k n` multiply-adds.
+            bt.resize(k * n, 0.0);
+            transpose(b, n, k, bt);
+            gemm_f32(simd, m, k, n, a, op_a == Op::T, bt, accumulate, c)
+        }),
+    }
+}
+
+/// `t = x^T` for `x` of `rows x cols`, in bands of 16 rows of `x`: each write fills a cache line
+/// (column-at-a-time writes, a line per value, ran slower than the product they fed).
+fn transpose(x: &[f32], rows: usize, cols: usize, t: &mut [f32]) {
+    const BAND: usize = 16;
+    for r0 in (0..rows).step_by(BAND) {
+        let band = BAND.min(rows - r0);
+        for (p, t_row) in t.chunks_exact_mut(rows).take(cols).enumerate() {
+            for (r, v) in t_row[r0..r0 + band].iter_mut().enumerate() {
+                *v = x[(r0 + r) * cols + p];
+            }
+        }
+    }
+}
+
+/// The kernels' variant, detected once: the same CPU always computes the same bits.
+static SIMD: OnceLock<Simd> = OnceLock::new();
+
+thread_local! {
+    /// Scratch for a transposed right operand, kept across calls.
+    static TRANSPOSED: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
 /// `matmul` for vector shapes by plain loops, ordered so that the innermost one runs over
@@ -239,6 +257,39 @@ mod tests {
                                 "{m}x{k}x{n}: {x} vs {y}"
                             );
                         }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_kernel_variant_matches_the_definition_across_block_edges() {
+        // Rows and columns that leave every kind of partial block (64/16/4/1 columns, 1-6 rows).
+        let mut rng = Rng::new(5, 0);
+        for &(m, k, n) in &[
+            (2, 3, 2),
+            (7, 9, 37),
+            (13, 31, 85),
+            (128, 64, 64),
+            (37, 20, 6),
+        ] {
+            let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
+            let c0: Vec<f32> = (0..m * n).map(|_| rng.normal() as f32).collect();
+            for simd in Simd::available() {
+                for (op_a, accumulate) in [(Op::N, false), (Op::T, true)] {
+                    let mut c = c0.clone();
+                    let mut want = c0.clone();
+                    gemm_f32(simd, m, k, n, &a, op_a == Op::T, &b, accumulate, &mut c);
+                    let beta = if accumulate { 1.0 } else { 0.0 };
+                    matmul_reference(m, k, n, &a, op_a, &b, Op::N, beta, &mut want);
+                    for (x, y) in c.iter().zip(&want) {
+                        assert!(
+                            (x - y).abs() < 1e-4 * (1.0 + y.abs()),
+                            "{} {m}x{k}x{n}: {x} vs {y}",
+                            simd.name()
+                        );
                     }
                 }
             }
