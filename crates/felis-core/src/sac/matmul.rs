@@ -88,8 +88,8 @@ pub fn matmul(
     }
 }
 
-/// `t = x^T` for `x` of `rows x cols`, in bands of 16 rows of `x`: each write fills a cache line
-/// (column-at-a-time writes, a line per value, ran slower than the product they fed).
+/// `t = x^T` for `x` of `rows x cols`, in bands of 16 rows of `x`, so that consecutive writes
+/// fill a cache line rather than touching one line per value.
 fn transpose(x: &[f32], rows: usize, cols: usize, t: &mut [f32]) {
     const BAND: usize = 16;
     for r0 in (0..rows).step_by(BAND) {
