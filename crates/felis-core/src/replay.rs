@@ -920,9 +920,9 @@ mod tests {
     fn known_ratios() -> (ReplayEngine, Mlp, Gaussian, ReplaySettings) {
         let ln_ratio = [0.5, 0.5, -0.2, 0.1, 0.7, 0.7, 0.7, 0.0, 0.3, 0.2, 0.1, 0.1];
         let mut rng = Rng::new(3, 0);
-        let actor = Mlp::new(OBS, 4, ACT, &mut rng);
+        let actor = Mlp::new(OBS, 4, ACT, &mut rng).unwrap();
         let policy = Gaussian { sigma: 0.7 };
-        let mut db = Database::new(100, OBS, ACT);
+        let mut db = Database::new(100, OBS, ACT).unwrap();
         for (t, ln_r) in ln_ratio.iter().enumerate() {
             let s: Vec<f64> = (0..OBS).map(|_| rng.normal()).collect();
             let a: Vec<f64> = (0..ACT).map(|_| rng.normal()).collect();
@@ -1016,7 +1016,7 @@ mod tests {
     fn statistics_count_products_caps_ages_and_early_stops() {
         // chi = 0: term k weighs by the product of the ratios of i..=i+k.
         let mut rng = Rng::new(4, 0);
-        let mut bac = ReplayingBac::new(Mlp::new(OBS, 3, 1, &mut rng), 0.9, 0.0);
+        let mut bac = ReplayingBac::new(Mlp::new(OBS, 3, 1, &mut rng).unwrap(), 0.9, 0.0);
         replay_cases(
             &mut bac,
             &[
@@ -1033,7 +1033,7 @@ mod tests {
         );
         // chi = 1: term k weighs by the product up to i+k+1; a truncated tuple and the newest
         // have no next action and end the sum before them.
-        let mut qac = ReplayingQac::new(Mlp::new(OBS + ACT, 3, 1, &mut rng), 0.9, 0.0);
+        let mut qac = ReplayingQac::new(Mlp::new(OBS + ACT, 3, 1, &mut rng).unwrap(), 0.9, 0.0);
         replay_cases(
             &mut qac,
             &[
