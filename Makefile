@@ -31,12 +31,14 @@ test-python:
 	$(PYTHON) -m pytest -q
 
 # felis-core's tests built for aarch64 (the portable kernels an ARM CPU runs) and run under
-# QEMU's user mode. Needs Debian's qemu-user, gcc-aarch64-linux-gnu and libc6-dev-arm64-cross,
-# and `rustup target add aarch64-unknown-linux-gnu`.
+# QEMU's user mode. The SAC Pendulum learning test is skipped there: emulated, its few seconds
+# of training take many minutes (its products are checked by the other tests at every level).
+# Needs Debian's qemu-user, gcc-aarch64-linux-gnu and libc6-dev-arm64-cross, and
+# `rustup target add aarch64-unknown-linux-gnu`.
 test-aarch64:
 	CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc \
 	CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu" \
-	  cargo test -p felis-core --release --target aarch64-unknown-linux-gnu
+	  cargo test -p felis-core --release --target aarch64-unknown-linux-gnu -- --skip sac::pendulum
 
 # Style, then types: mypy over the package and the tests (pyproject.toml's [tool.mypy]), and
 # _core.pyi against the compiled module.
