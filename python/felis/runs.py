@@ -23,6 +23,7 @@ import platform
 import shutil
 import subprocess
 import sys
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -34,7 +35,7 @@ from felis.baselines.settings import is_baseline
 from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore, load_agent
 from felis.config import Config, ConfigError, load_config
 from felis.diagnostics import DIAGNOSTIC_COLUMNS
-from felis.errors import FelisError
+from felis.errors import FelisError, FelisWarning
 from felis.runner import TRIAL_COLUMNS, Trial
 
 if TYPE_CHECKING:
@@ -248,6 +249,18 @@ def check_agent(
                 f"{config_path} says {name} = {said!r}; restore config.toml if it was edited, "
                 f"or move a checkpoint of another run out of {CHECKPOINTS_DIR}/"
             )
+
+
+def warn_starting_over(path: Path, *, stacklevel: int) -> None:
+    """Says that a run stopped before its first checkpoint is started over from its
+    config.toml: with no checkpoint there is nothing to lose. ``stacklevel`` as warnings.warn's,
+    counted from the caller."""
+    warnings.warn(
+        f"{path} has no checkpoint (the run stopped before its first one): "
+        "starting it over from its config.toml",
+        FelisWarning,
+        stacklevel=stacklevel + 1,
+    )
 
 
 def policy_source(

@@ -44,6 +44,7 @@ from felis.runs import (
     diagnostics_log,
     env_dims,
     versions,
+    warn_starting_over,
 )
 
 if TYPE_CHECKING:
@@ -496,12 +497,7 @@ def resume(
         )
     if not folder.checkpoints().paths():
         # Stopped before its first checkpoint: nothing to lose, so the run starts over.
-        warnings.warn(
-            f"{folder.path} has no checkpoint (the run stopped before its first one): "
-            "starting it over from its config.toml",
-            FelisWarning,
-            stacklevel=2,
-        )
+        warn_starting_over(folder.path, stacklevel=2)
         return train(config, run_dir=folder.path, force=True, **session_options)
     env = make_env(config)
     latest, agent, meta = folder.load_checkpoint(config, kernels=config.kernels)

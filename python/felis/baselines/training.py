@@ -24,7 +24,6 @@ import math
 import signal
 import threading
 import time
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -35,10 +34,9 @@ from felis.baselines.policy import Sb3Policy, load_model, sb3
 from felis.baselines.settings import FIXED, defaults
 from felis.baselines.store import Sb3Checkpoint, Sb3Store
 from felis.config import Config, ConfigError, make_environment, parse_toml
-from felis.errors import FelisWarning
 from felis.progress import Progress
 from felis.runner import SPEED_KEYS, Trial, control_period
-from felis.runs import RunFolder, TensorBoardLog, TrialLog, versions
+from felis.runs import RunFolder, TensorBoardLog, TrialLog, versions, warn_starting_over
 
 __all__ = ["resume_baseline", "train_baseline"]
 
@@ -359,12 +357,7 @@ def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **se
     """Continues an SB3 run from its newest intact checkpoint (:func:`felis.resume`)."""
     store = Sb3Store(folder.path / "checkpoints")
     if not store.paths():
-        warnings.warn(
-            f"{folder.path} has no checkpoint (the run stopped before its first one): "
-            "starting it over from its config.toml",
-            FelisWarning,
-            stacklevel=3,
-        )
+        warn_starting_over(folder.path, stacklevel=3)
         return train_baseline(config, run_dir=folder.path, force=True, **session)
     check_installed()
     path, checkpoint = store.load_newest()
