@@ -24,34 +24,10 @@ pub struct SacLearner {
     diverged: bool,
 }
 
-/// The learner's settings from the agent's (the table's names; widths repeat per layer).
-pub fn sac_settings(s: &Settings) -> SacSettings {
-    let layers = s.count("hidden_layers");
-    SacSettings {
-        actor_hidden: vec![s.count("actor_hidden"); layers],
-        critic_hidden: vec![s.count("critic_hidden"); layers],
-        batch_size: s.count("batch_size"),
-        actor_lr: s.value("actor_lr"),
-        critic_lr: s.value("critic_lr"),
-        alpha_lr: s.value("alpha_lr"),
-        gamma: s.value("gamma"),
-        tau: s.value("tau"),
-        updates_per_step: s.count("updates_per_step"),
-        actor_every: s.count("actor_every"),
-        learning_starts: s.count("learning_starts") as u64,
-        buffer_size: s.count("database_size"),
-        initial_alpha: s.value("initial_alpha"),
-        target_entropy: None,
-        dropout: s.value("dropout"),
-        layer_norm: s.value("layer_norm") != 0.0,
-        action_bound: s.value("action_bound"),
-    }
-}
-
 impl SacLearner {
     /// A SAC learner of `b`'s sizes and settings, seeded from `b.init` (one draw of it).
     pub fn build(b: &mut Build) -> Result<Box<dyn Learner>> {
-        let mut settings = sac_settings(b.settings);
+        let mut settings = SacSettings::from_table(b.settings);
         settings.target_entropy = Some(b.settings.value("target_entropy") * b.act_dim as f64);
         let seed = b.init.next_u64();
         let sac = Sac::new(b.obs_dim, b.act_dim, settings, seed)?;

@@ -1,26 +1,14 @@
-//! The settings of the SAC learner, in one struct with each default's source.
+//! The settings of the SAC learner as one typed struct, built from the settings table.
+use crate::algorithms::Algorithm;
 use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
+use crate::settings::Settings;
 
-/// Settings of [`Sac`](super::learner::Sac). [`Default`] is Stable-Baselines3's SAC with
-/// rl-zoo3's HalfCheetah hyperparameters; [`SacSettings::droq`] is DroQ's.
-///
-/// | setting | default | source | DroQ |
-/// | --- | --- | --- | --- |
-/// | `actor_hidden`, `critic_hidden` | [256, 256] | SB3 `net_arch` for SAC | [256, 256] (DroQ paper) |
-/// | `batch_size` | 256 | SB3 | 256 |
-/// | `actor_lr`, `critic_lr`, `alpha_lr` | 3e-4 | SB3 `learning_rate` (one for all) | 3e-4 |
-/// | `gamma` | 0.99 | SB3 | 0.99 |
-/// | `tau` | 0.005 | SB3 | 0.005 |
-/// | `updates_per_step` | 1 | SB3 `gradient_steps = train_freq = 1` | 20 (the update-to-data ratio G) |
-/// | `actor_every` | 1 | SB3 (actor and alpha every critic update) | 20 (policy once per environment step, as REDQ) |
-/// | `learning_starts` | 10,000 | rl-zoo3 HalfCheetah (SB3's own default: 100) | 5,000 |
-/// | `buffer_size` | 1,000,000 | SB3 | 1,000,000 |
-/// | `initial_alpha` | 1.0 | SB3 `ent_coef = "auto"` starts at 1 | 1.0 |
-/// | `target_entropy` | `None` = -act_dim | Haarnoja et al. 2018 (their hyperparameters), SB3 `"auto"` | -act_dim |
-/// | `dropout` | 0 (plain SAC) | - | 0.01 (DroQ paper, HalfCheetah) |
-/// | `layer_norm` | false (plain SAC) | - | true |
-/// | `action_bound` | 1.0 | Gymnasium's MuJoCo tasks act in [-1, 1] | 1.0 |
+/// Settings of [`Sac`](super::learner::Sac), typed: hidden widths per layer, counts as counts.
+/// [`Default`] and [`SacSettings::from_table`] take them from the rows of the settings table
+/// ([`crate::settings::TABLE`]) that give `sac` a default, where each default's source is stated
+/// (Stable-Baselines3's SAC with rl-zoo3's HalfCheetah hyperparameters); [`SacSettings::droq`] is
+/// DroQ's.
 ///
 /// `updates_per_step` is the update ratio of the simulated clock: the caller runs that many
 /// [`update`](super::learner::Sac::update)s per environment step (in the real-time clock, as many
@@ -62,26 +50,11 @@ pub struct SacSettings {
 }
 
 impl Default for SacSettings {
+    /// The table's defaults for `sac`, with the target entropy left to `-act_dim`.
     fn default() -> Self {
-        SacSettings {
-            actor_hidden: vec![256, 256],
-            critic_hidden: vec![256, 256],
-            batch_size: 256,
-            actor_lr: 3e-4,
-            critic_lr: 3e-4,
-            alpha_lr: 3e-4,
-            gamma: 0.99,
-            tau: 0.005,
-            updates_per_step: 1,
-            actor_every: 1,
-            learning_starts: 10_000,
-            buffer_size: 1_000_000,
-            initial_alpha: 1.0,
-            target_entropy: None,
-            dropout: 0.0,
-            layer_norm: false,
-            action_bound: 1.0,
-        }
+        SacSettings::from_table(&Settings::paper(
+            Algorithm::parse("sac").expect("sac is in the registry"),
+        ))
     }
 }
 
@@ -90,6 +63,32 @@ fn bad(msg: String) -> Error {
 }
 
 impl SacSettings {
+    /// The learner's settings from the agent's (the table's names; widths repeat per layer;
+    /// `target_entropy` is per action dimension there, so it is set where the action size is
+    /// known).
+    pub fn from_table(s: &Settings) -> SacSettings {
+        let layers = s.count("hidden_layers");
+        SacSettings {
+            actor_hidden: vec![s.count("actor_hidden"); layers],
+            critic_hidden: vec![s.count("critic_hidden"); layers],
+            batch_size: s.count("batch_size"),
+            actor_lr: s.value("actor_lr"),
+            critic_lr: s.value("critic_lr"),
+            alpha_lr: s.value("alpha_lr"),
+            gamma: s.value("gamma"),
+            tau: s.value("tau"),
+            updates_per_step: s.count("updates_per_step"),
+            actor_every: s.count("actor_every"),
+            learning_starts: s.count("learning_starts") as u64,
+            buffer_size: s.count("database_size"),
+            initial_alpha: s.value("initial_alpha"),
+            target_entropy: None,
+            dropout: s.value("dropout"),
+            layer_norm: s.value("layer_norm") != 0.0,
+            action_bound: s.value("action_bound"),
+        }
+    }
+
     /// DroQ (Hiraoka et al. 2022): dropout 0.01 and LayerNorm in the critics, 20 critic updates
     /// per step, the policy once per step, 5,000 random steps first.
     pub fn droq() -> Self {
