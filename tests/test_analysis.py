@@ -9,8 +9,6 @@ import pytest
 
 from felis.experiments.analysis import (
     Run,
-    bootstrap_median,
-    bootstrap_ratio,
     first_crossing,
     learning_curve,
     load_run,
@@ -72,16 +70,6 @@ def test_learning_curve_averages_blocks_then_runs() -> None:
     np.testing.assert_allclose(curve.robot_hours, [10 / 3600, 20 / 3600])
     with pytest.raises(ValueError):
         learning_curve([a], trials_per_point=10)
-
-
-def test_bootstrap_brackets_the_median_and_ratios() -> None:
-    fast = np.array([4.0, 5.0, 6.0, 5.5, 4.5])
-    slow = np.array([40.0, 42.0, 44.0, 41.0, 43.0, 45.0, 39.0, 42.5, 41.5, 42.0])
-    median, low, high = bootstrap_median(fast)
-    assert median == 5.0 and low <= 5.0 <= high and high - low <= 2.0
-    ratio, low, high = bootstrap_ratio(slow, fast)
-    assert ratio == pytest.approx(42.0 / 5.0)
-    assert low < ratio < high and 6.0 < low and high < 11.0
 
 
 def test_load_run_reads_the_runner_csv(tmp_path: Path) -> None:

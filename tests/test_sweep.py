@@ -197,12 +197,18 @@ def test_table_and_figures_on_synthetic_runs(tmp_path: Path) -> None:
         line.split("|")[1].strip(): line for line in table.splitlines() if line.startswith("| ")
     }
     # the window of 10 averages >= 1 five trials after the switch: BAC crosses at trials 3005,
-    # 3105, 3205, 3305 and one run is censored at 6000: median 3205
-    assert "4/5" in rows["BAC"] and "≥ 4.45" in rows["BAC"]  # 3205 trials x 5 s, in hours
-    assert "| 3205 |" in rows["BAC"]
-    # Replaying BAC: 305, 315, 325 trials: median 315 trials = 0.44 h; speed-up 3205/315
+    # 3105, 3205, 3305 and one run never does: the IQM of five, the middle three, 3205 trials
+    assert "4/5" in rows["BAC"] and "| 3205 |" in rows["BAC"]
+    # 3205 trials x 5 s in hours; the censored run drawn into a resample's middle half leaves
+    # the interval open (at its length, 6000 trials, it would close at 8.33 h)
+    assert f"| {3205 * 5 / 3600:.2f} [" in rows["BAC"] and ", not bounded] |" in rows["BAC"]
+    # Replaying BAC: 305, 315, 325 trials, three runs so the IQM is their mean, 315 trials;
+    # speed-up 3205/315, open above like the BAC interval it comes from
     assert "3/3" in rows["Replaying BAC, c0 = 30"] and "| 315 |" in rows["Replaying BAC, c0 = 30"]
-    assert f"≥ {3205 / 315:.2f}" in rows["Replaying BAC, c0 = 30"]
+    assert f"| {3205 / 315:.2f} [" in rows["Replaying BAC, c0 = 30"]
+    assert "not bounded] |" in rows["Replaying BAC, c0 = 30"].split("| 315 |")[1]
+    assert "counts as never reaching it (+inf), not as reaching it at its length" in table
+    assert "IQM [95% CI]" in table and "10,000 resamples" in table
     assert "| c0 = 100 | 0 |" in table and "x-seed1" in table
     png = curves_figure({"BAC": bac, "fast": fast}, 100, "test", tmp_path / "f.png")
     assert png.stat().st_size > 10_000

@@ -3,7 +3,8 @@
 A run is the per-trial CSV the runner writes (columns of :class:`felis.runner.Trial`). The
 paper's Fig. 2 averages consecutive trials into points and runs into a curve with a one-sigma
 band; the table asks when each run first reaches a fixed level of the mean reward per step, with
-runs that never do counted as censored at their length, never dropped.
+runs that never do marked censored, never dropped (:mod:`felis.experiments.statistics` counts
+them as never reaching it).
 """
 
 from __future__ import annotations
@@ -120,34 +121,3 @@ def peak_and_last(run: Run, window: int) -> Peak:
     k = int(np.argmax(moving))
     at = float(run.robot_time[k + window - 1]) / SECONDS_PER_HOUR
     return Peak(float(moving[k]), at, float(moving[-1]))
-
-
-def bootstrap_median(
-    values: np.ndarray, *, samples: int = 10_000, confidence: float = 0.95, seed: int = 0
-) -> tuple[float, float, float]:
-    """The median and a percentile bootstrap confidence interval over the runs."""
-    values = np.asarray(values, dtype=float)
-    rng = np.random.default_rng(seed)
-    medians = np.median(rng.choice(values, size=(samples, len(values)), replace=True), axis=1)
-    tail = (1.0 - confidence) / 2.0
-    low, high = np.quantile(medians, [tail, 1.0 - tail])
-    return float(np.median(values)), float(low), float(high)
-
-
-def bootstrap_ratio(
-    numerator: np.ndarray,
-    denominator: np.ndarray,
-    *,
-    samples: int = 10_000,
-    confidence: float = 0.95,
-    seed: int = 0,
-) -> tuple[float, float, float]:
-    """median(numerator) / median(denominator), with a bootstrap interval resampling each group
-    of runs on its own: the speed-up of a setting against BAC."""
-    a, b = np.asarray(numerator, dtype=float), np.asarray(denominator, dtype=float)
-    rng = np.random.default_rng(seed)
-    ma = np.median(rng.choice(a, size=(samples, len(a)), replace=True), axis=1)
-    mb = np.median(rng.choice(b, size=(samples, len(b)), replace=True), axis=1)
-    tail = (1.0 - confidence) / 2.0
-    low, high = np.quantile(ma / mb, [tail, 1.0 - tail])
-    return float(np.median(a) / np.median(b)), float(low), float(high)

@@ -3,8 +3,9 @@
 Fig. 2 left (BAC, points of 1000 trials), middle (Replaying BAC, points of 100 trials) and right
 (several c0), each against trials as in the paper and against robot hours; Fig. 3 (gaits of the
 mean policy at a few robot times); the table of robot hours until the level of
-:mod:`felis.experiments.paper`, with bootstrap intervals and runs that never reached it counted
-as censored.
+:mod:`felis.experiments.paper`: interquartile means with stratified bootstrap intervals
+(:mod:`felis.experiments.statistics`), runs that never reached the level counted as never
+reaching it.
 """
 
 from __future__ import annotations
@@ -24,12 +25,18 @@ from felis.checkpoint import load_agent  # noqa: E402
 from felis.envs.render import filmstrips, record_poses  # noqa: E402
 from felis.experiments.analysis import (  # noqa: E402
     Run,
-    bootstrap_median,
-    bootstrap_ratio,
     first_crossing,
     learning_curve,
     load_run,
     peak_and_last,
+)
+from felis.experiments.statistics import (  # noqa: E402
+    describe_method,
+    format_estimate,
+    format_value,
+    iqm,
+    iqm_interval,
+    ratio_interval,
 )
 
 
@@ -140,15 +147,16 @@ def results_table(
     baseline: str,
     missing: Sequence[str] = (),
 ) -> str:
-    """Markdown: per setting, robot hours and trials until the level, with 95% bootstrap
-    intervals over runs, the speed-up against `baseline` in robot hours, and the compute."""
+    """Markdown: per setting, the IQM of robot hours and of trials until the level, with 95%
+    stratified bootstrap intervals over runs, the speed-up against `baseline` in robot hours,
+    and the compute; runs that never reached the level count as never reaching it."""
     lines = [
         f"Level: mean reward per step over a trial, averaged over {window} consecutive trials, "
-        f"reaching {level:g} (fixed before the runs). Runs that never reached it are censored "
-        "at their length (≥: the true value is at least this).",
+        f"reaching {level:g} (fixed before the runs). {describe_method()}",
         "",
-        "| setting | runs | reached | robot hours to level, median [95% CI] | trials, median "
-        "| speed-up vs BAC [95% CI] | wall time per run | real-time factor |",
+        "| setting | runs | reached | robot hours to level, IQM [95% CI] | trials to level, IQM "
+        f"| speed-up vs {baseline}, IQM ratio [95% CI] | wall time per run, median "
+        "| real-time factor, median |",
         "|---|---|---|---|---|---|---|---|",
     ]
     crossings = {
@@ -157,24 +165,25 @@ def results_table(
         if runs
     }
     hours = {label: np.array([c.robot_hours for c in cs]) for label, cs in crossings.items()}
+    censored = {label: np.array([c.censored for c in cs]) for label, cs in crossings.items()}
     for label, runs in groups.items():
         if not runs:
             lines.append(f"| {label} | 0 | | | | | | |")
             continue
-        censored = sum(c.censored for c in crossings[label])
-        median, low, high = bootstrap_median(hours[label])
-        trials = float(np.median([c.trials for c in crossings[label]]))
+        estimate = iqm_interval(hours[label], censored[label])
+        trials = iqm(np.array([c.trials for c in crossings[label]]), censored[label])
         ratio = ""
         if label != baseline and baseline in hours:
-            r, lo, hi = bootstrap_ratio(hours[baseline], hours[label])
-            base_censored = any(c.censored for c in crossings[baseline])
-            ratio = f"{_fmt(r, base_censored)} [{lo:.2f}, {hi:.2f}]"
+            speed_up = ratio_interval(
+                hours[baseline], censored[baseline], hours[label], censored[label]
+            )
+            ratio = format_estimate(speed_up, infinite_value="not bounded")
         wall = float(np.median([r.wall_time[-1] for r in runs])) / 3600
         factor = float(np.median([r.robot_time[-1] / r.wall_time[-1] for r in runs]))
         lines.append(
-            f"| {label} | {len(runs)} | {len(runs) - censored}/{len(runs)} | "
-            f"{_fmt(median, censored > 0)} [{low:.2f}, {high:.2f}] | {trials:.0f} | {ratio} | "
-            f"{wall:.2f} h | {factor:.1f}x |"
+            f"| {label} | {len(runs)} | {len(runs) - int(censored[label].sum())}/{len(runs)} | "
+            f"{format_estimate(estimate)} | {format_value(trials, '.0f')} "
+            f"| {ratio} | {wall:.2f} h | {factor:.1f}x |"
         )
     if missing:
         lines += ["", "Runs not finished yet (not in the table): " + ", ".join(missing) + "."]
