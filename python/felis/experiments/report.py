@@ -193,7 +193,7 @@ def results_table(
 def runs_table(groups: Mapping[str, list[Run]], *, level: float, window: int) -> str:
     """Markdown, one row a run: when it reached the level, its best mean reward per step over
     `window` consecutive trials and when, and the mean over its last `window` trials (a run
-    that falls back from its best shows here, where the medians of the table cannot)."""
+    that falls back from its best shows here, where the IQMs of the table cannot)."""
     lines = [
         f"| setting | run | robot hours to level | best mean over {window} trials "
         f"(robot hours) | last {window} trials | robot hours run |",
