@@ -184,6 +184,87 @@ mod tests {
         assert!(err.to_string().contains("twice"), "{err}");
     }
 
+    /// The small agents of the format-2 fixtures: every algorithm at these sizes.
+    fn fixture_agent(name: &str) -> Agent {
+        let mut s = Settings::paper(Algorithm::parse(name).unwrap());
+        let sizes = [
+            ("actor_hidden", 4.0),
+            ("critic_hidden", 5.0),
+            ("database_size", 64.0),
+            ("c0", 4.0),
+            ("hidden_layers", 1.0),
+            ("batch_size", 8.0),
+            ("learning_starts", 50.0),
+        ];
+        for (key, value) in sizes {
+            if s.get(key).is_some() {
+                s.set(key, value).unwrap();
+            }
+        }
+        Agent::new(s, 3, 2, 11, Simd::baseline()).unwrap()
+    }
+
+    /// Steps `from..to` of the fixtures' made-up task: states follow t alone, the reward
+    /// follows the action, trials end at a terminal state every 37 steps and a time limit every
+    /// 53, and the agent learns after each step.
+    fn drive(a: &mut Agent, from: u64, to: u64) {
+        let state = |t: u64| -> Vec<f64> {
+            let x = t as f64;
+            vec![(0.1 * x).sin(), (0.3 * x).cos(), (0.05 * x).sin() * 2.0]
+        };
+        for t in from..to {
+            let s = state(t);
+            let action = a.act(&s, true).unwrap();
+            let reward = -(action[0] - s[0]).powi(2) - 0.1 * (action[1] - s[1]).abs();
+            let (terminal, truncated) = (t % 37 == 36, t % 53 == 52);
+            a.observe(reward, &state(t + 1), terminal, truncated && !terminal)
+                .unwrap();
+            a.learn(None, None).unwrap();
+        }
+    }
+
+    /// `tests/data/<name>-format2-<step>.ckpt`.
+    fn format2_fixture(name: &str, step: u64) -> Vec<u8> {
+        let path = format!(
+            "{}/tests/data/{name}-format2-{step}.ckpt",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
+    }
+
+    #[test]
+    fn a_format_2_checkpoint_resumes_the_run_it_was_taken_from() {
+        // Written by felis at the last commit of format 2 (the paper's settings, no target
+        // critic, constant steps) with `Simd::baseline()`: `fixture_agent(name)` driven over
+        // steps 0..300 gave <name>-format2-300.ckpt, and on over 300..600
+        // <name>-format2-600.ckpt. This build, resuming the first, must end
+        // where that build ended: the default learners are bit for bit what they were.
+        for algorithm in Algorithm::all() {
+            let name = algorithm.name();
+            let (at_300, at_600) = (format2_fixture(name, 300), format2_fixture(name, 600));
+            assert_eq!(&at_300[8..12], &2u32.to_le_bytes(), "{name}");
+            let mut resumed = Agent::from_bytes(&at_300, Simd::baseline()).unwrap();
+            assert_eq!(
+                (resumed.steps, resumed.settings()),
+                (300, fixture_agent(name).settings())
+            );
+            drive(&mut resumed, 300, 600);
+            let then = Agent::from_bytes(&at_600, Simd::baseline()).unwrap();
+            assert_eq!(then.steps, 600, "{name}");
+            assert_eq!(
+                resumed.to_bytes().unwrap(),
+                then.to_bytes().unwrap(),
+                "{name}"
+            );
+            let start = Agent::from_bytes(&at_300, Simd::baseline()).unwrap();
+            assert_ne!(
+                start.to_bytes().unwrap(),
+                then.to_bytes().unwrap(),
+                "{name} learned"
+            );
+        }
+    }
+
     #[test]
     fn a_checkpoint_of_the_first_format_is_refused_with_what_to_do() {
         // Written by felis at the last commit of format 1 (settings by position), with
