@@ -164,6 +164,8 @@ def one_line_error(capsys, *argv: str | Path) -> str:
         (["--c0", "-1"], "c0 must be a whole number >= 0"),
         (["--gamma", "1.5"], "gamma must be in [0, 1)"),
         (["--lambda", "0.5"], "'lambda' is not a setting of replaying-bac"),
+        (["--step-halflife", "-5"], "step_halflife must be a finite number >= 0"),
+        (["--algorithm", "bac", "--step-halflife", "9"], "'step_halflife' is not a setting of bac"),
         (["--steps", "0"], "steps must be a whole number >= 1"),
         (["--steps", "ten"], "invalid int value"),
         (["--env", "Pendulum-v1", "--env-option", "nonsense=1"], "nonsense"),

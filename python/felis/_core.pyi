@@ -43,6 +43,7 @@ SettingName = Literal[
     "c0",
     "c1",
     "b",
+    "step_halflife",
     "hidden_layers",
     "batch_size",
     "actor_lr",

@@ -206,12 +206,13 @@ mod tests {
 
     /// Steps `from..to` of the fixtures' made-up task: states follow t alone, the reward
     /// follows the action, trials end at a terminal state every 37 steps and a time limit every
-    /// 53, and the agent learns after each step.
-    fn drive(a: &mut Agent, from: u64, to: u64) {
+    /// 53, and the agent learns after each step. Returns the actions taken.
+    fn drive(a: &mut Agent, from: u64, to: u64) -> Vec<f64> {
         let state = |t: u64| -> Vec<f64> {
             let x = t as f64;
             vec![(0.1 * x).sin(), (0.3 * x).cos(), (0.05 * x).sin() * 2.0]
         };
+        let mut actions = Vec::new();
         for t in from..to {
             let s = state(t);
             let action = a.act(&s, true).unwrap();
@@ -220,7 +221,9 @@ mod tests {
             a.observe(reward, &state(t + 1), terminal, truncated && !terminal)
                 .unwrap();
             a.learn(None, None).unwrap();
+            actions.extend(action);
         }
+        actions
     }
 
     /// `tests/data/<name>-format2-<step>.ckpt`.
@@ -232,13 +235,24 @@ mod tests {
         std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
     }
 
+    /// The mean actions at two states, and the arctan-perceptron actor's and critic's
+    /// parameters where the learner has them.
+    fn learned(a: &Agent) -> Vec<f64> {
+        let mut a = a.clone();
+        let mut mu = a.act(&[0.3, -0.2, 1.0], false).unwrap();
+        mu.extend(a.act(&[-1.0, 0.5, 0.0], false).unwrap());
+        let actor = a.gaussian_actor().map(|(mlp, _)| &mlp.params[..]);
+        let critic = a.critic().map(|mlp| &mlp.params[..]);
+        [&mu[..], actor.unwrap_or(&[]), critic.unwrap_or(&[])].concat()
+    }
+
     #[test]
     fn a_format_2_checkpoint_resumes_the_run_it_was_taken_from() {
         // Written by felis at the last commit of format 2 (the paper's settings, no target
         // critic, constant steps) with `Simd::baseline()`: `fixture_agent(name)` driven over
         // steps 0..300 gave <name>-format2-300.ckpt, and on over 300..600
-        // <name>-format2-600.ckpt. This build, resuming the first, must end
-        // where that build ended: the default learners are bit for bit what they were.
+        // <name>-format2-600.ckpt. This build, resuming the first, must end where that build
+        // ended: the default learners are bit for bit what they were.
         for algorithm in Algorithm::all() {
             let name = algorithm.name();
             let (at_300, at_600) = (format2_fixture(name, 300), format2_fixture(name, 600));
@@ -249,19 +263,23 @@ mod tests {
                 (300, fixture_agent(name).settings())
             );
             drive(&mut resumed, 300, 600);
-            let then = Agent::from_bytes(&at_600, Simd::baseline()).unwrap();
-            assert_eq!(then.steps, 600, "{name}");
-            assert_eq!(
-                resumed.to_bytes().unwrap(),
-                then.to_bytes().unwrap(),
-                "{name}"
-            );
+            let mut then = Agent::from_bytes(&at_600, Simd::baseline()).unwrap();
+            assert_eq!((then.steps, then.trials), (600, resumed.trials), "{name}");
+            assert_eq!(learned(&resumed), learned(&then), "{name}");
             let start = Agent::from_bytes(&at_300, Simd::baseline()).unwrap();
-            assert_ne!(
-                start.to_bytes().unwrap(),
-                then.to_bytes().unwrap(),
-                "{name} learned"
-            );
+            assert_ne!(learned(&start), learned(&then), "{name} learned");
+            // The rest (database, random streams, optimiser state) shows in how both go on; the
+            // bytes differ only by what format 3 added (a format-2 file counts no replays).
+            let (a, b) = (drive(&mut resumed, 600, 700), drive(&mut then, 600, 700));
+            assert_eq!(a, b, "{name}");
+            assert_eq!(learned(&resumed), learned(&then), "{name}");
+            if !algorithm.replays() || name == "sac" {
+                assert_eq!(
+                    resumed.to_bytes().unwrap(),
+                    then.to_bytes().unwrap(),
+                    "{name}"
+                );
+            }
         }
     }
 

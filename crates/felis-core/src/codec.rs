@@ -4,8 +4,13 @@ use crate::error::{Error, Result};
 use crate::memory;
 
 pub const MAGIC: &[u8; 8] = b"FELISAGT";
-/// 2: settings by name ([`crate::checkpoint`]). 1: settings by position, in a fixed order.
-pub const FORMAT_VERSION: u32 = 2;
+/// 3: the replaying learners' record adds the replays done and the target critic
+/// ([`crate::replay::Replaying`]). 2: settings by name ([`crate::checkpoint`]). 1: settings by
+/// position, in a fixed order.
+pub const FORMAT_VERSION: u32 = 3;
+/// The oldest format this felis reads: a record of format 2 lacks what format 3 added, which
+/// takes the value a run of that felis had (no replays counted, the target the critic itself).
+pub const OLDEST_READ: u32 = 2;
 
 pub fn fnv1a(bytes: &[u8]) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
@@ -88,6 +93,7 @@ impl Writer {
 pub struct Reader<'a> {
     bytes: &'a [u8],
     pos: usize,
+    version: u32,
 }
 
 fn corrupt(what: &str) -> Error {
@@ -118,19 +124,26 @@ impl<'a> Reader<'a> {
         let mut r = Reader {
             bytes: body,
             pos: MAGIC.len(),
+            version: 0,
         };
         let version = r.u32()?;
         if version == 1 {
             return Err(Error::Checkpoint(format!(
-                "this felis agent checkpoint has format 1, which stores the settings by position (felis 0.1.0 before they were stored by name); this felis reads agent format {FORMAT_VERSION} only: load it with the felis build that wrote it, or start the run again"
+                "this felis agent checkpoint has format 1, which stores the settings by position (felis 0.1.0 before they were stored by name); this felis reads agent format {OLDEST_READ} up to format {FORMAT_VERSION} only: load it with the felis build that wrote it, or start the run again"
             )));
         }
-        if version != FORMAT_VERSION {
+        if !(OLDEST_READ..=FORMAT_VERSION).contains(&version) {
             return Err(Error::Checkpoint(format!(
-                "felis checkpoint format {version} is not supported by this version (format {FORMAT_VERSION}); load it with the felis that wrote it"
+                "felis checkpoint format {version} is not supported by this version (it reads format {OLDEST_READ} up to format {FORMAT_VERSION}); load it with the felis that wrote it"
             )));
         }
+        r.version = version;
         Ok(r)
+    }
+
+    /// The format the record was written in.
+    pub fn version(&self) -> u32 {
+        self.version
     }
 
     fn take(&mut self, n: usize) -> Result<&'a [u8]> {

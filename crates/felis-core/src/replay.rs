@@ -19,6 +19,8 @@ pub struct ReplaySettings {
     pub rho: f64,
     pub b: f64,
     pub beta_theta: f64,
+    /// H: the step sizes' half-life in replays [ours] (0: constant)
+    pub step_halflife: f64,
 }
 
 impl ReplaySettings {
@@ -28,6 +30,19 @@ impl ReplaySettings {
             rho: settings.value("rho"),
             b: settings.value("b"),
             beta_theta: settings.value("beta_theta"),
+            step_halflife: settings.value("step_halflife"),
+        }
+    }
+
+    /// The factor H / (H + n) of both step sizes after `n` replays [ours]: a harmonic decrease
+    /// (steps summing to infinity, their squares to a finite value, as stochastic approximation
+    /// asks), 1 at every n where H = 0 (the paper's constant steps).
+    pub fn step_factor(&self, n: u64) -> f64 {
+        let h = self.step_halflife;
+        if h == 0.0 {
+            1.0
+        } else {
+            h / (h + n as f64)
         }
     }
 }
@@ -115,8 +130,9 @@ pub trait Estimator: Clone + std::fmt::Debug + Send + Sync + 'static {
     }
     /// z_{i,k} for k = 0..window.len, written to `z`.
     fn terms(&mut self, simd: Simd, window: &Window, z: &mut Vec<f64>);
-    /// Alg. 2, steps 8-9: v := v + beta_v psi_i^r, where psi_i^r = G^v_i SUM.
-    fn adjust(&mut self, simd: Simd, window: &Window, sum: f64);
+    /// Alg. 2, steps 8-9: v := v + beta_v psi_i^r, where psi_i^r = G^v_i SUM, with beta_v
+    /// times `step`, the replay's factor of the step sizes.
+    fn adjust(&mut self, simd: Simd, window: &Window, sum: f64, step: f64);
     /// What the actor's sum adds to SUM's first term, unweighted (0 but for a critic of state and
     /// action, whose own value of a_i must not be the actor's baseline). `mu` is mu(s_i).
     fn actor_correction(&mut self, _simd: Simd, _window: &Window, _mu: &[f64]) -> f64 {
@@ -178,7 +194,8 @@ impl ReplayEngine {
         }
     }
 
-    /// One replay, Alg. 2 steps 5-9 (Alg. 3 for Replaying BAC). The database must not be empty.
+    /// One replay, Alg. 2 steps 5-9 (Alg. 3 for Replaying BAC), its step sizes times `step`
+    /// ([`ReplaySettings::step_factor`]). The database must not be empty.
     #[allow(clippy::too_many_arguments)]
     pub fn replay_once<E: Estimator>(
         &mut self,
@@ -187,6 +204,7 @@ impl ReplayEngine {
         policy: &Gaussian,
         estimator: &mut E,
         settings: &ReplaySettings,
+        step: f64,
         rng: &mut Rng,
         stats: &mut ReplayStats,
     ) {
@@ -214,11 +232,11 @@ impl ReplayEngine {
             &self.actor_fwd,
             0,
             &self.delta,
-            settings.beta_theta * actor_sum,
+            settings.beta_theta * step * actor_sum,
             &mut self.g,
         );
         // Steps 8-9: v := v + beta_v G^v_i SUM.
-        estimator.adjust(simd, &self.window, sum);
+        estimator.adjust(simd, &self.window, sum, step);
     }
 
     /// SUM of eq. (6) for tuple i and a drawn K, with the current parameters:
@@ -373,7 +391,7 @@ impl Estimator for ReplayingBac {
         }
     }
 
-    fn adjust(&mut self, simd: Simd, w: &Window, sum: f64) {
+    fn adjust(&mut self, simd: Simd, w: &Window, sum: f64, step: f64) {
         // Alg. 3, step 9: v := v + beta_v grad_v V(s_i; v) SUM
         let n_in = self.critic.n_in;
         self.critic.step_along_gradient(
@@ -382,7 +400,7 @@ impl Estimator for ReplayingBac {
             &self.fwd,
             0,
             &[1.0],
-            self.beta_v * sum,
+            self.beta_v * step * sum,
             &mut self.g,
         );
     }
@@ -412,7 +430,7 @@ impl Estimator for Olpomdp {
         z.extend_from_slice(&w.rewards[..w.len]);
     }
 
-    fn adjust(&mut self, _simd: Simd, _w: &Window, _sum: f64) {}
+    fn adjust(&mut self, _simd: Simd, _w: &Window, _sum: f64, _step: f64) {}
 }
 
 /// An actor-critic with a critic of state and action, Q(s, a; v) (the chi = 1 case of eq. (6)):
@@ -492,7 +510,7 @@ impl Estimator for ReplayingQac {
         self.fwd.y[0] - f.y[0]
     }
 
-    fn adjust(&mut self, simd: Simd, _w: &Window, sum: f64) {
+    fn adjust(&mut self, simd: Simd, _w: &Window, sum: f64, step: f64) {
         // v := v + beta_v grad_v Q(s_i, a_i; v) SUM
         let n_in = self.critic.n_in;
         self.critic.step_along_gradient(
@@ -501,7 +519,7 @@ impl Estimator for ReplayingQac {
             &self.fwd,
             0,
             &[1.0],
-            self.beta_v * sum,
+            self.beta_v * step * sum,
             &mut self.g,
         );
     }
@@ -517,12 +535,18 @@ pub struct Replaying<E: Estimator> {
     settings: ReplaySettings,
     c0: usize,
     c1: f64,
+    /// n: the replays done over the whole run (the step sizes' schedule reads it)
+    replays: u64,
 }
 
 impl<E: Estimator> Replaying<E> {
     /// The actor (initialised first), the estimator's critic, and a database of
     /// `database_size` tuples; sizes that cannot be allocated are refused first.
     pub fn build(b: &mut Build) -> Result<Box<dyn Learner>> {
+        Ok(Box::new(Self::new(b)?))
+    }
+
+    fn new(b: &mut Build) -> Result<Self> {
         let s = b.settings;
         let shape = E::critic_shape(b.obs_dim, b.act_dim, s);
         let (inputs, hidden) = shape.unwrap_or((0, 0));
@@ -539,14 +563,15 @@ impl<E: Estimator> Replaying<E> {
         let critic = shape
             .map(|(inputs, hidden)| Mlp::new(inputs, hidden, 1, b.init))
             .transpose()?;
-        Ok(Box::new(Replaying {
+        Ok(Replaying {
             actor,
             engine: Box::new(ReplayEngine::new(Database::new(n, b.obs_dim, b.act_dim)?)),
             estimator: E::build(critic, s),
             settings: ReplaySettings::of(s),
             c0: s.count("c0"),
             c1: s.value("c1"),
-        }))
+            replays: 0,
+        })
     }
 }
 
@@ -586,8 +611,10 @@ impl<E: Estimator> Learner for Replaying<E> {
                 break;
             }
             let (e, s) = (&mut self.estimator, &self.settings);
+            let step = s.step_factor(self.replays);
             self.engine
-                .replay_once(simd, actor, policy, e, s, rng, &mut stats);
+                .replay_once(simd, actor, policy, e, s, step, rng, &mut stats);
+            self.replays += 1;
         }
         stats
     }
@@ -621,6 +648,8 @@ impl<E: Estimator> Learner for Replaying<E> {
         if let Some(critic) = self.estimator.critic() {
             w.f64s(&critic.params);
         }
+        // format 3
+        w.u64(self.replays);
     }
     fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()> {
         self.actor.read(r)?;
@@ -630,10 +659,12 @@ impl<E: Estimator> Learner for Replaying<E> {
                 "corrupt felis checkpoint (more transitions in the database than steps)".into(),
             ));
         }
-        match self.estimator.critic_mut() {
-            Some(critic) => r.f64s_into(&mut critic.params, "critic parameters"),
-            None => Ok(()),
+        if let Some(critic) = self.estimator.critic_mut() {
+            r.f64s_into(&mut critic.params, "critic parameters")?;
         }
+        // A format-2 run had constant steps (no step_halflife): its count of replays is moot.
+        self.replays = if r.version() >= 3 { r.u64()? } else { 0 };
+        Ok(())
     }
     fn clone_box(&self) -> Box<dyn Learner> {
         Box::new(self.clone())
@@ -707,6 +738,7 @@ mod tests {
                 rho: 0.8,
                 b: 1e6,
                 beta_theta: 0.0,
+                step_halflife: 0.0,
             },
         }
     }
@@ -939,6 +971,7 @@ mod tests {
             rho: 0.5,
             b: 0.95f64.exp(), // products above e^0.95 are capped
             beta_theta: 0.0,
+            step_halflife: 0.0,
         };
         (ReplayEngine::new(db), actor, policy, settings)
     }
@@ -1049,6 +1082,134 @@ mod tests {
                 one(11, 0, 0, 0, None, 0.0, Some(End::Continues)),
             ],
         );
+    }
+
+    /// A replaying learner of `algorithm` with small networks, its settings changed as
+    /// `changes` say, large steps (so that one replay's change is well above rounding), and 40
+    /// transitions of a made-up task in its database.
+    fn filled<E: Estimator>(algorithm: &str, changes: &[(&str, f64)]) -> Replaying<E> {
+        let mut s = Settings::paper(crate::algorithms::Algorithm::parse(algorithm).unwrap());
+        let sizes = [
+            ("actor_hidden", 5.0),
+            ("critic_hidden", 6.0),
+            ("sigma", 0.5),
+        ];
+        let steps = [("beta_theta", 1e-2), ("beta_v", 1e-2)];
+        for &(key, value) in sizes.iter().chain(&steps).chain(changes) {
+            if s.get(key).is_some() {
+                s.set(key, value).unwrap();
+            }
+        }
+        let mut init = Rng::new(8, 0);
+        let mut learner = Replaying::<E>::new(&mut Build {
+            obs_dim: OBS,
+            act_dim: ACT,
+            settings: &s,
+            init: &mut init,
+        })
+        .unwrap();
+        let mut rng = Rng::new(8, 1);
+        let mut state: Vec<f64> = (0..OBS).map(|_| rng.normal()).collect();
+        for t in 0..40 {
+            let mean = learner.mean_action(Simd::detect(), &state).to_vec();
+            let mut action = [0.0; ACT];
+            let logp = learner.sample(&state, &mean, &mut rng, &mut action);
+            let next: Vec<f64> = (0..OBS).map(|_| rng.normal()).collect();
+            let end = if t % 13 == 12 {
+                End::Terminal
+            } else {
+                End::Continues
+            };
+            learner.observe(
+                Simd::detect(),
+                &Transition {
+                    state: &state,
+                    action: &action,
+                    logp,
+                    reward: rng.normal(),
+                    next_state: &next,
+                    end,
+                },
+            );
+            state = next;
+        }
+        learner
+    }
+
+    /// The learned parameters, actor then critic.
+    fn parameters<E: Estimator>(l: &Replaying<E>) -> Vec<f64> {
+        let critic = l.estimator.critic().map_or(&[][..], |c| &c.params[..]);
+        [&l.actor.mlp.params[..], critic].concat()
+    }
+
+    /// What one replay from `l` (with the replay stream `rng`) changes in each parameter.
+    fn one_replay_change<E: Estimator>(l: &Replaying<E>, rng: &Rng) -> Vec<f64> {
+        let mut after = l.clone();
+        after.learn(Simd::detect(), 1, None, &mut rng.clone());
+        let (p, q) = (parameters(l), parameters(&after));
+        q.iter().zip(&p).map(|(q, p)| q - p).collect()
+    }
+
+    #[test]
+    fn the_step_factor_is_harmonic_in_the_replays_and_1_without_a_halflife() {
+        let mut s = known_ratios().3;
+        assert_eq!(s.step_factor(0), 1.0);
+        assert_eq!(s.step_factor(u64::MAX), 1.0);
+        s.step_halflife = 100.0;
+        let factors: Vec<f64> = [0, 100, 300, 900].map(|n| s.step_factor(n)).into();
+        assert_eq!(factors, [1.0, 0.5, 0.25, 0.1]);
+    }
+
+    fn steps_shrink_as_h_over_h_plus_n<E: Estimator>(algorithm: &str) {
+        // The same learner, the same draws, after n replays: with H the replay's change of
+        // every parameter is H / (H + n) times the constant-step one.
+        let (h, n) = (250.0, 750u64);
+        let mut warm = filled::<E>(algorithm, &[]);
+        let mut rng = Rng::new(3, 3);
+        warm.learn(Simd::detect(), 20, None, &mut rng); // a critic that is not 0
+        let constant = one_replay_change(&warm, &rng);
+        let mut decaying = warm.clone();
+        decaying.settings.step_halflife = h;
+        decaying.replays = n;
+        let decayed = one_replay_change(&decaying, &rng);
+        let moved = constant.iter().filter(|d| d.abs() > 1e-9).count();
+        assert!(
+            moved > constant.len() / 4,
+            "{algorithm}: {moved} parameters moved"
+        );
+        for (j, (c, d)) in constant.iter().zip(&decayed).enumerate() {
+            let want = c * h / (h + n as f64);
+            assert!(
+                (d - want).abs() <= 1e-9 * c.abs() + 1e-15,
+                "{algorithm} parameter {j}: {d} vs {want} ({c} at constant steps)"
+            );
+        }
+        // At n = 0 the first step is the constant one, bit for bit.
+        decaying.replays = 0;
+        assert_eq!(one_replay_change(&decaying, &rng), constant, "{algorithm}");
+    }
+
+    #[test]
+    fn steps_shrink_as_h_over_h_plus_n_for_every_replaying_learner() {
+        steps_shrink_as_h_over_h_plus_n::<ReplayingBac>("replaying-bac");
+        steps_shrink_as_h_over_h_plus_n::<ReplayingQac>("replaying-qac");
+        steps_shrink_as_h_over_h_plus_n::<Olpomdp>("olpomdp");
+    }
+
+    #[test]
+    fn the_replays_done_count_every_replay_and_travel_in_the_record() {
+        let mut l = filled::<ReplayingBac>("replaying-bac", &[("step_halflife", 30.0)]);
+        let mut rng = Rng::new(4, 4);
+        l.learn(Simd::detect(), 7, None, &mut rng);
+        l.learn(Simd::detect(), 5, None, &mut rng);
+        assert_eq!(l.replays, 12);
+        let mut w = Writer::new();
+        l.write(&mut w);
+        let bytes = w.finish().unwrap();
+        let mut back = filled::<ReplayingBac>("replaying-bac", &[("step_halflife", 30.0)]);
+        back.read(&mut Reader::open(&bytes).unwrap(), 40).unwrap();
+        assert_eq!(back.replays, 12);
+        assert_eq!(parameters(&back), parameters(&l));
     }
 
     #[test]

@@ -270,6 +270,17 @@ pub static TABLE: &[Setting] = &[
         defaults: &[(RBAC, 3.0), (OLPOMDP, 3.0), (RQAC, 3.0)],
         absent: "",
     },
+    // [ours] Options of the replay engine past the paper, each off at its default (the paper's
+    // learner): more replays per step learn sooner but did not hold what they learned.
+    Setting {
+        name: "step_halflife",
+        symbol: "H",
+        doc: "after n replays both step sizes are beta H / (H + n), halved at n = H (0: constant, as in the paper)",
+        kind: Kind::Real,
+        range: at_least(0.0, "a finite number >= 0 (0: constant step sizes)"),
+        defaults: &[(RBAC, 0.0), (OLPOMDP, 0.0), (RQAC, 0.0)],
+        absent: " (a setting of the replay engine of replaying-bac, olpomdp and replaying-qac)",
+    },
     // Soft Actor-Critic (Haarnoja et al. 2018) with DroQ's options (Hiraoka et al. 2022); the
     // defaults are Stable-Baselines3's SAC with rl-zoo3's HalfCheetah hyperparameters.
     Setting {
@@ -557,6 +568,8 @@ mod tests {
             ("c0", -1.0),
             ("gamma", 1.0),
             ("beta_v", f64::INFINITY),
+            ("step_halflife", -1.0),
+            ("step_halflife", f64::INFINITY),
         ] {
             let mut t = s.clone();
             let err = t.set(key, bad).unwrap_err().to_string();

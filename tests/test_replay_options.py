@@ -1,0 +1,66 @@
+"""The replay engine's options past the paper, through the Agent API: off at their defaults,
+effective when set, and resumed exactly from a checkpoint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pytest
+from reach import SMALL, train
+
+import felis
+
+if TYPE_CHECKING:
+    from felis._core import AlgorithmName
+
+REPLAYING: list[AlgorithmName] = ["replaying-bac", "olpomdp", "replaying-qac"]
+#: every option on at once, at values that change a short run
+OPTIONS: dict[str, Any] = {"step_halflife": 50.0}
+
+
+def agent(algorithm: AlgorithmName, **options: Any) -> felis.Agent:
+    return felis.Agent(algorithm, 1, 1, seed=3, **SMALL[algorithm], **options)
+
+
+def learned(a: felis.Agent) -> np.ndarray:
+    """The policy's parameters and the mean actions at a few states."""
+    weights = [np.ravel(w) for w in a.policy_parameters().values()]
+    means = [a.act(np.array([x]), explore=False) for x in (-1.0, 0.2, 1.5)]
+    return np.concatenate(weights + means)
+
+
+@pytest.mark.parametrize("algorithm", REPLAYING)
+def test_the_options_resume_exactly(algorithm: AlgorithmName, tmp_path: Path) -> None:
+    # Two halves of one run (the task restarts between them in both), with and without a
+    # save and load between them.
+    whole, half = agent(algorithm, **OPTIONS), agent(algorithm, **OPTIONS)
+    train(whole, 200, seed=1)
+    train(half, 200, seed=1)
+    half.save(tmp_path / "agent.ckpt")
+    resumed = felis.Agent.load(tmp_path / "agent.ckpt")
+    assert resumed.settings == whole.settings and resumed.to_bytes() == half.to_bytes()
+    train(whole, 200, seed=2)
+    train(resumed, 200, seed=2)
+    assert resumed.to_bytes() == whole.to_bytes()
+    # ... and the options changed the run.
+    plain = agent(algorithm)
+    train(plain, 200, seed=1)
+    train(plain, 200, seed=2)
+    assert not np.array_equal(learned(plain), learned(whole))
+
+
+@pytest.mark.parametrize("algorithm", REPLAYING)
+def test_a_halflife_longer_than_any_run_is_the_constant_step_learner(
+    algorithm: AlgorithmName,
+) -> None:
+    # H / (H + n) rounds to exactly 1 for H = 1e30 and any n a run reaches: every step is the
+    # paper's. A halflife of 100 replays makes the steps smaller and the run another.
+    constant = agent(algorithm)
+    endless = agent(algorithm, step_halflife=1e30)
+    short = agent(algorithm, step_halflife=100.0)
+    for a in (constant, endless, short):
+        train(a, 300)
+    np.testing.assert_array_equal(learned(endless), learned(constant))
+    assert not np.array_equal(learned(short), learned(constant))
