@@ -166,6 +166,8 @@ def one_line_error(capsys, *argv: str | Path) -> str:
         (["--lambda", "0.5"], "'lambda' is not a setting of replaying-bac"),
         (["--step-halflife", "-5"], "step_halflife must be a finite number >= 0"),
         (["--algorithm", "bac", "--step-halflife", "9"], "'step_halflife' is not a setting of bac"),
+        (["--target-tau", "0"], "target_tau must be in (0, 1]"),
+        (["--algorithm", "olpomdp", "--target-tau", "0.1"], "(it has no critic)"),
         (["--steps", "0"], "steps must be a whole number >= 1"),
         (["--steps", "ten"], "invalid int value"),
         (["--env", "Pendulum-v1", "--env-option", "nonsense=1"], "nonsense"),

@@ -17,16 +17,21 @@ if TYPE_CHECKING:
 
 REPLAYING: list[AlgorithmName] = ["replaying-bac", "olpomdp", "replaying-qac"]
 #: every option on at once, at values that change a short run
-OPTIONS: dict[str, Any] = {"step_halflife": 50.0}
+OPTIONS: dict[str, Any] = {"step_halflife": 50.0, "target_tau": 0.05}
 
 
 def agent(algorithm: AlgorithmName, **options: Any) -> felis.Agent:
     return felis.Agent(algorithm, 1, 1, seed=3, **SMALL[algorithm], **options)
 
 
+def all_options(algorithm: AlgorithmName) -> dict[str, Any]:
+    """The options of `OPTIONS` that `algorithm` has."""
+    return {k: v for k, v in OPTIONS.items() if k in felis.default_settings(algorithm)}
+
+
 def learned(a: felis.Agent) -> np.ndarray:
     """The policy's parameters and the mean actions at a few states."""
-    weights = [np.ravel(w) for w in a.policy_parameters().values()]
+    weights = [np.ravel(a.policy_parameters()[layer]) for layer in ("hidden", "output")]
     means = [a.act(np.array([x]), explore=False) for x in (-1.0, 0.2, 1.5)]
     return np.concatenate(weights + means)
 
@@ -35,7 +40,9 @@ def learned(a: felis.Agent) -> np.ndarray:
 def test_the_options_resume_exactly(algorithm: AlgorithmName, tmp_path: Path) -> None:
     # Two halves of one run (the task restarts between them in both), with and without a
     # save and load between them.
-    whole, half = agent(algorithm, **OPTIONS), agent(algorithm, **OPTIONS)
+    options = all_options(algorithm)
+    assert "step_halflife" in options and ("target_tau" in options) == (algorithm != "olpomdp")
+    whole, half = agent(algorithm, **options), agent(algorithm, **options)
     train(whole, 200, seed=1)
     train(half, 200, seed=1)
     half.save(tmp_path / "agent.ckpt")
@@ -64,3 +71,15 @@ def test_a_halflife_longer_than_any_run_is_the_constant_step_learner(
         train(a, 300)
     np.testing.assert_array_equal(learned(endless), learned(constant))
     assert not np.array_equal(learned(short), learned(constant))
+
+
+@pytest.mark.parametrize("algorithm", ["replaying-bac", "replaying-qac"])
+def test_a_target_critic_changes_the_run_and_tau_1_is_the_paper(
+    algorithm: AlgorithmName,
+) -> None:
+    paper, explicit = agent(algorithm), agent(algorithm, target_tau=1.0)
+    slow = agent(algorithm, target_tau=0.01)
+    for a in (paper, explicit, slow):
+        train(a, 300)
+    assert paper.to_bytes() == explicit.to_bytes()
+    assert not np.array_equal(learned(slow), learned(paper))

@@ -44,6 +44,7 @@ SettingName = Literal[
     "c1",
     "b",
     "step_halflife",
+    "target_tau",
     "hidden_layers",
     "batch_size",
     "actor_lr",

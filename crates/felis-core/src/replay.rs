@@ -1,6 +1,7 @@
 //! Actor-Critic with Experience Replay (Algorithm 2): the generic engine. An estimator of the
 //! form (6) plugs in by giving the terms z_{i,k} and the adjustment of its auxiliary parameters
 //! v; the engine draws i and K, computes the truncated density-ratio products and adjusts theta.
+use crate::aligned::AlignedVec;
 use crate::codec::{Reader, Writer};
 use crate::database::{Database, End};
 use crate::error::{Error, Result};
@@ -115,10 +116,18 @@ pub trait Estimator: Clone + std::fmt::Debug + Send + Sync + 'static {
     /// The inputs and hidden units of the critic, for the estimators that have one.
     fn critic_shape(obs_dim: usize, act_dim: usize, settings: &Settings) -> Option<(usize, usize)>;
     /// The estimator with `critic` (initialised from the shape above) and `settings`.
-    fn build(critic: Option<Mlp>, settings: &Settings) -> Self;
+    fn build(critic: Option<Mlp>, settings: &Settings) -> Result<Self>;
     /// Its critic, if it has one.
     fn critic(&self) -> Option<&Mlp>;
     fn critic_mut(&mut self) -> Option<&mut Mlp>;
+    /// The target its sums bootstrap from, for the estimators with a critic.
+    fn target(&self) -> Option<&Target> {
+        None
+    }
+    /// Its critic and its target, to move the one toward the other.
+    fn critic_and_target(&mut self) -> Option<(&Mlp, &mut Target)> {
+        None
+    }
     /// Whether its critic is of the state alone, V(s; v).
     fn critic_of_state(&self) -> bool {
         false
@@ -337,6 +346,93 @@ impl ReplayEngine {
     }
 }
 
+/// The critic values a replayed sum bootstraps from [ours]: those of every state of the window
+/// after its first (s_{i+1}, ..., s_{i+len}: inside the truncated sum and at its end), from a
+/// slowly moving copy of the critic, `target <- (1 - tau) target + tau critic` once per control
+/// step, so that the critic does not chase its own bootstrapped values. The critic's own value
+/// at s_i, the one its step corrects, stays the critic's. With tau = 1 the target is the critic
+/// itself (the paper): no copy is kept.
+#[derive(Clone, Debug)]
+pub struct Target {
+    pub tau: f64,
+    /// the copy, where tau < 1
+    pub net: Option<Mlp>,
+    fwd: Forward,
+}
+
+impl Target {
+    /// The critic itself (tau = 1, the paper).
+    pub fn critic_itself() -> Self {
+        Target {
+            tau: 1.0,
+            net: None,
+            fwd: Forward::default(),
+        }
+    }
+
+    /// The target of `critic` at rate `tau`: a copy of it where tau < 1.
+    pub fn of(critic: &Mlp, tau: f64) -> Result<Self> {
+        let net = if tau < 1.0 {
+            let what = "the target critic's parameters";
+            let mut params = AlignedVec::zeros(critic.params.len(), what)?;
+            params.copy_from_slice(&critic.params);
+            Some(Mlp { params, ..*critic })
+        } else {
+            None
+        };
+        Ok(Target {
+            tau,
+            net,
+            ..Self::critic_itself()
+        })
+    }
+
+    /// Once per control step: target <- (1 - tau) target + tau critic.
+    pub fn follow(&mut self, critic: &Mlp) {
+        if let Some(target) = &mut self.net {
+            let tau = self.tau;
+            for (t, c) in target.params.iter_mut().zip(critic.params.iter()) {
+                *t = (1.0 - tau) * *t + tau * c;
+            }
+        }
+    }
+
+    /// target := critic.
+    pub fn reset(&mut self, critic: &Mlp) {
+        if let Some(target) = &mut self.net {
+            target.params.copy_from_slice(&critic.params);
+        }
+    }
+
+    /// The critic's value at the first of `inputs` (rows of its inputs) and the values
+    /// bootstrapped from at the others: the target's where it is a copy, else all from one
+    /// batched pass of the critic. Leaves the critic's pass over the first row in `fwd`.
+    pub fn values<'a>(
+        &'a mut self,
+        simd: Simd,
+        critic: &Mlp,
+        inputs: &[f64],
+        fwd: &'a mut Forward,
+    ) -> (f64, &'a [f64]) {
+        let n_in = critic.n_in;
+        let rows = inputs.len() / n_in;
+        match &self.net {
+            None => {
+                critic.forward(simd, inputs, fwd);
+                (fwd.y[0], &fwd.y[1..rows])
+            }
+            Some(target) => {
+                critic.forward(simd, &inputs[..n_in], fwd);
+                if rows == 1 {
+                    return (fwd.y[0], &[]);
+                }
+                target.forward(simd, &inputs[n_in..], &mut self.fwd);
+                (fwd.y[0], &self.fwd.y[..rows - 1])
+            }
+        }
+    }
+}
+
 /// Replaying BAC's estimator (Algorithm 3): z_{i,k} = d_{i+k}, the temporal difference of the
 /// critic V(s; v), and G^v_i = grad_v V(s_i; v).
 #[derive(Clone, Debug)]
@@ -344,16 +440,19 @@ pub struct ReplayingBac {
     pub critic: Mlp,
     pub gamma: f64,
     pub beta_v: f64,
+    pub target: Target,
     fwd: Forward,
     g: Vec<f64>,
 }
 
 impl ReplayingBac {
+    /// With the critic as its own target (the paper).
     pub fn new(critic: Mlp, gamma: f64, beta_v: f64) -> Self {
         ReplayingBac {
             critic,
             gamma,
             beta_v,
+            target: Target::critic_itself(),
             fwd: Forward::default(),
             g: Vec::new(),
         }
@@ -364,9 +463,13 @@ impl Estimator for ReplayingBac {
     fn critic_shape(obs_dim: usize, _: usize, settings: &Settings) -> Option<(usize, usize)> {
         Some((obs_dim, settings.count("critic_hidden")))
     }
-    fn build(critic: Option<Mlp>, s: &Settings) -> Self {
+    fn build(critic: Option<Mlp>, s: &Settings) -> Result<Self> {
         let critic = critic.expect("a critic of critic_shape");
-        ReplayingBac::new(critic, s.value("gamma"), s.value("beta_v"))
+        let target = Target::of(&critic, s.value("target_tau"))?;
+        Ok(ReplayingBac {
+            target,
+            ..ReplayingBac::new(critic, s.value("gamma"), s.value("beta_v"))
+        })
     }
     fn critic(&self) -> Option<&Mlp> {
         Some(&self.critic)
@@ -374,20 +477,29 @@ impl Estimator for ReplayingBac {
     fn critic_mut(&mut self) -> Option<&mut Mlp> {
         Some(&mut self.critic)
     }
+    fn target(&self) -> Option<&Target> {
+        Some(&self.target)
+    }
+    fn critic_and_target(&mut self) -> Option<(&Mlp, &mut Target)> {
+        Some((&self.critic, &mut self.target))
+    }
     fn critic_of_state(&self) -> bool {
         true
     }
 
     fn terms(&mut self, simd: Simd, w: &Window, z: &mut Vec<f64>) {
-        // V over s_i .. s_{i+len}: one batched pass.
-        self.critic.forward(simd, &w.states, &mut self.fwd);
-        let v = &self.fwd.y;
+        // V(s_i; v), and V over s_{i+1} .. s_{i+len} from the target: one batched pass where
+        // the target is the critic.
+        let (v_i, v_after) = self
+            .target
+            .values(simd, &self.critic, &w.states, &mut self.fwd);
         z.clear();
         for k in 0..w.len {
+            let v_k = if k == 0 { v_i } else { v_after[k - 1] };
             let terminal = k + 1 == w.len && w.ends_terminal;
-            let v_next = if terminal { 0.0 } else { v[k + 1] };
+            let v_next = if terminal { 0.0 } else { v_after[k] };
             // d_{i+k} = r_{i+k} + gamma V(s_{i+k+1}; v) - V(s_{i+k}; v)
-            z.push(w.rewards[k] + self.gamma * v_next - v[k]);
+            z.push(w.rewards[k] + self.gamma * v_next - v_k);
         }
     }
 
@@ -415,8 +527,8 @@ impl Estimator for Olpomdp {
     fn critic_shape(_: usize, _: usize, _: &Settings) -> Option<(usize, usize)> {
         None
     }
-    fn build(_: Option<Mlp>, _: &Settings) -> Self {
-        Olpomdp
+    fn build(_: Option<Mlp>, _: &Settings) -> Result<Self> {
+        Ok(Olpomdp)
     }
     fn critic(&self) -> Option<&Mlp> {
         None
@@ -441,18 +553,20 @@ pub struct ReplayingQac {
     pub critic: Mlp,
     pub gamma: f64,
     pub beta_v: f64,
+    pub target: Target,
     inputs: Vec<f64>,
     fwd: Forward,
     g: Vec<f64>,
 }
 
 impl ReplayingQac {
-    /// `critic` takes a state and an action, concatenated.
+    /// `critic` takes a state and an action, concatenated; it is its own target (tau = 1).
     pub fn new(critic: Mlp, gamma: f64, beta_v: f64) -> Self {
         ReplayingQac {
             critic,
             gamma,
             beta_v,
+            target: Target::critic_itself(),
             inputs: Vec::new(),
             fwd: Forward::default(),
             g: Vec::new(),
@@ -464,15 +578,25 @@ impl Estimator for ReplayingQac {
     fn critic_shape(obs_dim: usize, act_dim: usize, s: &Settings) -> Option<(usize, usize)> {
         Some((obs_dim + act_dim, s.count("critic_hidden")))
     }
-    fn build(critic: Option<Mlp>, s: &Settings) -> Self {
+    fn build(critic: Option<Mlp>, s: &Settings) -> Result<Self> {
         let critic = critic.expect("a critic of critic_shape");
-        ReplayingQac::new(critic, s.value("gamma"), s.value("beta_v"))
+        let target = Target::of(&critic, s.value("target_tau"))?;
+        Ok(ReplayingQac {
+            target,
+            ..ReplayingQac::new(critic, s.value("gamma"), s.value("beta_v"))
+        })
     }
     fn critic(&self) -> Option<&Mlp> {
         Some(&self.critic)
     }
     fn critic_mut(&mut self) -> Option<&mut Mlp> {
         Some(&mut self.critic)
+    }
+    fn target(&self) -> Option<&Target> {
+        Some(&self.target)
+    }
+    fn critic_and_target(&mut self) -> Option<(&Mlp, &mut Target)> {
+        Some((&self.critic, &mut self.target))
     }
 
     fn chi(&self) -> usize {
@@ -489,13 +613,15 @@ impl Estimator for ReplayingQac {
             self.inputs
                 .extend_from_slice(&w.actions[j * w.act_dim..(j + 1) * w.act_dim]);
         }
-        self.critic.forward(simd, &self.inputs, &mut self.fwd);
-        let q = &self.fwd.y;
+        let (q_i, q_after) = self
+            .target
+            .values(simd, &self.critic, &self.inputs, &mut self.fwd);
         z.clear();
         for k in 0..w.len {
+            let q_k = if k == 0 { q_i } else { q_after[k - 1] };
             // without a next action the last tuple ends the trial: Q(terminal) = 0
-            let q_next = if k + 1 < acted { q[k + 1] } else { 0.0 };
-            z.push(w.rewards[k] + self.gamma * q_next - q[k]);
+            let q_next = if k + 1 < acted { q_after[k] } else { 0.0 };
+            z.push(w.rewards[k] + self.gamma * q_next - q_k);
         }
     }
 
@@ -566,7 +692,7 @@ impl<E: Estimator> Replaying<E> {
         Ok(Replaying {
             actor,
             engine: Box::new(ReplayEngine::new(Database::new(n, b.obs_dim, b.act_dim)?)),
-            estimator: E::build(critic, s),
+            estimator: E::build(critic, s)?,
             settings: ReplaySettings::of(s),
             c0: s.count("c0"),
             c1: s.value("c1"),
@@ -582,10 +708,14 @@ impl<E: Estimator> Learner for Replaying<E> {
     fn sample(&mut self, _state: &[f64], mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
         self.actor.policy.sample(mean, rng, action)
     }
-    /// Alg. 2, steps 2-3: the tuple goes into the database.
+    /// Alg. 2, steps 2-3: the tuple goes into the database; the target critic follows the
+    /// critic, once per control step.
     fn observe(&mut self, _simd: Simd, t: &Transition) {
         let db = &mut self.engine.db;
         db.push(t.state, t.action, t.logp, t.reward, t.next_state, t.end);
+        if let Some((critic, target)) = self.estimator.critic_and_target() {
+            target.follow(critic);
+        }
     }
     fn cut_trial(&mut self) {
         self.engine.db.cut_newest();
@@ -637,7 +767,10 @@ impl<E: Estimator> Learner for Replaying<E> {
         self.actor.mlp.params.len() + self.estimator.critic().map_or(0, |c| c.params.len())
     }
     fn is_finite(&self, simd: Simd) -> bool {
-        self.actor.mlp.is_finite(simd) && self.estimator.critic().is_none_or(|c| c.is_finite(simd))
+        let target = self.estimator.target().and_then(|t| t.net.as_ref());
+        self.actor.mlp.is_finite(simd)
+            && self.estimator.critic().is_none_or(|c| c.is_finite(simd))
+            && target.is_none_or(|t| t.is_finite(simd))
     }
     fn database_len(&self) -> usize {
         self.engine.db.len()
@@ -650,6 +783,9 @@ impl<E: Estimator> Learner for Replaying<E> {
         }
         // format 3
         w.u64(self.replays);
+        if let Some(target) = self.estimator.target().and_then(|t| t.net.as_ref()) {
+            w.f64s(&target.params);
+        }
     }
     fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()> {
         self.actor.read(r)?;
@@ -662,8 +798,20 @@ impl<E: Estimator> Learner for Replaying<E> {
         if let Some(critic) = self.estimator.critic_mut() {
             r.f64s_into(&mut critic.params, "critic parameters")?;
         }
-        // A format-2 run had constant steps (no step_halflife): its count of replays is moot.
-        self.replays = if r.version() >= 3 { r.u64()? } else { 0 };
+        // A format-2 run had constant steps and bootstrapped from the critic itself (no
+        // step_halflife, no target_tau): no replays counted, the target the critic.
+        if r.version() < 3 {
+            self.replays = 0;
+            if let Some((critic, target)) = self.estimator.critic_and_target() {
+                target.reset(critic);
+            }
+            return Ok(());
+        }
+        self.replays = r.u64()?;
+        let target = self.estimator.critic_and_target();
+        if let Some(net) = target.and_then(|(_, t)| t.net.as_mut()) {
+            r.f64s_into(&mut net.params, "target critic parameters")?;
+        }
         Ok(())
     }
     fn clone_box(&self) -> Box<dyn Learner> {
@@ -1210,6 +1358,188 @@ mod tests {
         back.read(&mut Reader::open(&bytes).unwrap(), 40).unwrap();
         assert_eq!(back.replays, 12);
         assert_eq!(parameters(&back), parameters(&l));
+    }
+
+    #[test]
+    fn the_target_follows_the_polyak_formula_and_is_the_critic_at_tau_1() {
+        let mut rng = Rng::new(1, 0);
+        let mut critic = Mlp::new(2, 3, 1, &mut rng).unwrap();
+        assert!(Target::of(&critic, 1.0).unwrap().net.is_none());
+        let mut target = Target::of(&critic, 0.25).unwrap();
+        let copy = target.net.as_ref().unwrap();
+        assert_eq!((&copy.params[..], copy.n_hidden), (&critic.params[..], 3));
+        // Values exact in binary: target 1, critic 5, tau 1/4.
+        critic.params.fill(5.0);
+        target.net.as_mut().unwrap().params.fill(1.0);
+        for want in [2.0, 2.75, 3.3125] {
+            target.follow(&critic);
+            let net = target.net.as_ref().unwrap();
+            assert!(net.params.iter().all(|&p| p == want), "{want}");
+        }
+        target.reset(&critic);
+        assert_eq!(&target.net.unwrap().params[..], &critic.params[..]);
+    }
+
+    /// SUM from tuple i with K = k by hand, the critic `v` at s_i and the target `vt` at the
+    /// states after it (Replaying BAC, b large).
+    fn sum_by_hand(s: &Setup, v: &Mlp, vt: &Mlp, i: u64, k: u64) -> f64 {
+        let simd = Simd::detect();
+        let value = |net: &Mlp, x: &[f64]| {
+            let mut f = Forward::default();
+            net.forward(simd, x, &mut f);
+            f.y[0]
+        };
+        let db = &s.engine.db;
+        let (mut product, mut sum) = (1.0, 0.0);
+        for j in 0..db.terms_from(i, k) as u64 {
+            let t = i + j;
+            let mut f = Forward::default();
+            s.actor.forward(simd, db.state(t), &mut f);
+            product *= (s.policy.log_density(db.action(t), &f.y) - db.behaviour_logp(t)).exp();
+            let v_next = match db.end(t) {
+                End::Terminal => 0.0,
+                _ => value(vt, db.next_state(t)),
+            };
+            let v_t = value(if j == 0 { v } else { vt }, db.state(t));
+            let d = db.reward(t) + s.estimator.gamma * v_next - v_t;
+            sum += s.settings.alpha.powi(j as i32) * d * product;
+        }
+        sum
+    }
+
+    #[test]
+    fn sums_bootstrap_from_the_target_and_correct_the_critics_own_value() {
+        let mut s = setup(40, 12, 100);
+        let simd = Simd::detect();
+        let critic = s.estimator.critic.clone();
+        let mut moved = s.estimator.clone();
+        moved.target = Target::of(&critic, 0.5).unwrap();
+        let mut rng = Rng::new(6, 6);
+        let target = moved.target.net.as_mut().unwrap();
+        for p in target.params.iter_mut() {
+            *p += 0.3 * rng.normal();
+        }
+        let target = target.clone();
+        for &(i, k) in &[(0u64, 0u64), (3, 5), (8, 20), (26, 9), (39, 3)] {
+            let mut sum = |e: &mut ReplayingBac| {
+                let mut stats = ReplayStats::default();
+                let (a, p, st) = (&s.actor, &s.policy, &s.settings);
+                s.engine.replayed_sum(simd, a, p, e, st, i, k, &mut stats)
+            };
+            let (plain, targeted) = (sum(&mut s.estimator.clone()), sum(&mut moved));
+            let close = |a: f64, b: f64| (a - b).abs() < 1e-9 * (1.0 + b.abs());
+            let want = sum_by_hand(&s, &critic, &target, i, k);
+            assert!(close(targeted, want), "i={i} K={k}: {targeted} vs {want}");
+            let want_plain = sum_by_hand(&s, &critic, &critic, i, k);
+            assert!(
+                close(plain, want_plain),
+                "i={i} K={k}: {plain} vs {want_plain}"
+            );
+            assert!(
+                !close(targeted, plain),
+                "i={i} K={k}: the target changed nothing"
+            );
+        }
+    }
+
+    #[test]
+    fn a_state_action_critic_bootstraps_from_its_target_too() {
+        let mut s = setup(40, 12, 100);
+        let simd = Simd::detect();
+        let mut q = qac(&s);
+        let critic = q.critic.clone();
+        q.target = Target::of(&critic, 0.5).unwrap();
+        let mut rng = Rng::new(7, 7);
+        let target = q.target.net.as_mut().unwrap();
+        for p in target.params.iter_mut() {
+            *p += 0.3 * rng.normal();
+        }
+        let target = target.clone();
+        let value = |net: &Mlp, t: u64| {
+            let db = &s.engine.db;
+            let mut f = Forward::default();
+            net.forward(simd, &[db.state(t), db.action(t)].concat(), &mut f);
+            f.y[0]
+        };
+        // The policy is the behaviour one and b large: the products are 1 up to rounding.
+        let (i, k) = (2u64, 6u64);
+        let len = s.engine.db.terms_with_next_action_from(i, k) as u64;
+        let want: f64 = (0..len)
+            .map(|j| {
+                let t = i + j;
+                let q_next = if s.engine.db.end(t) == End::Terminal {
+                    0.0
+                } else {
+                    value(&target, t + 1)
+                };
+                let q_t = value(if j == 0 { &critic } else { &target }, t);
+                let d = s.engine.db.reward(t) + q.gamma * q_next - q_t;
+                s.settings.alpha.powi(j as i32) * d
+            })
+            .sum();
+        let mut stats = ReplayStats::default();
+        let (a, p, st) = (&s.actor, &s.policy, &s.settings);
+        let got = s
+            .engine
+            .replayed_sum(simd, a, p, &mut q, st, i, k, &mut stats);
+        assert!(
+            (got - want).abs() < 1e-9 * (1.0 + want.abs()),
+            "{got} vs {want}"
+        );
+    }
+
+    /// The target critic's parameters of a learner with one.
+    fn target_of(l: &Replaying<ReplayingBac>) -> Vec<f64> {
+        l.estimator.target.net.as_ref().unwrap().params.to_vec()
+    }
+
+    #[test]
+    fn the_target_lags_once_per_control_step_and_travels_in_the_record() {
+        let tau = 0.125;
+        let mut l = filled::<ReplayingBac>("replaying-bac", &[("target_tau", tau)]);
+        assert!(filled::<ReplayingBac>("replaying-bac", &[])
+            .estimator
+            .target
+            .net
+            .is_none());
+        let mut rng = Rng::new(5, 5);
+        let before = target_of(&l);
+        l.learn(Simd::detect(), 30, None, &mut rng);
+        assert_eq!(
+            target_of(&l),
+            before,
+            "replays move the critic, not its target"
+        );
+        let critic = l.estimator.critic.params.to_vec();
+        assert_ne!(critic, before);
+        let (state, next) = ([0.1, 0.2, 0.3], [0.3, 0.2, 0.1]);
+        let t = Transition {
+            state: &state,
+            action: &[0.5, -0.5],
+            logp: -1.0,
+            reward: 1.0,
+            next_state: &next,
+            end: End::Continues,
+        };
+        l.observe(Simd::detect(), &t);
+        let want: Vec<f64> = (before.iter().zip(&critic))
+            .map(|(t, c)| (1.0 - tau) * t + tau * c)
+            .collect();
+        assert_eq!(target_of(&l), want);
+        assert!(
+            target_of(&l).iter().zip(&critic).any(|(t, c)| t != c),
+            "it lags"
+        );
+        // The record holds it, and a target that is not finite is divergence.
+        let mut w = Writer::new();
+        l.write(&mut w);
+        let bytes = w.finish().unwrap();
+        let mut back = filled::<ReplayingBac>("replaying-bac", &[("target_tau", tau)]);
+        back.read(&mut Reader::open(&bytes).unwrap(), 41).unwrap();
+        assert_eq!(target_of(&back), target_of(&l));
+        assert!(back.is_finite(Simd::detect()));
+        back.estimator.target.net.as_mut().unwrap().params[3] = f64::NAN;
+        assert!(!back.is_finite(Simd::detect()));
     }
 
     #[test]

@@ -281,6 +281,18 @@ pub static TABLE: &[Setting] = &[
         defaults: &[(RBAC, 0.0), (OLPOMDP, 0.0), (RQAC, 0.0)],
         absent: " (a setting of the replay engine of replaying-bac, olpomdp and replaying-qac)",
     },
+    Setting {
+        name: "target_tau",
+        symbol: "tau",
+        doc: "the replayed sums bootstrap from a target critic, target <- (1 - tau) target + tau critic once per step (1: the critic itself, as in the paper)",
+        kind: Kind::Real,
+        range: Range {
+            min_open: true,
+            ..unit(false, "in (0, 1] (1: the critic itself)")
+        },
+        defaults: &[(RBAC, 1.0), (RQAC, 1.0)],
+        absent: " (it has no critic)",
+    },
     // Soft Actor-Critic (Haarnoja et al. 2018) with DroQ's options (Hiraoka et al. 2022); the
     // defaults are Stable-Baselines3's SAC with rl-zoo3's HalfCheetah hyperparameters.
     Setting {
@@ -570,6 +582,8 @@ mod tests {
             ("beta_v", f64::INFINITY),
             ("step_halflife", -1.0),
             ("step_halflife", f64::INFINITY),
+            ("target_tau", 0.0),
+            ("target_tau", 1.5),
         ] {
             let mut t = s.clone();
             let err = t.set(key, bad).unwrap_err().to_string();
