@@ -168,6 +168,7 @@ def one_line_error(capsys, *argv: str | Path) -> str:
         (["--algorithm", "bac", "--step-halflife", "9"], "'step_halflife' is not a setting of bac"),
         (["--target-tau", "0"], "target_tau must be in (0, 1]"),
         (["--algorithm", "olpomdp", "--target-tau", "0.1"], "(it has no critic)"),
+        (["--actor-replay-share", "1.5"], "actor_replay_share must be in (0, 1]"),
         (["--steps", "0"], "steps must be a whole number >= 1"),
         (["--steps", "ten"], "invalid int value"),
         (["--env", "Pendulum-v1", "--env-option", "nonsense=1"], "nonsense"),

@@ -17,11 +17,11 @@ if TYPE_CHECKING:
 
 REPLAYING: list[AlgorithmName] = ["replaying-bac", "olpomdp", "replaying-qac"]
 #: every option on at once, at values that change a short run
-OPTIONS: dict[str, Any] = {"step_halflife": 50.0, "target_tau": 0.05}
+OPTIONS: dict[str, Any] = {"step_halflife": 50.0, "target_tau": 0.05, "actor_replay_share": 0.3}
 
 
 def agent(algorithm: AlgorithmName, **options: Any) -> felis.Agent:
-    return felis.Agent(algorithm, 1, 1, seed=3, **SMALL[algorithm], **options)
+    return felis.Agent(algorithm, 1, 1, seed=3, **{**SMALL[algorithm], **options})
 
 
 def all_options(algorithm: AlgorithmName) -> dict[str, Any]:
@@ -83,3 +83,17 @@ def test_a_target_critic_changes_the_run_and_tau_1_is_the_paper(
         train(a, 300)
     assert paper.to_bytes() == explicit.to_bytes()
     assert not np.array_equal(learned(slow), learned(paper))
+
+
+@pytest.mark.parametrize("algorithm", ["replaying-bac", "replaying-qac"])
+def test_an_actor_on_a_share_of_the_replays_moves_less_often(algorithm: AlgorithmName) -> None:
+    # A share of 1/3: of replays 0, 1, 2 only the third steps the actor; each steps the critic.
+    a = agent(algorithm, actor_replay_share=1 / 3, c0=0)
+    train(a, 40)
+    moved = []
+    for _ in range(3):
+        actor, norms = learned(a), a.layer_norms()
+        a.learn(max_replays=1)
+        critic_moved = a.layer_norms()["critic_output"] != norms["critic_output"]
+        moved.append((not np.array_equal(learned(a), actor), critic_moved))
+    assert moved == [(False, True), (False, True), (True, True)]

@@ -45,6 +45,7 @@ SettingName = Literal[
     "b",
     "step_halflife",
     "target_tau",
+    "actor_replay_share",
     "hidden_layers",
     "batch_size",
     "actor_lr",

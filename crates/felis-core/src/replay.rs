@@ -22,6 +22,8 @@ pub struct ReplaySettings {
     pub beta_theta: f64,
     /// H: the step sizes' half-life in replays [ours] (0: constant)
     pub step_halflife: f64,
+    /// the share of replays that also step the actor [ours] (1: all, the paper)
+    pub actor_share: f64,
 }
 
 impl ReplaySettings {
@@ -32,6 +34,8 @@ impl ReplaySettings {
             b: settings.value("b"),
             beta_theta: settings.value("beta_theta"),
             step_halflife: settings.value("step_halflife"),
+            // OLPOMDP, without a critic, steps the actor on every replay
+            actor_share: settings.get("actor_replay_share").unwrap_or(1.0),
         }
     }
 
@@ -45,6 +49,13 @@ impl ReplaySettings {
         } else {
             h / (h + n as f64)
         }
+    }
+
+    /// Whether replay `n` (from 0) steps the actor as well as the critic [ours]: evenly spread,
+    /// floor(share (n + 1)) replays of the first n + 1 do; every one where share = 1.
+    pub fn steps_actor(&self, n: u64) -> bool {
+        let share = self.actor_share;
+        share == 1.0 || (share * (n + 1) as f64).floor() > (share * n as f64).floor()
     }
 }
 
@@ -204,7 +215,8 @@ impl ReplayEngine {
     }
 
     /// One replay, Alg. 2 steps 5-9 (Alg. 3 for Replaying BAC), its step sizes times `step`
-    /// ([`ReplaySettings::step_factor`]). The database must not be empty.
+    /// ([`ReplaySettings::step_factor`]), the actor's steps 6-7 only where `actor_steps`. The
+    /// database must not be empty.
     #[allow(clippy::too_many_arguments)]
     pub fn replay_once<E: Estimator>(
         &mut self,
@@ -213,7 +225,7 @@ impl ReplayEngine {
         policy: &Gaussian,
         estimator: &mut E,
         settings: &ReplaySettings,
-        step: f64,
+        (step, actor_steps): (f64, bool),
         rng: &mut Rng,
         stats: &mut ReplayStats,
     ) {
@@ -225,7 +237,31 @@ impl ReplayEngine {
         if self.window.len == 0 {
             return; // a chi = 1 sum from a tuple with no next action has no terms
         }
-        // Steps 6-7: theta := theta + beta_theta grad_theta ln pi(a_i; s_i, theta) SUM.
+        if actor_steps {
+            self.step_actor(
+                simd,
+                actor,
+                policy,
+                estimator,
+                settings.beta_theta * step,
+                sum,
+            );
+        }
+        // Steps 8-9: v := v + beta_v G^v_i SUM.
+        estimator.adjust(simd, &self.window, sum, step);
+    }
+
+    /// Alg. 2, steps 6-7: theta := theta + beta_theta grad_theta ln pi(a_i; s_i, theta) SUM,
+    /// over the window and the actor's pass that `replayed_sum` left.
+    fn step_actor<E: Estimator>(
+        &mut self,
+        simd: Simd,
+        actor: &mut Mlp,
+        policy: &Gaussian,
+        estimator: &mut E,
+        beta_theta: f64,
+        sum: f64,
+    ) {
         let (n_in, act_dim) = (actor.n_in, actor.n_out);
         let mu = &self.actor_fwd.y[..act_dim];
         let actor_sum = sum + self.weights[0] * estimator.actor_correction(simd, &self.window, mu);
@@ -241,11 +277,9 @@ impl ReplayEngine {
             &self.actor_fwd,
             0,
             &self.delta,
-            settings.beta_theta * step * actor_sum,
+            beta_theta * actor_sum,
             &mut self.g,
         );
-        // Steps 8-9: v := v + beta_v G^v_i SUM.
-        estimator.adjust(simd, &self.window, sum, step);
     }
 
     /// SUM of eq. (6) for tuple i and a drawn K, with the current parameters:
@@ -741,9 +775,9 @@ impl<E: Estimator> Learner for Replaying<E> {
                 break;
             }
             let (e, s) = (&mut self.estimator, &self.settings);
-            let step = s.step_factor(self.replays);
+            let steps = (s.step_factor(self.replays), s.steps_actor(self.replays));
             self.engine
-                .replay_once(simd, actor, policy, e, s, step, rng, &mut stats);
+                .replay_once(simd, actor, policy, e, s, steps, rng, &mut stats);
             self.replays += 1;
         }
         stats
@@ -887,6 +921,7 @@ mod tests {
                 b: 1e6,
                 beta_theta: 0.0,
                 step_halflife: 0.0,
+                actor_share: 1.0,
             },
         }
     }
@@ -1120,6 +1155,7 @@ mod tests {
             b: 0.95f64.exp(), // products above e^0.95 are capped
             beta_theta: 0.0,
             step_halflife: 0.0,
+            actor_share: 1.0,
         };
         (ReplayEngine::new(db), actor, policy, settings)
     }
@@ -1540,6 +1576,45 @@ mod tests {
         assert!(back.is_finite(Simd::detect()));
         back.estimator.target.net.as_mut().unwrap().params[3] = f64::NAN;
         assert!(!back.is_finite(Simd::detect()));
+    }
+
+    #[test]
+    fn the_actor_steps_on_an_even_share_of_the_replays() {
+        let mut s = known_ratios().3;
+        assert!((0..1000).all(|n| s.steps_actor(n)));
+        s.actor_share = 0.25;
+        let which: Vec<u64> = (0..12).filter(|&n| s.steps_actor(n)).collect();
+        assert_eq!(which, [3, 7, 11]);
+        s.actor_share = 0.3;
+        assert_eq!((0..1000).filter(|&n| s.steps_actor(n)).count(), 300);
+    }
+
+    #[test]
+    fn a_replay_that_skips_the_actor_still_steps_the_critic() {
+        let mut l = filled::<ReplayingBac>("replaying-bac", &[("actor_replay_share", 0.5)]);
+        let mut rng = Rng::new(2, 2);
+        l.learn(Simd::detect(), 10, None, &mut rng); // a critic that is not 0
+        let mut paper = l.clone();
+        paper.settings.actor_share = 1.0;
+        let n_actor = l.actor.mlp.params.len();
+        for n in [10u64, 11] {
+            // replay 10 skips the actor (floor(5.5) = floor(5)); replay 11 steps it
+            l.replays = n;
+            paper.replays = n;
+            let (skipped, full) = (one_replay_change(&l, &rng), one_replay_change(&paper, &rng));
+            let actor_moved = skipped[..n_actor].iter().any(|&d| d != 0.0);
+            assert_eq!(actor_moved, n == 11, "replay {n}");
+            assert!(full[..n_actor].iter().any(|&d| d != 0.0));
+            assert_eq!(
+                skipped[n_actor..],
+                full[n_actor..],
+                "the critic's step is the same"
+            );
+            assert!(skipped[n_actor..].iter().any(|&d| d != 0.0));
+            if n == 11 {
+                assert_eq!(skipped, full);
+            }
+        }
     }
 
     #[test]

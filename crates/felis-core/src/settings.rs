@@ -293,6 +293,18 @@ pub static TABLE: &[Setting] = &[
         defaults: &[(RBAC, 1.0), (RQAC, 1.0)],
         absent: " (it has no critic)",
     },
+    Setting {
+        name: "actor_replay_share",
+        symbol: "kappa",
+        doc: "the share of replays that also step the actor, spread evenly; the critic steps on every replay (1: all, as in the paper)",
+        kind: Kind::Real,
+        range: Range {
+            min_open: true,
+            ..unit(false, "in (0, 1] (1: the actor steps on every replay)")
+        },
+        defaults: &[(RBAC, 1.0), (RQAC, 1.0)],
+        absent: " (it has no critic: every replay steps the actor)",
+    },
     // Soft Actor-Critic (Haarnoja et al. 2018) with DroQ's options (Hiraoka et al. 2022); the
     // defaults are Stable-Baselines3's SAC with rl-zoo3's HalfCheetah hyperparameters.
     Setting {
@@ -584,6 +596,7 @@ mod tests {
             ("step_halflife", f64::INFINITY),
             ("target_tau", 0.0),
             ("target_tau", 1.5),
+            ("actor_replay_share", 0.0),
         ] {
             let mut t = s.clone();
             let err = t.set(key, bad).unwrap_err().to_string();
