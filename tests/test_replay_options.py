@@ -97,3 +97,18 @@ def test_an_actor_on_a_share_of_the_replays_moves_less_often(algorithm: Algorith
         critic_moved = a.layer_norms()["critic_output"] != norms["critic_output"]
         moved.append((not np.array_equal(learned(a), actor), critic_moved))
     assert moved == [(False, True), (False, True), (True, True)]
+
+
+def test_a_format_2_checkpoint_loads_with_every_option_off() -> None:
+    # Written by felis before the options existed (format 2), after 300 steps of a made-up task.
+    data = Path(__file__).resolve().parents[1] / "crates/felis-core/tests/data"
+    for algorithm in REPLAYING:
+        old = felis.Agent.load(data / f"{algorithm}-format2-300.ckpt")
+        assert (old.algorithm, old.steps) == (algorithm, 300)
+        paper = felis.default_settings(algorithm)
+        assert {k: old.settings[k] for k in all_options(algorithm)} == {
+            k: paper[k] for k in all_options(algorithm)
+        }
+        again = old.to_bytes()
+        assert again[8:12] == (3).to_bytes(4, "little"), "saved again in this felis's format"
+        assert felis.Agent.from_bytes(again).to_bytes() == again
