@@ -1,6 +1,7 @@
 //! Actor-Critic with Experience Replay (Algorithm 2): the generic engine. An estimator of the
 //! form (6) plugs in by giving the terms z_{i,k} and the adjustment of its auxiliary parameters
 //! v; the engine draws i and K, computes the truncated density-ratio products and adjusts theta.
+use crate::aligned::AlignedVec;
 use crate::codec::{Reader, Writer};
 use crate::database::{Database, End};
 use crate::error::{Error, Result};
@@ -19,6 +20,10 @@ pub struct ReplaySettings {
     pub rho: f64,
     pub b: f64,
     pub beta_theta: f64,
+    /// H: the step sizes' half-life in replays [ours] (0: constant)
+    pub step_halflife: f64,
+    /// the share of replays that also step the actor [ours] (1: all, the paper)
+    pub actor_share: f64,
 }
 
 impl ReplaySettings {
@@ -28,7 +33,29 @@ impl ReplaySettings {
             rho: settings.value("rho"),
             b: settings.value("b"),
             beta_theta: settings.value("beta_theta"),
+            step_halflife: settings.value("step_halflife"),
+            // OLPOMDP, without a critic, steps the actor on every replay
+            actor_share: settings.get("actor_replay_share").unwrap_or(1.0),
         }
+    }
+
+    /// The factor H / (H + n) of both step sizes after `n` replays [ours]: a harmonic decrease
+    /// (steps summing to infinity, their squares to a finite value, as stochastic approximation
+    /// asks), 1 at every n where H = 0 (the paper's constant steps).
+    pub fn step_factor(&self, n: u64) -> f64 {
+        let h = self.step_halflife;
+        if h == 0.0 {
+            1.0
+        } else {
+            h / (h + n as f64)
+        }
+    }
+
+    /// Whether replay `n` (from 0) steps the actor as well as the critic [ours]: evenly spread,
+    /// floor(share (n + 1)) replays of the first n + 1 do; every one where share = 1.
+    pub fn steps_actor(&self, n: u64) -> bool {
+        let share = self.actor_share;
+        share == 1.0 || (share * (n + 1) as f64).floor() > (share * n as f64).floor()
     }
 }
 
@@ -100,10 +127,18 @@ pub trait Estimator: Clone + std::fmt::Debug + Send + Sync + 'static {
     /// The inputs and hidden units of the critic, for the estimators that have one.
     fn critic_shape(obs_dim: usize, act_dim: usize, settings: &Settings) -> Option<(usize, usize)>;
     /// The estimator with `critic` (initialised from the shape above) and `settings`.
-    fn build(critic: Option<Mlp>, settings: &Settings) -> Self;
+    fn build(critic: Option<Mlp>, settings: &Settings) -> Result<Self>;
     /// Its critic, if it has one.
     fn critic(&self) -> Option<&Mlp>;
     fn critic_mut(&mut self) -> Option<&mut Mlp>;
+    /// The target its sums bootstrap from, for the estimators with a critic.
+    fn target(&self) -> Option<&Target> {
+        None
+    }
+    /// Its critic and its target, to move the one toward the other.
+    fn critic_and_target(&mut self) -> Option<(&Mlp, &mut Target)> {
+        None
+    }
     /// Whether its critic is of the state alone, V(s; v).
     fn critic_of_state(&self) -> bool {
         false
@@ -115,8 +150,9 @@ pub trait Estimator: Clone + std::fmt::Debug + Send + Sync + 'static {
     }
     /// z_{i,k} for k = 0..window.len, written to `z`.
     fn terms(&mut self, simd: Simd, window: &Window, z: &mut Vec<f64>);
-    /// Alg. 2, steps 8-9: v := v + beta_v psi_i^r, where psi_i^r = G^v_i SUM.
-    fn adjust(&mut self, simd: Simd, window: &Window, sum: f64);
+    /// Alg. 2, steps 8-9: v := v + beta_v psi_i^r, where psi_i^r = G^v_i SUM, with beta_v
+    /// times `step`, the replay's factor of the step sizes.
+    fn adjust(&mut self, simd: Simd, window: &Window, sum: f64, step: f64);
     /// What the actor's sum adds to SUM's first term, unweighted (0 but for a critic of state and
     /// action, whose own value of a_i must not be the actor's baseline). `mu` is mu(s_i).
     fn actor_correction(&mut self, _simd: Simd, _window: &Window, _mu: &[f64]) -> f64 {
@@ -178,7 +214,9 @@ impl ReplayEngine {
         }
     }
 
-    /// One replay, Alg. 2 steps 5-9 (Alg. 3 for Replaying BAC). The database must not be empty.
+    /// One replay, Alg. 2 steps 5-9 (Alg. 3 for Replaying BAC), its step sizes times `step`
+    /// ([`ReplaySettings::step_factor`]), the actor's steps 6-7 only where `actor_steps`. The
+    /// database must not be empty.
     #[allow(clippy::too_many_arguments)]
     pub fn replay_once<E: Estimator>(
         &mut self,
@@ -187,6 +225,7 @@ impl ReplayEngine {
         policy: &Gaussian,
         estimator: &mut E,
         settings: &ReplaySettings,
+        (step, actor_steps): (f64, bool),
         rng: &mut Rng,
         stats: &mut ReplayStats,
     ) {
@@ -198,7 +237,31 @@ impl ReplayEngine {
         if self.window.len == 0 {
             return; // a chi = 1 sum from a tuple with no next action has no terms
         }
-        // Steps 6-7: theta := theta + beta_theta grad_theta ln pi(a_i; s_i, theta) SUM.
+        if actor_steps {
+            self.step_actor(
+                simd,
+                actor,
+                policy,
+                estimator,
+                settings.beta_theta * step,
+                sum,
+            );
+        }
+        // Steps 8-9: v := v + beta_v G^v_i SUM.
+        estimator.adjust(simd, &self.window, sum, step);
+    }
+
+    /// Alg. 2, steps 6-7: theta := theta + beta_theta grad_theta ln pi(a_i; s_i, theta) SUM,
+    /// over the window and the actor's pass that `replayed_sum` left.
+    fn step_actor<E: Estimator>(
+        &mut self,
+        simd: Simd,
+        actor: &mut Mlp,
+        policy: &Gaussian,
+        estimator: &mut E,
+        beta_theta: f64,
+        sum: f64,
+    ) {
         let (n_in, act_dim) = (actor.n_in, actor.n_out);
         let mu = &self.actor_fwd.y[..act_dim];
         let actor_sum = sum + self.weights[0] * estimator.actor_correction(simd, &self.window, mu);
@@ -214,11 +277,9 @@ impl ReplayEngine {
             &self.actor_fwd,
             0,
             &self.delta,
-            settings.beta_theta * actor_sum,
+            beta_theta * actor_sum,
             &mut self.g,
         );
-        // Steps 8-9: v := v + beta_v G^v_i SUM.
-        estimator.adjust(simd, &self.window, sum);
     }
 
     /// SUM of eq. (6) for tuple i and a drawn K, with the current parameters:
@@ -319,6 +380,93 @@ impl ReplayEngine {
     }
 }
 
+/// The critic values a replayed sum bootstraps from [ours]: those of every state of the window
+/// after its first (s_{i+1}, ..., s_{i+len}: inside the truncated sum and at its end), from a
+/// slowly moving copy of the critic, `target <- (1 - tau) target + tau critic` once per control
+/// step, so that the critic does not chase its own bootstrapped values. The critic's own value
+/// at s_i, the one its step corrects, stays the critic's. With tau = 1 the target is the critic
+/// itself (the paper): no copy is kept.
+#[derive(Clone, Debug)]
+pub struct Target {
+    pub tau: f64,
+    /// the copy, where tau < 1
+    pub net: Option<Mlp>,
+    fwd: Forward,
+}
+
+impl Target {
+    /// The critic itself (tau = 1, the paper).
+    pub fn critic_itself() -> Self {
+        Target {
+            tau: 1.0,
+            net: None,
+            fwd: Forward::default(),
+        }
+    }
+
+    /// The target of `critic` at rate `tau`: a copy of it where tau < 1.
+    pub fn of(critic: &Mlp, tau: f64) -> Result<Self> {
+        let net = if tau < 1.0 {
+            let what = "the target critic's parameters";
+            let mut params = AlignedVec::zeros(critic.params.len(), what)?;
+            params.copy_from_slice(&critic.params);
+            Some(Mlp { params, ..*critic })
+        } else {
+            None
+        };
+        Ok(Target {
+            tau,
+            net,
+            ..Self::critic_itself()
+        })
+    }
+
+    /// Once per control step: target <- (1 - tau) target + tau critic.
+    pub fn follow(&mut self, critic: &Mlp) {
+        if let Some(target) = &mut self.net {
+            let tau = self.tau;
+            for (t, c) in target.params.iter_mut().zip(critic.params.iter()) {
+                *t = (1.0 - tau) * *t + tau * c;
+            }
+        }
+    }
+
+    /// target := critic.
+    pub fn reset(&mut self, critic: &Mlp) {
+        if let Some(target) = &mut self.net {
+            target.params.copy_from_slice(&critic.params);
+        }
+    }
+
+    /// The critic's value at the first of `inputs` (rows of its inputs) and the values
+    /// bootstrapped from at the others: the target's where it is a copy, else all from one
+    /// batched pass of the critic. Leaves the critic's pass over the first row in `fwd`.
+    pub fn values<'a>(
+        &'a mut self,
+        simd: Simd,
+        critic: &Mlp,
+        inputs: &[f64],
+        fwd: &'a mut Forward,
+    ) -> (f64, &'a [f64]) {
+        let n_in = critic.n_in;
+        let rows = inputs.len() / n_in;
+        match &self.net {
+            None => {
+                critic.forward(simd, inputs, fwd);
+                (fwd.y[0], &fwd.y[1..rows])
+            }
+            Some(target) => {
+                critic.forward(simd, &inputs[..n_in], fwd);
+                if rows == 1 {
+                    return (fwd.y[0], &[]);
+                }
+                target.forward(simd, &inputs[n_in..], &mut self.fwd);
+                (fwd.y[0], &self.fwd.y[..rows - 1])
+            }
+        }
+    }
+}
+
 /// Replaying BAC's estimator (Algorithm 3): z_{i,k} = d_{i+k}, the temporal difference of the
 /// critic V(s; v), and G^v_i = grad_v V(s_i; v).
 #[derive(Clone, Debug)]
@@ -326,16 +474,19 @@ pub struct ReplayingBac {
     pub critic: Mlp,
     pub gamma: f64,
     pub beta_v: f64,
+    pub target: Target,
     fwd: Forward,
     g: Vec<f64>,
 }
 
 impl ReplayingBac {
+    /// With the critic as its own target (the paper).
     pub fn new(critic: Mlp, gamma: f64, beta_v: f64) -> Self {
         ReplayingBac {
             critic,
             gamma,
             beta_v,
+            target: Target::critic_itself(),
             fwd: Forward::default(),
             g: Vec::new(),
         }
@@ -346,9 +497,13 @@ impl Estimator for ReplayingBac {
     fn critic_shape(obs_dim: usize, _: usize, settings: &Settings) -> Option<(usize, usize)> {
         Some((obs_dim, settings.count("critic_hidden")))
     }
-    fn build(critic: Option<Mlp>, s: &Settings) -> Self {
+    fn build(critic: Option<Mlp>, s: &Settings) -> Result<Self> {
         let critic = critic.expect("a critic of critic_shape");
-        ReplayingBac::new(critic, s.value("gamma"), s.value("beta_v"))
+        let target = Target::of(&critic, s.value("target_tau"))?;
+        Ok(ReplayingBac {
+            target,
+            ..ReplayingBac::new(critic, s.value("gamma"), s.value("beta_v"))
+        })
     }
     fn critic(&self) -> Option<&Mlp> {
         Some(&self.critic)
@@ -356,24 +511,33 @@ impl Estimator for ReplayingBac {
     fn critic_mut(&mut self) -> Option<&mut Mlp> {
         Some(&mut self.critic)
     }
+    fn target(&self) -> Option<&Target> {
+        Some(&self.target)
+    }
+    fn critic_and_target(&mut self) -> Option<(&Mlp, &mut Target)> {
+        Some((&self.critic, &mut self.target))
+    }
     fn critic_of_state(&self) -> bool {
         true
     }
 
     fn terms(&mut self, simd: Simd, w: &Window, z: &mut Vec<f64>) {
-        // V over s_i .. s_{i+len}: one batched pass.
-        self.critic.forward(simd, &w.states, &mut self.fwd);
-        let v = &self.fwd.y;
+        // V(s_i; v), and V over s_{i+1} .. s_{i+len} from the target: one batched pass where
+        // the target is the critic.
+        let (v_i, v_after) = self
+            .target
+            .values(simd, &self.critic, &w.states, &mut self.fwd);
         z.clear();
         for k in 0..w.len {
+            let v_k = if k == 0 { v_i } else { v_after[k - 1] };
             let terminal = k + 1 == w.len && w.ends_terminal;
-            let v_next = if terminal { 0.0 } else { v[k + 1] };
+            let v_next = if terminal { 0.0 } else { v_after[k] };
             // d_{i+k} = r_{i+k} + gamma V(s_{i+k+1}; v) - V(s_{i+k}; v)
-            z.push(w.rewards[k] + self.gamma * v_next - v[k]);
+            z.push(w.rewards[k] + self.gamma * v_next - v_k);
         }
     }
 
-    fn adjust(&mut self, simd: Simd, w: &Window, sum: f64) {
+    fn adjust(&mut self, simd: Simd, w: &Window, sum: f64, step: f64) {
         // Alg. 3, step 9: v := v + beta_v grad_v V(s_i; v) SUM
         let n_in = self.critic.n_in;
         self.critic.step_along_gradient(
@@ -382,7 +546,7 @@ impl Estimator for ReplayingBac {
             &self.fwd,
             0,
             &[1.0],
-            self.beta_v * sum,
+            self.beta_v * step * sum,
             &mut self.g,
         );
     }
@@ -397,8 +561,8 @@ impl Estimator for Olpomdp {
     fn critic_shape(_: usize, _: usize, _: &Settings) -> Option<(usize, usize)> {
         None
     }
-    fn build(_: Option<Mlp>, _: &Settings) -> Self {
-        Olpomdp
+    fn build(_: Option<Mlp>, _: &Settings) -> Result<Self> {
+        Ok(Olpomdp)
     }
     fn critic(&self) -> Option<&Mlp> {
         None
@@ -412,7 +576,7 @@ impl Estimator for Olpomdp {
         z.extend_from_slice(&w.rewards[..w.len]);
     }
 
-    fn adjust(&mut self, _simd: Simd, _w: &Window, _sum: f64) {}
+    fn adjust(&mut self, _simd: Simd, _w: &Window, _sum: f64, _step: f64) {}
 }
 
 /// An actor-critic with a critic of state and action, Q(s, a; v) (the chi = 1 case of eq. (6)):
@@ -423,18 +587,20 @@ pub struct ReplayingQac {
     pub critic: Mlp,
     pub gamma: f64,
     pub beta_v: f64,
+    pub target: Target,
     inputs: Vec<f64>,
     fwd: Forward,
     g: Vec<f64>,
 }
 
 impl ReplayingQac {
-    /// `critic` takes a state and an action, concatenated.
+    /// `critic` takes a state and an action, concatenated; it is its own target (tau = 1).
     pub fn new(critic: Mlp, gamma: f64, beta_v: f64) -> Self {
         ReplayingQac {
             critic,
             gamma,
             beta_v,
+            target: Target::critic_itself(),
             inputs: Vec::new(),
             fwd: Forward::default(),
             g: Vec::new(),
@@ -446,15 +612,25 @@ impl Estimator for ReplayingQac {
     fn critic_shape(obs_dim: usize, act_dim: usize, s: &Settings) -> Option<(usize, usize)> {
         Some((obs_dim + act_dim, s.count("critic_hidden")))
     }
-    fn build(critic: Option<Mlp>, s: &Settings) -> Self {
+    fn build(critic: Option<Mlp>, s: &Settings) -> Result<Self> {
         let critic = critic.expect("a critic of critic_shape");
-        ReplayingQac::new(critic, s.value("gamma"), s.value("beta_v"))
+        let target = Target::of(&critic, s.value("target_tau"))?;
+        Ok(ReplayingQac {
+            target,
+            ..ReplayingQac::new(critic, s.value("gamma"), s.value("beta_v"))
+        })
     }
     fn critic(&self) -> Option<&Mlp> {
         Some(&self.critic)
     }
     fn critic_mut(&mut self) -> Option<&mut Mlp> {
         Some(&mut self.critic)
+    }
+    fn target(&self) -> Option<&Target> {
+        Some(&self.target)
+    }
+    fn critic_and_target(&mut self) -> Option<(&Mlp, &mut Target)> {
+        Some((&self.critic, &mut self.target))
     }
 
     fn chi(&self) -> usize {
@@ -471,13 +647,15 @@ impl Estimator for ReplayingQac {
             self.inputs
                 .extend_from_slice(&w.actions[j * w.act_dim..(j + 1) * w.act_dim]);
         }
-        self.critic.forward(simd, &self.inputs, &mut self.fwd);
-        let q = &self.fwd.y;
+        let (q_i, q_after) = self
+            .target
+            .values(simd, &self.critic, &self.inputs, &mut self.fwd);
         z.clear();
         for k in 0..w.len {
+            let q_k = if k == 0 { q_i } else { q_after[k - 1] };
             // without a next action the last tuple ends the trial: Q(terminal) = 0
-            let q_next = if k + 1 < acted { q[k + 1] } else { 0.0 };
-            z.push(w.rewards[k] + self.gamma * q_next - q[k]);
+            let q_next = if k + 1 < acted { q_after[k] } else { 0.0 };
+            z.push(w.rewards[k] + self.gamma * q_next - q_k);
         }
     }
 
@@ -492,7 +670,7 @@ impl Estimator for ReplayingQac {
         self.fwd.y[0] - f.y[0]
     }
 
-    fn adjust(&mut self, simd: Simd, _w: &Window, sum: f64) {
+    fn adjust(&mut self, simd: Simd, _w: &Window, sum: f64, step: f64) {
         // v := v + beta_v grad_v Q(s_i, a_i; v) SUM
         let n_in = self.critic.n_in;
         self.critic.step_along_gradient(
@@ -501,7 +679,7 @@ impl Estimator for ReplayingQac {
             &self.fwd,
             0,
             &[1.0],
-            self.beta_v * sum,
+            self.beta_v * step * sum,
             &mut self.g,
         );
     }
@@ -517,12 +695,18 @@ pub struct Replaying<E: Estimator> {
     settings: ReplaySettings,
     c0: usize,
     c1: f64,
+    /// n: the replays done over the whole run (the step sizes' schedule reads it)
+    replays: u64,
 }
 
 impl<E: Estimator> Replaying<E> {
     /// The actor (initialised first), the estimator's critic, and a database of
     /// `database_size` tuples; sizes that cannot be allocated are refused first.
     pub fn build(b: &mut Build) -> Result<Box<dyn Learner>> {
+        Ok(Box::new(Self::new(b)?))
+    }
+
+    fn new(b: &mut Build) -> Result<Self> {
         let s = b.settings;
         let shape = E::critic_shape(b.obs_dim, b.act_dim, s);
         let (inputs, hidden) = shape.unwrap_or((0, 0));
@@ -539,14 +723,15 @@ impl<E: Estimator> Replaying<E> {
         let critic = shape
             .map(|(inputs, hidden)| Mlp::new(inputs, hidden, 1, b.init))
             .transpose()?;
-        Ok(Box::new(Replaying {
+        Ok(Replaying {
             actor,
             engine: Box::new(ReplayEngine::new(Database::new(n, b.obs_dim, b.act_dim)?)),
-            estimator: E::build(critic, s),
+            estimator: E::build(critic, s)?,
             settings: ReplaySettings::of(s),
             c0: s.count("c0"),
             c1: s.value("c1"),
-        }))
+            replays: 0,
+        })
     }
 }
 
@@ -557,10 +742,14 @@ impl<E: Estimator> Learner for Replaying<E> {
     fn sample(&mut self, _state: &[f64], mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
         self.actor.policy.sample(mean, rng, action)
     }
-    /// Alg. 2, steps 2-3: the tuple goes into the database.
+    /// Alg. 2, steps 2-3: the tuple goes into the database; the target critic follows the
+    /// critic, once per control step.
     fn observe(&mut self, _simd: Simd, t: &Transition) {
         let db = &mut self.engine.db;
         db.push(t.state, t.action, t.logp, t.reward, t.next_state, t.end);
+        if let Some((critic, target)) = self.estimator.critic_and_target() {
+            target.follow(critic);
+        }
     }
     fn cut_trial(&mut self) {
         self.engine.db.cut_newest();
@@ -586,8 +775,10 @@ impl<E: Estimator> Learner for Replaying<E> {
                 break;
             }
             let (e, s) = (&mut self.estimator, &self.settings);
+            let steps = (s.step_factor(self.replays), s.steps_actor(self.replays));
             self.engine
-                .replay_once(simd, actor, policy, e, s, rng, &mut stats);
+                .replay_once(simd, actor, policy, e, s, steps, rng, &mut stats);
+            self.replays += 1;
         }
         stats
     }
@@ -610,7 +801,10 @@ impl<E: Estimator> Learner for Replaying<E> {
         self.actor.mlp.params.len() + self.estimator.critic().map_or(0, |c| c.params.len())
     }
     fn is_finite(&self, simd: Simd) -> bool {
-        self.actor.mlp.is_finite(simd) && self.estimator.critic().is_none_or(|c| c.is_finite(simd))
+        let target = self.estimator.target().and_then(|t| t.net.as_ref());
+        self.actor.mlp.is_finite(simd)
+            && self.estimator.critic().is_none_or(|c| c.is_finite(simd))
+            && target.is_none_or(|t| t.is_finite(simd))
     }
     fn database_len(&self) -> usize {
         self.engine.db.len()
@@ -621,6 +815,11 @@ impl<E: Estimator> Learner for Replaying<E> {
         if let Some(critic) = self.estimator.critic() {
             w.f64s(&critic.params);
         }
+        // format 3
+        w.u64(self.replays);
+        if let Some(target) = self.estimator.target().and_then(|t| t.net.as_ref()) {
+            w.f64s(&target.params);
+        }
     }
     fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()> {
         self.actor.read(r)?;
@@ -630,10 +829,24 @@ impl<E: Estimator> Learner for Replaying<E> {
                 "corrupt felis checkpoint (more transitions in the database than steps)".into(),
             ));
         }
-        match self.estimator.critic_mut() {
-            Some(critic) => r.f64s_into(&mut critic.params, "critic parameters"),
-            None => Ok(()),
+        if let Some(critic) = self.estimator.critic_mut() {
+            r.f64s_into(&mut critic.params, "critic parameters")?;
         }
+        // A format-2 run had constant steps and bootstrapped from the critic itself (no
+        // step_halflife, no target_tau): no replays counted, the target the critic.
+        if r.version() < 3 {
+            self.replays = 0;
+            if let Some((critic, target)) = self.estimator.critic_and_target() {
+                target.reset(critic);
+            }
+            return Ok(());
+        }
+        self.replays = r.u64()?;
+        let target = self.estimator.critic_and_target();
+        if let Some(net) = target.and_then(|(_, t)| t.net.as_mut()) {
+            r.f64s_into(&mut net.params, "target critic parameters")?;
+        }
+        Ok(())
     }
     fn clone_box(&self) -> Box<dyn Learner> {
         Box::new(self.clone())
@@ -707,6 +920,8 @@ mod tests {
                 rho: 0.8,
                 b: 1e6,
                 beta_theta: 0.0,
+                step_halflife: 0.0,
+                actor_share: 1.0,
             },
         }
     }
@@ -939,6 +1154,8 @@ mod tests {
             rho: 0.5,
             b: 0.95f64.exp(), // products above e^0.95 are capped
             beta_theta: 0.0,
+            step_halflife: 0.0,
+            actor_share: 1.0,
         };
         (ReplayEngine::new(db), actor, policy, settings)
     }
@@ -1049,6 +1266,355 @@ mod tests {
                 one(11, 0, 0, 0, None, 0.0, Some(End::Continues)),
             ],
         );
+    }
+
+    /// A replaying learner of `algorithm` with small networks, its settings changed as
+    /// `changes` say, large steps (so that one replay's change is well above rounding), and 40
+    /// transitions of a made-up task in its database.
+    fn filled<E: Estimator>(algorithm: &str, changes: &[(&str, f64)]) -> Replaying<E> {
+        let mut s = Settings::paper(crate::algorithms::Algorithm::parse(algorithm).unwrap());
+        let sizes = [
+            ("actor_hidden", 5.0),
+            ("critic_hidden", 6.0),
+            ("sigma", 0.5),
+        ];
+        let steps = [("beta_theta", 1e-2), ("beta_v", 1e-2)];
+        for &(key, value) in sizes.iter().chain(&steps).chain(changes) {
+            if s.get(key).is_some() {
+                s.set(key, value).unwrap();
+            }
+        }
+        let mut init = Rng::new(8, 0);
+        let mut learner = Replaying::<E>::new(&mut Build {
+            obs_dim: OBS,
+            act_dim: ACT,
+            settings: &s,
+            init: &mut init,
+        })
+        .unwrap();
+        let mut rng = Rng::new(8, 1);
+        let mut state: Vec<f64> = (0..OBS).map(|_| rng.normal()).collect();
+        for t in 0..40 {
+            let mean = learner.mean_action(Simd::detect(), &state).to_vec();
+            let mut action = [0.0; ACT];
+            let logp = learner.sample(&state, &mean, &mut rng, &mut action);
+            let next: Vec<f64> = (0..OBS).map(|_| rng.normal()).collect();
+            let end = if t % 13 == 12 {
+                End::Terminal
+            } else {
+                End::Continues
+            };
+            learner.observe(
+                Simd::detect(),
+                &Transition {
+                    state: &state,
+                    action: &action,
+                    logp,
+                    reward: rng.normal(),
+                    next_state: &next,
+                    end,
+                },
+            );
+            state = next;
+        }
+        learner
+    }
+
+    /// The learned parameters, actor then critic.
+    fn parameters<E: Estimator>(l: &Replaying<E>) -> Vec<f64> {
+        let critic = l.estimator.critic().map_or(&[][..], |c| &c.params[..]);
+        [&l.actor.mlp.params[..], critic].concat()
+    }
+
+    /// What one replay from `l` (with the replay stream `rng`) changes in each parameter.
+    fn one_replay_change<E: Estimator>(l: &Replaying<E>, rng: &Rng) -> Vec<f64> {
+        let mut after = l.clone();
+        after.learn(Simd::detect(), 1, None, &mut rng.clone());
+        let (p, q) = (parameters(l), parameters(&after));
+        q.iter().zip(&p).map(|(q, p)| q - p).collect()
+    }
+
+    #[test]
+    fn the_step_factor_is_harmonic_in_the_replays_and_1_without_a_halflife() {
+        let mut s = known_ratios().3;
+        assert_eq!(s.step_factor(0), 1.0);
+        assert_eq!(s.step_factor(u64::MAX), 1.0);
+        s.step_halflife = 100.0;
+        let factors: Vec<f64> = [0, 100, 300, 900].map(|n| s.step_factor(n)).into();
+        assert_eq!(factors, [1.0, 0.5, 0.25, 0.1]);
+    }
+
+    fn steps_shrink_as_h_over_h_plus_n<E: Estimator>(algorithm: &str) {
+        // The same learner, the same draws, after n replays: with H the replay's change of
+        // every parameter is H / (H + n) times the constant-step one.
+        let (h, n) = (250.0, 750u64);
+        let mut warm = filled::<E>(algorithm, &[]);
+        let mut rng = Rng::new(3, 3);
+        warm.learn(Simd::detect(), 20, None, &mut rng); // a critic that is not 0
+        let constant = one_replay_change(&warm, &rng);
+        let mut decaying = warm.clone();
+        decaying.settings.step_halflife = h;
+        decaying.replays = n;
+        let decayed = one_replay_change(&decaying, &rng);
+        let moved = constant.iter().filter(|d| d.abs() > 1e-9).count();
+        assert!(
+            moved > constant.len() / 4,
+            "{algorithm}: {moved} parameters moved"
+        );
+        for (j, (c, d)) in constant.iter().zip(&decayed).enumerate() {
+            let want = c * h / (h + n as f64);
+            assert!(
+                (d - want).abs() <= 1e-9 * c.abs() + 1e-15,
+                "{algorithm} parameter {j}: {d} vs {want} ({c} at constant steps)"
+            );
+        }
+        // At n = 0 the first step is the constant one, bit for bit.
+        decaying.replays = 0;
+        assert_eq!(one_replay_change(&decaying, &rng), constant, "{algorithm}");
+    }
+
+    #[test]
+    fn steps_shrink_as_h_over_h_plus_n_for_every_replaying_learner() {
+        steps_shrink_as_h_over_h_plus_n::<ReplayingBac>("replaying-bac");
+        steps_shrink_as_h_over_h_plus_n::<ReplayingQac>("replaying-qac");
+        steps_shrink_as_h_over_h_plus_n::<Olpomdp>("olpomdp");
+    }
+
+    #[test]
+    fn the_replays_done_count_every_replay_and_travel_in_the_record() {
+        let mut l = filled::<ReplayingBac>("replaying-bac", &[("step_halflife", 30.0)]);
+        let mut rng = Rng::new(4, 4);
+        l.learn(Simd::detect(), 7, None, &mut rng);
+        l.learn(Simd::detect(), 5, None, &mut rng);
+        assert_eq!(l.replays, 12);
+        let mut w = Writer::new();
+        l.write(&mut w);
+        let bytes = w.finish().unwrap();
+        let mut back = filled::<ReplayingBac>("replaying-bac", &[("step_halflife", 30.0)]);
+        back.read(&mut Reader::open(&bytes).unwrap(), 40).unwrap();
+        assert_eq!(back.replays, 12);
+        assert_eq!(parameters(&back), parameters(&l));
+    }
+
+    #[test]
+    fn the_target_follows_the_polyak_formula_and_is_the_critic_at_tau_1() {
+        let mut rng = Rng::new(1, 0);
+        let mut critic = Mlp::new(2, 3, 1, &mut rng).unwrap();
+        assert!(Target::of(&critic, 1.0).unwrap().net.is_none());
+        let mut target = Target::of(&critic, 0.25).unwrap();
+        let copy = target.net.as_ref().unwrap();
+        assert_eq!((&copy.params[..], copy.n_hidden), (&critic.params[..], 3));
+        // Values exact in binary: target 1, critic 5, tau 1/4.
+        critic.params.fill(5.0);
+        target.net.as_mut().unwrap().params.fill(1.0);
+        for want in [2.0, 2.75, 3.3125] {
+            target.follow(&critic);
+            let net = target.net.as_ref().unwrap();
+            assert!(net.params.iter().all(|&p| p == want), "{want}");
+        }
+        target.reset(&critic);
+        assert_eq!(&target.net.unwrap().params[..], &critic.params[..]);
+    }
+
+    /// SUM from tuple i with K = k by hand, the critic `v` at s_i and the target `vt` at the
+    /// states after it (Replaying BAC, b large).
+    fn sum_by_hand(s: &Setup, v: &Mlp, vt: &Mlp, i: u64, k: u64) -> f64 {
+        let simd = Simd::detect();
+        let value = |net: &Mlp, x: &[f64]| {
+            let mut f = Forward::default();
+            net.forward(simd, x, &mut f);
+            f.y[0]
+        };
+        let db = &s.engine.db;
+        let (mut product, mut sum) = (1.0, 0.0);
+        for j in 0..db.terms_from(i, k) as u64 {
+            let t = i + j;
+            let mut f = Forward::default();
+            s.actor.forward(simd, db.state(t), &mut f);
+            product *= (s.policy.log_density(db.action(t), &f.y) - db.behaviour_logp(t)).exp();
+            let v_next = match db.end(t) {
+                End::Terminal => 0.0,
+                _ => value(vt, db.next_state(t)),
+            };
+            let v_t = value(if j == 0 { v } else { vt }, db.state(t));
+            let d = db.reward(t) + s.estimator.gamma * v_next - v_t;
+            sum += s.settings.alpha.powi(j as i32) * d * product;
+        }
+        sum
+    }
+
+    #[test]
+    fn sums_bootstrap_from_the_target_and_correct_the_critics_own_value() {
+        let mut s = setup(40, 12, 100);
+        let simd = Simd::detect();
+        let critic = s.estimator.critic.clone();
+        let mut moved = s.estimator.clone();
+        moved.target = Target::of(&critic, 0.5).unwrap();
+        let mut rng = Rng::new(6, 6);
+        let target = moved.target.net.as_mut().unwrap();
+        for p in target.params.iter_mut() {
+            *p += 0.3 * rng.normal();
+        }
+        let target = target.clone();
+        for &(i, k) in &[(0u64, 0u64), (3, 5), (8, 20), (26, 9), (39, 3)] {
+            let mut sum = |e: &mut ReplayingBac| {
+                let mut stats = ReplayStats::default();
+                let (a, p, st) = (&s.actor, &s.policy, &s.settings);
+                s.engine.replayed_sum(simd, a, p, e, st, i, k, &mut stats)
+            };
+            let (plain, targeted) = (sum(&mut s.estimator.clone()), sum(&mut moved));
+            let close = |a: f64, b: f64| (a - b).abs() < 1e-9 * (1.0 + b.abs());
+            let want = sum_by_hand(&s, &critic, &target, i, k);
+            assert!(close(targeted, want), "i={i} K={k}: {targeted} vs {want}");
+            let want_plain = sum_by_hand(&s, &critic, &critic, i, k);
+            assert!(
+                close(plain, want_plain),
+                "i={i} K={k}: {plain} vs {want_plain}"
+            );
+            assert!(
+                !close(targeted, plain),
+                "i={i} K={k}: the target changed nothing"
+            );
+        }
+    }
+
+    #[test]
+    fn a_state_action_critic_bootstraps_from_its_target_too() {
+        let mut s = setup(40, 12, 100);
+        let simd = Simd::detect();
+        let mut q = qac(&s);
+        let critic = q.critic.clone();
+        q.target = Target::of(&critic, 0.5).unwrap();
+        let mut rng = Rng::new(7, 7);
+        let target = q.target.net.as_mut().unwrap();
+        for p in target.params.iter_mut() {
+            *p += 0.3 * rng.normal();
+        }
+        let target = target.clone();
+        let value = |net: &Mlp, t: u64| {
+            let db = &s.engine.db;
+            let mut f = Forward::default();
+            net.forward(simd, &[db.state(t), db.action(t)].concat(), &mut f);
+            f.y[0]
+        };
+        // The policy is the behaviour one and b large: the products are 1 up to rounding.
+        let (i, k) = (2u64, 6u64);
+        let len = s.engine.db.terms_with_next_action_from(i, k) as u64;
+        let want: f64 = (0..len)
+            .map(|j| {
+                let t = i + j;
+                let q_next = if s.engine.db.end(t) == End::Terminal {
+                    0.0
+                } else {
+                    value(&target, t + 1)
+                };
+                let q_t = value(if j == 0 { &critic } else { &target }, t);
+                let d = s.engine.db.reward(t) + q.gamma * q_next - q_t;
+                s.settings.alpha.powi(j as i32) * d
+            })
+            .sum();
+        let mut stats = ReplayStats::default();
+        let (a, p, st) = (&s.actor, &s.policy, &s.settings);
+        let got = s
+            .engine
+            .replayed_sum(simd, a, p, &mut q, st, i, k, &mut stats);
+        assert!(
+            (got - want).abs() < 1e-9 * (1.0 + want.abs()),
+            "{got} vs {want}"
+        );
+    }
+
+    /// The target critic's parameters of a learner with one.
+    fn target_of(l: &Replaying<ReplayingBac>) -> Vec<f64> {
+        l.estimator.target.net.as_ref().unwrap().params.to_vec()
+    }
+
+    #[test]
+    fn the_target_lags_once_per_control_step_and_travels_in_the_record() {
+        let tau = 0.125;
+        let mut l = filled::<ReplayingBac>("replaying-bac", &[("target_tau", tau)]);
+        assert!(filled::<ReplayingBac>("replaying-bac", &[])
+            .estimator
+            .target
+            .net
+            .is_none());
+        let mut rng = Rng::new(5, 5);
+        let before = target_of(&l);
+        l.learn(Simd::detect(), 30, None, &mut rng);
+        assert_eq!(
+            target_of(&l),
+            before,
+            "replays move the critic, not its target"
+        );
+        let critic = l.estimator.critic.params.to_vec();
+        assert_ne!(critic, before);
+        let (state, next) = ([0.1, 0.2, 0.3], [0.3, 0.2, 0.1]);
+        let t = Transition {
+            state: &state,
+            action: &[0.5, -0.5],
+            logp: -1.0,
+            reward: 1.0,
+            next_state: &next,
+            end: End::Continues,
+        };
+        l.observe(Simd::detect(), &t);
+        let want: Vec<f64> = (before.iter().zip(&critic))
+            .map(|(t, c)| (1.0 - tau) * t + tau * c)
+            .collect();
+        assert_eq!(target_of(&l), want);
+        assert!(
+            target_of(&l).iter().zip(&critic).any(|(t, c)| t != c),
+            "it lags"
+        );
+        // The record holds it, and a target that is not finite is divergence.
+        let mut w = Writer::new();
+        l.write(&mut w);
+        let bytes = w.finish().unwrap();
+        let mut back = filled::<ReplayingBac>("replaying-bac", &[("target_tau", tau)]);
+        back.read(&mut Reader::open(&bytes).unwrap(), 41).unwrap();
+        assert_eq!(target_of(&back), target_of(&l));
+        assert!(back.is_finite(Simd::detect()));
+        back.estimator.target.net.as_mut().unwrap().params[3] = f64::NAN;
+        assert!(!back.is_finite(Simd::detect()));
+    }
+
+    #[test]
+    fn the_actor_steps_on_an_even_share_of_the_replays() {
+        let mut s = known_ratios().3;
+        assert!((0..1000).all(|n| s.steps_actor(n)));
+        s.actor_share = 0.25;
+        let which: Vec<u64> = (0..12).filter(|&n| s.steps_actor(n)).collect();
+        assert_eq!(which, [3, 7, 11]);
+        s.actor_share = 0.3;
+        assert_eq!((0..1000).filter(|&n| s.steps_actor(n)).count(), 300);
+    }
+
+    #[test]
+    fn a_replay_that_skips_the_actor_still_steps_the_critic() {
+        let mut l = filled::<ReplayingBac>("replaying-bac", &[("actor_replay_share", 0.5)]);
+        let mut rng = Rng::new(2, 2);
+        l.learn(Simd::detect(), 10, None, &mut rng); // a critic that is not 0
+        let mut paper = l.clone();
+        paper.settings.actor_share = 1.0;
+        let n_actor = l.actor.mlp.params.len();
+        for n in [10u64, 11] {
+            // replay 10 skips the actor (floor(5.5) = floor(5)); replay 11 steps it
+            l.replays = n;
+            paper.replays = n;
+            let (skipped, full) = (one_replay_change(&l, &rng), one_replay_change(&paper, &rng));
+            let actor_moved = skipped[..n_actor].iter().any(|&d| d != 0.0);
+            assert_eq!(actor_moved, n == 11, "replay {n}");
+            assert!(full[..n_actor].iter().any(|&d| d != 0.0));
+            assert_eq!(
+                skipped[n_actor..],
+                full[n_actor..],
+                "the critic's step is the same"
+            );
+            assert!(skipped[n_actor..].iter().any(|&d| d != 0.0));
+            if n == 11 {
+                assert_eq!(skipped, full);
+            }
+        }
     }
 
     #[test]

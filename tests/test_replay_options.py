@@ -1,0 +1,114 @@
+"""The replay engine's options past the paper, through the Agent API: off at their defaults,
+effective when set, and resumed exactly from a checkpoint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pytest
+from reach import SMALL, train
+
+import felis
+
+if TYPE_CHECKING:
+    from felis._core import AlgorithmName
+
+REPLAYING: list[AlgorithmName] = ["replaying-bac", "olpomdp", "replaying-qac"]
+#: every option on at once, at values that change a short run
+OPTIONS: dict[str, Any] = {"step_halflife": 50.0, "target_tau": 0.05, "actor_replay_share": 0.3}
+
+
+def agent(algorithm: AlgorithmName, **options: Any) -> felis.Agent:
+    return felis.Agent(algorithm, 1, 1, seed=3, **{**SMALL[algorithm], **options})
+
+
+def all_options(algorithm: AlgorithmName) -> dict[str, Any]:
+    """The options of `OPTIONS` that `algorithm` has."""
+    return {k: v for k, v in OPTIONS.items() if k in felis.default_settings(algorithm)}
+
+
+def learned(a: felis.Agent) -> np.ndarray:
+    """The policy's parameters and the mean actions at a few states."""
+    weights = [np.ravel(a.policy_parameters()[layer]) for layer in ("hidden", "output")]
+    means = [a.act(np.array([x]), explore=False) for x in (-1.0, 0.2, 1.5)]
+    return np.concatenate(weights + means)
+
+
+@pytest.mark.parametrize("algorithm", REPLAYING)
+def test_the_options_resume_exactly(algorithm: AlgorithmName, tmp_path: Path) -> None:
+    # Two halves of one run (the task restarts between them in both), with and without a
+    # save and load between them.
+    options = all_options(algorithm)
+    assert "step_halflife" in options and ("target_tau" in options) == (algorithm != "olpomdp")
+    whole, half = agent(algorithm, **options), agent(algorithm, **options)
+    train(whole, 200, seed=1)
+    train(half, 200, seed=1)
+    half.save(tmp_path / "agent.ckpt")
+    resumed = felis.Agent.load(tmp_path / "agent.ckpt")
+    assert resumed.settings == whole.settings and resumed.to_bytes() == half.to_bytes()
+    train(whole, 200, seed=2)
+    train(resumed, 200, seed=2)
+    assert resumed.to_bytes() == whole.to_bytes()
+    # ... and the options changed the run.
+    plain = agent(algorithm)
+    train(plain, 200, seed=1)
+    train(plain, 200, seed=2)
+    assert not np.array_equal(learned(plain), learned(whole))
+
+
+@pytest.mark.parametrize("algorithm", REPLAYING)
+def test_a_halflife_longer_than_any_run_is_the_constant_step_learner(
+    algorithm: AlgorithmName,
+) -> None:
+    # H / (H + n) rounds to exactly 1 for H = 1e30 and any n a run reaches: every step is the
+    # paper's. A halflife of 100 replays makes the steps smaller and the run another.
+    constant = agent(algorithm)
+    endless = agent(algorithm, step_halflife=1e30)
+    short = agent(algorithm, step_halflife=100.0)
+    for a in (constant, endless, short):
+        train(a, 300)
+    np.testing.assert_array_equal(learned(endless), learned(constant))
+    assert not np.array_equal(learned(short), learned(constant))
+
+
+@pytest.mark.parametrize("algorithm", ["replaying-bac", "replaying-qac"])
+def test_a_target_critic_changes_the_run_and_tau_1_is_the_paper(
+    algorithm: AlgorithmName,
+) -> None:
+    paper, explicit = agent(algorithm), agent(algorithm, target_tau=1.0)
+    slow = agent(algorithm, target_tau=0.01)
+    for a in (paper, explicit, slow):
+        train(a, 300)
+    assert paper.to_bytes() == explicit.to_bytes()
+    assert not np.array_equal(learned(slow), learned(paper))
+
+
+@pytest.mark.parametrize("algorithm", ["replaying-bac", "replaying-qac"])
+def test_an_actor_on_a_share_of_the_replays_moves_less_often(algorithm: AlgorithmName) -> None:
+    # A share of 1/3: of replays 0, 1, 2 only the third steps the actor; each steps the critic.
+    a = agent(algorithm, actor_replay_share=1 / 3, c0=0)
+    train(a, 40)
+    moved = []
+    for _ in range(3):
+        actor, norms = learned(a), a.layer_norms()
+        a.learn(max_replays=1)
+        critic_moved = a.layer_norms()["critic_output"] != norms["critic_output"]
+        moved.append((not np.array_equal(learned(a), actor), critic_moved))
+    assert moved == [(False, True), (False, True), (True, True)]
+
+
+def test_a_format_2_checkpoint_loads_with_every_option_off() -> None:
+    # Written by felis before the options existed (format 2), after 300 steps of a made-up task.
+    data = Path(__file__).resolve().parents[1] / "crates/felis-core/tests/data"
+    for algorithm in REPLAYING:
+        old = felis.Agent.load(data / f"{algorithm}-format2-300.ckpt")
+        assert (old.algorithm, old.steps) == (algorithm, 300)
+        paper = felis.default_settings(algorithm)
+        assert {k: old.settings[k] for k in all_options(algorithm)} == {
+            k: paper[k] for k in all_options(algorithm)
+        }
+        again = old.to_bytes()
+        assert again[8:12] == (3).to_bytes(4, "little"), "saved again in this felis's format"
+        assert felis.Agent.from_bytes(again).to_bytes() == again
