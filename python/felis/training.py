@@ -20,7 +20,7 @@ from __future__ import annotations
 import signal
 import threading
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -196,9 +196,11 @@ class _Session:
         tensorboard: bool | str,
         handle_signals: bool,
         clock: SimulatedClock | RealTimeClock | None,
+        checkpoint_at: Collection[int] = (),
         resume_meta: dict[str, Any] | None = None,
     ) -> None:
         self.config, self.env, self.agent, self.folder = config, env, agent, folder
+        self.checkpoint_at = sorted(checkpoint_at)
         self.user_on_trial_end, self.on_checkpoint = on_trial_end, on_checkpoint
         self.handle_signals = handle_signals
         self.trials: list[Trial] = []
@@ -287,6 +289,11 @@ class _Session:
             return False
         return None
 
+    def _next_checkpoint(self) -> int:
+        # The next periodic checkpoint, or an earlier one asked for by checkpoint_at.
+        periodic = (self.runner.steps // self.every + 1) * self.every
+        return min([periodic, *(s for s in self.checkpoint_at if s > self.runner.steps)])
+
     def _save(self) -> None:
         if self.store is None:
             return
@@ -341,8 +348,7 @@ class _Session:
         steps0 = runner.steps
         try:
             while runner.steps < self.total and not runner.stop_requested:
-                next_checkpoint = (runner.steps // self.every + 1) * self.every
-                target = min(next_checkpoint, self.total)
+                target = min(self._next_checkpoint(), self.total)
                 stats = runner.run(target - runner.steps, to_trial_end=not exact)
                 replays += stats.replays
                 misses += stats.deadline_misses
@@ -399,6 +405,7 @@ def train(
     force: bool = False,
     on_trial_end: _Callback | None = None,
     on_checkpoint: Callable[[Path], None] | None = None,
+    checkpoint_at: Collection[int] = (),
     progress: str = "none",
     tensorboard: bool | str = "auto",
     handle_signals: bool = True,
@@ -417,6 +424,10 @@ def train(
         on_trial_end: Called with each :class:`~felis.runner.Trial`; return ``False`` to stop
             (a checkpoint is written).
         on_checkpoint: Called with each checkpoint's path once it is written.
+        checkpoint_at: Control steps at which to write a checkpoint besides the periodic ones
+            (e.g. to keep the agent at given steps); an environment checkpointed between trials
+            (not felis/HalfCheetah-v0) writes it at the first trial end from there, an SB3
+            baseline at that step.
         progress: ``"bar"``, ``"lines"``, ``"none"`` or ``"auto"`` (see
             :class:`~felis.progress.Progress`).
         tensorboard: ``"auto"`` writes TensorBoard scalars if tensorboardX is installed (the
@@ -434,6 +445,7 @@ def train(
     options: dict[str, Any] = dict(
         on_trial_end=on_trial_end,
         on_checkpoint=on_checkpoint,
+        checkpoint_at=checkpoint_at,
         progress=progress,
         tensorboard=tensorboard,
         handle_signals=handle_signals,
@@ -459,6 +471,7 @@ def resume(
     steps: int | None = None,
     on_trial_end: _Callback | None = None,
     on_checkpoint: Callable[[Path], None] | None = None,
+    checkpoint_at: Collection[int] = (),
     progress: str = "none",
     tensorboard: bool | str = "auto",
     handle_signals: bool = True,
@@ -467,7 +480,7 @@ def resume(
     """Continues a run from its latest checkpoint, to its budget or to a new one.
 
     The logs are rolled back to the checkpoint first. In the simulated clock the result is
-    the same, bit for bit, as a run never stopped.
+    the same, bit for bit, as a run never stopped. The keyword arguments are :func:`train`'s.
 
     Raises:
         ConfigError: ``run_dir`` is not a run folder or its config.toml is bad.
@@ -482,6 +495,7 @@ def resume(
     session_options: dict[str, Any] = dict(
         on_trial_end=on_trial_end,
         on_checkpoint=on_checkpoint,
+        checkpoint_at=checkpoint_at,
         progress=progress,
         tensorboard=tensorboard,
         handle_signals=handle_signals,

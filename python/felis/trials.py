@@ -8,6 +8,7 @@ The runner writes one row per trial (:class:`felis.runner.Trial`); ``felis plot`
 from __future__ import annotations
 
 import csv
+import gzip
 import math
 from pathlib import Path
 
@@ -20,8 +21,9 @@ __all__ = ["load_diagnostics", "load_trials", "moving_average"]
 
 def load_trials(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
     """The numeric columns of a run folder's ``trials.csv`` (or of a CSV file with at least the
-    ``trial`` and ``mean_reward`` columns), and a label for it: the run folder's name, or the
-    file's. An empty cell reads as NaN; a column that is not numeric is left out.
+    ``trial`` and ``mean_reward`` columns, gzipped if its name ends in ``.gz``), and a label for
+    it: the run folder's name, or the file's. An empty cell reads as NaN; a column that is not
+    numeric is left out.
 
     Raises:
         FelisError: the file cannot be read, has no trials, or lacks those columns.
@@ -38,10 +40,11 @@ def load_diagnostics(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
 def _load_columns(source: str | Path, name: str, column: str) -> tuple[str, dict[str, np.ndarray]]:
     path = Path(source)
     csv_path = path / name if path.is_dir() else path
+    opener = gzip.open if csv_path.suffix == ".gz" else open  # the committed results' CSVs
     try:
-        with open(csv_path, newline="", encoding="utf-8") as f:
+        with opener(csv_path, "rt", newline="", encoding="utf-8") as f:
             rows = list(csv.DictReader(f))
-    except (OSError, UnicodeDecodeError) as err:
+    except (OSError, EOFError, UnicodeDecodeError) as err:
         raise FelisError(f"cannot read trials from {source}: {err}") from None
     if not rows:
         raise FelisError(f"{csv_path} has no trials yet")
@@ -53,7 +56,7 @@ def _load_columns(source: str | Path, name: str, column: str) -> tuple[str, dict
             columns[key] = np.array([float(r[key] or math.nan) for r in rows])
         except (TypeError, ValueError):
             continue  # a column that is not numeric
-    label = path.name if path.is_dir() else path.stem
+    label = path.name if path.is_dir() else Path(path.name.removesuffix(".gz")).stem
     return label, columns
 
 

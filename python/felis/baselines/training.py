@@ -4,11 +4,12 @@ checkpoints.
 SB3 drives its own loop (``model.learn``); a callback sees each step's reward and ``info``,
 writes a :class:`felis.runner.Trial` row to trials.csv and TensorBoard as each trial ends, and
 writes a checkpoint (:mod:`felis.baselines.store`) at the first trial end after each
-``checkpoint_minutes`` of robot time, and one when the budget is spent or SIGINT/SIGTERM stops
-the run. The columns of trials.csv that have no meaning for SB3 are NaN (``mean_k``,
-``capped_share``, ``mean_abs_d``) or 0 (``deadline_misses``: SB3 runs in the simulated clock
-only); ``replays`` is the gradient updates done during the trial (SAC and TD3: critic updates;
-PPO: minibatch updates).
+``checkpoint_minutes`` of robot time, at each step of ``checkpoint_at`` (mid-trial: to keep the
+agent at given steps), and one when the budget is spent or SIGINT/SIGTERM stops the run. The
+columns of trials.csv that have no meaning for SB3 are NaN (``mean_k``, ``capped_share``,
+``mean_abs_d``) or 0 (``deadline_misses``: SB3 runs in the simulated clock only); ``replays`` is
+the gradient updates done during the trial (SAC and TD3: critic updates; PPO: minibatch
+updates).
 
 A resume continues the run from the newest checkpoint: its step, trial and update counts, its
 replay buffer and its trials.csv (cut to the checkpoint's trials). It is not bit for bit the run
@@ -24,7 +25,7 @@ import math
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
@@ -136,11 +137,13 @@ class _Session:
         checkpoint: Sb3Checkpoint | None,
         on_trial_end: Callable[[Trial], bool | None] | None,
         on_checkpoint: Callable[[Path], None] | None,
+        checkpoint_at: Collection[int] = (),
         progress: str,
         tensorboard: bool | str,
         handle_signals: bool,
     ) -> None:
         torch = _torch()
+        self.checkpoint_at = frozenset(checkpoint_at)
         torch.set_num_threads(int(config.settings["torch_threads"]))
         self.config, self.folder = config, folder
         self.env = make_environment(config.env, config.env_options)
@@ -238,10 +241,12 @@ class _Session:
                 self.rows.append(tuple(row))
                 if done:
                     self._end_trial()
-                    if session.steps() >= self.next_save and session.steps() < session.total:
-                        self.save_due = True
-                        if not session.off_policy:  # PPO's rollout is not saved: now
-                            self._on_rollout_end()
+                steps = session.steps()
+                periodic = done and steps >= self.next_save
+                if (periodic or steps in session.checkpoint_at) and steps < session.total:
+                    self.save_due = True
+                    if not session.off_policy:  # PPO's rollout is not saved: now
+                        self._on_rollout_end()
                 return session.stopped == "budget"
 
             def _on_rollout_end(self) -> None:

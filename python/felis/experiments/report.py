@@ -9,7 +9,9 @@ as censored.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import gzip
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 
@@ -19,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from felis import atomic  # noqa: E402
 from felis.atomic import atomic_file  # noqa: E402
 from felis.checkpoint import load_agent  # noqa: E402
 from felis.envs.render import filmstrips, record_poses  # noqa: E402
@@ -31,6 +34,7 @@ from felis.experiments.analysis import (  # noqa: E402
     load_run,
     peak_and_last,
 )
+from felis.experiments.sweep import Sweep, is_finished  # noqa: E402
 
 
 def load_runs(runs_dir: str | Path, names: Sequence[str]) -> tuple[dict[str, Run], list[str]]:
@@ -74,6 +78,32 @@ def provenance(runs_dir: str | Path, names: Sequence[str]) -> str:
     )
 
 
+def sweep_runs(folder: Path, sweep: Sweep) -> tuple[dict[str, Run], list[str]]:
+    """The finished runs of the sweep `folder` and, for the others, one line each: how far it
+    got, or that it has no trials yet. Only finished runs enter figures and tables, so that a
+    run in progress is neither dropped nor mistaken for a finished one."""
+    finished = [s.name for s in sweep.runs if is_finished(s, folder / "runs" / s.name)]
+    runs, missing = load_runs(folder / "runs", finished)
+    partial, not_started = load_runs(
+        folder / "runs", [s.name for s in sweep.runs if s.name not in finished]
+    )
+    missing = (
+        missing
+        + [f"{n} (in progress: {r.robot_hours:.2f} robot hours)" for n, r in partial.items()]
+        + not_started
+    )
+    return runs, missing
+
+
+def write_run_csvs(runs_dir: Path, names: Iterable[str], out: Path) -> None:
+    """Each run's trials.csv, gzipped, as ``out/<name>.csv.gz`` (the results committed)."""
+    out.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        data = (runs_dir / name / "trials.csv").read_bytes()
+        # mtime 0: the same trials give the same bytes, so an unchanged run shows no git diff
+        atomic.write_bytes(out / f"{name}.csv.gz", gzip.compress(data, mtime=0))
+
+
 def _band(ax, x, curve, label: str, color: str) -> None:
     ax.plot(x, curve.mean, color=color, label=label)
     ax.fill_between(
@@ -82,10 +112,17 @@ def _band(ax, x, curve, label: str, color: str) -> None:
 
 
 def curves_figure(
-    groups: Mapping[str, list[Run]], trials_per_point: int, title: str, path: str | Path
+    groups: Mapping[str, list[Run]],
+    trials_per_point: int,
+    title: str,
+    path: str | Path,
+    *,
+    against_wall: bool = False,
+    measure: str = "mean reward per step",
 ) -> Path:
     """One learning curve (mean and one-sigma band across runs) per group, against trials and
-    against robot hours, side by side."""
+    against robot hours, side by side; with `against_wall`, against robot hours and against
+    wall-clock hours. `measure` names what the runs' ``mean_reward`` holds."""
     fig, (by_trial, by_hours) = plt.subplots(1, 2, figsize=(11, 3.8), dpi=100, sharey=True)
     for k, (label, runs) in enumerate(groups.items()):
         if not runs:
@@ -93,11 +130,18 @@ def curves_figure(
         curve = learning_curve(runs, trials_per_point)
         color = f"C{k}"
         text = f"{label} ({curve.runs} runs)"
-        _band(by_trial, curve.trial, curve, text, color)
-        _band(by_hours, curve.robot_hours, curve, text, color)
-    by_trial.set_xlabel("trial")
-    by_hours.set_xlabel("robot hours")
-    by_trial.set_ylabel(f"mean reward per step ({trials_per_point} trials per point)")
+        if against_wall:
+            # The same blocks of trials, placed at their wall-clock ends instead.
+            on_wall = [replace(r, robot_time=r.wall_time) for r in runs]
+            wall = learning_curve(on_wall, trials_per_point)
+            _band(by_trial, curve.robot_hours, curve, text, color)
+            _band(by_hours, wall.robot_hours, curve, text, color)
+        else:
+            _band(by_trial, curve.trial, curve, text, color)
+            _band(by_hours, curve.robot_hours, curve, text, color)
+    by_trial.set_xlabel("robot hours" if against_wall else "trial")
+    by_hours.set_xlabel("wall-clock hours" if against_wall else "robot hours")
+    by_trial.set_ylabel(f"{measure} ({trials_per_point} trials per point)")
     for ax in (by_trial, by_hours):
         ax.grid(alpha=0.3)
     by_trial.legend(loc="upper left", fontsize=8)

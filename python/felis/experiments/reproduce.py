@@ -2,21 +2,38 @@
 
 The figures (PNG), the results table (Markdown) and each run's per-trial CSV (gzip) are written
 to ``--results-dir``; what is missing is said in the table, never hidden.
+
+``felis reproduce baselines`` (:mod:`felis.experiments.baselines`, reported by
+:mod:`felis.experiments.comparison`) is a choice of the same positional argument, not a command
+of its own: it is one more experiment of the project, run and reported the same way (a sweep
+folder, resumed and skipped run by run, ``--scale``, ``--seeds``, ``--report-only``, the same
+backends), so a command of its own would repeat every option. What it alone has is two
+options: ``--paper-sweep-dir`` (where the paper's runs it shows beside its own are) and
+``--learners``. It is not part of ``all``, which is the paper's experiments: it needs the
+``baselines`` extra and costs as much again in core-hours.
+
+``--learners felis`` runs felis's own runs of it alone, ``sb3`` SB3's alone; the default,
+``all``, refuses to start without the ``baselines`` extra, with the one-line error of the
+baselines, before any run. A sweep that ran what it could and skipped the rest would make a
+half experiment by accident on any machine without torch; with the choice explicit, the runs
+left out are the user's decision, and the table lists them as not run, never drops them.
 """
 
 from __future__ import annotations
 
 import argparse
-import gzip
 import sys
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 from felis import atomic
+from felis.baselines.settings import is_baseline
+from felis.baselines.training import check_installed
 from felis.errors import FelisError
-from felis.experiments import paper
+from felis.experiments import baselines, paper
 from felis.experiments.analysis import first_crossing
+from felis.experiments.comparison import write_baselines_report
 from felis.experiments.report import (
     curves_figure,
     gaits_figure,
@@ -24,13 +41,14 @@ from felis.experiments.report import (
     provenance,
     results_table,
     runs_table,
+    sweep_runs,
+    write_run_csvs,
 )
 from felis.experiments.sweep import (
     SWEEP_FILE,
     Outcome,
     Report,
     Sweep,
-    is_finished,
     read_sweep,
     run_sweep,
 )
@@ -44,22 +62,40 @@ def add_parser(sub: Any) -> None:
             "Runs the paper's experiments with its settings on felis/HalfCheetah-v0 as one sweep "
             "over seeds and settings, resuming interrupted runs and skipping finished ones, then "
             "draws Fig. 2 and Fig. 3 and writes the results table. At full scale the sweep is "
-            "20 to 30 core-hours: stop it any time and run the same command again."
+            "20 to 30 core-hours: stop it any time and run the same command again. "
+            "'baselines' runs Stable-Baselines3's SAC and TD3 beside felis's Replaying BAC "
+            "(needs the baselines extra; docs/baselines.md)."
         ),
     )
     p.add_argument(
         "experiment",
-        choices=paper.EXPERIMENTS,
+        choices=(*paper.EXPERIMENTS, "baselines"),
         help="fig2-bac (BAC, 10 runs), fig2-replay (Replaying BAC c0 = 30, 5 runs), "
-        "fig2-intensity (c0 = 10, 30, 100, 300), fig3 (gaits), or all",
+        "fig2-intensity (c0 = 10, 30, 100, 300), fig3 (gaits), all (the paper's), or baselines "
+        "(SB3's SAC and TD3 beside Replaying BAC)",
     )
     p.add_argument(
-        "--sweep-dir", default="runs/paper", help="the sweep folder (default %(default)s)"
+        "--sweep-dir",
+        default=None,
+        help="the sweep folder (default runs/paper; runs/baselines for baselines)",
     )
     p.add_argument(
         "--results-dir",
-        default="docs/results/paper",
-        help="where figures, table and CSVs go (default %(default)s)",
+        default=None,
+        help="where figures, table and CSVs go (default docs/results/paper; "
+        "docs/results/baselines for baselines)",
+    )
+    p.add_argument(
+        "--paper-sweep-dir",
+        default=None,
+        help="baselines: the paper's sweep folder, whose Replaying BAC runs are shown beside "
+        "(default: the committed CSVs in docs/results/paper/runs)",
+    )
+    p.add_argument(
+        "--learners",
+        choices=baselines.LEARNERS,
+        default="all",
+        help="baselines: run felis's runs, SB3's, or all (default; needs the baselines extra)",
     )
     p.add_argument(
         "--backend",
@@ -118,24 +154,35 @@ def _say(outcome: Outcome) -> None:
     print(line, flush=True)
 
 
+def _sweep_of(args: argparse.Namespace, folder: Path, sweep: Sweep, only: Iterable[str]) -> Report:
+    return run_sweep(
+        sweep,
+        folder,
+        backend=args.backend,
+        workers=args.workers,
+        ray_address=args.ray_address,
+        on_outcome=_say,
+        only=only,
+    )
+
+
+def _say_failed(report: Report, folder: Path) -> None:
+    if report.failed:
+        print(
+            f"felis: {len(report.failed)} runs failed (see {folder}/status.json); "
+            "run the same command again to retry them",
+            file=sys.stderr,
+        )
+
+
 def run(args: argparse.Namespace) -> int:
-    folder = Path(args.sweep_dir)
+    if args.experiment == "baselines":
+        return run_baselines(args)
+    folder = Path(args.sweep_dir or "runs/paper")
     if not args.report_only:
         sweep = paper.paper_sweep(args.scale, args.seeds, _extended(folder))
         names = paper.runs_of(args.experiment, sweep)
-
-        def sweep_of(sweep: Sweep, only: Iterable[str]) -> Report:
-            return run_sweep(
-                sweep,
-                folder,
-                backend=args.backend,
-                workers=args.workers,
-                ray_address=args.ray_address,
-                on_outcome=_say,
-                only=only,
-            )
-
-        report = sweep_of(sweep, names)
+        report = _sweep_of(args, folder, sweep, names)
         # BAC runs that have not reached the level by 42 hours continue to 100.
         bac = [n for n in names if n.startswith("bac-")]
         runs, _ = load_runs(folder / "runs", bac)
@@ -144,14 +191,28 @@ def run(args: argparse.Namespace) -> int:
         )
         if more and report.complete():
             longer = paper.paper_sweep(args.scale, args.seeds, _extended(folder) + more)
-            report = sweep_of(longer, more)
-        if report.failed:
-            print(
-                f"felis: {len(report.failed)} runs failed (see {folder}/status.json); "
-                "run the same command again to retry them",
-                file=sys.stderr,
-            )
-    write_report(folder, Path(args.results_dir), args.experiment)
+            report = _sweep_of(args, folder, longer, more)
+        _say_failed(report, folder)
+    write_report(folder, Path(args.results_dir or "docs/results/paper"), args.experiment)
+    return 0
+
+
+def run_baselines(args: argparse.Namespace) -> int:
+    """``felis reproduce baselines``: the sweep of :mod:`felis.experiments.baselines` (the runs
+    of ``--learners``), then its table and figures."""
+    folder = Path(args.sweep_dir or "runs/baselines")
+    if not args.report_only:
+        sweep = baselines.baselines_sweep(args.scale, args.seeds)
+        names = baselines.chosen(sweep, args.learners)
+        if any(is_baseline(s.config.algorithm) for s in sweep.runs if s.name in names):
+            try:
+                check_installed()  # before any run starts, not in each worker
+            except FelisError as err:
+                raise FelisError(f"{err} (or --learners felis: felis's runs alone)") from None
+        _say_failed(_sweep_of(args, folder, sweep, names), folder)
+    paper_dir = Path(args.paper_sweep_dir) if args.paper_sweep_dir else None
+    out = Path(args.results_dir or "docs/results/baselines")
+    write_baselines_report(folder, out, paper_sweep_dir=paper_dir)
     return 0
 
 
@@ -176,24 +237,9 @@ def write_report(folder: Path, out: Path, experiment: str) -> None:
         raise FelisError(
             f"{folder} holds no sweep yet: run 'felis reproduce' without --report-only"
         )
-    # Only finished runs enter the figures and the table; the others are listed with how far
-    # they got, so that a run in progress is neither dropped nor mistaken for a finished one.
-    finished = [s.name for s in sweep.runs if is_finished(s, folder / "runs" / s.name)]
-    runs, missing = load_runs(folder / "runs", finished)
-    partial, not_started = load_runs(
-        folder / "runs", [s.name for s in sweep.runs if s.name not in finished]
-    )
-    missing = (
-        missing
-        + [f"{n} (in progress: {r.robot_hours:.2f} robot hours)" for n, r in partial.items()]
-        + not_started
-    )
+    runs, missing = sweep_runs(folder, sweep)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "runs").mkdir(exist_ok=True)
-    for name in runs:
-        data = (folder / "runs" / name / "trials.csv").read_bytes()
-        # mtime 0: the same trials give the same bytes, so an unchanged run shows no git diff
-        atomic.write_bytes(out / "runs" / f"{name}.csv.gz", gzip.compress(data, mtime=0))
+    write_run_csvs(folder / "runs", runs, out / "runs")
 
     def group(prefix: str) -> list:
         return [r for n, r in runs.items() if n.startswith(prefix)]

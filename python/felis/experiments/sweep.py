@@ -25,7 +25,8 @@ from typing import Any
 import tomli_w
 
 from felis import atomic
-from felis.checkpoint import CheckpointStore
+from felis.baselines.store import SUFFIX as SB3_SUFFIX
+from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore
 from felis.config import Config, parse_toml
 from felis.errors import FelisError
 from felis.runner import control_period
@@ -40,11 +41,13 @@ STOP = "STOP"  # made by a stopped sweep, removed when it runs again
 @dataclass(frozen=True)
 class RunSpec:
     """One run of a sweep: its name (the folder under ``runs/``) and its configuration, budget
-    included. ``snapshots_at`` lists robot hours at which to keep a copy of the agent."""
+    included. ``snapshots_at`` lists robot hours, ``snapshot_steps`` control steps, at which to
+    keep a copy of the agent in ``snapshots/`` (:func:`snapshot_name`)."""
 
     name: str
     config: Config
     snapshots_at: tuple[float, ...] = ()
+    snapshot_steps: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -56,11 +59,13 @@ class Sweep:
 
     def to_toml(self) -> str:
         """The sweep as TOML: a ``[runs.<name>]`` table per run with its config's tables
-        (:meth:`Config.to_dict`) and ``snapshots_at``."""
-        runs = {
-            spec.name: {"snapshots_at": list(spec.snapshots_at), **spec.config.to_dict()}
-            for spec in self.runs
-        }
+        (:meth:`Config.to_dict`), ``snapshots_at`` and ``snapshot_steps`` (where it has any)."""
+        runs = {}
+        for spec in self.runs:
+            table: dict[str, Any] = {"snapshots_at": list(spec.snapshots_at)}
+            if spec.snapshot_steps:
+                table["snapshot_steps"] = list(spec.snapshot_steps)
+            runs[spec.name] = {**table, **spec.config.to_dict()}
         return tomli_w.dumps({"sweep": self.name, "runs": runs})
 
     @classmethod
@@ -76,8 +81,9 @@ class Sweep:
             for name, table in data["runs"].items():
                 table = dict(table)
                 snapshots = tuple(table.pop("snapshots_at", ()))
+                steps = tuple(int(n) for n in table.pop("snapshot_steps", ()))
                 config = Config.from_dict(table, source=f"{source}: runs.{name}")
-                runs.append(RunSpec(name, config, snapshots))
+                runs.append(RunSpec(name, config, snapshots, steps))
             return cls(str(data["sweep"]), tuple(runs))
         except (ValueError, KeyError, TypeError, AttributeError) as err:
             raise FelisError(f"{source} is not a felis sweep definition ({err})") from None
@@ -167,24 +173,52 @@ def is_finished(spec: RunSpec, run_dir: Path) -> bool:
     return budget == (spec.config.robot_hours, spec.config.steps)
 
 
-def _snapshot_hook(spec: RunSpec, run_dir: Path) -> Callable[[Path], None] | None:
-    """Keeps a copy of the checkpoints taken at the robot times `spec.snapshots_at` (Fig. 3's
-    gaits); periodic checkpoints fall on them when they are multiples of the period."""
-    if not spec.snapshots_at:
-        return None
-    dt = control_period(make_env(spec.config))
-    wanted = {int(round(h * 3600 / dt)): h for h in spec.snapshots_at}
+def snapshot_name(hours: float | None = None, steps: int | None = None) -> str:
+    """The stem of a snapshot's file in ``snapshots/``: ``agent-2.5h`` or ``agent-100000steps``
+    (the suffix is the checkpoint's: ``.ckpt``, or ``.sb3`` for an SB3 baseline)."""
+    return f"agent-{hours:g}h" if steps is None else f"agent-{steps}steps"
+
+
+def _latest_step(run_dir: Path) -> int | None:
+    """The step of the run's newest checkpoint, felis's or an SB3 baseline's, or ``None``."""
+    found = [
+        store.latest()
+        for store in (
+            CheckpointStore(run_dir / CHECKPOINTS_DIR),
+            CheckpointStore(run_dir / CHECKPOINTS_DIR, suffix=SB3_SUFFIX),
+        )
+    ]
+    steps = [int(p.stem.split("-")[-1]) for p in found if p is not None]
+    return max(steps) if steps else None
+
+
+def _snapshots(
+    spec: RunSpec, run_dir: Path, start: int
+) -> tuple[Callable[[Path], None] | None, tuple[int, ...]]:
+    """The hook that keeps a copy of the agent at the robot times `spec.snapshots_at` (Fig. 3's
+    gaits) and at the steps `spec.snapshot_steps`, and the steps at which the run must write a
+    checkpoint for them. A run checkpointed between trials takes a snapshot at the first trial
+    end from its step; `start` is the step the run goes on from."""
+    wanted = {n: snapshot_name(steps=n) for n in spec.snapshot_steps}
+    if spec.snapshots_at:
+        dt = control_period(make_env(spec.config))
+        wanted.update({int(round(h * 3600 / dt)): snapshot_name(h) for h in spec.snapshots_at})
+    if not wanted:
+        return None, ()
+    previous = [start]
 
     def hook(checkpoint: Path) -> None:
         step = int(checkpoint.stem.split("-")[-1])
-        if step in wanted:
-            # made here, not before: the run folder must not exist before felis.train makes it
-            (run_dir / "snapshots").mkdir(exist_ok=True)
-            target = run_dir / "snapshots" / f"agent-{wanted[step]:g}h.ckpt"
-            with open(checkpoint, "rb") as source, atomic.atomic_file(target) as copy:
-                shutil.copyfileobj(source, copy)
+        for at, stem in wanted.items():
+            if previous[0] < at <= step:
+                # made here, not before: the run folder must not exist before felis.train does
+                (run_dir / "snapshots").mkdir(exist_ok=True)
+                target = run_dir / "snapshots" / f"{stem}{checkpoint.suffix}"
+                with open(checkpoint, "rb") as source, atomic.atomic_file(target) as copy:
+                    shutil.copyfileobj(source, copy)
+        previous[0] = step
 
-    return hook
+    return hook, tuple(sorted(wanted))
 
 
 def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
@@ -194,16 +228,23 @@ def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
     try:
         if is_finished(spec, run_dir):
             return Outcome(spec.name, "skipped", spec.config.robot_hours or 0.0)
-        hook = _snapshot_hook(spec, run_dir)
         started = (run_dir / "config.toml").exists()
-        if started and CheckpointStore(run_dir / "checkpoints").latest() is not None:
+        latest = _latest_step(run_dir) if started else None
+        hook, steps = _snapshots(spec, run_dir, latest or 0)
+        if latest is not None:
             config = spec.config
             result = resume(
-                run_dir, robot_hours=config.robot_hours, steps=config.steps, on_checkpoint=hook
+                run_dir,
+                robot_hours=config.robot_hours,
+                steps=config.steps,
+                on_checkpoint=hook,
+                checkpoint_at=steps,
             )
         else:
             # A folder without a checkpoint holds nothing worth keeping: start it over.
-            result = train(spec.config, run_dir=run_dir, force=started, on_checkpoint=hook)
+            result = train(
+                spec.config, run_dir=run_dir, force=started, on_checkpoint=hook, checkpoint_at=steps
+            )
         if result.stopped != "budget":
             return Outcome(
                 spec.name, "stopped", result.robot_time / 3600, result.wall_time, result.stopped

@@ -1,0 +1,355 @@
+"""The table and figures of ``felis reproduce baselines``: felis's learners and SB3's, per task.
+
+Per setting (a learner with its settings, on a task): the runs, how many reached each level of
+:data:`felis.experiments.baselines.TASKS` and when (robot hours on felis/HalfCheetah-v0, steps
+on HalfCheetah-v5), the mean action's result at the snapshot steps, the wall seconds per step
+and the real-time factor, both from each run's own trials.csv (its ``wall_time`` and
+``robot_time`` columns at its last trial). A run that never reached a level is censored at its
+length: it counts as if it had reached it there, and the cell says "≥".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from felis import atomic
+from felis.errors import FelisError
+from felis.experiments import baselines
+from felis.experiments.analysis import (
+    Run,
+    bootstrap_median,
+    first_crossing,
+    load_run,
+    peak_and_last,
+)
+from felis.experiments.baselines import Task
+from felis.experiments.mean_action import MeanAction, mean_actions
+from felis.experiments.report import (
+    curves_figure,
+    provenance,
+    sweep_runs,
+    write_run_csvs,
+)
+from felis.experiments.sweep import SWEEP_FILE, Sweep, read_sweep
+from felis.trials import load_trials
+
+#: What :func:`across_runs` gives, as the table's headers say it.
+STATISTIC = "median [95% CI]"
+
+
+def across_runs(values: Sequence[float]) -> tuple[float, float, float]:
+    """The table's one statistic across a setting's runs, with its interval: every number of
+    the table that sums up several runs is made here (today the median with a percentile
+    bootstrap interval, :func:`felis.experiments.analysis.bootstrap_median`)."""
+    return bootstrap_median(np.asarray(values, dtype=float))
+
+
+@dataclass(frozen=True)
+class Measured:
+    """One run as the table sees it."""
+
+    name: str
+    run: Run  # its ``mean_reward`` holds the task's measure (a trial's return on HalfCheetah-v5)
+    task: Task
+    mean_action: dict[int, MeanAction] = field(default_factory=dict)
+
+    def to_level(self, level: float) -> tuple[float, bool]:
+        """When the run reached `level`, in the task's unit, and whether it is censored."""
+        crossing = first_crossing(self.run, level, self.task.window)
+        return self._in_unit(crossing.robot_hours), crossing.censored
+
+    def _in_unit(self, robot_hours: float) -> float:
+        if self.task.budget_unit == "steps" and np.isfinite(robot_hours):
+            return round(robot_hours * 3600 / self.task.control_period)
+        return robot_hours
+
+    @property
+    def length(self) -> float:
+        """How long the run went, in the task's unit."""
+        return self._in_unit(self.run.robot_hours)
+
+    @property
+    def real_time_factor(self) -> float:
+        """Robot seconds per wall second over the whole run (from its last trial's row)."""
+        return float(self.run.robot_time[-1] / self.run.wall_time[-1])
+
+    @property
+    def wall_per_step(self) -> float:
+        """Wall seconds per control step over the whole run."""
+        return self.task.control_period / self.real_time_factor
+
+
+def measured(
+    run: Run, steps: np.ndarray, task: Task, mean_action: dict[int, MeanAction]
+) -> Measured:
+    """`run` (its trials' steps `steps`) in its task's measure."""
+    if task.measure == "return":
+        run = replace(run, mean_reward=run.mean_reward * steps)
+    return Measured(run.name, run, task, mean_action)
+
+
+def _value(x: float, unit: str) -> str:
+    if not np.isfinite(x):
+        return "—"  # e.g. the best window of a run shorter than the window
+    return f"{x:.0f}" if unit == "steps" else f"{x:.2f}"
+
+
+def _summary(values: Sequence[float], unit: str, censored: bool = False) -> str:
+    middle, low, high = across_runs(values)
+    mark = "≥ " if censored else ""
+    return f"{mark}{_value(middle, unit)} [{_value(low, unit)}, {_value(high, unit)}]"
+
+
+def _steps_label(n: int) -> str:
+    if n >= 1_000_000 and n % 1_000_000 == 0:
+        return f"{n // 1_000_000}M"
+    if n >= 1000 and n % 1000 == 0:
+        return f"{n // 1000}k"
+    return str(n)
+
+
+def _mean_action(task: Task, measure: MeanAction) -> float:
+    return measure.mean_return if task.measure == "return" else measure.mean_reward
+
+
+def _action_cell(task: Task, runs: Sequence[Measured], at: int) -> str:
+    have = [m.mean_action[at] for m in runs if at in m.mean_action]
+    if not have:
+        return "—"
+    unit = "steps" if task.measure == "return" else "reward"
+    cell = _summary([_mean_action(task, m) for m in have], unit)
+    if len(have) < len(runs):
+        cell += f" ({len(have)}/{len(runs)})"
+    if any(m.taken_at != m.steps for m in have):
+        cell += " *"
+    return cell
+
+
+def task_table(
+    task: Task, groups: Mapping[str, Sequence[Measured]], snapshot_steps: Sequence[int]
+) -> str:
+    """Markdown: a row per setting (see the module's docstring)."""
+    unit = task.budget_unit
+    low, high = task.levels
+    head = ["setting", "runs"]
+    for level in task.levels:
+        head += [f"reached {level:g}", f"{unit} to {level:g}, {STATISTIC}"]
+    head += [f"mean action at {_steps_label(n)} steps, {STATISTIC}" for n in snapshot_steps]
+    head += ["wall s per step", "real-time factor"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label, runs in groups.items():
+        if not runs:
+            lines.append(f"| {label} | 0 |" + " |" * (len(head) - 2))
+            continue
+        cells = [label, str(len(runs))]
+        for level in (low, high):
+            reached = [m.to_level(level) for m in runs]
+            censored = sum(c for _, c in reached)
+            cells.append(f"{len(runs) - censored}/{len(runs)}")
+            cells.append(_summary([v for v, _ in reached], unit, censored > 0))
+        cells += [_action_cell(task, runs, n) for n in snapshot_steps]
+        cells.append(f"{np.median([m.wall_per_step for m in runs]):.2e}")
+        cells.append(f"{np.median([m.real_time_factor for m in runs]):.2f}x")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def runs_rows(
+    task: Task, groups: Mapping[str, Sequence[Measured]], snapshot_steps: Sequence[int]
+) -> str:
+    """Markdown, one row a run: when it reached each level, its best and last mean over the
+    task's window, its mean action at the snapshot steps, its speed and its length."""
+    unit, window = task.budget_unit, task.window
+    head = ["setting", "run", *(f"{unit} to {level:g}" for level in task.levels)]
+    head += [f"best mean over {window} trials ({unit})", f"last {window} trials"]
+    head += [f"mean action at {_steps_label(n)}" for n in snapshot_steps]
+    head += ["wall s per step", "real-time factor", f"{unit} run"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label, runs in groups.items():
+        for m in runs:
+            cells = [label, m.name]
+            for level in task.levels:
+                value, censored = m.to_level(level)
+                cells.append(("≥ " if censored else "") + _value(value, unit))
+            peak = peak_and_last(m.run, window)
+            when = _value(m._in_unit(peak.best_robot_hours), unit)
+            cells.append(f"{_value(peak.best, 'measure')} ({when})")
+            cells.append(_value(peak.last, "measure"))
+            for n in snapshot_steps:
+                action = m.mean_action.get(n)
+                cells.append("—" if action is None else f"{_mean_action(task, action):.2f}")
+            cells += [f"{m.wall_per_step:.2e}", f"{m.real_time_factor:.2f}x"]
+            cells.append(_value(m.length, unit))
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _load(path: Path, name: str, task: Task, run_dir: Path | None) -> tuple[Measured, list[str]]:
+    run = load_run(path, name)
+    # A trial's return needs its steps, which Run does not hold: read for such tasks only.
+    steps = load_trials(path)[1]["steps"] if task.measure == "return" else np.ones(len(run.trial))
+    actions, problems = mean_actions(run_dir) if run_dir is not None else ({}, [])
+    return measured(run, steps, task, actions), problems
+
+
+@dataclass
+class _Gathered:
+    groups: dict[str, dict[str, list[Measured]]]  # task env -> setting label -> runs
+    missing: list[str]
+    problems: list[str]
+    source: str  # where the paper sweep's runs were read
+
+
+def _gather(
+    folder: Path, sweep: Sweep, paper_sweep_dir: Path | None, paper_csvs: Path
+) -> _Gathered:
+    runs, missing = sweep_runs(folder, sweep)
+    groups: dict[str, dict[str, list[Measured]]] = {env: {} for env in baselines.TASKS}
+    problems: list[str] = []
+    # The paper sweep's runs first, in the order of the paper's table.
+    names = baselines.paper_runs()
+    v0 = baselines.TASKS[baselines.V0]
+    for prefix in names:
+        groups[baselines.V0][baselines.LABELS[prefix]] = []
+    for spec in sweep.runs:
+        task = baselines.task_of(spec)
+        groups[task.env].setdefault(baselines.LABELS[baselines.setting_of(spec.name)], [])
+    for name in runs:
+        spec = next(s for s in sweep.runs if s.name == name)
+        run_dir = folder / "runs" / name
+        m, trouble = _load(run_dir / "trials.csv", name, baselines.task_of(spec), run_dir)
+        groups[m.task.env][baselines.LABELS[baselines.setting_of(name)]].append(m)
+        problems += trouble
+    wanted = [n for ns in names.values() for n in ns]
+    if paper_sweep_dir is not None:
+        paper_sweep = read_sweep(paper_sweep_dir)
+        if paper_sweep is None:
+            raise FelisError(f"{paper_sweep_dir} holds no sweep: give the paper's sweep folder")
+        found, not_there = sweep_runs(paper_sweep_dir, paper_sweep)
+        paths = {n: paper_sweep_dir / "runs" / n / "trials.csv" for n in found if n in wanted}
+        why = {line.split()[0]: line for line in not_there}
+        missing += [
+            f"{why.get(n, n + ' (not in that sweep)')} (paper sweep)"
+            for n in wanted
+            if n not in paths
+        ]
+        source = "the paper sweep's folder (its finished runs)"
+    else:
+        csvs = {n: paper_csvs / f"{n}.csv.gz" for n in wanted}
+        paths = {n: path for n, path in csvs.items() if path.is_file()}
+        missing += [f"{n} (paper sweep: no {n}.csv.gz)" for n in wanted if n not in paths]
+        source = "the committed per-trial CSVs of the paper's results (docs/results/paper/runs)"
+    for name in wanted:
+        if name in paths:
+            m, _ = _load(paths[name], name, v0, None)
+            groups[baselines.V0][baselines.LABELS[baselines.setting_of(name)]].append(m)
+    return _Gathered(groups, missing, problems, source)
+
+
+def _figure(task: Task, groups: Mapping[str, Sequence[Measured]], path: Path) -> Path | None:
+    drawn = {label: [m.run for m in runs] for label, runs in groups.items() if runs}
+    if not drawn:
+        return None
+    shortest = min(len(r.trial) for runs in drawn.values() for r in runs)
+    per_point = max(1, min(task.window, shortest))
+    measure = "episode return" if task.measure == "return" else "mean reward per step"
+    return curves_figure(
+        drawn,
+        per_point,
+        f"{task.env}: {measure} against robot time and wall-clock time",
+        path,
+        against_wall=True,
+        measure=measure,
+    )
+
+
+def _budgets(sweep: Sweep) -> str:
+    seen: dict[str, str] = {}
+    for spec in sweep.runs:
+        config = spec.config
+        budget = f"{config.steps} steps" if config.steps else f"{config.robot_hours:g} robot hours"
+        seen.setdefault(baselines.setting_of(spec.name), budget)
+    return ", ".join(f"{setting} {budget}" for setting, budget in seen.items())
+
+
+def write_baselines_report(
+    folder: Path,
+    out: Path,
+    *,
+    paper_sweep_dir: Path | None = None,
+    paper_csvs: Path = Path("docs/results/paper/runs"),
+) -> None:
+    """The table (``results.md``), a figure per task and the per-trial CSVs (gzipped, under
+    ``runs/``) of what the baselines sweep `folder` holds, into `out`. The paper sweep's runs
+    come from `paper_sweep_dir` if given, else from the committed CSVs in `paper_csvs`."""
+    sweep = read_sweep(folder)
+    if sweep is None:
+        raise FelisError(
+            f"{folder} holds no sweep yet: run 'felis reproduce baselines' without --report-only"
+        )
+    gathered = _gather(folder, sweep, paper_sweep_dir, paper_csvs)
+    out.mkdir(parents=True, exist_ok=True)
+    ours = [m.name for task in gathered.groups.values() for ms in task.values() for m in ms]
+    write_run_csvs(
+        folder / "runs", [n for n in ours if (folder / "runs" / n).is_dir()], out / "runs"
+    )
+    snapshot_steps = sorted({n for spec in sweep.runs for n in spec.snapshot_steps})
+    text = [
+        "# Baselines side by side: felis's learners and Stable-Baselines3's",
+        "",
+        "Made by `felis reproduce baselines --sweep-dir SWEEP` in a sweep folder SWEEP (and "
+        f"`--report-only` to redraw from it). Budget per run, from {SWEEP_FILE}: "
+        f"{_budgets(sweep)}. The paper sweep's Replaying BAC runs are read from {gathered.source}; "
+        "they kept no agent at the snapshot steps, so their mean-action cells are empty.",
+        "",
+        provenance(folder / "runs", [s.name for s in sweep.runs]),
+        "",
+        f"Levels (fixed before the runs): {_levels_sentence()} Runs that never reached a level "
+        "are censored at their length (≥: the true value is at least this). The mean action is "
+        "the deterministic policy of a snapshot, over 10 episodes from a fixed seed; * marks a "
+        "snapshot taken at the first trial end after that step. Wall seconds per step and the "
+        "real-time factor (robot seconds per wall second) come from each run's own trials.csv.",
+        "",
+    ]
+    made = []
+    for env, task in baselines.TASKS.items():
+        groups = gathered.groups[env]
+        steps = [
+            n
+            for n in snapshot_steps
+            if any(n in s.snapshot_steps for s in sweep.runs if s.config.env == env)
+        ]
+        slug = env.split("/")[-1].lower()
+        figure = _figure(task, groups, out / f"{slug}.png")
+        if figure is not None:
+            made.append(figure)
+        text += [
+            f"## {env}",
+            "",
+            task_table(task, groups, steps),
+            "Each run:",
+            "",
+            runs_rows(task, groups, steps),
+            f"Figure: {figure.name if figure else 'none yet'}.",
+            "",
+        ]
+    if gathered.missing:
+        text += ["Runs not finished yet (not in the tables): " + ", ".join(gathered.missing) + "."]
+    if gathered.problems:
+        text += ["", "Snapshots not evaluated: " + "; ".join(gathered.problems) + "."]
+    atomic.write_text(out / "results.md", "\n".join(text) + "\n")
+    print(f"wrote {out}/results.md and {len(made)} figures", flush=True)
+
+
+def _levels_sentence() -> str:
+    v0, v5 = baselines.TASKS[baselines.V0], baselines.TASKS[baselines.V5]
+    return (
+        f"on {v0.env}, the mean reward per step over {v0.window} consecutive trials reaching "
+        f"{v0.levels[0]:g} and {v0.levels[1]:g} (robot hours to level); on {v5.env}, the return "
+        f"of a training episode averaged over {v5.window} consecutive episodes reaching "
+        f"{v5.levels[0]:g} and {v5.levels[1]:g} (steps to level)."
+    )
