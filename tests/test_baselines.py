@@ -219,3 +219,78 @@ def test_render_draws_a_halfcheetah_baseline(tmp_path: Path) -> None:
     )
     assert code == 0
     assert (tmp_path / "f.png").stat().st_size > 0
+
+
+def test_reproduce_baselines_without_the_extra_stops_before_any_run(tmp_path: Path) -> None:
+    code = (
+        "import sys; sys.modules['stable_baselines3'] = None; from felis.cli import main; "
+        f"sys.exit(main(['reproduce', 'baselines', '--scale', '0.001', '--seeds', '1', "
+        f"'--sweep-dir', {str(tmp_path / 'sweep')!r}, '--results-dir', "
+        f"{str(tmp_path / 'out')!r}]))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().splitlines() == [
+        "felis: error: the SB3 baselines need stable-baselines3 and torch: "
+        "pip install 'felis[baselines]' (or --learners felis: felis's runs alone)"
+    ]
+    assert not (tmp_path / "sweep").exists() and not (tmp_path / "out").exists()
+
+
+@needs_sb3
+def test_a_sweep_resumes_an_sb3_run_from_its_checkpoint(tmp_path: Path) -> None:
+    from felis.experiments.sweep import RunSpec, execute
+
+    config = Config(algorithm="sb3-sac", env="Pendulum-v1", steps=200, settings=SMALL)
+    run = tmp_path / "run"
+    assert execute(RunSpec("sac", config, snapshot_steps=(150,)), run).state == "finished"
+    longer = RunSpec("sac", config.replace(steps=400), snapshot_steps=(150, 300))
+    assert execute(longer, run).state == "finished"
+    # Resumed, not started over: the first session's last checkpoint is still there (the
+    # last 3 are kept: 150 is gone).
+    steps = [p.name for p in Sb3Store(run / "checkpoints").paths()]
+    assert steps == ["step-000000000200.sb3", "step-000000000300.sb3", "step-000000000400.sb3"]
+    assert [r["trial"] for r in _rows(run)] == ["1", "2"]
+    # The snapshots: SB3's checkpoints mid-trial, at the very steps asked.
+    snapshots = sorted(p.name for p in (run / "snapshots").iterdir())
+    assert snapshots == ["agent-150steps.sb3", "agent-300steps.sb3"]
+    counters = read_sb3_checkpoint(run / "snapshots" / "agent-150steps.sb3").counters
+    assert (counters["steps"], counters["trials"]) == (150, 0)
+
+
+@needs_sb3
+def test_a_tiny_run_of_reproduce_baselines_sb3_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import json
+
+    from felis.experiments import mean_action
+
+    monkeypatch.chdir(Path(__file__).resolve().parent.parent)  # the paper's committed CSVs
+    monkeypatch.setattr(mean_action, "EPISODES", 2)  # 10 at full scale
+    # 0.004: 1440 steps on felis/HalfCheetah-v0 (two trials of 5 s), 1200 on HalfCheetah-v5
+    # (one episode of 1000)
+    args = ["reproduce", "baselines", "--learners", "sb3", "--scale", "0.004", "--seeds", "1"]
+    args += ["--sweep-dir", str(tmp_path / "sweep"), "--results-dir", str(tmp_path / "out")]
+    assert cli.main([*args, "--workers", "1"]) == 0
+    runs, out = tmp_path / "sweep" / "runs", tmp_path / "out"
+    for name in ("sb3-sac-v0-seed0", "sb3-td3-v0-seed0", "sb3-sac-v5-seed0"):
+        assert (out / "runs" / f"{name}.csv.gz").stat().st_size > 100
+        cache = json.loads((runs / name / "snapshots" / "evaluations.json").read_text())
+        # SB3 keeps its agent at the very step, mid-trial
+        assert {k: v["taken_at"] for k, v in cache.items()} == {
+            "agent-400steps.sb3": 400,
+            "agent-1200steps.sb3": 1200,
+        }
+        assert all(v["episodes"] == 2 for v in cache.values())
+    table = (out / "results.md").read_text()
+    assert table.count("| SB3 SAC | 1 | 0/1 |") == 2 and "| SB3 TD3 | 1 | 0/1 |" in table
+    assert "replaying-bac-c0-30-v5-seed0" in table  # felis's runs, not run here: listed
+
+    def no_evaluation(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a cached snapshot was evaluated again")
+
+    monkeypatch.setattr(mean_action, "evaluate", no_evaluation)
+    assert cli.main(args) == 0
+    status = json.loads((tmp_path / "sweep" / "status.json").read_text())
+    assert {v["state"] for v in status.values()} == {"skipped"}

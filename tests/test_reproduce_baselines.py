@@ -35,7 +35,9 @@ def test_the_sweep_has_the_experiments_runs() -> None:
             spec = specs[f"{algorithm}-v0-seed{seed}"]
             config = spec.config
             assert (config.algorithm, config.env, config.seed) == (algorithm, V0, seed)
-            assert (config.robot_hours, config.steps, config.settings) == (1.0, None, {})
+            assert (config.robot_hours, config.steps) == (1.0, None)
+            # rl-zoo3's settings but the replay buffer, capped at the run's 360000 steps
+            assert config.settings == {"buffer_size": 360_000}
             # 1 robot hour is 360000 steps at 100 Hz: 1M steps is past its end
             assert spec.snapshot_steps == (100_000, 300_000)
         assert f"{algorithm}-v0-seed3" not in specs
@@ -58,6 +60,7 @@ def test_the_sweep_has_the_experiments_runs() -> None:
             300_000,
         )
         assert spec.snapshot_steps == (100_000, 300_000)
+        assert spec.config.settings == {"buffer_size": 300_000}
     assert Sweep.from_toml(sweep.to_toml()) == sweep
     assert len(chosen(sweep, "felis")) == 10 and len(chosen(sweep, "sb3")) == 9
     assert all(not n.startswith("sb3-") for n in chosen(sweep, "felis"))
@@ -71,6 +74,7 @@ def test_scale_and_seeds_shrink_the_sweep_for_trials_of_the_machinery() -> None:
     assert specs["sb3-td3-v0-seed1"].snapshot_steps == (1000, 3000)  # of its 3600 steps
     assert specs["replaying-bac-c0-100-v5-seed1"].config.steps == 10_000
     assert specs["sb3-sac-v5-seed0"].config.steps == 3000
+    assert specs["sb3-sac-v5-seed0"].config.settings == {"buffer_size": 3000}
     with pytest.raises(FelisError, match="scale must be > 0"):
         baselines_sweep(scale=0)
 
@@ -210,6 +214,7 @@ def test_a_tiny_run_of_felis_runs_writes_table_figures_and_csvs(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.chdir(REPO)  # the paper's committed CSVs, read beside
+    monkeypatch.setattr(mean_action, "EPISODES", 2)  # 10 at full scale
     code = _cli(
         tmp_path, "--learners", "felis", "--scale", "0.001", "--seeds", "1", "--workers", "1"
     )

@@ -42,10 +42,12 @@ def load_model(algorithm: str, checkpoint: Sb3Checkpoint, env: Any = None) -> An
 
 
 class Sb3Policy:
-    """The part of :class:`felis.Agent` that evaluate and render use, for an SB3 model."""
+    """The part of :class:`felis.Agent` that evaluate, render and a sweep use, for an SB3 model
+    (``trials``: the run's trials so far, where the run that made it knows them)."""
 
-    def __init__(self, model: Any, config: Config) -> None:
+    def __init__(self, model: Any, config: Config, trials: int = 0) -> None:
         self.model = model
+        self.trials = trials
         self.algorithm = config.algorithm
         self.seed = config.seed
         self.settings = dict(config.settings)
@@ -89,4 +91,9 @@ def load_policy(source: Path, config: Config | None) -> tuple[Sb3Policy, Config,
             f"{config.seed}"
         )
     model = load_model(own.algorithm, checkpoint)
+    import torch  # after load_model, whose sb3() says so if the extra is missing
+
+    # The run's own threads (one by default): small networks on several threads are slower
+    # than on one, the more so on a busy machine.
+    torch.set_num_threads(int((config or own).settings.get("torch_threads", 1)))
     return Sb3Policy(model, config or own), config or own, int(checkpoint.counters["steps"])

@@ -20,7 +20,7 @@ from felis._core import CheckpointError
 from felis.atomic import atomic_file
 from felis.checkpoint import CheckpointStore
 
-__all__ = ["SUFFIX", "Sb3Checkpoint", "Sb3Store", "read_sb3_checkpoint"]
+__all__ = ["SUFFIX", "Sb3Checkpoint", "Sb3Store", "read_sb3_checkpoint", "write_sb3_checkpoint"]
 
 SUFFIX = ".sb3"
 FORMAT_VERSION = 1
@@ -62,6 +62,18 @@ def read_sb3_checkpoint(path: str | Path) -> Sb3Checkpoint:
     return Sb3Checkpoint(counters, model, buffer)
 
 
+def write_sb3_checkpoint(path: str | Path, checkpoint: Sb3Checkpoint) -> Path:
+    """Writes one checkpoint file atomically (a policy alone if it has no replay buffer)."""
+    text = json.dumps({"format": FORMAT_VERSION, **checkpoint.counters})
+    with atomic_file(path) as f:
+        with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED) as archive:
+            archive.writestr(_COUNTERS, text)
+            archive.writestr(_MODEL, checkpoint.model)
+            if checkpoint.replay_buffer is not None:
+                archive.writestr(_BUFFER, checkpoint.replay_buffer)
+    return Path(path)
+
+
 class Sb3Store:
     """A folder of SB3 checkpoints named by step (:class:`felis.checkpoint.CheckpointStore`'s
     names, suffix ``.sb3``), keeping the last ``keep``."""
@@ -76,13 +88,7 @@ class Sb3Store:
     def save(self, checkpoint: Sb3Checkpoint) -> Path:
         """Writes ``checkpoint`` (named by its step count) and deletes all but the newest."""
         path = self.files.path_of(int(checkpoint.counters["steps"]))
-        text = json.dumps({"format": FORMAT_VERSION, **checkpoint.counters})
-        with atomic_file(path) as f:
-            with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED) as archive:
-                archive.writestr(_COUNTERS, text)
-                archive.writestr(_MODEL, checkpoint.model)
-                if checkpoint.replay_buffer is not None:
-                    archive.writestr(_BUFFER, checkpoint.replay_buffer)
+        write_sb3_checkpoint(path, checkpoint)
         self.files.prune()
         return path
 

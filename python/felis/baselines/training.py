@@ -304,7 +304,7 @@ class _Session:
                 self.tb.close()
         session_steps, session_wall = self.steps() - steps0, wall() - self.start_wall
         return dict(
-            agent=Sb3Policy(self.model, self.config),
+            agent=Sb3Policy(self.model, self.config, self.trials_done),
             trials=self.trials,
             run_dir=self.folder.path if self.folder else None,
             steps=self.steps(),

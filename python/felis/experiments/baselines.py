@@ -9,7 +9,11 @@
   SB3's SAC, :data:`V5_SB3_SEEDS` seeds of :data:`V5_SB3_STEPS` steps.
 
 Every run keeps its agent at :data:`SNAPSHOT_STEPS` control steps (those within its budget),
-whose mean action is evaluated afterwards (:mod:`felis.experiments.mean_action`).
+whose mean action is evaluated afterwards (:mod:`felis.experiments.mean_action`). The replay
+buffer of SB3's SAC and TD3 holds at most the run's steps (rl-zoo3's 1M otherwise): a buffer that
+never fills is sampled the same whatever its capacity, so the runs learn exactly as with 1M,
+and their checkpoints, which hold the whole buffer, are that much smaller (533 MB at 1M on
+felis/HalfCheetah-v0).
 
 The levels of the table are fixed here, in the code, before any run was made (:data:`TASKS`):
 on felis/HalfCheetah-v0 the paper table's measure, the mean reward per step over
@@ -23,7 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from felis.baselines.settings import is_baseline
+from felis.baselines.settings import defaults, is_baseline
 from felis.config import Config
 from felis.errors import FelisError
 from felis.experiments.paper import replay_name
@@ -95,6 +99,11 @@ def _snapshots(total_steps: int, scale: float) -> tuple[int, ...]:
     return tuple(sorted({n for n in scaled if n <= total_steps}))
 
 
+def _buffer(algorithm: str, total_steps: int) -> dict[str, float]:
+    # The replay buffer capped at the run's steps (see the module's docstring).
+    return {"buffer_size": min(defaults(algorithm)["buffer_size"], total_steps)}
+
+
 def baselines_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
     """All runs of the experiment; `scale` multiplies every budget and snapshot step and `seeds`
     caps the seeds per setting (for trials of the machinery)."""
@@ -109,7 +118,13 @@ def baselines_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
     v0_steps = int(round(hours * 3600 / TASKS[V0].control_period))
     for algorithm in V0_BASELINES:
         for seed in range(n(V0_SEEDS)):
-            config = Config(algorithm=algorithm, env=V0, seed=seed, robot_hours=hours)
+            config = Config(
+                algorithm=algorithm,
+                env=V0,
+                seed=seed,
+                robot_hours=hours,
+                settings=_buffer(algorithm, v0_steps),
+            )
             name = f"{algorithm}-v0-seed{seed}"
             runs.append(RunSpec(name, config, snapshot_steps=_snapshots(v0_steps, scale)))
     felis_steps = max(1, int(round(V5_FELIS_STEPS * scale)))
@@ -126,7 +141,13 @@ def baselines_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
             runs.append(RunSpec(name, config, snapshot_steps=_snapshots(felis_steps, scale)))
     sb3_steps = max(1, int(round(V5_SB3_STEPS * scale)))
     for seed in range(n(V5_SB3_SEEDS)):
-        config = Config(algorithm="sb3-sac", env=V5, seed=seed, steps=sb3_steps)
+        config = Config(
+            algorithm="sb3-sac",
+            env=V5,
+            seed=seed,
+            steps=sb3_steps,
+            settings=_buffer("sb3-sac", sb3_steps),
+        )
         name = f"sb3-sac-v5-seed{seed}"
         runs.append(RunSpec(name, config, snapshot_steps=_snapshots(sb3_steps, scale)))
     return Sweep("baselines", tuple(runs))

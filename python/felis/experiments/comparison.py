@@ -18,7 +18,7 @@ import numpy as np
 
 from felis import atomic
 from felis.errors import FelisError
-from felis.experiments import baselines
+from felis.experiments import baselines, mean_action
 from felis.experiments.analysis import (
     Run,
     bootstrap_median,
@@ -310,7 +310,8 @@ def write_baselines_report(
         "",
         f"Levels (fixed before the runs): {_levels_sentence()} Runs that never reached a level "
         "are censored at their length (≥: the true value is at least this). The mean action is "
-        "the deterministic policy of a snapshot, over 10 episodes from a fixed seed; * marks a "
+        f"the deterministic policy of a snapshot, over {mean_action.EPISODES} episodes from a "
+        "fixed seed; * marks a "
         "snapshot taken at the first trial end after that step. Wall seconds per step and the "
         "real-time factor (robot seconds per wall second) come from each run's own trials.csv.",
         "",

@@ -52,10 +52,12 @@ def _cache(folder: Path) -> dict[str, dict]:
 
 
 def mean_actions(
-    run_dir: str | Path, *, episodes: int = EPISODES
+    run_dir: str | Path, *, episodes: int | None = None
 ) -> tuple[dict[int, MeanAction], list[str]]:
-    """Each snapshot of `run_dir` by its step, evaluated or read from the cache, and what could
-    not be evaluated (e.g. an SB3 snapshot without the baselines extra), one line each."""
+    """Each snapshot of `run_dir` by its step, evaluated over `episodes` (:data:`EPISODES`) or
+    read from the cache, and what could not be evaluated (e.g. an SB3 snapshot without the
+    baselines extra), one line each."""
+    episodes = episodes or EPISODES
     folder = Path(run_dir) / "snapshots"
     if not folder.is_dir():
         return {}, []

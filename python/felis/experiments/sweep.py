@@ -17,7 +17,7 @@ import traceback
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing import active_children, get_context
 from pathlib import Path
 from typing import Any
@@ -26,6 +26,7 @@ import tomli_w
 
 from felis import atomic
 from felis.baselines.store import SUFFIX as SB3_SUFFIX
+from felis.baselines.store import read_sb3_checkpoint, write_sb3_checkpoint
 from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore
 from felis.config import Config, parse_toml
 from felis.errors import FelisError
@@ -192,6 +193,17 @@ def _latest_step(run_dir: Path) -> int | None:
     return max(steps) if steps else None
 
 
+def _keep(checkpoint: Path, target: Path) -> None:
+    """A copy of `checkpoint` at `target`; of an SB3 one, its policy without the replay buffer
+    (hundreds of megabytes that evaluating the snapshot does not read)."""
+    if checkpoint.suffix == SB3_SUFFIX:
+        kept = read_sb3_checkpoint(checkpoint)
+        write_sb3_checkpoint(target, replace(kept, replay_buffer=None))
+        return
+    with open(checkpoint, "rb") as source, atomic.atomic_file(target) as copy:
+        shutil.copyfileobj(source, copy)
+
+
 def _snapshots(
     spec: RunSpec, run_dir: Path, start: int
 ) -> tuple[Callable[[Path], None] | None, tuple[int, ...]]:
@@ -213,9 +225,7 @@ def _snapshots(
             if previous[0] < at <= step:
                 # made here, not before: the run folder must not exist before felis.train does
                 (run_dir / "snapshots").mkdir(exist_ok=True)
-                target = run_dir / "snapshots" / f"{stem}{checkpoint.suffix}"
-                with open(checkpoint, "rb") as source, atomic.atomic_file(target) as copy:
-                    shutil.copyfileobj(source, copy)
+                _keep(checkpoint, run_dir / "snapshots" / f"{stem}{checkpoint.suffix}")
         previous[0] = step
 
     return hook, tuple(sorted(wanted))
