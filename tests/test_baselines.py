@@ -44,14 +44,21 @@ def test_importing_felis_and_its_commands_imports_no_torch() -> None:
     assert done.stdout.strip() == "[]"
 
 
-def test_without_the_extra_a_baseline_is_a_one_line_error(tmp_path: Path) -> None:
-    # stable_baselines3 made unimportable, as on a core install.
+def _without_sb3(argv: list[str]) -> subprocess.CompletedProcess[str]:
+    """`felis ARGV` with stable_baselines3 made unimportable, as on a core install."""
     code = (
         "import sys; sys.modules['stable_baselines3'] = None; from felis.cli import main; "
-        f"sys.exit(main(['train', '--algorithm', 'sb3-sac', '--env', 'Pendulum-v1', "
-        f"'--steps', '10', '--run-dir', {str(tmp_path / 'run')!r}, '--progress', 'none']))"
+        f"sys.exit(main({argv!r}))"
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+
+
+def test_without_the_extra_a_baseline_is_a_one_line_error(tmp_path: Path) -> None:
+    run = str(tmp_path / "run")
+    done = _without_sb3(
+        ["train", "--algorithm", "sb3-sac", "--env", "Pendulum-v1", "--steps", "10"]
+        + ["--run-dir", run, "--progress", "none"]
+    )
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip().splitlines() == [
         "felis: error: the SB3 baselines need stable-baselines3 and torch: "
@@ -222,13 +229,10 @@ def test_render_draws_a_halfcheetah_baseline(tmp_path: Path) -> None:
 
 
 def test_reproduce_baselines_without_the_extra_stops_before_any_run(tmp_path: Path) -> None:
-    code = (
-        "import sys; sys.modules['stable_baselines3'] = None; from felis.cli import main; "
-        f"sys.exit(main(['reproduce', 'baselines', '--scale', '0.001', '--seeds', '1', "
-        f"'--sweep-dir', {str(tmp_path / 'sweep')!r}, '--results-dir', "
-        f"{str(tmp_path / 'out')!r}]))"
+    done = _without_sb3(
+        ["reproduce", "baselines", "--scale", "0.001", "--seeds", "1", "--sweep-dir"]
+        + [str(tmp_path / "sweep"), "--results-dir", str(tmp_path / "out")]
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip().splitlines() == [
         "felis: error: the SB3 baselines need stable-baselines3 and torch: "

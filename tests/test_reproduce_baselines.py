@@ -173,7 +173,7 @@ def table_head(table: str) -> list[str]:
 
 
 def test_a_run_keeps_its_agent_at_the_steps_asked(tmp_path: Path) -> None:
-    small = {"database_size": 2000, "c0": 2}
+    small: dict[str, float] = {"database_size": 2000, "c0": 2}
     run = tmp_path / "run"
     # felis/HalfCheetah-v0 checkpoints at any step: exactly at 150 and 420, then at the end
     felis.train(

@@ -26,6 +26,7 @@ steadily) and 3000 (a running gait). The levels are not tuned to any learner's r
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from felis.baselines.settings import defaults, is_baseline
 from felis.config import Config
@@ -110,46 +111,49 @@ def baselines_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
     if scale <= 0:
         raise FelisError("scale must be > 0")
 
-    def n(count: int) -> int:
-        return count if seeds is None else min(count, seeds)
-
     runs = []
+
+    def setting(prefix: str, count: int, total_steps: int, **fields: Any) -> None:
+        # `count` runs of one setting (at most `seeds`), named by seed
+        for seed in range(count if seeds is None else min(count, seeds)):
+            config = Config(seed=seed, **fields)
+            snapshots = _snapshots(total_steps, scale)
+            runs.append(RunSpec(f"{prefix}-seed{seed}", config, snapshot_steps=snapshots))
+
     hours = V0_HOURS * scale
     v0_steps = int(round(hours * 3600 / TASKS[V0].control_period))
     for algorithm in V0_BASELINES:
-        for seed in range(n(V0_SEEDS)):
-            config = Config(
-                algorithm=algorithm,
-                env=V0,
-                seed=seed,
-                robot_hours=hours,
-                settings=_buffer(algorithm, v0_steps),
-            )
-            name = f"{algorithm}-v0-seed{seed}"
-            runs.append(RunSpec(name, config, snapshot_steps=_snapshots(v0_steps, scale)))
+        buffer = _buffer(algorithm, v0_steps)
+        setting(
+            f"{algorithm}-v0",
+            V0_SEEDS,
+            v0_steps,
+            algorithm=algorithm,
+            env=V0,
+            robot_hours=hours,
+            settings=buffer,
+        )
     felis_steps = max(1, int(round(V5_FELIS_STEPS * scale)))
     for c0 in V5_INTENSITIES:
-        for seed in range(n(V5_FELIS_SEEDS)):
-            config = Config(
-                algorithm="replaying-bac",
-                env=V5,
-                seed=seed,
-                steps=felis_steps,
-                settings={} if c0 == 30 else {"c0": c0},
-            )
-            name = f"replaying-bac-c0-{c0}-v5-seed{seed}"
-            runs.append(RunSpec(name, config, snapshot_steps=_snapshots(felis_steps, scale)))
-    sb3_steps = max(1, int(round(V5_SB3_STEPS * scale)))
-    for seed in range(n(V5_SB3_SEEDS)):
-        config = Config(
-            algorithm="sb3-sac",
+        setting(
+            f"replaying-bac-c0-{c0}-v5",
+            V5_FELIS_SEEDS,
+            felis_steps,
+            algorithm="replaying-bac",
             env=V5,
-            seed=seed,
-            steps=sb3_steps,
-            settings=_buffer("sb3-sac", sb3_steps),
+            steps=felis_steps,
+            settings={} if c0 == 30 else {"c0": c0},
         )
-        name = f"sb3-sac-v5-seed{seed}"
-        runs.append(RunSpec(name, config, snapshot_steps=_snapshots(sb3_steps, scale)))
+    sb3_steps = max(1, int(round(V5_SB3_STEPS * scale)))
+    setting(
+        "sb3-sac-v5",
+        V5_SB3_SEEDS,
+        sb3_steps,
+        algorithm="sb3-sac",
+        env=V5,
+        steps=sb3_steps,
+        settings=_buffer("sb3-sac", sb3_steps),
+    )
     return Sweep("baselines", tuple(runs))
 
 
