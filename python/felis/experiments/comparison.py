@@ -241,7 +241,11 @@ def _gather(
     else:
         csvs = {n: paper_csvs / f"{n}.csv.gz" for n in wanted}
         paths = {n: path for n, path in csvs.items() if path.is_file()}
-        missing += [f"{n} (paper sweep: no {n}.csv.gz)" for n in wanted if n not in paths]
+        missing += [
+            f"{n} (paper sweep: no {n}.csv.gz here; --paper-sweep-dir names a sweep folder)"
+            for n in wanted
+            if n not in paths
+        ]
         source = "the committed per-trial CSVs of the paper's results (docs/results/paper/runs)"
     for name in wanted:
         if name in paths:
