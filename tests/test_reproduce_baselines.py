@@ -17,10 +17,10 @@ from felis.config import Config, make_environment
 from felis.errors import FelisError
 from felis.experiments import comparison, mean_action
 from felis.experiments.analysis import Run
-from felis.experiments.statistics import format_estimate, iqm_interval
 from felis.experiments.baselines import TASKS, V0, V5, baselines_sweep, chosen
 from felis.experiments.comparison import Measured, measured, runs_rows, task_table
 from felis.experiments.mean_action import MeanAction
+from felis.experiments.statistics import format_estimate, iqm_interval
 from felis.experiments.sweep import Sweep
 from felis.runner import control_period
 
