@@ -3,7 +3,7 @@
 //! register-blocked kernel) with matrixmultiply's sgemm and the `gemm` crate, against this core's
 //! measured f32 multiply-add peak; then times whole updates.
 use felis_core::rng::Rng;
-use felis_core::sac::learner::Sac;
+use felis_core::sac::learner::{Phase, Sac};
 use felis_core::sac::matmul::{matmul, Op};
 use felis_core::sac::settings::SacSettings;
 use std::hint::black_box;
@@ -235,41 +235,50 @@ fn gemm_comparison() -> Vec<(String, &'static str, [f64; 3])> {
     rows
 }
 
+/// A learner for felis/HalfCheetah-v0's shapes (31 observations, 6 actions) with `width x width`
+/// hidden layers, the actor updating on every update, its buffer filled with 2000 random steps.
+fn cheetah_learner(width: usize, batch: usize, droq: bool, rng: &mut Rng) -> Sac {
+    let (obs_dim, act_dim) = (31, 6);
+    let base = if droq {
+        SacSettings::droq()
+    } else {
+        SacSettings::default()
+    };
+    let settings = SacSettings {
+        actor_hidden: vec![width, width],
+        critic_hidden: vec![width, width],
+        batch_size: batch,
+        learning_starts: 0,
+        actor_every: 1,
+        ..base
+    };
+    let mut sac = Sac::new(obs_dim, act_dim, settings, 0).unwrap();
+    let mut s: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
+    for _ in 0..2_000 {
+        let a = sac.act(&s, true).unwrap();
+        let next: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
+        sac.observe(&s, &a, rng.normal(), &next, false, false)
+            .unwrap();
+        s = next;
+    }
+    sac
+}
+
+/// Updates of about 20 ms per round at these sizes.
+fn reps_per_round(width: usize, batch: usize) -> u32 {
+    (10.0 * (64 * 64 * 128) as f64 / (width * width * batch) as f64).clamp(1.0, 50.0) as u32
+}
+
 fn update_timing() {
-    let (obs_dim, act_dim) = (31, 6); // felis/HalfCheetah-v0
     let mut rng = Rng::new(1, 0);
     for (width, batch) in [(64usize, 128usize), (128, 128), (256, 256)] {
         for droq in [false, true] {
-            let base = if droq {
-                SacSettings::droq()
-            } else {
-                SacSettings::default()
-            };
-            let settings = SacSettings {
-                actor_hidden: vec![width, width],
-                critic_hidden: vec![width, width],
-                batch_size: batch,
-                learning_starts: 0,
-                actor_every: 1,
-                ..base
-            };
-            let mut sac = Sac::new(obs_dim, act_dim, settings, 0).unwrap();
-            let mut s: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
-            for _ in 0..2_000 {
-                let a = sac.act(&s, true).unwrap();
-                let next: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
-                sac.observe(&s, &a, rng.normal(), &next, false, false)
-                    .unwrap();
-                s = next;
-            }
-            // Rounds of about 20 ms.
-            let reps = (10.0 * (64 * 64 * 128) as f64 / (width * width * batch) as f64)
-                .clamp(1.0, 50.0) as u32;
+            let mut sac = cheetah_learner(width, batch, droq, &mut rng);
             let us = time_ns(
                 || {
                     sac.update().unwrap();
                 },
-                reps,
+                reps_per_round(width, batch),
             ) / 1e3;
             println!(
                 "{{\"sac_update\":\"{width}x{width} batch {batch}\",\"dropout_layer_norm\":{droq},\"us_per_update_with_actor\":{us:.0}}}"
@@ -278,11 +287,58 @@ fn update_timing() {
     }
 }
 
-/// `cargo bench -p felis-core --bench dense [-- updates]`: the products and the updates, or
-/// (with `updates`) only the updates, e.g. to profile them.
+/// Where an update's time goes: each [`Phase`]'s microseconds per update (the best of 15 rounds,
+/// phase by phase, so that a round the load slowed counts for none) and its share of their sum.
+fn update_profile() {
+    let mut rng = Rng::new(1, 0);
+    for width in [64usize, 256] {
+        for batch in [64usize, 128, 256] {
+            for droq in [false, true] {
+                let mut sac = cheetah_learner(width, batch, droq, &mut rng);
+                let reps = reps_per_round(width, batch);
+                let mut best = [f64::INFINITY; Phase::ALL.len()];
+                for round in 0..16 {
+                    let mut sums = [0.0f64; Phase::ALL.len()];
+                    for _ in 0..reps {
+                        let mut last = Instant::now();
+                        sac.update_marked(|phase| {
+                            let now = Instant::now();
+                            sums[phase as usize] += (now - last).as_nanos() as f64;
+                            last = now;
+                        })
+                        .unwrap();
+                    }
+                    // Round 0 warms up.
+                    for (b, s) in best.iter_mut().zip(sums).filter(|_| round > 0) {
+                        *b = b.min(s / reps as f64 / 1e3);
+                    }
+                }
+                let total: f64 = best.iter().sum();
+                let shares: Vec<String> = Phase::ALL
+                    .iter()
+                    .map(|&p| {
+                        let us = best[p as usize];
+                        format!("\"{p:?}\":[{us:.0},{:.3}]", us / total)
+                    })
+                    .collect();
+                println!(
+                    "{{\"sac_profile\":\"{width}x{width} batch {batch}\",\"dropout_layer_norm\":{droq},\"us_per_update\":{total:.0},\"us_and_share\":{{{}}}}}",
+                    shares.join(",")
+                );
+            }
+        }
+    }
+}
+
+/// `cargo bench -p felis-core --bench dense [-- updates | profile]`: the products and the
+/// updates, or (with `updates`) only the updates, e.g. to profile them, or (with `profile`) the
+/// share of each part of an update.
 fn main() {
     if std::env::args().any(|a| a == "updates") {
         return update_timing();
+    }
+    if std::env::args().any(|a| a == "profile") {
+        return update_profile();
     }
     let before = peak::gflops();
     let rows = gemm_comparison();

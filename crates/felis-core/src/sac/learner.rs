@@ -36,6 +36,43 @@ pub struct UpdateStats {
     pub entropy: Option<f64>,
 }
 
+/// The parts of an [`Sac::update`], in their order, as [`Sac::update_marked`] marks their ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// The minibatch drawn from the replay buffer.
+    Sample,
+    /// The soft targets y: the policy on the next states, the target critics.
+    Target,
+    /// Both critics on the minibatch, and their losses' output gradients.
+    CriticForward,
+    /// The critics' parameter gradients.
+    CriticBackward,
+    /// Adam on both critics.
+    CriticAdam,
+    /// The policy on the states and both critics on its actions (when the actor updates).
+    ActorForward,
+    /// dQ/da through the critics, the squashed Gaussian and the policy's gradient.
+    ActorBackward,
+    /// Adam on the policy and the temperature's step.
+    ActorAdam,
+    /// The target critics' Polyak average and the finiteness check.
+    Polyak,
+}
+
+impl Phase {
+    pub const ALL: [Phase; 9] = [
+        Phase::Sample,
+        Phase::Target,
+        Phase::CriticForward,
+        Phase::CriticBackward,
+        Phase::CriticAdam,
+        Phase::ActorForward,
+        Phase::ActorBackward,
+        Phase::ActorAdam,
+        Phase::Polyak,
+    ];
+}
+
 /// Buffers reused by every update (not state: never saved).
 #[derive(Clone, Debug, Default)]
 struct Work {
@@ -379,6 +416,12 @@ impl Sac {
     /// One gradient update (Alg. 1's gradient step): the twin critics on a minibatch, then every
     /// `actor_every` critic updates the policy and the temperature, then the target critics.
     pub fn update(&mut self) -> Result<UpdateStats> {
+        self.update_marked(|_| {})
+    }
+
+    /// [`update`](Self::update), calling `mark(phase)` as each [`Phase`] ends: a profiler's hook
+    /// (`update` passes a closure that does nothing, which compiles away).
+    pub fn update_marked(&mut self, mut mark: impl FnMut(Phase)) -> Result<UpdateStats> {
         if !self.can_update() {
             return Err(Error::Usage(format!(
                 "SAC update before learning_starts = {} transitions were observed ({} so far): observe more first, or check can_update()",
@@ -390,9 +433,14 @@ impl Sac {
         let batch = self.settings.batch_size;
         self.buffer
             .sample(&mut self.update_rng, batch, &mut self.work.mb);
+        mark(Phase::Sample);
         // Alg. 1: theta_i <- theta_i - lambda_Q grad J_Q(theta_i), i in {1, 2}.
         self.soft_targets(alpha);
-        let (critic_loss, mean_q) = self.critic_gradients();
+        mark(Phase::Target);
+        let (critic_loss, mean_q) = self.critic_forward();
+        mark(Phase::CriticForward);
+        self.critic_backward();
+        mark(Phase::CriticBackward);
         for i in 0..2 {
             self.adam_theta[i].step(
                 &mut self.theta[i],
@@ -400,10 +448,14 @@ impl Sac {
                 self.settings.critic_lr,
             );
         }
+        mark(Phase::CriticAdam);
         let (mut actor_loss, mut entropy) = (None, None);
         if (self.updates + 1).is_multiple_of(self.settings.actor_every as u64) {
             // Alg. 1: phi <- phi - lambda_pi grad J_pi(phi).
-            let (loss, mean_log_pi) = self.actor_gradients(alpha);
+            let (loss, mean_log_pi) = self.actor_forward(alpha);
+            mark(Phase::ActorForward);
+            self.actor_backward(alpha);
+            mark(Phase::ActorBackward);
             self.adam_phi
                 .step(&mut self.phi, &self.work.pi_grad, self.settings.actor_lr);
             // Alg. 1: alpha <- alpha - lambda grad J(alpha), J(alpha) = E[-alpha (log pi + H_bar)]
@@ -412,6 +464,7 @@ impl Sac {
             let log_alpha = std::slice::from_mut(&mut self.log_alpha);
             self.adam_alpha
                 .step(log_alpha, &[grad], self.settings.alpha_lr);
+            mark(Phase::ActorAdam);
             actor_loss = Some(loss as f64);
             entropy = Some(-mean_log_pi as f64);
         }
@@ -425,6 +478,7 @@ impl Sac {
         }
         self.updates += 1;
         self.check_finite(critic_loss, actor_loss)?;
+        mark(Phase::Polyak);
         Ok(UpdateStats {
             critic_loss,
             mean_q,
@@ -464,8 +518,16 @@ impl Sac {
     }
 
     /// `J_Q` and its gradient for each critic into `work.q_grad` (the targets y held fixed);
-    /// returns `J_Q` and the mean Q.
+    /// returns `J_Q` and the mean Q. (The tests' entry; `update` marks the two halves apart.)
+    #[cfg(test)]
     fn critic_gradients(&mut self) -> (f64, f64) {
+        let loss_and_mean_q = self.critic_forward();
+        self.critic_backward();
+        loss_and_mean_q
+    }
+
+    /// Both critics on the minibatch, and `dJ_Q/dQ_i` into `work.dq`; returns `J_Q` and the mean Q.
+    fn critic_forward(&mut self) -> (f64, f64) {
         let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
         let b = w.mb.len;
         concat_rows(&w.mb.obs, od, &w.mb.act, ad, &mut w.sa);
@@ -483,19 +545,36 @@ impl Sac {
                 sum_q += *qk as f64 / 2.0;
                 w.dq[i].push(e / b as f32);
             }
+        }
+        (loss, sum_q / b as f64)
+    }
+
+    /// The critics' gradients into `work.q_grad`, after [`critic_forward`](Self::critic_forward).
+    fn critic_backward(&mut self) {
+        let w = &mut self.work;
+        for i in 0..2 {
             w.q_grad[i].resize(self.critic.n_params(), 0.0);
             let grad = Some(&mut w.q_grad[i][..]);
             self.critic
                 .backward(&self.theta[i], &mut w.q_tape[i], &w.dq[i], grad, None);
         }
-        (loss, sum_q / b as f64)
     }
 
     /// `J_pi(phi) = mean(alpha log pi(a|s) - min_i Q_i(s, a))`, `a = tanh(mu + sigma eps)` (the
     /// policy objective reparameterised, with the twin minimum), and its gradient into
-    /// `work.pi_grad`, through the critics' dQ/da; returns `J_pi` and the mean log pi.
+    /// `work.pi_grad`, through the critics' dQ/da; returns `J_pi` and the mean log pi. (The tests'
+    /// entry; `update` marks the two halves apart.)
+    #[cfg(test)]
     fn actor_gradients(&mut self, alpha: f32) -> (f32, f32) {
-        let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
+        let loss_and_mean_log_pi = self.actor_forward(alpha);
+        self.actor_backward(alpha);
+        loss_and_mean_log_pi
+    }
+
+    /// `a ~ pi(.|s)`, both critics on it and `dJ_pi/dQ_i` into `work.dq`; returns `J_pi` and the
+    /// mean log pi.
+    fn actor_forward(&mut self, alpha: f32) -> (f32, f32) {
+        let (ad, w) = (self.act_dim, &mut self.work);
         let b = w.mb.len;
         w.sample_policy(&self.actor, &self.phi, &mut self.update_rng, false, ad);
         w.critic_values(&self.critic, &self.theta, &mut self.dropout_rng);
@@ -512,6 +591,14 @@ impl Sac {
             w.dq[0].push(if first { -1.0 / b as f32 } else { 0.0 });
             w.dq[1].push(if first { 0.0 } else { -1.0 / b as f32 });
         }
+        (loss, sum_log_pi / b as f32)
+    }
+
+    /// `grad J_pi(phi)` into `work.pi_grad` through the critics' dQ/da, after
+    /// [`actor_forward`](Self::actor_forward).
+    fn actor_backward(&mut self, alpha: f32) {
+        let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
+        let b = w.mb.len;
         for i in 0..2 {
             w.dsa[i].resize(b * (od + ad), 0.0);
             let dx = Some(&mut w.dsa[i][..]);
@@ -535,7 +622,6 @@ impl Sac {
         let grad = Some(&mut w.pi_grad[..]);
         self.actor
             .backward(&self.phi, &mut w.pi_tape, &w.d_out, grad, None);
-        (loss, sum_log_pi / b as f32)
     }
 
     fn check_finite(&self, critic_loss: f64, actor_loss: Option<f64>) -> Result<()> {

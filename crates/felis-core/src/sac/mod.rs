@@ -40,5 +40,5 @@ mod pendulum;
 pub mod settings;
 pub mod squashed;
 
-pub use learner::{Sac, UpdateStats};
+pub use learner::{Phase, Sac, UpdateStats};
 pub use settings::SacSettings;
