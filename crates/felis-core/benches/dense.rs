@@ -330,15 +330,50 @@ fn update_profile() {
     }
 }
 
-/// `cargo bench -p felis-core --bench dense [-- updates | profile]`: the products and the
+/// A 64-bit FNV-1a digest of each learner's whole state after 50 updates (actions 6 and 1, with and
+/// without DroQ): two builds that print the same digests compute the same bits, so a speed-up can
+/// be checked to leave the results alone.
+fn update_digests() {
+    for (act_dim, droq) in [(6usize, false), (6, true), (1, false)] {
+        let mut rng = Rng::new(2, 0);
+        let mut sac = cheetah_learner(64, 64, droq, &mut rng);
+        if act_dim != 6 {
+            let settings = sac.settings().clone();
+            sac = Sac::new(31, act_dim, settings, 0).unwrap();
+            for _ in 0..200 {
+                let s: Vec<f64> = (0..31).map(|_| rng.normal()).collect();
+                let a = sac.act(&s, true).unwrap();
+                sac.observe(&s, &a, rng.normal(), &s, false, false).unwrap();
+            }
+        }
+        for _ in 0..50 {
+            sac.update().unwrap();
+        }
+        let mut w = felis_core::codec::Writer::new();
+        sac.encode(&mut w);
+        let digest = w
+            .finish()
+            .unwrap()
+            .iter()
+            .fold(0xcbf29ce484222325u64, |h, &b| {
+                (h ^ b as u64).wrapping_mul(0x100000001b3)
+            });
+        println!("{{\"sac_digest\":\"actions {act_dim}\",\"dropout_layer_norm\":{droq},\"fnv1a\":\"{digest:016x}\"}}");
+    }
+}
+
+/// `cargo bench -p felis-core --bench dense [-- updates | profile | digest]`: the products and the
 /// updates, or (with `updates`) only the updates, e.g. to profile them, or (with `profile`) the
-/// share of each part of an update.
+/// share of each part of an update, or (with `digest`) digests of the learners' state.
 fn main() {
     if std::env::args().any(|a| a == "updates") {
         return update_timing();
     }
     if std::env::args().any(|a| a == "profile") {
         return update_profile();
+    }
+    if std::env::args().any(|a| a == "digest") {
+        return update_digests();
     }
     let before = peak::gflops();
     let rows = gemm_comparison();

@@ -347,7 +347,22 @@ impl Mlp {
         params: &[f32],
         tape: &mut Tape,
         dy: &[f32],
+        grad: Option<&mut [f32]>,
+        dx: Option<&mut [f32]>,
+    ) {
+        self.backward_to_inputs_from(params, tape, dy, grad, 0, dx)
+    }
+
+    /// [`backward`](Self::backward) with `dx` only the input gradient's columns `from..`
+    /// (`batch x (n_in - from)`): SAC's actor needs dQ/da, not dQ/ds, and the state's columns
+    /// were most of the first layer's input gradient.
+    pub fn backward_to_inputs_from(
+        &self,
+        params: &[f32],
+        tape: &mut Tape,
+        dy: &[f32],
         mut grad: Option<&mut [f32]>,
+        from: usize,
         dx: Option<&mut [f32]>,
     ) {
         let batch = tape.batch;
@@ -359,7 +374,18 @@ impl Mlp {
         if let Some(g) = grad.as_deref() {
             assert_eq!(g.len(), self.n_params, "gradient vector of another network");
         }
-        let want_dx = dx.is_some();
+        if let Some(d) = dx.as_deref() {
+            assert!(
+                from < self.n_in(),
+                "input columns from {from} of {}",
+                self.n_in()
+            );
+            assert_eq!(
+                d.len(),
+                batch * (self.n_in() - from),
+                "input gradient of another shape"
+            );
+        }
         tape.delta.clear();
         tape.delta.extend_from_slice(dy);
         for (l, s) in self.slots.iter().enumerate().rev() {
@@ -368,8 +394,13 @@ impl Mlp {
                 let (dw, rest) = g[s.w..s.b + s.n_out].split_at_mut(s.n_in * s.n_out);
                 (dw, rest)
             });
-            if l == 0 && !want_dx {
+            if l == 0 {
                 linear_backward(w, &tape.inputs[0], &tape.delta, batch, s.n_out, dw_db, None);
+                if let Some(dx) = dx {
+                    // W's rows are its inputs: rows `from..` give those columns of `dy W^T`.
+                    let w_from = &w[from * s.n_out..];
+                    linear_backward(w_from, &[], &tape.delta, batch, s.n_out, None, Some(dx));
+                }
                 break;
             }
             tape.delta_prev.resize(batch * s.n_in, 0.0);
@@ -400,9 +431,6 @@ impl Mlp {
                 }
             }
             std::mem::swap(&mut tape.delta, &mut tape.delta_prev);
-        }
-        if let Some(dx) = dx {
-            dx.copy_from_slice(&tape.delta);
         }
     }
 

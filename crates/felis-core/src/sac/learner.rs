@@ -86,7 +86,7 @@ struct Work {
     log_pi: Vec<f32>,
     q: [Vec<f32>; 2],
     dq: [Vec<f32>; 2],
-    dsa: [Vec<f32>; 2],
+    dq_da: [Vec<f32>; 2],
     d_a: Vec<f32>,
     d_log_pi: Vec<f32>,
     d_out: Vec<f32>,
@@ -599,20 +599,17 @@ impl Sac {
     fn actor_backward(&mut self, alpha: f32) {
         let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
         let b = w.mb.len;
+        // dQ_i/da: the critics' input gradients in the action's columns only.
         for i in 0..2 {
-            w.dsa[i].resize(b * (od + ad), 0.0);
-            let dx = Some(&mut w.dsa[i][..]);
+            w.dq_da[i].resize(b * ad, 0.0);
+            let dx = Some(&mut w.dq_da[i][..]);
+            let (theta, tape) = (&self.theta[i], &mut w.q_tape[i]);
             self.critic
-                .backward(&self.theta[i], &mut w.q_tape[i], &w.dq[i], None, dx);
+                .backward_to_inputs_from(theta, tape, &w.dq[i], None, od, dx);
         }
         w.d_a.clear();
-        for (r1, r2) in w.dsa[0]
-            .chunks_exact(od + ad)
-            .zip(w.dsa[1].chunks_exact(od + ad))
-        {
-            w.d_a
-                .extend(r1[od..].iter().zip(&r2[od..]).map(|(x, y)| x + y));
-        }
+        w.d_a
+            .extend(w.dq_da[0].iter().zip(&w.dq_da[1]).map(|(x, y)| x + y));
         w.d_log_pi.clear();
         w.d_log_pi.resize(b, alpha / b as f32);
         w.d_out.resize(b * 2 * ad, 0.0);
