@@ -12,11 +12,6 @@ use std::time::Instant;
 #[path = "common/timing.rs"]
 mod timing;
 
-/// Twenty rounds per timing (whole updates vary more on a shared CPU).
-fn time_ns(f: impl FnMut(), reps: u32) -> f64 {
-    timing::time_ns(f, reps, 20)
-}
-
 // ---------------------------------------------------------------------------------------------
 // The f32 peak: independent chains of vector multiply-adds, enough to cover FMA latency on two
 // ports. Intrinsics (and so `unsafe`) only here, where the instruction is what is measured.
@@ -269,16 +264,30 @@ fn reps_per_round(width: usize, batch: usize) -> u32 {
     (10.0 * (64 * 64 * 128) as f64 / (width * width * batch) as f64).clamp(1.0, 50.0) as u32
 }
 
+/// The whole update's best time at each shape, or (`updates WIDTH BATCH`) at one shape in 200
+/// short rounds, whose best is a run the load did not interrupt: for comparing two builds,
+/// interleaved.
 fn update_timing() {
+    let numbers: Vec<usize> = std::env::args().filter_map(|a| a.parse().ok()).collect();
+    let (shapes, rounds) = match numbers[..] {
+        [width, batch] => (vec![(width, batch)], 200),
+        _ => (vec![(64usize, 128usize), (128, 128), (256, 256)], 20),
+    };
     let mut rng = Rng::new(1, 0);
-    for (width, batch) in [(64usize, 128usize), (128, 128), (256, 256)] {
+    for (width, batch) in shapes {
         for droq in [false, true] {
             let mut sac = cheetah_learner(width, batch, droq, &mut rng);
-            let us = time_ns(
+            let reps = if rounds > 20 {
+                2
+            } else {
+                reps_per_round(width, batch)
+            };
+            let us = timing::time_ns(
                 || {
                     sac.update().unwrap();
                 },
-                reps_per_round(width, batch),
+                reps,
+                rounds,
             ) / 1e3;
             println!(
                 "{{\"sac_update\":\"{width}x{width} batch {batch}\",\"dropout_layer_norm\":{droq},\"us_per_update_with_actor\":{us:.0}}}"

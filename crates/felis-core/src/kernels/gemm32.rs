@@ -14,6 +14,15 @@ struct Panel<'a> {
     j: usize,
 }
 
+/// Where a tile's accumulators start: at zero, at `c`'s old values, or at one row (`n` values, a
+/// layer's bias) for every row.
+#[derive(Clone, Copy)]
+enum Start<'a> {
+    Zero,
+    C,
+    Row(&'a [f32]),
+}
+
 /// Columns `j..j + cols` (`cols <= C`) of rows `i..i + R` of `c` (`n` columns), from `C` columns of
 /// `panel`. `TA`: `a` is stored transposed (`k x m`, so `op(a)`'s column `p` is the contiguous
 /// `a[p m + i ..]`), else `m x k` (its rows contiguous).
@@ -23,16 +32,23 @@ fn tile<M: MulAdd, const TA: bool, const R: usize, const C: usize>(
     (m, k, n): (usize, usize, usize),
     a: &[f32],
     panel: Panel,
-    accumulate: bool,
+    start: Start,
     c: &mut [f32],
     (i, j, cols): (usize, usize, usize),
 ) {
     // The accumulators start from (and end in) a buffer of whole rows: a copy of `cols` values
     // straight into them had them kept in memory, value by value (measured: 20x slower).
     let mut buf = [[0.0f32; C]; R];
-    if accumulate {
-        for (r, buf_r) in buf.iter_mut().enumerate() {
-            buf_r[..cols].copy_from_slice(&c[(i + r) * n + j..][..cols]);
+    match start {
+        Start::Zero => {}
+        Start::C => {
+            for (r, buf_r) in buf.iter_mut().enumerate() {
+                buf_r[..cols].copy_from_slice(&c[(i + r) * n + j..][..cols]);
+            }
+        }
+        Start::Row(row) => {
+            buf[0][..cols].copy_from_slice(&row[j..][..cols]);
+            buf = [buf[0]; R];
         }
     }
     let mut acc = buf;
@@ -50,6 +66,7 @@ fn tile<M: MulAdd, const TA: bool, const R: usize, const C: usize>(
         }
     }
     buf = acc;
+    // (A copy of fixed length `C` for whole tiles, instead of `cols`, measured 2x slower updates.)
     for (r, buf_r) in buf.iter().enumerate() {
         c[(i + r) * n + j..][..cols].copy_from_slice(&buf_r[..cols]);
     }
@@ -73,7 +90,7 @@ fn row_block<M: MulAdd, const TA: bool, const R: usize>(
     a: &[f32],
     b: &[f32],
     tail: &[f32],
-    accumulate: bool,
+    start: Start,
     c: &mut [f32],
     i: usize,
 ) {
@@ -83,7 +100,7 @@ fn row_block<M: MulAdd, const TA: bool, const R: usize>(
         ($w:literal) => {
             while j + $w <= n {
                 let panel = Panel { b, ld: n, j };
-                tile::<M, TA, R, $w>(mkn, a, panel, accumulate, c, (i, j, $w));
+                tile::<M, TA, R, $w>(mkn, a, panel, start, c, (i, j, $w));
                 j += $w;
             }
         };
@@ -98,12 +115,12 @@ fn row_block<M: MulAdd, const TA: bool, const R: usize>(
         columns!(64);
         columns!(32);
         if j < n {
-            tile::<M, TA, R, 32>(mkn, a, tail_panel, accumulate, c, (i, j, n - j));
+            tile::<M, TA, R, 32>(mkn, a, tail_panel, start, c, (i, j, n - j));
         }
     } else {
         columns!(16);
         if j < n {
-            tile::<M, TA, R, 16>(mkn, a, tail_panel, accumulate, c, (i, j, n - j));
+            tile::<M, TA, R, 16>(mkn, a, tail_panel, start, c, (i, j, n - j));
         }
     }
 }
@@ -116,7 +133,7 @@ fn gemm_rows<M: MulAdd, const TA: bool>(
     n: usize,
     a: &[f32],
     b: &[f32],
-    accumulate: bool,
+    start: Start,
     c: &mut [f32],
 ) {
     const { assert!(M::ROWS <= 6, "the match below covers blocks of 1 to 6 rows") };
@@ -132,13 +149,43 @@ fn gemm_rows<M: MulAdd, const TA: bool>(
     for (i, rows) in blocks(m, M::ROWS) {
         // 1 <= rows <= ROWS always; the clamp tells the compiler so, and it drops the other arms.
         match rows.clamp(1, M::ROWS) {
-            1 => row_block::<M, TA, 1>(mkn, a, b, &tail, accumulate, c, i),
-            2 => row_block::<M, TA, 2>(mkn, a, b, &tail, accumulate, c, i),
-            3 => row_block::<M, TA, 3>(mkn, a, b, &tail, accumulate, c, i),
-            4 => row_block::<M, TA, 4>(mkn, a, b, &tail, accumulate, c, i),
-            5 => row_block::<M, TA, 5>(mkn, a, b, &tail, accumulate, c, i),
-            _ => row_block::<M, TA, 6>(mkn, a, b, &tail, accumulate, c, i),
+            1 => row_block::<M, TA, 1>(mkn, a, b, &tail, start, c, i),
+            2 => row_block::<M, TA, 2>(mkn, a, b, &tail, start, c, i),
+            3 => row_block::<M, TA, 3>(mkn, a, b, &tail, start, c, i),
+            4 => row_block::<M, TA, 4>(mkn, a, b, &tail, start, c, i),
+            5 => row_block::<M, TA, 5>(mkn, a, b, &tail, start, c, i),
+            _ => row_block::<M, TA, 6>(mkn, a, b, &tail, start, c, i),
         }
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn gemm_start<M: MulAdd>(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    a_transposed: bool,
+    b: &[f32],
+    start: Start,
+    c: &mut [f32],
+) {
+    assert!(
+        a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
+        "gemm_f32: operands shorter than {m}x{k}x{n}"
+    );
+    if let Start::Row(row) = start {
+        assert!(
+            row.len() >= n,
+            "gemm_f32_from_row: a row of {} values, needs {n}",
+            row.len()
+        );
+    }
+    if a_transposed {
+        gemm_rows::<M, true>(m, k, n, a, b, start, c)
+    } else {
+        gemm_rows::<M, false>(m, k, n, a, b, start, c)
     }
 }
 
@@ -154,15 +201,22 @@ fn gemm_f32_generic<M: MulAdd>(
     accumulate: bool,
     c: &mut [f32],
 ) {
-    assert!(
-        a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
-        "gemm_f32: operands shorter than {m}x{k}x{n}"
-    );
-    if a_transposed {
-        gemm_rows::<M, true>(m, k, n, a, b, accumulate, c)
-    } else {
-        gemm_rows::<M, false>(m, k, n, a, b, accumulate, c)
-    }
+    let start = if accumulate { Start::C } else { Start::Zero };
+    gemm_start::<M>(m, k, n, a, a_transposed, b, start, c)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn gemm_f32_from_row_generic<M: MulAdd>(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    b: &[f32],
+    row: &[f32],
+    c: &mut [f32],
+) {
+    gemm_start::<M>(m, k, n, a, false, b, Start::Row(row), c)
 }
 
 dispatched! {
@@ -170,4 +224,11 @@ dispatched! {
     /// row-major) or, when `a_transposed`, as its transpose (`k x m`); `b` is `k x n` and `c`
     /// `m x n`, row-major. Without `accumulate` the old `c` is ignored (NaN included).
     pub fn gemm_f32(m: usize, k: usize, n: usize, a: &[f32], a_transposed: bool, b: &[f32], accumulate: bool, c: &mut [f32]) => gemm_f32_generic
+}
+
+dispatched! {
+    /// `c = a b + row` added to every row (`a` `m x k`, `b` `k x n`, `row` `n` values): a linear
+    /// layer with its bias, the same bits as `gemm_f32` accumulating onto rows filled with `row`
+    /// (each value's chain of multiply-adds starts at its bias), without the pass that fills them.
+    pub fn gemm_f32_from_row(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], row: &[f32], c: &mut [f32]) => gemm_f32_from_row_generic
 }

@@ -238,7 +238,7 @@ mod tests;
 pub use arctan::{atan_generic, atan_slice};
 pub use backward::{add_gradient, all_finite, hidden_deltas, trace_step};
 pub use forward::{hidden_layer, linear_layer};
-pub use gemm32::gemm_f32;
+pub use gemm32::{gemm_f32, gemm_f32_from_row};
 pub use output::{output_layer, output_layer_portable};
 
 /// A batch split into blocks of at most `max` states, of nearly equal sizes (a short last

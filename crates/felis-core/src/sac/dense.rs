@@ -5,7 +5,7 @@
 //! is linear. Values are batch-major (`batch x width`, row-major); the parameters of a network are
 //! one flat vector, so Adam, the Polyak average and checkpoints treat them as one array. Every
 //! matrix product goes through [`matmul`].
-use super::matmul::{dot, matmul, Op};
+use super::matmul::{dot, matmul, matmul_bias, Op};
 use crate::rng::Rng;
 
 /// LayerNorm's variance floor (PyTorch's default).
@@ -18,10 +18,7 @@ pub const LAYER_NORM_EPS: f32 = 1e-5;
 /// `batch x n_out`.
 pub fn linear_forward(w: &[f32], b: &[f32], x: &[f32], batch: usize, y: &mut [f32]) {
     let (n_out, n_in) = (b.len(), w.len() / b.len());
-    for row in y[..batch * n_out].chunks_exact_mut(n_out) {
-        row.copy_from_slice(b);
-    }
-    matmul(batch, n_in, n_out, x, Op::N, w, Op::N, 1.0, y);
+    matmul_bias(batch, n_in, n_out, x, w, b, y);
 }
 
 /// Gradients of a linear layer from `dy = dL/dy`: `dw = x^T dy`, `db = sum over rows of dy`

@@ -5,7 +5,7 @@
 //! to AVX-512, one thread, so the same CPU and build give the same bits). It reads its operands
 //! in place, where `matrixmultiply`'s sgemm (measured at 15-45% of the f32 peak at these shapes)
 //! repacked both on every call; `benches/dense.rs` compares them and the `gemm` crate.
-use crate::kernels::{gemm_f32, Simd};
+use crate::kernels::{gemm_f32, gemm_f32_from_row, Simd};
 use std::cell::RefCell;
 use std::sync::OnceLock;
 
@@ -86,6 +86,36 @@ pub fn matmul(
             gemm_f32(simd, m, k, n, a, op_a == Op::T, bt, accumulate, c)
         }),
     }
+}
+
+/// `c = a b + bias` in every row (`a` `m x k`, `b` `k x n`, `bias` `n` values, row-major): a linear
+/// layer's forward pass. The same bits as [`matmul`] with `beta = 1` onto rows filled with `bias`,
+/// without that pass.
+pub fn matmul_bias(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    b: &[f32],
+    bias: &[f32],
+    c: &mut [f32],
+) {
+    assert!(
+        bias.len() == n && a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
+        "matmul_bias: operands shorter than {m}x{k}x{n} (bias {})",
+        bias.len()
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    if m == 1 || k == 1 || n == 1 {
+        for row in c[..m * n].chunks_exact_mut(n) {
+            row.copy_from_slice(bias);
+        }
+        return matmul_vector(m, k, n, a, Op::N, b, Op::N, 1.0, c);
+    }
+    let simd = *SIMD.get_or_init(Simd::detect);
+    gemm_f32_from_row(simd, m, k, n, a, b, bias, c)
 }
 
 /// `t = x^T` for `x` of `rows x cols`, in bands of 16 rows of `x`, so that consecutive writes
@@ -292,6 +322,37 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn matmul_bias_is_matmul_onto_bias_rows_to_the_bit() {
+        let mut rng = Rng::new(7, 0);
+        for &(m, k, n) in &[
+            (1, 5, 7),
+            (9, 33, 1),
+            (7, 9, 37),
+            (13, 31, 85),
+            (128, 64, 64),
+            (6, 1, 5),
+        ] {
+            let a: Vec<f32> = (0..m * k).map(|_| rng.normal() as f32).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.normal() as f32).collect();
+            let bias: Vec<f32> = (0..n).map(|_| rng.normal() as f32).collect();
+            let mut want: Vec<f32> = bias.iter().cycle().take(m * n).copied().collect();
+            matmul(m, k, n, &a, Op::N, &b, Op::N, 1.0, &mut want);
+            let mut c = vec![f32::NAN; m * n];
+            matmul_bias(m, k, n, &a, &b, &bias, &mut c);
+            assert_eq!(c, want, "{m}x{k}x{n}");
+            assert_ne!(bias[0], c[0], "{m}x{k}x{n}: the product was added");
+            // Every kernel variant, beside the same variant accumulating onto the bias rows.
+            for simd in Simd::available() {
+                let mut want: Vec<f32> = bias.iter().cycle().take(m * n).copied().collect();
+                gemm_f32(simd, m, k, n, &a, false, &b, true, &mut want);
+                let mut c = vec![f32::NAN; m * n];
+                gemm_f32_from_row(simd, m, k, n, &a, &b, &bias, &mut c);
+                assert_eq!(c, want, "{} {m}x{k}x{n}", simd.name());
             }
         }
     }
