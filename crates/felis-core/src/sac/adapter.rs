@@ -11,7 +11,6 @@ use crate::network::Mlp;
 use crate::policy::Gaussian;
 use crate::replay::ReplayStats;
 use crate::rng::Rng;
-use crate::settings::Settings;
 use std::time::Instant;
 
 /// The SAC learner inside an [`crate::Agent`].

@@ -841,6 +841,164 @@ mod tests {
         );
     }
 
+    /// A forward pass in f64 of one input row through an MLP without LayerNorm or dropout, read
+    /// from the flat layout [`Mlp`] documents (per layer `W`, `n_in x n_out` input-major, then `b`;
+    /// ReLU after each hidden layer).
+    fn mlp_f64(params: &[f32], sizes: &[usize], x: &[f64]) -> Vec<f64> {
+        let (mut h, mut at) = (x.to_vec(), 0);
+        for (l, pair) in sizes.windows(2).enumerate() {
+            let (n_in, n_out) = (pair[0], pair[1]);
+            let (w, b) = (&params[at..], &params[at + n_in * n_out..][..n_out]);
+            at += n_in * n_out + n_out;
+            let mut y: Vec<f64> = b.iter().map(|&v| v as f64).collect();
+            for (i, hi) in h.iter().enumerate() {
+                for (j, yj) in y.iter_mut().enumerate() {
+                    *yj += hi * w[i * n_out + j] as f64;
+                }
+            }
+            if l + 2 < sizes.len() {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            h = y;
+        }
+        assert_eq!(at, params.len(), "sizes of another network");
+        h
+    }
+
+    /// `a = tanh(mu + sigma eps)` and `log pi(a|s) = sum log N(u; mu, sigma) - log(1 - tanh(u)^2)`
+    /// in f64 from an actor's output row `[mu | log sigma]` (log sigma clamped to [-20, 2]).
+    fn squashed_f64(out: &[f64], eps: &[f32]) -> (Vec<f64>, f64) {
+        let ad = eps.len();
+        let (mut a, mut log_pi) = (Vec::new(), 0.0);
+        for i in 0..ad {
+            let (ls, e) = (out[ad + i].clamp(-20.0, 2.0), eps[i] as f64);
+            let u = out[i] + ls.exp() * e;
+            a.push(u.tanh());
+            let log_normal = -0.5 * e * e - ls - 0.5 * std::f64::consts::TAU.ln();
+            log_pi += log_normal - (1.0 - u.tanh().powi(2)).ln();
+        }
+        (a, log_pi)
+    }
+
+    #[test]
+    fn updates_match_an_f64_reference_of_the_soft_targets_and_the_temperature_steps() {
+        // 3-d states, 2-d actions; actor 3-8-4, critics 5-8-6-1, a minibatch of 32.
+        let (actor, critic) = ([3, 8, 4], [5, 8, 6, 1]);
+        let b = 32;
+        let settings = SacSettings {
+            batch_size: b,
+            learning_starts: 20,
+            alpha_lr: 0.01,
+            ..tiny()
+        };
+        let (gamma, h_bar) = (settings.gamma, -2.0);
+        // 19 random steps (one terminal), then a terminal one: the first update is due.
+        let mut sac = run(Sac::new(3, 2, settings, 12).unwrap(), 19, 3);
+        sac.observe(&[0.3, -0.1, 0.2], &[0.5, -0.5], 1.5, &[1.0; 3], true, false)
+            .unwrap();
+        // Twin 2 near twin 1 (critics and targets), so that each is the smaller on some rows.
+        let mut noise = Rng::new(0, 1);
+        for theta in [&mut sac.theta, &mut sac.theta_bar] {
+            theta[1] = theta[0]
+                .iter()
+                .map(|x| x + 0.05 * noise.normal() as f32)
+                .collect();
+        }
+        // Adam on log alpha in f64 (Kingma and Ba's Algorithm 1), from log alpha = ln 1 = 0.
+        let (b1, b2, lr) = (0.9f64, 0.999f64, 0.01f64);
+        let (mut m, mut v, mut log_alpha) = (0.0, 0.0, 0.0);
+        for t in 1..=3 {
+            let before = sac.clone();
+            let stats = sac.update().unwrap();
+            let mb = &sac.work.mb;
+            // The update's draws, in order: the minibatch, eps for a' ~ pi(.|s'), eps for the
+            // actor's a ~ pi(.|s).
+            let mut draws = before.update_rng.clone();
+            before
+                .buffer
+                .sample(&mut draws, b, &mut Minibatch::default());
+            let mut eps = || -> Vec<f32> { (0..2 * b).map(|_| draws.normal() as f32).collect() };
+            let (eps_next, eps_now) = (eps(), eps());
+            let alpha = (before.log_alpha as f64).exp();
+            let (mut terminal_rows, mut rows_of_each_twin) = (0, [0, 0]);
+            let (mut drop_terminal_err, mut max_twin_err) = (0.0f64, 0.0f64);
+            for k in 0..b {
+                // y = r + gamma (1 - d) (min(Q_bar_1, Q_bar_2)(s', a') - alpha log pi(a'|s')).
+                let s_next: Vec<f64> = mb.next_obs[3 * k..3 * k + 3]
+                    .iter()
+                    .map(|&x| x as f64)
+                    .collect();
+                let out = mlp_f64(&before.phi, &actor, &s_next);
+                let (a_next, log_pi) = squashed_f64(&out, &eps_next[2 * k..2 * k + 2]);
+                let sa: Vec<f64> = s_next.iter().chain(&a_next).copied().collect();
+                let q = [0, 1].map(|i| mlp_f64(&before.theta_bar[i], &critic, &sa)[0]);
+                let (r, d) = (mb.reward[k] as f64, mb.terminal[k] as f64);
+                let soft = |q_next: f64| q_next - alpha * log_pi;
+                let want = r + gamma * (1.0 - d) * soft(q[0].min(q[1]));
+                let got = sac.work.y[k] as f64;
+                assert!(
+                    (got - want).abs() < 1e-4 * (1.0 + want.abs()),
+                    "update {t}, row {k}: y {got} vs {want}"
+                );
+                // What the test would see if the formula lost its (1 - d) or its twin minimum.
+                terminal_rows += d as usize;
+                rows_of_each_twin[(q[1] < q[0]) as usize] += 1;
+                drop_terminal_err =
+                    drop_terminal_err.max((r + gamma * soft(q[0].min(q[1])) - want).abs());
+                max_twin_err =
+                    max_twin_err.max((r + gamma * (1.0 - d) * soft(q[0].max(q[1])) - want).abs());
+            }
+            assert!(
+                terminal_rows > 0 && rows_of_each_twin[0] > 0 && rows_of_each_twin[1] > 0,
+                "update {t}: {terminal_rows} terminal rows, {rows_of_each_twin:?} rows where each twin is the smaller"
+            );
+            assert!(
+                drop_terminal_err > 1e-2 && max_twin_err > 1e-2,
+                "{drop_terminal_err} {max_twin_err}"
+            );
+
+            // The actor's step: log pi on the states with the second draw, J_pi against the
+            // critics as they are after their own step.
+            let (mut sum_log_pi, mut j_pi) = (0.0, 0.0);
+            for k in 0..b {
+                let s: Vec<f64> = mb.obs[3 * k..3 * k + 3].iter().map(|&x| x as f64).collect();
+                let (a, log_pi) = squashed_f64(
+                    &mlp_f64(&before.phi, &actor, &s),
+                    &eps_now[2 * k..2 * k + 2],
+                );
+                let sa: Vec<f64> = s.iter().chain(&a).copied().collect();
+                let q = [0, 1].map(|i| mlp_f64(&sac.theta[i], &critic, &sa)[0]);
+                sum_log_pi += log_pi;
+                j_pi += (alpha * log_pi - q[0].min(q[1])) / b as f64;
+            }
+            let mean_log_pi = sum_log_pi / b as f64;
+            let entropy = stats.entropy.unwrap();
+            assert!(
+                (entropy + mean_log_pi).abs() < 1e-4 * (1.0 + mean_log_pi.abs()),
+                "entropy {entropy} vs {}",
+                -mean_log_pi
+            );
+            let loss = stats.actor_loss.unwrap();
+            assert!(
+                (loss - j_pi).abs() < 1e-4 * (1.0 + j_pi.abs()),
+                "J_pi {loss} vs {j_pi}"
+            );
+            // The temperature: J(alpha) = E[-alpha (log pi + H_bar)] in log alpha, so its
+            // gradient is -(mean log pi + H_bar); Adam's step t on it.
+            let g = -(mean_log_pi + h_bar);
+            m = b1 * m + (1.0 - b1) * g;
+            v = b2 * v + (1.0 - b2) * g * g;
+            let m_hat = m / (1.0 - b1.powi(t));
+            log_alpha -= lr * m_hat / ((v / (1.0 - b2.powi(t))).sqrt() + 1e-8);
+            let got = sac.log_alpha as f64;
+            assert!(
+                (got - log_alpha).abs() < 1e-6,
+                "update {t}: log alpha {got} vs {log_alpha}"
+            );
+            assert!((stats.alpha - log_alpha.exp()).abs() < 1e-6);
+        }
+    }
+
     #[test]
     fn temperature_moves_toward_the_target_entropy() {
         for (target, sign) in [(50.0, 1.0f32), (-50.0, -1.0)] {
