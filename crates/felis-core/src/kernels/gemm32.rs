@@ -4,6 +4,12 @@
 //! Every element of `c` is one chain of multiply-adds over `p = 0..k` in order, whatever block
 //! computes it: so the bits depend only on the variant (fused or not), never on the shape's split.
 use super::*;
+use std::cell::RefCell;
+
+thread_local! {
+    /// The zero-padded copy of `b`'s last columns (see `gemm_rows`), kept across calls.
+    static TAIL: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
 
 /// Where a tile reads `b`: `b` itself (`k x ld`, from column `j`), or a zero-padded copy of its
 /// last columns (`ld` = the tile's width, `j` = 0).
@@ -141,7 +147,11 @@ fn gemm_rows<M: MulAdd, const TA: bool>(
     // them by the same chain of multiply-adds as a full tile would).
     let tw = tail_width::<M>();
     let (cut, width) = (n - n % tw, n % tw);
-    let mut tail = vec![0.0f32; if width > 0 { k * tw } else { 0 }];
+    // Taken from (and given back to) a scratch kept across calls, so that no call allocates; not
+    // borrowed in a closure, which would not inherit this variant's target features.
+    let mut tail = TAIL.take();
+    tail.clear();
+    tail.resize(if width > 0 { k * tw } else { 0 }, 0.0);
     for (t, b_row) in tail.chunks_exact_mut(tw).zip(b.chunks_exact(n)) {
         t[..width].copy_from_slice(&b_row[cut..]);
     }
@@ -157,6 +167,7 @@ fn gemm_rows<M: MulAdd, const TA: bool>(
             _ => row_block::<M, TA, 6>(mkn, a, b, &tail, start, c, i),
         }
     }
+    TAIL.set(tail);
 }
 
 #[inline(always)]
