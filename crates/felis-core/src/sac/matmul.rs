@@ -71,7 +71,7 @@ pub fn matmul(
         // register-blocked kernel would not beat.
         return matmul_vector(m, k, n, a, op_a, b, op_b, beta, c);
     }
-    let simd = *SIMD.get_or_init(Simd::detect);
+    let simd = variant(n);
     let accumulate = beta != 0.0;
     if accumulate && beta != 1.0 {
         c[..m * n].iter_mut().for_each(|x| *x *= beta);
@@ -114,7 +114,7 @@ pub fn matmul_bias(
         }
         return matmul_vector(m, k, n, a, Op::N, b, Op::N, 1.0, c);
     }
-    let simd = *SIMD.get_or_init(Simd::detect);
+    let simd = variant(n);
     gemm_f32_from_row(simd, m, k, n, a, b, bias, c)
 }
 
@@ -132,8 +132,25 @@ fn transpose(x: &[f32], rows: usize, cols: usize, t: &mut [f32]) {
     }
 }
 
-/// The kernels' variant, detected once: the same CPU always computes the same bits.
-static SIMD: OnceLock<Simd> = OnceLock::new();
+/// The kernels' variants, detected once (so the same CPU always computes the same bits): the
+/// widest, and the one for products of at most 16 columns.
+static SIMD: OnceLock<[Simd; 2]> = OnceLock::new();
+
+/// The variant for a product of `n` columns. AVX-512's narrowest tile is 32 columns (its 16-column
+/// ones compiled to scalar code) and AVX2's 16: a narrow product (an actor's output layer of 12,
+/// dQ/da of 6) runs AVX2's tiles, with the same fused multiply-adds in the same order, so the
+/// same bits, on half the padded columns.
+fn variant(n: usize) -> Simd {
+    let [widest, narrow] = *SIMD.get_or_init(|| {
+        let narrow = Simd::at_most("avx2+fma").expect("a known name");
+        [Simd::detect(), narrow]
+    });
+    if n <= 16 {
+        narrow
+    } else {
+        widest
+    }
+}
 
 thread_local! {
     /// Scratch for a transposed right operand, kept across calls.
