@@ -3,7 +3,7 @@
 //! register-blocked kernel) with matrixmultiply's sgemm and the `gemm` crate, against this core's
 //! measured f32 multiply-add peak; then times whole updates.
 use felis_core::rng::Rng;
-use felis_core::sac::learner::Sac;
+use felis_core::sac::learner::{Phase, Sac};
 use felis_core::sac::matmul::{matmul, Op};
 use felis_core::sac::settings::SacSettings;
 use std::hint::black_box;
@@ -11,11 +11,6 @@ use std::time::Instant;
 
 #[path = "common/timing.rs"]
 mod timing;
-
-/// Twenty rounds per timing (whole updates vary more on a shared CPU).
-fn time_ns(f: impl FnMut(), reps: u32) -> f64 {
-    timing::time_ns(f, reps, 20)
-}
 
 // ---------------------------------------------------------------------------------------------
 // The f32 peak: independent chains of vector multiply-adds, enough to cover FMA latency on two
@@ -235,41 +230,64 @@ fn gemm_comparison() -> Vec<(String, &'static str, [f64; 3])> {
     rows
 }
 
+/// A learner for felis/HalfCheetah-v0's shapes (31 observations, 6 actions) with `width x width`
+/// hidden layers, the actor updating on every update, its buffer filled with 2000 random steps.
+fn cheetah_learner(width: usize, batch: usize, droq: bool, rng: &mut Rng) -> Sac {
+    let (obs_dim, act_dim) = (31, 6);
+    let base = if droq {
+        SacSettings::droq()
+    } else {
+        SacSettings::default()
+    };
+    let settings = SacSettings {
+        actor_hidden: vec![width, width],
+        critic_hidden: vec![width, width],
+        batch_size: batch,
+        learning_starts: 0,
+        actor_every: 1,
+        ..base
+    };
+    let mut sac = Sac::new(obs_dim, act_dim, settings, 0).unwrap();
+    let mut s: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
+    for _ in 0..2_000 {
+        let a = sac.act(&s, true).unwrap();
+        let next: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
+        sac.observe(&s, &a, rng.normal(), &next, false, false)
+            .unwrap();
+        s = next;
+    }
+    sac
+}
+
+/// Updates of about 20 ms per round at these sizes.
+fn reps_per_round(width: usize, batch: usize) -> u32 {
+    (10.0 * (64 * 64 * 128) as f64 / (width * width * batch) as f64).clamp(1.0, 50.0) as u32
+}
+
+/// The whole update's best time at each shape, or (`updates WIDTH BATCH`) at one shape in 200
+/// short rounds, whose best is a run the load did not interrupt: for comparing two builds,
+/// interleaved.
 fn update_timing() {
-    let (obs_dim, act_dim) = (31, 6); // felis/HalfCheetah-v0
+    let numbers: Vec<usize> = std::env::args().filter_map(|a| a.parse().ok()).collect();
+    let (shapes, rounds) = match numbers[..] {
+        [width, batch] => (vec![(width, batch)], 200),
+        _ => (vec![(64usize, 128usize), (128, 128), (256, 256)], 20),
+    };
     let mut rng = Rng::new(1, 0);
-    for (width, batch) in [(64usize, 128usize), (128, 128), (256, 256)] {
+    for (width, batch) in shapes {
         for droq in [false, true] {
-            let base = if droq {
-                SacSettings::droq()
+            let mut sac = cheetah_learner(width, batch, droq, &mut rng);
+            let reps = if rounds > 20 {
+                2
             } else {
-                SacSettings::default()
+                reps_per_round(width, batch)
             };
-            let settings = SacSettings {
-                actor_hidden: vec![width, width],
-                critic_hidden: vec![width, width],
-                batch_size: batch,
-                learning_starts: 0,
-                actor_every: 1,
-                ..base
-            };
-            let mut sac = Sac::new(obs_dim, act_dim, settings, 0).unwrap();
-            let mut s: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
-            for _ in 0..2_000 {
-                let a = sac.act(&s, true).unwrap();
-                let next: Vec<f64> = (0..obs_dim).map(|_| rng.normal()).collect();
-                sac.observe(&s, &a, rng.normal(), &next, false, false)
-                    .unwrap();
-                s = next;
-            }
-            // Rounds of about 20 ms.
-            let reps = (10.0 * (64 * 64 * 128) as f64 / (width * width * batch) as f64)
-                .clamp(1.0, 50.0) as u32;
-            let us = time_ns(
+            let us = timing::time_ns(
                 || {
                     sac.update().unwrap();
                 },
                 reps,
+                rounds,
             ) / 1e3;
             println!(
                 "{{\"sac_update\":\"{width}x{width} batch {batch}\",\"dropout_layer_norm\":{droq},\"us_per_update_with_actor\":{us:.0}}}"
@@ -278,11 +296,93 @@ fn update_timing() {
     }
 }
 
-/// `cargo bench -p felis-core --bench dense [-- updates]`: the products and the updates, or
-/// (with `updates`) only the updates, e.g. to profile them.
+/// Where an update's time goes: each [`Phase`]'s microseconds per update (the best of 15 rounds,
+/// phase by phase, so that a round the load slowed counts for none) and its share of their sum.
+fn update_profile() {
+    let mut rng = Rng::new(1, 0);
+    for width in [64usize, 256] {
+        for batch in [64usize, 128, 256] {
+            for droq in [false, true] {
+                let mut sac = cheetah_learner(width, batch, droq, &mut rng);
+                let reps = reps_per_round(width, batch);
+                let mut best = [f64::INFINITY; Phase::ALL.len()];
+                for round in 0..16 {
+                    let mut sums = [0.0f64; Phase::ALL.len()];
+                    for _ in 0..reps {
+                        let mut last = Instant::now();
+                        sac.update_marked(|phase| {
+                            let now = Instant::now();
+                            sums[phase as usize] += (now - last).as_nanos() as f64;
+                            last = now;
+                        })
+                        .unwrap();
+                    }
+                    // Round 0 warms up.
+                    for (b, s) in best.iter_mut().zip(sums).filter(|_| round > 0) {
+                        *b = b.min(s / reps as f64 / 1e3);
+                    }
+                }
+                let total: f64 = best.iter().sum();
+                let shares: Vec<String> = Phase::ALL
+                    .iter()
+                    .map(|&p| {
+                        let us = best[p as usize];
+                        format!("\"{p:?}\":[{us:.0},{:.3}]", us / total)
+                    })
+                    .collect();
+                println!(
+                    "{{\"sac_profile\":\"{width}x{width} batch {batch}\",\"dropout_layer_norm\":{droq},\"us_per_update\":{total:.0},\"us_and_share\":{{{}}}}}",
+                    shares.join(",")
+                );
+            }
+        }
+    }
+}
+
+/// A 64-bit FNV-1a digest of each learner's whole state after 50 updates (actions 6 and 1, with and
+/// without DroQ): two builds that print the same digests compute the same bits, so a speed-up can
+/// be checked to leave the results alone.
+fn update_digests() {
+    for (act_dim, droq) in [(6usize, false), (6, true), (1, false)] {
+        let mut rng = Rng::new(2, 0);
+        let mut sac = cheetah_learner(64, 64, droq, &mut rng);
+        if act_dim != 6 {
+            let settings = sac.settings().clone();
+            sac = Sac::new(31, act_dim, settings, 0).unwrap();
+            for _ in 0..200 {
+                let s: Vec<f64> = (0..31).map(|_| rng.normal()).collect();
+                let a = sac.act(&s, true).unwrap();
+                sac.observe(&s, &a, rng.normal(), &s, false, false).unwrap();
+            }
+        }
+        for _ in 0..50 {
+            sac.update().unwrap();
+        }
+        let mut w = felis_core::codec::Writer::new();
+        sac.encode(&mut w);
+        let digest = w
+            .finish()
+            .unwrap()
+            .iter()
+            .fold(0xcbf29ce484222325u64, |h, &b| {
+                (h ^ b as u64).wrapping_mul(0x100000001b3)
+            });
+        println!("{{\"sac_digest\":\"actions {act_dim}\",\"dropout_layer_norm\":{droq},\"fnv1a\":\"{digest:016x}\"}}");
+    }
+}
+
+/// `cargo bench -p felis-core --bench dense [-- updates | profile | digest]`: the products and the
+/// updates, or (with `updates`) only the updates, e.g. to profile them, or (with `profile`) the
+/// share of each part of an update, or (with `digest`) digests of the learners' state.
 fn main() {
     if std::env::args().any(|a| a == "updates") {
         return update_timing();
+    }
+    if std::env::args().any(|a| a == "profile") {
+        return update_profile();
+    }
+    if std::env::args().any(|a| a == "digest") {
+        return update_digests();
     }
     let before = peak::gflops();
     let rows = gemm_comparison();

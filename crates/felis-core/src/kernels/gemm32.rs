@@ -4,6 +4,12 @@
 //! Every element of `c` is one chain of multiply-adds over `p = 0..k` in order, whatever block
 //! computes it: so the bits depend only on the variant (fused or not), never on the shape's split.
 use super::*;
+use std::cell::RefCell;
+
+thread_local! {
+    /// The zero-padded copy of `b`'s last columns (see `gemm_rows`), kept across calls.
+    static TAIL: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
 
 /// Where a tile reads `b`: `b` itself (`k x ld`, from column `j`), or a zero-padded copy of its
 /// last columns (`ld` = the tile's width, `j` = 0).
@@ -12,6 +18,15 @@ struct Panel<'a> {
     b: &'a [f32],
     ld: usize,
     j: usize,
+}
+
+/// Where a tile's accumulators start: at zero, at `c`'s old values, or at one row (`n` values, a
+/// layer's bias) for every row.
+#[derive(Clone, Copy)]
+enum Start<'a> {
+    Zero,
+    C,
+    Row(&'a [f32]),
 }
 
 /// Columns `j..j + cols` (`cols <= C`) of rows `i..i + R` of `c` (`n` columns), from `C` columns of
@@ -23,16 +38,23 @@ fn tile<M: MulAdd, const TA: bool, const R: usize, const C: usize>(
     (m, k, n): (usize, usize, usize),
     a: &[f32],
     panel: Panel,
-    accumulate: bool,
+    start: Start,
     c: &mut [f32],
     (i, j, cols): (usize, usize, usize),
 ) {
     // The accumulators start from (and end in) a buffer of whole rows: a copy of `cols` values
     // straight into them had them kept in memory, value by value (measured: 20x slower).
     let mut buf = [[0.0f32; C]; R];
-    if accumulate {
-        for (r, buf_r) in buf.iter_mut().enumerate() {
-            buf_r[..cols].copy_from_slice(&c[(i + r) * n + j..][..cols]);
+    match start {
+        Start::Zero => {}
+        Start::C => {
+            for (r, buf_r) in buf.iter_mut().enumerate() {
+                buf_r[..cols].copy_from_slice(&c[(i + r) * n + j..][..cols]);
+            }
+        }
+        Start::Row(row) => {
+            buf[0][..cols].copy_from_slice(&row[j..][..cols]);
+            buf = [buf[0]; R];
         }
     }
     let mut acc = buf;
@@ -50,6 +72,7 @@ fn tile<M: MulAdd, const TA: bool, const R: usize, const C: usize>(
         }
     }
     buf = acc;
+    // (A copy of fixed length `C` for whole tiles, instead of `cols`, measured 2x slower updates.)
     for (r, buf_r) in buf.iter().enumerate() {
         c[(i + r) * n + j..][..cols].copy_from_slice(&buf_r[..cols]);
     }
@@ -73,7 +96,7 @@ fn row_block<M: MulAdd, const TA: bool, const R: usize>(
     a: &[f32],
     b: &[f32],
     tail: &[f32],
-    accumulate: bool,
+    start: Start,
     c: &mut [f32],
     i: usize,
 ) {
@@ -83,7 +106,7 @@ fn row_block<M: MulAdd, const TA: bool, const R: usize>(
         ($w:literal) => {
             while j + $w <= n {
                 let panel = Panel { b, ld: n, j };
-                tile::<M, TA, R, $w>(mkn, a, panel, accumulate, c, (i, j, $w));
+                tile::<M, TA, R, $w>(mkn, a, panel, start, c, (i, j, $w));
                 j += $w;
             }
         };
@@ -98,12 +121,12 @@ fn row_block<M: MulAdd, const TA: bool, const R: usize>(
         columns!(64);
         columns!(32);
         if j < n {
-            tile::<M, TA, R, 32>(mkn, a, tail_panel, accumulate, c, (i, j, n - j));
+            tile::<M, TA, R, 32>(mkn, a, tail_panel, start, c, (i, j, n - j));
         }
     } else {
         columns!(16);
         if j < n {
-            tile::<M, TA, R, 16>(mkn, a, tail_panel, accumulate, c, (i, j, n - j));
+            tile::<M, TA, R, 16>(mkn, a, tail_panel, start, c, (i, j, n - j));
         }
     }
 }
@@ -116,7 +139,7 @@ fn gemm_rows<M: MulAdd, const TA: bool>(
     n: usize,
     a: &[f32],
     b: &[f32],
-    accumulate: bool,
+    start: Start,
     c: &mut [f32],
 ) {
     const { assert!(M::ROWS <= 6, "the match below covers blocks of 1 to 6 rows") };
@@ -124,7 +147,11 @@ fn gemm_rows<M: MulAdd, const TA: bool>(
     // them by the same chain of multiply-adds as a full tile would).
     let tw = tail_width::<M>();
     let (cut, width) = (n - n % tw, n % tw);
-    let mut tail = vec![0.0f32; if width > 0 { k * tw } else { 0 }];
+    // Taken from (and given back to) a scratch kept across calls, so that no call allocates; not
+    // borrowed in a closure, which would not inherit this variant's target features.
+    let mut tail = TAIL.take();
+    tail.clear();
+    tail.resize(if width > 0 { k * tw } else { 0 }, 0.0);
     for (t, b_row) in tail.chunks_exact_mut(tw).zip(b.chunks_exact(n)) {
         t[..width].copy_from_slice(&b_row[cut..]);
     }
@@ -132,13 +159,44 @@ fn gemm_rows<M: MulAdd, const TA: bool>(
     for (i, rows) in blocks(m, M::ROWS) {
         // 1 <= rows <= ROWS always; the clamp tells the compiler so, and it drops the other arms.
         match rows.clamp(1, M::ROWS) {
-            1 => row_block::<M, TA, 1>(mkn, a, b, &tail, accumulate, c, i),
-            2 => row_block::<M, TA, 2>(mkn, a, b, &tail, accumulate, c, i),
-            3 => row_block::<M, TA, 3>(mkn, a, b, &tail, accumulate, c, i),
-            4 => row_block::<M, TA, 4>(mkn, a, b, &tail, accumulate, c, i),
-            5 => row_block::<M, TA, 5>(mkn, a, b, &tail, accumulate, c, i),
-            _ => row_block::<M, TA, 6>(mkn, a, b, &tail, accumulate, c, i),
+            1 => row_block::<M, TA, 1>(mkn, a, b, &tail, start, c, i),
+            2 => row_block::<M, TA, 2>(mkn, a, b, &tail, start, c, i),
+            3 => row_block::<M, TA, 3>(mkn, a, b, &tail, start, c, i),
+            4 => row_block::<M, TA, 4>(mkn, a, b, &tail, start, c, i),
+            5 => row_block::<M, TA, 5>(mkn, a, b, &tail, start, c, i),
+            _ => row_block::<M, TA, 6>(mkn, a, b, &tail, start, c, i),
         }
+    }
+    TAIL.set(tail);
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn gemm_start<M: MulAdd>(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    a_transposed: bool,
+    b: &[f32],
+    start: Start,
+    c: &mut [f32],
+) {
+    assert!(
+        a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
+        "gemm_f32: operands shorter than {m}x{k}x{n}"
+    );
+    if let Start::Row(row) = start {
+        assert!(
+            row.len() >= n,
+            "gemm_f32_from_row: a row of {} values, needs {n}",
+            row.len()
+        );
+    }
+    if a_transposed {
+        gemm_rows::<M, true>(m, k, n, a, b, start, c)
+    } else {
+        gemm_rows::<M, false>(m, k, n, a, b, start, c)
     }
 }
 
@@ -154,15 +212,22 @@ fn gemm_f32_generic<M: MulAdd>(
     accumulate: bool,
     c: &mut [f32],
 ) {
-    assert!(
-        a.len() >= m * k && b.len() >= k * n && c.len() >= m * n,
-        "gemm_f32: operands shorter than {m}x{k}x{n}"
-    );
-    if a_transposed {
-        gemm_rows::<M, true>(m, k, n, a, b, accumulate, c)
-    } else {
-        gemm_rows::<M, false>(m, k, n, a, b, accumulate, c)
-    }
+    let start = if accumulate { Start::C } else { Start::Zero };
+    gemm_start::<M>(m, k, n, a, a_transposed, b, start, c)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn gemm_f32_from_row_generic<M: MulAdd>(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    b: &[f32],
+    row: &[f32],
+    c: &mut [f32],
+) {
+    gemm_start::<M>(m, k, n, a, false, b, Start::Row(row), c)
 }
 
 dispatched! {
@@ -170,4 +235,11 @@ dispatched! {
     /// row-major) or, when `a_transposed`, as its transpose (`k x m`); `b` is `k x n` and `c`
     /// `m x n`, row-major. Without `accumulate` the old `c` is ignored (NaN included).
     pub fn gemm_f32(m: usize, k: usize, n: usize, a: &[f32], a_transposed: bool, b: &[f32], accumulate: bool, c: &mut [f32]) => gemm_f32_generic
+}
+
+dispatched! {
+    /// `c = a b + row` added to every row (`a` `m x k`, `b` `k x n`, `row` `n` values): a linear
+    /// layer with its bias, the same bits as `gemm_f32` accumulating onto rows filled with `row`
+    /// (each value's chain of multiply-adds starts at its bias), without the pass that fills them.
+    pub fn gemm_f32_from_row(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], row: &[f32], c: &mut [f32]) => gemm_f32_from_row_generic
 }

@@ -5,7 +5,7 @@
 //! is linear. Values are batch-major (`batch x width`, row-major); the parameters of a network are
 //! one flat vector, so Adam, the Polyak average and checkpoints treat them as one array. Every
 //! matrix product goes through [`matmul`].
-use super::matmul::{dot, matmul, Op};
+use super::matmul::{dot, matmul, matmul_bias, Op};
 use crate::rng::Rng;
 
 /// LayerNorm's variance floor (PyTorch's default).
@@ -18,10 +18,7 @@ pub const LAYER_NORM_EPS: f32 = 1e-5;
 /// `batch x n_out`.
 pub fn linear_forward(w: &[f32], b: &[f32], x: &[f32], batch: usize, y: &mut [f32]) {
     let (n_out, n_in) = (b.len(), w.len() / b.len());
-    for row in y[..batch * n_out].chunks_exact_mut(n_out) {
-        row.copy_from_slice(b);
-    }
-    matmul(batch, n_in, n_out, x, Op::N, w, Op::N, 1.0, y);
+    matmul_bias(batch, n_in, n_out, x, w, b, y);
 }
 
 /// Gradients of a linear layer from `dy = dL/dy`: `dw = x^T dy`, `db = sum over rows of dy`
@@ -347,7 +344,22 @@ impl Mlp {
         params: &[f32],
         tape: &mut Tape,
         dy: &[f32],
+        grad: Option<&mut [f32]>,
+        dx: Option<&mut [f32]>,
+    ) {
+        self.backward_to_inputs_from(params, tape, dy, grad, 0, dx)
+    }
+
+    /// [`backward`](Self::backward) with `dx` only the input gradient's columns `from..`
+    /// (`batch x (n_in - from)`): SAC's actor needs dQ/da, not dQ/ds, and the state's columns
+    /// were most of the first layer's input gradient.
+    pub fn backward_to_inputs_from(
+        &self,
+        params: &[f32],
+        tape: &mut Tape,
+        dy: &[f32],
         mut grad: Option<&mut [f32]>,
+        from: usize,
         dx: Option<&mut [f32]>,
     ) {
         let batch = tape.batch;
@@ -359,7 +371,18 @@ impl Mlp {
         if let Some(g) = grad.as_deref() {
             assert_eq!(g.len(), self.n_params, "gradient vector of another network");
         }
-        let want_dx = dx.is_some();
+        if let Some(d) = dx.as_deref() {
+            assert!(
+                from < self.n_in(),
+                "input columns from {from} of {}",
+                self.n_in()
+            );
+            assert_eq!(
+                d.len(),
+                batch * (self.n_in() - from),
+                "input gradient of another shape"
+            );
+        }
         tape.delta.clear();
         tape.delta.extend_from_slice(dy);
         for (l, s) in self.slots.iter().enumerate().rev() {
@@ -368,8 +391,13 @@ impl Mlp {
                 let (dw, rest) = g[s.w..s.b + s.n_out].split_at_mut(s.n_in * s.n_out);
                 (dw, rest)
             });
-            if l == 0 && !want_dx {
+            if l == 0 {
                 linear_backward(w, &tape.inputs[0], &tape.delta, batch, s.n_out, dw_db, None);
+                if let Some(dx) = dx {
+                    // W's rows are its inputs: rows `from..` give those columns of `dy W^T`.
+                    let w_from = &w[from * s.n_out..];
+                    linear_backward(w_from, &[], &tape.delta, batch, s.n_out, None, Some(dx));
+                }
                 break;
             }
             tape.delta_prev.resize(batch * s.n_in, 0.0);
@@ -400,9 +428,6 @@ impl Mlp {
                 }
             }
             std::mem::swap(&mut tape.delta, &mut tape.delta_prev);
-        }
-        if let Some(dx) = dx {
-            dx.copy_from_slice(&tape.delta);
         }
     }
 

@@ -36,6 +36,43 @@ pub struct UpdateStats {
     pub entropy: Option<f64>,
 }
 
+/// The parts of an [`Sac::update`], in their order, as [`Sac::update_marked`] marks their ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// The minibatch drawn from the replay buffer.
+    Sample,
+    /// The soft targets y: the policy on the next states, the target critics.
+    Target,
+    /// Both critics on the minibatch, and their losses' output gradients.
+    CriticForward,
+    /// The critics' parameter gradients.
+    CriticBackward,
+    /// Adam on both critics.
+    CriticAdam,
+    /// The policy on the states and both critics on its actions (when the actor updates).
+    ActorForward,
+    /// dQ/da through the critics, the squashed Gaussian and the policy's gradient.
+    ActorBackward,
+    /// Adam on the policy and the temperature's step.
+    ActorAdam,
+    /// The target critics' Polyak average and the finiteness check.
+    Polyak,
+}
+
+impl Phase {
+    pub const ALL: [Phase; 9] = [
+        Phase::Sample,
+        Phase::Target,
+        Phase::CriticForward,
+        Phase::CriticBackward,
+        Phase::CriticAdam,
+        Phase::ActorForward,
+        Phase::ActorBackward,
+        Phase::ActorAdam,
+        Phase::Polyak,
+    ];
+}
+
 /// Buffers reused by every update (not state: never saved).
 #[derive(Clone, Debug, Default)]
 struct Work {
@@ -49,7 +86,7 @@ struct Work {
     log_pi: Vec<f32>,
     q: [Vec<f32>; 2],
     dq: [Vec<f32>; 2],
-    dsa: [Vec<f32>; 2],
+    dq_da: [Vec<f32>; 2],
     d_a: Vec<f32>,
     d_log_pi: Vec<f32>,
     d_out: Vec<f32>,
@@ -379,6 +416,12 @@ impl Sac {
     /// One gradient update (Alg. 1's gradient step): the twin critics on a minibatch, then every
     /// `actor_every` critic updates the policy and the temperature, then the target critics.
     pub fn update(&mut self) -> Result<UpdateStats> {
+        self.update_marked(|_| {})
+    }
+
+    /// [`update`](Self::update), calling `mark(phase)` as each [`Phase`] ends: a profiler's hook
+    /// (`update` passes a closure that does nothing, which compiles away).
+    pub fn update_marked(&mut self, mut mark: impl FnMut(Phase)) -> Result<UpdateStats> {
         if !self.can_update() {
             return Err(Error::Usage(format!(
                 "SAC update before learning_starts = {} transitions were observed ({} so far): observe more first, or check can_update()",
@@ -390,9 +433,14 @@ impl Sac {
         let batch = self.settings.batch_size;
         self.buffer
             .sample(&mut self.update_rng, batch, &mut self.work.mb);
+        mark(Phase::Sample);
         // Alg. 1: theta_i <- theta_i - lambda_Q grad J_Q(theta_i), i in {1, 2}.
         self.soft_targets(alpha);
-        let (critic_loss, mean_q) = self.critic_gradients();
+        mark(Phase::Target);
+        let (critic_loss, mean_q) = self.critic_forward();
+        mark(Phase::CriticForward);
+        self.critic_backward();
+        mark(Phase::CriticBackward);
         for i in 0..2 {
             self.adam_theta[i].step(
                 &mut self.theta[i],
@@ -400,10 +448,14 @@ impl Sac {
                 self.settings.critic_lr,
             );
         }
+        mark(Phase::CriticAdam);
         let (mut actor_loss, mut entropy) = (None, None);
         if (self.updates + 1).is_multiple_of(self.settings.actor_every as u64) {
             // Alg. 1: phi <- phi - lambda_pi grad J_pi(phi).
-            let (loss, mean_log_pi) = self.actor_gradients(alpha);
+            let (loss, mean_log_pi) = self.actor_forward(alpha);
+            mark(Phase::ActorForward);
+            self.actor_backward(alpha);
+            mark(Phase::ActorBackward);
             self.adam_phi
                 .step(&mut self.phi, &self.work.pi_grad, self.settings.actor_lr);
             // Alg. 1: alpha <- alpha - lambda grad J(alpha), J(alpha) = E[-alpha (log pi + H_bar)]
@@ -412,6 +464,7 @@ impl Sac {
             let log_alpha = std::slice::from_mut(&mut self.log_alpha);
             self.adam_alpha
                 .step(log_alpha, &[grad], self.settings.alpha_lr);
+            mark(Phase::ActorAdam);
             actor_loss = Some(loss as f64);
             entropy = Some(-mean_log_pi as f64);
         }
@@ -425,6 +478,7 @@ impl Sac {
         }
         self.updates += 1;
         self.check_finite(critic_loss, actor_loss)?;
+        mark(Phase::Polyak);
         Ok(UpdateStats {
             critic_loss,
             mean_q,
@@ -464,8 +518,16 @@ impl Sac {
     }
 
     /// `J_Q` and its gradient for each critic into `work.q_grad` (the targets y held fixed);
-    /// returns `J_Q` and the mean Q.
+    /// returns `J_Q` and the mean Q. (The tests' entry; `update` marks the two halves apart.)
+    #[cfg(test)]
     fn critic_gradients(&mut self) -> (f64, f64) {
+        let loss_and_mean_q = self.critic_forward();
+        self.critic_backward();
+        loss_and_mean_q
+    }
+
+    /// Both critics on the minibatch, and `dJ_Q/dQ_i` into `work.dq`; returns `J_Q` and the mean Q.
+    fn critic_forward(&mut self) -> (f64, f64) {
         let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
         let b = w.mb.len;
         concat_rows(&w.mb.obs, od, &w.mb.act, ad, &mut w.sa);
@@ -483,19 +545,36 @@ impl Sac {
                 sum_q += *qk as f64 / 2.0;
                 w.dq[i].push(e / b as f32);
             }
+        }
+        (loss, sum_q / b as f64)
+    }
+
+    /// The critics' gradients into `work.q_grad`, after [`critic_forward`](Self::critic_forward).
+    fn critic_backward(&mut self) {
+        let w = &mut self.work;
+        for i in 0..2 {
             w.q_grad[i].resize(self.critic.n_params(), 0.0);
             let grad = Some(&mut w.q_grad[i][..]);
             self.critic
                 .backward(&self.theta[i], &mut w.q_tape[i], &w.dq[i], grad, None);
         }
-        (loss, sum_q / b as f64)
     }
 
     /// `J_pi(phi) = mean(alpha log pi(a|s) - min_i Q_i(s, a))`, `a = tanh(mu + sigma eps)` (the
     /// policy objective reparameterised, with the twin minimum), and its gradient into
-    /// `work.pi_grad`, through the critics' dQ/da; returns `J_pi` and the mean log pi.
+    /// `work.pi_grad`, through the critics' dQ/da; returns `J_pi` and the mean log pi. (The tests'
+    /// entry; `update` marks the two halves apart.)
+    #[cfg(test)]
     fn actor_gradients(&mut self, alpha: f32) -> (f32, f32) {
-        let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
+        let loss_and_mean_log_pi = self.actor_forward(alpha);
+        self.actor_backward(alpha);
+        loss_and_mean_log_pi
+    }
+
+    /// `a ~ pi(.|s)`, both critics on it and `dJ_pi/dQ_i` into `work.dq`; returns `J_pi` and the
+    /// mean log pi.
+    fn actor_forward(&mut self, alpha: f32) -> (f32, f32) {
+        let (ad, w) = (self.act_dim, &mut self.work);
         let b = w.mb.len;
         w.sample_policy(&self.actor, &self.phi, &mut self.update_rng, false, ad);
         w.critic_values(&self.critic, &self.theta, &mut self.dropout_rng);
@@ -512,20 +591,25 @@ impl Sac {
             w.dq[0].push(if first { -1.0 / b as f32 } else { 0.0 });
             w.dq[1].push(if first { 0.0 } else { -1.0 / b as f32 });
         }
+        (loss, sum_log_pi / b as f32)
+    }
+
+    /// `grad J_pi(phi)` into `work.pi_grad` through the critics' dQ/da, after
+    /// [`actor_forward`](Self::actor_forward).
+    fn actor_backward(&mut self, alpha: f32) {
+        let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
+        let b = w.mb.len;
+        // dQ_i/da: the critics' input gradients in the action's columns only.
         for i in 0..2 {
-            w.dsa[i].resize(b * (od + ad), 0.0);
-            let dx = Some(&mut w.dsa[i][..]);
+            w.dq_da[i].resize(b * ad, 0.0);
+            let dx = Some(&mut w.dq_da[i][..]);
+            let (theta, tape) = (&self.theta[i], &mut w.q_tape[i]);
             self.critic
-                .backward(&self.theta[i], &mut w.q_tape[i], &w.dq[i], None, dx);
+                .backward_to_inputs_from(theta, tape, &w.dq[i], None, od, dx);
         }
         w.d_a.clear();
-        for (r1, r2) in w.dsa[0]
-            .chunks_exact(od + ad)
-            .zip(w.dsa[1].chunks_exact(od + ad))
-        {
-            w.d_a
-                .extend(r1[od..].iter().zip(&r2[od..]).map(|(x, y)| x + y));
-        }
+        w.d_a
+            .extend(w.dq_da[0].iter().zip(&w.dq_da[1]).map(|(x, y)| x + y));
         w.d_log_pi.clear();
         w.d_log_pi.resize(b, alpha / b as f32);
         w.d_out.resize(b * 2 * ad, 0.0);
@@ -535,7 +619,6 @@ impl Sac {
         let grad = Some(&mut w.pi_grad[..]);
         self.actor
             .backward(&self.phi, &mut w.pi_tape, &w.d_out, grad, None);
-        (loss, sum_log_pi / b as f32)
     }
 
     fn check_finite(&self, critic_loss: f64, actor_loss: Option<f64>) -> Result<()> {
@@ -756,6 +839,164 @@ mod tests {
             mb.terminal.contains(&1.0),
             "the minibatch has a terminal state"
         );
+    }
+
+    /// A forward pass in f64 of one input row through an MLP without LayerNorm or dropout, read
+    /// from the flat layout [`Mlp`] documents (per layer `W`, `n_in x n_out` input-major, then `b`;
+    /// ReLU after each hidden layer).
+    fn mlp_f64(params: &[f32], sizes: &[usize], x: &[f64]) -> Vec<f64> {
+        let (mut h, mut at) = (x.to_vec(), 0);
+        for (l, pair) in sizes.windows(2).enumerate() {
+            let (n_in, n_out) = (pair[0], pair[1]);
+            let (w, b) = (&params[at..], &params[at + n_in * n_out..][..n_out]);
+            at += n_in * n_out + n_out;
+            let mut y: Vec<f64> = b.iter().map(|&v| v as f64).collect();
+            for (i, hi) in h.iter().enumerate() {
+                for (j, yj) in y.iter_mut().enumerate() {
+                    *yj += hi * w[i * n_out + j] as f64;
+                }
+            }
+            if l + 2 < sizes.len() {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            h = y;
+        }
+        assert_eq!(at, params.len(), "sizes of another network");
+        h
+    }
+
+    /// `a = tanh(mu + sigma eps)` and `log pi(a|s) = sum log N(u; mu, sigma) - log(1 - tanh(u)^2)`
+    /// in f64 from an actor's output row `[mu | log sigma]` (log sigma clamped to [-20, 2]).
+    fn squashed_f64(out: &[f64], eps: &[f32]) -> (Vec<f64>, f64) {
+        let ad = eps.len();
+        let (mut a, mut log_pi) = (Vec::new(), 0.0);
+        for i in 0..ad {
+            let (ls, e) = (out[ad + i].clamp(-20.0, 2.0), eps[i] as f64);
+            let u = out[i] + ls.exp() * e;
+            a.push(u.tanh());
+            let log_normal = -0.5 * e * e - ls - 0.5 * std::f64::consts::TAU.ln();
+            log_pi += log_normal - (1.0 - u.tanh().powi(2)).ln();
+        }
+        (a, log_pi)
+    }
+
+    #[test]
+    fn updates_match_an_f64_reference_of_the_soft_targets_and_the_temperature_steps() {
+        // 3-d states, 2-d actions; actor 3-8-4, critics 5-8-6-1, a minibatch of 32.
+        let (actor, critic) = ([3, 8, 4], [5, 8, 6, 1]);
+        let b = 32;
+        let settings = SacSettings {
+            batch_size: b,
+            learning_starts: 20,
+            alpha_lr: 0.01,
+            ..tiny()
+        };
+        let (gamma, h_bar) = (settings.gamma, -2.0);
+        // 19 random steps (one terminal), then a terminal one: the first update is due.
+        let mut sac = run(Sac::new(3, 2, settings, 12).unwrap(), 19, 3);
+        sac.observe(&[0.3, -0.1, 0.2], &[0.5, -0.5], 1.5, &[1.0; 3], true, false)
+            .unwrap();
+        // Twin 2 near twin 1 (critics and targets), so that each is the smaller on some rows.
+        let mut noise = Rng::new(0, 1);
+        for theta in [&mut sac.theta, &mut sac.theta_bar] {
+            theta[1] = theta[0]
+                .iter()
+                .map(|x| x + 0.05 * noise.normal() as f32)
+                .collect();
+        }
+        // Adam on log alpha in f64 (Kingma and Ba's Algorithm 1), from log alpha = ln 1 = 0.
+        let (b1, b2, lr) = (0.9f64, 0.999f64, 0.01f64);
+        let (mut m, mut v, mut log_alpha) = (0.0, 0.0, 0.0);
+        for t in 1..=3 {
+            let before = sac.clone();
+            let stats = sac.update().unwrap();
+            let mb = &sac.work.mb;
+            // The update's draws, in order: the minibatch, eps for a' ~ pi(.|s'), eps for the
+            // actor's a ~ pi(.|s).
+            let mut draws = before.update_rng.clone();
+            before
+                .buffer
+                .sample(&mut draws, b, &mut Minibatch::default());
+            let mut eps = || -> Vec<f32> { (0..2 * b).map(|_| draws.normal() as f32).collect() };
+            let (eps_next, eps_now) = (eps(), eps());
+            let alpha = (before.log_alpha as f64).exp();
+            let (mut terminal_rows, mut rows_of_each_twin) = (0, [0, 0]);
+            let (mut drop_terminal_err, mut max_twin_err) = (0.0f64, 0.0f64);
+            for k in 0..b {
+                // y = r + gamma (1 - d) (min(Q_bar_1, Q_bar_2)(s', a') - alpha log pi(a'|s')).
+                let s_next: Vec<f64> = mb.next_obs[3 * k..3 * k + 3]
+                    .iter()
+                    .map(|&x| x as f64)
+                    .collect();
+                let out = mlp_f64(&before.phi, &actor, &s_next);
+                let (a_next, log_pi) = squashed_f64(&out, &eps_next[2 * k..2 * k + 2]);
+                let sa: Vec<f64> = s_next.iter().chain(&a_next).copied().collect();
+                let q = [0, 1].map(|i| mlp_f64(&before.theta_bar[i], &critic, &sa)[0]);
+                let (r, d) = (mb.reward[k] as f64, mb.terminal[k] as f64);
+                let soft = |q_next: f64| q_next - alpha * log_pi;
+                let want = r + gamma * (1.0 - d) * soft(q[0].min(q[1]));
+                let got = sac.work.y[k] as f64;
+                assert!(
+                    (got - want).abs() < 1e-4 * (1.0 + want.abs()),
+                    "update {t}, row {k}: y {got} vs {want}"
+                );
+                // What the test would see if the formula lost its (1 - d) or its twin minimum.
+                terminal_rows += d as usize;
+                rows_of_each_twin[(q[1] < q[0]) as usize] += 1;
+                drop_terminal_err =
+                    drop_terminal_err.max((r + gamma * soft(q[0].min(q[1])) - want).abs());
+                max_twin_err =
+                    max_twin_err.max((r + gamma * (1.0 - d) * soft(q[0].max(q[1])) - want).abs());
+            }
+            assert!(
+                terminal_rows > 0 && rows_of_each_twin[0] > 0 && rows_of_each_twin[1] > 0,
+                "update {t}: {terminal_rows} terminal rows, {rows_of_each_twin:?} rows where each twin is the smaller"
+            );
+            assert!(
+                drop_terminal_err > 1e-2 && max_twin_err > 1e-2,
+                "{drop_terminal_err} {max_twin_err}"
+            );
+
+            // The actor's step: log pi on the states with the second draw, J_pi against the
+            // critics as they are after their own step.
+            let (mut sum_log_pi, mut j_pi) = (0.0, 0.0);
+            for k in 0..b {
+                let s: Vec<f64> = mb.obs[3 * k..3 * k + 3].iter().map(|&x| x as f64).collect();
+                let (a, log_pi) = squashed_f64(
+                    &mlp_f64(&before.phi, &actor, &s),
+                    &eps_now[2 * k..2 * k + 2],
+                );
+                let sa: Vec<f64> = s.iter().chain(&a).copied().collect();
+                let q = [0, 1].map(|i| mlp_f64(&sac.theta[i], &critic, &sa)[0]);
+                sum_log_pi += log_pi;
+                j_pi += (alpha * log_pi - q[0].min(q[1])) / b as f64;
+            }
+            let mean_log_pi = sum_log_pi / b as f64;
+            let entropy = stats.entropy.unwrap();
+            assert!(
+                (entropy + mean_log_pi).abs() < 1e-4 * (1.0 + mean_log_pi.abs()),
+                "entropy {entropy} vs {}",
+                -mean_log_pi
+            );
+            let loss = stats.actor_loss.unwrap();
+            assert!(
+                (loss - j_pi).abs() < 1e-4 * (1.0 + j_pi.abs()),
+                "J_pi {loss} vs {j_pi}"
+            );
+            // The temperature: J(alpha) = E[-alpha (log pi + H_bar)] in log alpha, so its
+            // gradient is -(mean log pi + H_bar); Adam's step t on it.
+            let g = -(mean_log_pi + h_bar);
+            m = b1 * m + (1.0 - b1) * g;
+            v = b2 * v + (1.0 - b2) * g * g;
+            let m_hat = m / (1.0 - b1.powi(t));
+            log_alpha -= lr * m_hat / ((v / (1.0 - b2.powi(t))).sqrt() + 1e-8);
+            let got = sac.log_alpha as f64;
+            assert!(
+                (got - log_alpha).abs() < 1e-6,
+                "update {t}: log alpha {got} vs {log_alpha}"
+            );
+            assert!((stats.alpha - log_alpha.exp()).abs() < 1e-6);
+        }
     }
 
     #[test]
