@@ -83,8 +83,11 @@ def test_ctrl_c_during_start_up_exits_130_quietly(monkeypatch, tmp_path: Path, c
 
 def test_sigint_before_training_starts_exits_130_without_a_traceback(tmp_path: Path) -> None:
     # The signal arrives while the command sets up (the environment is slow to make here).
+    # Python's own Ctrl-C handler first: a shell that starts the tests in the background
+    # leaves SIGINT ignored, and the child would inherit that.
     code = (
         "import os, signal, sys, time\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "from felis import cli\n"
         "real = cli.make_env\n"
         "def slow(config):\n"
