@@ -252,7 +252,10 @@ mod tests {
         // critic, constant steps) with `Simd::baseline()`: `fixture_agent(name)` driven over
         // steps 0..300 gave <name>-format2-300.ckpt, and on over 300..600
         // <name>-format2-600.ckpt. This build, resuming the first, must end where that build
-        // ended: the default learners are bit for bit what they were.
+        // ended: the default learners are bit for bit what they were. The files were written
+        // on x86-64; elsewhere libm and the portable kernels round differently, so there the
+        // test checks that they load, resume and learn, not that both runs end alike.
+        let same_bits = cfg!(target_arch = "x86_64");
         for algorithm in Algorithm::all() {
             let name = algorithm.name();
             let (at_300, at_600) = (format2_fixture(name, 300), format2_fixture(name, 600));
@@ -265,9 +268,12 @@ mod tests {
             drive(&mut resumed, 300, 600);
             let mut then = Agent::from_bytes(&at_600, Simd::baseline()).unwrap();
             assert_eq!((then.steps, then.trials), (600, resumed.trials), "{name}");
-            assert_eq!(learned(&resumed), learned(&then), "{name}");
             let start = Agent::from_bytes(&at_300, Simd::baseline()).unwrap();
-            assert_ne!(learned(&start), learned(&then), "{name} learned");
+            assert_ne!(learned(&start), learned(&resumed), "{name} learned");
+            if !same_bits {
+                continue;
+            }
+            assert_eq!(learned(&resumed), learned(&then), "{name}");
             // The rest (database, random streams, optimiser state) shows in how both go on; the
             // bytes differ only by what format 3 added (a format-2 file counts no replays).
             let (a, b) = (drive(&mut resumed, 600, 700), drive(&mut then, 600, 700));
