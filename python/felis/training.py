@@ -398,6 +398,25 @@ class _Session:
 _Callback = Callable[[Trial], "bool | None"]
 
 
+def _session_options(
+    on_trial_end: _Callback | None,
+    on_checkpoint: Callable[[Path], None] | None,
+    checkpoint_at: Collection[int],
+    progress: str,
+    tensorboard: bool | str,
+    handle_signals: bool,
+) -> dict[str, Any]:
+    # How a session reports and stops: one set for train and resume, felis's or SB3's loop.
+    return dict(
+        on_trial_end=on_trial_end,
+        on_checkpoint=on_checkpoint,
+        checkpoint_at=checkpoint_at,
+        progress=progress,
+        tensorboard=tensorboard,
+        handle_signals=handle_signals,
+    )
+
+
 def train(
     config: Config | None = None,
     *,
@@ -442,13 +461,8 @@ def train(
     """
     config = (config or Config()).replace(**fields) if fields else (config or Config())
     config.validate()
-    options: dict[str, Any] = dict(
-        on_trial_end=on_trial_end,
-        on_checkpoint=on_checkpoint,
-        checkpoint_at=checkpoint_at,
-        progress=progress,
-        tensorboard=tensorboard,
-        handle_signals=handle_signals,
+    options = _session_options(
+        on_trial_end, on_checkpoint, checkpoint_at, progress, tensorboard, handle_signals
     )
     if is_baseline(config.algorithm):  # SB3's learners (felis.baselines), in SB3's loop
         return TrainResult(**train_baseline(config, run_dir=run_dir, force=force, **options))
@@ -492,19 +506,12 @@ def resume(
     if robot_hours is not None or steps is not None:
         config = config.replace(robot_hours=robot_hours, steps=steps).validate()
     # How the session reports and stops: the same whether it continues or starts over.
-    session_options: dict[str, Any] = dict(
-        on_trial_end=on_trial_end,
-        on_checkpoint=on_checkpoint,
-        checkpoint_at=checkpoint_at,
-        progress=progress,
-        tensorboard=tensorboard,
-        handle_signals=handle_signals,
-        clock=clock,
+    session_options = _session_options(
+        on_trial_end, on_checkpoint, checkpoint_at, progress, tensorboard, handle_signals
     )
     if is_baseline(config.algorithm):
         if clock is not None:
             raise ConfigError(f"{config.algorithm} runs in SB3's own loop: give no clock")
-        del session_options["clock"]
         new_budget = robot_hours is not None or steps is not None
         return TrainResult(
             **resume_baseline(folder, config, new_budget=new_budget, **session_options)
@@ -512,11 +519,13 @@ def resume(
     if not folder.checkpoints().paths():
         # Stopped before its first checkpoint: nothing to lose, so the run starts over.
         warn_starting_over(folder.path, stacklevel=2)
-        return train(config, run_dir=folder.path, force=True, **session_options)
+        return train(config, run_dir=folder.path, force=True, clock=clock, **session_options)
     env = make_env(config)
     latest, agent, meta = folder.load_checkpoint(config, kernels=config.kernels)
     check_fits_env(latest, agent, config.env, env)
-    session = _Session(config, env, agent, folder, resume_meta=meta, **session_options)
+    session = _Session(
+        config, env, agent, folder, resume_meta=meta, clock=clock, **session_options
+    )
     # Only once the run folder has passed every check (trials.csv too): the new budget.
     if robot_hours is not None or steps is not None:
         text = folder.config_path.read_text(encoding="utf-8")

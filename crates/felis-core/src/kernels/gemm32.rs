@@ -170,14 +170,11 @@ fn gemm_rows<M: MulAdd, const TA: bool>(
     TAIL.set(tail);
 }
 
+/// The one body of both public products: checks the operands, then computes from `start`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn gemm_start<M: MulAdd>(
-    m: usize,
-    k: usize,
-    n: usize,
-    a: &[f32],
-    a_transposed: bool,
+    (m, k, n): (usize, usize, usize),
+    (a, a_transposed): (&[f32], bool),
     b: &[f32],
     start: Start,
     c: &mut [f32],
@@ -213,7 +210,7 @@ fn gemm_f32_generic<M: MulAdd>(
     c: &mut [f32],
 ) {
     let start = if accumulate { Start::C } else { Start::Zero };
-    gemm_start::<M>(m, k, n, a, a_transposed, b, start, c)
+    gemm_start::<M>((m, k, n), (a, a_transposed), b, start, c)
 }
 
 #[inline(always)]
@@ -227,7 +224,7 @@ fn gemm_f32_from_row_generic<M: MulAdd>(
     row: &[f32],
     c: &mut [f32],
 ) {
-    gemm_start::<M>(m, k, n, a, false, b, Start::Row(row), c)
+    gemm_start::<M>((m, k, n), (a, false), b, Start::Row(row), c)
 }
 
 dispatched! {
