@@ -523,9 +523,7 @@ def resume(
     env = make_env(config)
     latest, agent, meta = folder.load_checkpoint(config, kernels=config.kernels)
     check_fits_env(latest, agent, config.env, env)
-    session = _Session(
-        config, env, agent, folder, resume_meta=meta, clock=clock, **session_options
-    )
+    session = _Session(config, env, agent, folder, resume_meta=meta, clock=clock, **session_options)
     # Only once the run folder has passed every check (trials.csv too): the new budget.
     if robot_hours is not None or steps is not None:
         text = folder.config_path.read_text(encoding="utf-8")
