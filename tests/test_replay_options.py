@@ -73,6 +73,23 @@ def test_a_halflife_longer_than_any_run_is_the_constant_step_learner(
     assert not np.array_equal(learned(short), learned(constant))
 
 
+@pytest.mark.parametrize("algorithm", REPLAYING)
+def test_a_late_decay_start_is_the_constant_step_learner_until_it_starts(
+    algorithm: AlgorithmName,
+) -> None:
+    # With n0 beyond every replay of the run the decrease never starts: the paper's steps,
+    # bit for bit. With n0 inside the run the steps after it shrink and the run differs.
+    constant = agent(algorithm)
+    never = agent(algorithm, step_halflife=100.0, step_decay_start=1e12)
+    inside = agent(algorithm, step_halflife=100.0, step_decay_start=200.0)
+    from_start = agent(algorithm, step_halflife=100.0)
+    for a in (constant, never, inside, from_start):
+        train(a, 300)
+    np.testing.assert_array_equal(learned(never), learned(constant))
+    assert not np.array_equal(learned(inside), learned(constant))
+    assert not np.array_equal(learned(inside), learned(from_start))
+
+
 @pytest.mark.parametrize("algorithm", ["replaying-bac", "replaying-qac"])
 def test_a_target_critic_changes_the_run_and_tau_1_is_the_paper(
     algorithm: AlgorithmName,

@@ -44,6 +44,7 @@ SettingName = Literal[
     "c1",
     "b",
     "step_halflife",
+    "step_decay_start",
     "target_tau",
     "actor_replay_share",
     "hidden_layers",

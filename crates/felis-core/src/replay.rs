@@ -22,6 +22,8 @@ pub struct ReplaySettings {
     pub beta_theta: f64,
     /// H: the step sizes' half-life in replays [ours] (0: constant)
     pub step_halflife: f64,
+    /// n0: replays at the constant step before the decrease begins [ours] (0: from the first)
+    pub step_decay_start: f64,
     /// the share of replays that also step the actor [ours] (1: all, the paper)
     pub actor_share: f64,
 }
@@ -34,20 +36,22 @@ impl ReplaySettings {
             b: settings.value("b"),
             beta_theta: settings.value("beta_theta"),
             step_halflife: settings.value("step_halflife"),
+            step_decay_start: settings.value("step_decay_start"),
             // OLPOMDP, without a critic, steps the actor on every replay
             actor_share: settings.get("actor_replay_share").unwrap_or(1.0),
         }
     }
 
-    /// The factor H / (H + n) of both step sizes after `n` replays [ours]: a harmonic decrease
+    /// The factor H / (H + max(0, n - n0)) of both step sizes after `n` replays [ours]: the
+    /// paper's constant steps for the first n0 replays (the take-off), then a harmonic decrease
     /// (steps summing to infinity, their squares to a finite value, as stochastic approximation
-    /// asks), 1 at every n where H = 0 (the paper's constant steps).
+    /// asks); 1 at every n where H = 0 (the paper's constant steps).
     pub fn step_factor(&self, n: u64) -> f64 {
         let h = self.step_halflife;
         if h == 0.0 {
             1.0
         } else {
-            h / (h + n as f64)
+            h / (h + (n as f64 - self.step_decay_start).max(0.0))
         }
     }
 
@@ -921,6 +925,7 @@ mod tests {
                 b: 1e6,
                 beta_theta: 0.0,
                 step_halflife: 0.0,
+                step_decay_start: 0.0,
                 actor_share: 1.0,
             },
         }
@@ -1155,6 +1160,7 @@ mod tests {
             b: 0.95f64.exp(), // products above e^0.95 are capped
             beta_theta: 0.0,
             step_halflife: 0.0,
+            step_decay_start: 0.0,
             actor_share: 1.0,
         };
         (ReplayEngine::new(db), actor, policy, settings)
@@ -1342,6 +1348,10 @@ mod tests {
         s.step_halflife = 100.0;
         let factors: Vec<f64> = [0, 100, 300, 900].map(|n| s.step_factor(n)).into();
         assert_eq!(factors, [1.0, 0.5, 0.25, 0.1]);
+        // With n0 the first n0 replays keep the constant step; the decrease is then shifted.
+        s.step_decay_start = 1000.0;
+        let factors: Vec<f64> = [0, 999, 1000, 1100, 1300].map(|n| s.step_factor(n)).into();
+        assert_eq!(factors, [1.0, 1.0, 1.0, 0.5, 0.25]);
     }
 
     fn steps_shrink_as_h_over_h_plus_n<E: Estimator>(algorithm: &str) {

@@ -282,6 +282,15 @@ pub static TABLE: &[Setting] = &[
         absent: " (a setting of the replay engine of replaying-bac, olpomdp and replaying-qac)",
     },
     Setting {
+        name: "step_decay_start",
+        symbol: "n0",
+        doc: "replays at the constant step sizes before step_halflife's decrease begins: beta H / (H + max(0, n - n0)) (0: from the first replay)",
+        kind: Kind::Real,
+        range: at_least(0.0, "a finite number >= 0 (0: the decrease starts at once)"),
+        defaults: &[(RBAC, 0.0), (OLPOMDP, 0.0), (RQAC, 0.0)],
+        absent: " (a setting of the replay engine of replaying-bac, olpomdp and replaying-qac)",
+    },
+    Setting {
         name: "target_tau",
         symbol: "tau",
         doc: "the replayed sums bootstrap from a target critic, target <- (1 - tau) target + tau critic once per step (1: the critic itself, as in the paper)",
@@ -594,6 +603,7 @@ mod tests {
             ("beta_v", f64::INFINITY),
             ("step_halflife", -1.0),
             ("step_halflife", f64::INFINITY),
+            ("step_decay_start", -1.0),
             ("target_tau", 0.0),
             ("target_tau", 1.5),
             ("actor_replay_share", 0.0),
