@@ -1,7 +1,7 @@
-"""The SB3 baselines (``sb3-sac``, ``sb3-td3``, ``sb3-ppo``) as felis runs: their settings are
-checked without torch, felis's core never imports torch, and (with the ``baselines`` extra) a
-short run writes a run folder that resumes and that evaluate, render, plot and the paper's
-analysis read."""
+"""The baselines (SB3's ``sb3-sac``, ``sb3-td3``, ``sb3-ppo``; SBX's ``sbx-sac``) as felis runs:
+their settings are checked without torch or JAX, felis's core never imports them, and (with the
+``baselines`` extra, and ``sbx`` for SBX's) a short run writes a run folder that resumes and
+that evaluate, render, plot and the paper's analysis read."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import pytest
 
 import felis
 from felis import cli
-from felis.baselines.settings import defaults
+from felis.baselines.settings import FIXED, defaults
 from felis.baselines.store import Sb3Store, read_sb3_checkpoint
 from felis.config import Config, ConfigError, load_config
 from felis.errors import FelisError
@@ -28,6 +28,17 @@ HAVE_SB3 = importlib.util.find_spec("stable_baselines3") is not None
 needs_sb3 = pytest.mark.skipif(
     not HAVE_SB3, reason="stable-baselines3 is not installed (pip install 'felis[baselines]')"
 )
+HAVE_SBX = HAVE_SB3 and all(importlib.util.find_spec(m) is not None for m in ("sbx", "jax"))
+needs_sbx = pytest.mark.skipif(
+    not HAVE_SBX, reason="sbx-rl and JAX are not installed (pip install 'felis[sbx]')"
+)
+#: The two SACs, each where its library is installed.
+SACS = [pytest.param("sb3-sac", marks=needs_sb3), pytest.param("sbx-sac", marks=needs_sbx)]
+#: The library versions each writes to config.toml.
+LIBRARY_VERSIONS = {
+    "sb3-sac": ("torch", "stable_baselines3"),
+    "sbx-sac": ("torch", "stable_baselines3", "sbx", "jax", "jaxlib", "flax", "optax"),
+}
 
 # Pendulum-v1: 200 steps (10 robot seconds) a trial; small networks' worth of updates.
 SMALL: dict[str, float] = dict(learning_starts=100, batch_size=32, buffer_size=5000)
@@ -36,18 +47,19 @@ SMALL: dict[str, float] = dict(learning_starts=100, batch_size=32, buffer_size=5
 def test_importing_felis_and_its_commands_imports_no_torch() -> None:
     code = (
         "import sys, felis, felis.cli, felis.baselines.training, felis.baselines.policy; "
-        "felis.cli.build_parser(); "
-        "print(sorted(m for m in ('torch', 'stable_baselines3', 'jax') if m in sys.modules))"
+        "import felis.baselines.libraries; felis.cli.build_parser(); "
+        "print(sorted(m for m in ('torch', 'stable_baselines3', 'jax', 'sbx', 'flax') "
+        "if m in sys.modules))"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
 
 
-def _without_sb3(argv: list[str]) -> subprocess.CompletedProcess[str]:
-    """`felis ARGV` with stable_baselines3 made unimportable, as on a core install."""
+def _without_sb3(argv: list[str], module: str = "stable_baselines3") -> Any:
+    """`felis ARGV` with `module` made unimportable, as on a core install."""
     code = (
-        "import sys; sys.modules['stable_baselines3'] = None; from felis.cli import main; "
+        f"import sys; sys.modules[{module!r}] = None; from felis.cli import main; "
         f"sys.exit(main({argv!r}))"
     )
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -67,6 +79,20 @@ def test_without_the_extra_a_baseline_is_a_one_line_error(tmp_path: Path) -> Non
     assert not (tmp_path / "run").exists()
 
 
+def test_without_jax_sbx_sac_is_a_one_line_error(tmp_path: Path) -> None:
+    run = str(tmp_path / "run")
+    done = _without_sb3(
+        ["train", "--algorithm", "sbx-sac", "--env", "Pendulum-v1", "--steps", "10"]
+        + ["--run-dir", run, "--progress", "none"],
+        module="jax",
+    )
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().splitlines() == [
+        "felis: error: the SBX baselines need sbx-rl and JAX: pip install 'felis[sbx]'"
+    ]
+    assert not (tmp_path / "run").exists()
+
+
 def test_baseline_settings_are_checked_against_their_own_table() -> None:
     Config(algorithm="sb3-td3", settings={"policy_delay": 3, "gamma": 0.98}).validate()
     with pytest.raises(ConfigError, match="sb3-sac has no setting 'c0'"):
@@ -77,6 +103,14 @@ def test_baseline_settings_are_checked_against_their_own_table() -> None:
         Config(algorithm="sb3-sac", settings={"batch_size": 0}).validate()
     with pytest.raises(ConfigError, match=r"gamma of sb3-sac must be in \(0, 1\]"):
         Config(algorithm="sb3-sac", settings={"gamma": 1.5}).validate()
+    # SBX's SAC: JAX's threads, not torch's; SB3's SAC the other way round
+    Config(algorithm="sbx-sac", settings={"gradient_steps": 4, "jax_threads": 2}).validate()
+    with pytest.raises(ConfigError, match="sbx-sac has no setting 'torch_threads'"):
+        Config(algorithm="sbx-sac", settings={"torch_threads": 1}).validate()
+    with pytest.raises(ConfigError, match="sb3-sac has no setting 'jax_threads'"):
+        Config(algorithm="sb3-sac", settings={"jax_threads": 1}).validate()
+    with pytest.raises(ConfigError, match="jax_threads of sbx-sac must be a whole number >= 1"):
+        Config(algorithm="sbx-sac", settings={"jax_threads": 0}).validate()
     # felis's learners do not take the baselines' settings.
     with pytest.raises(ConfigError, match="unknown setting 'learning_rate'"):
         Config(algorithm="sac", settings={"learning_rate": 1e-3}).validate()
@@ -87,6 +121,11 @@ def test_the_defaults_are_rl_zoo3_halfcheetah() -> None:
     assert defaults("sb3-td3")["learning_rate"] == 1e-3
     assert defaults("sb3-ppo")["n_steps"] == 512
     assert all(d["torch_threads"] == 1 for d in map(defaults, ("sb3-sac", "sb3-td3", "sb3-ppo")))
+    # SBX's SAC: SB3's SAC's values, one JAX thread for one torch thread
+    sbx, sb3 = defaults("sbx-sac"), defaults("sb3-sac")
+    assert sbx.pop("jax_threads") == 1 and sb3.pop("torch_threads") == 1
+    assert sbx == sb3
+    assert FIXED["sbx-sac"] == {**FIXED["sb3-sac"], "policy_delay": 1}
 
 
 def test_the_cli_takes_baseline_flags_and_rejects_the_real_time_clock(tmp_path: Path) -> None:
@@ -95,6 +134,10 @@ def test_the_cli_takes_baseline_flags_and_rejects_the_real_time_clock(tmp_path: 
     )
     config = cli._config_from(args)
     assert config.settings == {"policy_delay": 3, "learning_rate": 0.01}
+    args = cli.build_parser().parse_args(
+        ["train", "--algorithm", "sbx-sac", "--gradient-steps", "4", "--jax-threads", "2"]
+    )
+    assert cli._config_from(args).settings == {"gradient_steps": 4, "jax_threads": 2}
     code = cli.main(
         ["train", "--algorithm", "sb3-sac", "--clock", "real-time", "--env", "Pendulum-v1"]
         + ["--steps", "10", "--run-dir", str(tmp_path / "run"), "--progress", "none"]
@@ -108,11 +151,11 @@ def _rows(run: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-@needs_sb3
-def test_a_short_sac_run_writes_a_run_folder_that_resumes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("algorithm", SACS)
+def test_a_short_sac_run_writes_a_run_folder_that_resumes(tmp_path: Path, algorithm: str) -> None:
     run = tmp_path / "sac"
     result = felis.train(
-        algorithm="sb3-sac",
+        algorithm=algorithm,
         env="Pendulum-v1",
         steps=400,
         checkpoint_minutes=0.1,  # 6 robot seconds: a checkpoint at each trial's end
@@ -123,9 +166,10 @@ def test_a_short_sac_run_writes_a_run_folder_that_resumes(tmp_path: Path) -> Non
     assert result.replays == 400 - 100  # one update a step after learning_starts
     assert result.wall_time_per_step > 0 and result.real_time_factor > 0
     config = load_config(run / "config.toml", spelt_out=True)
-    assert config.settings == {**defaults("sb3-sac"), **SMALL}
+    assert config.settings == {**defaults(algorithm), **SMALL}
     text = (run / "config.toml").read_text()
-    assert "stable_baselines3 = " in text and "torch = " in text and "[versions.sb3_fixed]" in text
+    assert all(f"\n{name} = " in text for name in LIBRARY_VERSIONS[algorithm])
+    assert f"[versions.{algorithm[:3]}_fixed]" in text
     rows = _rows(run)
     assert [r["trial"] for r in rows] == ["1", "2"]
     assert [float(r["robot_time"]) for r in rows] == [10.0, 20.0]
@@ -172,14 +216,14 @@ def test_a_short_sac_run_writes_a_run_folder_that_resumes(tmp_path: Path) -> Non
     assert (tmp_path / "curve.png").stat().st_size > 0
 
 
-@needs_sb3
-def test_the_policy_is_the_models_deterministic_action(tmp_path: Path) -> None:
+@pytest.mark.parametrize("algorithm", SACS)
+def test_the_policy_is_the_models_deterministic_action(tmp_path: Path, algorithm: str) -> None:
     run = tmp_path / "sac"
     result = felis.train(
-        algorithm="sb3-sac", env="Pendulum-v1", steps=200, settings=SMALL, run_dir=run
+        algorithm=algorithm, env="Pendulum-v1", steps=200, settings=SMALL, run_dir=run
     )
     policy, config, steps = policy_source(run)
-    assert config is not None and (config.algorithm, steps) == ("sb3-sac", 200)
+    assert config is not None and (config.algorithm, steps) == (algorithm, 200)
     state = np.array([0.3, -0.2, 0.5])
     model = result.agent.model  # type: ignore[attr-defined]  # an Sb3Policy
     expected, _ = model.predict(state, deterministic=True)
@@ -208,11 +252,11 @@ def test_td3_and_ppo_train_and_resume(tmp_path: Path, algorithm: str, settings: 
     assert [r["trial"] for r in _rows(run)][:2] == ["1", "2"]
 
 
-@needs_sb3
-def test_render_draws_a_halfcheetah_baseline(tmp_path: Path) -> None:
+@pytest.mark.parametrize("algorithm", SACS)
+def test_render_draws_a_halfcheetah_baseline(tmp_path: Path, algorithm: str) -> None:
     run = tmp_path / "cheetah"
     # No update within the budget: the run is a few seconds.
-    felis.train(algorithm="sb3-sac", steps=100, settings={"learning_starts": 1000}, run_dir=run)
+    felis.train(algorithm=algorithm, steps=100, settings={"learning_starts": 1000}, run_dir=run)
     code = cli.main(
         [
             "render",
@@ -263,6 +307,7 @@ def test_a_sweep_resumes_an_sb3_run_from_its_checkpoint(tmp_path: Path) -> None:
 
 
 @needs_sb3
+@needs_sbx
 def test_a_tiny_run_of_reproduce_baselines_sb3_runs(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -278,7 +323,7 @@ def test_a_tiny_run_of_reproduce_baselines_sb3_runs(
     args += ["--sweep-dir", str(tmp_path / "sweep"), "--results-dir", str(tmp_path / "out")]
     assert cli.main([*args, "--workers", "1"]) == 0
     runs, out = tmp_path / "sweep" / "runs", tmp_path / "out"
-    for name in ("sb3-sac-v0-seed0", "sb3-td3-v0-seed0", "sb3-sac-v5-seed0"):
+    for name in ("sb3-sac-v0-seed0", "sb3-td3-v0-seed0", "sbx-sac-v0-seed0", "sb3-sac-v5-seed0"):
         assert (out / "runs" / f"{name}.csv.gz").stat().st_size > 100
         cache = json.loads((runs / name / "snapshots" / "evaluations.json").read_text())
         # SB3 keeps its agent at the very step, mid-trial
@@ -289,6 +334,7 @@ def test_a_tiny_run_of_reproduce_baselines_sb3_runs(
         assert all(v["episodes"] == 2 for v in cache.values())
     table = (out / "results.md").read_text()
     assert table.count("| SB3 SAC | 1 | 0/1 |") == 2 and "| SB3 TD3 | 1 | 0/1 |" in table
+    assert "| SBX SAC (1 seed: for speed) | 1 | 0/1 |" in table  # a row of its own
     assert "replaying-bac-c0-30-v5-seed0" in table  # felis's runs, not run here: listed
 
     def no_evaluation(*args: object, **kwargs: object) -> None:
@@ -298,3 +344,53 @@ def test_a_tiny_run_of_reproduce_baselines_sb3_runs(
     assert cli.main(args) == 0
     status = json.loads((tmp_path / "sweep" / "status.json").read_text())
     assert {v["state"] for v in status.values()} == {"skipped"}
+
+
+_BUSY_THREADS = """
+import os, sys, time
+from felis.baselines.libraries import start_jax
+allowed = os.sched_getaffinity(0)
+start_jax(int(sys.argv[1]))
+import jax, jax.numpy as jnp
+
+def ticks():  # CPU time of each thread of this process, in clock ticks
+    out = {}
+    for task in os.listdir("/proc/self/task"):
+        fields = open(f"/proc/self/task/{task}/stat").read().rsplit(")", 1)[1].split()
+        out[task] = int(fields[11]) + int(fields[12])
+    return out
+
+def loss(w, x):
+    for layer in w:
+        x = jnp.tanh(x @ layer)
+    return (x ** 2).sum()
+
+grad = jax.jit(jax.grad(loss))
+w = [jnp.full((512, 512), 0.01) for _ in range(3)]
+x = jnp.ones((512, 512))
+grad(w, x)[0].block_until_ready()  # compiled before the count
+before, t0 = ticks(), time.perf_counter()
+while time.perf_counter() - t0 < 2.0:
+    grad(w, x)[0].block_until_ready()
+used = sorted((t - before.get(k, 0) for k, t in ticks().items()), reverse=True)
+print(used[0] / sum(used), os.sched_getaffinity(0) == allowed)
+"""
+
+
+@needs_sbx
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="CPU affinity: Linux only")
+def test_jax_computes_on_one_thread_and_the_process_keeps_its_cpus() -> None:
+    from felis.baselines.libraries import start_jax
+
+    done = subprocess.run(
+        [sys.executable, "-c", _BUSY_THREADS, "1"], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    share, kept = done.stdout.split()
+    # One thread did (nearly) all the work: without the limit, XLA spreads a 512x512 product
+    # over a thread per core (each under half of the work on 2 cores).
+    assert float(share) > 0.8
+    assert kept == "True"  # the affinity held during the start was given back
+    start_jax(1)  # in this process: once, then the same count again is fine
+    with pytest.raises(FelisError, match="JAX already runs with jax_threads = 1 in this"):
+        start_jax(2)

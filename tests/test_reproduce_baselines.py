@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parent.parent
 def test_the_sweep_has_the_experiments_runs() -> None:
     sweep = baselines_sweep()
     specs = {s.name: s for s in sweep.runs}
-    assert len(specs) == 6 + 10 + 3
+    assert len(specs) == 6 + 1 + 10 + 3
     for algorithm in ("sb3-sac", "sb3-td3"):
         for seed in range(3):
             spec = specs[f"{algorithm}-v0-seed{seed}"]
@@ -42,6 +42,11 @@ def test_the_sweep_has_the_experiments_runs() -> None:
             # 1 robot hour is 360000 steps at 100 Hz: 1M steps is past its end
             assert spec.snapshot_steps == (100_000, 300_000)
         assert f"{algorithm}-v0-seed3" not in specs
+    # SBX's SAC: one run of the same hour and settings, for the speed columns
+    sbx = specs["sbx-sac-v0-seed0"]
+    assert (sbx.config.algorithm, sbx.config.env, sbx.config.robot_hours) == ("sbx-sac", V0, 1.0)
+    assert sbx.config.settings == {"buffer_size": 360_000}
+    assert sbx.snapshot_steps == (100_000, 300_000) and "sbx-sac-v0-seed1" not in specs
     for c0 in (30, 100):
         for seed in range(5):
             config = specs[f"replaying-bac-c0-{c0}-v5-seed{seed}"].config
@@ -63,14 +68,14 @@ def test_the_sweep_has_the_experiments_runs() -> None:
         assert spec.snapshot_steps == (100_000, 300_000)
         assert spec.config.settings == {"buffer_size": 300_000}
     assert Sweep.from_toml(sweep.to_toml()) == sweep
-    assert len(chosen(sweep, "felis")) == 10 and len(chosen(sweep, "sb3")) == 9
-    assert all(not n.startswith("sb3-") for n in chosen(sweep, "felis"))
+    assert len(chosen(sweep, "felis")) == 10 and len(chosen(sweep, "sb3")) == 10
+    assert all(not n.startswith(("sb3-", "sbx-")) for n in chosen(sweep, "felis"))
 
 
 def test_scale_and_seeds_shrink_the_sweep_for_trials_of_the_machinery() -> None:
     sweep = baselines_sweep(scale=0.01, seeds=2)
     specs = {s.name: s for s in sweep.runs}
-    assert len(specs) == 2 * 2 + 2 * 2 + 2
+    assert len(specs) == 2 * 2 + 1 + 2 * 2 + 2
     assert specs["sb3-td3-v0-seed1"].config.robot_hours == pytest.approx(0.01)
     assert specs["sb3-td3-v0-seed1"].snapshot_steps == (1000, 3000)  # of its 3600 steps
     assert specs["replaying-bac-c0-100-v5-seed1"].config.steps == 10_000
@@ -229,6 +234,7 @@ def test_a_tiny_run_of_felis_runs_writes_table_figures_and_csvs(
     assert "committed per-trial CSVs" in table
     # SB3's runs were not run: listed, not dropped
     assert "| SB3 SAC | 0 |" in table and "sb3-sac-v5-seed0" in table
+    assert "| SBX SAC (1 seed: for speed) | 0 |" in table and "sbx-sac-v0-seed0" in table
     for name in ("replaying-bac-c0-30-v5-seed0", "replaying-bac-c0-100-v5-seed0"):
         assert (out / "runs" / f"{name}.csv.gz").stat().st_size > 100
         snapshots = sorted(p.name for p in (runs / name / "snapshots").iterdir())

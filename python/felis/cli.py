@@ -104,7 +104,8 @@ def _add_train(sub: Any) -> None:
         "--algorithm",
         metavar="NAME",
         help=f"one of {', '.join(all_algorithms())} (default replaying-bac; the sb3-* "
-        "ones are Stable-Baselines3's, with the baselines extra)",
+        "ones are Stable-Baselines3's, with the baselines extra; sbx-sac is SBX's, with the sbx "
+        "extra)",
     )
     run.add_argument(
         "--env",
@@ -205,8 +206,8 @@ def _add_train(sub: Any) -> None:
             help=f"{meaning} (default: {_defaults_text(name)})",
         )
     sb3 = p.add_argument_group(
-        "SB3 baseline settings",
-        "of sb3-sac, sb3-td3 and sb3-ppo (rl-zoo3's HalfCheetah values are the defaults); "
+        "SB3 and SBX baseline settings",
+        "of sb3-sac, sb3-td3, sb3-ppo and sbx-sac (rl-zoo3's HalfCheetah values are the defaults); "
         "--gamma, --tau, --batch-size and --learning-starts above apply to them too",
     )
     for name in _BASELINE_ONLY:

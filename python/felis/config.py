@@ -81,7 +81,8 @@ class Config:
 
     Attributes:
         algorithm: One of :func:`all_algorithms`: felis's learners (``"replaying-bac"``, ...)
-            or an SB3 baseline (``"sb3-sac"``, ``"sb3-td3"``, ``"sb3-ppo"``).
+            or a baseline: SB3's (``"sb3-sac"``, ``"sb3-td3"``, ``"sb3-ppo"``) or SBX's
+            (``"sbx-sac"``).
         env: A Gymnasium id: ``felis/HalfCheetah-v0`` or any Box/Box task.
         seed: Seeds the agent and the environment's first reset.
         clock: ``"simulated"`` (reproducible, as fast as possible) or ``"real-time"``.
@@ -151,7 +152,7 @@ class Config:
             raise ConfigError(
                 f"diagnose_every must be a whole number >= 0, got {self.diagnose_every!r}"
             )
-        if baselines.is_baseline(self.algorithm):  # SB3's learners: their own table
+        if baselines.is_baseline(self.algorithm):  # SB3's and SBX's learners: their own table
             if self.clock != "simulated":
                 raise ConfigError(
                     f"{self.algorithm} runs in the simulated clock only (SB3's loop has no "
@@ -257,7 +258,8 @@ class Config:
 
 
 def all_algorithms() -> list[str]:
-    """felis's learners (:func:`felis.algorithms`) and the SB3 baselines (``sb3-sac``, ...)."""
+    """felis's learners (:func:`felis.algorithms`) and the baselines (``sb3-sac``, ...,
+    ``sbx-sac``)."""
     return [*algorithms(), *baselines.ALGORITHMS]
 
 

@@ -29,8 +29,9 @@ import numpy as np
 
 from felis import atomic
 from felis._core import Agent, CheckpointError, default_settings
+from felis.baselines.libraries import check_installed
 from felis.baselines.settings import is_baseline
-from felis.baselines.training import check_installed, resume_baseline, train_baseline
+from felis.baselines.training import resume_baseline, train_baseline
 from felis.checkpoint import CheckpointStore
 from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.errors import FelisWarning
@@ -145,11 +146,11 @@ def make_agent(config: Config, env: Any) -> Agent:
 
 
 def check_run(config: Config, env: Any) -> None:
-    """Builds the run's agent for ``env`` (for a baseline: checks that SB3 is installed) and
-    closes ``env``: every error that :func:`train` would raise before writing."""
+    """Builds the run's agent for ``env`` (for a baseline: checks that its libraries are
+    installed) and closes ``env``: every error that :func:`train` would raise before writing."""
     try:
         if is_baseline(config.algorithm):
-            check_installed()
+            check_installed(config.algorithm)
         else:
             make_agent(config, env)
     finally:

@@ -1,7 +1,8 @@
-"""An SB3 baseline's policy as felis's evaluate and render run it: its deterministic action.
+"""A baseline's policy (SB3's or SBX's) as felis's evaluate and render run it: its
+deterministic action.
 
-:func:`load_model` is also what a resumed run starts from; torch and SB3 are imported here, on
-first use, with a one-line error if the ``baselines`` extra is missing.
+:func:`load_model` is also what a resumed run starts from; the baseline's library is imported
+on first use (:mod:`felis.baselines.libraries`), with a one-line error if its extra is missing.
 """
 
 from __future__ import annotations
@@ -13,28 +14,19 @@ from typing import Any
 import numpy as np
 
 from felis._core import CheckpointError
+from felis.baselines.libraries import learners, use_threads
 from felis.baselines.settings import ALGORITHMS
 from felis.baselines.store import SUFFIX, Sb3Checkpoint, Sb3Store, read_sb3_checkpoint
 from felis.config import Config
 from felis.errors import FelisError
 
-__all__ = ["Sb3Policy", "is_sb3_checkpoint", "load_model", "load_policy", "sb3"]
-
-_MISSING = "the SB3 baselines need stable-baselines3 and torch: pip install 'felis[baselines]'"
-
-
-def sb3() -> Any:
-    """The ``stable_baselines3`` module; :class:`FelisError` if the extra is not installed."""
-    try:
-        import stable_baselines3
-    except ImportError:
-        raise FelisError(_MISSING) from None
-    return stable_baselines3
+__all__ = ["Sb3Policy", "is_sb3_checkpoint", "load_model", "load_policy"]
 
 
 def load_model(algorithm: str, checkpoint: Sb3Checkpoint, env: Any = None) -> Any:
-    """The SB3 model of ``checkpoint`` (with its replay buffer, if it has one) on the CPU."""
-    cls = getattr(sb3(), ALGORITHMS[algorithm])
+    """The model of ``checkpoint`` (with its replay buffer, if it has one) on the CPU; the
+    caller has given the run its threads (:func:`felis.baselines.libraries.use_threads`)."""
+    cls = getattr(learners(algorithm), ALGORITHMS[algorithm])
     model = cls.load(io.BytesIO(checkpoint.model), env=env, device="cpu")
     if checkpoint.replay_buffer is not None and hasattr(model, "load_replay_buffer"):
         model.load_replay_buffer(io.BytesIO(checkpoint.replay_buffer))
@@ -42,8 +34,8 @@ def load_model(algorithm: str, checkpoint: Sb3Checkpoint, env: Any = None) -> An
 
 
 class Sb3Policy:
-    """The part of :class:`felis.Agent` that evaluate, render and a sweep use, for an SB3 model
-    (``trials``: the run's trials so far, where the run that made it knows them)."""
+    """The part of :class:`felis.Agent` that evaluate, render and a sweep use, for an SB3 or
+    SBX model (``trials``: the run's trials so far, where the run that made it knows them)."""
 
     def __init__(self, model: Any, config: Config, trials: int = 0) -> None:
         self.model = model
@@ -90,10 +82,6 @@ def load_policy(source: Path, config: Config | None) -> tuple[Sb3Policy, Config,
             f"seed {own.seed}; config.toml says {config.algorithm} on {config.env}, seed "
             f"{config.seed}"
         )
+    use_threads(config or own)
     model = load_model(own.algorithm, checkpoint)
-    import torch  # after load_model, whose sb3() says so if the extra is missing
-
-    # The run's own threads (one by default): small networks on several threads are slower
-    # than on one, the more so on a busy machine.
-    torch.set_num_threads(int((config or own).settings.get("torch_threads", 1)))
     return Sb3Policy(model, config or own), config or own, int(checkpoint.counters["steps"])

@@ -1,11 +1,14 @@
-"""The hyperparameters of the SB3 baselines: names, meanings and defaults.
+"""The hyperparameters of the baselines (SB3's and SBX's): names, meanings and defaults.
 
 The defaults are rl-zoo3's tuned values for HalfCheetah (``hyperparams/sac.yml``,
 ``td3.yml`` and ``ppo.yml`` of rl-zoo3, entry ``HalfCheetah-v3``), SB3's own defaults where
-rl-zoo3 sets nothing. Each value is a number (a row of config.toml's ``[settings]``); the
-choices that are not numbers are fixed (:data:`FIXED`) and written to config.toml's
-``[versions]`` table. Not applied from rl-zoo3: PPO's ``normalize: true`` (VecNormalize), which
-would make the policy depend on running statistics outside SB3's checkpoint.
+rl-zoo3 sets nothing. SBX's SAC (``sbx-sac``) takes sb3-sac's values, all of which SBX has;
+what differs is ``jax_threads`` for ``torch_threads`` (its networks are JAX's) and SBX's own
+``policy_delay`` (critic updates per actor update), fixed at 1 as in SB3's SAC. Each value is
+a number (a row of config.toml's ``[settings]``); the choices that are not numbers are fixed
+(:data:`FIXED`) and written to config.toml's ``[versions]`` table. Not applied from rl-zoo3:
+PPO's ``normalize: true`` (VecNormalize), which would make the policy depend on running
+statistics outside SB3's checkpoint.
 """
 
 from __future__ import annotations
@@ -20,12 +23,13 @@ __all__ = [
     "defaults",
     "is_baseline",
     "check_settings",
+    "library",
 ]
 
-BaselineName = Literal["sb3-sac", "sb3-td3", "sb3-ppo"]
+BaselineName = Literal["sb3-sac", "sb3-td3", "sb3-ppo", "sbx-sac"]
 
-#: felis's name of each baseline -> SB3's class name.
-ALGORITHMS = {"sb3-sac": "SAC", "sb3-td3": "TD3", "sb3-ppo": "PPO"}
+#: felis's name of each baseline -> its class's name in its library (:func:`library`).
+ALGORITHMS = {"sb3-sac": "SAC", "sb3-td3": "TD3", "sb3-ppo": "PPO", "sbx-sac": "SAC"}
 
 #: name -> (meaning, whole number).
 SETTINGS: dict[str, tuple[str, bool]] = {
@@ -50,6 +54,7 @@ SETTINGS: dict[str, tuple[str, bool]] = {
     "max_grad_norm": ("PPO: gradient norm clip", False),
     "log_std_init": ("PPO: initial log std of the policy", False),
     "torch_threads": ("torch threads of the run (one run per core)", True),
+    "jax_threads": ("SBX: JAX's CPU threads of the run (one run per core)", True),
 }
 
 _OFF_POLICY = {
@@ -88,11 +93,18 @@ _DEFAULTS: dict[str, dict[str, float]] = {
         "log_std_init": -2.0,
         "torch_threads": 1,
     },
+    "sbx-sac": {**{k: v for k, v in _OFF_POLICY.items() if k != "torch_threads"}, "jax_threads": 1},
 }
 
 #: The choices that are not numbers, per baseline (rl-zoo3 HalfCheetah, else SB3's defaults).
 FIXED: dict[str, dict[str, Any]] = {
     "sb3-sac": {"policy": "MlpPolicy", "net_arch": [256, 256], "ent_coef": "auto"},
+    "sbx-sac": {
+        "policy": "MlpPolicy",
+        "net_arch": [256, 256],
+        "ent_coef": "auto",
+        "policy_delay": 1,
+    },
     "sb3-td3": {"policy": "MlpPolicy", "net_arch": [400, 300], "action_noise": "normal"},
     "sb3-ppo": {
         "policy": "MlpPolicy",
@@ -105,8 +117,14 @@ FIXED: dict[str, dict[str, Any]] = {
 
 
 def is_baseline(algorithm: str) -> bool:
-    """Whether ``algorithm`` names an SB3 baseline."""
+    """Whether ``algorithm`` names a baseline (SB3's or SBX's)."""
     return algorithm in ALGORITHMS
+
+
+def library(algorithm: str) -> Literal["sb3", "sbx"]:
+    """The library a baseline comes from, by its name's prefix: ``"sb3"`` (Stable-Baselines3,
+    torch) or ``"sbx"`` (SBX, JAX)."""
+    return "sbx" if algorithm.startswith("sbx-") else "sb3"
 
 
 def defaults(algorithm: str) -> dict[str, float]:

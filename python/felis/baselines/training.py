@@ -1,7 +1,11 @@
-"""A run of an SB3 baseline in felis's run folder: SB3's ``learn`` with felis's logs and
+"""A run of a baseline in felis's run folder: SB3's or SBX's ``learn`` with felis's logs and
 checkpoints.
 
-SB3 drives its own loop (``model.learn``); a callback sees each step's reward and ``info``,
+One session serves both libraries: SBX's learners are SB3's algorithm classes with JAX
+networks, so they take the same constructor arguments, run the same ``learn`` loop with SB3's
+callbacks and save and load the same way; the library is chosen by the run's algorithm
+(:func:`felis.baselines.libraries.learners`). SB3 drives its own loop (``model.learn``); a
+callback sees each step's reward and ``info``,
 writes a :class:`felis.runner.Trial` row to trials.csv and TensorBoard as each trial ends, and
 writes a checkpoint (:mod:`felis.baselines.store`) at the first trial end after each
 ``checkpoint_minutes`` of robot time, at each step of ``checkpoint_at`` (mid-trial: to keep the
@@ -31,8 +35,10 @@ from typing import Any
 
 import numpy as np
 
-from felis.baselines.policy import Sb3Policy, load_model, sb3
-from felis.baselines.settings import FIXED, defaults
+from felis.baselines import libraries
+from felis.baselines.libraries import check_installed, learners, sb3, use_threads
+from felis.baselines.policy import Sb3Policy, load_model
+from felis.baselines.settings import FIXED, defaults, library
 from felis.baselines.store import Sb3Checkpoint, Sb3Store
 from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.progress import Progress
@@ -42,21 +48,9 @@ from felis.runs import RunFolder, TensorBoardLog, TrialLog, versions, warn_start
 __all__ = ["resume_baseline", "train_baseline"]
 
 
-def _torch() -> Any:
-    sb3()  # the extra's one-line error first
-    import torch
-
-    return torch
-
-
-def check_installed() -> None:
-    """Raises :class:`felis.errors.FelisError` unless stable-baselines3 and torch import."""
-    _torch()
-
-
 def _model(config: Config, env: Any) -> Any:
-    """A new SB3 model of ``config`` (every hyperparameter from its settings and FIXED)."""
-    lib, torch = sb3(), _torch()
+    """A new model of ``config`` (every hyperparameter from its settings and FIXED)."""
+    lib = learners(config.algorithm)
     s = config.settings
     whole = {k: int(v) for k, v in s.items()}
     common: dict[str, Any] = dict(
@@ -68,6 +62,8 @@ def _model(config: Config, env: Any) -> Any:
         verbose=0,
     )
     if config.algorithm == "sb3-ppo":
+        import torch  # its activation function
+
         return lib.PPO(
             FIXED["sb3-ppo"]["policy"],
             env,
@@ -95,10 +91,10 @@ def _model(config: Config, env: Any) -> Any:
         policy_kwargs=dict(net_arch=list(FIXED[config.algorithm]["net_arch"])),
         **common,
     )
-    if config.algorithm == "sb3-sac":
+    if config.algorithm in ("sb3-sac", "sbx-sac"):
         return lib.SAC("MlpPolicy", env, ent_coef="auto", **off_policy)
     act_dim = env.action_space.shape[0]
-    noise = lib.common.noise.NormalActionNoise(
+    noise = sb3().common.noise.NormalActionNoise(
         np.zeros(act_dim), s["action_noise_std"] * np.ones(act_dim)
     )
     return lib.TD3(
@@ -120,14 +116,13 @@ def _updates(model: Any) -> int:
     return n
 
 
-def _versions() -> dict[str, Any]:
-    torch, lib = _torch(), sb3()
+def _versions(algorithm: str) -> dict[str, Any]:
     own = {k: v for k, v in versions().items() if k != "kernels"}  # felis's Rust kernels: unused
-    return {**own, "torch": torch.__version__, "stable_baselines3": lib.__version__}
+    return {**own, **libraries.versions(algorithm)}
 
 
 class _Session:
-    """One process's share of an SB3 run (see the module's docstring)."""
+    """One process's share of a baseline's run (see the module's docstring)."""
 
     def __init__(
         self,
@@ -142,9 +137,8 @@ class _Session:
         tensorboard: bool | str,
         handle_signals: bool,
     ) -> None:
-        torch = _torch()
+        use_threads(config)
         self.checkpoint_at = frozenset(checkpoint_at)
-        torch.set_num_threads(int(config.settings["torch_threads"]))
         self.config, self.folder = config, folder
         self.env = make_environment(config.env, config.env_options)
         self.dt = control_period(self.env)
@@ -346,25 +340,26 @@ def train_baseline(
     force: bool,
     **session: Any,
 ) -> dict[str, Any]:
-    """Trains an SB3 baseline (:func:`felis.train`'s arguments); the fields of a
+    """Trains a baseline, SB3's or SBX's (:func:`felis.train`'s arguments); the fields of a
     :class:`felis.TrainResult`."""
     config = _spelt_out(config)
-    check_installed()
+    check_installed(config.algorithm)
     folder = None
     if run_dir is not None:
         folder = RunFolder.create(run_dir, force=force)
         fixed = {k: str(v) for k, v in FIXED[config.algorithm].items()}
-        folder.write_config(config.to_toml(versions={**_versions(), "sb3_fixed": fixed}))
+        table = f"{library(config.algorithm)}_fixed"  # sb3_fixed or sbx_fixed
+        folder.write_config(config.to_toml(versions={**_versions(config.algorithm), table: fixed}))
     return _Session(config, folder, checkpoint=None, **session).run()
 
 
 def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **session: Any):
-    """Continues an SB3 run from its newest intact checkpoint (:func:`felis.resume`)."""
+    """Continues a baseline's run from its newest intact checkpoint (:func:`felis.resume`)."""
     store = Sb3Store(folder.path / "checkpoints")
     if not store.paths():
         warn_starting_over(folder.path, stacklevel=3)
         return train_baseline(config, run_dir=folder.path, force=True, **session)
-    check_installed()
+    check_installed(config.algorithm)
     path, checkpoint = store.load_newest()
     own = Config.from_toml(checkpoint.counters["config"], source=f"{path} (config)")
     if (own.algorithm, own.env, own.seed, own.settings) != (

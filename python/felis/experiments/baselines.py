@@ -2,8 +2,10 @@
 
 - ``felis/HalfCheetah-v0``: SB3's SAC and TD3 (rl-zoo3's hyperparameters, the defaults of
   :mod:`felis.baselines.settings`, one torch thread), :data:`V0_SEEDS` seeds of
-  :data:`V0_HOURS` robot hour each. Beside them the paper sweep's Replaying BAC runs at
-  c0 = :data:`PAPER_INTENSITIES`, read, not run again (:mod:`felis.experiments.paper`).
+  :data:`V0_HOURS` robot hour each; SBX's SAC (JAX, the same hyperparameters, one thread),
+  :data:`V0_SBX_SEEDS` seed of the same hour, a row of its own for the speed columns. Beside
+  them the paper sweep's Replaying BAC runs at c0 = :data:`PAPER_INTENSITIES`, read, not run
+  again (:mod:`felis.experiments.paper`).
 - Gymnasium's ``HalfCheetah-v5``: felis's Replaying BAC at c0 = :data:`V5_INTENSITIES` (the
   paper's settings otherwise), :data:`V5_FELIS_SEEDS` seeds of :data:`V5_FELIS_STEPS` steps, and
   SB3's SAC, :data:`V5_SB3_SEEDS` seeds of :data:`V5_SB3_STEPS` steps.
@@ -14,6 +16,13 @@ buffer of SB3's SAC and TD3 holds at most the run's steps (rl-zoo3's 1M otherwis
 never fills is sampled the same whatever its capacity, so the runs learn exactly as with 1M,
 and their checkpoints, which hold the whole buffer, are that much smaller (533 MB at 1M on
 felis/HalfCheetah-v0).
+
+SBX's run has the SB3 runs' budget, not a shorter one, because the table's speed is the whole
+run's (the last trial's wall time): a run's first ``learning_starts`` = 10000 steps make no
+update and go several times faster, and they are 3% of an hour's 360000 steps but 28% of a
+tenth of an hour's, which would make a short run look faster than a long one of the same
+learner. One seed: the run is there for its speed; its learning cells are one run's, not a
+statistic across runs.
 
 The levels of the table are fixed here, in the code, before any run was made (:data:`TASKS`):
 on felis/HalfCheetah-v0 the paper table's measure, the mean reward per step over
@@ -39,6 +48,8 @@ V0, V5 = "felis/HalfCheetah-v0", "HalfCheetah-v5"
 V0_SEEDS = 3
 V0_HOURS = 1.0
 V0_BASELINES = ("sb3-sac", "sb3-td3")
+V0_SBX = "sbx-sac"
+V0_SBX_SEEDS = 1
 V0_WINDOW = 100
 PAPER_INTENSITIES = (30, 100, 300)  # the paper sweep's Replaying BAC runs shown beside them
 
@@ -50,7 +61,8 @@ V5_SB3_STEPS = 300_000
 
 SNAPSHOT_STEPS = (100_000, 300_000, 1_000_000)
 
-#: What ``--learners`` chooses: all runs, felis's alone (no torch needed), or SB3's alone.
+#: What ``--learners`` chooses: all runs, felis's alone (no torch needed), or the baselines'
+#: alone (SB3's and SBX's).
 LEARNERS = ("all", "felis", "sb3")
 
 
@@ -75,6 +87,7 @@ TASKS = {
 LABELS = {
     "sb3-sac-v0": "SB3 SAC",
     "sb3-td3-v0": "SB3 TD3",
+    "sbx-sac-v0": "SBX SAC (1 seed: for speed)",
     **{
         f"replaying-bac-c0-{c0}": f"Replaying BAC, c0 = {c0} (paper sweep)" for c0 in (30, 100, 300)
     },
@@ -122,11 +135,12 @@ def baselines_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
 
     hours = V0_HOURS * scale
     v0_steps = int(round(hours * 3600 / TASKS[V0].control_period))
-    for algorithm in V0_BASELINES:
+    v0_runs = {**{algorithm: V0_SEEDS for algorithm in V0_BASELINES}, V0_SBX: V0_SBX_SEEDS}
+    for algorithm, count in v0_runs.items():
         buffer = _buffer(algorithm, v0_steps)
         setting(
             f"{algorithm}-v0",
-            V0_SEEDS,
+            count,
             v0_steps,
             algorithm=algorithm,
             env=V0,

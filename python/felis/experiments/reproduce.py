@@ -10,13 +10,14 @@ folder, resumed and skipped run by run, ``--scale``, ``--seeds``, ``--report-onl
 backends), so a command of its own would repeat every option. What it alone has is two
 options: ``--paper-sweep-dir`` (where the paper's runs it shows beside its own are) and
 ``--learners``. It is not part of ``all``, which is the paper's experiments: it needs the
-``baselines`` extra and costs as much again in core-hours.
+``baselines`` and ``sbx`` extras and costs as much again in core-hours.
 
-``--learners felis`` runs felis's own runs of it alone, ``sb3`` SB3's alone; the default,
-``all``, refuses to start without the ``baselines`` extra, with the one-line error of the
-baselines, before any run. A sweep that ran what it could and skipped the rest would make a
-half experiment by accident on any machine without torch; with the choice explicit, the runs
-left out are the user's decision, and the table lists them as not run, never drops them.
+``--learners felis`` runs felis's own runs of it alone, ``sb3`` the baselines' alone (SB3's
+and SBX's); the default, ``all``, refuses to start without the extras of its baselines, with
+the one-line error of the first missing, before any run. A sweep that ran what it could and
+skipped the rest would make a half experiment by accident on any machine without torch; with
+the choice explicit, the runs left out are the user's decision, and the table lists them as
+not run, never drops them.
 """
 
 from __future__ import annotations
@@ -28,8 +29,8 @@ from pathlib import Path
 from typing import Any
 
 from felis import atomic
+from felis.baselines.libraries import check_installed
 from felis.baselines.settings import is_baseline
-from felis.baselines.training import check_installed
 from felis.errors import FelisError
 from felis.experiments import baselines, paper
 from felis.experiments.analysis import first_crossing
@@ -63,8 +64,8 @@ def add_parser(sub: Any) -> None:
             "over seeds and settings, resuming interrupted runs and skipping finished ones, then "
             "draws Fig. 2 and Fig. 3 and writes the results table. At full scale the sweep is "
             "20 to 30 core-hours: stop it any time and run the same command again. "
-            "'baselines' runs Stable-Baselines3's SAC and TD3 beside felis's Replaying BAC "
-            "(needs the baselines extra; docs/baselines.md)."
+            "'baselines' runs Stable-Baselines3's SAC and TD3 (and SBX's SAC for speed) beside "
+            "felis's Replaying BAC (needs the baselines and sbx extras; docs/baselines.md)."
         ),
     )
     p.add_argument(
@@ -72,7 +73,7 @@ def add_parser(sub: Any) -> None:
         choices=(*paper.EXPERIMENTS, "baselines"),
         help="fig2-bac (BAC, 10 runs), fig2-replay (Replaying BAC c0 = 30, 5 runs), "
         "fig2-intensity (c0 = 10, 30, 100, 300), fig3 (gaits), all (the paper's), or baselines "
-        "(SB3's SAC and TD3 beside Replaying BAC)",
+        "(SB3's SAC and TD3, SBX's SAC, beside Replaying BAC)",
     )
     p.add_argument(
         "--sweep-dir",
@@ -95,7 +96,8 @@ def add_parser(sub: Any) -> None:
         "--learners",
         choices=baselines.LEARNERS,
         default="all",
-        help="baselines: run felis's runs, SB3's, or all (default; needs the baselines extra)",
+        help="baselines: run felis's runs, the baselines' (SB3's and SBX's), or all (default; "
+        "the baselines need the baselines and sbx extras)",
     )
     p.add_argument(
         "--backend",
@@ -204,11 +206,13 @@ def run_baselines(args: argparse.Namespace) -> int:
     if not args.report_only:
         sweep = baselines.baselines_sweep(args.scale, args.seeds)
         names = baselines.chosen(sweep, args.learners)
-        if any(is_baseline(s.config.algorithm) for s in sweep.runs if s.name in names):
-            try:
-                check_installed()  # before any run starts, not in each worker
-            except FelisError as err:
-                raise FelisError(f"{err} (or --learners felis: felis's runs alone)") from None
+        algorithms = {s.config.algorithm for s in sweep.runs if s.name in names}
+        try:
+            # before any run starts, not in each worker; SB3's first (SBX is built on it)
+            for algorithm in sorted(a for a in algorithms if is_baseline(a)):
+                check_installed(algorithm)
+        except FelisError as err:
+            raise FelisError(f"{err} (or --learners felis: felis's runs alone)") from None
         _say_failed(_sweep_of(args, folder, sweep, names), folder)
     paper_dir = Path(args.paper_sweep_dir) if args.paper_sweep_dir else None
     out = Path(args.results_dir or "docs/results/baselines")
