@@ -93,27 +93,31 @@ def test_without_jax_sbx_sac_is_a_one_line_error(tmp_path: Path) -> None:
     assert not (tmp_path / "run").exists()
 
 
-def test_baseline_settings_are_checked_against_their_own_table() -> None:
+def test_a_baselines_own_settings_pass() -> None:
     Config(algorithm="sb3-td3", settings={"policy_delay": 3, "gamma": 0.98}).validate()
-    with pytest.raises(ConfigError, match="sb3-sac has no setting 'c0'"):
-        Config(algorithm="sb3-sac", settings={"c0": 30}).validate()
-    with pytest.raises(ConfigError, match="sb3-ppo has no setting 'buffer_size'"):
-        Config(algorithm="sb3-ppo", settings={"buffer_size": 10}).validate()
-    with pytest.raises(ConfigError, match="batch_size of sb3-sac must be a whole number >= 1"):
-        Config(algorithm="sb3-sac", settings={"batch_size": 0}).validate()
-    with pytest.raises(ConfigError, match=r"gamma of sb3-sac must be in \(0, 1\]"):
-        Config(algorithm="sb3-sac", settings={"gamma": 1.5}).validate()
-    # SBX's SAC: JAX's threads, not torch's; SB3's SAC the other way round
     Config(algorithm="sbx-sac", settings={"gradient_steps": 4, "jax_threads": 2}).validate()
-    with pytest.raises(ConfigError, match="sbx-sac has no setting 'torch_threads'"):
-        Config(algorithm="sbx-sac", settings={"torch_threads": 1}).validate()
-    with pytest.raises(ConfigError, match="sb3-sac has no setting 'jax_threads'"):
-        Config(algorithm="sb3-sac", settings={"jax_threads": 1}).validate()
-    with pytest.raises(ConfigError, match="jax_threads of sbx-sac must be a whole number >= 1"):
-        Config(algorithm="sbx-sac", settings={"jax_threads": 0}).validate()
-    # felis's learners do not take the baselines' settings.
-    with pytest.raises(ConfigError, match="unknown setting 'learning_rate'"):
-        Config(algorithm="sac", settings={"learning_rate": 1e-3}).validate()
+
+
+@pytest.mark.parametrize(
+    ("algorithm", "settings", "error"),
+    [
+        ("sb3-sac", {"c0": 30}, "sb3-sac has no setting 'c0'"),
+        ("sb3-ppo", {"buffer_size": 10}, "sb3-ppo has no setting 'buffer_size'"),
+        ("sb3-sac", {"batch_size": 0}, "batch_size of sb3-sac must be a whole number >= 1"),
+        ("sb3-sac", {"gamma": 1.5}, r"gamma of sb3-sac must be in \(0, 1\]"),
+        # SBX's SAC: JAX's threads, not torch's; SB3's SAC the other way round
+        ("sbx-sac", {"torch_threads": 1}, "sbx-sac has no setting 'torch_threads'"),
+        ("sb3-sac", {"jax_threads": 1}, "sb3-sac has no setting 'jax_threads'"),
+        ("sbx-sac", {"jax_threads": 0}, "jax_threads of sbx-sac must be a whole number >= 1"),
+        # felis's learners do not take the baselines' settings.
+        ("sac", {"learning_rate": 1e-3}, "unknown setting 'learning_rate'"),
+    ],
+)
+def test_baseline_settings_are_checked_against_their_own_table(
+    algorithm: Any, settings: dict[str, float], error: str
+) -> None:
+    with pytest.raises(ConfigError, match=error):
+        Config(algorithm=algorithm, settings=settings).validate()
 
 
 def test_the_defaults_are_rl_zoo3_halfcheetah() -> None:
