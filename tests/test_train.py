@@ -203,6 +203,38 @@ def test_tensorboard_scalars_are_rolled_back_on_resume(tmp_path: Path) -> None:
     assert "reward_terms/reward_head" in events.Tags()["scalars"]
 
 
+def test_tensorboard_leaves_out_the_values_a_learner_does_not_have(tmp_path: Path) -> None:
+    # SB3's trials have NaN in the replay columns: they are not written as scalars (tensorboardX
+    # would warn on each), while the values the trial has are.
+    pytest.importorskip("tensorboardX", reason="TensorBoard logs are the 'tensorboard' extra")
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from felis.runner import Trial
+    from felis.runs import TensorBoardLog
+
+    log = TensorBoardLog(tmp_path / "tb")
+    trial = Trial(
+        trial=1,
+        robot_time=5.0,
+        steps=500,
+        mean_reward=0.5,
+        mean_speed=0.4,
+        replays=500,
+        mean_k=float("nan"),
+        capped_share=float("nan"),
+        mean_abs_d=float("nan"),
+        wall_time=1.0,
+    )
+    log.add_trial(trial)
+    log.close()
+    events = EventAccumulator(str(tmp_path / "tb"))
+    events.Reload()
+    tags = events.Tags()["scalars"]
+    assert "trial/mean_reward" in tags and "learn/replays_per_step" in tags
+    assert not {"learn/mean_k", "learn/capped_share", "learn/mean_abs_d"} & set(tags)
+
+
 def test_source_commit_only_describes_a_checkout_of_felis(tmp_path, monkeypatch) -> None:
     import shutil
     import subprocess

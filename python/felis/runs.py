@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import datetime
+import math
 import os
 import platform
 import shutil
@@ -432,7 +433,10 @@ class TensorBoardLog:
         values.update({f"reward_terms/{k}": v for k, v in trial.terms.items()})
         values.update({f"diagnostics/{k}": v for k, v in trial.diagnostics.items()})
         for tag, value in values.items():
-            self._writer.add_scalar(tag, float(value), trial.trial)
+            # NaN marks a column with no meaning for the learner (SB3's mean_k) or the trial (a
+            # diagnosis not due): not a scalar to draw, and tensorboardX warns on each one.
+            if not math.isnan(value):
+                self._writer.add_scalar(tag, float(value), trial.trial)
 
     def flush(self) -> None:
         self._writer.flush()
