@@ -1,7 +1,8 @@
-"""The ``felis`` command: train, evaluate, render, plot, export, bench, reproduce.
+"""The ``felis`` command: train, evaluate, render, plot, summary, export, bench, reproduce.
 
 A thin layer over :func:`felis.train`, :func:`felis.resume`, :func:`felis.evaluate`,
-:func:`felis.render_trial`, :func:`felis.learning_curves`, :func:`felis.export_policy`,
+:func:`felis.render_trial`, :func:`felis.learning_curves`, :func:`felis.summary.summary_table`,
+:func:`felis.export_policy`,
 :func:`felis.bench` and :mod:`felis.experiments.reproduce` (the paper's experiments). Bad input
 (an unknown algorithm or environment, a setting out of range, an unreadable or mismatched
 config or checkpoint, an existing run folder) is one line on standard error and exit code 2,
@@ -359,6 +360,34 @@ def _add_others(sub: Any) -> None:
     p.set_defaults(command=_plot)
 
     p = sub.add_parser(
+        "summary",
+        help="a Markdown table: when runs reached levels, best and last, wall time",
+        description="For each run: the robot hours until the mean reward per step over WINDOW "
+        "consecutive trials first reached each LEVEL (a run that never did is marked, with its "
+        "length), the best and the last such mean over the widest window, its wall time and "
+        "real-time factor. Prints Markdown.",
+    )
+    p.add_argument("sources", nargs="+", metavar="RUN", help="run folders or per-trial CSV files")
+    p.add_argument(
+        "--level",
+        type=float,
+        nargs="+",
+        default=[1.0],
+        metavar="X",
+        help="levels of the mean reward per step (default 1.0, the paper table's)",
+    )
+    p.add_argument(
+        "--window",
+        type=int,
+        nargs="+",
+        default=[20, 100],
+        metavar="N",
+        help="trials averaged (default 20 and 100)",
+    )
+    p.add_argument("-o", "--output", metavar="MD", help="also write the table here")
+    p.set_defaults(command=_summary)
+
+    p = sub.add_parser(
         "export",
         help="the policy's weights as .npz (runs with NumPy alone)",
         description="Write the learned actor's weights as .npz. A NumPy-only "
@@ -603,6 +632,16 @@ def _plot(args: argparse.Namespace) -> int:
     with atomic_file(output) as f:
         fig.savefig(f, dpi=110, format=output.suffix.lower().lstrip("."))
     print(f"plot: {output}")
+    return 0
+
+
+def _summary(args: argparse.Namespace) -> int:
+    from felis.summary import summary_table
+
+    text = summary_table(args.sources, levels=args.level, windows=args.window)
+    print(text, end="")
+    if args.output:
+        write_text(args.output, text)
     return 0
 
 
