@@ -47,6 +47,7 @@ from felis.plots import DIAGNOSTICS, learning_curves
 if TYPE_CHECKING:
     from felis._core import AlgorithmName
 from felis.runs import RunFolder, default_run_dir
+from felis.summary import summary_table
 from felis.training import check_run, make_env, resume, train
 
 __all__ = ["main"]
@@ -636,8 +637,6 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _summary(args: argparse.Namespace) -> int:
-    from felis.summary import summary_table
-
     text = summary_table(args.sources, levels=args.level, windows=args.window)
     print(text, end="")
     if args.output:
