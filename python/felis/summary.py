@@ -14,15 +14,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from felis.errors import FelisError
-from felis.experiments.analysis import SECONDS_PER_HOUR, first_crossing, load_run, peak_and_last
+from felis.experiments.analysis import (
+    SECONDS_PER_HOUR,
+    first_crossing,
+    peak_and_last,
+    run_of_columns,
+)
 from felis.trials import load_trials
 
 __all__ = ["summary_table"]
-
-
-def _trials_csv(source: str | Path) -> Path:
-    path = Path(source)
-    return path / "trials.csv" if path.is_dir() else path
 
 
 def summary_table(
@@ -48,8 +48,8 @@ def summary_table(
     head += [f"best {widest} (robot hours)", f"last {widest}", "wall hours", "real-time factor"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for source in sources:
-        label, _ = load_trials(source)  # the clear error for a folder without trials
-        run = load_run(_trials_csv(source), label)
+        label, columns = load_trials(source)
+        run = run_of_columns(label, columns, source)
         cells = [label, f"{run.robot_hours:.3f}", str(len(run.trial))]
         for w in windows:
             for x in levels:

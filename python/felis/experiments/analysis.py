@@ -40,12 +40,17 @@ def load_run(path: str | Path, name: str | None = None) -> Run:
     without the columns, is an error."""
     path = Path(path)
     _, columns = load_trials(path)
+    return run_of_columns(name or path.parent.name, columns, source=path)
+
+
+def run_of_columns(name: str, columns: dict[str, np.ndarray], source: str | Path) -> Run:
+    """A :class:`Run` of the columns :func:`felis.trials.load_trials` read from `source`."""
     needed = ("trial", "robot_time", "mean_reward")
     if any(k not in columns for k in needed):
-        raise FelisError(f"{path} has no trials with columns {', '.join(needed)}")
+        raise FelisError(f"{source} has no trials with columns {', '.join(needed)}")
     rows = len(columns["trial"])
     return Run(
-        name=name or path.parent.name,
+        name=name,
         trial=columns["trial"],
         robot_time=columns["robot_time"],
         mean_reward=columns["mean_reward"],
