@@ -1,4 +1,5 @@
-"""The baselines (SB3's ``sb3-sac``, ``sb3-td3``, ``sb3-ppo``; SBX's ``sbx-sac``) as felis runs:
+"""The baselines (SB3's ``sb3-sac``, ``sb3-td3``, ``sb3-ppo``; SBX's ``sbx-sac``, ``sbx-crossq``)
+as felis runs:
 their settings are checked without torch or JAX, felis's core never imports them, and (with the
 ``baselines`` extra, and ``sbx`` for SBX's) a short run writes a run folder that resumes and
 that evaluate, render, plot and the paper's analysis read."""
@@ -234,6 +235,45 @@ def test_the_policy_is_the_models_deterministic_action(tmp_path: Path, algorithm
     np.testing.assert_array_equal(policy.act(state, explore=False), expected)
     with pytest.raises(FelisError, match="felis export"):
         felis.export_policy(run, tmp_path / "p.npz")
+
+
+def test_crossq_takes_sbxs_own_defaults_but_the_replay_buffers_of_the_others() -> None:
+    crossq, sac = defaults("sbx-crossq"), defaults("sbx-sac")
+    assert (crossq["learning_rate"], crossq["policy_delay"]) == (1e-3, 3)
+    assert (crossq["actor_hidden"], crossq["critic_hidden"]) == (256, 1024)
+    assert "tau" not in crossq  # no target networks
+    shared = ("buffer_size", "learning_starts", "batch_size", "gamma", "train_freq")
+    assert all(crossq[name] == sac[name] for name in (*shared, "gradient_steps", "jax_threads"))
+
+
+@needs_sbx
+def test_crossq_is_built_with_its_settings_and_resumes(tmp_path: Path) -> None:
+    import inspect
+
+    import sbx
+
+    own = inspect.signature(sbx.CrossQ).parameters  # SBX's defaults, as felis's table says
+    assert own["learning_rate"].default == defaults("sbx-crossq")["learning_rate"]
+    assert own["policy_delay"].default == defaults("sbx-crossq")["policy_delay"]
+    run = tmp_path / "crossq"
+    widths = dict(actor_hidden=16, critic_hidden=24, policy_delay=2)
+    result = felis.train(
+        algorithm="sbx-crossq",
+        env="Pendulum-v1",
+        steps=200,
+        settings={**SMALL, **widths},
+        run_dir=run,
+    )
+    model = result.agent.model  # type: ignore[attr-defined]  # an Sb3Policy
+    assert type(model).__name__ == "CrossQ" and model.policy_delay == 2
+    assert (model.policy.net_arch_pi, model.policy.net_arch_qf) == ([16, 16], [24, 24])
+    assert result.replays == 200 - 100
+    text = (run / "config.toml").read_text()
+    assert "[versions.sbx_fixed]" in text and 'adam_b1 = "0.5"' in text
+    more = felis.resume(run, steps=400)
+    assert (more.steps, more.replays) == (400, 200)
+    assert [r["trial"] for r in _rows(run)] == ["1", "2"]
+    assert np.isfinite(felis.evaluate(run, trials=1, max_steps=20).mean_reward)
 
 
 @needs_sb3

@@ -108,8 +108,8 @@ def _add_train(sub: Any) -> None:
         "--algorithm",
         metavar="NAME",
         help=f"one of {', '.join(all_algorithms())} (default replaying-bac; the sb3-* "
-        "ones are Stable-Baselines3's, with the baselines extra; sbx-sac is SBX's, with the sbx "
-        "extra)",
+        "ones are Stable-Baselines3's, with the baselines extra; the sbx-* ones are SBX's, with "
+        "the sbx extra)",
     )
     run.add_argument(
         "--env",
@@ -211,8 +211,10 @@ def _add_train(sub: Any) -> None:
         )
     sb3 = p.add_argument_group(
         "SB3 and SBX baseline settings",
-        "of sb3-sac, sb3-td3, sb3-ppo and sbx-sac (rl-zoo3's HalfCheetah values are the defaults); "
-        "--gamma, --tau, --batch-size and --learning-starts above apply to them too",
+        f"of {', '.join(baselines.ALGORITHMS)} (rl-zoo3's HalfCheetah values are the defaults, "
+        "SBX's own for sbx-crossq); "
+        + ", ".join(f"--{name.replace('_', '-')}" for name in _BASELINE_SHARED)
+        + " above apply to them too",
     )
     for name in _BASELINE_ONLY:
         meaning, whole = baselines.SETTINGS[name]
@@ -228,6 +230,8 @@ def _add_train(sub: Any) -> None:
 
 #: The SB3 baselines' settings that felis's own learners do not have (flags of their own).
 _BASELINE_ONLY = [name for name in baselines.SETTINGS if name not in SETTINGS]
+#: Those they share with felis's learners (the learners' flags).
+_BASELINE_SHARED = [name for name in baselines.SETTINGS if name in SETTINGS]
 
 
 def _add_others(sub: Any) -> None:

@@ -82,7 +82,7 @@ class Config:
     Attributes:
         algorithm: One of :func:`all_algorithms`: felis's learners (``"replaying-bac"``, ...)
             or a baseline: SB3's (``"sb3-sac"``, ``"sb3-td3"``, ``"sb3-ppo"``) or SBX's
-            (``"sbx-sac"``).
+            (``"sbx-sac"``, ``"sbx-crossq"``).
         env: A Gymnasium id: ``felis/HalfCheetah-v0`` or any Box/Box task.
         seed: Seeds the agent and the environment's first reset.
         clock: ``"simulated"`` (reproducible, as fast as possible) or ``"real-time"``.
@@ -259,7 +259,7 @@ class Config:
 
 def all_algorithms() -> list[str]:
     """felis's learners (:func:`felis.algorithms`) and the baselines (``sb3-sac``, ...,
-    ``sbx-sac``)."""
+    ``sbx-crossq``)."""
     return [*algorithms(), *baselines.ALGORITHMS]
 
 

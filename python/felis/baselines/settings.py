@@ -4,7 +4,13 @@ The defaults are rl-zoo3's tuned values for HalfCheetah (``hyperparams/sac.yml``
 ``td3.yml`` and ``ppo.yml`` of rl-zoo3, entry ``HalfCheetah-v3``), SB3's own defaults where
 rl-zoo3 sets nothing. SBX's SAC (``sbx-sac``) takes sb3-sac's values, all of which SBX has;
 what differs is ``jax_threads`` for ``torch_threads`` (its networks are JAX's) and SBX's own
-``policy_delay`` (critic updates per actor update), fixed at 1 as in SB3's SAC. Each value is
+``policy_delay`` (critic updates per actor update), fixed at 1 as in SB3's SAC. SBX's CrossQ
+(``sbx-crossq``; Bhatt et al., "CrossQ: Batch Normalization in Deep Reinforcement Learning for
+Greater Sample Efficiency and Simplicity", ICLR 2024) takes SBX's own defaults (step size 1e-3,
+an actor step every 3 critic steps, 2 layers of 256 units for the actor and 1024 for each
+critic, batch renormalisation, Adam's b1 = 0.5, no target networks) but the replay buffer
+settings of the other off-policy baselines, so that they start learning from the same number of
+random steps; its networks' widths are settings, since they set its cost. Each value is
 a number (a row of config.toml's ``[settings]``); the choices that are not numbers are fixed
 (:data:`FIXED`) and written to config.toml's ``[versions]`` table. Not applied from rl-zoo3:
 PPO's ``normalize: true`` (VecNormalize), which would make the policy depend on running
@@ -26,10 +32,16 @@ __all__ = [
     "library",
 ]
 
-BaselineName = Literal["sb3-sac", "sb3-td3", "sb3-ppo", "sbx-sac"]
+BaselineName = Literal["sb3-sac", "sb3-td3", "sb3-ppo", "sbx-sac", "sbx-crossq"]
 
 #: felis's name of each baseline -> its class's name in its library (:func:`library`).
-ALGORITHMS = {"sb3-sac": "SAC", "sb3-td3": "TD3", "sb3-ppo": "PPO", "sbx-sac": "SAC"}
+ALGORITHMS = {
+    "sb3-sac": "SAC",
+    "sb3-td3": "TD3",
+    "sb3-ppo": "PPO",
+    "sbx-sac": "SAC",
+    "sbx-crossq": "CrossQ",
+}
 
 #: name -> (meaning, whole number).
 SETTINGS: dict[str, tuple[str, bool]] = {
@@ -41,7 +53,9 @@ SETTINGS: dict[str, tuple[str, bool]] = {
     "gamma": ("discount factor", False),
     "train_freq": ("environment steps between update rounds", True),
     "gradient_steps": ("gradient updates per round", True),
-    "policy_delay": ("TD3: critic updates per actor update", True),
+    "policy_delay": ("TD3 and CrossQ: critic updates per actor update", True),
+    "actor_hidden": ("CrossQ: units in each of the actor's 2 hidden layers", True),
+    "critic_hidden": ("CrossQ: units in each of each critic's 2 hidden layers", True),
     "target_policy_noise": ("TD3: std of the target policy's smoothing noise", False),
     "target_noise_clip": ("TD3: clip of that noise", False),
     "action_noise_std": ("TD3: std of the Gaussian exploration noise", False),
@@ -94,6 +108,14 @@ _DEFAULTS: dict[str, dict[str, float]] = {
         "torch_threads": 1,
     },
     "sbx-sac": {**{k: v for k, v in _OFF_POLICY.items() if k != "torch_threads"}, "jax_threads": 1},
+    "sbx-crossq": {  # SBX's CrossQ defaults; the buffer's as the other off-policy baselines'
+        **{k: v for k, v in _OFF_POLICY.items() if k not in ("torch_threads", "tau")},
+        "learning_rate": 1e-3,
+        "policy_delay": 3,
+        "actor_hidden": 256,
+        "critic_hidden": 1024,
+        "jax_threads": 1,
+    },
 }
 
 #: The choices that are not numbers, per baseline (rl-zoo3 HalfCheetah, else SB3's defaults).
@@ -104,6 +126,13 @@ FIXED: dict[str, dict[str, Any]] = {
         "net_arch": [256, 256],
         "ent_coef": "auto",
         "policy_delay": 1,
+    },
+    "sbx-crossq": {
+        "policy": "MlpPolicy",
+        "ent_coef": "auto",
+        "batch_norm": "batch renormalisation in actor and critics, momentum 0.99, "
+        "renormalising after 100000 updates",
+        "adam_b1": 0.5,
     },
     "sb3-td3": {"policy": "MlpPolicy", "net_arch": [400, 300], "action_noise": "normal"},
     "sb3-ppo": {

@@ -82,14 +82,27 @@ def _model(config: Config, env: Any) -> Any:
             ),
             **common,
         )
-    off_policy = dict(
+    replay = dict(
         buffer_size=whole["buffer_size"],
         learning_starts=whole["learning_starts"],
-        tau=s["tau"],
         train_freq=whole["train_freq"],
         gradient_steps=whole["gradient_steps"],
-        policy_kwargs=dict(net_arch=list(FIXED[config.algorithm]["net_arch"])),
         **common,
+    )
+    if config.algorithm == "sbx-crossq":  # no target networks: no tau
+        widths = dict(pi=[whole["actor_hidden"]] * 2, qf=[whole["critic_hidden"]] * 2)
+        return lib.CrossQ(
+            "MlpPolicy",
+            env,
+            ent_coef="auto",
+            policy_delay=whole["policy_delay"],
+            policy_kwargs=dict(net_arch=widths),
+            **replay,
+        )
+    off_policy = dict(
+        tau=s["tau"],
+        policy_kwargs=dict(net_arch=list(FIXED[config.algorithm]["net_arch"])),
+        **replay,
     )
     if config.algorithm in ("sb3-sac", "sbx-sac"):
         return lib.SAC("MlpPolicy", env, ent_coef="auto", **off_policy)
