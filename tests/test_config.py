@@ -126,11 +126,38 @@ def test_a_preset_is_read_by_name_and_options_beside_it_override_it(
     assert load_config("droq").algorithm == "bac"
 
 
+@pytest.mark.parametrize("name", ["crossq", "droq"])
+def test_every_preset_says_what_it_is_and_builds_its_agent(name: str) -> None:
+    import gymnasium
+
+    from felis import presets
+    from felis.config import load_config
+    from felis.training import make_agent
+
+    lines = presets.text(name).splitlines()
+    assert lines[0].startswith("# ") and lines[1].startswith("# From ")
+    config = load_config(name)
+    agent = make_agent(config, gymnasium.make("Pendulum-v1"))
+    assert all(agent.settings[key] == value for key, value in config.settings.items())
+
+
+def test_the_crossq_preset_is_crossqs_settings_of_sac() -> None:
+    from felis.config import load_config
+
+    crossq = load_config("crossq")
+    assert crossq.algorithm == "sac"
+    expect = dict(batch_norm=1, adam_beta1=0.5, actor_every=3, critic_hidden=1024)
+    assert {k: crossq.settings[k] for k in expect} == expect
+    assert all(crossq.settings[k] == 1e-3 for k in ("actor_lr", "critic_lr", "alpha_lr"))
+
+
 def test_a_name_that_is_neither_a_file_nor_a_preset_lists_the_presets(tmp_path: Any) -> None:
     from felis import presets
     from felis.config import load_config
 
-    with pytest.raises(ConfigError, match=r"cannot read config .*nosuch.*name a preset: droq"):
+    with pytest.raises(
+        ConfigError, match=r"cannot read config .*nosuch.*name a preset: crossq, droq"
+    ):
         load_config(tmp_path / "nosuch")
-    with pytest.raises(FelisError, match=r"no preset 'nosuch'; the presets are: droq"):
+    with pytest.raises(FelisError, match=r"no preset 'nosuch'; the presets are: crossq, droq"):
         presets.text("nosuch")

@@ -1,6 +1,6 @@
-"""The Soft Actor-Critic learner (``"sac"``) in the Agent API: it learns Pendulum-v1 in seconds,
-runs are bit-identical from a seed and from a checkpoint, and felis train gives it the
-environment's action bound."""
+"""The Soft Actor-Critic learner (``"sac"``) in the Agent API, as SAC and as CrossQ
+(``batch_norm = 1``): it learns Pendulum-v1 in seconds, runs are bit-identical from a seed and
+from a checkpoint, and felis train gives it the environment's action bound."""
 
 from __future__ import annotations
 
@@ -53,6 +53,17 @@ def test_sac_learns_pendulum_in_seconds() -> None:
     assert np.mean(returns[-10:]) > -400, returns
 
 
+#: CrossQ's settings of sac (the crossq preset's, at SMALL's sizes).
+CROSSQ: dict[str, Any] = dict(batch_norm=1, adam_beta1=0.5, actor_every=3)
+
+
+def test_crossq_learns_pendulum_in_seconds() -> None:
+    agent = felis.Agent("sac", 3, 1, seed=1, **SMALL, **CROSSQ)
+    returns = _episodes(agent, 40)
+    assert np.mean(returns[:3]) < -800
+    assert np.mean(returns[-10:]) > -400, returns
+
+
 def _short_run(agent: felis.Agent, steps: int, rng: np.random.Generator) -> None:
     state = rng.normal(size=3)
     for t in range(steps):
@@ -63,10 +74,11 @@ def _short_run(agent: felis.Agent, steps: int, rng: np.random.Generator) -> None
         state = rng.normal(size=3) if t % 50 == 49 else next_state
 
 
-def test_same_seed_and_resume_are_bit_identical(tmp_path: Path) -> None:
-    settings: dict[str, Any] = dict(
-        SMALL, learning_starts=20, batch_size=8, dropout=0.1, layer_norm=1
-    )
+@pytest.mark.parametrize(
+    "variant", [dict(dropout=0.1, layer_norm=1), CROSSQ], ids=["droq-like", "crossq"]
+)
+def test_same_seed_and_resume_are_bit_identical(tmp_path: Path, variant: dict[str, Any]) -> None:
+    settings: dict[str, Any] = dict(SMALL, learning_starts=20, batch_size=8, **variant)
     a = felis.Agent("sac", 3, 1, seed=3, **settings)
     b = felis.Agent("sac", 3, 1, seed=3, **settings)
     _short_run(a, 120, np.random.default_rng(0))
@@ -107,7 +119,14 @@ def test_bad_input_and_settings_are_refused() -> None:
         agent.act(np.zeros(2))
     with pytest.raises(ValueError, match="finite"):
         agent.act(np.array([0.0, np.nan, 0.0]))
-    bad: dict[str, Any] = {"tau": 0.0, "layer_norm": 2, "hidden_layers": 0, "dropout": 1.0}
+    bad: dict[str, Any] = {
+        "tau": 0.0,
+        "layer_norm": 2,
+        "hidden_layers": 0,
+        "dropout": 1.0,
+        "batch_norm": 0.5,
+        "adam_beta1": 1.0,
+    }
     for name, value in bad.items():
         with pytest.raises(ValueError, match=name):
             felis.Agent("sac", 3, 1, **{name: value})

@@ -63,6 +63,8 @@ SettingName = Literal[
     "target_entropy",
     "dropout",
     "layer_norm",
+    "batch_norm",
+    "adam_beta1",
     "action_bound",
 ]
 

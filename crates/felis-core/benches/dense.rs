@@ -189,14 +189,29 @@ fn gemm_comparison() -> Vec<(String, &'static str, [f64; 2])> {
     rows
 }
 
+/// The learners timed: SAC, DroQ (dropout and LayerNorm in the critics) and CrossQ (batch
+/// renormalisation, a joint batch of twice the rows through the critics, no target critics).
+#[derive(Clone, Copy, Debug)]
+enum Variant {
+    Sac,
+    Droq,
+    CrossQ,
+}
+
+const VARIANTS: [Variant; 3] = [Variant::Sac, Variant::Droq, Variant::CrossQ];
+
 /// A learner for felis/HalfCheetah-v0's shapes (31 observations, 6 actions) with `width x width`
 /// hidden layers, the actor updating on every update, its buffer filled with 2000 random steps.
-fn cheetah_learner(width: usize, batch: usize, droq: bool, rng: &mut Rng) -> Sac {
+fn cheetah_learner(width: usize, batch: usize, variant: Variant, rng: &mut Rng) -> Sac {
     let (obs_dim, act_dim) = (31, 6);
-    let base = if droq {
-        SacSettings::droq()
-    } else {
-        SacSettings::default()
+    let base = match variant {
+        Variant::Sac => SacSettings::default(),
+        Variant::Droq => SacSettings::droq(),
+        Variant::CrossQ => SacSettings {
+            batch_norm: true,
+            adam_beta1: 0.5,
+            ..SacSettings::default()
+        },
     };
     let settings = SacSettings {
         actor_hidden: vec![width, width],
@@ -234,8 +249,8 @@ fn update_timing() {
     };
     let mut rng = Rng::new(1, 0);
     for (width, batch) in shapes {
-        for droq in [false, true] {
-            let mut sac = cheetah_learner(width, batch, droq, &mut rng);
+        for variant in VARIANTS {
+            let mut sac = cheetah_learner(width, batch, variant, &mut rng);
             let reps = if rounds > 20 {
                 2
             } else {
@@ -249,7 +264,7 @@ fn update_timing() {
                 rounds,
             ) / 1e3;
             println!(
-                "{{\"sac_update\":\"{width}x{width} batch {batch}\",\"dropout_layer_norm\":{droq},\"us_per_update_with_actor\":{us:.0}}}"
+                "{{\"sac_update\":\"{width}x{width} batch {batch}\",\"variant\":\"{variant:?}\",\"us_per_update_with_actor\":{us:.0}}}"
             );
         }
     }
@@ -261,8 +276,8 @@ fn update_profile() {
     let mut rng = Rng::new(1, 0);
     for width in [64usize, 256] {
         for batch in [64usize, 128, 256] {
-            for droq in [false, true] {
-                let mut sac = cheetah_learner(width, batch, droq, &mut rng);
+            for variant in VARIANTS {
+                let mut sac = cheetah_learner(width, batch, variant, &mut rng);
                 let reps = reps_per_round(width, batch);
                 let mut best = [f64::INFINITY; Phase::ALL.len()];
                 for round in 0..16 {
@@ -290,7 +305,7 @@ fn update_profile() {
                     })
                     .collect();
                 println!(
-                    "{{\"sac_profile\":\"{width}x{width} batch {batch}\",\"dropout_layer_norm\":{droq},\"us_per_update\":{total:.0},\"us_and_share\":{{{}}}}}",
+                    "{{\"sac_profile\":\"{width}x{width} batch {batch}\",\"variant\":\"{variant:?}\",\"us_per_update\":{total:.0},\"us_and_share\":{{{}}}}}",
                     shares.join(",")
                 );
             }
@@ -298,13 +313,19 @@ fn update_profile() {
     }
 }
 
-/// A 64-bit FNV-1a digest of each learner's whole state after 50 updates (actions 6 and 1, with and
-/// without DroQ): two builds that print the same digests compute the same bits, so a speed-up can
-/// be checked to leave the results alone.
+/// A 64-bit FNV-1a digest of each learner's whole state after 50 updates (actions 6 and 1, each
+/// variant): two builds that print the same digests compute the same bits, so a speed-up can be
+/// checked to leave the results alone.
 fn update_digests() {
-    for (act_dim, droq) in [(6usize, false), (6, true), (1, false)] {
+    let cases = [
+        (6usize, Variant::Sac),
+        (6, Variant::Droq),
+        (6, Variant::CrossQ),
+        (1, Variant::Sac),
+    ];
+    for (act_dim, variant) in cases {
         let mut rng = Rng::new(2, 0);
-        let mut sac = cheetah_learner(64, 64, droq, &mut rng);
+        let mut sac = cheetah_learner(64, 64, variant, &mut rng);
         if act_dim != 6 {
             let settings = sac.settings().clone();
             sac = Sac::new(31, act_dim, settings, 0).unwrap();
@@ -326,7 +347,7 @@ fn update_digests() {
             .fold(0xcbf29ce484222325u64, |h, &b| {
                 (h ^ b as u64).wrapping_mul(0x100000001b3)
             });
-        println!("{{\"sac_digest\":\"actions {act_dim}\",\"dropout_layer_norm\":{droq},\"fnv1a\":\"{digest:016x}\"}}");
+        println!("{{\"sac_digest\":\"actions {act_dim}\",\"variant\":\"{variant:?}\",\"fnv1a\":\"{digest:016x}\"}}");
     }
 }
 

@@ -482,6 +482,27 @@ pub static TABLE: &[Setting] = &[
         absent: "",
     },
     Setting {
+        name: "batch_norm",
+        symbol: "BN",
+        doc: "1: CrossQ: batch renormalisation in the actor and the critics, which see (s, a) and (s', a') in one batch, and no target critics (0: SAC)",
+        kind: Kind::Whole,
+        range: Range {
+            max: 1.0,
+            ..count(0.0, "0 or 1")
+        },
+        defaults: &[(SAC, 0.0)],
+        absent: "",
+    },
+    Setting {
+        name: "adam_beta1",
+        symbol: "beta_1",
+        doc: "Adam's first-moment decay for every network and the temperature (SB3: 0.9; CrossQ: 0.5)",
+        kind: Kind::Real,
+        range: unit(true, "in [0, 1)"),
+        defaults: &[(SAC, 0.9)],
+        absent: "",
+    },
+    Setting {
         name: "action_bound",
         symbol: "a_max",
         doc: "actions are tanh(.) a_max (felis train: the environment's bound)",

@@ -1,6 +1,7 @@
 //! Adam (Kingma and Ba 2015, "Adam: A Method for Stochastic Optimization", Algorithm 1) with its
 //! bias correction, in PyTorch's arrangement:
-//! `theta -= lr / (1 - beta1^t) * m / (sqrt(v) / sqrt(1 - beta2^t) + eps)`.
+//! `theta -= lr / (1 - beta1^t) * m / (sqrt(v) / sqrt(1 - beta2^t) + eps)`. beta1 may be set
+//! (CrossQ's is 0.5); it is a setting of the learner, not state of the optimiser.
 use super::f32_codec;
 use crate::codec::{Reader, Writer};
 use crate::error::Result;
@@ -16,6 +17,7 @@ pub struct Adam {
     m: Vec<f32>,
     v: Vec<f32>,
     t: u64,
+    beta1: f64,
 }
 
 impl Adam {
@@ -24,7 +26,13 @@ impl Adam {
             m: vec![0.0; n],
             v: vec![0.0; n],
             t: 0,
+            beta1: BETA1,
         }
+    }
+
+    /// The same optimiser with the first moment's decay `beta1`.
+    pub fn with_beta1(self, beta1: f64) -> Self {
+        Adam { beta1, ..self }
     }
 
     /// One descent step of `params` along `grad` with learning rate `lr`.
@@ -35,11 +43,11 @@ impl Adam {
         );
         self.t += 1;
         // Alg. 1: bias corrections of the first and second moment estimates (in f64, then cast).
-        let c1 = 1.0 - BETA1.powf(self.t as f64);
+        let c1 = 1.0 - self.beta1.powf(self.t as f64);
         let c2 = 1.0 - BETA2.powf(self.t as f64);
         let step = (lr / c1) as f32;
         let inv_sqrt_c2 = (1.0 / c2.sqrt()) as f32;
-        let (b1, b2, eps) = (BETA1 as f32, BETA2 as f32, EPS as f32);
+        let (b1, b2, eps) = (self.beta1 as f32, BETA2 as f32, EPS as f32);
         for (((p, g), m), v) in params
             .iter_mut()
             .zip(grad)
@@ -67,7 +75,12 @@ impl Adam {
         let t = r.u64()?;
         let m = f32_codec::read(r, n, &format!("{what}'s Adam first moments"))?;
         let v = f32_codec::read(r, n, &format!("{what}'s Adam second moments"))?;
-        Ok(Adam { m, v, t })
+        Ok(Adam {
+            m,
+            v,
+            t,
+            beta1: BETA1,
+        })
     }
 }
 
@@ -108,6 +121,27 @@ mod tests {
             "{p:?}"
         );
         assert_eq!(adam.steps(), 3);
+    }
+
+    #[test]
+    fn another_beta1_is_the_formula_with_it() {
+        let (b1, lr, g) = (0.5f64, 1e-2, [[0.5f32], [-1.5], [2.0]]);
+        let mut adam = Adam::new(1).with_beta1(b1);
+        let (mut p, mut pe, mut m, mut v) = ([1.0f32], 1.0f64, 0.0f64, 0.0f64);
+        for (t, g) in g.iter().enumerate() {
+            adam.step(&mut p, g, lr);
+            let (gi, t) = (g[0] as f64, (t + 1) as i32);
+            m = b1 * m + (1.0 - b1) * gi;
+            v = BETA2 * v + (1.0 - BETA2) * gi * gi;
+            pe -= lr * (m / (1.0 - b1.powi(t))) / ((v / (1.0 - BETA2.powi(t))).sqrt() + EPS);
+            assert!((p[0] as f64 - pe).abs() < 1e-6, "step {t}: {p:?} vs {pe}");
+        }
+        let mut default = Adam::new(1);
+        let mut q = [1.0f32];
+        for g in &g {
+            default.step(&mut q, g, lr);
+        }
+        assert_ne!(p, q);
     }
 
     #[test]

@@ -2,9 +2,13 @@
 //!
 //! A hidden layer is `Linear -> [Dropout] -> [LayerNorm] -> ReLU`, the order of DroQ (Hiraoka et
 //! al. 2022, "Dropout Q-Functions for Doubly Efficient Reinforcement Learning"); the output layer
-//! is linear. Values are batch-major (`batch x width`, row-major); the parameters of a network are
-//! one flat vector, so Adam, the Polyak average and checkpoints treat them as one array. Every
-//! matrix product goes through [`matmul`].
+//! is linear. With batch normalisation (CrossQ's networks, Bhatt et al. 2024) every linear
+//! layer's input is batch-renormalised first ([`batch_norm`]): the network's input, and each hidden
+//! layer's output after its ReLU. Values are batch-major (`batch x width`, row-major); the
+//! parameters of a network are one flat vector, so Adam, the Polyak average and checkpoints treat
+//! them as one array; the running statistics of batch normalisation are kept apart
+//! ([`batch_norm::Stats`]). Every matrix product goes through [`matmul`].
+use super::batch_norm::{self, Mode, Stats};
 use super::matmul::{dot, matmul, matmul_bias, Op};
 use crate::rng::Rng;
 
@@ -183,8 +187,10 @@ fn lane_sum3(x: &[f32], y: &[f32], z: &[f32]) -> f32 {
 // ---------------------------------------------------------------------------------------------
 // The network.
 
-/// Where one linear layer's parameters sit in the flat vector: `W` (`n_in x n_out`), `b`, and for
-/// a hidden layer with LayerNorm its gain and bias (`n_out` each, from `norm`).
+/// Where one linear layer's parameters sit in the flat vector: `W` (`n_in x n_out`), `b`, for
+/// a hidden layer with LayerNorm its gain and bias (`n_out` each, from `norm`), and with batch
+/// normalisation the gain and bias of its input's (`n_in` each, from `bn`; its running
+/// statistics from `stat` in [`Stats`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Slots {
     n_in: usize,
@@ -192,6 +198,8 @@ struct Slots {
     w: usize,
     b: usize,
     norm: Option<usize>,
+    bn: Option<usize>,
+    stat: usize,
 }
 
 /// The shape of a multilayer perceptron; its parameters live in a separate flat `Vec<f32>`.
@@ -199,8 +207,10 @@ struct Slots {
 pub struct Mlp {
     layer_norm: bool,
     dropout: f32,
+    batch_norm: bool,
     slots: Vec<Slots>,
     n_params: usize,
+    n_stats: usize,
 }
 
 /// What a forward pass keeps for the backward pass, and its scratch; reused across calls.
@@ -209,6 +219,10 @@ pub struct Tape {
     batch: usize,
     /// The input of each linear layer (the network's input first), `batch x n_in`.
     inputs: Vec<Vec<f32>>,
+    /// With batch normalisation: each linear layer's input before it (the network's input, then
+    /// the ReLUs' outputs), and what its pass keeps.
+    pre_bn: Vec<Vec<f32>>,
+    bn: Vec<batch_norm::Cache>,
     /// Per hidden layer: the dropout factors (empty without dropout).
     masks: Vec<Vec<f32>>,
     /// Per hidden layer: LayerNorm's normalised values and each row's `1 / std` (empty without).
@@ -222,14 +236,20 @@ pub struct Tape {
 
 impl Mlp {
     /// `sizes` = `[n_in, hidden..., n_out]`, at least two entries, all positive; `dropout` in
-    /// [0, 1).
+    /// [0, 1). No batch normalisation.
     pub fn new(sizes: &[usize], layer_norm: bool, dropout: f32) -> Self {
+        Mlp::build(sizes, layer_norm, dropout, false)
+    }
+
+    /// [`new`](Self::new), with batch normalisation of every linear layer's input when
+    /// `batch_norm`.
+    pub fn build(sizes: &[usize], layer_norm: bool, dropout: f32, batch_norm: bool) -> Self {
         assert!(
             sizes.len() >= 2 && sizes.iter().all(|&s| s > 0),
             "bad sizes {sizes:?}"
         );
         let mut slots = Vec::new();
-        let mut at = 0;
+        let (mut at, mut stat) = (0, 0);
         for (l, pair) in sizes.windows(2).enumerate() {
             let (n_in, n_out) = (pair[0], pair[1]);
             let hidden = l + 2 < sizes.len();
@@ -239,20 +259,36 @@ impl Mlp {
                 at += 2 * n_out;
                 at - 2 * n_out
             });
+            let bn = batch_norm.then(|| {
+                at += 2 * n_in;
+                at - 2 * n_in
+            });
             slots.push(Slots {
                 n_in,
                 n_out,
                 w,
                 b,
                 norm,
+                bn,
+                stat,
             });
+            if batch_norm {
+                stat += n_in;
+            }
         }
         Mlp {
             layer_norm,
             dropout,
+            batch_norm,
             slots,
             n_params: at,
+            n_stats: stat,
         }
+    }
+
+    /// Running statistics for this network's batch normalisation (none without it).
+    pub fn new_stats(&self) -> Stats {
+        Stats::new(self.n_stats)
     }
 
     pub fn n_in(&self) -> usize {
@@ -266,7 +302,7 @@ impl Mlp {
     }
 
     /// PyTorch's default initialisation: weights and biases uniform in `+-1 / sqrt(n_in)`;
-    /// LayerNorm gain 1, bias 0.
+    /// LayerNorm's and batch normalisation's gain 1, bias 0.
     pub fn init(&self, rng: &mut Rng) -> Vec<f32> {
         let mut p = vec![0.0f32; self.n_params];
         for s in &self.slots {
@@ -277,18 +313,36 @@ impl Mlp {
             if let Some(g) = s.norm {
                 p[g..g + s.n_out].fill(1.0);
             }
+            if let Some(g) = s.bn {
+                p[g..g + s.n_in].fill(1.0);
+            }
         }
         p
     }
 
-    /// The outputs for a batch of inputs (`batch x n_in`). Dropout acts only when `dropout_rng` is
-    /// given (training mode), drawing its masks from it.
+    /// The outputs for a batch of inputs (`batch x n_in`) of a network without batch
+    /// normalisation. Dropout acts only when `dropout_rng` is given (training mode), drawing its
+    /// masks from it.
     pub fn forward<'t>(
         &self,
         params: &[f32],
         x: &[f32],
         batch: usize,
+        dropout_rng: Option<&mut Rng>,
+        tape: &'t mut Tape,
+    ) -> &'t [f32] {
+        self.forward_with(params, x, batch, dropout_rng, None, tape)
+    }
+
+    /// [`forward`](Self::forward) of any network: `bn` says how batch normalisation normalises
+    /// (required with it, ignored without it).
+    pub fn forward_with<'t>(
+        &self,
+        params: &[f32],
+        x: &[f32],
+        batch: usize,
         mut dropout_rng: Option<&mut Rng>,
+        bn: Option<Mode<'_>>,
         tape: &'t mut Tape,
     ) -> &'t [f32] {
         assert_eq!(
@@ -303,9 +357,50 @@ impl Mlp {
         for v in [&mut tape.masks, &mut tape.xhat, &mut tape.inv_std] {
             v.resize(n_layers - 1, Vec::new());
         }
+        // With batch normalisation: the statistics to normalise by, and whether (and how) they
+        // move; renormalising once `warmup` training passes are done.
+        let mut bn = if self.batch_norm {
+            let bn = bn.expect("a batch-normalised network needs a batch_norm::Mode");
+            tape.pre_bn.resize(n_layers, Vec::new());
+            tape.bn.resize(n_layers, batch_norm::Cache::default());
+            Some(bn)
+        } else {
+            None
+        };
+        let train = match &bn {
+            Some(Mode::Train {
+                stats,
+                momentum,
+                warmup,
+            }) => Some((*momentum, stats.passes >= *warmup)),
+            _ => None,
+        };
         tape.inputs[0].clear();
         tape.inputs[0].extend_from_slice(x);
         for (l, s) in self.slots.iter().enumerate() {
+            if let (Some(mode), Some(g)) = (bn.as_mut(), s.bn) {
+                // The linear layer's input, batch-normalised in place of itself.
+                std::mem::swap(&mut tape.pre_bn[l], &mut tape.inputs[l]);
+                tape.inputs[l].resize(batch * s.n_in, 0.0);
+                let (gain, bias) = (&params[g..g + s.n_in], &params[g + s.n_in..g + 2 * s.n_in]);
+                let at = s.stat..s.stat + s.n_in;
+                let (mut mean, mut var) = match mode {
+                    Mode::Train { stats, .. } => (
+                        stats.mean[at.clone()].to_vec(),
+                        stats.var[at.clone()].to_vec(),
+                    ),
+                    Mode::Eval(stats) => (
+                        stats.mean[at.clone()].to_vec(),
+                        stats.var[at.clone()].to_vec(),
+                    ),
+                };
+                let (pre, out, cache) = (&tape.pre_bn[l], &mut tape.inputs[l], &mut tape.bn[l]);
+                batch_norm::forward(gain, bias, pre, &mut mean, &mut var, train, out, cache);
+                if let Mode::Train { stats, .. } = mode {
+                    stats.mean[at.clone()].copy_from_slice(&mean);
+                    stats.var[at].copy_from_slice(&var);
+                }
+            }
             let (w, b) = (&params[s.w..s.b], &params[s.b..s.b + s.n_out]);
             let (done, rest) = tape.inputs.split_at_mut(l + 1);
             let y = match rest.first_mut() {
@@ -333,6 +428,9 @@ impl Mlp {
                 layer_norm_forward(gain, bias, y, &mut tape.xhat[l], &mut tape.inv_std[l]);
             }
             relu_forward(y);
+        }
+        if let Some(Mode::Train { stats, .. }) = bn {
+            stats.passes += 1;
         }
         &tape.out
     }
@@ -391,12 +489,39 @@ impl Mlp {
                 let (dw, rest) = g[s.w..s.b + s.n_out].split_at_mut(s.n_in * s.n_out);
                 (dw, rest)
             });
-            if l == 0 {
+            if l == 0 && s.bn.is_none() {
                 linear_backward(w, &tape.inputs[0], &tape.delta, batch, s.n_out, dw_db, None);
                 if let Some(dx) = dx {
                     // W's rows are its inputs: rows `from..` give those columns of `dy W^T`.
                     let w_from = &w[from * s.n_out..];
                     linear_backward(w_from, &[], &tape.delta, batch, s.n_out, None, Some(dx));
+                }
+                break;
+            }
+            if l == 0 {
+                // Through the input's batch normalisation: its gain and bias, and dx.
+                let g = s.bn.expect("batch-normalised");
+                tape.delta_prev.resize(batch * s.n_in, 0.0);
+                let dprev = &mut tape.delta_prev;
+                linear_backward(
+                    w,
+                    &tape.inputs[0],
+                    &tape.delta,
+                    batch,
+                    s.n_out,
+                    dw_db,
+                    Some(dprev),
+                );
+                let gain = &params[g..g + s.n_in];
+                let dg_db = grad
+                    .as_deref_mut()
+                    .map(|gr| gr[g..g + 2 * s.n_in].split_at_mut(s.n_in));
+                batch_norm::backward(gain, &tape.bn[0], dprev, dg_db);
+                if let Some(dx) = dx {
+                    let cols = s.n_in - from;
+                    for (out, row) in dx.chunks_exact_mut(cols).zip(dprev.chunks_exact(s.n_in)) {
+                        out.copy_from_slice(&row[from..]);
+                    }
                 }
                 break;
             }
@@ -412,9 +537,21 @@ impl Mlp {
                 Some(dprev),
             );
             if l > 0 {
-                // Back through hidden layer l - 1's ReLU, LayerNorm and dropout.
+                // Back through layer l's input batch normalisation, then hidden layer l - 1's
+                // ReLU, LayerNorm and dropout.
                 let h = l - 1;
-                relu_backward(&tape.inputs[l], dprev);
+                let relu_out = match s.bn {
+                    Some(g) => {
+                        let gain = &params[g..g + s.n_in];
+                        let dg_db = grad
+                            .as_deref_mut()
+                            .map(|gr| gr[g..g + 2 * s.n_in].split_at_mut(s.n_in));
+                        batch_norm::backward(gain, &tape.bn[l], dprev, dg_db);
+                        &tape.pre_bn[l]
+                    }
+                    None => &tape.inputs[l],
+                };
+                relu_backward(relu_out, dprev);
                 if let Some(g) = self.slots[h].norm {
                     let n = self.slots[h].n_out;
                     let dg_db = grad
@@ -438,6 +575,10 @@ impl Mlp {
     /// Whether the hidden layers have LayerNorm.
     pub fn has_layer_norm(&self) -> bool {
         self.layer_norm
+    }
+    /// Whether every linear layer's input is batch-normalised.
+    pub fn has_batch_norm(&self) -> bool {
+        self.batch_norm
     }
 }
 
@@ -622,6 +763,83 @@ mod tests {
     }
 
     #[test]
+    fn batch_normalised_mlp_gradients_match_finite_differences_in_every_mode() {
+        let (batch, sizes) = (9, [4usize, 7, 5, 2]);
+        let net = Mlp::build(&sizes, false, 0.0, true);
+        let mut rng = Rng::new(8, 0);
+        let mut params = net.init(&mut rng);
+        // Gains and biases away from 1 and 0, so that their gradients are tested as such.
+        for p in params.iter_mut() {
+            *p += 0.1 * rng.normal() as f32;
+        }
+        let x: Vec<f32> = randn(&mut rng, batch * 4)
+            .iter()
+            .map(|v| 2.0 * v + 1.0)
+            .collect();
+        let r = randn(&mut rng, batch * 2);
+        // Plain batch normalisation (before the warm-up's end), renormalisation with r and d
+        // clipped (far running statistics: their gradient is 0 either way, so the finite
+        // differences see the same function), and evaluation.
+        let fresh = net.new_stats();
+        let mut far = net.new_stats();
+        // r = sqrt(v + eps) / 100 clips to 1/3 and d = (mu - 1e4) / 100 to -5 for any batch
+        // of these sizes.
+        far.mean.iter_mut().for_each(|m| *m = 1e4);
+        far.var.iter_mut().for_each(|v| *v = 1e4);
+        far.passes = 10;
+        let mut near = net.new_stats();
+        near.mean.iter_mut().for_each(|m| *m = 0.5);
+        near.var.iter_mut().for_each(|v| *v = 2.0);
+        for (stats, train) in [(&fresh, true), (&far, true), (&near, false)] {
+            fn mode(stats: &mut Stats, train: bool) -> Mode<'_> {
+                if train {
+                    Mode::Train {
+                        stats,
+                        momentum: 0.9,
+                        warmup: 5,
+                    }
+                } else {
+                    Mode::Eval(stats)
+                }
+            }
+            // A pass from a copy of the statistics; returns the statistics after it.
+            let pass = |p: &[f32], x: &[f32], tape: &mut Tape| {
+                let mut st = stats.clone();
+                net.forward_with(p, x, batch, None, Some(mode(&mut st, train)), tape);
+                st
+            };
+            let loss = |p: &[f32], x: &[f32]| {
+                let mut tape = Tape::default();
+                pass(p, x, &mut tape);
+                dot(&r, &tape.out)
+            };
+            let mut tape = Tape::default();
+            let st = pass(&params, &x, &mut tape);
+            assert_eq!(st.passes, stats.passes + train as u64);
+            assert_eq!(
+                st != *stats,
+                train,
+                "the running statistics move in training alone"
+            );
+            let (mut grad, mut dx) = (vec![0.0; net.n_params()], vec![0.0; x.len()]);
+            net.backward(&params, &mut tape, &r, Some(&mut grad), Some(&mut dx));
+            let eg = rel_err(&grad, &numeric_grad(&params, 1e-3, |p| loss(p, &x)));
+            let ex = rel_err(&dx, &numeric_grad(&x, 4e-3, |v| loss(&params, v)));
+            assert!(
+                eg < 1e-2 && ex < 1e-2,
+                "train {train}, passes {}: {eg} {ex}",
+                stats.passes
+            );
+            // The input gradient's last columns alone are those columns.
+            pass(&params, &x, &mut tape);
+            let mut tail = vec![0.0; batch];
+            net.backward_to_inputs_from(&params, &mut tape, &r, None, 3, Some(&mut tail));
+            let expect: Vec<f32> = dx.chunks(4).map(|row| row[3]).collect();
+            assert_eq!(tail, expect);
+        }
+    }
+
+    #[test]
     fn layout_and_initialisation() {
         let net = Mlp::new(&[3, 4, 2], true, 0.0);
         // W1 3x4 + b1 4 + gain 4 + bias 4 + W2 4x2 + b2 2
@@ -637,5 +855,13 @@ mod tests {
         let mut t = Tape::default();
         let y1 = net.forward(&p, &x, 1, None, &mut t).to_vec();
         assert_eq!(net.forward(&p, &x, 1, None, &mut t), &y1[..]);
+        // Batch normalisation adds a gain and a bias per input of each linear layer, and running
+        // statistics of the same size, mean 0 and variance 1 at the start.
+        let net = Mlp::build(&[3, 4, 2], false, 0.0, true);
+        assert_eq!(net.n_params(), (12 + 4 + 6) + (8 + 2 + 8));
+        let p = net.init(&mut Rng::new(0, 0));
+        assert_eq!((&p[16..19], &p[19..22]), (&[1.0; 3][..], &[0.0; 3][..]));
+        let stats = net.new_stats();
+        assert_eq!((stats.mean, stats.var), (vec![0.0; 7], vec![1.0; 7]));
     }
 }

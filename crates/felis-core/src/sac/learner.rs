@@ -1,11 +1,17 @@
 //! The SAC learner: Algorithm 1 of Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and
 //! Applications" (twin critics, target critics, automatic temperature), with DroQ's dropout and
-//! LayerNorm in the critics as an option (Hiraoka et al. 2022). `[ours]` marks what felis decided.
+//! LayerNorm in the critics as an option (Hiraoka et al. 2022), and CrossQ's (Bhatt et al. 2024,
+//! "CrossQ: Batch Normalization in Deep Reinforcement Learning for Greater Sample Efficiency and
+//! Simplicity", Algorithm 1): batch renormalisation in the actor and the critics, the critics run
+//! once on the minibatch's (s, a) and (s', a') together so that their statistics are those of
+//! both, the targets from that same pass, and no target critics. `[ours]` marks what felis
+//! decided.
 //!
 //! Networks are f32 (the API is f64). Four random streams of one seed: initialisation,
 //! exploration (the actions' noise, which so does not depend on how many updates ran), the
 //! updates' draws (minibatch indices and the reparameterisation noise), and dropout masks.
 use super::adam::Adam;
+use super::batch_norm::{Mode, Stats};
 use super::buffer::{Minibatch, ReplayBuffer};
 use super::dense::{Mlp, Tape};
 use super::f32_codec;
@@ -41,7 +47,8 @@ pub struct UpdateStats {
 pub enum Phase {
     /// The minibatch drawn from the replay buffer.
     Sample,
-    /// The soft targets y: the policy on the next states, the target critics.
+    /// The soft targets y: the policy on the next states, the target critics (CrossQ: the
+    /// policy alone; its critics give the targets in their forward pass).
     Target,
     /// Both critics on the minibatch, and their losses' output gradients.
     CriticForward,
@@ -55,7 +62,7 @@ pub enum Phase {
     ActorBackward,
     /// Adam on the policy and the temperature's step.
     ActorAdam,
-    /// The target critics' Polyak average and the finiteness check.
+    /// The target critics' Polyak average (none in CrossQ) and the finiteness check.
     Polyak,
 }
 
@@ -99,15 +106,21 @@ struct Work {
 impl Work {
     /// `a ~ pi(.|s)` reparameterised, with its `log pi`, for the minibatch's states (`next`: its
     /// next states) into `a_pi` and `log_pi`, the noise `eps` drawn from `rng`; then the critics'
-    /// input `[s | a]` into `sa`.
-    fn sample_policy(&mut self, actor: &Mlp, phi: &[f32], rng: &mut Rng, next: bool, ad: usize) {
+    /// input `[s | a]` into `sa`. `bn`: how a batch-normalised actor normalises.
+    fn sample_policy(
+        &mut self,
+        (actor, phi, bn): (&Mlp, &[f32], Option<Mode>),
+        rng: &mut Rng,
+        next: bool,
+        ad: usize,
+    ) {
         let (b, od) = (self.mb.len, actor.n_in());
         let s = if next {
             &self.mb.next_obs
         } else {
             &self.mb.obs
         };
-        let out = actor.forward(phi, s, b, None, &mut self.pi_tape);
+        let out = actor.forward_with(phi, s, b, None, bn, &mut self.pi_tape);
         normals(rng, b * ad, &mut self.eps);
         self.a_pi.resize(b * ad, 0.0);
         self.log_pi.resize(b, 0.0);
@@ -115,11 +128,24 @@ impl Work {
         concat_rows(s, od, &self.a_pi, ad, &mut self.sa);
     }
 
-    /// Both critics (parameters `thetas`) on `sa` into `q`, dropout on as in training.
-    fn critic_values(&mut self, critic: &Mlp, thetas: &[Vec<f32>; 2], rng: &mut Rng) {
+    /// Both critics (parameters `thetas`) on `sa` into `q`, dropout on as in training; batch
+    /// normalisation (`stats`, where the critics have it) by the running statistics.
+    fn critic_values(
+        &mut self,
+        critic: &Mlp,
+        thetas: &[Vec<f32>; 2],
+        stats: &[Stats; 2],
+        rng: &mut Rng,
+    ) {
         let b = self.mb.len;
-        for ((theta, tape), q_out) in thetas.iter().zip(&mut self.q_tape).zip(&mut self.q) {
-            let q = critic.forward(theta, &self.sa, b, Some(&mut *rng), tape);
+        for (((theta, tape), q_out), st) in thetas
+            .iter()
+            .zip(&mut self.q_tape)
+            .zip(&mut self.q)
+            .zip(stats)
+        {
+            let bn = Some(Mode::Eval(st));
+            let q = critic.forward_with(theta, &self.sa, b, Some(&mut *rng), bn, tape);
             q_out.clear();
             q_out.extend_from_slice(q);
         }
@@ -137,9 +163,14 @@ pub struct Sac {
     critic: Mlp,
     /// The policy's parameters phi.
     phi: Vec<f32>,
-    /// The twin critics theta_1, theta_2 and their targets theta_bar_1, theta_bar_2.
+    /// The twin critics theta_1, theta_2 and their targets theta_bar_1, theta_bar_2 (empty in
+    /// CrossQ, which has none).
     theta: [Vec<f32>; 2],
     theta_bar: [Vec<f32>; 2],
+    /// CrossQ: the running statistics of the actor's and the critics' batch normalisation
+    /// (empty without it).
+    phi_stats: Stats,
+    theta_stats: [Stats; 2],
     log_alpha: f32,
     adam_phi: Adam,
     adam_theta: [Adam; 2],
@@ -269,15 +300,18 @@ impl Sac {
             s.push(n_out);
             s
         };
-        let actor = Mlp::new(
+        let bn = settings.batch_norm;
+        let actor = Mlp::build(
             &sizes(obs_dim, &settings.actor_hidden, 2 * act_dim),
             false,
             0.0,
+            bn,
         );
-        let critic = Mlp::new(
+        let critic = Mlp::build(
             &sizes(obs_dim + act_dim, &settings.critic_hidden, 1),
             settings.layer_norm,
             settings.dropout as f32,
+            bn,
         );
         check_room(
             &settings,
@@ -291,17 +325,24 @@ impl Sac {
         let phi = actor.init(&mut init);
         let theta = [critic.init(&mut init), critic.init(&mut init)];
         let target_entropy = settings.target_entropy.unwrap_or(-(act_dim as f64)) as f32;
+        let adam = |n: usize| Adam::new(n).with_beta1(settings.adam_beta1);
         Ok(Sac {
             obs_dim,
             act_dim,
             target_entropy,
-            adam_phi: Adam::new(actor.n_params()),
-            adam_theta: [Adam::new(critic.n_params()), Adam::new(critic.n_params())],
-            adam_alpha: Adam::new(1),
+            adam_phi: adam(actor.n_params()),
+            adam_theta: [adam(critic.n_params()), adam(critic.n_params())],
+            adam_alpha: adam(1),
             log_alpha: settings.initial_alpha.ln() as f32,
             buffer: ReplayBuffer::new(obs_dim, act_dim, settings.buffer_size),
-            theta_bar: theta.clone(),
+            theta_bar: if bn {
+                [Vec::new(), Vec::new()]
+            } else {
+                theta.clone()
+            },
             theta,
+            phi_stats: actor.new_stats(),
+            theta_stats: [critic.new_stats(), critic.new_stats()],
             phi,
             actor,
             critic,
@@ -351,7 +392,10 @@ impl Sac {
         }
         let s: Vec<f32> = state.iter().map(|&x| x as f32).collect();
         let w = &mut self.work;
-        let out = self.actor.forward(&self.phi, &s, 1, None, &mut w.pi_tape);
+        let bn = Some(Mode::Eval(&self.phi_stats));
+        let out = self
+            .actor
+            .forward_with(&self.phi, &s, 1, None, bn, &mut w.pi_tape);
         let mut a = vec![0.0f32; self.act_dim];
         if explore {
             normals(&mut self.explore_rng, self.act_dim, &mut w.eps);
@@ -435,9 +479,16 @@ impl Sac {
             .sample(&mut self.update_rng, batch, &mut self.work.mb);
         mark(Phase::Sample);
         // Alg. 1: theta_i <- theta_i - lambda_Q grad J_Q(theta_i), i in {1, 2}.
-        self.soft_targets(alpha);
-        mark(Phase::Target);
-        let (critic_loss, mean_q) = self.critic_forward();
+        let (critic_loss, mean_q) = if self.settings.batch_norm {
+            // CrossQ Alg. 1: a' ~ pi(.|s'), then Q_i on [(s, a); (s', a')] in one pass.
+            self.next_actions();
+            mark(Phase::Target);
+            self.joint_critic_forward(alpha)
+        } else {
+            self.soft_targets(alpha);
+            mark(Phase::Target);
+            self.critic_forward()
+        };
         mark(Phase::CriticForward);
         self.critic_backward();
         mark(Phase::CriticBackward);
@@ -468,13 +519,15 @@ impl Sac {
             actor_loss = Some(loss as f64);
             entropy = Some(-mean_log_pi as f64);
         }
-        // Alg. 1: theta_bar_i <- tau theta_i + (1 - tau) theta_bar_i.
-        for i in 0..2 {
-            polyak(
-                &mut self.theta_bar[i],
-                &self.theta[i],
-                self.settings.tau as f32,
-            );
+        // Alg. 1: theta_bar_i <- tau theta_i + (1 - tau) theta_bar_i (CrossQ has no targets).
+        if !self.settings.batch_norm {
+            for i in 0..2 {
+                polyak(
+                    &mut self.theta_bar[i],
+                    &self.theta[i],
+                    self.settings.tau as f32,
+                );
+            }
         }
         self.updates += 1;
         self.check_finite(critic_loss, actor_loss)?;
@@ -491,15 +544,11 @@ impl Sac {
     /// The soft Bellman targets y of the minibatch into `work.y`, with a' ~ pi(.|s') drawn afresh.
     fn soft_targets(&mut self, alpha: f32) {
         let w = &mut self.work;
-        w.sample_policy(
-            &self.actor,
-            &self.phi,
-            &mut self.update_rng,
-            true,
-            self.act_dim,
-        );
+        let actor = (&self.actor, &self.phi[..], None);
+        w.sample_policy(actor, &mut self.update_rng, true, self.act_dim);
         // DroQ: the target critics keep dropout on, as the critics.
-        w.critic_values(&self.critic, &self.theta_bar, &mut self.dropout_rng);
+        let (theta_bar, stats) = (&self.theta_bar, &self.theta_stats);
+        w.critic_values(&self.critic, theta_bar, stats, &mut self.dropout_rng);
         let b = w.mb.len;
         let gamma = self.settings.gamma as f32;
         w.y.clear();
@@ -515,6 +564,61 @@ impl Sac {
                 w.log_pi[k],
             ));
         }
+    }
+
+    /// CrossQ: a' ~ pi(.|s') for the minibatch's next states, the actor normalised by its running
+    /// statistics (SBX's evaluation mode), into `work.a_pi` and `work.log_pi`.
+    fn next_actions(&mut self) {
+        let actor = (
+            &self.actor,
+            &self.phi[..],
+            Some(Mode::Eval(&self.phi_stats)),
+        );
+        let w = &mut self.work;
+        w.sample_policy(actor, &mut self.update_rng, true, self.act_dim);
+    }
+
+    /// CrossQ: both critics on the joint batch `[(s, a); (s', a')]` (2B rows) in training mode,
+    /// so that batch normalisation's statistics are those of both halves; from the second half
+    /// the targets `y = r + gamma (1 - d) (min_i Q_i(s', a') - alpha log pi(a'|s'))`, held fixed;
+    /// and `dJ_Q/dQ_i` into `work.dq` (`(Q_i - y) / B` on the first half, 0 on the second).
+    /// Returns `J_Q` and the mean Q on the first half.
+    fn joint_critic_forward(&mut self, alpha: f32) -> (f64, f64) {
+        let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
+        let b = w.mb.len;
+        concat_rows(&w.mb.obs, od, &w.mb.act, ad, &mut w.sa);
+        let mut next = Vec::new();
+        concat_rows(&w.mb.next_obs, od, &w.a_pi, ad, &mut next);
+        w.sa.extend_from_slice(&next);
+        for i in 0..2 {
+            let bn = Some(Mode::training(&mut self.theta_stats[i]));
+            let rng = Some(&mut self.dropout_rng);
+            let theta = &self.theta[i];
+            let q = self
+                .critic
+                .forward_with(theta, &w.sa, 2 * b, rng, bn, &mut w.q_tape[i]);
+            w.q[i].clear();
+            w.q[i].extend_from_slice(q);
+        }
+        let gamma = self.settings.gamma as f32;
+        w.y.clear();
+        for k in 0..b {
+            let (q1, q2) = (w.q[0][b + k], w.q[1][b + k]);
+            let (r, d) = (w.mb.reward[k], w.mb.terminal[k]);
+            w.y.push(soft_target(r, d, gamma, q1, q2, alpha, w.log_pi[k]));
+        }
+        let (mut loss, mut sum_q) = (0.0f64, 0.0f64);
+        for i in 0..2 {
+            w.dq[i].clear();
+            for (qk, yk) in w.q[i][..b].iter().zip(&w.y) {
+                let e = qk - yk;
+                loss += 0.5 * (e as f64) * (e as f64) / b as f64;
+                sum_q += *qk as f64 / 2.0;
+                w.dq[i].push(e / b as f32);
+            }
+            w.dq[i].resize(2 * b, 0.0);
+        }
+        (loss, sum_q / b as f64)
     }
 
     /// `J_Q` and its gradient for each critic into `work.q_grad` (the targets y held fixed);
@@ -576,8 +680,12 @@ impl Sac {
     fn actor_forward(&mut self, alpha: f32) -> (f32, f32) {
         let (ad, w) = (self.act_dim, &mut self.work);
         let b = w.mb.len;
-        w.sample_policy(&self.actor, &self.phi, &mut self.update_rng, false, ad);
-        w.critic_values(&self.critic, &self.theta, &mut self.dropout_rng);
+        // CrossQ: the actor in training mode (its statistics move), the critics in evaluation.
+        let bn = Some(Mode::training(&mut self.phi_stats));
+        let actor = (&self.actor, &self.phi[..], bn);
+        w.sample_policy(actor, &mut self.update_rng, false, ad);
+        let (theta, stats) = (&self.theta, &self.theta_stats);
+        w.critic_values(&self.critic, theta, stats, &mut self.dropout_rng);
         // dJ/dQ_i = -1/B on the row's smaller critic, 0 on the other.
         let (mut loss, mut sum_log_pi) = (0.0f32, 0.0f32);
         for i in 0..2 {
@@ -662,6 +770,11 @@ impl Sac {
         ] {
             f32_codec::write(w, p);
         }
+        for stats in [&self.phi_stats, &self.theta_stats[0], &self.theta_stats[1]] {
+            f32_codec::write(w, &stats.mean);
+            f32_codec::write(w, &stats.var);
+            w.u64(stats.passes);
+        }
         f32_codec::write(w, &[self.log_alpha]);
         for adam in [
             &self.adam_phi,
@@ -702,16 +815,34 @@ impl Sac {
         for (i, what) in ["critic 1", "critic 2"].iter().enumerate() {
             s.theta[i] = f32_codec::read(r, nc, what)?;
         }
+        let n_bar = s.theta_bar[0].len();
         for (i, what) in ["target critic 1", "target critic 2"].iter().enumerate() {
-            s.theta_bar[i] = f32_codec::read(r, nc, what)?;
+            s.theta_bar[i] = f32_codec::read(r, n_bar, what)?;
+        }
+        // Format 4 added the running statistics (empty without batch normalisation).
+        if r.version() >= 4 {
+            let sizes = [s.phi_stats.mean.len(), s.theta_stats[0].mean.len()];
+            let whats = ["the actor", "critic 1", "critic 2"];
+            for (k, what) in whats.iter().enumerate() {
+                let n = sizes[k.min(1)];
+                let mean = f32_codec::read(r, n, &format!("{what}'s running means"))?;
+                let var = f32_codec::read(r, n, &format!("{what}'s running variances"))?;
+                let passes = r.u64()?;
+                let stats = Stats { mean, var, passes };
+                match k {
+                    0 => s.phi_stats = stats,
+                    _ => s.theta_stats[k - 1] = stats,
+                }
+            }
         }
         s.log_alpha = f32_codec::read(r, 1, "log alpha")?[0];
-        s.adam_phi = Adam::decode(r, na, "the actor")?;
+        let b1 = s.settings.adam_beta1;
+        s.adam_phi = Adam::decode(r, na, "the actor")?.with_beta1(b1);
         s.adam_theta = [
-            Adam::decode(r, nc, "critic 1")?,
-            Adam::decode(r, nc, "critic 2")?,
+            Adam::decode(r, nc, "critic 1")?.with_beta1(b1),
+            Adam::decode(r, nc, "critic 2")?.with_beta1(b1),
         ];
-        s.adam_alpha = Adam::decode(r, 1, "log alpha")?;
+        s.adam_alpha = Adam::decode(r, 1, "log alpha")?.with_beta1(b1);
         s.buffer = ReplayBuffer::decode(r, obs_dim, act_dim, s.settings.buffer_size)?;
         s.steps = r.u64()?;
         s.updates = r.u64()?;
@@ -1105,6 +1236,124 @@ mod tests {
         assert_ne!(a.phi, c.phi);
     }
 
+    fn crossq_tiny() -> SacSettings {
+        SacSettings {
+            batch_norm: true,
+            adam_beta1: 0.5,
+            actor_every: 3,
+            ..tiny()
+        }
+    }
+
+    impl Sac {
+        /// CrossQ's update up to its targets: a minibatch and its next actions; returns alpha.
+        fn crossq_targets(&mut self) -> f32 {
+            let batch = self.settings.batch_size;
+            self.buffer
+                .sample(&mut self.update_rng, batch, &mut self.work.mb);
+            self.next_actions();
+            self.log_alpha.exp()
+        }
+    }
+
+    #[test]
+    fn crossq_targets_come_from_the_critics_own_joint_pass() {
+        let mut sac = run(Sac::new(3, 2, crossq_tiny(), 3).unwrap(), 20, 1);
+        assert!(
+            sac.theta_bar.iter().all(|t| t.is_empty()),
+            "no target critics"
+        );
+        // 20 steps, updates from step 10: 11 critic passes, and the actor's every 3rd update.
+        assert_eq!(sac.updates(), 11);
+        assert!(sac.theta_stats.iter().all(|st| st.passes == 11));
+        assert_eq!(sac.phi_stats.passes, 3);
+        let before = sac.clone();
+        let alpha = sac.crossq_targets();
+        let (loss, _) = sac.joint_critic_forward(alpha);
+        let w = &sac.work;
+        let (b, gamma) = (w.mb.len, sac.settings.gamma as f32);
+        // Each critic again on the same 2B rows with its statistics as they were: its second
+        // half gives the targets, its first half the loss.
+        let mut joint = Vec::new();
+        concat_rows(&w.mb.obs, 3, &w.mb.act, 2, &mut joint);
+        let mut next = Vec::new();
+        concat_rows(&w.mb.next_obs, 3, &w.a_pi, 2, &mut next);
+        joint.extend_from_slice(&next);
+        let q: Vec<Vec<f32>> = (0..2)
+            .map(|i| {
+                let mut stats = before.theta_stats[i].clone();
+                let bn = Some(Mode::training(&mut stats));
+                let mut tape = Tape::default();
+                let theta = &before.theta[i];
+                let out = sac
+                    .critic
+                    .forward_with(theta, &joint, 2 * b, None, bn, &mut tape);
+                assert_eq!(
+                    stats, sac.theta_stats[i],
+                    "the statistics moved once, by this pass"
+                );
+                out.to_vec()
+            })
+            .collect();
+        let mut expect_loss = 0.0;
+        for k in 0..b {
+            let (r, d) = (w.mb.reward[k], w.mb.terminal[k]);
+            let next_q = q[0][b + k].min(q[1][b + k]);
+            let y = r + gamma * (1.0 - d) * (next_q - alpha * w.log_pi[k]);
+            assert!(
+                (w.y[k] - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                "{k}: {} vs {y}",
+                w.y[k]
+            );
+            for qi in &q {
+                expect_loss += 0.5 * ((qi[k] - y) as f64).powi(2) / b as f64;
+            }
+        }
+        assert!((loss - expect_loss).abs() < 1e-5 * (1.0 + expect_loss));
+        // The loss's gradient lies on the first half alone.
+        assert!(w
+            .dq
+            .iter()
+            .all(|dq| dq.len() == 2 * b && dq[b..].iter().all(|&g| g == 0.0)));
+    }
+
+    #[test]
+    fn crossq_critic_gradients_match_finite_differences_through_the_batch_statistics() {
+        let mut sac = run(Sac::new(3, 2, crossq_tiny(), 4).unwrap(), 16, 2);
+        let alpha = sac.crossq_targets();
+        let stats = sac.theta_stats.clone();
+        sac.joint_critic_forward(alpha);
+        sac.critic_backward();
+        let (y, sa, b) = (sac.work.y.clone(), sac.work.sa.clone(), sac.work.mb.len);
+        // J_Q of critic 1 with the targets y held fixed, as a function of its parameters.
+        let loss = |theta: &[f32]| -> f64 {
+            let mut st = stats[0].clone();
+            let bn = Some(Mode::training(&mut st));
+            let mut tape = Tape::default();
+            let q = sac
+                .critic
+                .forward_with(theta, &sa, 2 * b, None, bn, &mut tape);
+            q[..b]
+                .iter()
+                .zip(&y)
+                .map(|(q, y)| 0.5 * ((q - y) as f64).powi(2) / b as f64)
+                .sum()
+        };
+        let theta = sac.theta[0].clone();
+        let (analytic, h) = (&sac.work.q_grad[0], 1e-3f32);
+        let mut err = (0.0f64, 0.0f64);
+        for i in 0..theta.len() {
+            let (mut plus, mut minus) = (theta.clone(), theta.clone());
+            plus[i] += h;
+            minus[i] -= h;
+            let numeric = (loss(&plus) - loss(&minus)) / (2.0 * h as f64);
+            err.0 += (analytic[i] as f64 - numeric).powi(2);
+            err.1 += numeric.powi(2);
+        }
+        let rel = (err.0 / err.1).sqrt();
+        assert!(rel < 2e-2, "relative error {rel}");
+    }
+
     #[test]
     fn decoded_learner_continues_bit_for_bit() {
         for settings in [
@@ -1115,6 +1364,7 @@ mod tests {
                 actor_every: 3,
                 ..tiny()
             },
+            crossq_tiny(),
         ] {
             // Mid-run: the ring has wrapped (buffer 30 < 45 steps) and Adam has moments.
             let sac = run(Sac::new(3, 2, settings, 6).unwrap(), 45, 0);

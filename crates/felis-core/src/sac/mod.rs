@@ -30,6 +30,7 @@
 //! ```
 pub mod adam;
 pub mod adapter;
+pub mod batch_norm;
 pub mod buffer;
 pub mod dense;
 mod f32_codec;

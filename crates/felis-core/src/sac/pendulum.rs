@@ -112,12 +112,11 @@ mod tests {
         }
     }
 
-    #[test]
-    fn sac_learns_pendulum() {
-        let returns = learn(pendulum_settings(), 0, 40);
+    /// Random actions (the first 500 steps) and the untrained policy score about -1200 an
+    /// episode; a policy that holds the pendulum up, about -150.
+    fn assert_learns(returns: &[f64]) {
         let mean = |r: &[f64]| r.iter().sum::<f64>() / r.len() as f64;
         let (first, last) = (mean(&returns[..5]), mean(&returns[30..]));
-        // Random actions (the first 500 steps) and the untrained policy score about -1200.
         assert!(
             first < -800.0,
             "the first 5 episodes already scored {first:.0}: {returns:.0?}"
@@ -126,5 +125,25 @@ mod tests {
             last > -400.0,
             "the last 10 of 40 episodes scored {last:.0}: {returns:.0?}"
         );
+    }
+
+    #[test]
+    fn crossq_learns_pendulum() {
+        // CrossQ's settings (Bhatt et al. 2024; SBX's defaults): Adam's beta1 0.5, the actor
+        // every 3 critic updates, no target critics, at the sizes above. Measured returns of the
+        // last 10 of 40 episodes -142, -168 and -132 for seeds 0, 1, 2 (AMD EPYC, AVX2; about
+        // 2 s each beside two training runs).
+        let settings = SacSettings {
+            batch_norm: true,
+            adam_beta1: 0.5,
+            actor_every: 3,
+            ..pendulum_settings()
+        };
+        assert_learns(&learn(settings, 0, 40));
+    }
+
+    #[test]
+    fn sac_learns_pendulum() {
+        assert_learns(&learn(pendulum_settings(), 0, 40));
     }
 }

@@ -45,6 +45,12 @@ pub struct SacSettings {
     pub dropout: f64,
     /// LayerNorm in the critics' hidden layers.
     pub layer_norm: bool,
+    /// CrossQ (Bhatt et al. 2024): batch renormalisation in the actor and the critics, the
+    /// critics' targets from the critics themselves in one joint batch, no target critics
+    /// (`tau` unused).
+    pub batch_norm: bool,
+    /// Adam's beta1 for the actor, the critics and the temperature.
+    pub adam_beta1: f64,
     /// Actions are `tanh(.) * action_bound` in the caller's units.
     pub action_bound: f64,
 }
@@ -85,6 +91,8 @@ impl SacSettings {
             target_entropy: None,
             dropout: s.value("dropout"),
             layer_norm: s.value("layer_norm") != 0.0,
+            batch_norm: s.value("batch_norm") != 0.0,
+            adam_beta1: s.value("adam_beta1"),
             action_bound: s.value("action_bound"),
         }
     }
@@ -144,6 +152,7 @@ impl SacSettings {
         let in_range = [
             ("gamma", self.gamma, 0.0, 1.0, "[0, 1)"),
             ("dropout", self.dropout, 0.0, 1.0, "[0, 1)"),
+            ("adam_beta1", self.adam_beta1, 0.0, 1.0, "[0, 1)"),
         ];
         for (name, v, lo, hi, range) in in_range {
             if !(v >= lo && v < hi) {
@@ -197,6 +206,8 @@ impl SacSettings {
         w.f64(self.dropout);
         w.bool(self.layer_norm);
         w.f64(self.action_bound);
+        w.bool(self.batch_norm);
+        w.f64(self.adam_beta1);
     }
 
     /// Settings as [`encode`](Self::encode) wrote them, validated.
@@ -233,6 +244,18 @@ impl SacSettings {
             dropout: r.f64()?,
             layer_norm: r.bool()?,
             action_bound: r.f64()?,
+            batch_norm: false,
+            adam_beta1: super::adam::BETA1,
+        };
+        // Format 4 added CrossQ's two settings; a record before it is plain SAC.
+        let s = if r.version() >= 4 {
+            SacSettings {
+                batch_norm: r.bool()?,
+                adam_beta1: r.f64()?,
+                ..s
+            }
+        } else {
+            s
         };
         s.validate()
             .map_err(|e| Error::Checkpoint(format!("a checkpoint with bad settings: {e}")))?;
