@@ -126,7 +126,7 @@ def test_a_preset_is_read_by_name_and_options_beside_it_override_it(
     assert load_config("droq").algorithm == "bac"
 
 
-@pytest.mark.parametrize("name", ["crossq", "droq"])
+@pytest.mark.parametrize("name", ["crossq", "crossq-small", "droq"])
 def test_every_preset_says_what_it_is_and_builds_its_agent(name: str) -> None:
     import gymnasium
 
@@ -151,13 +151,22 @@ def test_the_crossq_preset_is_crossqs_settings_of_sac() -> None:
     assert all(crossq.settings[k] == 1e-3 for k in ("actor_lr", "critic_lr", "alpha_lr"))
 
 
+def test_crossq_small_is_the_crossq_preset_at_smaller_sizes() -> None:
+    from felis.config import load_config, preset_config
+
+    crossq, small = load_config("crossq"), preset_config("crossq-small")
+    sizes = dict(actor_hidden=128, critic_hidden=128, batch_size=128)
+    assert small.settings == {**crossq.settings, **sizes}
+
+
 def test_a_name_that_is_neither_a_file_nor_a_preset_lists_the_presets(tmp_path: Any) -> None:
     from felis import presets
     from felis.config import load_config
 
     with pytest.raises(
-        ConfigError, match=r"cannot read config .*nosuch.*name a preset: crossq, droq"
+        ConfigError, match=r"cannot read config .*nosuch.*name a preset: crossq, crossq-small, droq"
     ):
         load_config(tmp_path / "nosuch")
-    with pytest.raises(FelisError, match=r"no preset 'nosuch'; the presets are: crossq, droq"):
+    presets_listed = r"no preset 'nosuch'; the presets are: crossq, crossq-small, droq"
+    with pytest.raises(FelisError, match=presets_listed):
         presets.text("nosuch")

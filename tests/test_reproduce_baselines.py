@@ -13,7 +13,7 @@ import pytest
 import felis
 from felis.checkpoint import CheckpointStore
 from felis.cli import main
-from felis.config import Config, make_environment
+from felis.config import Config, make_environment, preset_config
 from felis.errors import FelisError
 from felis.experiments import comparison, mean_action
 from felis.experiments.analysis import Run
@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parent.parent
 def test_the_sweep_has_the_experiments_runs() -> None:
     sweep = baselines_sweep()
     specs = {s.name: s for s in sweep.runs}
-    assert len(specs) == 6 + 1 + 10 + 3
+    assert len(specs) == 6 + 1 + 10 + 3 + 5 + 3
     for algorithm in ("sb3-sac", "sb3-td3"):
         for seed in range(3):
             spec = specs[f"{algorithm}-v0-seed{seed}"]
@@ -67,15 +67,27 @@ def test_the_sweep_has_the_experiments_runs() -> None:
         )
         assert spec.snapshot_steps == (100_000, 300_000)
         assert spec.config.settings == {"buffer_size": 300_000}
+    # felis's CrossQ: the crossq-small preset, 5 seeds of 7 robot hours and 3 of SB3's 300k
+    # steps on HalfCheetah-v5
+    small = preset_config("crossq-small").settings
+    for seed in range(5):
+        spec = specs[f"crossq-v0-seed{seed}"]
+        assert (spec.config.algorithm, spec.config.env, spec.config.robot_hours) == ("sac", V0, 7.0)
+        assert spec.config.settings == small
+        assert spec.snapshot_steps == (100_000, 300_000, 1_000_000)
+    for seed in range(3):
+        spec = specs[f"crossq-v5-seed{seed}"]
+        assert (spec.config.env, spec.config.steps, spec.config.settings) == (V5, 300_000, small)
+    assert "crossq-v5-seed3" not in specs and "crossq-v0-seed5" not in specs
     assert Sweep.from_toml(sweep.to_toml()) == sweep
-    assert len(chosen(sweep, "felis")) == 10 and len(chosen(sweep, "sb3")) == 10
+    assert len(chosen(sweep, "felis")) == 18 and len(chosen(sweep, "sb3")) == 10
     assert all(not n.startswith(("sb3-", "sbx-")) for n in chosen(sweep, "felis"))
 
 
 def test_scale_and_seeds_shrink_the_sweep_for_trials_of_the_machinery() -> None:
     sweep = baselines_sweep(scale=0.01, seeds=2)
     specs = {s.name: s for s in sweep.runs}
-    assert len(specs) == 2 * 2 + 1 + 2 * 2 + 2
+    assert len(specs) == 2 * 2 + 1 + 2 * 2 + 2 + 2 + 2
     assert specs["sb3-td3-v0-seed1"].config.robot_hours == pytest.approx(0.01)
     assert specs["sb3-td3-v0-seed1"].snapshot_steps == (1000, 3000)  # of its 3600 steps
     assert specs["replaying-bac-c0-100-v5-seed1"].config.steps == 10_000
@@ -235,6 +247,9 @@ def test_a_tiny_run_of_felis_runs_writes_table_figures_and_csvs(
     # SB3's runs were not run: listed, not dropped
     assert "| SB3 SAC | 0 |" in table and "sb3-sac-v5-seed0" in table
     assert "| SBX SAC (1 seed: for speed) | 0 |" in table and "sbx-sac-v0-seed0" in table
+    # felis's CrossQ ran with felis's learners, on both tasks
+    assert "| felis CrossQ (crossq-small) | 1 |" in table
+    assert (out / "runs" / "crossq-v0-seed0.csv.gz").stat().st_size > 100
     for name in ("replaying-bac-c0-30-v5-seed0", "replaying-bac-c0-100-v5-seed0"):
         assert (out / "runs" / f"{name}.csv.gz").stat().st_size > 100
         snapshots = sorted(p.name for p in (runs / name / "snapshots").iterdir())
@@ -277,11 +292,12 @@ def test_a_tiny_run_of_felis_runs_writes_table_figures_and_csvs(
     alone = (fresh / "results" / "results.md").read_text()  # a results folder keeping nothing
     assert "| Replaying BAC, c0 = 30 | 0 |" in alone and "| Replaying BAC, c0 = 100 | 1 |" in alone
     assert "results folder keeps" not in alone
-    # the same part, reported into the first results folder, which keeps c0 = 30's run
+    # the same part, reported into the first results folder, which keeps c0 = 30's run and
+    # CrossQ's
     comparison.write_baselines_report(fresh / "sweep", out)
     merged = (out / "results.md").read_text()
-    assert "1 run is read from those this results folder keeps" in merged
-    assert "replaying-bac-c0-30-v5-seed0." in merged
+    assert "3 runs are read from those this results folder keeps" in merged
+    assert "replaying-bac-c0-30-v5-seed0, crossq-v0-seed0, crossq-v5-seed0." in merged
 
     def row(text: str) -> list[str]:  # the run's row of the table of single runs
         return [line for line in text.splitlines() if "| replaying-bac-c0-30-v5-seed0 |" in line]

@@ -50,6 +50,7 @@ __all__ = [
     "all_algorithms",
     "ConfigError",
     "load_config",
+    "preset_config",
     "make_environment",
     "parse_toml",
 ]
@@ -340,3 +341,8 @@ def load_config(path: str | Path, *, spelt_out: bool = False) -> Config:
                 "lists the whole run; restore it from a copy, or start the run afresh with --force"
             )
     return Config.from_dict(data, source=str(path))
+
+
+def preset_config(name: str) -> Config:
+    """The Config of the preset `name` (:mod:`felis.presets`), whatever files lie about."""
+    return Config.from_dict(parse_toml(presets.text(name), source=name), source=name)

@@ -9,6 +9,11 @@
 - Gymnasium's ``HalfCheetah-v5``: felis's Replaying BAC at c0 = :data:`V5_INTENSITIES` (the
   paper's settings otherwise), :data:`V5_FELIS_SEEDS` seeds of :data:`V5_FELIS_STEPS` steps, and
   SB3's SAC, :data:`V5_SB3_SEEDS` seeds of :data:`V5_SB3_STEPS` steps.
+- felis's CrossQ (its ``sac`` learner with the preset :data:`CROSSQ_PRESET`, small networks
+  that keep real time on one core): :data:`CROSSQ_V0_SEEDS` seeds of :data:`CROSSQ_V0_HOURS`
+  robot hours on felis/HalfCheetah-v0, whether it holds what it learns being part of the
+  question, and :data:`V5_SB3_SEEDS` seeds of :data:`V5_SB3_STEPS` steps on HalfCheetah-v5, the
+  budget of SB3's SAC there.
 
 Every run keeps its agent at :data:`SNAPSHOT_STEPS` control steps (those within its budget),
 whose mean action is evaluated afterwards (:mod:`felis.experiments.mean_action`). The replay
@@ -38,7 +43,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from felis.baselines.settings import defaults, is_baseline
-from felis.config import Config
+from felis.config import Config, preset_config
 from felis.errors import FelisError
 from felis.experiments.paper import replay_name
 from felis.experiments.sweep import RunSpec, Sweep
@@ -58,6 +63,10 @@ V5_FELIS_SEEDS = 5
 V5_FELIS_STEPS = 1_000_000
 V5_SB3_SEEDS = 3
 V5_SB3_STEPS = 300_000
+
+CROSSQ_PRESET = "crossq-small"
+CROSSQ_V0_SEEDS = 5
+CROSSQ_V0_HOURS = 7.0
 
 SNAPSHOT_STEPS = (100_000, 300_000, 1_000_000)
 
@@ -93,6 +102,8 @@ LABELS = {
     },
     **{f"replaying-bac-c0-{c0}-v5": f"Replaying BAC, c0 = {c0}" for c0 in V5_INTENSITIES},
     "sb3-sac-v5": "SB3 SAC",
+    "crossq-v0": f"felis CrossQ ({CROSSQ_PRESET})",
+    "crossq-v5": f"felis CrossQ ({CROSSQ_PRESET})",
 }
 
 
@@ -167,6 +178,26 @@ def baselines_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
         env=V5,
         steps=sb3_steps,
         settings=_buffer("sb3-sac", sb3_steps),
+    )
+    crossq = preset_config(CROSSQ_PRESET)
+    crossq_hours = CROSSQ_V0_HOURS * scale
+    setting(
+        "crossq-v0",
+        CROSSQ_V0_SEEDS,
+        int(round(crossq_hours * 3600 / TASKS[V0].control_period)),
+        algorithm=crossq.algorithm,
+        env=V0,
+        robot_hours=crossq_hours,
+        settings=dict(crossq.settings),
+    )
+    setting(
+        "crossq-v5",
+        V5_SB3_SEEDS,
+        sb3_steps,
+        algorithm=crossq.algorithm,
+        env=V5,
+        steps=sb3_steps,
+        settings=dict(crossq.settings),
     )
     return Sweep("baselines", tuple(runs))
 
