@@ -148,12 +148,13 @@ fn rates(flop: f64, fs: &mut [&mut dyn FnMut()]) -> Vec<f64> {
 
 /// GFLOP/s of `sac::matmul` and matrixmultiply for each layer
 /// shape (batch x n_in x n_out: a critic's first layer, 37 = 31 observations + 6 actions, and the
-/// hidden layers) and product.
+/// hidden layers; 256 x 128: crossq-small's critics on their joint batch of 2 x 128 rows) and
+/// product.
 fn gemm_comparison() -> Vec<(String, &'static str, [f64; 2])> {
     let mut rows = Vec::new();
     let mut rng = Rng::new(0, 0);
     let mut randn = |n: usize| (0..n).map(|_| rng.normal() as f32).collect::<Vec<f32>>();
-    for (batch, width) in [(128usize, 64usize), (128, 128), (256, 256)] {
+    for (batch, width) in [(128usize, 64usize), (128, 128), (256, 128), (256, 256)] {
         for (n_in, n_out) in [(37usize, width), (width, width)] {
             // A layer's three products: forward x W, the weights' gradient x^T dy, dy W^T.
             let (x, w, dy) = (
