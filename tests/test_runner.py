@@ -197,6 +197,27 @@ def test_real_time_replays_until_the_deadline() -> None:
     assert runner.snapshot()["replay_cost"] == 1.0, "the learn call's time per replay"
 
 
+def test_one_slow_replay_does_not_stop_real_time_learning_for_good() -> None:
+    runner, clock, agent = real_time_runner([2.0], due=3)
+    fast_learn = agent.learn
+
+    def first_replay_slow(max_replays=None, time_budget=None):
+        if not agent.calls:  # one replay of 25 units, past a 10-unit period
+            clock.t += 25.0
+            agent.calls.append((max_replays, time_budget, 1))
+            return {"replays": 1, "mean_k": 9.0, "mean_terms": 10.0, "capped_share": 0.0,
+                    "mean_abs_d": 1.0}  # fmt: skip
+        return fast_learn(max_replays, time_budget)
+
+    agent.learn = first_replay_slow  # type: ignore[method-assign]
+    stats = runner.run(30)
+    # The estimate of 25 fades (x 0.9 per period without room) until a replay fits again, and
+    # then the replays' own cost of 1 is measured.
+    assert len(agent.calls) > 10 and agent.calls[-1][2] == 3
+    assert runner.snapshot()["replay_cost"] == 1.0
+    assert stats.deadline_misses == 1  # the slow replay's period alone
+
+
 def test_run_to_trial_end_finishes_the_trial_in_progress() -> None:
     runner, _, _ = real_time_runner([2.0], due=3)  # trials of 5 steps
     stats = runner.run(7, to_trial_end=True)

@@ -318,6 +318,12 @@ class _AsFastAsPossible:
         pass
 
 
+#: The real-time clock's estimate of a replay's cost shrinks by this factor in each period with
+#: time left that it says no replay fits, so that one slow replay does not stop learning for
+#: good.
+REPLAY_COST_FADE = 0.9
+
+
 class _Deadlines:
     """The real-time clock: replays until the period's deadline (never more than nu(t)), then
     sleeps to the deadline or, late, starts the next period at once."""
@@ -345,8 +351,14 @@ class _Deadlines:
             return None
         begun = self.now()
         # Stop one replay early: a replay that has started runs to its end.
-        budget = self.deadline - self._margin - begun - self.replay_cost
+        room = self.deadline - self._margin - begun
+        budget = room - self.replay_cost
         if budget <= 0:
+            if room > 0:
+                # A replay once measured slower than the period's room (the process
+                # descheduled, a first update's allocations) would otherwise stop learning for
+                # good, since only a replay measures the cost again: the estimate fades.
+                self.replay_cost *= REPLAY_COST_FADE
             return None
         stats = agent.learn(max_replays=due, time_budget=budget)
         if stats["replays"]:
