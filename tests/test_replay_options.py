@@ -134,7 +134,8 @@ def test_a_format_2_checkpoint_loads_with_every_option_off() -> None:
             k: paper[k] for k in all_options(algorithm)
         }
         again = old.to_bytes()
-        assert again[8:12] == (3).to_bytes(4, "little"), "saved again in this felis's format"
+        current = felis.Agent(algorithm, 2, 1).to_bytes()[8:12]  # this felis's format
+        assert again[8:12] == current != (2).to_bytes(4, "little"), "saved in this felis's format"
         assert felis.Agent.from_bytes(again).to_bytes() == again
 
 
