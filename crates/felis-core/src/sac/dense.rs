@@ -384,21 +384,19 @@ impl Mlp {
                 tape.inputs[l].resize(batch * s.n_in, 0.0);
                 let (gain, bias) = (&params[g..g + s.n_in], &params[g + s.n_in..g + 2 * s.n_in]);
                 let at = s.stat..s.stat + s.n_in;
-                let (mut mean, mut var) = match mode {
-                    Mode::Train { stats, .. } => (
-                        stats.mean[at.clone()].to_vec(),
-                        stats.var[at.clone()].to_vec(),
-                    ),
-                    Mode::Eval(stats) => (
-                        stats.mean[at.clone()].to_vec(),
-                        stats.var[at.clone()].to_vec(),
-                    ),
-                };
                 let (pre, out, cache) = (&tape.pre_bn[l], &mut tape.inputs[l], &mut tape.bn[l]);
-                batch_norm::forward(gain, bias, pre, &mut mean, &mut var, train, out, cache);
-                if let Mode::Train { stats, .. } = mode {
-                    stats.mean[at.clone()].copy_from_slice(&mean);
-                    stats.var[at].copy_from_slice(&var);
+                match mode {
+                    // Training moves this layer's running statistics in place.
+                    Mode::Train { stats, .. } => {
+                        let (mean, var) = (&mut stats.mean[at.clone()], &mut stats.var[at]);
+                        batch_norm::forward(gain, bias, pre, mean, var, train, out, cache);
+                    }
+                    // Evaluation only reads them (`forward` takes them mutably for training).
+                    Mode::Eval(stats) => {
+                        let mut mean = stats.mean[at.clone()].to_vec();
+                        let mut var = stats.var[at].to_vec();
+                        batch_norm::forward(gain, bias, pre, &mut mean, &mut var, None, out, cache);
+                    }
                 }
             }
             let (w, b) = (&params[s.w..s.b], &params[s.b..s.b + s.n_out]);
