@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from felis import algorithms
+from felis import algorithms, presets
 from felis.config import CLOCKS, SETTINGS, Config, ConfigError
 from felis.errors import FelisError
 
@@ -126,11 +126,10 @@ def test_a_preset_is_read_by_name_and_options_beside_it_override_it(
     assert load_config("droq").algorithm == "bac"
 
 
-@pytest.mark.parametrize("name", ["crossq", "crossq-small", "droq"])
+@pytest.mark.parametrize("name", presets.names())
 def test_every_preset_says_what_it_is_and_builds_its_agent(name: str) -> None:
     import gymnasium
 
-    from felis import presets
     from felis.config import load_config
     from felis.training import make_agent
 
@@ -163,10 +162,9 @@ def test_a_name_that_is_neither_a_file_nor_a_preset_lists_the_presets(tmp_path: 
     from felis import presets
     from felis.config import load_config
 
-    with pytest.raises(
-        ConfigError, match=r"cannot read config .*nosuch.*name a preset: crossq, crossq-small, droq"
-    ):
+    listed = "crossq, crossq-small, droq, replaying-bac-stable"
+    with pytest.raises(ConfigError, match=rf"cannot read config .*nosuch.*name a preset: {listed}"):
         load_config(tmp_path / "nosuch")
-    presets_listed = r"no preset 'nosuch'; the presets are: crossq, crossq-small, droq"
+    presets_listed = rf"no preset 'nosuch'; the presets are: {listed}"
     with pytest.raises(FelisError, match=presets_listed):
         presets.text("nosuch")

@@ -28,13 +28,9 @@ from felis.experiments.analysis import (
     run_of_columns,
 )
 from felis.experiments.baselines import Task
-from felis.experiments.kept import check_keepable, keep, kept, run_versions
+from felis.experiments.kept import check_keepable, finished_runs, keep
 from felis.experiments.mean_action import MeanAction, mean_actions
-from felis.experiments.report import (
-    curves_figure,
-    provenance,
-    sweep_runs,
-)
+from felis.experiments.report import curves_figure, paper_run_files, provenance
 from felis.experiments.statistics import (
     Estimate,
     describe_method,
@@ -221,63 +217,44 @@ class _Gathered:
 def _gather(
     folder: Path, sweep: Sweep, paper_sweep_dir: Path | None, paper_csvs: Path, kept_dir: Path
 ) -> _Gathered:
-    runs, missing = sweep_runs(folder, sweep)
+    found, missing = finished_runs(folder, sweep, kept_dir)
     groups: dict[str, dict[str, list[Measured]]] = {env: {} for env in baselines.TASKS}
     problems: list[str] = []
     here: list[tuple[RunSpec, Measured]] = []
-    from_kept: list[str] = []
-    versions: list[dict] = []
     # The paper sweep's runs first, in the order of the paper's table.
     names = baselines.paper_runs()
     v0 = baselines.TASKS[baselines.V0]
     for prefix in names:
         groups[baselines.V0][baselines.LABELS[prefix]] = []
-    for spec in sweep.runs:
+    for spec in sweep.runs:  # every setting has its row, run or not
         task = baselines.task_of(spec)
-        group = groups[task.env].setdefault(baselines.LABELS[baselines.setting_of(spec.name)], [])
-        run_dir = folder / "runs" / spec.name
-        if spec.name in runs:
-            actions, trouble = mean_actions(run_dir)
-            m = _load(run_dir / "trials.csv", spec.name, task, actions)
+        groups[task.env].setdefault(baselines.LABELS[baselines.setting_of(spec.name)], [])
+    for run in found:
+        spec, task = run.spec, baselines.task_of(run.spec)
+        if run.kept is None:
+            actions, trouble = mean_actions(run.trials.parent)
             problems += trouble
-            here.append((spec, m))
-            versions.append(run_versions(run_dir))
-        elif (earlier := kept(spec, kept_dir)) is not None:
-            m = _load(earlier.trials, spec.name, task, earlier.mean_action)
-            from_kept.append(spec.name)
-            versions.append(earlier.versions)
-            missing = [line for line in missing if line.split()[0] != spec.name]
         else:
-            continue
-        group.append(m)
+            actions = run.kept.mean_action
+        m = _load(run.trials, spec.name, task, actions)
+        if run.kept is None:
+            here.append((spec, m))
+        groups[task.env][baselines.LABELS[baselines.setting_of(spec.name)]].append(m)
     wanted = [n for ns in names.values() for n in ns]
-    if paper_sweep_dir is not None:
-        paper_sweep = read_sweep(paper_sweep_dir)
-        if paper_sweep is None:
-            raise FelisError(f"{paper_sweep_dir} holds no sweep: give the paper's sweep folder")
-        found, not_there = sweep_runs(paper_sweep_dir, paper_sweep)
-        paths = {n: paper_sweep_dir / "runs" / n / "trials.csv" for n in found if n in wanted}
-        why = {line.split()[0]: line for line in not_there}
-        missing += [
-            f"{why.get(n, n + ' (not in that sweep)')} (paper sweep)"
-            for n in wanted
-            if n not in paths
-        ]
-        source = "the paper sweep's folder (its finished runs)"
-    else:
-        csvs = {n: paper_csvs / f"{n}.csv.gz" for n in wanted}
-        paths = {n: path for n, path in csvs.items() if path.is_file()}
-        missing += [
-            f"{n} (paper sweep: no {n}.csv.gz here; --paper-sweep-dir names a sweep folder)"
-            for n in wanted
-            if n not in paths
-        ]
-        source = "the committed per-trial CSVs of the paper's results (docs/results/paper/runs)"
+    paths, not_there, source = paper_run_files(wanted, paper_sweep_dir, paper_csvs)
     for name in wanted:
         if name in paths:
             m = _load(paths[name], name, v0, {})
             groups[baselines.V0][baselines.LABELS[baselines.setting_of(name)]].append(m)
-    return _Gathered(groups, missing, problems, source, here, from_kept, versions)
+    return _Gathered(
+        groups,
+        missing + not_there,
+        problems,
+        source,
+        here,
+        [r.spec.name for r in found if r.kept is not None],
+        [r.versions for r in found],
+    )
 
 
 def _figure(task: Task, groups: Mapping[str, Sequence[Measured]], path: Path) -> Path | None:

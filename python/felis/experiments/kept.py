@@ -26,8 +26,8 @@ from typing import Any
 from felis import atomic
 from felis.errors import FelisError
 from felis.experiments.mean_action import MeanAction
-from felis.experiments.report import write_run_csvs
-from felis.experiments.sweep import DONE, RunSpec
+from felis.experiments.report import sweep_progress, write_run_csvs
+from felis.experiments.sweep import DONE, RunSpec, Sweep
 
 
 @dataclass(frozen=True)
@@ -112,3 +112,30 @@ def kept(spec: RunSpec, out: Path) -> KeptRun | None:
         return KeptRun(spec.name, trials, dict(record.get("versions", {})), actions)
     except (OSError, EOFError, ValueError, TypeError, AttributeError):
         return None
+
+
+@dataclass(frozen=True)
+class Finished:
+    """A finished run of a sweep, and where it is read: its folder in the sweep folder
+    (`kept` is ``None``), or the results folder that keeps it."""
+
+    spec: RunSpec
+    trials: Path  # its trials.csv, or the kept gzipped copy
+    versions: dict[str, Any]  # what made it (:func:`run_versions`)
+    kept: KeptRun | None
+
+
+def finished_runs(folder: Path, sweep: Sweep, out: Path) -> tuple[list[Finished], list[str]]:
+    """The finished runs of the sweep `folder`, in the sweep's order, each read from the sweep
+    folder if it finished there, else from the results folder `out` if it keeps it; and a line
+    for each run that is in neither (:func:`felis.experiments.report.sweep_progress`)."""
+    done, missing = sweep_progress(folder, sweep)
+    found = []
+    for spec in sweep.runs:
+        run_dir = folder / "runs" / spec.name
+        if spec.name in done:
+            found.append(Finished(spec, run_dir / "trials.csv", run_versions(run_dir), None))
+        elif (earlier := kept(spec, out)) is not None:
+            found.append(Finished(spec, earlier.trials, earlier.versions, earlier))
+            missing = [line for line in missing if line.split()[0] != spec.name]
+    return found, missing

@@ -27,6 +27,7 @@ from felis import atomic  # noqa: E402
 from felis.atomic import atomic_file  # noqa: E402
 from felis.checkpoint import load_agent  # noqa: E402
 from felis.envs.render import filmstrips, record_poses  # noqa: E402
+from felis.errors import FelisError  # noqa: E402
 from felis.experiments.analysis import (  # noqa: E402
     Run,
     first_crossing,
@@ -43,7 +44,7 @@ from felis.experiments.statistics import (  # noqa: E402
     iqm_interval,
     ratio_interval,
 )
-from felis.experiments.sweep import Sweep, is_finished  # noqa: E402
+from felis.experiments.sweep import Sweep, is_finished, read_sweep  # noqa: E402
 
 
 def load_runs(runs_dir: str | Path, names: Sequence[str]) -> tuple[dict[str, Run], list[str]]:
@@ -81,21 +82,73 @@ def provenance(versions: Iterable[Mapping[str, Any]]) -> str:
     )
 
 
-def sweep_runs(folder: Path, sweep: Sweep) -> tuple[dict[str, Run], list[str]]:
-    """The finished runs of the sweep `folder` and, for the others, one line each: how far it
-    got, or that it has no trials yet. Only finished runs enter figures and tables, so that a
-    run in progress is neither dropped nor mistaken for a finished one."""
+def sweep_progress(folder: Path, sweep: Sweep) -> tuple[list[str], list[str]]:
+    """The names of the finished runs of the sweep `folder` and, for the others, one line each:
+    how far it got, or that it has no trials yet (only their trials are read)."""
     finished = [s.name for s in sweep.runs if is_finished(s, folder / "runs" / s.name)]
-    runs, missing = load_runs(folder / "runs", finished)
     partial, not_started = load_runs(
         folder / "runs", [s.name for s in sweep.runs if s.name not in finished]
     )
-    missing = (
-        missing
-        + [f"{n} (in progress: {r.robot_hours:.2f} robot hours)" for n, r in partial.items()]
-        + not_started
+    missing = [
+        f"{n} (in progress: {r.robot_hours:.2f} robot hours)" for n, r in partial.items()
+    ] + not_started
+    return finished, missing
+
+
+def sweep_runs(folder: Path, sweep: Sweep) -> tuple[dict[str, Run], list[str]]:
+    """The finished runs of the sweep `folder` and, for the others, one line each
+    (:func:`sweep_progress`). Only finished runs enter figures and tables, so that a run in
+    progress is neither dropped nor mistaken for a finished one."""
+    finished, missing = sweep_progress(folder, sweep)
+    runs, unreadable = load_runs(folder / "runs", finished)
+    return runs, unreadable + missing
+
+
+def paper_run_files(
+    wanted: Sequence[str], paper_sweep_dir: Path | None, paper_csvs: Path
+) -> tuple[dict[str, Path], list[str], str]:
+    """Where the paper sweep's runs `wanted` are read, shown beside another experiment's: the
+    finished runs of `paper_sweep_dir` if given, else the committed per-trial CSVs in
+    `paper_csvs`. Returns their files by name, a line for each one not there, and a phrase
+    naming the source for the report."""
+    if paper_sweep_dir is not None:
+        paper = read_sweep(paper_sweep_dir)
+        if paper is None:
+            raise FelisError(f"{paper_sweep_dir} holds no sweep: give the paper's sweep folder")
+        finished, not_there = sweep_progress(paper_sweep_dir, paper)
+        paths = {n: paper_sweep_dir / "runs" / n / "trials.csv" for n in finished if n in wanted}
+        why = {line.split()[0]: line for line in not_there}
+        missing = [
+            f"{why.get(n, n + ' (not in that sweep)')} (paper sweep)"
+            for n in wanted
+            if n not in paths
+        ]
+        return paths, missing, "the paper sweep's folder (its finished runs)"
+    csvs = {n: paper_csvs / f"{n}.csv.gz" for n in wanted}
+    paths = {n: path for n, path in csvs.items() if path.is_file()}
+    missing = [
+        f"{n} (paper sweep: no {n}.csv.gz here; --paper-sweep-dir names a sweep folder)"
+        for n in wanted
+        if n not in paths
+    ]
+    return (
+        paths,
+        missing,
+        ("the committed per-trial CSVs of the paper's results (docs/results/paper/runs)"),
     )
-    return runs, missing
+
+
+def budgets(sweep: Sweep) -> str:
+    """Each setting's robot hours per run, in the sweep's order: "bac 42 or 100 h, ..." (a
+    setting is a run's name without its seed; BAC runs continued past 42 hours add a budget)."""
+    hours: dict[str, set[float]] = {}
+    for spec in sweep.runs:
+        budget = spec.config.robot_hours
+        assert budget is not None, "the paper's runs have budgets in robot hours"
+        hours.setdefault(spec.name.rsplit("-seed", 1)[0], set()).add(budget)
+    return ", ".join(
+        f"{setting} {' or '.join(f'{h:g}' for h in sorted(hs))} h" for setting, hs in hours.items()
+    )
 
 
 def write_run_csvs(runs_dir: Path, names: Iterable[str], out: Path) -> None:

@@ -18,6 +18,11 @@ the one-line error of the first missing, before any run. A sweep that ran what i
 skipped the rest would make a half experiment by accident on any machine without torch; with
 the choice explicit, the runs left out are the user's decision, and the table lists them as
 not run, never drops them.
+
+``felis reproduce stability`` (:mod:`felis.experiments.stability`) is another: the stable
+preset of Replaying BAC at c0 = 100 and 300 beside the paper sweep's runs (``--paper-sweep-dir``
+as for the baselines). It is not part of ``all`` either: it is the project's question beyond
+the paper, some 30 core-hours at full scale.
 """
 
 from __future__ import annotations
@@ -33,11 +38,12 @@ from felis import atomic
 from felis.baselines.libraries import check_installed
 from felis.baselines.settings import is_baseline
 from felis.errors import FelisError
-from felis.experiments import baselines, paper
+from felis.experiments import baselines, paper, stability
 from felis.experiments.analysis import first_crossing
 from felis.experiments.comparison import write_baselines_report
 from felis.experiments.kept import run_versions
 from felis.experiments.report import (
+    budgets,
     curves_figure,
     gaits_figure,
     load_runs,
@@ -72,26 +78,29 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "experiment",
-        choices=(*paper.EXPERIMENTS, "baselines"),
+        choices=(*paper.EXPERIMENTS, "baselines", "stability"),
         help="fig2-bac (BAC, 10 runs), fig2-replay (Replaying BAC c0 = 30, 5 runs), "
-        "fig2-intensity (c0 = 10, 30, 100, 300), fig3 (gaits), all (the paper's), or baselines "
-        "(SB3's SAC and TD3, SBX's SAC, beside Replaying BAC)",
+        "fig2-intensity (c0 = 10, 30, 100, 300), fig3 (gaits), all (the paper's), baselines "
+        "(SB3's SAC and TD3, SBX's SAC, beside Replaying BAC), or stability (the "
+        f"{stability.PRESET} preset at c0 = 100 and 300, 10 runs, beside the paper's settings)",
     )
     p.add_argument(
         "--sweep-dir",
         default=None,
-        help="the sweep folder (default runs/paper; runs/baselines for baselines)",
+        help="the sweep folder (default runs/paper; runs/baselines or runs/stability for "
+        "those experiments)",
     )
     p.add_argument(
         "--results-dir",
         default=None,
         help="where figures, table and CSVs go (default docs/results/paper; "
-        "docs/results/baselines for baselines)",
+        "docs/results/baselines or docs/results/stability for those experiments)",
     )
     p.add_argument(
         "--paper-sweep-dir",
         default=None,
-        help="baselines: the paper's sweep folder, whose Replaying BAC runs are shown beside "
+        help="baselines, stability: the paper's sweep folder, whose Replaying BAC runs are "
+        "shown beside "
         "(default: the committed CSVs in docs/results/paper/runs)",
     )
     p.add_argument(
@@ -205,6 +214,8 @@ def _say_failed(report: Report, folder: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.experiment == "baselines":
         return run_baselines(args)
+    if args.experiment == "stability":
+        return run_stability(args)
     folder = Path(args.sweep_dir or "runs/paper")
     if not args.report_only:
         sweep = paper.paper_sweep(args.scale, args.seeds, _extended(folder))
@@ -245,17 +256,18 @@ def run_baselines(args: argparse.Namespace) -> int:
     return 0
 
 
-def budgets(sweep: Sweep) -> str:
-    """Each setting's robot hours per run, in the sweep's order: "bac 42 or 100 h, ..." (a
-    setting is a run's name without its seed; BAC runs continued past 42 hours add a budget)."""
-    hours: dict[str, set[float]] = {}
-    for spec in sweep.runs:
-        budget = spec.config.robot_hours
-        assert budget is not None, "the paper's runs have budgets in robot hours"
-        hours.setdefault(spec.name.rsplit("-seed", 1)[0], set()).add(budget)
-    return ", ".join(
-        f"{setting} {' or '.join(f'{h:g}' for h in sorted(hs))} h" for setting, hs in hours.items()
-    )
+def run_stability(args: argparse.Namespace) -> int:
+    """``felis reproduce stability``: the sweep of :mod:`felis.experiments.stability`, then its
+    table and figure."""
+    folder = Path(args.sweep_dir or "runs/stability")
+    if not args.report_only:
+        sweep = stability.stability_sweep(args.scale, args.seeds)
+        names = matching([s.name for s in sweep.runs], args.runs)
+        _say_failed(_sweep_of(args, folder, sweep, names), folder)
+    paper_dir = Path(args.paper_sweep_dir) if args.paper_sweep_dir else None
+    out = Path(args.results_dir or "docs/results/stability")
+    stability.write_stability_report(folder, out, paper_sweep_dir=paper_dir)
+    return 0
 
 
 def write_report(folder: Path, out: Path, experiment: str) -> None:

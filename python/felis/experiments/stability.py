@@ -1,0 +1,187 @@
+"""Replay that holds what it learned: the stable preset of Replaying BAC beside the paper's.
+
+The paper sweep found that more replays per step learn sooner but do not hold it (c0 = 100 and
+300 peak, then fall; docs/stability.md). This experiment runs the preset :data:`PRESET` (the
+paper's learner with the option docs/stability.md argues for) at c0 = :data:`INTENSITIES`,
+:data:`SEEDS` seeds of :data:`HOURS` robot hours each on felis/HalfCheetah-v0, with the replay
+engine's diagnostics every :data:`DIAGNOSE_EVERY` trials, and shows it beside the paper sweep's
+Replaying BAC runs at c0 = :data:`PAPER_INTENSITIES` (read, not run again).
+
+The question is fixed here, before the runs: does every seed reach the paper table's level (a
+mean reward per step of 1.0 over 100 trials) within :data:`LEVEL_WITHIN` robot hours, as c0 =
+300 does with the paper's settings, and are its last 100 trials at least :data:`HOLD` (a
+running gait) at the end of :data:`HOURS` robot hours?
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+from felis import atomic
+from felis.config import Config, preset_config
+from felis.errors import FelisError
+from felis.experiments import paper
+from felis.experiments.analysis import Run, first_crossing, load_run, peak_and_last
+from felis.experiments.kept import check_keepable, finished_runs, keep
+from felis.experiments.paper import REPLAY_SEEDS, replay_name
+from felis.experiments.report import (
+    budgets,
+    curves_figure,
+    paper_run_files,
+    provenance,
+    results_table,
+    runs_table,
+)
+from felis.experiments.sweep import SWEEP_FILE, RunSpec, Sweep, read_sweep
+
+PRESET = "replaying-bac-stable"
+INTENSITIES = (100, 300)
+SEEDS = 5
+HOURS = 7.0
+DIAGNOSE_EVERY = 10  # trials between diagnoses (felis train --diagnose-every)
+PAPER_INTENSITIES = (30, 100, 300)
+PAPER_SEEDS = {30: REPLAY_SEEDS, 100: REPLAY_SEEDS, 300: 3}  # as the paper sweep has them
+LEVEL_WITHIN = 0.35  # robot hours
+HOLD = 4.5  # mean reward per step over the last 100 trials
+
+
+def run_name(c0: int, seed: int) -> str:
+    """The name of a run of the experiment, e.g. ``stable-c0-300-seed2``."""
+    return f"stable-c0-{c0}-seed{seed}"
+
+
+def label(c0: int, paper: bool) -> str:
+    """A setting's row in the table: the paper's settings or the preset, at `c0`."""
+    return f"Replaying BAC, c0 = {c0} (paper sweep)" if paper else f"{PRESET}, c0 = {c0}"
+
+
+def stability_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
+    """All runs of the experiment; `scale` multiplies every budget and `seeds` caps the seeds
+    per setting (for trials of the machinery)."""
+    if scale <= 0:
+        raise FelisError("scale must be > 0")
+    preset = preset_config(PRESET)
+    runs = []
+    for c0 in INTENSITIES:
+        for seed in range(SEEDS if seeds is None else min(SEEDS, seeds)):
+            config = Config(
+                algorithm=preset.algorithm,
+                seed=seed,
+                robot_hours=HOURS * scale,
+                diagnose_every=DIAGNOSE_EVERY,
+                settings={**preset.settings, "c0": c0},
+            )
+            runs.append(RunSpec(run_name(c0, seed), config))
+    return Sweep("stability", tuple(runs))
+
+
+def paper_runs() -> dict[int, list[str]]:
+    """The paper sweep's runs shown beside, by c0."""
+    return {c0: [replay_name(c0, s) for s in range(PAPER_SEEDS[c0])] for c0 in PAPER_INTENSITIES}
+
+
+def _question(groups: Mapping[str, list[Run]]) -> list[str]:
+    # The experiment's question, answered per setting of the preset from its finished runs.
+    lines = []
+    for c0 in INTENSITIES:
+        runs = groups[label(c0, paper=False)]
+        if not runs:
+            continue
+        early = sum(
+            not (c := first_crossing(r, paper.LEVEL, paper.WINDOW)).censored
+            and c.robot_hours <= LEVEL_WITHIN
+            for r in runs
+        )
+        held = sum(peak_and_last(r, paper.WINDOW).last >= HOLD for r in runs)
+        lines.append(
+            f"- {label(c0, paper=False)}: {early} of {len(runs)} finished runs reached the level "
+            f"within {LEVEL_WITHIN:g} robot hours; {held} of {len(runs)} held a mean of at least "
+            f"{HOLD:g} over their last {paper.WINDOW} trials."
+        )
+    return lines
+
+
+def write_stability_report(
+    folder: Path,
+    out: Path,
+    *,
+    paper_sweep_dir: Path | None = None,
+    paper_csvs: Path = Path("docs/results/paper/runs"),
+) -> None:
+    """The table (``results.md``), the curves (``stability.png``) and the per-trial CSVs of the
+    finished runs (``runs/``, kept so that the sweep can be made in parts,
+    :mod:`felis.experiments.kept`) of the sweep `folder`, into `out`, beside the paper sweep's
+    runs (from `paper_sweep_dir` if given, else the committed CSVs in `paper_csvs`)."""
+    sweep = read_sweep(folder)
+    if sweep is None:
+        raise FelisError(
+            f"{folder} holds no sweep yet: run 'felis reproduce stability' without --report-only"
+        )
+    found, missing = finished_runs(folder, sweep, out / "runs")
+    here = [f for f in found if f.kept is None]
+    for f in here:  # all checked before anything is written
+        check_keepable(f.spec, out / "runs")
+    wanted = paper_runs()
+    paths, not_there, source = paper_run_files(
+        [n for names in wanted.values() for n in names], paper_sweep_dir, paper_csvs
+    )
+    groups: dict[str, list[Run]] = {}
+    for c0, names in wanted.items():
+        groups[label(c0, paper=True)] = [load_run(paths[n], n) for n in names if n in paths]
+    for c0 in INTENSITIES:
+        prefix = run_name(c0, 0).removesuffix("0")
+        groups[label(c0, paper=False)] = [
+            load_run(f.trials, f.spec.name) for f in found if f.spec.name.startswith(prefix)
+        ]
+    out.mkdir(parents=True, exist_ok=True)
+    for f in here:
+        keep(f.spec, f.trials.parent, {}, out / "runs")
+    drawn = {k: v for k, v in groups.items() if v}
+    figure = None
+    if drawn and min(len(r.trial) for v in drawn.values() for r in v) >= paper.WINDOW:
+        figure = curves_figure(
+            drawn,
+            paper.WINDOW,
+            f"Replaying BAC: the paper's settings and {PRESET} (points of {paper.WINDOW} trials)",
+            out / "stability.png",
+        )
+    kept_names = [f.spec.name for f in found if f.kept is not None]
+    text = [
+        f"# Replay that holds what it learned: {PRESET} beside the paper's settings",
+        "",
+        "Made by `felis reproduce stability --sweep-dir SWEEP` in a sweep folder SWEEP (and "
+        f"`--report-only` to redraw from it); {SEEDS} seeds of {HOURS:g} robot hours per "
+        f"setting at full scale (robot hours per run, from {SWEEP_FILE}: {budgets(sweep)}). "
+        f"The paper sweep's runs are read from {source}.",
+        "",
+        provenance(f.versions for f in found),
+        "",
+    ]
+    if kept_names:
+        text += [
+            f"Read from those this results folder keeps (`runs/NAME.csv.gz`, `runs/NAME.json`): "
+            f"{', '.join(kept_names)}.",
+            "",
+        ]
+    text += [
+        f"The question, fixed before the runs: does every seed reach the level within "
+        f"{LEVEL_WITHIN:g} robot hours, and hold at least {HOLD:g} over its last "
+        f"{paper.WINDOW} trials at the end of {HOURS:g} robot hours?",
+        "",
+        *(_question(groups) or ["- No run of the preset has finished yet."]),
+        "",
+        results_table(
+            groups,
+            level=paper.LEVEL,
+            window=paper.WINDOW,
+            baseline=label(30, paper=True),
+            missing=missing + not_there,
+        ),
+        "Each run:",
+        "",
+        runs_table(groups, level=paper.LEVEL, window=paper.WINDOW),
+        f"Figure: {figure.name if figure else 'none yet'}.",
+    ]
+    atomic.write_text(out / "results.md", "\n".join(text) + "\n")
+    print(f"wrote {out}/results.md and {1 if figure else 0} figures", flush=True)

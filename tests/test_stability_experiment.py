@@ -1,0 +1,144 @@
+"""``felis reproduce stability`` (felis.experiments.stability): the stable preset's runs, and a
+report that answers the experiment's question from finished and kept runs, beside the paper's."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from felis.cli import main
+from felis.config import preset_config
+from felis.errors import FelisError
+from felis.experiments import stability
+from felis.experiments.stability import stability_sweep, write_stability_report
+from felis.experiments.sweep import DONE, RunSpec, prepare
+
+REPO = Path(__file__).resolve().parent.parent
+PAPER_CSVS = REPO / "docs" / "results" / "paper" / "runs"
+
+
+def test_the_sweep_is_the_preset_at_c0_100_and_300() -> None:
+    preset = preset_config(stability.PRESET)
+    assert preset.algorithm == "replaying-bac"
+    assert preset.settings["mean_penalty"] > 0  # the option the paper's learner lacks
+    sweep = stability_sweep()
+    assert sweep.name == "stability" and len(sweep.runs) == 10
+    by_name = {s.name: s.config for s in sweep.runs}
+    config = by_name["stable-c0-100-seed4"]
+    assert config.settings == {**preset.settings, "c0": 100}
+    assert (config.seed, config.robot_hours, config.diagnose_every) == (4, 7.0, 10)
+    assert by_name["stable-c0-300-seed0"].settings["c0"] == 300
+    small = stability_sweep(scale=0.01, seeds=2)
+    assert [s.name for s in small.runs] == [
+        "stable-c0-100-seed0",
+        "stable-c0-100-seed1",
+        "stable-c0-300-seed0",
+        "stable-c0-300-seed1",
+    ]
+    assert [s.config.robot_hours for s in small.runs] == [pytest.approx(0.07)] * 4
+    with pytest.raises(FelisError, match="scale must be > 0"):
+        stability_sweep(scale=0)
+
+
+def _finished(folder: Path, spec: RunSpec, rewards: np.ndarray) -> None:
+    # A finished run of 5-second trials with these mean rewards per step.
+    run_dir = folder / "runs" / spec.name
+    run_dir.mkdir(parents=True)
+    t = 5.0 * np.arange(1, len(rewards) + 1)
+    rows = [f"{i + 1},{t[i]},{rewards[i]},{t[i] / 2}" for i in range(len(rewards))]
+    text = "trial,robot_time,mean_reward,wall_time\n" + "\n".join(rows) + "\n"
+    (run_dir / "trials.csv").write_text(text)
+    (run_dir / "config.toml").write_text(spec.config.to_toml(versions={"felis": "0.1.0"}))
+    record = {"robot_hours": spec.config.robot_hours, "steps": None, "trials": len(rewards)}
+    (run_dir / DONE).write_text(json.dumps(record))
+
+
+def _rows(table: str, first: str) -> list[list[str]]:
+    return [
+        [c.strip() for c in line.strip("|").split("|")]
+        for line in table.splitlines()
+        if line.startswith(f"| {first} |")
+    ]
+
+
+def test_the_report_answers_the_question_from_finished_and_kept_runs(tmp_path: Path) -> None:
+    sweep = stability_sweep(scale=0.1, seeds=2)
+    folder, out = tmp_path / "sweep", tmp_path / "results"
+    prepare(sweep, folder)
+    specs = {s.name: s for s in sweep.runs}
+    # seed 0 runs from trial 101 on: 100 trials average 1.0 at trial 120 (600 s, 0.17 robot
+    # hours) and its last 100 are 5.0; seed 1 takes off at trial 301 (1.0 at 1600 s, 0.44 h),
+    # then falls to 2.0 over its last 100
+    held = np.r_[np.zeros(100), np.full(200, 5.0)]
+    fell = np.r_[np.zeros(300), np.full(100, 5.0), np.full(100, 2.0)]
+    _finished(folder, specs["stable-c0-300-seed0"], held)
+    _finished(folder, specs["stable-c0-300-seed1"], fell)
+    write_stability_report(folder, out, paper_csvs=PAPER_CSVS)
+
+    table = (out / "results.md").read_text()
+    label = "replaying-bac-stable, c0 = 300"
+    assert (
+        f"- {label}: 1 of 2 finished runs reached the level within 0.35 robot hours; 1 of 2 "
+        "held a mean of at least 4.5 over their last 100 trials." in table
+    )
+    assert "replaying-bac-stable, c0 = 100:" not in table  # no run of it finished
+    assert _rows(table, label)[0][:3] == [label, "2", "2/2"]
+    assert _rows(table, "replaying-bac-stable, c0 = 100")[0][:2] == [
+        "replaying-bac-stable, c0 = 100",
+        "0",
+    ]
+    assert _rows(table, "Replaying BAC, c0 = 300 (paper sweep)")[0][:3][1:] == ["3", "3/3"]
+    # each run: when it reached the level, its best and last 100 trials
+    runs = {r[1]: r for r in _rows(table, label) if len(r) == 6}
+    assert runs["stable-c0-300-seed0"][2:5] == ["0.17", "5.00 (0.28)", "5.00"]
+    assert runs["stable-c0-300-seed1"][2:5] == ["0.44", "5.00 (0.56)", "2.00"]
+    assert "stable-c0-100-seed0, stable-c0-100-seed1." in table  # not run: listed
+    assert str(tmp_path) not in table
+    assert (out / "stability.png").stat().st_size > 10_000
+    assert sorted(p.name for p in (out / "runs").glob("*.csv.gz")) == [
+        "stable-c0-300-seed0.csv.gz",
+        "stable-c0-300-seed1.csv.gz",
+    ]
+
+    # A part of the sweep made in a fresh folder reads the others from the results folder.
+    fresh = tmp_path / "fresh"
+    prepare(sweep, fresh)
+    write_stability_report(fresh, out, paper_csvs=PAPER_CSVS)
+    again = (out / "results.md").read_text()
+    assert (
+        "keeps (`runs/NAME.csv.gz`, `runs/NAME.json`): stable-c0-300-seed0, stable-c0-300-seed1."
+        in again
+    )
+    assert _rows(again, label) == _rows(table, label)
+    # a sweep at another scale finds none of them, and may not write over them
+    other = tmp_path / "other"
+    prepare(stability_sweep(scale=0.2, seeds=2), other)
+    write_stability_report(other, out, paper_csvs=PAPER_CSVS)
+    assert _rows((out / "results.md").read_text(), label)[0][1] == "0"
+    _finished(other, stability_sweep(scale=0.2, seeds=2).runs[2], held)
+    with pytest.raises(FelisError, match="another config"):
+        write_stability_report(other, out, paper_csvs=PAPER_CSVS)
+
+
+def test_the_command_runs_a_part_of_the_sweep(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(REPO)  # the paper's committed CSVs, read beside
+    sweep, results = tmp_path / "sweep", tmp_path / "results"
+
+    def reproduce(*more: str) -> int:
+        folders = ["--sweep-dir", str(sweep), "--results-dir", str(results)]
+        return main(["reproduce", "stability", *folders, *more])
+
+    assert reproduce("--report-only") == 2  # no sweep there yet
+    part = ("--scale", "0.0005", "--seeds", "1", "--workers", "1")
+    assert reproduce(*part, "--runs", "nothing-*") == 2
+    assert reproduce(*part, "--runs", "stable-c0-100-*") == 0
+    assert sorted(p.name for p in (sweep / "runs").iterdir()) == ["stable-c0-100-seed0"]
+    table = (results / "results.md").read_text()
+    assert "| replaying-bac-stable, c0 = 100 | 1 | 0/1 |" in table
+    assert "stable-c0-300-seed0." in table  # not run: listed
+    assert (results / "runs" / "stable-c0-100-seed0.csv.gz").is_file()
