@@ -210,9 +210,27 @@ pub fn polyak(theta_bar: &mut [f32], theta: &[f32], tau: f32) {
 /// Row-wise `[x | y]` of two batch-major matrices.
 fn concat_rows(x: &[f32], nx: usize, y: &[f32], ny: usize, out: &mut Vec<f32>) {
     out.clear();
+    append_rows(x, nx, y, ny, out);
+}
+
+/// The rows `[x_k, y_k]` appended to `out` (CrossQ's joint batch: its second half).
+fn append_rows(x: &[f32], nx: usize, y: &[f32], ny: usize, out: &mut Vec<f32>) {
     for (a, b) in x.chunks_exact(nx).zip(y.chunks_exact(ny)) {
         out.extend_from_slice(a);
         out.extend_from_slice(b);
+    }
+}
+
+/// One critic's share of `J_Q = 0.5 mean (Q_i - y)^2` over the rows of `y`, added to `loss`, and
+/// of the mean Q to `sum_q`; `dJ_Q/dQ_i = (Q_i - y) / B` into `dq`.
+fn squared_error(q: &[f32], y: &[f32], dq: &mut Vec<f32>, loss: &mut f64, sum_q: &mut f64) {
+    let b = y.len();
+    dq.clear();
+    for (qk, yk) in q.iter().zip(y) {
+        let e = qk - yk;
+        *loss += 0.5 * (e as f64) * (e as f64) / b as f64;
+        *sum_q += *qk as f64 / 2.0;
+        dq.push(e / b as f32);
     }
 }
 
@@ -587,9 +605,7 @@ impl Sac {
         let (od, ad, w) = (self.obs_dim, self.act_dim, &mut self.work);
         let b = w.mb.len;
         concat_rows(&w.mb.obs, od, &w.mb.act, ad, &mut w.sa);
-        let mut next = Vec::new();
-        concat_rows(&w.mb.next_obs, od, &w.a_pi, ad, &mut next);
-        w.sa.extend_from_slice(&next);
+        append_rows(&w.mb.next_obs, od, &w.a_pi, ad, &mut w.sa);
         for i in 0..2 {
             let bn = Some(Mode::training(&mut self.theta_stats[i]));
             let rng = Some(&mut self.dropout_rng);
@@ -609,13 +625,7 @@ impl Sac {
         }
         let (mut loss, mut sum_q) = (0.0f64, 0.0f64);
         for i in 0..2 {
-            w.dq[i].clear();
-            for (qk, yk) in w.q[i][..b].iter().zip(&w.y) {
-                let e = qk - yk;
-                loss += 0.5 * (e as f64) * (e as f64) / b as f64;
-                sum_q += *qk as f64 / 2.0;
-                w.dq[i].push(e / b as f32);
-            }
+            squared_error(&w.q[i][..b], &w.y, &mut w.dq[i], &mut loss, &mut sum_q);
             w.dq[i].resize(2 * b, 0.0);
         }
         (loss, sum_q / b as f64)
@@ -641,14 +651,7 @@ impl Sac {
             let q = self
                 .critic
                 .forward(&self.theta[i], &w.sa, b, rng, &mut w.q_tape[i]);
-            // J_Q(theta_i) = 0.5 mean (Q_i - y)^2: dJ/dQ_i = (Q_i - y) / B.
-            w.dq[i].clear();
-            for (qk, yk) in q.iter().zip(&w.y) {
-                let e = qk - yk;
-                loss += 0.5 * (e as f64) * (e as f64) / b as f64;
-                sum_q += *qk as f64 / 2.0;
-                w.dq[i].push(e / b as f32);
-            }
+            squared_error(q, &w.y, &mut w.dq[i], &mut loss, &mut sum_q);
         }
         (loss, sum_q / b as f64)
     }
