@@ -81,10 +81,11 @@ def test_the_report_answers_the_question_from_finished_and_kept_runs(tmp_path: P
     table = (out / "results.md").read_text()
     label = "replaying-bac-stable, c0 = 300"
     assert (
-        f"- {label}: 1 of 2 finished runs reached the level within 0.35 robot hours; 1 of 2 "
-        "held a mean of at least 4.5 over their last 100 trials." in table
+        f"- {label}: 2 of its 2 runs finished; 1 of them reached the level within 0.35 robot "
+        "hours, 1 held a mean of at least 4.5 over their last 100 trials." in table
     )
-    assert "replaying-bac-stable, c0 = 100:" not in table  # no run of it finished
+    assert "- replaying-bac-stable, c0 = 100: none of its 2 runs has finished." in table
+    assert "at the end of its 0.7 robot hours?" in table
     assert _rows(table, label)[0][:3] == [label, "2", "2/2"]
     assert _rows(table, "replaying-bac-stable, c0 = 100")[0][:2] == [
         "replaying-bac-stable, c0 = 100",
@@ -122,6 +123,39 @@ def test_the_report_answers_the_question_from_finished_and_kept_runs(tmp_path: P
     with pytest.raises(FelisError, match="another config"):
         write_stability_report(other, out, paper_csvs=PAPER_CSVS)
 
+    # A finished run whose trials cannot be read is a run not made, read from the results
+    # folder if it keeps it, never a report not made.
+    (folder / "runs" / "stable-c0-300-seed1" / "trials.csv").write_text("trial,robot_time\n")
+    write_stability_report(folder, out, paper_csvs=PAPER_CSVS)
+    assert _rows((out / "results.md").read_text(), label) == _rows(table, label)
+    lost = tmp_path / "lost"
+    write_stability_report(folder, lost, paper_csvs=PAPER_CSVS)
+    alone = (lost / "results.md").read_text()
+    assert "stable-c0-300-seed1 (finished, but its trials cannot be read:" in alone
+    assert _rows(alone, label)[0][:3] == [label, "1", "1/1"]
+
+
+def test_a_run_too_short_for_the_window_is_not_judged(tmp_path: Path) -> None:
+    sweep = stability_sweep(scale=0.01, seeds=1)
+    folder, out = tmp_path / "sweep", tmp_path / "results"
+    prepare(sweep, folder)
+    _finished(folder, sweep.runs[1], np.full(50, 5.0))
+    write_stability_report(folder, out, paper_csvs=PAPER_CSVS)
+    table = (out / "results.md").read_text()
+    assert (
+        "0 held a mean of at least 4.5 over their last 100 trials (1 too short to judge)." in table
+    )
+    assert (out / "stability.png").stat().st_size > 10_000  # drawn with points of 50 trials
+
+
+def test_the_report_refuses_another_experiments_sweep(tmp_path: Path) -> None:
+    from felis.experiments.paper import paper_sweep
+
+    prepare(paper_sweep(scale=0.001, seeds=1), tmp_path / "paper")
+    with pytest.raises(FelisError, match="holds the sweep 'paper', not the stability"):
+        write_stability_report(tmp_path / "paper", tmp_path / "out", paper_csvs=PAPER_CSVS)
+    assert not (tmp_path / "out").exists()
+
 
 def test_the_command_runs_a_part_of_the_sweep(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
@@ -142,3 +176,14 @@ def test_the_command_runs_a_part_of_the_sweep(
     assert "| replaying-bac-stable, c0 = 100 | 1 | 0/1 |" in table
     assert "stable-c0-300-seed0." in table  # not run: listed
     assert (results / "runs" / "stable-c0-100-seed0.csv.gz").is_file()
+
+
+def test_a_paper_run_that_cannot_be_read_is_listed_not_fatal(tmp_path: Path) -> None:
+    folder, csvs = tmp_path / "sweep", tmp_path / "paper-csvs"
+    prepare(stability_sweep(scale=0.01, seeds=1), folder)
+    csvs.mkdir()
+    (csvs / "replaying-bac-c0-30-seed0.csv.gz").write_bytes(b"not gzip")
+    write_stability_report(folder, tmp_path / "out", paper_csvs=csvs)
+    table = (tmp_path / "out" / "results.md").read_text()
+    assert "replaying-bac-c0-30-seed0 (paper sweep: its trials cannot be read:" in table
+    assert "replaying-bac-c0-30-seed1 (paper sweep: no replaying-bac-c0-30-seed1.csv.gz" in table

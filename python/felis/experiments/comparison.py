@@ -30,7 +30,7 @@ from felis.experiments.analysis import (
 from felis.experiments.baselines import Task
 from felis.experiments.kept import check_keepable, finished_runs, keep
 from felis.experiments.mean_action import MeanAction, mean_actions
-from felis.experiments.report import curves_figure, paper_run_files, provenance
+from felis.experiments.report import curves_figure, paper_trials, points_per_curve, provenance
 from felis.experiments.statistics import (
     Estimate,
     describe_method,
@@ -38,7 +38,6 @@ from felis.experiments.statistics import (
     iqm_interval,
 )
 from felis.experiments.sweep import SWEEP_FILE, RunSpec, Sweep, read_sweep
-from felis.trials import load_trials
 
 #: What :func:`across_runs` gives, as the table's headers say it.
 STATISTIC = "IQM [95% CI]"
@@ -195,9 +194,15 @@ def runs_rows(
     return markdown_table(head, rows)
 
 
-def _load(path: Path, name: str, task: Task, actions: dict[int, MeanAction]) -> Measured:
-    _, columns = load_trials(path)  # read once: the Run and, for returns, the trials' steps
-    run = run_of_columns(name, columns, source=path)
+def _load(
+    columns: dict[str, np.ndarray],
+    source: str | Path,
+    name: str,
+    task: Task,
+    actions: dict[int, MeanAction],
+) -> Measured:
+    # The trials of `source`, read once: the Run and, for returns, the trials' steps.
+    run = run_of_columns(name, columns, source=source)
     # A trial's return needs its steps, which Run does not hold.
     steps = columns["steps"] if task.measure == "return" else np.ones(len(run.trial))
     return measured(run, steps, task, actions)
@@ -236,15 +241,15 @@ def _gather(
             problems += trouble
         else:
             actions = run.kept.mean_action
-        m = _load(run.trials, spec.name, task, actions)
+        m = _load(run.columns, run.trials, spec.name, task, actions)
         if run.kept is None:
             here.append((spec, m))
         groups[task.env][baselines.LABELS[baselines.setting_of(spec.name)]].append(m)
     wanted = [n for ns in names.values() for n in ns]
-    paths, not_there, source = paper_run_files(wanted, paper_sweep_dir, paper_csvs)
+    trials, not_there, source = paper_trials(wanted, paper_sweep_dir, paper_csvs)
     for name in wanted:
-        if name in paths:
-            m = _load(paths[name], name, v0, {})
+        if name in trials:
+            m = _load(trials[name], f"{name} (paper sweep)", name, v0, {})
             groups[baselines.V0][baselines.LABELS[baselines.setting_of(name)]].append(m)
     return _Gathered(
         groups,
@@ -261,8 +266,7 @@ def _figure(task: Task, groups: Mapping[str, Sequence[Measured]], path: Path) ->
     drawn = {label: [m.run for m in runs] for label, runs in groups.items() if runs}
     if not drawn:
         return None
-    shortest = min(len(r.trial) for runs in drawn.values() for r in runs)
-    per_point = max(1, min(task.window, shortest))
+    per_point = points_per_curve(drawn, task.window)
     measure = "episode return" if task.measure == "return" else "mean reward per step"
     return curves_figure(
         drawn,

@@ -23,11 +23,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from felis import atomic
 from felis.errors import FelisError
 from felis.experiments.mean_action import MeanAction
 from felis.experiments.report import sweep_progress, write_run_csvs
 from felis.experiments.sweep import DONE, RunSpec, Sweep
+from felis.trials import load_trials
 
 
 @dataclass(frozen=True)
@@ -121,6 +124,7 @@ class Finished:
 
     spec: RunSpec
     trials: Path  # its trials.csv, or the kept gzipped copy
+    columns: dict[str, np.ndarray]  # the trials, read once (:func:`felis.trials.load_trials`)
     versions: dict[str, Any]  # what made it (:func:`run_versions`)
     kept: KeptRun | None
 
@@ -128,14 +132,30 @@ class Finished:
 def finished_runs(folder: Path, sweep: Sweep, out: Path) -> tuple[list[Finished], list[str]]:
     """The finished runs of the sweep `folder`, in the sweep's order, each read from the sweep
     folder if it finished there, else from the results folder `out` if it keeps it; and a line
-    for each run that is in neither (:func:`felis.experiments.report.sweep_progress`)."""
+    for each run that is in neither (:func:`felis.experiments.report.sweep_progress`), or whose
+    trials cannot be read (a damaged file is a run not made, said, never a report not made)."""
     done, missing = sweep_progress(folder, sweep)
     found = []
     for spec in sweep.runs:
         run_dir = folder / "runs" / spec.name
+        trouble = None
         if spec.name in done:
-            found.append(Finished(spec, run_dir / "trials.csv", run_versions(run_dir), None))
-        elif (earlier := kept(spec, out)) is not None:
-            found.append(Finished(spec, earlier.trials, earlier.versions, earlier))
+            try:
+                _, columns = load_trials(run_dir / "trials.csv")
+            except FelisError as err:
+                trouble = f"{spec.name} (finished, but its trials cannot be read: {err})"
+            else:
+                versions = run_versions(run_dir)
+                found.append(Finished(spec, run_dir / "trials.csv", columns, versions, None))
+                continue
+        earlier = kept(spec, out)
+        try:
+            columns = load_trials(earlier.trials)[1] if earlier is not None else {}
+        except FelisError:
+            earlier = None  # a kept file without trials is a run not kept
+        if earlier is not None:
+            found.append(Finished(spec, earlier.trials, columns, earlier.versions, earlier))
             missing = [line for line in missing if line.split()[0] != spec.name]
+        elif trouble is not None:
+            missing.append(trouble)
     return found, missing

@@ -45,6 +45,7 @@ from felis.experiments.statistics import (  # noqa: E402
     ratio_interval,
 )
 from felis.experiments.sweep import Sweep, is_finished, read_sweep  # noqa: E402
+from felis.trials import load_trials  # noqa: E402
 
 
 def load_runs(runs_dir: str | Path, names: Sequence[str]) -> tuple[dict[str, Run], list[str]]:
@@ -104,13 +105,13 @@ def sweep_runs(folder: Path, sweep: Sweep) -> tuple[dict[str, Run], list[str]]:
     return runs, unreadable + missing
 
 
-def paper_run_files(
+def paper_trials(
     wanted: Sequence[str], paper_sweep_dir: Path | None, paper_csvs: Path
-) -> tuple[dict[str, Path], list[str], str]:
-    """Where the paper sweep's runs `wanted` are read, shown beside another experiment's: the
-    finished runs of `paper_sweep_dir` if given, else the committed per-trial CSVs in
-    `paper_csvs`. Returns their files by name, a line for each one not there, and a phrase
-    naming the source for the report."""
+) -> tuple[dict[str, dict[str, np.ndarray]], list[str], str]:
+    """The trials (:func:`felis.trials.load_trials`' columns) of the paper sweep's runs
+    `wanted`, shown beside another experiment's: the finished runs of `paper_sweep_dir` if
+    given, else the committed per-trial CSVs in `paper_csvs`. Returns them by name, a line for
+    each one not there or not readable, and a phrase naming the source for the report."""
     if paper_sweep_dir is not None:
         paper = read_sweep(paper_sweep_dir)
         if paper is None:
@@ -123,19 +124,23 @@ def paper_run_files(
             for n in wanted
             if n not in paths
         ]
-        return paths, missing, "the paper sweep's folder (its finished runs)"
-    csvs = {n: paper_csvs / f"{n}.csv.gz" for n in wanted}
-    paths = {n: path for n, path in csvs.items() if path.is_file()}
-    missing = [
-        f"{n} (paper sweep: no {n}.csv.gz here; --paper-sweep-dir names a sweep folder)"
-        for n in wanted
-        if n not in paths
-    ]
-    return (
-        paths,
-        missing,
-        ("the committed per-trial CSVs of the paper's results (docs/results/paper/runs)"),
-    )
+        source = "the paper sweep's folder (its finished runs)"
+    else:
+        csvs = {n: paper_csvs / f"{n}.csv.gz" for n in wanted}
+        paths = {n: path for n, path in csvs.items() if path.is_file()}
+        missing = [
+            f"{n} (paper sweep: no {n}.csv.gz here; --paper-sweep-dir names a sweep folder)"
+            for n in wanted
+            if n not in paths
+        ]
+        source = "the committed per-trial CSVs of the paper's results (docs/results/paper/runs)"
+    trials = {}
+    for name, path in paths.items():
+        try:
+            trials[name] = load_trials(path)[1]
+        except FelisError as err:
+            missing.append(f"{name} (paper sweep: its trials cannot be read: {err})")
+    return trials, missing, source
 
 
 def budgets(sweep: Sweep) -> str:
@@ -207,6 +212,13 @@ def curves_figure(
         fig.savefig(f, format=Path(path).suffix.lstrip(".") or "png")
     plt.close(fig)
     return Path(path)
+
+
+def points_per_curve(groups: Mapping[str, list[Run]], window: int) -> int:
+    """Trials per point of a figure of `groups`: `window`, or fewer where a run is shorter, so
+    that every run is drawn."""
+    shortest = min(len(r.trial) for runs in groups.values() for r in runs)
+    return max(1, min(window, shortest))
 
 
 def gaits_figure(snapshots: Mapping[str, Path], path: str | Path, seed: int = 1) -> Path:

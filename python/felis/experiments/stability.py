@@ -22,13 +22,14 @@ from felis import atomic
 from felis.config import Config, preset_config
 from felis.errors import FelisError
 from felis.experiments import paper
-from felis.experiments.analysis import Run, first_crossing, load_run, peak_and_last
+from felis.experiments.analysis import Run, first_crossing, peak_and_last, run_of_columns
 from felis.experiments.kept import check_keepable, finished_runs, keep
-from felis.experiments.paper import REPLAY_SEEDS, replay_name
+from felis.experiments.paper import ABOVE_100_SEEDS, REPLAY_SEEDS, replay_name
 from felis.experiments.report import (
     budgets,
     curves_figure,
-    paper_run_files,
+    paper_trials,
+    points_per_curve,
     provenance,
     results_table,
     runs_table,
@@ -41,7 +42,8 @@ SEEDS = 5
 HOURS = 7.0
 DIAGNOSE_EVERY = 10  # trials between diagnoses (felis train --diagnose-every)
 PAPER_INTENSITIES = (30, 100, 300)
-PAPER_SEEDS = {30: REPLAY_SEEDS, 100: REPLAY_SEEDS, 300: 3}  # as the paper sweep has them
+#: the paper sweep's seeds at each c0 (it ran 3 of 5 robot hours above c0 = 100)
+PAPER_SEEDS = {c0: ABOVE_100_SEEDS if c0 > 100 else REPLAY_SEEDS for c0 in PAPER_INTENSITIES}
 LEVEL_WITHIN = 0.35  # robot hours
 HOLD = 4.5  # mean reward per step over the last 100 trials
 
@@ -81,23 +83,29 @@ def paper_runs() -> dict[int, list[str]]:
     return {c0: [replay_name(c0, s) for s in range(PAPER_SEEDS[c0])] for c0 in PAPER_INTENSITIES}
 
 
-def _question(groups: Mapping[str, list[Run]]) -> list[str]:
-    # The experiment's question, answered per setting of the preset from its finished runs.
+def _question(groups: Mapping[str, list[Run]], seeds: int) -> list[str]:
+    # The experiment's question, answered per setting of the preset from its finished runs (of
+    # `seeds` per setting); a run shorter than the window cannot show whether it held.
     lines = []
     for c0 in INTENSITIES:
         runs = groups[label(c0, paper=False)]
         if not runs:
+            lines.append(f"- {label(c0, paper=False)}: none of its {seeds} runs has finished.")
             continue
         early = sum(
             not (c := first_crossing(r, paper.LEVEL, paper.WINDOW)).censored
             and c.robot_hours <= LEVEL_WITHIN
             for r in runs
         )
-        held = sum(peak_and_last(r, paper.WINDOW).last >= HOLD for r in runs)
+        judged = [r for r in runs if len(r.trial) >= paper.WINDOW]
+        held = sum(peak_and_last(r, paper.WINDOW).last >= HOLD for r in judged)
+        short = len(runs) - len(judged)
         lines.append(
-            f"- {label(c0, paper=False)}: {early} of {len(runs)} finished runs reached the level "
-            f"within {LEVEL_WITHIN:g} robot hours; {held} of {len(runs)} held a mean of at least "
-            f"{HOLD:g} over their last {paper.WINDOW} trials."
+            f"- {label(c0, paper=False)}: {len(runs)} of its {seeds} runs finished; "
+            f"{early} of them reached the level within {LEVEL_WITHIN:g} robot hours, {held} "
+            f"held a mean of at least {HOLD:g} over their last {paper.WINDOW} trials"
+            + (f" ({short} too short to judge)" if short else "")
+            + "."
         )
     return lines
 
@@ -118,32 +126,41 @@ def write_stability_report(
         raise FelisError(
             f"{folder} holds no sweep yet: run 'felis reproduce stability' without --report-only"
         )
+    if sweep.name != "stability":
+        raise FelisError(
+            f"{folder} holds the sweep '{sweep.name}', not the stability experiment's: give its "
+            "own sweep folder (--sweep-dir)"
+        )
     found, missing = finished_runs(folder, sweep, out / "runs")
     here = [f for f in found if f.kept is None]
     for f in here:  # all checked before anything is written
         check_keepable(f.spec, out / "runs")
     wanted = paper_runs()
-    paths, not_there, source = paper_run_files(
+    trials, not_there, source = paper_trials(
         [n for names in wanted.values() for n in names], paper_sweep_dir, paper_csvs
     )
     groups: dict[str, list[Run]] = {}
     for c0, names in wanted.items():
-        groups[label(c0, paper=True)] = [load_run(paths[n], n) for n in names if n in paths]
+        groups[label(c0, paper=True)] = [
+            run_of_columns(n, trials[n], source=f"{n} (paper sweep)") for n in names if n in trials
+        ]
     for c0 in INTENSITIES:
-        prefix = run_name(c0, 0).removesuffix("0")
         groups[label(c0, paper=False)] = [
-            load_run(f.trials, f.spec.name) for f in found if f.spec.name.startswith(prefix)
+            run_of_columns(f.spec.name, f.columns, source=f.trials)
+            for f in found
+            if f.spec.config.settings["c0"] == c0
         ]
     out.mkdir(parents=True, exist_ok=True)
     for f in here:
         keep(f.spec, f.trials.parent, {}, out / "runs")
     drawn = {k: v for k, v in groups.items() if v}
     figure = None
-    if drawn and min(len(r.trial) for v in drawn.values() for r in v) >= paper.WINDOW:
+    if drawn:
+        per_point = points_per_curve(drawn, paper.WINDOW)
         figure = curves_figure(
             drawn,
-            paper.WINDOW,
-            f"Replaying BAC: the paper's settings and {PRESET} (points of {paper.WINDOW} trials)",
+            per_point,
+            f"Replaying BAC: the paper's settings and {PRESET} (points of {per_point} trials)",
             out / "stability.png",
         )
     kept_names = [f.spec.name for f in found if f.kept is not None]
@@ -164,12 +181,17 @@ def write_stability_report(
             f"{', '.join(kept_names)}.",
             "",
         ]
+    budget = max(s.config.robot_hours or 0.0 for s in sweep.runs)
+    seeds = len(sweep.runs) // len(INTENSITIES)
     text += [
         f"The question, fixed before the runs: does every seed reach the level within "
         f"{LEVEL_WITHIN:g} robot hours, and hold at least {HOLD:g} over its last "
-        f"{paper.WINDOW} trials at the end of {HOURS:g} robot hours?",
+        f"{paper.WINDOW} trials at the end of its {budget:g} robot hours?",
         "",
-        *(_question(groups) or ["- No run of the preset has finished yet."]),
+        *_question(groups, seeds),
+        "",
+        "The paper sweep's runs at c0 = 300 are 5 robot hours long, its others 7 (the last "
+        "column of each run's row).",
         "",
         results_table(
             groups,
