@@ -87,3 +87,21 @@ def test_a_kept_run_stands_only_for_a_run_of_its_config(tmp_path: Path) -> None:
     record["mean_action"] = {"100": {"steps": 100}}  # a mean action without its fields
     (out / f"{spec.name}.json").write_text(json.dumps(record))
     assert kept(spec, out) is None
+
+
+def test_a_kept_run_may_be_replaced_by_the_same_run_continued(tmp_path: Path) -> None:
+    config = Config(seed=1, env="HalfCheetah-v5", steps=300_000)
+    spec = RunSpec("crossq-v5-seed1", config, snapshot_steps=(100_000, 300_000))
+    out = tmp_path / "results"
+    keep(spec, _finished_run(tmp_path / "sweep", spec), {}, out)
+    every = (100_000, 300_000, 1_000_000)
+    longer = RunSpec(spec.name, config.replace(steps=1_000_000), snapshot_steps=every)
+    check_keepable(longer, out)  # its first 300k steps are the kept run
+    assert kept(longer, out) is None  # but the kept run does not stand for it
+    for not_continued in (
+        RunSpec(spec.name, config.replace(steps=1_000_000), snapshot_steps=every[2:]),  # one lost
+        RunSpec(spec.name, config.replace(steps=1_000_000, seed=2), snapshot_steps=every),
+        RunSpec(spec.name, config.replace(steps=None, robot_hours=9.0), snapshot_steps=every),
+    ):
+        with pytest.raises(FelisError, match="another config"):
+            check_keepable(not_continued, out)

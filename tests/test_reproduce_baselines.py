@@ -67,8 +67,8 @@ def test_the_sweep_has_the_experiments_runs() -> None:
         )
         assert spec.snapshot_steps == (100_000, 300_000)
         assert spec.config.settings == {"buffer_size": 300_000}
-    # felis's CrossQ: the crossq-small preset, 5 seeds of 7 robot hours and 3 of SB3's 300k
-    # steps on HalfCheetah-v5
+    # felis's CrossQ: the crossq-small preset, 5 seeds of 7 robot hours and 3 of 1M steps on
+    # HalfCheetah-v5, snapshots at SB3's 300k among them
     small = preset_config("crossq-small").settings
     for seed in range(5):
         spec = specs[f"crossq-v0-seed{seed}"]
@@ -77,7 +77,8 @@ def test_the_sweep_has_the_experiments_runs() -> None:
         assert spec.snapshot_steps == (100_000, 300_000, 1_000_000)
     for seed in range(3):
         spec = specs[f"crossq-v5-seed{seed}"]
-        assert (spec.config.env, spec.config.steps, spec.config.settings) == (V5, 300_000, small)
+        assert (spec.config.env, spec.config.steps, spec.config.settings) == (V5, 1_000_000, small)
+        assert spec.snapshot_steps == (100_000, 300_000, 1_000_000)
     assert "crossq-v5-seed3" not in specs and "crossq-v0-seed5" not in specs
     assert Sweep.from_toml(sweep.to_toml()) == sweep
     assert len(chosen(sweep, "felis")) == 18 and len(chosen(sweep, "sb3")) == 10

@@ -115,11 +115,12 @@ def test_the_report_answers_the_question_from_finished_and_kept_runs(tmp_path: P
     )
     assert _rows(again, label) == _rows(table, label)
     # a sweep at another scale finds none of them, and may not write over them
+    # a shorter sweep (a trial of the machinery) finds none of them, and may not write over them
     other = tmp_path / "other"
-    prepare(stability_sweep(scale=0.2, seeds=2), other)
+    prepare(stability_sweep(scale=0.05, seeds=2), other)
     write_stability_report(other, out, paper_csvs=PAPER_CSVS)
     assert _rows((out / "results.md").read_text(), label)[0][1] == "0"
-    _finished(other, stability_sweep(scale=0.2, seeds=2).runs[2], held)
+    _finished(other, stability_sweep(scale=0.05, seeds=2).runs[2], held)
     with pytest.raises(FelisError, match="another config"):
         write_stability_report(other, out, paper_csvs=PAPER_CSVS)
 

@@ -156,6 +156,20 @@ def test_a_folder_of_another_sweep_is_refused(tmp_path: Path) -> None:
     prepare(longer, tmp_path)
 
 
+def test_a_budget_in_steps_continues_only_in_steps_and_only_longer() -> None:
+    from felis.experiments.sweep import continues
+
+    run = Config(algorithm="sac", env="HalfCheetah-v5", steps=300_000)
+    assert continues(run.replace(steps=1_000_000), run)
+    assert continues(run, run)
+    assert not continues(run.replace(steps=100_000), run)  # shorter
+    assert not continues(run.replace(steps=None, robot_hours=5.0), run)  # another kind
+    assert not continues(run.replace(steps=1_000_000, seed=1), run)  # another run
+    hours = Config(robot_hours=1.0)
+    assert continues(hours.replace(robot_hours=7.0), hours)
+    assert not continues(hours.replace(robot_hours=0.5), hours)
+
+
 def test_a_failing_run_is_reported_not_dropped(tmp_path: Path) -> None:
     bad = RunSpec(
         "bad",

@@ -12,8 +12,9 @@
 - felis's CrossQ (its ``sac`` learner with the preset :data:`CROSSQ_PRESET`, small networks
   that keep real time on one core): :data:`CROSSQ_V0_SEEDS` seeds of :data:`CROSSQ_V0_HOURS`
   robot hours on felis/HalfCheetah-v0, whether it holds what it learns being part of the
-  question, and :data:`V5_SB3_SEEDS` seeds of :data:`V5_SB3_STEPS` steps on HalfCheetah-v5, the
-  budget of SB3's SAC there.
+  question, and :data:`V5_SB3_SEEDS` seeds (SB3's SAC's) of :data:`CROSSQ_V5_STEPS` steps on
+  HalfCheetah-v5: SB3's SAC's 300k steps, where the two are compared, and on to the 1M of
+  felis's other runs there and of the published benchmarks, which its speed affords.
 
 Every run keeps its agent at :data:`SNAPSHOT_STEPS` control steps (those within its budget),
 whose mean action is evaluated afterwards (:mod:`felis.experiments.mean_action`). The replay
@@ -67,6 +68,7 @@ V5_SB3_STEPS = 300_000
 CROSSQ_PRESET = "crossq-small"
 CROSSQ_V0_SEEDS = 5
 CROSSQ_V0_HOURS = 7.0
+CROSSQ_V5_STEPS = V5_FELIS_STEPS
 
 SNAPSHOT_STEPS = (100_000, 300_000, 1_000_000)
 
@@ -190,13 +192,14 @@ def baselines_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
         robot_hours=crossq_hours,
         settings=dict(crossq.settings),
     )
+    crossq_steps = max(1, int(round(CROSSQ_V5_STEPS * scale)))
     setting(
         "crossq-v5",
         V5_SB3_SEEDS,
-        sb3_steps,
+        crossq_steps,
         algorithm=crossq.algorithm,
         env=V5,
-        steps=sb3_steps,
+        steps=crossq_steps,
         settings=dict(crossq.settings),
     )
     return Sweep("baselines", tuple(runs))

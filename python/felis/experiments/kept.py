@@ -26,10 +26,11 @@ from typing import Any
 import numpy as np
 
 from felis import atomic
+from felis.config import Config
 from felis.errors import FelisError
 from felis.experiments.mean_action import MeanAction
 from felis.experiments.report import sweep_progress, write_run_csvs
-from felis.experiments.sweep import DONE, RunSpec, Sweep
+from felis.experiments.sweep import DONE, RunSpec, Sweep, continues
 from felis.trials import load_trials
 
 
@@ -72,12 +73,24 @@ def _record(out: Path, name: str) -> dict[str, Any] | None:
     return record if isinstance(record, dict) else None
 
 
+def _continued_by(record: dict[str, Any], spec: RunSpec) -> bool:
+    # Whether `spec` is the kept run continued (a longer budget, the kept snapshots among its
+    # own): its first part is the kept run, so keeping it loses nothing.
+    try:
+        config = Config.from_dict(record["config"])
+        snapshots = set(record["snapshots"])
+    except (KeyError, TypeError, FelisError):
+        return False
+    return continues(spec.config, config) and snapshots <= set(spec.snapshot_steps)
+
+
 def check_keepable(spec: RunSpec, out: Path) -> None:
     """Refuses (:class:`FelisError`) to keep `spec` where `out` keeps another run of its name
     (another config or other snapshots, e.g. the full run where a ``--scale`` trial reports):
-    keeping it would lose the run kept there."""
+    keeping it would lose the run kept there. The same run continued to a longer budget may
+    replace it."""
     record = _record(out, spec.name)
-    if record is None or _same_run(record, spec):
+    if record is None or _same_run(record, spec) or _continued_by(record, spec):
         return
     raise FelisError(
         f"{out / spec.name}.json keeps a run of {spec.name} with another config than this "

@@ -147,8 +147,9 @@ def prepare(sweep: Sweep, folder: str | Path) -> Path:
 
 
 def _extends(new: Sweep, old: Sweep) -> bool:
-    """Whether `new` is `old` with more runs or longer budgets (BAC runs are continued from 42
-    to 100 robot hours where they have not learned): the same runs stay the same otherwise."""
+    """Whether `new` is `old` with more runs or longer budgets of the same kind (BAC runs are
+    continued from 42 to 100 robot hours where they have not learned, felis's CrossQ on
+    HalfCheetah-v5 from 300k to 1M steps): the same runs stay the same otherwise."""
     if new.name != old.name:
         return False
     mine = {s.name: s for s in new.runs}
@@ -156,9 +157,20 @@ def _extends(new: Sweep, old: Sweep) -> bool:
         other = mine.get(spec.name)
         if other is None:
             return False
-        if other.config.replace(robot_hours=spec.config.robot_hours) != spec.config:
+        if not continues(other.config, spec.config):
             return False
-        if (other.config.robot_hours or 0) < (spec.config.robot_hours or 0):
+    return True
+
+
+def continues(new: Config, old: Config) -> bool:
+    """Whether a run of config `new` is a run of `old` continued: the same config but a budget
+    of the same kind (robot hours or steps) at least as long."""
+    budget = {"robot_hours": old.robot_hours, "steps": old.steps}
+    if new.replace(**budget) != old:
+        return False
+    for key, before in budget.items():
+        after = getattr(new, key)
+        if (after is None) != (before is None) or (after or 0) < (before or 0):
             return False
     return True
 
