@@ -172,9 +172,9 @@ def write_stability_report(
         f"setting at full scale (robot hours per run, from {SWEEP_FILE}: {budgets(sweep)}). "
         f"The paper sweep's runs are read from {source}.",
         "",
-        provenance(f.versions for f in found),
-        "",
     ]
+    if made := provenance(f.versions for f in found):
+        text += [made, ""]
     if kept_names:
         text += [
             f"Read from those this results folder keeps (`runs/NAME.csv.gz`, `runs/NAME.json`): "
