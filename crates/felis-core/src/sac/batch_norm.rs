@@ -78,19 +78,31 @@ pub struct Cache {
     train: bool,
 }
 
+/// A layer's running statistics as a pass uses them: training reads and moves them (with the
+/// momentum, and renormalising once past the warm-up), evaluation only reads them.
+pub enum Running<'a> {
+    Train {
+        mean: &'a mut [f32],
+        var: &'a mut [f32],
+        momentum: f32,
+        renorm: bool,
+    },
+    Eval {
+        mean: &'a [f32],
+        var: &'a [f32],
+    },
+}
+
 /// Normalises `x` (`batch x n`) into `y`: `y = gain (x - m) / s + bias`. Training: with the batch
 /// mean `mu` and population variance `v`, `r = clip(sqrt(v + eps) / sqrt(var + eps))`, `d =
 /// clip((mu - mean) / sqrt(var + eps))` once renormalising (else 1 and 0), `m = mu - d sqrt(v) / r`
 /// and `s^2 = v / r^2 + eps`; evaluation: `m = mean`, `s^2 = var + eps`. `mean`, `var` are this
-/// layer's running statistics.
-#[allow(clippy::too_many_arguments)]
+/// layer's running statistics (`running`).
 pub fn forward(
     gain: &[f32],
     bias: &[f32],
     x: &[f32],
-    mean: &mut [f32],
-    var: &mut [f32],
-    train: Option<(f32, bool)>,
+    running: Running<'_>,
     y: &mut [f32],
     cache: &mut Cache,
 ) {
@@ -99,9 +111,14 @@ pub fn forward(
     for v in [&mut cache.s, &mut cache.q, &mut cache.c, &mut cache.r] {
         v.clear();
     }
-    cache.train = train.is_some();
-    match train {
-        Some((momentum, renorm)) => {
+    cache.train = matches!(running, Running::Train { .. });
+    match running {
+        Running::Train {
+            mean,
+            var,
+            momentum,
+            renorm,
+        } => {
             let mut mu = vec![0.0f32; n];
             for row in x.chunks_exact(n) {
                 for (m, v) in mu.iter_mut().zip(row) {
@@ -136,7 +153,7 @@ pub fn forward(
             }
             normalise(gain, bias, x, &mu, cache, y);
         }
-        None => {
+        Running::Eval { mean, var } => {
             cache.s.extend(var.iter().map(|v| (v + EPS).sqrt()));
             cache.q.resize(n, 0.0);
             cache.c.resize(n, 0.0);
@@ -245,8 +262,19 @@ mod tests {
         train: Option<(f32, bool)>,
     ) -> (Vec<f32>, Cache, Stats) {
         let (mut after, mut y, mut cache) = (stats.clone(), vec![0.0; x.len()], Cache::default());
-        let (mean, var) = (&mut after.mean, &mut after.var);
-        forward(gain, bias, x, mean, var, train, &mut y, &mut cache);
+        let running = match train {
+            Some((momentum, renorm)) => Running::Train {
+                mean: &mut after.mean,
+                var: &mut after.var,
+                momentum,
+                renorm,
+            },
+            None => Running::Eval {
+                mean: &stats.mean,
+                var: &stats.var,
+            },
+        };
+        forward(gain, bias, x, running, &mut y, &mut cache);
         (y, cache, after)
     }
 

@@ -8,7 +8,7 @@
 //! parameters of a network are one flat vector, so Adam, the Polyak average and checkpoints treat
 //! them as one array; the running statistics of batch normalisation are kept apart
 //! ([`batch_norm::Stats`]). Every matrix product goes through [`matmul`].
-use super::batch_norm::{self, Mode, Stats};
+use super::batch_norm::{self, Mode, Running, Stats};
 use super::matmul::{dot, matmul, matmul_bias, Op};
 use crate::rng::Rng;
 
@@ -367,14 +367,6 @@ impl Mlp {
         } else {
             None
         };
-        let train = match &bn {
-            Some(Mode::Train {
-                stats,
-                momentum,
-                warmup,
-            }) => Some((*momentum, stats.passes >= *warmup)),
-            _ => None,
-        };
         tape.inputs[0].clear();
         tape.inputs[0].extend_from_slice(x);
         for (l, s) in self.slots.iter().enumerate() {
@@ -385,19 +377,24 @@ impl Mlp {
                 let (gain, bias) = (&params[g..g + s.n_in], &params[g + s.n_in..g + 2 * s.n_in]);
                 let at = s.stat..s.stat + s.n_in;
                 let (pre, out, cache) = (&tape.pre_bn[l], &mut tape.inputs[l], &mut tape.bn[l]);
-                match mode {
-                    // Training moves this layer's running statistics in place.
-                    Mode::Train { stats, .. } => {
-                        let (mean, var) = (&mut stats.mean[at.clone()], &mut stats.var[at]);
-                        batch_norm::forward(gain, bias, pre, mean, var, train, out, cache);
-                    }
-                    // Evaluation only reads them (`forward` takes them mutably for training).
-                    Mode::Eval(stats) => {
-                        let mut mean = stats.mean[at.clone()].to_vec();
-                        let mut var = stats.var[at].to_vec();
-                        batch_norm::forward(gain, bias, pre, &mut mean, &mut var, None, out, cache);
-                    }
-                }
+                // Training moves this layer's running statistics in place; evaluation reads them.
+                let running = match mode {
+                    Mode::Train {
+                        stats,
+                        momentum,
+                        warmup,
+                    } => Running::Train {
+                        renorm: stats.passes >= *warmup,
+                        momentum: *momentum,
+                        mean: &mut stats.mean[at.clone()],
+                        var: &mut stats.var[at],
+                    },
+                    Mode::Eval(stats) => Running::Eval {
+                        mean: &stats.mean[at.clone()],
+                        var: &stats.var[at],
+                    },
+                };
+                batch_norm::forward(gain, bias, pre, running, out, cache);
             }
             let (w, b) = (&params[s.w..s.b], &params[s.b..s.b + s.n_out]);
             let (done, rest) = tape.inputs.split_at_mut(l + 1);
