@@ -76,6 +76,12 @@ const fn above(min: f64, rule: &'static str) -> Range {
     }
 }
 
+/// A switch: a whole number, 0 (off) or 1 (on).
+const SWITCH: Range = Range {
+    max: 1.0,
+    ..count(0.0, "0 or 1")
+};
+
 const fn unit(max_open: bool, rule: &'static str) -> Range {
     Range {
         min: 0.0,
@@ -474,10 +480,7 @@ pub static TABLE: &[Setting] = &[
         symbol: "LN",
         doc: "1: LayerNorm in the critics' hidden layers (0: SAC; DroQ: 1)",
         kind: Kind::Whole,
-        range: Range {
-            max: 1.0,
-            ..count(0.0, "0 or 1")
-        },
+        range: SWITCH,
         defaults: &[(SAC, 0.0)],
         absent: "",
     },
@@ -486,10 +489,7 @@ pub static TABLE: &[Setting] = &[
         symbol: "BN",
         doc: "1: CrossQ: batch renormalisation in the actor and the critics, which see (s, a) and (s', a') in one batch, and no target critics (0: SAC)",
         kind: Kind::Whole,
-        range: Range {
-            max: 1.0,
-            ..count(0.0, "0 or 1")
-        },
+        range: SWITCH,
         defaults: &[(SAC, 0.0)],
         absent: "",
     },
