@@ -207,7 +207,15 @@ fn cheetah_learner(width: usize, batch: usize, variant: Variant, rng: &mut Rng) 
     let (obs_dim, act_dim) = (31, 6);
     let base = match variant {
         Variant::Sac => SacSettings::default(),
-        Variant::Droq => SacSettings::droq(),
+        // the `droq` preset's settings
+        Variant::Droq => SacSettings {
+            updates_per_step: 20,
+            actor_every: 20,
+            learning_starts: 5_000,
+            dropout: 0.01,
+            layer_norm: true,
+            ..SacSettings::default()
+        },
         Variant::CrossQ => SacSettings {
             batch_norm: true,
             adam_beta1: 0.5,

@@ -16,7 +16,6 @@ same folder.
 
 from __future__ import annotations
 
-import gzip
 import json
 import tomllib
 from dataclasses import asdict, dataclass
@@ -40,6 +39,7 @@ class KeptRun:
 
     name: str
     trials: Path  # the gzipped trials.csv
+    columns: dict[str, np.ndarray]  # its trials, read once (:func:`felis.trials.load_trials`)
     versions: dict[str, Any]  # the ``[versions]`` table of its config.toml, but its command
     mean_action: dict[int, MeanAction]  # by snapshot step
 
@@ -123,10 +123,10 @@ def kept(spec: RunSpec, out: Path) -> KeptRun | None:
     if not _same_run(record, spec):
         return None
     try:
-        gzip.decompress(trials.read_bytes())  # a truncated file is a run not kept
+        columns = load_trials(trials)[1]  # a truncated file is a run not kept
         actions = {int(n): MeanAction(**m) for n, m in record.get("mean_action", {}).items()}
-        return KeptRun(spec.name, trials, dict(record.get("versions", {})), actions)
-    except (OSError, EOFError, ValueError, TypeError, AttributeError):
+        return KeptRun(spec.name, trials, columns, dict(record.get("versions", {})), actions)
+    except (FelisError, ValueError, TypeError, AttributeError):
         return None
 
 
@@ -162,12 +162,8 @@ def finished_runs(folder: Path, sweep: Sweep, out: Path) -> tuple[list[Finished]
                 found.append(Finished(spec, run_dir / "trials.csv", columns, versions, None))
                 continue
         earlier = kept(spec, out)
-        try:
-            columns = load_trials(earlier.trials)[1] if earlier is not None else {}
-        except FelisError:
-            earlier = None  # a kept file without trials is a run not kept
         if earlier is not None:
-            found.append(Finished(spec, earlier.trials, columns, earlier.versions, earlier))
+            found.append(Finished(spec, earlier.trials, earlier.columns, earlier.versions, earlier))
             missing = [line for line in missing if line.split()[0] != spec.name]
         elif trouble is not None:
             missing.append(trouble)

@@ -97,19 +97,6 @@ impl SacSettings {
         }
     }
 
-    /// DroQ (Hiraoka et al. 2022): dropout 0.01 and LayerNorm in the critics, 20 critic updates
-    /// per step, the policy once per step, 5,000 random steps first.
-    pub fn droq() -> Self {
-        SacSettings {
-            updates_per_step: 20,
-            actor_every: 20,
-            learning_starts: 5_000,
-            dropout: 0.01,
-            layer_norm: true,
-            ..SacSettings::default()
-        }
-    }
-
     /// Checks every setting; the error names the setting, its value and the range it must be in.
     pub fn validate(&self) -> Result<()> {
         for (name, widths) in [
@@ -267,10 +254,22 @@ impl SacSettings {
 mod tests {
     use super::*;
 
+    /// Settings away from the defaults in counts, rates and switches.
+    fn away_from_defaults() -> SacSettings {
+        SacSettings {
+            critic_hidden: vec![32, 16, 8],
+            updates_per_step: 4,
+            learning_starts: 123,
+            dropout: 0.05,
+            layer_norm: true,
+            ..SacSettings::default()
+        }
+    }
+
     #[test]
     fn defaults_validate_and_bad_values_are_named() {
         SacSettings::default().validate().unwrap();
-        SacSettings::droq().validate().unwrap();
+        away_from_defaults().validate().unwrap();
         let cases: Vec<(SacSettings, &str)> = vec![
             (
                 SacSettings {
@@ -389,7 +388,7 @@ mod tests {
     #[test]
     fn round_trips() {
         for s in [
-            SacSettings::droq(),
+            away_from_defaults(),
             SacSettings {
                 target_entropy: Some(-2.5),
                 ..Default::default()
