@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import csv
+import math
+import shutil
 from pathlib import Path
 
 import pytest
 
 from felis.cli import main
 from felis.errors import FelisError
-from felis.summary import summary_table
+from felis.summary import marks_table, summary_table
 
 
 def write_trials(path: Path, rewards: list[float], wall_per_trial: float = 2.5) -> Path:
@@ -58,3 +60,59 @@ def test_bad_input_is_a_clear_error(tmp_path: Path) -> None:
         summary_table([tmp_path / "nothing-here"])
     # A run shorter than the widest window has no best or last, and says so.
     assert "fewer than 100 trials" in summary_table([run])
+
+
+def write_diagnostics(run: Path, critic_error: list[float]) -> None:
+    # a diagnosis at each trial's end (robot time 5 s per trial, as write_trials)
+    with open(run / "diagnostics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["trial", "robot_time", "critic_error"])
+        for i, e in enumerate(critic_error, 1):
+            w.writerow([i, 5.0 * i, "" if math.isnan(e) else e])
+
+
+def test_marks_say_where_each_run_stood(tmp_path: Path) -> None:
+    run = write_trials(tmp_path / "run", [0.0] * 10 + [2.0] * 10 + [1.0] * 4)  # ends at 120 s
+    errors = [float(i) for i in range(1, 25)]
+    errors[13] = math.nan  # trial 14's diagnosis is missing: left out of the median
+    write_diagnostics(run, errors)
+    table = marks_table(
+        [run], marks=(0.05, 0.02, 0.035), windows=(4, 20), diagnostics=("critic_error",), span=0.01
+    )
+    rows = [r.split(" | ") for r in table.splitlines()[2:]]
+    # 0.02 h = 72 s: trials 1-14 have ended, the last 4 at 2.0; the diagnoses in (36, 72] s are
+    # trials 8-14, 14 missing: median of 8..13. 0.035 h: 0.0017 h past the last trial, still in
+    # the run (all 24 ended, the last 4 at 1.0); 0.05 h: past the end, left out.
+    assert [r[1] for r in rows] == ["0.02", "0.035"]
+    assert rows[0][2:] == ["2.00", "fewer than 20 trials", "10.5 |"]
+    assert rows[1][2:4] == ["1.00", f"{(6 * 0.0 + 10 * 2.0 + 4 * 1.0) / 20:.2f}"]
+    # A per-trial CSV named NAME-trials reads NAME-diagnostics beside it, with the same result.
+    shutil.copy(run / "trials.csv", tmp_path / "pilot-trials.csv")
+    shutil.copy(run / "diagnostics.csv", tmp_path / "pilot-diagnostics.csv")
+    again = marks_table(
+        [tmp_path / "pilot-trials.csv"], (0.02, 0.035), (4, 20), ("critic_error",), span=0.01
+    )
+    assert [r.split(" | ")[1:] for r in again.splitlines()[2:]] == [r[1:] for r in rows]
+
+
+def test_marks_bad_input_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    run = write_trials(tmp_path / "run", [1.0] * 30)
+    with pytest.raises(FelisError, match="marks must be robot hours > 0"):
+        marks_table([run], marks=(0.0,))
+    with pytest.raises(FelisError, match="span must be robot hours > 0"):
+        marks_table([run], marks=(0.01,), span=float("nan"))
+    with pytest.raises(FelisError, match="cannot read"):  # no diagnostics.csv in the folder
+        marks_table([run], marks=(0.01,), diagnostics=("critic_error",))
+    write_diagnostics(run, [1.0] * 30)
+    with pytest.raises(FelisError, match="no column nonsense; its columns: critic_error"):
+        marks_table([run], marks=(0.01,), diagnostics=("nonsense",))
+    shutil.copy(run / "trials.csv", tmp_path / "some.csv")
+    with pytest.raises(FelisError, match="give its run folder"):
+        marks_table([tmp_path / "some.csv"], marks=(0.01,), diagnostics=("critic_error",))
+    assert main(["summary", str(run), "--diagnostics", "critic_error"]) != 0
+    assert "give them with --at" in capsys.readouterr().err
+    # the command prints both tables
+    assert main(["summary", str(run), "--window", "4", "--at", "0.02"]) == 0
+    printed = capsys.readouterr().out
+    assert "| run | robot hours | mean of last 4 trials |" in printed
+    assert "| run | 0.02 | 1.00 |" in printed

@@ -48,7 +48,7 @@ from felis.plots import DIAGNOSTICS, learning_curves
 if TYPE_CHECKING:
     from felis._core import AlgorithmName
 from felis.runs import RunFolder, default_run_dir
-from felis.summary import summary_table
+from felis.summary import marks_table, summary_table
 from felis.training import check_run, make_env, resume, train
 
 __all__ = ["main"]
@@ -372,7 +372,8 @@ def _add_others(sub: Any) -> None:
         description="For each run: the robot hours until the mean reward per step over WINDOW "
         "consecutive trials first reached each LEVEL (a run that never did is marked, with its "
         "length), the best and the last such mean over the widest window, its wall time and "
-        "real-time factor. Prints Markdown.",
+        "real-time factor; with --at, where each run stood at those robot hours (and with "
+        "--diagnostics, the medians of its diagnoses there). Prints Markdown.",
     )
     p.add_argument("sources", nargs="+", metavar="RUN", help="run folders or per-trial CSV files")
     p.add_argument(
@@ -391,7 +392,32 @@ def _add_others(sub: Any) -> None:
         metavar="N",
         help="trials averaged (default 20 and 100)",
     )
-    p.add_argument("-o", "--output", metavar="MD", help="also write the table here")
+    p.add_argument(
+        "--at",
+        type=float,
+        nargs="+",
+        default=[],
+        metavar="HOURS",
+        help="also a table of where each run stood at these robot hours: the mean of each "
+        "window's last trials by then",
+    )
+    p.add_argument(
+        "--diagnostics",
+        nargs="+",
+        default=[],
+        metavar="COLUMN",
+        help="with --at: the median of these diagnostics.csv columns (e.g. critic_error "
+        "mean_ln_product) over the --span robot hours before each mark",
+    )
+    p.add_argument(
+        "--span",
+        type=float,
+        default=0.1,
+        metavar="HOURS",
+        help="with --diagnostics: the robot hours before each mark whose diagnoses are "
+        "summarised (default 0.1)",
+    )
+    p.add_argument("-o", "--output", metavar="MD", help="also write the tables here")
     p.set_defaults(command=_summary)
 
     p = sub.add_parser(
@@ -643,7 +669,13 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _summary(args: argparse.Namespace) -> int:
+    if args.diagnostics and not args.at:
+        raise FelisError("--diagnostics summarises the runs at marks: give them with --at HOURS")
     text = summary_table(args.sources, levels=args.level, windows=args.window)
+    if args.at:
+        text += "\n" + marks_table(
+            args.sources, args.at, args.window, diagnostics=args.diagnostics, span=args.span
+        )
     print(text, end="")
     if args.output:
         write_text(args.output, text)

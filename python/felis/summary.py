@@ -5,6 +5,10 @@ averaged over ``window`` consecutive trials, first reached each level (a run tha
 marked "not reached" with its length, never dropped), the best and the last such mean, and the
 wall time and real-time factor of the run. The same measures as the results tables of
 ``felis reproduce`` (:mod:`felis.experiments.analysis`), for any runs at hand, such as pilots.
+
+With marks (``--at``), a second table says where each run stood at those robot hours: the mean
+over each window of the trials that had ended by the mark, and the median of chosen columns of
+its ``diagnostics.csv`` (:mod:`felis.diagnostics`) over the diagnoses shortly before the mark.
 """
 
 from __future__ import annotations
@@ -12,6 +16,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
+
+import numpy as np
 
 from felis.errors import FelisError
 from felis.experiments.analysis import (
@@ -21,9 +27,13 @@ from felis.experiments.analysis import (
     peak_and_last,
     run_of_columns,
 )
-from felis.trials import load_trials
+from felis.trials import load_diagnostics, load_trials
 
-__all__ = ["summary_table"]
+__all__ = ["marks_table", "summary_table"]
+
+# How far past a run's last trial a mark still counts as in the run (robot hours): a run of a
+# 7-hour budget stops within a trial of 7 hours, and its 7-hour mark is the run's end.
+PAST_THE_END = 0.01
 
 
 def summary_table(
@@ -72,3 +82,78 @@ def summary_table(
             cells += ["not recorded", ""]
         rows.append(cells)
     return markdown_table(head, rows)
+
+
+def marks_table(
+    sources: Sequence[str | Path],
+    marks: Sequence[float],
+    windows: Sequence[int] = (20, 100),
+    diagnostics: Sequence[str] = (),
+    span: float = 0.1,
+) -> str:
+    """The table of where each run of `sources` stood at each robot-hour mark of `marks`: a
+    row per run and mark, with the mean reward per step over each window's last trials ended
+    by the mark, and the median of each column of `diagnostics` over the diagnoses in the
+    `span` robot hours up to the mark (a run folder's ``diagnostics.csv``; for a per-trial CSV
+    ``NAME-trials.csv[.gz]``, the ``NAME-diagnostics.csv[.gz]`` beside it). A mark more than
+    :data:`PAST_THE_END` past a run's last trial is left out of its rows.
+
+    Raises:
+        FelisError: no runs or marks, a mark or span that is not a positive number, a window
+            below 1, a source that is not a run, or diagnostics it lacks.
+    """
+    if not sources:
+        raise FelisError("give at least one run folder or per-trial CSV")
+    if not marks or any(not (math.isfinite(m) and m > 0) for m in marks):
+        raise FelisError(f"marks must be robot hours > 0, got {list(marks)}")
+    if not windows or any(w < 1 for w in windows):
+        raise FelisError(f"windows must be whole numbers >= 1, got {list(windows)}")
+    if not (math.isfinite(span) and span > 0):
+        raise FelisError(f"the span must be robot hours > 0, got {span}")
+    head = ["run", "robot hours"] + [f"mean of last {w} trials" for w in windows]
+    head += [f"{name} (median over {span:g} h)" for name in diagnostics]
+    rows = []
+    for source in sources:
+        label, columns = load_trials(source)
+        run = run_of_columns(label, columns, source)
+        hours = run.robot_time / SECONDS_PER_HOUR
+        diagnosed = _diagnostics_of(source, diagnostics) if diagnostics else {}
+        for mark in sorted(marks):
+            if mark > run.robot_hours + PAST_THE_END:
+                continue
+            ended = int(np.searchsorted(hours, mark, side="right"))  # trials ended by the mark
+            cells = [label, f"{mark:g}"]
+            for w in windows:
+                cells.append(
+                    f"{run.mean_reward[ended - w : ended].mean():.2f}"
+                    if ended >= w
+                    else f"fewer than {w} trials"
+                )
+            if diagnosed:
+                at = diagnosed["robot_time"] / SECONDS_PER_HOUR
+                near = (at > mark - span) & (at <= mark)
+                for name in diagnostics:
+                    values = diagnosed[name][near]
+                    values = values[np.isfinite(values)]
+                    cells.append(f"{np.median(values):.3g}" if len(values) else "none")
+            rows.append(cells)
+    return markdown_table(head, rows)
+
+
+def _diagnostics_of(source: str | Path, names: Sequence[str]) -> dict[str, np.ndarray]:
+    path = Path(source)
+    if not path.is_dir():
+        stem, trials, rest = path.name.rpartition("trials")
+        if not trials:
+            raise FelisError(
+                f"{path} is a per-trial CSV without a NAME-trials name: give its run folder "
+                "to read its diagnostics.csv"
+            )
+        path = path.with_name(stem + "diagnostics" + rest)
+    _, columns = load_diagnostics(path)
+    unknown = [name for name in names if name not in columns]
+    if unknown:
+        raise FelisError(
+            f"{path} has no column {', '.join(unknown)}; its columns: {', '.join(sorted(columns))}"
+        )
+    return columns

@@ -190,7 +190,7 @@ def curves_figure(
             continue
         curve = learning_curve(runs, trials_per_point)
         color = f"C{k}"
-        text = f"{label} ({curve.runs} runs)"
+        text = f"{label} ({curve.runs} run{'' if curve.runs == 1 else 's'})"
         if against_wall:
             # The same blocks of trials, placed at their wall-clock ends instead.
             on_wall = [replace(r, robot_time=r.wall_time) for r in runs]
