@@ -47,12 +47,9 @@ def summary_table(
         FelisError: no runs, a level that is not a finite number, a window below 1, or a source
             that is not a run folder or per-trial CSV.
     """
-    if not sources:
-        raise FelisError("give at least one run folder or per-trial CSV")
+    _check_runs_and_windows(sources, windows)
     if not levels or any(not math.isfinite(x) for x in levels):
         raise FelisError(f"levels must be finite numbers, got {list(levels)}")
-    if not windows or any(w < 1 for w in windows):
-        raise FelisError(f"windows must be whole numbers >= 1, got {list(windows)}")
     widest = max(windows)
     head = ["run", "robot hours", "trials"]
     head += [f"{w} trials reach {x:g}" for w in windows for x in levels]
@@ -102,12 +99,9 @@ def marks_table(
         FelisError: no runs or marks, a mark or span that is not a positive number, a window
             below 1, a source that is not a run, or diagnostics it lacks.
     """
-    if not sources:
-        raise FelisError("give at least one run folder or per-trial CSV")
+    _check_runs_and_windows(sources, windows)
     if not marks or any(not (math.isfinite(m) and m > 0) for m in marks):
         raise FelisError(f"marks must be robot hours > 0, got {list(marks)}")
-    if not windows or any(w < 1 for w in windows):
-        raise FelisError(f"windows must be whole numbers >= 1, got {list(windows)}")
     if not (math.isfinite(span) and span > 0):
         raise FelisError(f"the span must be robot hours > 0, got {span}")
     head = ["run", "robot hours"] + [f"mean of last {w} trials" for w in windows]
@@ -157,3 +151,10 @@ def _diagnostics_of(source: str | Path, names: Sequence[str]) -> dict[str, np.nd
             f"{path} has no column {', '.join(unknown)}; its columns: {', '.join(sorted(columns))}"
         )
     return columns
+
+
+def _check_runs_and_windows(sources: Sequence[str | Path], windows: Sequence[int]) -> None:
+    if not sources:
+        raise FelisError("give at least one run folder or per-trial CSV")
+    if not windows or any(w < 1 for w in windows):
+        raise FelisError(f"windows must be whole numbers >= 1, got {list(windows)}")
