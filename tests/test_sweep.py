@@ -182,6 +182,31 @@ def test_a_failing_run_is_reported_not_dropped(tmp_path: Path) -> None:
     assert status["bad"]["state"] == "failed"
 
 
+def test_status_keeps_what_another_part_of_the_sweep_records(tmp_path: Path) -> None:
+    # Two failing runs (fast); between their outcomes another process running another part of
+    # the same sweep folder records its own run: neither write loses the other's.
+    bad = [
+        RunSpec(
+            name,
+            Config(algorithm="bac", robot_hours=SECONDS / 3600, settings={"sigma": -1.0}),
+        )
+        for name in ("bad-1", "bad-2")
+    ]
+    status_path = tmp_path / "status.json"
+    status_path.write_text("{not json")  # a damaged report is begun again, not a failed sweep
+
+    def another_part(outcome) -> None:
+        if outcome.name == "bad-1":
+            status = json.loads(status_path.read_text())
+            status["other-part"] = {"state": "finished"}
+            status_path.write_text(json.dumps(status))
+
+    run_sweep(Sweep("failing", tuple(bad)), tmp_path, workers=1, on_outcome=another_part)
+    status = json.loads(status_path.read_text())
+    assert sorted(status) == ["bad-1", "bad-2", "other-part"]
+    assert status["bad-2"]["state"] == "failed"
+
+
 def test_the_paper_sweep_has_the_papers_runs() -> None:
     sweep = paper_sweep()
     assert len(runs_of("fig2-bac", sweep)) == 10

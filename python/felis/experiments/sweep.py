@@ -337,6 +337,25 @@ def _ray(jobs: list[tuple[str, str, str]], address: str | None) -> Iterable[Outc
         yield ray.get(done[0])
 
 
+def _record(status_path: Path, outcome: Outcome) -> None:
+    # Read afresh for each outcome: another process may be running other runs of the same
+    # sweep folder (a part of it, --runs) and recording theirs. The file only reports; a
+    # damaged one is begun again rather than failing a sweep whose runs are done.
+    try:
+        status = json.loads(status_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        status = {}
+    if not isinstance(status, dict):
+        status = {}
+    status[outcome.name] = {
+        "state": outcome.state,
+        "robot_hours": outcome.robot_hours,
+        "wall_seconds": outcome.wall_seconds,
+        "message": outcome.message,
+    }
+    atomic.write_text(status_path, json.dumps(status, indent=1, sort_keys=True))
+
+
 def run_sweep(
     sweep: Sweep,
     folder: str | Path,
@@ -358,8 +377,6 @@ def run_sweep(
         for spec in sweep.runs
         if spec.name in chosen
     ]
-    status_path = folder / "status.json"
-    status = json.loads(status_path.read_text()) if status_path.exists() else {}
     if backend == "local":
         outcomes = _local(jobs, workers or os.cpu_count() or 1)
     elif backend == "ray":
@@ -369,13 +386,7 @@ def run_sweep(
     report = Report()
     for outcome in outcomes:
         report.outcomes.append(outcome)
-        status[outcome.name] = {
-            "state": outcome.state,
-            "robot_hours": outcome.robot_hours,
-            "wall_seconds": outcome.wall_seconds,
-            "message": outcome.message,
-        }
-        atomic.write_text(status_path, json.dumps(status, indent=1, sort_keys=True))
+        _record(folder / "status.json", outcome)
         if on_outcome is not None:
             on_outcome(outcome)
     report.outcomes.sort(key=lambda o: o.name)
