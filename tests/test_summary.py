@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+import felis.summary as summary_module
 from felis.cli import main
 from felis.errors import FelisError
 from felis.summary import marks_table, summary_table
@@ -116,3 +117,19 @@ def test_marks_bad_input_is_a_clear_error(tmp_path: Path, capsys) -> None:
     printed = capsys.readouterr().out
     assert "| run | robot hours | mean of last 4 trials |" in printed
     assert "| run | 0.02 | 1.00 |" in printed
+
+
+def test_summary_with_marks_reads_each_run_once(tmp_path: Path, monkeypatch) -> None:
+    run = write_trials(tmp_path / "run", [0.0] * 10 + [2.0] * 10 + [1.0] * 4)
+    write_diagnostics(run, [float(i) for i in range(1, 25)])
+    marks, diagnostics = (0.02, 0.035), ("critic_error",)
+    apart = summary_table([run], windows=(4,)) + "\n"
+    apart += marks_table([run], marks, (4,), diagnostics, span=0.01)
+    reads: list[str] = []
+    load = summary_module.load_trials
+    monkeypatch.setattr(summary_module, "load_trials", lambda s: reads.append(str(s)) or load(s))
+    together = summary_table([run], windows=(4,), marks=marks, diagnostics=diagnostics, span=0.01)
+    assert together == apart
+    assert reads == [str(run)]
+    with pytest.raises(FelisError, match="marks must be robot hours > 0"):
+        summary_table([run], marks=(-1.0,))

@@ -48,7 +48,7 @@ from felis.plots import DIAGNOSTICS, learning_curves
 if TYPE_CHECKING:
     from felis._core import AlgorithmName
 from felis.runs import RunFolder, default_run_dir
-from felis.summary import marks_table, summary_table
+from felis.summary import summary_table
 from felis.training import check_run, make_env, resume, train
 
 __all__ = ["main"]
@@ -671,11 +671,14 @@ def _plot(args: argparse.Namespace) -> int:
 def _summary(args: argparse.Namespace) -> int:
     if args.diagnostics and not args.at:
         raise FelisError("--diagnostics summarises the runs at marks: give them with --at HOURS")
-    text = summary_table(args.sources, levels=args.level, windows=args.window)
-    if args.at:
-        text += "\n" + marks_table(
-            args.sources, args.at, args.window, diagnostics=args.diagnostics, span=args.span
-        )
+    text = summary_table(
+        args.sources,
+        levels=args.level,
+        windows=args.window,
+        marks=args.at or (),
+        diagnostics=args.diagnostics or (),
+        span=args.span,
+    )
     print(text, end="")
     if args.output:
         write_text(args.output, text)

@@ -22,6 +22,7 @@ import numpy as np
 from felis.errors import FelisError
 from felis.experiments.analysis import (
     SECONDS_PER_HOUR,
+    Run,
     first_crossing,
     markdown_table,
     peak_and_last,
@@ -40,25 +41,30 @@ def summary_table(
     sources: Sequence[str | Path],
     levels: Sequence[float] = (1.0,),
     windows: Sequence[int] = (20, 100),
+    marks: Sequence[float] = (),
+    diagnostics: Sequence[str] = (),
+    span: float = 0.1,
 ) -> str:
-    """The table, one row per run of `sources`, a column per window and level.
+    """The table, one row per run of `sources`, a column per window and level; with `marks`,
+    :func:`marks_table` of the same runs after it (each run's trials read once for both).
 
     Raises:
-        FelisError: no runs, a level that is not a finite number, a window below 1, or a source
-            that is not a run folder or per-trial CSV.
+        FelisError: no runs, a level that is not a finite number, a window below 1, a source
+            that is not a run folder or per-trial CSV, or what :func:`marks_table` raises.
     """
     _check_runs_and_windows(sources, windows)
     if not levels or any(not math.isfinite(x) for x in levels):
         raise FelisError(f"levels must be finite numbers, got {list(levels)}")
+    if marks:
+        _check_marks(marks, span)
+    runs = _read(sources)
     widest = max(windows)
     head = ["run", "robot hours", "trials"]
     head += [f"{w} trials reach {x:g}" for w in windows for x in levels]
     head += [f"best {widest} (robot hours)", f"last {widest}", "wall hours", "real-time factor"]
     rows = []
-    for source in sources:
-        label, columns = load_trials(source)
-        run = run_of_columns(label, columns, source)
-        cells = [label, f"{run.robot_hours:.3f}", str(len(run.trial))]
+    for _, run in runs:
+        cells = [run.name, f"{run.robot_hours:.3f}", str(len(run.trial))]
         for w in windows:
             for x in levels:
                 c = first_crossing(run, x, w)
@@ -78,7 +84,10 @@ def summary_table(
         else:
             cells += ["not recorded", ""]
         rows.append(cells)
-    return markdown_table(head, rows)
+    table = markdown_table(head, rows)
+    if marks:
+        table += "\n" + _marks_of(runs, marks, windows, diagnostics, span)
+    return table
 
 
 def marks_table(
@@ -100,23 +109,28 @@ def marks_table(
             below 1, a source that is not a run, or diagnostics it lacks.
     """
     _check_runs_and_windows(sources, windows)
-    if not marks or any(not (math.isfinite(m) and m > 0) for m in marks):
-        raise FelisError(f"marks must be robot hours > 0, got {list(marks)}")
-    if not (math.isfinite(span) and span > 0):
-        raise FelisError(f"the span must be robot hours > 0, got {span}")
+    _check_marks(marks, span)
+    return _marks_of(_read(sources), marks, windows, diagnostics, span)
+
+
+def _marks_of(
+    runs: Sequence[tuple[str | Path, Run]],
+    marks: Sequence[float],
+    windows: Sequence[int],
+    diagnostics: Sequence[str],
+    span: float,
+) -> str:
     head = ["run", "robot hours"] + [f"mean of last {w} trials" for w in windows]
     head += [f"{name} (median over {span:g} h)" for name in diagnostics]
     rows = []
-    for source in sources:
-        label, columns = load_trials(source)
-        run = run_of_columns(label, columns, source)
+    for source, run in runs:
         hours = run.robot_time / SECONDS_PER_HOUR
         diagnosed = _diagnostics_of(source, diagnostics) if diagnostics else {}
         for mark in sorted(marks):
             if mark > run.robot_hours + PAST_THE_END:
                 continue
             ended = int(np.searchsorted(hours, mark, side="right"))  # trials ended by the mark
-            cells = [label, f"{mark:g}"]
+            cells = [run.name, f"{mark:g}"]
             for w in windows:
                 cells.append(
                     f"{run.mean_reward[ended - w : ended].mean():.2f}"
@@ -132,6 +146,17 @@ def marks_table(
                     cells.append(f"{np.median(values):.3g}" if len(values) else "none")
             rows.append(cells)
     return markdown_table(head, rows)
+
+
+def _read(sources: Sequence[str | Path]) -> list[tuple[str | Path, Run]]:
+    return [(source, run_of_columns(*load_trials(source), source)) for source in sources]
+
+
+def _check_marks(marks: Sequence[float], span: float) -> None:
+    if not marks or any(not (math.isfinite(m) and m > 0) for m in marks):
+        raise FelisError(f"marks must be robot hours > 0, got {list(marks)}")
+    if not (math.isfinite(span) and span > 0):
+        raise FelisError(f"the span must be robot hours > 0, got {span}")
 
 
 def _diagnostics_of(source: str | Path, names: Sequence[str]) -> dict[str, np.ndarray]:
