@@ -154,15 +154,11 @@ pub trait Estimator: Clone + std::fmt::Debug + Send + Sync + 'static {
     fn critic_shape(obs_dim: usize, act_dim: usize, settings: &Settings) -> Option<(usize, usize)>;
     /// The estimator with `critic` (initialised from the shape above) and `settings`.
     fn build(critic: Option<Mlp>, settings: &Settings) -> Result<Self>;
-    /// Its critic, if it has one.
-    fn critic(&self) -> Option<&Mlp>;
-    fn critic_mut(&mut self) -> Option<&mut Mlp>;
-    /// The target its sums bootstrap from, for the estimators with a critic.
-    fn target(&self) -> Option<&Target> {
+    /// Its critic, with the target its sums bootstrap from, if it has one.
+    fn critic(&self) -> Option<&Critic> {
         None
     }
-    /// Its critic and its target, to move the one toward the other.
-    fn critic_and_target(&mut self) -> Option<(&Mlp, &mut Target)> {
+    fn critic_mut(&mut self) -> Option<&mut Critic> {
         None
     }
     /// Whether its critic is of the state alone, V(s; v).
@@ -281,7 +277,7 @@ impl ReplayEngine {
                 actor.scale(keep);
             }
             if let Some(critic) = estimator.critic_mut() {
-                critic.scale(keep);
+                critic.net.scale(keep);
             }
         }
     }
@@ -531,28 +527,68 @@ impl Target {
     }
 }
 
+/// The critic of the estimators that have one: its network, discount and step size, and the
+/// target its sums bootstrap from.
+#[derive(Clone, Debug)]
+pub struct Critic {
+    pub net: Mlp,
+    pub gamma: f64,
+    pub beta_v: f64,
+    pub target: Target,
+    /// the critic's pass over the replayed first row, which its step differentiates
+    fwd: Forward,
+    g: Vec<f64>,
+}
+
+impl Critic {
+    /// With the critic as its own target (the paper).
+    pub fn new(net: Mlp, gamma: f64, beta_v: f64) -> Self {
+        Critic {
+            net,
+            gamma,
+            beta_v,
+            target: Target::critic_itself(),
+            fwd: Forward::default(),
+            g: Vec::new(),
+        }
+    }
+
+    /// With the discount, step size and target rate of `s`.
+    fn of(net: Mlp, s: &Settings) -> Result<Self> {
+        let target = Target::of(&net, s.value("target_tau"))?;
+        Ok(Critic {
+            target,
+            ..Critic::new(net, s.value("gamma"), s.value("beta_v"))
+        })
+    }
+
+    /// The critic's value at the first row of `inputs` and the values bootstrapped from at the
+    /// others ([`Target::values`]).
+    fn values(&mut self, simd: Simd, inputs: &[f64]) -> (f64, &[f64]) {
+        self.target.values(simd, &self.net, inputs, &mut self.fwd)
+    }
+
+    /// v := v + beta_v step grad_v (the critic at `first`, the first row of the last
+    /// [`Critic::values`]) SUM.
+    fn step(&mut self, simd: Simd, first: &[f64], sum: f64, step: f64) {
+        let scale = self.beta_v * step * sum;
+        let net = &mut self.net;
+        net.step_along_gradient(simd, first, &self.fwd, 0, &[1.0], scale, &mut self.g);
+    }
+}
+
 /// Replaying BAC's estimator (Algorithm 3): z_{i,k} = d_{i+k}, the temporal difference of the
 /// critic V(s; v), and G^v_i = grad_v V(s_i; v).
 #[derive(Clone, Debug)]
 pub struct ReplayingBac {
-    pub critic: Mlp,
-    pub gamma: f64,
-    pub beta_v: f64,
-    pub target: Target,
-    fwd: Forward,
-    g: Vec<f64>,
+    pub critic: Critic,
 }
 
 impl ReplayingBac {
     /// With the critic as its own target (the paper).
     pub fn new(critic: Mlp, gamma: f64, beta_v: f64) -> Self {
         ReplayingBac {
-            critic,
-            gamma,
-            beta_v,
-            target: Target::critic_itself(),
-            fwd: Forward::default(),
-            g: Vec::new(),
+            critic: Critic::new(critic, gamma, beta_v),
         }
     }
 }
@@ -563,23 +599,15 @@ impl Estimator for ReplayingBac {
     }
     fn build(critic: Option<Mlp>, s: &Settings) -> Result<Self> {
         let critic = critic.expect("a critic of critic_shape");
-        let target = Target::of(&critic, s.value("target_tau"))?;
         Ok(ReplayingBac {
-            target,
-            ..ReplayingBac::new(critic, s.value("gamma"), s.value("beta_v"))
+            critic: Critic::of(critic, s)?,
         })
     }
-    fn critic(&self) -> Option<&Mlp> {
+    fn critic(&self) -> Option<&Critic> {
         Some(&self.critic)
     }
-    fn critic_mut(&mut self) -> Option<&mut Mlp> {
+    fn critic_mut(&mut self) -> Option<&mut Critic> {
         Some(&mut self.critic)
-    }
-    fn target(&self) -> Option<&Target> {
-        Some(&self.target)
-    }
-    fn critic_and_target(&mut self) -> Option<(&Mlp, &mut Target)> {
-        Some((&self.critic, &mut self.target))
     }
     fn critic_of_state(&self) -> bool {
         true
@@ -588,31 +616,22 @@ impl Estimator for ReplayingBac {
     fn terms(&mut self, simd: Simd, w: &Window, z: &mut Vec<f64>) {
         // V(s_i; v), and V over s_{i+1} .. s_{i+len} from the target: one batched pass where
         // the target is the critic.
-        let (v_i, v_after) = self
-            .target
-            .values(simd, &self.critic, &w.states, &mut self.fwd);
+        let gamma = self.critic.gamma;
+        let (v_i, v_after) = self.critic.values(simd, &w.states);
         z.clear();
         for k in 0..w.len {
             let v_k = if k == 0 { v_i } else { v_after[k - 1] };
             let terminal = k + 1 == w.len && w.ends_terminal;
             let v_next = if terminal { 0.0 } else { v_after[k] };
             // d_{i+k} = r_{i+k} + gamma V(s_{i+k+1}; v) - V(s_{i+k}; v)
-            z.push(w.rewards[k] + self.gamma * v_next - v_k);
+            z.push(w.rewards[k] + gamma * v_next - v_k);
         }
     }
 
     fn adjust(&mut self, simd: Simd, w: &Window, sum: f64, step: f64) {
         // Alg. 3, step 9: v := v + beta_v grad_v V(s_i; v) SUM
-        let n_in = self.critic.n_in;
-        self.critic.step_along_gradient(
-            simd,
-            &w.states[..n_in],
-            &self.fwd,
-            0,
-            &[1.0],
-            self.beta_v * step * sum,
-            &mut self.g,
-        );
+        let n_in = self.critic.net.n_in;
+        self.critic.step(simd, &w.states[..n_in], sum, step);
     }
 }
 
@@ -628,12 +647,6 @@ impl Estimator for Olpomdp {
     fn build(_: Option<Mlp>, _: &Settings) -> Result<Self> {
         Ok(Olpomdp)
     }
-    fn critic(&self) -> Option<&Mlp> {
-        None
-    }
-    fn critic_mut(&mut self) -> Option<&mut Mlp> {
-        None
-    }
 
     fn terms(&mut self, _simd: Simd, w: &Window, z: &mut Vec<f64>) {
         z.clear();
@@ -648,26 +661,17 @@ impl Estimator for Olpomdp {
 /// temporal difference, and G^v_i = grad_v Q(s_i, a_i; v).
 #[derive(Clone, Debug)]
 pub struct ReplayingQac {
-    pub critic: Mlp,
-    pub gamma: f64,
-    pub beta_v: f64,
-    pub target: Target,
+    pub critic: Critic,
+    /// the window's (state, action) rows
     inputs: Vec<f64>,
-    fwd: Forward,
-    g: Vec<f64>,
 }
 
 impl ReplayingQac {
     /// `critic` takes a state and an action, concatenated; it is its own target (tau = 1).
     pub fn new(critic: Mlp, gamma: f64, beta_v: f64) -> Self {
         ReplayingQac {
-            critic,
-            gamma,
-            beta_v,
-            target: Target::critic_itself(),
+            critic: Critic::new(critic, gamma, beta_v),
             inputs: Vec::new(),
-            fwd: Forward::default(),
-            g: Vec::new(),
         }
     }
 }
@@ -678,23 +682,16 @@ impl Estimator for ReplayingQac {
     }
     fn build(critic: Option<Mlp>, s: &Settings) -> Result<Self> {
         let critic = critic.expect("a critic of critic_shape");
-        let target = Target::of(&critic, s.value("target_tau"))?;
         Ok(ReplayingQac {
-            target,
-            ..ReplayingQac::new(critic, s.value("gamma"), s.value("beta_v"))
+            critic: Critic::of(critic, s)?,
+            inputs: Vec::new(),
         })
     }
-    fn critic(&self) -> Option<&Mlp> {
+    fn critic(&self) -> Option<&Critic> {
         Some(&self.critic)
     }
-    fn critic_mut(&mut self) -> Option<&mut Mlp> {
+    fn critic_mut(&mut self) -> Option<&mut Critic> {
         Some(&mut self.critic)
-    }
-    fn target(&self) -> Option<&Target> {
-        Some(&self.target)
-    }
-    fn critic_and_target(&mut self) -> Option<(&Mlp, &mut Target)> {
-        Some((&self.critic, &mut self.target))
     }
 
     fn chi(&self) -> usize {
@@ -711,15 +708,14 @@ impl Estimator for ReplayingQac {
             self.inputs
                 .extend_from_slice(&w.actions[j * w.act_dim..(j + 1) * w.act_dim]);
         }
-        let (q_i, q_after) = self
-            .target
-            .values(simd, &self.critic, &self.inputs, &mut self.fwd);
+        let gamma = self.critic.gamma;
+        let (q_i, q_after) = self.critic.values(simd, &self.inputs);
         z.clear();
         for k in 0..w.len {
             let q_k = if k == 0 { q_i } else { q_after[k - 1] };
             // without a next action the last tuple ends the trial: Q(terminal) = 0
             let q_next = if k + 1 < acted { q_after[k] } else { 0.0 };
-            z.push(w.rewards[k] + self.gamma * q_next - q_k);
+            z.push(w.rewards[k] + gamma * q_next - q_k);
         }
     }
 
@@ -730,22 +726,14 @@ impl Estimator for ReplayingQac {
         let mut input = w.states[..w.obs_dim].to_vec();
         input.extend_from_slice(mu);
         let mut f = Forward::default();
-        self.critic.forward(simd, &input, &mut f);
-        self.fwd.y[0] - f.y[0]
+        self.critic.net.forward(simd, &input, &mut f);
+        self.critic.fwd.y[0] - f.y[0]
     }
 
     fn adjust(&mut self, simd: Simd, _w: &Window, sum: f64, step: f64) {
         // v := v + beta_v grad_v Q(s_i, a_i; v) SUM
-        let n_in = self.critic.n_in;
-        self.critic.step_along_gradient(
-            simd,
-            &self.inputs[..n_in],
-            &self.fwd,
-            0,
-            &[1.0],
-            self.beta_v * step * sum,
-            &mut self.g,
-        );
+        let n_in = self.critic.net.n_in;
+        self.critic.step(simd, &self.inputs[..n_in], sum, step);
     }
 }
 
@@ -811,8 +799,8 @@ impl<E: Estimator> Learner for Replaying<E> {
     fn observe(&mut self, _simd: Simd, t: &Transition) {
         let db = &mut self.engine.db;
         db.push(t.state, t.action, t.logp, t.reward, t.next_state, t.end);
-        if let Some((critic, target)) = self.estimator.critic_and_target() {
-            target.follow(critic);
+        if let Some(critic) = self.estimator.critic_mut() {
+            critic.target.follow(&critic.net);
         }
     }
     fn cut_trial(&mut self) {
@@ -850,7 +838,7 @@ impl<E: Estimator> Learner for Replaying<E> {
         Some((&self.actor.mlp, &self.actor.policy))
     }
     fn value(&self, simd: Simd, state: &[f64]) -> Option<f64> {
-        let critic = self.estimator.critic()?;
+        let critic = &self.estimator.critic()?.net;
         if !self.estimator.critic_of_state() {
             return None;
         }
@@ -859,15 +847,15 @@ impl<E: Estimator> Learner for Replaying<E> {
         Some(f.y[0])
     }
     fn critic(&self) -> Option<&Mlp> {
-        self.estimator.critic()
+        self.estimator.critic().map(|c| &c.net)
     }
     fn n_parameters(&self) -> usize {
-        self.actor.mlp.params.len() + self.estimator.critic().map_or(0, |c| c.params.len())
+        self.actor.mlp.params.len() + self.critic().map_or(0, |c| c.params.len())
     }
     fn is_finite(&self, simd: Simd) -> bool {
-        let target = self.estimator.target().and_then(|t| t.net.as_ref());
+        let target = self.estimator.critic().and_then(|c| c.target.net.as_ref());
         self.actor.mlp.is_finite(simd)
-            && self.estimator.critic().is_none_or(|c| c.is_finite(simd))
+            && self.critic().is_none_or(|c| c.is_finite(simd))
             && target.is_none_or(|t| t.is_finite(simd))
     }
     fn database_len(&self) -> usize {
@@ -876,12 +864,12 @@ impl<E: Estimator> Learner for Replaying<E> {
     fn write(&self, w: &mut Writer) {
         self.actor.write(w);
         self.engine.db.write(w);
-        if let Some(critic) = self.estimator.critic() {
+        if let Some(critic) = self.critic() {
             w.f64s(&critic.params);
         }
         // format 3
         w.u64(self.replays);
-        if let Some(target) = self.estimator.target().and_then(|t| t.net.as_ref()) {
+        if let Some(target) = self.estimator.critic().and_then(|c| c.target.net.as_ref()) {
             w.f64s(&target.params);
         }
     }
@@ -894,20 +882,20 @@ impl<E: Estimator> Learner for Replaying<E> {
             ));
         }
         if let Some(critic) = self.estimator.critic_mut() {
-            r.f64s_into(&mut critic.params, "critic parameters")?;
+            r.f64s_into(&mut critic.net.params, "critic parameters")?;
         }
         // A format-2 run had constant steps and bootstrapped from the critic itself (no
         // step_halflife, no target_tau): no replays counted, the target the critic.
         if r.version() < 3 {
             self.replays = 0;
-            if let Some((critic, target)) = self.estimator.critic_and_target() {
-                target.reset(critic);
+            if let Some(critic) = self.estimator.critic_mut() {
+                critic.target.reset(&critic.net);
             }
             return Ok(());
         }
         self.replays = r.u64()?;
-        let target = self.estimator.critic_and_target();
-        if let Some(net) = target.and_then(|(_, t)| t.net.as_mut()) {
+        let target = self.estimator.critic_mut();
+        if let Some(net) = target.and_then(|c| c.target.net.as_mut()) {
             r.f64s_into(&mut net.params, "target critic parameters")?;
         }
         Ok(())
@@ -1030,7 +1018,7 @@ mod tests {
     fn td(s: &mut Setup, t: u64) -> f64 {
         let v = |x: &[f64]| {
             let mut f = Forward::default();
-            s.estimator.critic.forward(Simd::detect(), x, &mut f);
+            s.estimator.critic.net.forward(Simd::detect(), x, &mut f);
             f.y[0]
         };
         let db = &s.engine.db;
@@ -1039,7 +1027,7 @@ mod tests {
         } else {
             v(db.next_state(t))
         };
-        db.reward(t) + s.estimator.gamma * v_next - v(db.state(t))
+        db.reward(t) + s.estimator.critic.gamma * v_next - v(db.state(t))
     }
 
     #[test]
@@ -1123,13 +1111,15 @@ mod tests {
         for p in critic.params.iter_mut() {
             *p += 0.5 * rng.normal();
         }
-        ReplayingQac::new(critic, s.estimator.gamma, 0.0)
+        ReplayingQac::new(critic, s.estimator.critic.gamma, 0.0)
     }
 
     fn sarsa_td(s: &Setup, q: &ReplayingQac, t: u64) -> f64 {
         let value = |x: &[f64], a: &[f64]| {
             let mut f = Forward::default();
-            q.critic.forward(Simd::detect(), &[x, a].concat(), &mut f);
+            q.critic
+                .net
+                .forward(Simd::detect(), &[x, a].concat(), &mut f);
             f.y[0]
         };
         let db = &s.engine.db;
@@ -1138,7 +1128,7 @@ mod tests {
         } else {
             value(db.state(t + 1), db.action(t + 1))
         };
-        db.reward(t) + q.gamma * q_next - value(db.state(t), db.action(t))
+        db.reward(t) + q.critic.gamma * q_next - value(db.state(t), db.action(t))
     }
 
     #[test]
@@ -1394,7 +1384,7 @@ mod tests {
 
     /// The learned parameters, actor then critic.
     fn parameters<E: Estimator>(l: &Replaying<E>) -> Vec<f64> {
-        let critic = l.estimator.critic().map_or(&[][..], |c| &c.params[..]);
+        let critic = l.estimator.critic().map_or(&[][..], |c| &c.net.params[..]);
         [&l.actor.mlp.params[..], critic].concat()
     }
 
@@ -1513,7 +1503,7 @@ mod tests {
                 _ => value(vt, db.next_state(t)),
             };
             let v_t = value(if j == 0 { v } else { vt }, db.state(t));
-            let d = db.reward(t) + s.estimator.gamma * v_next - v_t;
+            let d = db.reward(t) + s.estimator.critic.gamma * v_next - v_t;
             sum += s.settings.alpha.powi(j as i32) * d * product;
         }
         sum
@@ -1523,11 +1513,11 @@ mod tests {
     fn sums_bootstrap_from_the_target_and_correct_the_critics_own_value() {
         let mut s = setup(40, 12, 100);
         let simd = Simd::detect();
-        let critic = s.estimator.critic.clone();
+        let critic = s.estimator.critic.net.clone();
         let mut moved = s.estimator.clone();
-        moved.target = Target::of(&critic, 0.5).unwrap();
+        moved.critic.target = Target::of(&critic, 0.5).unwrap();
         let mut rng = Rng::new(6, 6);
-        let target = moved.target.net.as_mut().unwrap();
+        let target = moved.critic.target.net.as_mut().unwrap();
         for p in target.params.iter_mut() {
             *p += 0.3 * rng.normal();
         }
@@ -1559,10 +1549,10 @@ mod tests {
         let mut s = setup(40, 12, 100);
         let simd = Simd::detect();
         let mut q = qac(&s);
-        let critic = q.critic.clone();
-        q.target = Target::of(&critic, 0.5).unwrap();
+        let critic = q.critic.net.clone();
+        q.critic.target = Target::of(&critic, 0.5).unwrap();
         let mut rng = Rng::new(7, 7);
-        let target = q.target.net.as_mut().unwrap();
+        let target = q.critic.target.net.as_mut().unwrap();
         for p in target.params.iter_mut() {
             *p += 0.3 * rng.normal();
         }
@@ -1585,7 +1575,7 @@ mod tests {
                     value(&target, t + 1)
                 };
                 let q_t = value(if j == 0 { &critic } else { &target }, t);
-                let d = s.engine.db.reward(t) + q.gamma * q_next - q_t;
+                let d = s.engine.db.reward(t) + q.critic.gamma * q_next - q_t;
                 s.settings.alpha.powi(j as i32) * d
             })
             .sum();
@@ -1602,7 +1592,14 @@ mod tests {
 
     /// The target critic's parameters of a learner with one.
     fn target_of(l: &Replaying<ReplayingBac>) -> Vec<f64> {
-        l.estimator.target.net.as_ref().unwrap().params.to_vec()
+        l.estimator
+            .critic
+            .target
+            .net
+            .as_ref()
+            .unwrap()
+            .params
+            .to_vec()
     }
 
     #[test]
@@ -1611,6 +1608,7 @@ mod tests {
         let mut l = filled::<ReplayingBac>("replaying-bac", &[("target_tau", tau)]);
         assert!(filled::<ReplayingBac>("replaying-bac", &[])
             .estimator
+            .critic
             .target
             .net
             .is_none());
@@ -1622,7 +1620,7 @@ mod tests {
             before,
             "replays move the critic, not its target"
         );
-        let critic = l.estimator.critic.params.to_vec();
+        let critic = l.estimator.critic.net.params.to_vec();
         assert_ne!(critic, before);
         let (state, next) = ([0.1, 0.2, 0.3], [0.3, 0.2, 0.1]);
         let t = Transition {
@@ -1650,7 +1648,7 @@ mod tests {
         back.read(&mut Reader::open(&bytes).unwrap(), 41).unwrap();
         assert_eq!(target_of(&back), target_of(&l));
         assert!(back.is_finite(Simd::detect()));
-        back.estimator.target.net.as_mut().unwrap().params[3] = f64::NAN;
+        back.estimator.critic.target.net.as_mut().unwrap().params[3] = f64::NAN;
         assert!(!back.is_finite(Simd::detect()));
     }
 
