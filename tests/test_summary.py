@@ -102,14 +102,19 @@ def test_marks_bad_input_is_a_clear_error(tmp_path: Path, capsys) -> None:
         marks_table([run], marks=(0.0,))
     with pytest.raises(FelisError, match="span must be robot hours > 0"):
         marks_table([run], marks=(0.01,), span=float("nan"))
-    with pytest.raises(FelisError, match="cannot read"):  # no diagnostics.csv in the folder
-        marks_table([run], marks=(0.01,), diagnostics=("critic_error",))
+    shutil.copy(run / "trials.csv", tmp_path / "some.csv")  # a CSV of no NAME-trials name
+    for lacking in (run, tmp_path / "some.csv"):  # no diagnostics.csv in the folder, none beside
+        with pytest.raises(FelisError, match="none of the runs has a diagnostics.csv"):
+            marks_table([lacking], marks=(0.01,), diagnostics=("critic_error",))
     write_diagnostics(run, [1.0] * 30)
     with pytest.raises(FelisError, match="no column nonsense; its columns: critic_error"):
         marks_table([run], marks=(0.01,), diagnostics=("nonsense",))
-    shutil.copy(run / "trials.csv", tmp_path / "some.csv")
-    with pytest.raises(FelisError, match="give its run folder"):
-        marks_table([tmp_path / "some.csv"], marks=(0.01,), diagnostics=("critic_error",))
+    # beside a run with diagnoses, one without them says so in its cells
+    table = marks_table([run, tmp_path / "some.csv"], (0.01,), (4,), ("critic_error",))
+    assert table.splitlines()[2:] == [
+        "| run | 0.01 | 1.00 | 1 |",
+        "| some | 0.01 | 1.00 | not recorded |",
+    ]
     assert main(["summary", str(run), "--diagnostics", "critic_error"]) != 0
     assert "give them with --at" in capsys.readouterr().err
     # the command prints both tables

@@ -101,12 +101,14 @@ def marks_table(
     row per run and mark, with the mean reward per step over each window's last trials ended
     by the mark, and the median of each column of `diagnostics` over the diagnoses in the
     `span` robot hours up to the mark (a run folder's ``diagnostics.csv``; for a per-trial CSV
-    ``NAME-trials.csv[.gz]``, the ``NAME-diagnostics.csv[.gz]`` beside it). A mark more than
+    ``NAME-trials.csv[.gz]``, the ``NAME-diagnostics.csv[.gz]`` beside it; "not recorded" for a
+    run without them, beside runs with them). A mark more than
     :data:`PAST_THE_END` past a run's last trial is left out of its rows.
 
     Raises:
         FelisError: no runs or marks, a mark or span that is not a positive number, a window
-            below 1, a source that is not a run, or diagnostics it lacks.
+            below 1, a source that is not a run, diagnostics that no run has, or a column that a
+            run's diagnostics lack.
     """
     _check_runs_and_windows(sources, windows)
     _check_marks(marks, span)
@@ -122,10 +124,15 @@ def _marks_of(
 ) -> str:
     head = ["run", "robot hours"] + [f"mean of last {w} trials" for w in windows]
     head += [f"{name} (median over {span:g} h)" for name in diagnostics]
+    diagnoses = [_diagnostics_of(source, diagnostics) if diagnostics else {} for source, _ in runs]
+    if diagnostics and all(d is None for d in diagnoses):
+        raise FelisError(
+            "none of the runs has a diagnostics.csv (a run folder's, or NAME-diagnostics.csv[.gz] "
+            "beside a NAME-trials.csv[.gz]): train with --diagnose-every N to record them"
+        )
     rows = []
-    for source, run in runs:
+    for (_, run), diagnosed in zip(runs, diagnoses, strict=True):
         hours = run.robot_time / SECONDS_PER_HOUR
-        diagnosed = _diagnostics_of(source, diagnostics) if diagnostics else {}
         for mark in sorted(marks):
             if mark > run.robot_hours + PAST_THE_END:
                 continue
@@ -137,7 +144,9 @@ def _marks_of(
                     if ended >= w
                     else f"fewer than {w} trials"
                 )
-            if diagnosed:
+            if diagnosed is None:  # a run without diagnoses, beside runs with them
+                cells += ["not recorded"] * len(diagnostics)
+            elif diagnosed:
                 at = diagnosed["robot_time"] / SECONDS_PER_HOUR
                 near = (at > mark - span) & (at <= mark)
                 for name in diagnostics:
@@ -159,16 +168,18 @@ def _check_marks(marks: Sequence[float], span: float) -> None:
         raise FelisError(f"the span must be robot hours > 0, got {span}")
 
 
-def _diagnostics_of(source: str | Path, names: Sequence[str]) -> dict[str, np.ndarray]:
+def _diagnostics_of(source: str | Path, names: Sequence[str]) -> dict[str, np.ndarray] | None:
+    """The diagnoses of the run at `source` (None where it has none), with the columns `names`."""
     path = Path(source)
-    if not path.is_dir():
+    if path.is_dir():
+        path = path / "diagnostics.csv"
+    else:
         stem, trials, rest = path.name.rpartition("trials")
         if not trials:
-            raise FelisError(
-                f"{path} is a per-trial CSV without a NAME-trials name: give its run folder "
-                "to read its diagnostics.csv"
-            )
+            return None  # a per-trial CSV of no NAME-trials name has no diagnoses beside it
         path = path.with_name(stem + "diagnostics" + rest)
+    if not path.exists():
+        return None
     _, columns = load_diagnostics(path)
     unknown = [name for name in names if name not in columns]
     if unknown:
