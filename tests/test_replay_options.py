@@ -22,6 +22,7 @@ OPTIONS: dict[str, Any] = {
     "target_tau": 0.05,
     "actor_replay_share": 0.3,
     "weight_decay": 1e-3,
+    "weight_decay_start": 100.0,
     "mean_penalty": 1.0,
     "mean_bound": 0.5,
 }
@@ -155,6 +156,26 @@ def test_weight_decay_keeps_the_policys_weights_smaller(algorithm: AlgorithmName
         return float(np.sum(np.square(np.concatenate(weights))))
 
     assert norm(decaying) < 0.9 * norm(plain)
+
+
+@pytest.mark.parametrize("algorithm", REPLAYING)
+def test_a_late_weight_decay_start_is_the_plain_learner_until_it_starts(
+    algorithm: AlgorithmName,
+) -> None:
+    # With n_w beyond every replay of the run the decay never starts: the paper's learner, bit
+    # for bit. With n_w inside the run, the replays after it decay and the run differs both
+    # from the plain learner and from the decay from the first replay.
+    plain = agent(algorithm)
+    never = agent(algorithm, weight_decay=1e-2, weight_decay_start=1e12)
+    inside = agent(algorithm, weight_decay=1e-2, weight_decay_start=200.0)
+    from_start = agent(algorithm, weight_decay=1e-2)
+    for a in (plain, never, inside, from_start):
+        train(a, 300)
+    np.testing.assert_array_equal(learned(never), learned(plain))
+    assert not np.array_equal(learned(inside), learned(plain))
+    assert not np.array_equal(learned(inside), learned(from_start))
+    with pytest.raises(ValueError, match=r"weight_decay_start must be a finite number >= 0"):
+        agent(algorithm, weight_decay_start=-1.0)
 
 
 @pytest.mark.parametrize("algorithm", REPLAYING)

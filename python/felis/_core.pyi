@@ -48,6 +48,7 @@ SettingName = Literal[
     "target_tau",
     "actor_replay_share",
     "weight_decay",
+    "weight_decay_start",
     "mean_penalty",
     "mean_bound",
     "hidden_layers",

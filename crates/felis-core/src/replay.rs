@@ -29,6 +29,8 @@ pub struct ReplaySettings {
     /// lambda_w: each replay shrinks the parameters it stepped by 1 - lambda_w times its step
     /// factor [ours] (0: no decay, the paper)
     pub weight_decay: f64,
+    /// n_w: replays before the weight decay begins [ours] (0: from the first)
+    pub weight_decay_start: f64,
     /// kappa_mu: each actor step also steps down kappa_mu / 2 sum_d max(0, |mu_d| - mu_max)^2
     /// at the replayed state [ours] (0: none, the paper)
     pub mean_penalty: f64,
@@ -48,6 +50,7 @@ impl ReplaySettings {
             // OLPOMDP, without a critic, steps the actor on every replay
             actor_share: settings.get("actor_replay_share").unwrap_or(1.0),
             weight_decay: settings.value("weight_decay"),
+            weight_decay_start: settings.value("weight_decay_start"),
             mean_penalty: settings.value("mean_penalty"),
             mean_bound: settings.value("mean_bound"),
         }
@@ -63,6 +66,16 @@ impl ReplaySettings {
             1.0
         } else {
             h / (h + (n as f64 - self.step_decay_start).max(0.0))
+        }
+    }
+
+    /// lambda_w at replay `n` (from 0) [ours]: 0 for the first n_w replays, which take off
+    /// without the decay.
+    pub fn weight_decay_at(&self, n: u64) -> f64 {
+        if (n as f64) < self.weight_decay_start {
+            0.0
+        } else {
+            self.weight_decay
         }
     }
 
@@ -237,8 +250,9 @@ impl ReplayEngine {
     }
 
     /// One replay, Alg. 2 steps 5-9 (Alg. 3 for Replaying BAC), its step sizes times `step`
-    /// ([`ReplaySettings::step_factor`]), the actor's steps 6-7 only where `actor_steps`. The
-    /// database must not be empty.
+    /// ([`ReplaySettings::step_factor`]), the actor's steps 6-7 only where `actor_steps`, the
+    /// weight decay `decay` ([`ReplaySettings::weight_decay_at`]). The database must not be
+    /// empty.
     #[allow(clippy::too_many_arguments)]
     pub fn replay_once<E: Estimator>(
         &mut self,
@@ -247,7 +261,7 @@ impl ReplayEngine {
         policy: &Gaussian,
         estimator: &mut E,
         settings: &ReplaySettings,
-        (step, actor_steps): (f64, bool),
+        (step, actor_steps, decay): (f64, bool, f64),
         rng: &mut Rng,
         stats: &mut ReplayStats,
     ) {
@@ -271,8 +285,8 @@ impl ReplayEngine {
         // [ours] Weight decay: the networks just stepped shrink toward 0, a step of the penalty
         // lambda_w |w|^2 / 2 (with the replay's step factor), so that their norms cannot grow
         // without bound at many replays per step.
-        if settings.weight_decay > 0.0 {
-            let keep = 1.0 - settings.weight_decay * step;
+        if decay > 0.0 {
+            let keep = 1.0 - decay * step;
             if actor_steps {
                 actor.scale(keep);
             }
@@ -827,7 +841,8 @@ impl<E: Estimator> Learner for Replaying<E> {
                 break;
             }
             let (e, s) = (&mut self.estimator, &self.settings);
-            let steps = (s.step_factor(self.replays), s.steps_actor(self.replays));
+            let n = self.replays;
+            let steps = (s.step_factor(n), s.steps_actor(n), s.weight_decay_at(n));
             self.engine
                 .replay_once(simd, actor, policy, e, s, steps, rng, &mut stats);
             self.replays += 1;
@@ -976,6 +991,7 @@ mod tests {
                 step_decay_start: 0.0,
                 actor_share: 1.0,
                 weight_decay: 0.0,
+                weight_decay_start: 0.0,
                 mean_penalty: 0.0,
                 mean_bound: 30.0,
             },
@@ -1216,6 +1232,7 @@ mod tests {
             step_decay_start: 0.0,
             actor_share: 1.0,
             weight_decay: 0.0,
+            weight_decay_start: 0.0,
             mean_penalty: 0.0,
             mean_bound: 30.0,
         };
@@ -1725,6 +1742,32 @@ mod tests {
                 "the replay stepped"
             );
         }
+        // With n_w, the first n_w replays are the plain learner's; the decay begins at n_w.
+        let changes = [("weight_decay", lw), ("weight_decay_start", 11.0)];
+        let mut late = filled::<ReplayingBac>("replaying-bac", &changes);
+        let mut plain = late.clone();
+        plain.settings.weight_decay = 0.0;
+        let mut rng = Rng::new(3, 3);
+        late.learn(Simd::detect(), 10, None, &mut rng.clone());
+        plain.learn(Simd::detect(), 10, None, &mut rng);
+        assert_eq!(
+            parameters(&late),
+            parameters(&plain),
+            "replays 0-9 undecayed"
+        );
+        let (s, n_actor) = (late.settings, late.actor.mlp.params.len());
+        assert_eq!((s.weight_decay_at(10), s.weight_decay_at(11)), (0.0, lw));
+        late.learn(Simd::detect(), 1, None, &mut rng.clone());
+        plain.learn(Simd::detect(), 1, None, &mut rng.clone());
+        assert_eq!(parameters(&late), parameters(&plain), "replay 10 undecayed");
+        late.learn(Simd::detect(), 1, None, &mut rng.clone());
+        plain.learn(Simd::detect(), 1, None, &mut rng.clone());
+        let (p, d) = (parameters(&plain), parameters(&late));
+        assert!(
+            p.iter().zip(&d).all(|(p, d)| *d == p * (1.0 - lw)),
+            "replay 11 decays"
+        );
+        assert!(n_actor > 0 && p.iter().any(|&p| p != 0.0));
         // Over many replays the decaying networks' norms stay smaller than the plain ones'.
         let norm = |l: &Replaying<ReplayingBac>| parameters(l).iter().map(|p| p * p).sum::<f64>();
         let plain = filled::<ReplayingBac>("replaying-bac", &[]);

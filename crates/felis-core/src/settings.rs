@@ -333,6 +333,15 @@ pub static TABLE: &[Setting] = &[
         absent: " (a setting of the replay engine of replaying-bac, olpomdp and replaying-qac)",
     },
     Setting {
+        name: "weight_decay_start",
+        symbol: "n_w",
+        doc: "replays without weight_decay before it begins: the take-off undecayed, then the decay (0: from the first replay)",
+        kind: Kind::Real,
+        range: at_least(0.0, "a finite number >= 0 (0: the decay starts at once)"),
+        defaults: &[(RBAC, 0.0), (OLPOMDP, 0.0), (RQAC, 0.0)],
+        absent: " (a setting of the replay engine of replaying-bac, olpomdp and replaying-qac)",
+    },
+    Setting {
         name: "mean_penalty",
         symbol: "kappa_mu",
         doc: "each replay that steps the actor also steps it down kappa_mu / 2 sum_d max(0, |mu_d(s_i)| - mean_bound)^2 at the replayed state, with the actor's step size: the policy's mean is pulled back where it leaves the actions the robot can take (0: none, as in the paper)",
@@ -663,6 +672,7 @@ mod tests {
             ("actor_replay_share", 0.0),
             ("weight_decay", -1e-9),
             ("weight_decay", 1.0),
+            ("weight_decay_start", -1.0),
         ] {
             let mut t = s.clone();
             let err = t.set(key, bad).unwrap_err().to_string();
