@@ -159,7 +159,7 @@ def test_weight_decay_keeps_the_policys_weights_smaller(algorithm: AlgorithmName
 
 
 @pytest.mark.parametrize("algorithm", REPLAYING)
-def test_a_late_weight_decay_start_is_the_plain_learner_until_it_starts(
+def test_a_weight_decay_start_past_the_run_is_the_plain_learner(
     algorithm: AlgorithmName,
 ) -> None:
     # With n_w beyond every replay of the run the decay never starts: the paper's learner, bit

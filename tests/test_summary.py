@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import gzip
 import math
 import shutil
 from pathlib import Path
@@ -87,9 +88,14 @@ def test_marks_say_where_each_run_stood(tmp_path: Path) -> None:
     assert [r[1] for r in rows] == ["0.02", "0.035"]
     assert rows[0][2:] == ["2.00", "fewer than 20 trials", "10.5 |"]
     assert rows[1][2:4] == ["1.00", f"{(6 * 0.0 + 10 * 2.0 + 4 * 1.0) / 20:.2f}"]
-    # A per-trial CSV named NAME-trials reads NAME-diagnostics beside it, with the same result.
+    # A per-trial CSV named NAME-trials reads NAME-diagnostics beside it (gzipped or not),
+    # with the same result.
     shutil.copy(run / "trials.csv", tmp_path / "pilot-trials.csv")
-    shutil.copy(run / "diagnostics.csv", tmp_path / "pilot-diagnostics.csv")
+    with (
+        open(run / "diagnostics.csv", "rb") as f,
+        gzip.open(tmp_path / "pilot-diagnostics.csv.gz", "wb") as g,
+    ):
+        g.write(f.read())
     again = marks_table(
         [tmp_path / "pilot-trials.csv"], (0.02, 0.035), (4, 20), ("critic_error",), span=0.01
     )
@@ -132,9 +138,16 @@ def test_summary_with_marks_reads_each_run_once(tmp_path: Path, monkeypatch) -> 
     apart += marks_table([run], marks, (4,), diagnostics, span=0.01)
     reads: list[str] = []
     load = summary_module.load_trials
-    monkeypatch.setattr(summary_module, "load_trials", lambda s: reads.append(str(s)) or load(s))
+
+    def counted(source: str | Path) -> tuple[str, dict]:
+        reads.append(str(source))
+        return load(source)
+
+    monkeypatch.setattr(summary_module, "load_trials", counted)
     together = summary_table([run], windows=(4,), marks=marks, diagnostics=diagnostics, span=0.01)
     assert together == apart
     assert reads == [str(run)]
     with pytest.raises(FelisError, match="marks must be robot hours > 0"):
         summary_table([run], marks=(-1.0,))
+    with pytest.raises(FelisError, match="give them with --at"):
+        summary_table([run], diagnostics=diagnostics)

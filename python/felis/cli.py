@@ -669,8 +669,6 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _summary(args: argparse.Namespace) -> int:
-    if args.diagnostics and not args.at:
-        raise FelisError("--diagnostics summarises the runs at marks: give them with --at HOURS")
     text = summary_table(
         args.sources,
         levels=args.level,

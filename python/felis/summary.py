@@ -55,6 +55,8 @@ def summary_table(
     _check_runs_and_windows(sources, windows)
     if not levels or any(not math.isfinite(x) for x in levels):
         raise FelisError(f"levels must be finite numbers, got {list(levels)}")
+    if diagnostics and not marks:
+        raise FelisError("diagnostics summarise the runs at marks: give them with --at HOURS")
     if marks:
         _check_marks(marks, span)
     runs = _read(sources)
@@ -172,19 +174,21 @@ def _diagnostics_of(source: str | Path, names: Sequence[str]) -> dict[str, np.nd
     """The diagnoses of the run at `source` (None where it has none), with the columns `names`."""
     path = Path(source)
     if path.is_dir():
-        path = path / "diagnostics.csv"
+        candidates = [path / "diagnostics.csv"]
     else:
         stem, trials, rest = path.name.rpartition("trials")
         if not trials:
             return None  # a per-trial CSV of no NAME-trials name has no diagnoses beside it
-        path = path.with_name(stem + "diagnostics" + rest)
-    if not path.exists():
+        plain = rest.removesuffix(".gz")  # NAME-diagnostics beside it, gzipped or not
+        candidates = [path.with_name(stem + "diagnostics" + e) for e in (plain, plain + ".gz")]
+    found = next((c for c in candidates if c.exists()), None)
+    if found is None:
         return None
-    _, columns = load_diagnostics(path)
+    _, columns = load_diagnostics(found)
     unknown = [name for name in names if name not in columns]
     if unknown:
         raise FelisError(
-            f"{path} has no column {', '.join(unknown)}; its columns: {', '.join(sorted(columns))}"
+            f"{found} has no column {', '.join(unknown)}; its columns: {', '.join(sorted(columns))}"
         )
     return columns
 

@@ -171,6 +171,7 @@ pub trait Estimator: Clone + std::fmt::Debug + Send + Sync + 'static {
     fn critic(&self) -> Option<&Critic> {
         None
     }
+    /// Its critic, to step it or read it from a checkpoint.
     fn critic_mut(&mut self) -> Option<&mut Critic> {
         None
     }
@@ -841,8 +842,12 @@ impl<E: Estimator> Learner for Replaying<E> {
                 break;
             }
             let (e, s) = (&mut self.estimator, &self.settings);
-            let n = self.replays;
-            let steps = (s.step_factor(n), s.steps_actor(n), s.weight_decay_at(n));
+            let replay = self.replays;
+            let steps = (
+                s.step_factor(replay),
+                s.steps_actor(replay),
+                s.weight_decay_at(replay),
+            );
             self.engine
                 .replay_once(simd, actor, policy, e, s, steps, rng, &mut stats);
             self.replays += 1;
