@@ -673,8 +673,8 @@ def _summary(args: argparse.Namespace) -> int:
         args.sources,
         levels=args.level,
         windows=args.window,
-        marks=args.at or (),
-        diagnostics=args.diagnostics or (),
+        marks=args.at,
+        diagnostics=args.diagnostics,
         span=args.span,
     )
     print(text, end="")

@@ -250,10 +250,10 @@ impl ReplayEngine {
         }
     }
 
-    /// One replay, Alg. 2 steps 5-9 (Alg. 3 for Replaying BAC), its step sizes times `step`
-    /// ([`ReplaySettings::step_factor`]), the actor's steps 6-7 only where `actor_steps`, the
-    /// weight decay `decay` ([`ReplaySettings::weight_decay_at`]). The database must not be
-    /// empty.
+    /// Replay number `replay` (from 0 in the run), Alg. 2 steps 5-9 (Alg. 3 for Replaying BAC):
+    /// its step sizes times [`ReplaySettings::step_factor`], the actor's steps 6-7 only where
+    /// [`ReplaySettings::steps_actor`], the weight decay [`ReplaySettings::weight_decay_at`].
+    /// The database must not be empty.
     #[allow(clippy::too_many_arguments)]
     pub fn replay_once<E: Estimator>(
         &mut self,
@@ -262,10 +262,15 @@ impl ReplayEngine {
         policy: &Gaussian,
         estimator: &mut E,
         settings: &ReplaySettings,
-        (step, actor_steps, decay): (f64, bool, f64),
+        replay: u64,
         rng: &mut Rng,
         stats: &mut ReplayStats,
     ) {
+        let step = settings.step_factor(replay);
+        let (actor_steps, decay) = (
+            settings.steps_actor(replay),
+            settings.weight_decay_at(replay),
+        );
         // Step 5: draw i uniformly among the tuples the database holds [ours: fewer than N early].
         let i = self.db.oldest() + rng.below(self.db.len() as u64);
         // Alg. 3: draw K ~ Geom(rho).
@@ -842,14 +847,8 @@ impl<E: Estimator> Learner for Replaying<E> {
                 break;
             }
             let (e, s) = (&mut self.estimator, &self.settings);
-            let replay = self.replays;
-            let steps = (
-                s.step_factor(replay),
-                s.steps_actor(replay),
-                s.weight_decay_at(replay),
-            );
             self.engine
-                .replay_once(simd, actor, policy, e, s, steps, rng, &mut stats);
+                .replay_once(simd, actor, policy, e, s, self.replays, rng, &mut stats);
             self.replays += 1;
         }
         stats
