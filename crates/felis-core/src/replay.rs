@@ -986,19 +986,7 @@ mod tests {
             actor,
             policy,
             estimator: ReplayingBac::new(critic, 0.97, 0.0),
-            settings: ReplaySettings {
-                alpha: 0.95,
-                rho: 0.8,
-                b: 1e6,
-                beta_theta: 0.0,
-                step_halflife: 0.0,
-                step_decay_start: 0.0,
-                actor_share: 1.0,
-                weight_decay: 0.0,
-                weight_decay_start: 0.0,
-                mean_penalty: 0.0,
-                mean_bound: 30.0,
-            },
+            settings: paper_settings(0.95, 0.8, 1e6),
         }
     }
 
@@ -1207,6 +1195,23 @@ mod tests {
         );
     }
 
+    /// The engine's settings (alpha, rho, b) with the actor's step 0 and every setting of ours off.
+    fn paper_settings(alpha: f64, rho: f64, b: f64) -> ReplaySettings {
+        ReplaySettings {
+            alpha,
+            rho,
+            b,
+            beta_theta: 0.0,
+            step_halflife: 0.0,
+            step_decay_start: 0.0,
+            actor_share: 1.0,
+            weight_decay: 0.0,
+            weight_decay_start: 0.0,
+            mean_penalty: 0.0,
+            mean_bound: 30.0,
+        }
+    }
+
     /// A database whose density ratios are known: the actor's output layer is zero, so
     /// mu(s) = 0 and each tuple's behaviour log-density is set to give ratio e^{ln_ratio[t]}.
     /// Trials: a terminal tuple at 3, a truncated one at 6, the newest (11) inside a trial.
@@ -1227,19 +1232,7 @@ mod tests {
             let logp = policy.log_density(&a, &[0.0; ACT]) - ln_r;
             db.push(&s, &a, logp, 1.0, &s, end);
         }
-        let settings = ReplaySettings {
-            alpha: 0.9,
-            rho: 0.5,
-            b: 0.95f64.exp(), // products above e^0.95 are capped
-            beta_theta: 0.0,
-            step_halflife: 0.0,
-            step_decay_start: 0.0,
-            actor_share: 1.0,
-            weight_decay: 0.0,
-            weight_decay_start: 0.0,
-            mean_penalty: 0.0,
-            mean_bound: 30.0,
-        };
+        let settings = paper_settings(0.9, 0.5, 0.95f64.exp()); // products above e^0.95 are capped
         (ReplayEngine::new(db), actor, policy, settings)
     }
 
