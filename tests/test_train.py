@@ -25,6 +25,14 @@ def rows(run_dir: Path) -> list[dict[str, str]]:
         return [{k: v for k, v in r.items() if k != "wall_time"} for r in csv.DictReader(f)]
 
 
+def log_lines(run_dir: Path, name: str = "trials.csv") -> list[bytes]:
+    """A log's lines as bytes (line ends included), without the wall_time field."""
+    lines = (run_dir / name).read_bytes().splitlines(keepends=True)
+    header = lines[0].rstrip(b"\r\n").split(b",")
+    skip = header.index(b"wall_time") if b"wall_time" in header else None
+    return [b",".join(f for i, f in enumerate(line.split(b",")) if i != skip) for line in lines]
+
+
 def train(run_dir: Path, steps: int, **kwargs) -> felis.TrainResult:
     return felis.train(
         steps=steps,
@@ -75,6 +83,9 @@ def test_resume_mid_trial_is_exact(reference, tmp_path: Path) -> None:
     second = felis.resume(tmp_path / "run", steps=2600)
     assert second.agent.to_bytes() == ref_bytes
     assert rows(tmp_path / "run") == rows(ref_dir)
+    for log in ("trials.csv", "diagnostics.csv"):  # byte for byte: one line end throughout
+        assert log_lines(tmp_path / "run", log) == log_lines(ref_dir, log)
+        assert not any(line.endswith(b"\r\n") for line in log_lines(ref_dir, log))
     assert "steps = 2600" in (tmp_path / "run" / "config.toml").read_text()
 
 

@@ -118,7 +118,7 @@ def write_trials_csv(path: str | Path, trials: Sequence[Trial]) -> None:
     """Writes the per-trial records atomically (:func:`felis.atomic.write_text`)."""
     header, rows = trial_rows(trials)
     text = io.StringIO(newline="")
-    writer = csv.DictWriter(text, fieldnames=header)
+    writer = csv.DictWriter(text, fieldnames=header, lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
     atomic.write_text(path, text.getvalue())

@@ -328,7 +328,9 @@ class TrialLog:
         self._file = open(self.path, "a", newline="", encoding="utf-8")  # noqa: SIM115
         self._writer: Any = None
         if self._header is not None:
-            self._writer = csv.DictWriter(self._file, fieldnames=self._header, restval="")
+            self._writer = csv.DictWriter(
+                self._file, fieldnames=self._header, restval="", lineterminator="\n"
+            )
 
     def _truncate(self, rows: int) -> None:
         try:
@@ -372,7 +374,9 @@ class TrialLog:
         row = self._row(trial)
         if self._writer is None:
             self._header = [*self._columns, *(k for k in row if k not in self._columns)]
-            self._writer = csv.DictWriter(self._file, fieldnames=self._header, restval="")
+            self._writer = csv.DictWriter(
+                self._file, fieldnames=self._header, restval="", lineterminator="\n"
+            )
             self._writer.writeheader()
         self._writer.writerow(row)
         self._file.flush()
