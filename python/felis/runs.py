@@ -328,14 +328,12 @@ class TrialLog:
         self._file = open(self.path, "a", newline="", encoding="utf-8")  # noqa: SIM115
         self._writer: Any = None
         if self._header is not None:
-            self._start_writer()
+            self._writer = self._new_writer(self._header)
 
-    def _start_writer(self) -> None:
+    def _new_writer(self, header: list[str]) -> Any:
         # LF line ends throughout: a resume rewrites the rows it keeps with LF, and the csv
         # module's default is CRLF
-        self._writer = csv.DictWriter(
-            self._file, fieldnames=self._header, restval="", lineterminator="\n"
-        )
+        return csv.DictWriter(self._file, fieldnames=header, restval="", lineterminator="\n")
 
     def _truncate(self, rows: int) -> None:
         try:
@@ -379,7 +377,7 @@ class TrialLog:
         row = self._row(trial)
         if self._writer is None:
             self._header = [*self._columns, *(k for k in row if k not in self._columns)]
-            self._start_writer()
+            self._writer = self._new_writer(self._header)
             self._writer.writeheader()
         self._writer.writerow(row)
         self._file.flush()
