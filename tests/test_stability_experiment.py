@@ -3,6 +3,7 @@ report that answers the experiment's question from finished and kept runs, besid
 
 from __future__ import annotations
 
+import gzip
 import json
 from pathlib import Path
 
@@ -76,6 +77,8 @@ def test_the_report_answers_the_question_from_finished_and_kept_runs(tmp_path: P
     fell = np.r_[np.zeros(300), np.full(100, 5.0), np.full(100, 2.0)]
     _finished(folder, specs["stable-c0-300-seed0"], held)
     _finished(folder, specs["stable-c0-300-seed1"], fell)
+    diagnoses = "trial,robot_time,critic_error\n10,50.0,3.5\n"  # seed 1's, kept beside its trials
+    (folder / "runs" / "stable-c0-300-seed1" / "diagnostics.csv").write_text(diagnoses)
     write_stability_report(folder, out, paper_csvs=PAPER_CSVS)
 
     table = (out / "results.md").read_text()
@@ -101,8 +104,13 @@ def test_the_report_answers_the_question_from_finished_and_kept_runs(tmp_path: P
     assert (out / "stability.png").stat().st_size > 10_000
     assert sorted(p.name for p in (out / "runs").glob("*.csv.gz")) == [
         "stable-c0-300-seed0.csv.gz",
+        "stable-c0-300-seed1-diagnostics.csv.gz",
         "stable-c0-300-seed1.csv.gz",
     ]
+    kept_diagnoses = gzip.decompress(
+        (out / "runs" / "stable-c0-300-seed1-diagnostics.csv.gz").read_bytes()
+    )
+    assert kept_diagnoses.decode() == diagnoses
 
     # A part of the sweep made in a fresh folder reads the others from the results folder.
     fresh = tmp_path / "fresh"

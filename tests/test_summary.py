@@ -100,6 +100,13 @@ def test_marks_say_where_each_run_stood(tmp_path: Path) -> None:
         [tmp_path / "pilot-trials.csv"], (0.02, 0.035), (4, 20), ("critic_error",), span=0.01
     )
     assert [r.split(" | ")[1:] for r in again.splitlines()[2:]] == [r[1:] for r in rows]
+    # So does a run kept as a sweep's results keep it: NAME.csv.gz, NAME-diagnostics.csv.gz.
+    shutil.copy(tmp_path / "pilot-trials.csv", tmp_path / "kept.csv")
+    shutil.copy(tmp_path / "pilot-diagnostics.csv.gz", tmp_path / "kept-diagnostics.csv.gz")
+    kept = marks_table(
+        [tmp_path / "kept.csv"], (0.02, 0.035), (4, 20), ("critic_error",), span=0.01
+    )
+    assert [r.split(" | ")[1:] for r in kept.splitlines()[2:]] == [r[1:] for r in rows]
 
 
 def test_marks_bad_input_is_a_clear_error(tmp_path: Path, capsys) -> None:

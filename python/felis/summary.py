@@ -103,7 +103,8 @@ def marks_table(
     row per run and mark, with the mean reward per step over each window's last trials ended
     by the mark, and the median of each column of `diagnostics` over the diagnoses in the
     `span` robot hours up to the mark (a run folder's ``diagnostics.csv``; for a per-trial CSV
-    ``NAME-trials.csv[.gz]``, the ``NAME-diagnostics.csv[.gz]`` beside it; "not recorded" for a
+    ``NAME-trials.csv[.gz]`` or ``NAME.csv[.gz]``, the ``NAME-diagnostics.csv[.gz]`` beside it;
+    "not recorded" for a
     run without them, beside runs with them). A mark more than
     :data:`PAST_THE_END` past a run's last trial is left out of its rows.
 
@@ -130,7 +131,8 @@ def _marks_of(
     if diagnostics and all(d is None for d in diagnoses):
         raise FelisError(
             "none of the runs has a diagnostics.csv (a run folder's, or NAME-diagnostics.csv[.gz] "
-            "beside a NAME-trials.csv[.gz]): train with --diagnose-every N to record them"
+            "beside a NAME-trials.csv[.gz] or NAME.csv[.gz]): train with --diagnose-every N to "
+            "record them"
         )
     rows = []
     for (_, run), diagnosed in zip(runs, diagnoses, strict=True):
@@ -177,10 +179,11 @@ def _diagnostics_of(source: str | Path, names: Sequence[str]) -> dict[str, np.nd
         candidates = [path / "diagnostics.csv"]
     else:
         stem, trials, rest = path.name.rpartition("trials")
-        if not trials:
-            return None  # a per-trial CSV of no NAME-trials name has no diagnoses beside it
-        plain = rest.removesuffix(".gz")  # NAME-diagnostics beside it, gzipped or not
-        candidates = [path.with_name(stem + "diagnostics" + e) for e in (plain, plain + ".gz")]
+        if trials:  # NAME-trials.csv: NAME-diagnostics.csv beside it
+            stem, rest = stem + "diagnostics", rest.removesuffix(".gz")
+        else:  # NAME.csv, as a sweep's results keep a run: NAME-diagnostics.csv beside it
+            stem, rest = path.name.removesuffix(".gz").removesuffix(".csv") + "-diagnostics", ".csv"
+        candidates = [path.with_name(stem + e) for e in (rest, rest + ".gz")]  # gzipped or not
     found = next((c for c in candidates if c.exists()), None)
     if found is None:
         return None

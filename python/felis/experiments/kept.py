@@ -98,10 +98,17 @@ def check_keepable(spec: RunSpec, out: Path) -> None:
     )
 
 
-def keep(spec: RunSpec, run_dir: Path, mean_action: dict[int, MeanAction], out: Path) -> None:
-    """Keeps the finished run `spec` of `run_dir` in `out` (its trials and its record); call
-    :func:`check_keepable` first."""
-    write_run_csvs(run_dir.parent, [spec.name], out)
+def keep(
+    spec: RunSpec,
+    run_dir: Path,
+    mean_action: dict[int, MeanAction],
+    out: Path,
+    *,
+    diagnostics: bool = False,
+) -> None:
+    """Keeps the finished run `spec` of `run_dir` in `out` (its trials, with `diagnostics` its
+    diagnostics too, and its record); call :func:`check_keepable` first."""
+    write_run_csvs(run_dir.parent, [spec.name], out, diagnostics=diagnostics)
     versions = run_versions(run_dir)
     versions.pop("command", None)  # it names the folders of the machine; the config says what ran
     record = {

@@ -156,13 +156,21 @@ def budgets(sweep: Sweep) -> str:
     )
 
 
-def write_run_csvs(runs_dir: Path, names: Iterable[str], out: Path) -> None:
-    """Each run's trials.csv, gzipped, as ``out/<name>.csv.gz`` (the results committed)."""
+def write_run_csvs(
+    runs_dir: Path, names: Iterable[str], out: Path, *, diagnostics: bool = False
+) -> None:
+    """Each run's trials.csv, gzipped, as ``out/<name>.csv.gz`` (the results committed), and
+    with `diagnostics` its diagnostics.csv, where it has one, as ``out/<name>-diagnostics.csv.gz``
+    (where ``felis summary --diagnostics`` looks beside the trials)."""
     out.mkdir(parents=True, exist_ok=True)
     for name in names:
-        data = (runs_dir / name / "trials.csv").read_bytes()
-        # mtime 0: the same trials give the same bytes, so an unchanged run shows no git diff
-        atomic.write_bytes(out / f"{name}.csv.gz", gzip.compress(data, mtime=0))
+        copies = {"trials.csv": f"{name}.csv.gz"}
+        if diagnostics and (runs_dir / name / "diagnostics.csv").is_file():
+            copies["diagnostics.csv"] = f"{name}-diagnostics.csv.gz"
+        for log, kept in copies.items():
+            data = (runs_dir / name / log).read_bytes()
+            # mtime 0: the same log gives the same bytes, so an unchanged run shows no git diff
+            atomic.write_bytes(out / kept, gzip.compress(data, mtime=0))
 
 
 def _band(ax, x, curve, label: str, color: str) -> None:

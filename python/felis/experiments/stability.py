@@ -152,7 +152,7 @@ def write_stability_report(
         ]
     out.mkdir(parents=True, exist_ok=True)
     for f in here:
-        keep(f.spec, f.trials.parent, {}, out / "runs")
+        keep(f.spec, f.trials.parent, {}, out / "runs", diagnostics=True)  # the why of a fall
     drawn = {k: v for k, v in groups.items() if v}
     figure = None
     if drawn:
