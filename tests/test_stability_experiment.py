@@ -101,6 +101,7 @@ def test_the_report_answers_the_question_from_finished_and_kept_runs(tmp_path: P
     assert runs["stable-c0-300-seed1"][2:5] == ["0.44", "5.00 (0.56)", "2.00"]
     assert "stable-c0-100-seed0, stable-c0-100-seed1." in table  # not run: listed
     assert str(tmp_path) not in table
+    assert "the diagnoses of its networks and replays every 10 trials" in table
     assert (out / "stability.png").stat().st_size > 10_000
     assert sorted(p.name for p in (out / "runs").glob("*.csv.gz")) == [
         "stable-c0-300-seed0.csv.gz",

@@ -203,6 +203,10 @@ def write_stability_report(
         "Each run:",
         "",
         runs_table(groups, level=paper.LEVEL, window=paper.WINDOW),
+        f"Each run's per-trial CSV is `runs/NAME.csv.gz`, the diagnoses of its networks and "
+        f"replays every {DIAGNOSE_EVERY} trials `runs/NAME-diagnostics.csv.gz` (`felis summary "
+        f"runs/NAME.csv.gz --diagnostics COLUMN...` reads both).",
+        "",
         f"Figure: {figure.name if figure else 'none yet'}.",
     ]
     atomic.write_text(out / "results.md", "\n".join(text) + "\n")
