@@ -104,8 +104,7 @@ def marks_table(
     by the mark, and the median of each column of `diagnostics` over the diagnoses in the
     `span` robot hours up to the mark (a run folder's ``diagnostics.csv``; for a per-trial CSV
     ``NAME-trials.csv[.gz]`` or ``NAME.csv[.gz]``, the ``NAME-diagnostics.csv[.gz]`` beside it;
-    "not recorded" for a
-    run without them, beside runs with them). A mark more than
+    "not recorded" for a run without them, beside runs with them). A mark more than
     :data:`PAST_THE_END` past a run's last trial is left out of its rows.
 
     Raises:
