@@ -16,6 +16,7 @@ from felis.errors import FelisError
 from felis.experiments import stability
 from felis.experiments.stability import stability_sweep, write_stability_report
 from felis.experiments.sweep import DONE, RunSpec, prepare
+from felis.trials import diagnostics_beside
 
 REPO = Path(__file__).resolve().parent.parent
 PAPER_CSVS = REPO / "docs" / "results" / "paper" / "runs"
@@ -112,6 +113,9 @@ def test_the_report_answers_the_question_from_finished_and_kept_runs(tmp_path: P
         (out / "runs" / "stable-c0-300-seed1-diagnostics.csv.gz").read_bytes()
     )
     assert kept_diagnoses.decode() == diagnoses
+    # where `felis summary --diagnostics` looks beside the kept trials
+    beside = diagnostics_beside(out / "runs" / "stable-c0-300-seed1.csv.gz")
+    assert [p.name for p in beside if p.exists()] == ["stable-c0-300-seed1-diagnostics.csv.gz"]
 
     # A part of the sweep made in a fresh folder reads the others from the results folder.
     fresh = tmp_path / "fresh"

@@ -28,7 +28,7 @@ from felis.experiments.analysis import (
     peak_and_last,
     run_of_columns,
 )
-from felis.trials import load_diagnostics, load_trials
+from felis.trials import diagnostics_beside, load_diagnostics, load_trials
 
 __all__ = ["marks_table", "summary_table"]
 
@@ -174,15 +174,7 @@ def _check_marks(marks: Sequence[float], span: float) -> None:
 def _diagnostics_of(source: str | Path, names: Sequence[str]) -> dict[str, np.ndarray] | None:
     """The diagnoses of the run at `source` (None where it has none), with the columns `names`."""
     path = Path(source)
-    if path.is_dir():
-        candidates = [path / "diagnostics.csv"]
-    else:
-        stem, trials, rest = path.name.rpartition("trials")
-        if trials:  # NAME-trials.csv: NAME-diagnostics.csv beside it
-            stem, rest = stem + "diagnostics", rest.removesuffix(".gz")
-        else:  # NAME.csv, as a sweep's results keep a run: NAME-diagnostics.csv beside it
-            stem, rest = path.name.removesuffix(".gz").removesuffix(".csv") + "-diagnostics", ".csv"
-        candidates = [path.with_name(stem + e) for e in (rest, rest + ".gz")]  # gzipped or not
+    candidates = [path / "diagnostics.csv"] if path.is_dir() else diagnostics_beside(path)
     found = next((c for c in candidates if c.exists()), None)
     if found is None:
         return None

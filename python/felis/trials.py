@@ -16,7 +16,13 @@ import numpy as np
 
 from felis.errors import FelisError
 
-__all__ = ["load_diagnostics", "load_trials", "moving_average"]
+__all__ = [
+    "diagnostics_beside",
+    "kept_diagnostics_name",
+    "load_diagnostics",
+    "load_trials",
+    "moving_average",
+]
 
 
 def load_trials(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
@@ -35,6 +41,24 @@ def load_diagnostics(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
     """As :func:`load_trials`, for a run folder's ``diagnostics.csv`` (:mod:`felis.diagnostics`)
     or a CSV file with its ``trial`` and ``robot_time`` columns."""
     return _load_columns(source, "diagnostics.csv", "robot_time")
+
+
+def kept_diagnostics_name(name: str) -> str:
+    """The file name of the diagnostics kept beside a run's per-trial CSV ``NAME.csv`` or
+    ``NAME-trials.csv`` (without ``.gz``): ``NAME-diagnostics.csv``."""
+    return f"{name}-diagnostics.csv"
+
+
+def diagnostics_beside(trials_csv: str | Path) -> list[Path]:
+    """Where the diagnostics of the per-trial CSV `trials_csv` would be, gzipped or not: a run
+    folder's ``diagnostics.csv`` beside its ``trials.csv``, or :func:`kept_diagnostics_name`."""
+    path = Path(trials_csv)
+    base = path.name.removesuffix(".gz").removesuffix(".csv")
+    if base == "trials":
+        name = "diagnostics.csv"
+    else:
+        name = kept_diagnostics_name(base.removesuffix("-trials"))
+    return [path.with_name(name), path.with_name(name + ".gz")]
 
 
 def _load_columns(source: str | Path, name: str, column: str) -> tuple[str, dict[str, np.ndarray]]:

@@ -45,7 +45,7 @@ from felis.experiments.statistics import (  # noqa: E402
     ratio_interval,
 )
 from felis.experiments.sweep import Sweep, is_finished, read_sweep  # noqa: E402
-from felis.trials import load_trials  # noqa: E402
+from felis.trials import kept_diagnostics_name, load_trials  # noqa: E402
 
 
 def load_runs(runs_dir: str | Path, names: Sequence[str]) -> tuple[dict[str, Run], list[str]]:
@@ -161,12 +161,12 @@ def write_run_csvs(
 ) -> None:
     """Each run's trials.csv, gzipped, as ``out/<name>.csv.gz`` (the results committed), and
     with `diagnostics` its diagnostics.csv, where it has one, as ``out/<name>-diagnostics.csv.gz``
-    (where ``felis summary --diagnostics`` looks beside the trials)."""
+    (:func:`felis.trials.kept_diagnostics_name`, where ``felis summary --diagnostics`` looks)."""
     out.mkdir(parents=True, exist_ok=True)
     for name in names:
         copies = {"trials.csv": f"{name}.csv.gz"}
         if diagnostics and (runs_dir / name / "diagnostics.csv").is_file():
-            copies["diagnostics.csv"] = f"{name}-diagnostics.csv.gz"
+            copies["diagnostics.csv"] = kept_diagnostics_name(name) + ".gz"
         for log, kept in copies.items():
             data = (runs_dir / name / log).read_bytes()
             # mtime 0: the same log gives the same bytes, so an unchanged run shows no git diff
