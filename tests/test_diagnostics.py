@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import gzip
 import math
 from pathlib import Path
 from typing import Any
@@ -176,3 +177,21 @@ def test_plot_draws_the_diagnostics_against_robot_hours(tmp_path: Path) -> None:
     hours = [float(r["robot_time"]) / 3600 for r in rows if r["critic_abs_error"]]
     np.testing.assert_allclose(line.get_xdata(), hours)
     assert len(hours) == len(rows) // 2
+    # A per-trial CSV kept as the reports keep it (NAME.csv.gz, NAME-diagnostics.csv.gz beside
+    # it) plots the same diagnostics, labelled as its trials; a diagnostics CSV plots as itself.
+    for log, kept in (
+        ("trials.csv", "pilot.csv.gz"),
+        ("diagnostics.csv", "pilot-diagnostics.csv.gz"),
+    ):
+        (tmp_path / kept).write_bytes(gzip.compress((run_dir / log).read_bytes()))
+    for source in ("pilot.csv.gz", "pilot-diagnostics.csv.gz"):
+        again = learning_curves(
+            [tmp_path / source, run_dir],
+            x="robot-hours",
+            y=["critic_abs_error"],
+            window=2,
+            diagnostics=True,
+        )
+        kept_line, run_line = again.axes[0].get_lines()
+        np.testing.assert_array_equal(kept_line.get_ydata(), run_line.get_ydata())
+        assert kept_line.get_label() == source.removesuffix(".csv.gz")

@@ -353,7 +353,8 @@ def _add_others(sub: Any) -> None:
         "--diagnostics",
         action="store_true",
         help="plot the runs' diagnostics.csv (replay statistics, weight norms, saturation, "
-        "policy drift, the critic's error) instead of trials.csv",
+        "policy drift, the critic's error) instead of trials.csv; for a per-trial CSV "
+        "NAME.csv or NAME-trials.csv, the NAME-diagnostics.csv[.gz] beside it",
     )
     p.add_argument(
         "--window",

@@ -16,7 +16,7 @@ import numpy as np
 
 from felis.diagnostics import DIAGNOSTIC_COLUMNS
 from felis.errors import FelisError
-from felis.trials import load_diagnostics, load_trials, moving_average
+from felis.trials import find_diagnostics, load_diagnostics, load_trials, moving_average
 
 __all__ = ["DIAGNOSTICS", "X_AXES", "learning_curves"]
 
@@ -62,7 +62,8 @@ def learning_curves(
 ) -> Any:
     """A matplotlib Figure with one panel per ``y`` column and one curve per source.
 
-    With ``diagnostics`` the columns come from the runs' ``diagnostics.csv``; those measured
+    With ``diagnostics`` the columns come from the runs' ``diagnostics.csv`` (for a per-trial
+    CSV, the diagnostics kept beside it, or the CSV itself if it holds diagnostics); those measured
     every few trials (the networks') are averaged over their own points, as many as fall in
     ``window`` trials.
 
@@ -83,7 +84,7 @@ def learning_curves(
         raise FelisError("plot needs at least one run folder or CSV file")
     if labels is not None and len(labels) != len(sources):
         raise FelisError(f"{len(labels)} labels for {len(sources)} runs")
-    runs = [(load_diagnostics if diagnostics else load_trials)(s) for s in sources]
+    runs = [_load_diagnostics(s) if diagnostics else load_trials(s) for s in sources]
     shown = [c for c in y if any(c in cols for _, cols in runs)]
     missing = [c for c in y if c not in shown]
     if not shown:
@@ -123,6 +124,16 @@ def learning_curves(
         caption += f"; not in the runs: {', '.join(missing)}"
     fig.suptitle(caption, fontsize=10)
     return fig
+
+
+def _load_diagnostics(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
+    """The diagnostics of a run folder, of the per-trial CSV `source` (kept beside it, and
+    labelled as the trials are), or of `source` itself if it is a diagnostics CSV."""
+    path = Path(source)
+    found = find_diagnostics(path)
+    if found is None or path.is_dir():
+        return load_diagnostics(path)
+    return Path(path.name.removesuffix(".gz")).stem, load_diagnostics(found)[1]
 
 
 def _curve(xs: np.ndarray, ys: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,7 @@ from felis.experiments.analysis import (
     peak_and_last,
     run_of_columns,
 )
-from felis.trials import diagnostics_beside, load_diagnostics, load_trials
+from felis.trials import find_diagnostics, load_diagnostics, load_trials
 
 __all__ = ["marks_table", "summary_table"]
 
@@ -173,9 +173,7 @@ def _check_marks(marks: Sequence[float], span: float) -> None:
 
 def _diagnostics_of(source: str | Path, names: Sequence[str]) -> dict[str, np.ndarray] | None:
     """The diagnoses of the run at `source` (None where it has none), with the columns `names`."""
-    path = Path(source)
-    candidates = [path / "diagnostics.csv"] if path.is_dir() else diagnostics_beside(path)
-    found = next((c for c in candidates if c.exists()), None)
+    found = find_diagnostics(source)
     if found is None:
         return None
     _, columns = load_diagnostics(found)

@@ -18,6 +18,7 @@ from felis.errors import FelisError
 
 __all__ = [
     "diagnostics_beside",
+    "find_diagnostics",
     "kept_diagnostics_name",
     "load_diagnostics",
     "load_trials",
@@ -59,6 +60,14 @@ def diagnostics_beside(trials_csv: str | Path) -> list[Path]:
     else:
         name = kept_diagnostics_name(base.removesuffix("-trials"))
     return [path.with_name(name), path.with_name(name + ".gz")]
+
+
+def find_diagnostics(source: str | Path) -> Path | None:
+    """The diagnostics CSV of a run folder or per-trial CSV `source` (:func:`diagnostics_beside`),
+    or ``None`` where it has none."""
+    path = Path(source)
+    candidates = [path / "diagnostics.csv"] if path.is_dir() else diagnostics_beside(path)
+    return next((c for c in candidates if c.is_file()), None)
 
 
 def _load_columns(source: str | Path, name: str, column: str) -> tuple[str, dict[str, np.ndarray]]:
