@@ -26,7 +26,7 @@ def test_the_sweep_is_the_preset_at_c0_100_and_300() -> None:
     preset = preset_config(stability.PRESET)
     assert preset.algorithm == "replaying-bac"
     assert preset.settings["mean_penalty"] > 0  # the option the paper's learner lacks
-    assert preset.settings["sigma"] == 7.0  # more exploration than the paper's 5: an earlier take-off
+    assert preset.settings["sigma"] == 7.0  # the paper's 5: more exploration, an earlier take-off
     sweep = stability_sweep()
     assert sweep.name == "stability" and len(sweep.runs) == 10
     by_name = {s.name: s.config for s in sweep.runs}
