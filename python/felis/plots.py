@@ -16,7 +16,13 @@ import numpy as np
 
 from felis.diagnostics import DIAGNOSTIC_COLUMNS
 from felis.errors import FelisError
-from felis.trials import find_diagnostics, load_diagnostics, load_trials, moving_average
+from felis.trials import (
+    find_diagnostics,
+    load_diagnostics,
+    load_trials,
+    moving_average,
+    run_label,
+)
 
 __all__ = ["DIAGNOSTICS", "X_AXES", "learning_curves"]
 
@@ -129,11 +135,10 @@ def learning_curves(
 def _load_diagnostics(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
     """The diagnostics of a run folder, of the per-trial CSV `source` (kept beside it, and
     labelled as the trials are), or of `source` itself if it is a diagnostics CSV."""
-    path = Path(source)
-    found = find_diagnostics(path)
-    if found is None or path.is_dir():
-        return load_diagnostics(path)
-    return Path(path.name.removesuffix(".gz")).stem, load_diagnostics(found)[1]
+    found = None if Path(source).is_dir() else find_diagnostics(source)
+    if found is None:
+        return load_diagnostics(source)
+    return run_label(source), load_diagnostics(found)[1]
 
 
 def _curve(xs: np.ndarray, ys: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:

@@ -23,6 +23,7 @@ __all__ = [
     "load_diagnostics",
     "load_trials",
     "moving_average",
+    "run_label",
 ]
 
 
@@ -89,8 +90,13 @@ def _load_columns(source: str | Path, name: str, column: str) -> tuple[str, dict
             columns[key] = np.array([float(r[key] or math.nan) for r in rows])
         except (TypeError, ValueError):
             continue  # a column that is not numeric
-    label = path.name if path.is_dir() else Path(path.name.removesuffix(".gz")).stem
-    return label, columns
+    return run_label(path), columns
+
+
+def run_label(source: str | Path) -> str:
+    """A run's label: its run folder's name, or its CSV file's without ``.csv[.gz]``."""
+    path = Path(source)
+    return path.name if path.is_dir() else Path(path.name.removesuffix(".gz")).stem
 
 
 def moving_average(values: np.ndarray, window: int, *, partial: bool = True) -> np.ndarray:
