@@ -4,11 +4,13 @@ warning and the way round it), never a traceback, and never loses a checkpointed
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
 import textwrap
 import warnings
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -152,6 +154,38 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_newest_intact_one(
     )
     latest = CheckpointStore(run / "checkpoints").latest()
     assert latest is not None and latest.name == "step-000000000900.ckpt"
+
+
+def edit_raw_meta(path: Path, change) -> None:
+    """Edits a checkpoint's checkpoint.json as JSON text would be, arrays still encoded."""
+    with zipfile.ZipFile(path) as archive:
+        meta = json.loads(archive.read("checkpoint.json"))
+        agent_bytes = archive.read("agent.bin")
+    change(meta)
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("checkpoint.json", json.dumps(meta))
+        archive.writestr("agent.bin", agent_bytes)
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        lambda m: m["runner"]["obs"].__setitem__("__ndarray__", "!!notb64"),
+        lambda m: m["runner"]["obs"].__setitem__("shape", "[30]"),
+        lambda m: m["runner"]["obs"].__setitem__("shape", [30]),
+        lambda m: m["runner"]["obs"].__setitem__("dtype", "zz"),
+        lambda m: m["runner"]["obs"].pop("dtype"),
+        lambda m: m["env"]["state"].__setitem__("version", 7),  # the environment's own check
+    ],
+    ids=["base64", "shape-text", "shape", "dtype", "no-dtype", "env-state"],
+)
+def test_a_newest_checkpoint_with_a_bad_field_falls_back_too(change, run900, tmp_path) -> None:
+    ref_dir, ref_bytes = run900
+    run = copy(ref_dir, tmp_path)
+    edit_raw_meta(run / "checkpoints" / "step-000000000900.ckpt", change)
+    with pytest.warns(FelisWarning, match="step-000000000900.*using the older step-000000000600"):
+        resumed = felis.resume(run, tensorboard=False)
+    assert resumed.agent.to_bytes() == ref_bytes
 
 
 # -- 6: fields read from a run folder --------------------------------------------------------

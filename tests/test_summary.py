@@ -52,6 +52,16 @@ def test_the_command_prints_and_writes_the_table(tmp_path: Path, capsys) -> None
     assert rows[1].split(" | ")[3].startswith("not reached")
 
 
+def test_the_tables_are_never_written_over_a_run_s_own_files(tmp_path: Path, capsys) -> None:
+    # A slip such as `-o run/trials.csv` is refused before anything is written.
+    run = write_trials(tmp_path / "run", [1.5] * 30)
+    before = (run / "trials.csv").read_bytes()
+    assert main(["summary", str(run), "-o", str(run / "trials.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "the tables must be a .md or .txt file, got 'trials.csv'" in err
+    assert (run / "trials.csv").read_bytes() == before
+
+
 def test_bad_input_is_a_clear_error(tmp_path: Path) -> None:
     run = write_trials(tmp_path / "run", [1.0] * 5)
     with pytest.raises(FelisError, match="levels must be finite"):

@@ -114,7 +114,12 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], bytes]:
         raise CheckpointError(
             f"{path} has checkpoint format {version!r}; this felis reads format {FORMAT_VERSION}"
         )
-    return _decode(meta), agent_bytes
+    try:
+        return _decode(meta), agent_bytes
+    except (ValueError, TypeError, KeyError) as err:  # base64, dtype or shape of an array
+        raise CheckpointError(
+            f"{path} is damaged: an array in its {_META} does not decode ({err})"
+        ) from None
 
 
 def _whole(value: Any) -> bool:
@@ -170,6 +175,11 @@ def check_meta(path: str | Path, meta: dict[str, Any]) -> dict[str, Any]:
                 f"{path} is damaged: its {_META} has {dotted} = {shown[:40]}, not {want}"
             )
     runner = meta["runner"]
+    if runner["obs"].shape != (meta["obs_dim"],):
+        raise CheckpointError(
+            f"{path} is damaged: its {_META} has runner.obs of shape {runner['obs'].shape} for "
+            f"{meta['obs_dim']} observations"
+        )
     if runner["trials"] > runner["steps"] or len(runner["rewards"]) > runner["steps"]:
         raise CheckpointError(
             f"{path} is damaged: its runner counts {runner['trials']} trials and "
@@ -206,15 +216,27 @@ class CheckpointStore:
         paths = self.paths()
         return paths[-1] if paths else None
 
-    def load_newest(self, *, kernels: Kernels = "auto") -> tuple[Path, Agent, dict[str, Any]]:
-        """The newest checkpoint that reads and checks (:func:`load_agent`), its agent and
-        metadata. Newer damaged ones are passed over with a :class:`~felis.errors.FelisWarning`
-        each.
+    def load_newest(
+        self,
+        *,
+        kernels: Kernels = "auto",
+        check: Callable[[Path, Agent, dict[str, Any]], None] | None = None,
+    ) -> tuple[Path, Agent, dict[str, Any]]:
+        """The newest checkpoint that reads and checks (:func:`load_agent`, then ``check``,
+        which raises :class:`CheckpointError` for one it cannot use), its agent and metadata.
+        Newer damaged ones are passed over with a :class:`~felis.errors.FelisWarning` each.
 
         Raises:
             CheckpointError: no checkpoint, or none intact.
         """
-        path, (agent, meta) = self.newest_intact(lambda p: load_agent(p, kernels=kernels))
+
+        def read(path: Path) -> tuple[Agent, dict[str, Any]]:
+            agent, meta = load_agent(path, kernels=kernels)
+            if check is not None:
+                check(path, agent, meta)
+            return agent, meta
+
+        path, (agent, meta) = self.newest_intact(read)
         return path, agent, meta
 
     def newest_intact(self, read: Callable[[Path], _T]) -> tuple[Path, _T]:
@@ -237,7 +259,8 @@ class CheckpointStore:
         if damaged:
             raise CheckpointError(
                 f"no intact checkpoint in {self.directory} (the newest: {damaged[0]}); none to "
-                "fall back on: start the run afresh with --force"
+                "fall back on: train the run afresh (felis train --run-dir "
+                f"{self.directory.parent} --force)"
             )
         raise CheckpointError(f"{self.directory.parent} has no checkpoint yet")
 

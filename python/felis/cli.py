@@ -418,7 +418,7 @@ def _add_others(sub: Any) -> None:
         help="with --diagnostics: the robot hours before each mark whose diagnoses are "
         "summarised (default 0.1)",
     )
-    p.add_argument("-o", "--output", metavar="MD", help="also write the tables here")
+    p.add_argument("-o", "--output", metavar="MD", help="also write the tables here (.md or .txt)")
     p.set_defaults(command=_summary)
 
     p = sub.add_parser(
@@ -454,7 +454,7 @@ def _add_others(sub: Any) -> None:
         metavar="S",
         help="wall seconds of the real-time case (default 60)",
     )
-    p.add_argument("-o", "--output", metavar="JSON", help="also write the JSON here")
+    p.add_argument("-o", "--output", metavar="JSON", help="also write the JSON here (.json)")
     p.set_defaults(command=_bench)
 
 
@@ -649,7 +649,17 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _output_file(text: str, what: str, suffixes: tuple[str, ...]) -> Path:
+    """``-o``'s file, refused unless it ends in one of ``suffixes``: a slip of the finger then
+    never writes a table over a run's trials.csv or its checkpoint."""
+    path = Path(text)
+    if path.suffix.lower() not in suffixes:
+        raise FelisError(f"{what} must be a {' or '.join(suffixes)} file, got {path.name!r}")
+    return path
+
+
 def _plot(args: argparse.Namespace) -> int:
+    output = _output_file(args.output, "the plot", (".png", ".pdf", ".svg"))
     default_y = DIAGNOSTICS if args.diagnostics else ("mean_reward", "mean_speed")
     fig = learning_curves(
         args.sources,
@@ -660,9 +670,6 @@ def _plot(args: argparse.Namespace) -> int:
         title=args.title,
         diagnostics=args.diagnostics,
     )
-    output = Path(args.output)
-    if output.suffix.lower() not in (".png", ".pdf", ".svg"):
-        raise FelisError(f"the plot must be a .png, .pdf or .svg file, got {output.name!r}")
     with atomic_file(output) as f:
         fig.savefig(f, dpi=110, format=output.suffix.lower().lstrip("."))
     print(f"plot: {output}")
@@ -670,6 +677,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _summary(args: argparse.Namespace) -> int:
+    output = args.output and _output_file(args.output, "the tables", (".md", ".txt"))
     text = summary_table(
         args.sources,
         levels=args.level,
@@ -679,8 +687,8 @@ def _summary(args: argparse.Namespace) -> int:
         span=args.span,
     )
     print(text, end="")
-    if args.output:
-        write_text(args.output, text)
+    if output:
+        write_text(output, text)
     return 0
 
 
@@ -691,11 +699,12 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    output = args.output and _output_file(args.output, "the benchmark's output", (".json",))
     result = bench(robot_minutes=args.robot_minutes, real_time_seconds=args.real_time_seconds)
     text = json.dumps(result, indent=2)
     print(text)
-    if args.output:
-        write_text(args.output, text + "\n")
+    if output:
+        write_text(output, text + "\n")
     return 0
 
 

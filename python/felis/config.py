@@ -26,10 +26,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, get_args, get_type_hints
 
+import numpy as np
 import tomli_w
 
 from felis import envs, presets
@@ -52,6 +54,7 @@ __all__ = [
     "load_config",
     "preset_config",
     "make_environment",
+    "probe_environment",
     "parse_toml",
 ]
 
@@ -303,6 +306,30 @@ def make_environment(env: str, options: dict[str, Any] | None = None) -> Any:
         raise ConfigError(str(err).splitlines()[0]) from None
     except Exception as err:  # Gymnasium raises its own error types for bad ids and versions
         raise ConfigError(f"cannot make environment {env!r}: {err}") from None
+
+
+def probe_environment(probe: Any, env: str, options: dict[str, Any]) -> None:
+    """Takes one step of ``probe``, a throwaway instance of ``env`` made with ``options``, from
+    a reset with the middle of the action space: options that are accepted when the environment
+    is made but fail when it runs (text for a number, a NaN, a render mode whose library is
+    missing) raise :class:`ConfigError` here, before a run folder is written."""
+    shown = ", ".join(f"{k} = {v!r}" for k, v in options.items())
+    try:
+        with warnings.catch_warnings():  # Gymnasium's checker would warn of what is refused
+            warnings.simplefilter("ignore")
+            obs, _ = probe.reset(seed=0)
+            space = probe.action_space
+            middle = (space.low + space.high) / 2
+            action = np.where(np.isfinite(middle), middle, 0).astype(space.dtype)
+            next_obs, reward, *_ = probe.step(action)
+        values = np.concatenate([np.ravel(obs), np.ravel(next_obs), [reward]]).astype(float)
+    except Exception as err:  # the environment's own error, whatever its type
+        raise ConfigError(f"{env} with {shown} fails when it runs: {err}") from None
+    if not np.all(np.isfinite(values)):
+        raise ConfigError(
+            f"{env} with {shown} gives states or rewards that are not finite numbers: "
+            "check the options' values"
+        )
 
 
 #: The ``[run]`` keys that every run folder's config.toml spells out (:meth:`Config.spelt_out`).

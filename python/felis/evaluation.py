@@ -88,6 +88,10 @@ def evaluate(
     """
     if trials < 1:
         raise FelisError(f"trials must be >= 1, got {trials}")
+    if max_steps is not None and max_steps < 1:
+        raise FelisError(f"max_steps must be >= 1 (or None: whole trials), got {max_steps}")
+    if seed < 0:
+        raise FelisError(f"seed must be >= 0, got {seed}")
     agent, config, _ = policy_source(source)
     env_id = env or (config.env if config else None)
     if env_id is None:

@@ -45,9 +45,19 @@ def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> P
     ``algorithm``, ``env`` and, for environments behind the action adapter, ``action_low``,
     ``action_high`` and ``action_scale``.
     """
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise FelisError(f"the policy file must end in .npz, got {path.name!r}")
     agent, config, _ = policy_source(source)
     env_id = env or (config.env if config else "")
-    params = agent.policy_parameters()
+    try:
+        params = agent.policy_parameters()
+    except RuntimeError:  # a learner of another actor (sac); SB3's policy says its own
+        raise FelisError(
+            f"{agent.algorithm}'s policy is not an arctan perceptron: felis export writes "
+            "those of bac, replaying-bac, olpomdp and replaying-qac; this run's policy acts "
+            "from its checkpoints (felis evaluate, felis render)"
+        ) from None
     arrays: dict[str, Any] = {
         "hidden": params["hidden"],
         "output": params["output"],
@@ -68,9 +78,6 @@ def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> P
                 arrays["action_scale"] = np.float64(environment.scale)
         finally:
             environment.close()
-    path = Path(path)
-    if path.suffix != ".npz":
-        raise FelisError(f"the policy file must end in .npz, got {path.name!r}")
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(path) as f:
         np.savez(f, **arrays)

@@ -3,6 +3,7 @@ the style of the paper's Fig. 3 (the robot's poses drawn along the track)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +66,17 @@ def render_trial(
         raise FelisError("nothing to render: give a video path, a filmstrip path or both")
     if video is not None and Path(video).suffix.lower() not in (".gif", ".mp4"):
         raise FelisError(f"the clip must be a .gif or .mp4, got {Path(video).name!r}")
+    for name, value, least in (("seconds", seconds, 0.0), ("fps", fps, 0.0)):
+        if value is not None and not (math.isfinite(value) and value > least):
+            raise FelisError(f"{name} must be a number > {least:g}, got {value!r}")
+    if not (math.isfinite(start) and start >= 0):
+        raise FelisError(f"start must be >= 0 seconds, got {start!r}")
+    if spread is not None and not (math.isfinite(spread) and spread >= 0):
+        raise FelisError(f"spread must be >= 0 metres, got {spread!r}")
+    if poses is not None and poses < 1:
+        raise FelisError(f"poses must be >= 1, got {poses}")
+    if seed < 0:
+        raise FelisError(f"seed must be >= 0, got {seed}")
     agent, config, run_steps = policy_source(source)
     env_id = env or (config.env if config else None)
     if env_id is None:
@@ -77,8 +89,6 @@ def render_trial(
     environment = make_environment(env_id, options)
     check_fits_env(source, agent, env_id, environment)
     dt = control_period(environment)
-    if not start >= 0:
-        raise FelisError(f"start must be >= 0 seconds, got {start!r}")
     first = int(round(start / dt))
     max_steps = None if seconds is None else first + max(1, int(round(seconds / dt)))
     stride = max(1, round(1.0 / (fps * dt)))

@@ -138,27 +138,31 @@ class RunFolder:
     @classmethod
     def check_new(cls, path: str | Path, *, force: bool = False) -> None:
         """Raises :class:`ConfigError` unless a new run may be created at ``path``: it does not
-        exist, or ``force`` is given and it is a felis run folder (or empty)."""
+        exist, is an empty folder (or one of a first write cut short), or ``force`` is given and
+        it is a felis run folder."""
         path = Path(path)
         if not path.exists() or _holds_only_leftovers(path):
             return
-        if not force:
-            if (path / CONFIG_FILE).is_file() and not cls(path).checkpoints().paths():
-                raise ConfigError(
-                    f"run folder {path} exists but has no checkpoint (it stopped before its "
-                    f"first): start it over with --resume {path}, replace it with --force, or "
-                    "choose another --run-dir"
-                )
+        if path.is_dir() and not any(path.iterdir()):
+            return
+        if not path.is_dir() or not (path / CONFIG_FILE).is_file():
+            what = "a folder" if not path.is_dir() else f"a felis run folder (no {CONFIG_FILE})"
             raise ConfigError(
-                f"run folder {path} exists: continue it with --resume {path}, replace it with "
-                "--force, or choose another --run-dir"
+                f"{path} exists and is not {what}; refusing to use or replace it: choose "
+                "another --run-dir"
             )
-        if not path.is_dir():
-            raise ConfigError(f"{path} exists and is not a folder; refusing to replace it")
-        if any(path.iterdir()) and not (path / CONFIG_FILE).is_file():
+        if force:
+            return
+        if not cls(path).checkpoints().paths():
             raise ConfigError(
-                f"refusing to replace {path}: it is not a felis run folder (no {CONFIG_FILE})"
+                f"run folder {path} exists but has no checkpoint (it stopped before its "
+                f"first): start it over with --resume {path}, replace it with --force, or "
+                "choose another --run-dir"
             )
+        raise ConfigError(
+            f"run folder {path} exists: continue it with --resume {path}, replace it with "
+            "--force, or choose another --run-dir"
+        )
 
     @classmethod
     def create(cls, path: str | Path, *, force: bool = False) -> RunFolder:
@@ -183,15 +187,20 @@ class RunFolder:
         return load_config(self.config_path, spelt_out=True)
 
     def load_checkpoint(
-        self, config: Config, *, kernels: Kernels = "auto"
+        self,
+        config: Config,
+        *,
+        kernels: Kernels = "auto",
+        check: Callable[[Path, Agent, dict[str, Any]], None] | None = None,
     ) -> tuple[Path, Agent, dict[str, Any]]:
-        """The run's newest intact checkpoint, its agent and metadata, checked against the
-        run's ``config`` (:func:`check_agent`).
+        """The run's newest intact checkpoint (``check`` as
+        :meth:`~felis.checkpoint.CheckpointStore.load_newest`'s), its agent and metadata,
+        checked against the run's ``config`` (:func:`check_agent`).
 
         Raises:
             CheckpointError: no checkpoint, none intact, or one of another run.
         """
-        path, agent, meta = self.checkpoints().load_newest(kernels=kernels)
+        path, agent, meta = self.checkpoints().load_newest(kernels=kernels, check=check)
         check_agent(path, agent, meta, config, self.config_path)
         return path, agent, meta
 

@@ -33,10 +33,17 @@ from felis.baselines.libraries import check_installed
 from felis.baselines.settings import is_baseline
 from felis.baselines.training import resume_baseline, train_baseline
 from felis.checkpoint import CheckpointStore
-from felis.config import Config, ConfigError, make_environment, parse_toml
+from felis.config import Config, ConfigError, make_environment, parse_toml, probe_environment
 from felis.errors import FelisWarning
 from felis.progress import Progress
-from felis.runner import MAX_MISS_SHARE, RealTimeClock, Runner, SimulatedClock, Trial
+from felis.runner import (
+    MAX_MISS_SHARE,
+    RealTimeClock,
+    Runner,
+    SimulatedClock,
+    Trial,
+    control_period,
+)
 from felis.runs import (
     RunFolder,
     TensorBoardLog,
@@ -147,8 +154,12 @@ def make_agent(config: Config, env: Any) -> Agent:
 
 def check_run(config: Config, env: Any) -> None:
     """Builds the run's agent for ``env`` (for a baseline: checks that its libraries are
-    installed) and closes ``env``: every error that :func:`train` would raise before writing."""
+    installed), takes a step of ``env`` if the run gives environment options
+    (:func:`~felis.config.probe_environment`) and closes ``env``: every error that
+    :func:`train` would raise before writing."""
     try:
+        if config.env_options:
+            probe_environment(env, config.env, config.env_options)
         if is_baseline(config.algorithm):
             check_installed(config.algorithm)
         else:
@@ -175,6 +186,31 @@ def _env_state(env: Any, runner: Runner) -> dict[str, Any]:
     # Other environments are checkpointed between trials, with the RNG their last reset drew
     # from: a resume redoes that reset.
     return {"kind": "reset_rng", "state": runner.reset_rng}
+
+
+def restore_env(env: Any, meta: dict[str, Any], config: Config, what: Any) -> dict[str, Any]:
+    """Puts ``env`` in the state of the checkpoint ``what`` (its metadata ``meta``) and returns
+    the runner's snapshot to continue from.
+
+    Raises:
+        CheckpointError: the checkpoint's environment state does not fit ``env``.
+    """
+    env_state = meta["env"]
+    env.reset(seed=config.seed)  # wrappers want a reset before any step
+    base = getattr(env, "unwrapped", env)
+    snapshot = meta["runner"]
+    try:
+        if env_state["kind"] == "full":
+            base.set_state(env_state["state"])
+        elif env_state["state"] is not None:
+            base.np_random.bit_generator.state = env_state["state"]
+            obs, _ = env.reset()
+            snapshot = {**snapshot, "obs": np.asarray(obs, dtype=np.float64)}
+    except (ValueError, KeyError, TypeError, AttributeError) as err:
+        raise CheckpointError(
+            f"{what}: its environment state does not fit {config.env}: {err}"
+        ) from None
+    return snapshot
 
 
 def _exact_anywhere(env: Any) -> bool:
@@ -255,22 +291,9 @@ class _Session:
         self._warned = False
 
     def _restore(self, meta: dict[str, Any]) -> None:
+        # The environment is in the checkpoint's state already (restore_env, in resume).
         env_state = meta["env"]
-        self.env.reset(seed=self.config.seed)  # wrappers want a reset before any step
-        base = getattr(self.env, "unwrapped", self.env)
-        snapshot = meta["runner"]
-        try:
-            if env_state["kind"] == "full":
-                base.set_state(env_state["state"])
-            elif env_state["state"] is not None:
-                base.np_random.bit_generator.state = env_state["state"]
-                obs, _ = self.env.reset()
-                snapshot = {**snapshot, "obs": np.asarray(obs, dtype=np.float64)}
-        except (ValueError, KeyError, TypeError, AttributeError) as err:
-            raise CheckpointError(
-                f"the checkpoint's environment state does not fit {self.config.env}: {err}"
-            ) from None
-        self.runner.restore(snapshot)
+        self.runner.restore(meta["runner"])
         self.runner.reset_rng = env_state["state"] if env_state["kind"] != "full" else None
 
     # ----------------------------------------------------------------------------------
@@ -462,6 +485,12 @@ def train(
     """
     config = (config or Config()).replace(**fields) if fields else (config or Config())
     config.validate()
+    if config.env_options:  # options that fail only when the environment runs: before writing
+        probe = make_env(config)
+        try:
+            probe_environment(probe, config.env, config.env_options)
+        finally:
+            probe.close()
     options = _session_options(
         on_trial_end, on_checkpoint, checkpoint_at, progress, tensorboard, handle_signals
     )
@@ -522,8 +551,20 @@ def resume(
         warn_starting_over(folder.path, stacklevel=2)
         return train(config, run_dir=folder.path, force=True, clock=clock, **session_options)
     env = make_env(config)
-    latest, agent, meta = folder.load_checkpoint(config, kernels=config.kernels)
-    check_fits_env(latest, agent, config.env, env)
+
+    def fits_env(path: Path, agent: Agent, meta: dict[str, Any]) -> None:
+        # Inside the search for the newest intact checkpoint: one that does not fit is passed
+        # over for an older one.
+        check_fits_env(path, agent, config.env, env)
+        meta["runner"] = restore_env(env, meta, config, path)
+
+    _, agent, meta = folder.load_checkpoint(config, kernels=config.kernels, check=fits_env)
+    done, total = int(meta["runner"]["steps"]), config.total_steps(control_period(env))
+    if (robot_hours is not None or steps is not None) and total < done:
+        raise ConfigError(
+            f"{folder.path} is at step {done} already, past the new budget of {total} steps: "
+            "give a larger --steps or --robot-hours (or none, to finish the run's own)"
+        )
     session = _Session(config, env, agent, folder, resume_meta=meta, clock=clock, **session_options)
     # Only once the run folder has passed every check (trials.csv too): the new budget.
     if robot_hours is not None or steps is not None:

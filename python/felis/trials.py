@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import gzip
+import io
 import math
 from pathlib import Path
 
@@ -30,11 +31,13 @@ __all__ = [
 def load_trials(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:
     """The numeric columns of a run folder's ``trials.csv`` (or of a CSV file with at least the
     ``trial`` and ``mean_reward`` columns, gzipped if its name ends in ``.gz``), and a label for
-    it: the run folder's name, or the file's. An empty cell reads as NaN; a column that is not
-    numeric is left out.
+    it: the run folder's name, or the file's. An empty cell reads as NaN; a column whose first
+    cell is not a number is left out (text); a last line without its newline (a row still being
+    written) is left out.
 
     Raises:
-        FelisError: the file cannot be read, has no trials, or lacks those columns.
+        FelisError: the file cannot be read, has no trials, lacks those columns, or has a cell
+            that is not a number in a numeric column.
     """
     return _load_columns(source, "trials.csv", "mean_reward")
 
@@ -77,20 +80,42 @@ def _load_columns(source: str | Path, name: str, column: str) -> tuple[str, dict
     opener = gzip.open if csv_path.suffix == ".gz" else open  # the committed results' CSVs
     try:
         with opener(csv_path, "rt", newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
+            text = f.read()
     except (OSError, EOFError, UnicodeDecodeError) as err:
         raise FelisError(f"cannot read trials from {source}: {err}") from None
+    # A last line without its newline is a row still being written (a live run): left out.
+    rows = list(csv.DictReader(io.StringIO(text[: text.rfind("\n") + 1], newline="")))
     if not rows:
         raise FelisError(f"{csv_path} has no trials yet")
     if "trial" not in rows[0] or column not in rows[0]:
         raise FelisError(f"{csv_path} is not a per-trial CSV (no trial and {column} columns)")
     columns = {}
     for key in rows[0]:
-        try:
-            columns[key] = np.array([float(r[key] or math.nan) for r in rows])
-        except (TypeError, ValueError):
-            continue  # a column that is not numeric
+        if key is None:  # cells past the header's end
+            continue
+        if key not in ("trial", column) and not _is_number(rows[0][key]):
+            continue  # a column of text
+        columns[key] = np.array([_cell(csv_path, i, key, r[key]) for i, r in enumerate(rows, 1)])
     return run_label(path), columns
+
+
+def _is_number(cell: str | None) -> bool:
+    try:
+        float(cell or "nan")
+    except ValueError:
+        return False
+    return True
+
+
+def _cell(csv_path: Path, row: int, key: str, cell: str | None) -> float:
+    # An empty cell is NaN (a value a trial has not got); anything else must be a number.
+    if cell is None or not _is_number(cell):
+        what = f"no {key} cell" if cell is None else f"{key} = {cell!r}, not a number"
+        raise FelisError(
+            f"{csv_path} is damaged: row {row} has {what}; restore the file from a copy, or "
+            "leave the row out"
+        )
+    return float(cell or math.nan)
 
 
 def run_label(source: str | Path) -> str:

@@ -19,6 +19,7 @@ statistics outside SB3's checkpoint.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 __all__ = [
@@ -167,6 +168,8 @@ def check_settings(algorithm: str, settings: dict[str, float]) -> str | None:
     for name, value in settings.items():
         if name not in own:
             return f"{algorithm} has no setting {name!r}; its settings are: " + ", ".join(own)
+        if not math.isfinite(value):
+            return f"{name} of {algorithm} must be a finite number, got {value!r}"
         whole = SETTINGS[name][1]
         least = 0 if name == "learning_starts" else 1
         if whole and (value != int(value) or value < least):

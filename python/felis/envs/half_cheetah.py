@@ -116,6 +116,19 @@ def _as_six(name: str, value: Any) -> np.ndarray:
     return array
 
 
+def _number(name: str, value: Any, *, positive: bool = False) -> float:
+    """``value`` as a float, or a ValueError naming the option: a penalty of NaN or text would
+    otherwise pass here and fail only in the first step's reward."""
+    want = "a positive number" if positive else "a finite number >= 0"
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {want}, got {value!r}") from None
+    if not math.isfinite(number) or number < 0 or (positive and number == 0):
+        raise ValueError(f"{name} must be {want}, got {value!r}")
+    return number
+
+
 class HalfCheetahEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     """Wawrzynski's Half-Cheetah, reconstructed on MuJoCo (``felis/HalfCheetah-v0``).
 
@@ -245,60 +258,47 @@ class HalfCheetahEnv(gymnasium.Env[np.ndarray, np.ndarray]):
             )
         if renderer not in ("mujoco", "stick"):
             raise ValueError(f"renderer must be 'mujoco' or 'stick', got {renderer!r}")
-        for name, value in (
-            ("control_dt", control_dt),
-            ("physics_dt", physics_dt),
-            ("trial_duration", trial_duration),
-            ("total_mass", total_mass),
-            ("action_limit", action_limit),
-            ("fall_pitch", fall_pitch),
-        ):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
-        substeps = control_dt / physics_dt
+        scales = {
+            "scale_height": scale_height,
+            "scale_pitch": scale_pitch,
+            "scale_joint_angle": scale_joint_angle,
+            "scale_forward_speed": scale_forward_speed,
+            "scale_vertical_speed": scale_vertical_speed,
+            "scale_pitch_rate": scale_pitch_rate,
+            "scale_joint_velocity": scale_joint_velocity,
+            "scale_point_height": scale_point_height,
+            "scale_contact": scale_contact,
+        }
+        self.config: dict[str, Any] = {
+            "control_dt": _number("control_dt", control_dt, positive=True),
+            "physics_dt": _number("physics_dt", physics_dt, positive=True),
+            "trial_duration": _number("trial_duration", trial_duration, positive=True),
+            "total_mass": _number("total_mass", total_mass, positive=True),
+            "pd_kp": tuple(float(v) for v in _as_six("pd_kp", pd_kp)),
+            "pd_kd": tuple(float(v) for v in _as_six("pd_kd", pd_kd)),
+            "action_limit": _number("action_limit", action_limit, positive=True),
+            "init_clearance": _number("init_clearance", init_clearance),
+            "init_joint_noise": _number("init_joint_noise", init_joint_noise),
+            "init_velocity_noise": _number("init_velocity_noise", init_velocity_noise),
+            "contact_distance": _number("contact_distance", contact_distance),
+            "fall_pitch": _number("fall_pitch", fall_pitch, positive=True),
+            "scales": tuple(_number(k, v, positive=True) for k, v in scales.items()),
+            "torque_penalty": _number("torque_penalty", torque_penalty),
+            "limit_penalty": _number("limit_penalty", limit_penalty),
+            "slow_speed": _number("slow_speed", slow_speed),
+            "not_up_penalty": _number("not_up_penalty", not_up_penalty),
+            "paws_penalty": _number("paws_penalty", paws_penalty),
+            "heel_penalty": _number("heel_penalty", heel_penalty),
+            "knee_penalty": _number("knee_penalty", knee_penalty),
+            "head_penalty": _number("head_penalty", head_penalty),
+            "fall_penalty": _number("fall_penalty", fall_penalty),
+        }
+        """The settings that define the task (everything but rendering), as plain numbers."""
+        substeps = self.config["control_dt"] / self.config["physics_dt"]
         if abs(substeps - round(substeps)) > 1e-9 * substeps:
             raise ValueError(
                 f"control_dt ({control_dt}) must be a whole multiple of physics_dt ({physics_dt})"
             )
-        scales = (
-            scale_height,
-            scale_pitch,
-            scale_joint_angle,
-            scale_forward_speed,
-            scale_vertical_speed,
-            scale_pitch_rate,
-            scale_joint_velocity,
-            scale_point_height,
-            scale_contact,
-        )
-        if not all(math.isfinite(s) and s > 0 for s in scales):
-            raise ValueError(f"state scales must be positive numbers, got {scales}")
-
-        self.config: dict[str, Any] = {
-            "control_dt": float(control_dt),
-            "physics_dt": float(physics_dt),
-            "trial_duration": float(trial_duration),
-            "total_mass": float(total_mass),
-            "pd_kp": tuple(float(v) for v in _as_six("pd_kp", pd_kp)),
-            "pd_kd": tuple(float(v) for v in _as_six("pd_kd", pd_kd)),
-            "action_limit": float(action_limit),
-            "init_clearance": float(init_clearance),
-            "init_joint_noise": float(init_joint_noise),
-            "init_velocity_noise": float(init_velocity_noise),
-            "contact_distance": float(contact_distance),
-            "fall_pitch": float(fall_pitch),
-            "scales": tuple(float(s) for s in scales),
-            "torque_penalty": float(torque_penalty),
-            "limit_penalty": float(limit_penalty),
-            "slow_speed": float(slow_speed),
-            "not_up_penalty": float(not_up_penalty),
-            "paws_penalty": float(paws_penalty),
-            "heel_penalty": float(heel_penalty),
-            "knee_penalty": float(knee_penalty),
-            "head_penalty": float(head_penalty),
-            "fall_penalty": float(fall_penalty),
-        }
-        """The settings that define the task (everything but rendering), as plain numbers."""
 
         self.render_mode = render_mode
         self.metadata = {**type(self).metadata, "render_fps": max(1, round(1.0 / control_dt))}

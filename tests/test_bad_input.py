@@ -1,0 +1,151 @@
+"""Bad input to the commands and their functions: each is refused with one line that names what
+is wrong, before anything is written, and nothing already written changes."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+from test_train import train
+
+import felis
+from felis import cli
+from felis.baselines.settings import check_settings
+from felis.errors import FelisError
+from felis.trials import load_trials
+
+
+@pytest.fixture(scope="module")
+def run600(tmp_path_factory) -> Path:
+    """A run of 600 steps with checkpoints at 300 and 600."""
+    run_dir = tmp_path_factory.mktemp("bad-input") / "run"
+    train(run_dir, 600)
+    return run_dir
+
+
+def files(folder: Path) -> dict[Path, bytes]:
+    return {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def one_line_error(capsys, *argv: object) -> str:
+    code = cli.main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+# -- environment options that would fail only once the robot runs ----------------------------
+@pytest.mark.parametrize(
+    ("env", "option", "message"),
+    [
+        ("felis/HalfCheetah-v0", "torque_penalty=nan", "torque_penalty must be a finite number"),
+        ("felis/HalfCheetah-v0", 'fall_penalty="abc"', "fall_penalty must be a finite number"),
+        ("felis/HalfCheetah-v0", "scale_pitch=0", "scale_pitch must be a positive number"),
+        ("Pendulum-v1", "g=nan", "g = nan gives states or rewards that are not finite"),
+        ("Pendulum-v1", 'g="abc"', "g = 'abc' fails when it runs"),
+    ],
+)
+def test_an_environment_option_that_fails_when_run_is_refused_before_writing(
+    env, option, message, run600, tmp_path, capsys
+) -> None:
+    new = tmp_path / "new"
+    argv = ["train", "--env", env, "--algorithm", "bac", "--steps", "300", "--env-option", option]
+    assert message in one_line_error(capsys, *argv, "--run-dir", new)
+    assert not new.exists()
+    # With --force the run that was there is kept: the option fails before it is replaced.
+    kept = tmp_path / "kept"
+    shutil.copytree(run600, kept)
+    before = files(kept)
+    assert message in one_line_error(capsys, *argv, "--run-dir", kept, "--force")
+    assert files(kept) == before
+
+
+# -- settings of the SB3 baselines -----------------------------------------------------------
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_a_baseline_setting_that_is_not_finite_is_refused(value) -> None:
+    message = check_settings("sb3-sac", {"learning_rate": value})
+    assert message is not None and "learning_rate of sb3-sac must be a finite number" in message
+    assert check_settings("sb3-sac", {"learning_rate": 3e-4}) is None
+
+
+# -- evaluate, render, export ----------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["evaluate", "--max-steps", "0"], "max_steps must be >= 1"),
+        (["evaluate", "--seed", "-1"], "seed must be >= 0"),
+        (["render", "--fps", "0"], "fps must be a number > 0"),
+        (["render", "--fps", "nan"], "fps must be a number > 0"),
+        (["render", "--seconds", "-1"], "seconds must be a number > 0"),
+        (["render", "--seconds", "nan"], "seconds must be a number > 0"),
+        (["render", "--poses", "0"], "poses must be >= 1"),
+        (["render", "--spread", "nan"], "spread must be >= 0 metres"),
+        (["render", "--spread", "-5"], "spread must be >= 0 metres"),
+        (["render", "--start", "nan"], "start must be >= 0 seconds"),
+    ],
+)
+def test_evaluate_and_render_refuse_bad_values(argv, message, run600, capsys) -> None:
+    before = files(run600)
+    command, *options = argv
+    assert message in one_line_error(capsys, command, run600, *options)
+    assert files(run600) == before, "nothing written into the run"
+
+
+def test_export_of_a_learner_without_an_arctan_perceptron_says_so(tmp_path: Path) -> None:
+    agent = felis.Agent("sac", obs_dim=3, act_dim=1, seed=0)
+    with pytest.raises(FelisError, match="sac's policy is not an arctan perceptron.*evaluate"):
+        felis.export_policy(agent, tmp_path / "policy.npz")
+    assert not (tmp_path / "policy.npz").exists()
+
+
+# -- resuming ----------------------------------------------------------------------------------
+def test_a_resume_to_a_budget_the_run_is_past_changes_nothing(run600, tmp_path, capsys) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(run600, run)
+    before = files(run)
+    err = one_line_error(capsys, "train", "--resume", run, "--steps", "300")
+    assert "is at step 600 already, past the new budget of 300 steps" in err
+    assert files(run) == before
+
+
+def test_an_empty_folder_takes_a_new_run_and_a_plain_file_is_refused(tmp_path, capsys) -> None:
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert train(empty, 300).steps == 300, "an empty folder holds nothing to lose"
+    plain = tmp_path / "notes.txt"
+    plain.write_text("keep me")
+    err = one_line_error(capsys, "train", "--steps", "300", "--run-dir", plain)
+    assert "exists and is not a folder" in err and "--resume" not in err
+    assert plain.read_text() == "keep me"
+
+
+# -- per-trial CSVs ----------------------------------------------------------------------------
+HEADER = "trial,robot_time,mean_reward,phase\n"
+
+
+@pytest.mark.parametrize(
+    ("rows", "message"),
+    [
+        ("1,5,0.5,walk\n2,10,abc,walk\n3,15,0.7,run\n", "row 2 has mean_reward = 'abc'"),
+        ("1,5,0.5,walk\n2,10\n3,15,0.7,run\n", "row 2 has no mean_reward cell"),
+        ("1,5,0.5,walk\n2,x,0.6,walk\n", "row 2 has robot_time = 'x'"),
+    ],
+)
+def test_a_damaged_cell_of_a_per_trial_csv_is_named(rows, message, tmp_path, capsys) -> None:
+    path = tmp_path / "trials.csv"
+    path.write_text(HEADER + rows)
+    with pytest.raises(FelisError, match=message):
+        load_trials(path)
+    assert message in one_line_error(capsys, "summary", path)
+
+
+def test_text_columns_and_a_row_still_being_written_are_left_out(tmp_path: Path) -> None:
+    path = tmp_path / "trials.csv"
+    path.write_text(HEADER + "1,5,0.5,walk\n2,10,,walk\n3,15,0.")  # trial 3 is being written
+    _, columns = load_trials(path)
+    assert set(columns) == {"trial", "robot_time", "mean_reward"}
+    assert columns["trial"].tolist() == [1.0, 2.0]
+    assert columns["mean_reward"][0] == 0.5 and math.isnan(columns["mean_reward"][1])
