@@ -14,6 +14,8 @@ import felis
 from felis import cli
 from felis.baselines.settings import check_settings
 from felis.errors import FelisError
+from felis.experiments.paper import paper_sweep
+from felis.experiments.sweep import prepare
 from felis.trials import load_trials
 
 
@@ -149,3 +151,81 @@ def test_text_columns_and_a_row_still_being_written_are_left_out(tmp_path: Path)
     assert set(columns) == {"trial", "robot_time", "mean_reward"}
     assert columns["trial"].tolist() == [1.0, 2.0]
     assert columns["mean_reward"][0] == 0.5 and math.isnan(columns["mean_reward"][1])
+
+
+# -- felis train --config, FELIS_DEBUG, the API's own arguments --------------------------------
+def test_an_empty_config_file_is_refused_not_read_as_the_defaults(tmp_path, capsys) -> None:
+    empty = tmp_path / "empty.toml"
+    empty.write_text("# nothing set\n")
+    run = tmp_path / "run"
+    err = one_line_error(capsys, "train", "--config", empty, "--run-dir", run)
+    assert "sets nothing" in err and "leave --config out" in err
+    assert not run.exists()
+
+
+@pytest.mark.parametrize("value", ["false", "no", "off", "0", ""])
+def test_felis_debug_set_to_a_word_for_off_shows_no_traceback(value, monkeypatch, capsys) -> None:
+    monkeypatch.setenv("FELIS_DEBUG", value)
+    one_line_error(capsys, "train", "--algorithm", "nope")
+
+
+def test_a_bad_argument_of_the_api_is_refused_before_a_run_folder_is_written(tmp_path) -> None:
+    run = tmp_path / "run"
+    with pytest.raises(FelisError, match="progress must be one of"):
+        felis.train(steps=300, run_dir=run, progress="bogus")
+    with pytest.raises(FelisError, match="checkpoint_at must be control steps"):
+        felis.train(steps=300, run_dir=run, checkpoint_at=[-5])
+    assert not run.exists()
+    # A bad argument, not a damaged checkpoint: no advice to start the run afresh.
+    with pytest.raises(ValueError, match="kernels must be one of"):
+        felis.load_agent(tmp_path, kernels="gpu")  # type: ignore[arg-type]
+
+
+# -- felis reproduce ---------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (["--workers", "0"], "--workers must be at least 1"),
+        (["--scale", "nan"], "scale must be a positive number"),
+        (["--scale", "inf"], "scale must be a positive number"),
+        (["--seeds", "0"], "seeds must be at least 1"),
+    ],
+)
+@pytest.mark.parametrize("experiment", ["fig2-bac", "baselines", "stability"])
+def test_reproduce_refuses_bad_numbers_before_writing(
+    experiment, options, message, tmp_path, capsys
+) -> None:
+    sweep = tmp_path / "sweep"
+    argv = ["reproduce", experiment, "--sweep-dir", sweep, "--results-dir", tmp_path / "res"]
+    assert message in one_line_error(capsys, *argv, *options)
+    assert not sweep.exists() and not (tmp_path / "res").exists()
+
+
+def test_reproduce_refuses_folders_of_the_wrong_kind(run600, tmp_path, capsys) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("keep me")
+    sweep = tmp_path / "sweep"
+    base = ["reproduce", "stability", "--scale", "0.001"]
+    err = one_line_error(capsys, *base, "--sweep-dir", sweep, "--results-dir", afile)
+    assert "--results-dir" in err and "is not a folder" in err
+    err = one_line_error(capsys, *base, "--sweep-dir", sweep, "--paper-sweep-dir", tmp_path)
+    assert "--paper-sweep-dir" in err and "holds no sweep" in err
+    assert not sweep.exists()
+    before = files(run600)
+    err = one_line_error(capsys, *base, "--sweep-dir", run600)
+    assert "is a run folder, not a sweep folder" in err
+    assert files(run600) == before
+
+
+def test_a_report_of_another_experiment_s_sweep_is_refused(tmp_path, capsys) -> None:
+    sweep = prepare(paper_sweep(0.001, 1), tmp_path / "paper-sweep")
+    for experiment in ("baselines", "stability"):
+        err = one_line_error(
+            capsys, "reproduce", experiment, "--report-only", "--sweep-dir", sweep,
+            "--results-dir", tmp_path / "res",
+        )  # fmt: skip
+        assert f"holds the sweep 'paper', not the one of 'felis reproduce {experiment}'" in err
+    (sweep / "sweep.toml").write_bytes(b"\xff\xfe")
+    err = one_line_error(capsys, "reproduce", "all", "--report-only", "--sweep-dir", sweep)
+    assert "cannot read" in err and "sweep.toml" in err
+    assert not (tmp_path / "res").exists()

@@ -19,7 +19,12 @@ import pytest
 import felis
 from felis import cli
 from felis.baselines.settings import FIXED, defaults
-from felis.baselines.store import Sb3Store, read_sb3_checkpoint
+from felis.baselines.store import (
+    Sb3Checkpoint,
+    Sb3Store,
+    read_sb3_checkpoint,
+    write_sb3_checkpoint,
+)
 from felis.config import Config, ConfigError, load_config
 from felis.errors import FelisError
 from felis.experiments.analysis import load_run
@@ -219,6 +224,27 @@ def test_a_short_sac_run_writes_a_run_folder_that_resumes(tmp_path: Path, algori
     assert cli.main(["evaluate", str(run), "--trials", "1", "--max-steps", "20"]) == 0
     assert cli.main(["plot", str(run), "-o", str(tmp_path / "curve.png"), "--window", "2"]) == 0
     assert (tmp_path / "curve.png").stat().st_size > 0
+
+
+@needs_sb3
+def test_a_resume_past_the_budget_and_a_damaged_model_are_one_line_errors(
+    tmp_path: Path, capsys
+) -> None:
+    run = tmp_path / "sac"
+    felis.train(algorithm="sb3-sac", env="Pendulum-v1", steps=200, settings=SMALL, run_dir=run)
+    files = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    assert cli.main(["train", "--resume", str(run), "--steps", "100"]) == 2
+    assert "is at step 200 already, past the new budget of 100 steps" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == files
+    # SB3's own model inside an intact checkpoint file, damaged.
+    path = Sb3Store(run / "checkpoints").paths()[-1]
+    checkpoint = read_sb3_checkpoint(path)
+    write_sb3_checkpoint(path, Sb3Checkpoint(checkpoint.counters, b"not a zip", None))
+    with pytest.raises(felis.CheckpointError, match="SB3 cannot load the model"):
+        felis.evaluate(run, trials=1, max_steps=10)
+    assert cli.main(["evaluate", str(run), "--trials", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("felis: error:") and "Traceback" not in err
 
 
 @pytest.mark.parametrize("algorithm", SACS)

@@ -94,7 +94,7 @@ def test_scale_and_seeds_shrink_the_sweep_for_trials_of_the_machinery() -> None:
     assert specs["replaying-bac-c0-100-v5-seed1"].config.steps == 10_000
     assert specs["sb3-sac-v5-seed0"].config.steps == 3000
     assert specs["sb3-sac-v5-seed0"].config.settings == {"buffer_size": 3000}
-    with pytest.raises(FelisError, match="scale must be > 0"):
+    with pytest.raises(FelisError, match="scale must be a positive number"):
         baselines_sweep(scale=0)
 
 

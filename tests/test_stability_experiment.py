@@ -42,7 +42,7 @@ def test_the_sweep_is_the_preset_at_c0_100_and_300() -> None:
         "stable-c0-300-seed1",
     ]
     assert [s.config.robot_hours for s in small.runs] == [pytest.approx(0.07)] * 4
-    with pytest.raises(FelisError, match="scale must be > 0"):
+    with pytest.raises(FelisError, match="scale must be a positive number"):
         stability_sweep(scale=0)
 
 
@@ -167,7 +167,9 @@ def test_the_report_refuses_another_experiments_sweep(tmp_path: Path) -> None:
     from felis.experiments.paper import paper_sweep
 
     prepare(paper_sweep(scale=0.001, seeds=1), tmp_path / "paper")
-    with pytest.raises(FelisError, match="holds the sweep 'paper', not the stability"):
+    with pytest.raises(
+        FelisError, match="holds the sweep 'paper', not the one of 'felis reproduce stability'"
+    ):
         write_stability_report(tmp_path / "paper", tmp_path / "out", paper_csvs=PAPER_CSVS)
     assert not (tmp_path / "out").exists()
 

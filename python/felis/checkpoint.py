@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
-from felis._core import Agent, CheckpointError
+from felis._core import Agent, CheckpointError, kernel_names
 from felis.atomic import atomic_file
 from felis.errors import FelisWarning
 
@@ -298,7 +298,10 @@ def load_agent(path: str | Path, *, kernels: Kernels = "auto") -> tuple[Agent, d
 
     Raises:
         CheckpointError: no checkpoint there, or a damaged one.
+        ValueError: ``kernels`` names no kernels (a bad argument, not a bad checkpoint).
     """
+    if kernels not in kernel_names():
+        raise ValueError(f"kernels must be one of {', '.join(kernel_names())}, got {kernels!r}")
     path = Path(path)
     if path.is_dir():
         store = CheckpointStore(path / CHECKPOINTS_DIR)

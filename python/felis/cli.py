@@ -711,7 +711,7 @@ def _bench(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Runs the ``felis`` command; returns its exit code. A bug's exception propagates (its
     traceback, exit code 1)."""
-    debug = os.environ.get("FELIS_DEBUG", "") not in ("", "0")
+    debug = os.environ.get("FELIS_DEBUG", "").strip().lower() not in ("", "0", "false", "no", "off")
     with warnings.catch_warnings():
         warnings.simplefilter("always", FelisWarning)
         warnings.showwarning = _one_line_warnings(warnings.showwarning)

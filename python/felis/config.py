@@ -367,6 +367,11 @@ def load_config(path: str | Path, *, spelt_out: bool = False) -> Config:
                 f"{path} is incomplete (no {', '.join(missing)}): a run folder's config.toml "
                 "lists the whole run; restore it from a copy, or start the run afresh with --force"
             )
+    elif not data:  # an emptied or mistaken file would otherwise train the defaults for hours
+        raise ConfigError(
+            f"{path} sets nothing: give [run] or [settings] keys in it, or leave --config out "
+            "for the defaults"
+        )
     return Config.from_dict(data, source=str(path))
 
 

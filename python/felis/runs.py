@@ -48,6 +48,7 @@ __all__ = [
     "TensorBoardLog",
     "TrialLog",
     "check_agent",
+    "check_new_budget",
     "check_fits_env",
     "default_run_dir",
     "diagnostics_log",
@@ -260,6 +261,16 @@ def check_agent(
                 f"{config_path} says {name} = {said!r}; restore config.toml if it was edited, "
                 f"or move a checkpoint of another run out of {CHECKPOINTS_DIR}/"
             )
+
+
+def check_new_budget(run: Path, done: int, total: int) -> None:
+    """Raises :class:`ConfigError` if a resume's new budget of ``total`` steps is below the
+    ``done`` steps of the run folder ``run``: checked before anything of the run changes."""
+    if total < done:
+        raise ConfigError(
+            f"{run} is at step {done} already, past the new budget of {total} steps: give a "
+            "larger --steps or --robot-hours (or none, to finish the run's own)"
+        )
 
 
 def warn_starting_over(path: Path, *, stacklevel: int) -> None:

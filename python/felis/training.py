@@ -17,6 +17,7 @@ bit-identical to one never stopped (trials.csv rows and the agent's final bytes)
 
 from __future__ import annotations
 
+import numbers
 import signal
 import threading
 import warnings
@@ -34,7 +35,8 @@ from felis.baselines.settings import is_baseline
 from felis.baselines.training import resume_baseline, train_baseline
 from felis.checkpoint import CheckpointStore
 from felis.config import Config, ConfigError, make_environment, parse_toml, probe_environment
-from felis.errors import FelisWarning
+from felis.errors import FelisError, FelisWarning
+from felis.progress import MODES as PROGRESS_MODES
 from felis.progress import Progress
 from felis.runner import (
     MAX_MISS_SHARE,
@@ -49,6 +51,7 @@ from felis.runs import (
     TensorBoardLog,
     TrialLog,
     check_fits_env,
+    check_new_budget,
     diagnostics_log,
     env_dims,
     versions,
@@ -430,7 +433,17 @@ def _session_options(
     tensorboard: bool | str,
     handle_signals: bool,
 ) -> dict[str, Any]:
-    # How a session reports and stops: one set for train and resume, felis's or SB3's loop.
+    # How a session reports and stops: one set for train and resume, felis's or SB3's loop;
+    # checked here, before a run folder is written.
+    if progress not in PROGRESS_MODES:
+        raise FelisError(f"progress must be one of {', '.join(PROGRESS_MODES)}, got {progress!r}")
+    if tensorboard not in (True, False, "auto"):
+        raise FelisError(f"tensorboard must be True, False or 'auto', got {tensorboard!r}")
+    if isinstance(checkpoint_at, int | str) or not all(
+        isinstance(s, numbers.Integral) and not isinstance(s, bool) and s >= 0
+        for s in checkpoint_at
+    ):
+        raise FelisError(f"checkpoint_at must be control steps >= 0, got {checkpoint_at!r}")
     return dict(
         on_trial_end=on_trial_end,
         on_checkpoint=on_checkpoint,
@@ -559,12 +572,9 @@ def resume(
         meta["runner"] = restore_env(env, meta, config, path)
 
     _, agent, meta = folder.load_checkpoint(config, kernels=config.kernels, check=fits_env)
-    done, total = int(meta["runner"]["steps"]), config.total_steps(control_period(env))
-    if (robot_hours is not None or steps is not None) and total < done:
-        raise ConfigError(
-            f"{folder.path} is at step {done} already, past the new budget of {total} steps: "
-            "give a larger --steps or --robot-hours (or none, to finish the run's own)"
-        )
+    if robot_hours is not None or steps is not None:
+        total = config.total_steps(control_period(env))
+        check_new_budget(folder.path, int(meta["runner"]["steps"]), total)
     session = _Session(config, env, agent, folder, resume_meta=meta, clock=clock, **session_options)
     # Only once the run folder has passed every check (trials.csv too): the new budget.
     if robot_hours is not None or steps is not None:

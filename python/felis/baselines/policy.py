@@ -23,13 +23,26 @@ from felis.errors import FelisError
 __all__ = ["Sb3Policy", "is_sb3_checkpoint", "load_model", "load_policy"]
 
 
-def load_model(algorithm: str, checkpoint: Sb3Checkpoint, env: Any = None) -> Any:
-    """The model of ``checkpoint`` (with its replay buffer, if it has one) on the CPU; the
-    caller has given the run its threads (:func:`felis.baselines.libraries.use_threads`)."""
+def load_model(
+    algorithm: str, checkpoint: Sb3Checkpoint, what: Path, env: Any = None, *, buffer: bool = True
+) -> Any:
+    """The model of ``checkpoint`` (the file ``what``) on the CPU, with its replay buffer if it
+    has one and ``buffer`` (a policy to act needs none); the caller has given the run its
+    threads (:func:`felis.baselines.libraries.use_threads`).
+
+    Raises:
+        CheckpointError: SB3 cannot read the model or the buffer that the file holds.
+    """
     cls = getattr(learners(algorithm), ALGORITHMS[algorithm])
-    model = cls.load(io.BytesIO(checkpoint.model), env=env, device="cpu")
-    if checkpoint.replay_buffer is not None and hasattr(model, "load_replay_buffer"):
-        model.load_replay_buffer(io.BytesIO(checkpoint.replay_buffer))
+    try:
+        model = cls.load(io.BytesIO(checkpoint.model), env=env, device="cpu")
+        if buffer and checkpoint.replay_buffer is not None and hasattr(model, "load_replay_buffer"):
+            model.load_replay_buffer(io.BytesIO(checkpoint.replay_buffer))
+    except Exception as err:  # SB3's loaders raise what zipfile, pickle or torch raise
+        raise CheckpointError(
+            f"{what} is damaged: SB3 cannot load the model or replay buffer it holds ({err}); "
+            "move it out of checkpoints/ to resume from an older one"
+        ) from None
     return model
 
 
@@ -83,5 +96,5 @@ def load_policy(source: Path, config: Config | None) -> tuple[Sb3Policy, Config,
             f"{config.seed}"
         )
     use_threads(config or own)
-    model = load_model(own.algorithm, checkpoint)
+    model = load_model(own.algorithm, checkpoint, path, buffer=False)
     return Sb3Policy(model, config or own), config or own, int(checkpoint.counters["steps"])

@@ -43,7 +43,14 @@ from felis.baselines.store import Sb3Checkpoint, Sb3Store
 from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.progress import Progress
 from felis.runner import SPEED_KEYS, Trial, control_period
-from felis.runs import RunFolder, TensorBoardLog, TrialLog, versions, warn_starting_over
+from felis.runs import (
+    RunFolder,
+    TensorBoardLog,
+    TrialLog,
+    check_new_budget,
+    versions,
+    warn_starting_over,
+)
 
 __all__ = ["resume_baseline", "train_baseline"]
 
@@ -143,6 +150,7 @@ class _Session:
         folder: RunFolder | None,
         *,
         checkpoint: Sb3Checkpoint | None,
+        checkpoint_path: Path | None = None,
         on_trial_end: Callable[[Trial], bool | None] | None,
         on_checkpoint: Callable[[Path], None] | None,
         checkpoint_at: Collection[int] = (),
@@ -161,7 +169,9 @@ class _Session:
         if checkpoint is None:
             self.model = _model(config, self.env)
         else:
-            self.model = load_model(config.algorithm, checkpoint, env=self.env)
+            self.model = load_model(
+                config.algorithm, checkpoint, checkpoint_path or Path(), env=self.env
+            )
             self.model._last_obs = None  # a new trial: learn() resets the environment
         self.off_policy = hasattr(self.model, "replay_buffer")
         self.trials_done = int(counters.get("trials", 0))
@@ -385,7 +395,14 @@ def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **se
             f"{path} is not a checkpoint of this run (its algorithm, environment, seed or "
             f"settings differ from {folder.config_path}); restore config.toml if it was edited"
         )
-    run = _Session(config, folder, checkpoint=checkpoint, **session)
+    if new_budget:  # before the session rolls the logs back to the checkpoint
+        probe = make_environment(config.env, config.env_options)
+        try:
+            total = config.total_steps(control_period(probe))
+        finally:
+            probe.close()
+        check_new_budget(folder.path, int(checkpoint.counters["steps"]), total)
+    run = _Session(config, folder, checkpoint=checkpoint, checkpoint_path=path, **session)
     if new_budget:
         text = folder.config_path.read_text(encoding="utf-8")
         recorded = parse_toml(text, source=str(folder.config_path)).get("versions")

@@ -47,7 +47,7 @@ from felis.baselines.settings import defaults, is_baseline
 from felis.config import Config, preset_config
 from felis.errors import FelisError
 from felis.experiments.paper import replay_name
-from felis.experiments.sweep import RunSpec, Sweep
+from felis.experiments.sweep import RunSpec, Sweep, check_budgets
 
 V0, V5 = "felis/HalfCheetah-v0", "HalfCheetah-v5"
 
@@ -134,8 +134,7 @@ def _buffer(algorithm: str, total_steps: int) -> dict[str, float]:
 def baselines_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
     """All runs of the experiment; `scale` multiplies every budget and snapshot step and `seeds`
     caps the seeds per setting (for trials of the machinery)."""
-    if scale <= 0:
-        raise FelisError("scale must be > 0")
+    check_budgets(scale, seeds)
 
     runs = []
 

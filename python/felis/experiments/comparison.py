@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 
 from felis import atomic
-from felis.errors import FelisError
 from felis.experiments import baselines, mean_action
 from felis.experiments.analysis import (
     Run,
@@ -37,7 +36,7 @@ from felis.experiments.statistics import (
     format_estimate,
     iqm_interval,
 )
-from felis.experiments.sweep import SWEEP_FILE, RunSpec, Sweep, read_sweep
+from felis.experiments.sweep import SWEEP_FILE, RunSpec, Sweep, read_own_sweep
 
 #: What :func:`across_runs` gives, as the table's headers say it.
 STATISTIC = "IQM [95% CI]"
@@ -297,11 +296,7 @@ def write_baselines_report(
     """The table (``results.md``), a figure per task and the per-trial CSVs (gzipped, under
     ``runs/``) of what the baselines sweep `folder` holds, into `out`. The paper sweep's runs
     come from `paper_sweep_dir` if given, else from the committed CSVs in `paper_csvs`."""
-    sweep = read_sweep(folder)
-    if sweep is None:
-        raise FelisError(
-            f"{folder} holds no sweep yet: run 'felis reproduce baselines' without --report-only"
-        )
+    sweep = read_own_sweep(folder, "baselines")
     gathered = _gather(folder, sweep, paper_sweep_dir, paper_csvs, out / "runs")
     for spec, _ in gathered.here:  # all checked before anything is written
         check_keepable(spec, out / "runs")

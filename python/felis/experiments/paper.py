@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from felis.config import Config
 from felis.errors import FelisError
-from felis.experiments.sweep import RunSpec, Sweep
+from felis.experiments.sweep import RunSpec, Sweep, check_budgets
 
 LEVEL = 1.0
 WINDOW = 100
@@ -42,8 +42,7 @@ def paper_sweep(
     """All runs of the paper's figures. `scale` multiplies every budget and `seeds` caps the
     seeds per setting (for trials of the machinery); `extended` names BAC runs continued to
     :data:`BAC_EXTENDED_HOURS`."""
-    if scale <= 0:
-        raise FelisError("scale must be > 0")
+    check_budgets(scale, seeds)
 
     def n(count: int) -> int:
         return count if seeds is None else min(count, seeds)

@@ -58,9 +58,11 @@ from felis.experiments.sweep import (
     Outcome,
     Report,
     Sweep,
+    read_own_sweep,
     read_sweep,
     run_sweep,
 )
+from felis.runs import CONFIG_FILE
 
 
 def add_parser(sub: Any) -> None:
@@ -211,7 +213,26 @@ def _say_failed(report: Report, folder: Path) -> None:
         )
 
 
+def _check_arguments(args: argparse.Namespace) -> None:
+    # What a sweep would otherwise find wrong only when its report is written, hours later.
+    if args.workers is not None and args.workers < 1:
+        raise FelisError(f"--workers must be at least 1, got {args.workers}")
+    if args.results_dir and Path(args.results_dir).exists() and not Path(args.results_dir).is_dir():
+        raise FelisError(f"--results-dir {args.results_dir} exists and is not a folder")
+    if args.paper_sweep_dir and read_sweep(Path(args.paper_sweep_dir)) is None:
+        raise FelisError(
+            f"--paper-sweep-dir {args.paper_sweep_dir} holds no sweep: give the paper's sweep "
+            "folder, or leave it out for the committed CSVs"
+        )
+    sweep_dir = Path(args.sweep_dir) if args.sweep_dir else None
+    if sweep_dir and (sweep_dir / CONFIG_FILE).is_file() and read_sweep(sweep_dir) is None:
+        raise FelisError(
+            f"--sweep-dir {sweep_dir} is a run folder, not a sweep folder: give a new folder"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
+    _check_arguments(args)
     if args.experiment == "baselines":
         return run_baselines(args)
     if args.experiment == "stability":
@@ -273,11 +294,7 @@ def run_stability(args: argparse.Namespace) -> int:
 def write_report(folder: Path, out: Path, experiment: str) -> None:
     """Figures, the table and compressed per-trial CSVs of what the sweep `folder` holds, into
     `out`; `experiment` (one of :data:`paper.EXPERIMENTS`) is named in the table's command."""
-    sweep = read_sweep(folder)
-    if sweep is None:
-        raise FelisError(
-            f"{folder} holds no sweep yet: run 'felis reproduce' without --report-only"
-        )
+    sweep = read_own_sweep(folder, "paper")
     runs, missing = sweep_runs(folder, sweep)
     out.mkdir(parents=True, exist_ok=True)
     write_run_csvs(folder / "runs", runs, out / "runs")

@@ -20,7 +20,6 @@ from pathlib import Path
 
 from felis import atomic
 from felis.config import Config, preset_config
-from felis.errors import FelisError
 from felis.experiments import paper
 from felis.experiments.analysis import Run, first_crossing, peak_and_last, run_of_columns
 from felis.experiments.kept import check_keepable, finished_runs, keep
@@ -34,7 +33,7 @@ from felis.experiments.report import (
     results_table,
     runs_table,
 )
-from felis.experiments.sweep import SWEEP_FILE, RunSpec, Sweep, read_sweep
+from felis.experiments.sweep import SWEEP_FILE, RunSpec, Sweep, check_budgets, read_own_sweep
 
 PRESET = "replaying-bac-stable"
 INTENSITIES = (100, 300)
@@ -61,8 +60,7 @@ def label(c0: int, paper: bool) -> str:
 def stability_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
     """All runs of the experiment; `scale` multiplies every budget and `seeds` caps the seeds
     per setting (for trials of the machinery)."""
-    if scale <= 0:
-        raise FelisError("scale must be > 0")
+    check_budgets(scale, seeds)
     preset = preset_config(PRESET)
     runs = []
     for c0 in INTENSITIES:
@@ -121,16 +119,7 @@ def write_stability_report(
     finished runs (``runs/``, kept so that the sweep can be made in parts,
     :mod:`felis.experiments.kept`) of the sweep `folder`, into `out`, beside the paper sweep's
     runs (from `paper_sweep_dir` if given, else the committed CSVs in `paper_csvs`)."""
-    sweep = read_sweep(folder)
-    if sweep is None:
-        raise FelisError(
-            f"{folder} holds no sweep yet: run 'felis reproduce stability' without --report-only"
-        )
-    if sweep.name != "stability":
-        raise FelisError(
-            f"{folder} holds the sweep '{sweep.name}', not the stability experiment's: give its "
-            "own sweep folder (--sweep-dir)"
-        )
+    sweep = read_own_sweep(folder, "stability")
     found, missing = finished_runs(folder, sweep, out / "runs")
     here = [f for f in found if f.kept is None]
     for f in here:  # all checked before anything is written

@@ -10,6 +10,7 @@ failed is reported, never left out silently.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -94,7 +95,13 @@ def read_sweep(folder: str | Path) -> Sweep | None:
     """The sweep a sweep folder holds, or ``None`` for a folder without one."""
     path = Path(folder) / SWEEP_FILE
     if path.exists():
-        return Sweep.from_toml(path.read_text(encoding="utf-8"), str(path))
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as err:
+            raise FelisError(
+                f"cannot read {path} ({err}): restore it, or give a new --sweep-dir"
+            ) from None
+        return Sweep.from_toml(text, str(path))
     old = Path(folder) / OLD_SWEEP_FILE
     if old.exists():
         try:
@@ -103,6 +110,30 @@ def read_sweep(folder: str | Path) -> Sweep | None:
             raise FelisError(f"{old} is not a felis sweep definition ({err})") from None
         return Sweep.from_dict(data, str(old))
     return None
+
+
+def check_budgets(scale: float, seeds: int | None) -> None:
+    """Raises :class:`FelisError` unless ``scale`` (multiplying every budget) is a positive
+    number and ``seeds`` (seeds per setting at most) is ``None`` or at least 1."""
+    if not (math.isfinite(scale) and scale > 0):
+        raise FelisError(f"scale must be a positive number, got {scale!r}")
+    if seeds is not None and seeds < 1:
+        raise FelisError(f"seeds must be at least 1, got {seeds}")
+
+
+def read_own_sweep(folder: Path, name: str) -> Sweep:
+    """The sweep of the experiment ``name`` (``paper``, ``baselines``, ``stability``) that
+    ``folder`` holds, for a report; :class:`FelisError` for none, or another experiment's."""
+    sweep = read_sweep(folder)
+    command = "felis reproduce " + ("all" if name == "paper" else name)
+    if sweep is None:
+        raise FelisError(f"{folder} holds no sweep yet: run '{command}' without --report-only")
+    if sweep.name != name:
+        raise FelisError(
+            f"{folder} holds the sweep '{sweep.name}', not the one of '{command}': give its "
+            "own sweep folder (--sweep-dir)"
+        )
+    return sweep
 
 
 @dataclass
