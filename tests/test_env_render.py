@@ -153,6 +153,53 @@ def test_headless_backend_prefers_egl_then_osmesa(monkeypatch, libraries, expect
     assert _gl.configure_headless_gl() == "glfw"
 
 
+@pytest.mark.parametrize(
+    ("libraries", "expected"),
+    [
+        ({"EGL", "OSMesa"}, "no display for MUJOCO_GL='glfw'; set MUJOCO_GL=egl"),
+        ({"OSMesa"}, "no display for MUJOCO_GL='glfw'; set MUJOCO_GL=osmesa"),
+        (set(), "neither libEGL nor libOSMesa found"),
+    ],
+)
+def test_a_backend_that_needs_a_display_is_told_the_one_installed(monkeypatch, libraries, expected):
+    import ctypes.util
+    import sys
+
+    from felis.envs import _gl
+
+    for name in ("DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("MUJOCO_GL", "glfw")
+    monkeypatch.setattr(sys, "platform", "linux")
+    monkeypatch.setattr(ctypes.util, "find_library", lambda n: n if n in libraries else None)
+    reason = _gl.gl_unavailable_reason()
+    assert reason is not None and expected in reason
+
+
+def test_a_renderer_that_cannot_start_is_one_line_and_still_a_runtime_error(
+    monkeypatch, tmp_path, capsys
+):
+    import mujoco
+
+    import felis
+    from felis import cli
+
+    run = tmp_path / "run"
+    felis.train(steps=300, run_dir=run, settings={"c0": 3, "database_size": 2000})
+
+    def no_context(*args, **kwargs):
+        raise mujoco.FatalError("an OpenGL platform library has not been loaded")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_context)
+    argv = ["render", str(run), "--renderer", "mujoco", "--no-video", "--seconds", "0.1"]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("felis: error: MuJoCo's OpenGL renderer could not start")
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(RuntimeError, match="could not start"):  # as callers caught it before
+        felis.render_trial(run, filmstrip=tmp_path / "strip.png", renderer="mujoco", seconds=0.1)
+
+
 def _labels_clear(fig) -> int:
     """Asserts that no time label of `fig` overlaps another or the ground; returns how many."""
     renderer = fig.canvas.get_renderer()

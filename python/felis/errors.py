@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from felis._core import CheckpointError
 
-__all__ = ["USER_ERRORS", "FelisError", "FelisWarning"]
+__all__ = ["USER_ERRORS", "FelisError", "FelisWarning", "RendererUnavailable"]
 
 
 class FelisError(ValueError):
@@ -20,6 +20,11 @@ class FelisError(ValueError):
     A :class:`ValueError`, so that code written against felis' earlier ``ValueError``\\s still
     catches it.
     """
+
+
+class RendererUnavailable(FelisError, RuntimeError):
+    """MuJoCo's OpenGL renderer cannot start on this machine (no display, no EGL or OSMesa):
+    the machine's setup, told in one line, and a :class:`RuntimeError` as it always was."""
 
 
 class FelisWarning(UserWarning):

@@ -58,5 +58,8 @@ def gl_unavailable_reason() -> str | None:
     if sys.platform.startswith("linux") and not (
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
     ):
+        found = [b for b, library in _HEADLESS_BACKENDS if ctypes.util.find_library(library)]
+        if found:  # MUJOCO_GL names a backend that needs a display (glfw) or none MuJoCo knows
+            return f"no display for MUJOCO_GL={backend or 'glfw'!r}; set MUJOCO_GL={found[0]}"
         return "no display and neither libEGL nor libOSMesa found (set MUJOCO_GL=egl or osmesa)"
     return None

@@ -662,13 +662,14 @@ def _normalise(config: dict[str, Any]) -> dict[str, Any]:
 
 def _make_mujoco_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
     from felis.envs._gl import gl_unavailable_reason
+    from felis.errors import RendererUnavailable
 
     reason = gl_unavailable_reason()
     try:
         return mujoco.Renderer(model, height=height, width=width)
     except Exception as err:  # MuJoCo raises several kinds depending on the backend
         hint = f" ({reason})" if reason else ""
-        raise RuntimeError(
+        raise RendererUnavailable(
             f"MuJoCo's OpenGL renderer could not start{hint}: {err}. On a headless Linux "
             "machine install EGL (Debian: libegl1 libgl1 libgles2 libgl1-mesa-dri) or OSMesa "
             "(libosmesa6) and set MUJOCO_GL=egl or osmesa before importing mujoco, or use "
