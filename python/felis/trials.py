@@ -109,13 +109,16 @@ def _is_number(cell: str | None) -> bool:
 
 def _cell(csv_path: Path, row: int, key: str, cell: str | None) -> float:
     # An empty cell is NaN (a value a trial has not got); anything else must be a number.
-    if cell is None or not _is_number(cell):
-        what = f"no {key} cell" if cell is None else f"{key} = {cell!r}, not a number"
-        raise FelisError(
-            f"{csv_path} is damaged: row {row} has {what}; restore the file from a copy, or "
-            "leave the row out"
-        )
-    return float(cell or math.nan)
+    if cell is not None:
+        try:
+            return float(cell or math.nan)
+        except ValueError:
+            pass
+    what = f"no {key} cell" if cell is None else f"{key} = {cell!r}, not a number"
+    raise FelisError(
+        f"{csv_path} is damaged: row {row} has {what}; restore the file from a copy, or leave "
+        "the row out"
+    )
 
 
 def run_label(source: str | Path) -> str:
