@@ -149,8 +149,7 @@ class _Session:
         config: Config,
         folder: RunFolder | None,
         *,
-        checkpoint: Sb3Checkpoint | None,
-        checkpoint_path: Path | None = None,
+        checkpoint: tuple[Path, Sb3Checkpoint] | None,
         on_trial_end: Callable[[Trial], bool | None] | None,
         on_checkpoint: Callable[[Path], None] | None,
         checkpoint_at: Collection[int] = (),
@@ -165,13 +164,12 @@ class _Session:
         self.dt = control_period(self.env)
         self.total = config.total_steps(self.dt)
         self.every = max(1, int(round(config.checkpoint_minutes * 60.0 / self.dt)))
-        counters = checkpoint.counters if checkpoint else {}
+        counters = checkpoint[1].counters if checkpoint else {}
         if checkpoint is None:
             self.model = _model(config, self.env)
         else:
-            self.model = load_model(
-                config.algorithm, checkpoint, checkpoint_path or Path(), env=self.env
-            )
+            path, saved = checkpoint
+            self.model = load_model(config.algorithm, saved, path, env=self.env)
             self.model._last_obs = None  # a new trial: learn() resets the environment
         self.off_policy = hasattr(self.model, "replay_buffer")
         self.trials_done = int(counters.get("trials", 0))
@@ -402,7 +400,7 @@ def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **se
         finally:
             probe.close()
         check_new_budget(folder.path, int(checkpoint.counters["steps"]), total)
-    run = _Session(config, folder, checkpoint=checkpoint, checkpoint_path=path, **session)
+    run = _Session(config, folder, checkpoint=(path, checkpoint), **session)
     if new_budget:
         text = folder.config_path.read_text(encoding="utf-8")
         recorded = parse_toml(text, source=str(folder.config_path)).get("versions")
