@@ -18,6 +18,7 @@ import pytest
 
 import felis
 from felis import cli
+from felis.baselines.policy import load_policy
 from felis.baselines.settings import FIXED, defaults
 from felis.baselines.store import (
     Sb3Checkpoint,
@@ -26,7 +27,7 @@ from felis.baselines.store import (
     write_sb3_checkpoint,
 )
 from felis.config import Config, ConfigError, load_config
-from felis.errors import FelisError
+from felis.errors import FelisError, FelisWarning
 from felis.experiments.analysis import load_run
 from felis.runs import policy_source
 
@@ -245,6 +246,32 @@ def test_a_resume_past_the_budget_and_a_damaged_model_are_one_line_errors(
     assert cli.main(["evaluate", str(run), "--trials", "1"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("felis: error:") and "Traceback" not in err
+
+
+@needs_sb3
+def test_a_checkpoint_whose_model_sb3_cannot_load_is_passed_over(tmp_path: Path) -> None:
+    run = tmp_path / "sac"
+    felis.train(
+        algorithm="sb3-sac",
+        env="Pendulum-v1",
+        steps=400,
+        checkpoint_minutes=0.1,  # checkpoints at steps 200 and 400
+        settings=SMALL,
+        run_dir=run,
+    )
+    older, newest = Sb3Store(run / "checkpoints").paths()
+    checkpoint = read_sb3_checkpoint(newest)
+    write_sb3_checkpoint(newest, Sb3Checkpoint(checkpoint.counters, b"not a zip", None))
+    with pytest.warns(FelisWarning, match=f"SB3 cannot load.*using the older {older.name}"):
+        assert load_policy(run / "checkpoints", None)[2] == 200  # the older one's policy
+    with pytest.warns(FelisWarning, match=f"using the older {older.name}"):
+        assert np.isfinite(felis.evaluate(run, trials=1, max_steps=10).mean_reward)
+    with pytest.warns(FelisWarning, match=f"using the older {older.name}"):
+        more = felis.resume(run, steps=600)
+    # From step 200: trials.csv cut to the checkpoint's one trial, then two more.
+    assert (more.steps, len(more.trials)) == (600, 2)
+    assert [r["trial"] for r in _rows(run)] == ["1", "2", "3"]
+    assert read_sb3_checkpoint(Sb3Store(run / "checkpoints").paths()[-1]).counters["steps"] == 600
 
 
 @pytest.mark.parametrize("algorithm", SACS)

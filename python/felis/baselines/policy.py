@@ -78,13 +78,20 @@ def is_sb3_checkpoint(path: Path) -> bool:
 
 def load_policy(source: Path, config: Config | None) -> tuple[Sb3Policy, Config, int]:
     """The policy of a run folder's newest intact SB3 checkpoint (``source`` its
-    ``checkpoints/`` folder) or of one checkpoint file, its run's config and its step count.
-    ``config`` is the run folder's; a checkpoint of another run raises CheckpointError."""
+    ``checkpoints/`` folder; one whose model SB3 cannot load is passed over, with a warning)
+    or of one checkpoint file, its run's config and its step count. ``config`` is the run
+    folder's; a checkpoint of another run raises CheckpointError."""
+
+    def use(path: Path, checkpoint: Sb3Checkpoint) -> tuple[Config, Any]:
+        own = Config.from_toml(checkpoint.counters["config"], source=f"{path} (config)")
+        use_threads(config or own)
+        return own, load_model(own.algorithm, checkpoint, path, buffer=False)
+
     if source.is_dir():
-        path, checkpoint = Sb3Store(source).load_newest()
+        path, checkpoint, (own, model) = Sb3Store(source).load_newest(use)
     else:
         path, checkpoint = source, read_sb3_checkpoint(source)
-    own = Config.from_toml(checkpoint.counters["config"], source=f"{path} (config)")
+        own, model = use(path, checkpoint)
     if config is not None and (own.algorithm, own.env, own.seed) != (
         config.algorithm,
         config.env,
@@ -95,6 +102,4 @@ def load_policy(source: Path, config: Config | None) -> tuple[Sb3Policy, Config,
             f"seed {own.seed}; config.toml says {config.algorithm} on {config.env}, seed "
             f"{config.seed}"
         )
-    use_threads(config or own)
-    model = load_model(own.algorithm, checkpoint, path, buffer=False)
     return Sb3Policy(model, config or own), config or own, int(checkpoint.counters["steps"])

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import json
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from felis._core import CheckpointError
 from felis.atomic import atomic_file
@@ -26,6 +27,7 @@ SUFFIX = ".sb3"
 FORMAT_VERSION = 1
 _MODEL, _BUFFER, _COUNTERS = "model.zip", "replay_buffer.pkl", "counters.json"
 _COUNTER_KEYS = ("algorithm", "env_id", "config", "steps", "trials", "wall_time")
+_T = TypeVar("_T")
 
 
 @dataclass
@@ -92,10 +94,21 @@ class Sb3Store:
         self.files.prune()
         return path
 
-    def load_newest(self) -> tuple[Path, Sb3Checkpoint]:
-        """The newest checkpoint that reads; newer damaged ones are passed over with a warning.
+    def load_newest(
+        self, use: Callable[[Path, Sb3Checkpoint], _T]
+    ) -> tuple[Path, Sb3Checkpoint, _T]:
+        """The newest checkpoint that reads and that ``use`` can use, and what ``use`` made of
+        it. ``use`` raises :class:`CheckpointError` for a file it cannot use (a model that SB3
+        cannot load inside an intact file): newer damaged ones are passed over with a warning,
+        as the files that do not read.
 
         Raises:
             CheckpointError: none, or none intact.
         """
-        return self.files.newest_intact(read_sb3_checkpoint)
+
+        def read(path: Path) -> tuple[Sb3Checkpoint, _T]:
+            checkpoint = read_sb3_checkpoint(path)
+            return checkpoint, use(path, checkpoint)
+
+        path, (checkpoint, used) = self.files.newest_intact(read)
+        return path, checkpoint, used

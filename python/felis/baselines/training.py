@@ -149,7 +149,7 @@ class _Session:
         config: Config,
         folder: RunFolder | None,
         *,
-        checkpoint: tuple[Path, Sb3Checkpoint] | None,
+        resumed: tuple[Sb3Checkpoint, Any] | None,
         on_trial_end: Callable[[Trial], bool | None] | None,
         on_checkpoint: Callable[[Path], None] | None,
         checkpoint_at: Collection[int] = (),
@@ -164,13 +164,12 @@ class _Session:
         self.dt = control_period(self.env)
         self.total = config.total_steps(self.dt)
         self.every = max(1, int(round(config.checkpoint_minutes * 60.0 / self.dt)))
-        counters = checkpoint[1].counters if checkpoint else {}
-        if checkpoint is None:
+        counters = resumed[0].counters if resumed else {}
+        if resumed is None:
             self.model = _model(config, self.env)
         else:
-            path, saved = checkpoint
-            self.model = load_model(config.algorithm, saved, path, env=self.env)
-            self.model._last_obs = None  # a new trial: learn() resets the environment
+            self.model = resumed[1]  # loaded without an environment: it gets this one
+            self.model.set_env(self.env)  # and starts a new trial: learn() resets it
         self.off_policy = hasattr(self.model, "replay_buffer")
         self.trials_done = int(counters.get("trials", 0))
         self.start_wall = float(counters.get("wall_time", 0.0))
@@ -184,7 +183,7 @@ class _Session:
             self.log = TrialLog(folder.trials_path, keep_rows=counters.get("trials"))
             use_tb = tensorboard is True or (tensorboard == "auto" and TensorBoardLog.available())
             if use_tb:
-                purge = self.trials_done + 1 if checkpoint else None
+                purge = self.trials_done + 1 if resumed else None
                 self.tb = TensorBoardLog(folder.tensorboard_path, purge_from=purge)
         self.progress = Progress(
             self.total, self.dt, mode=progress, start_steps=self.model.num_timesteps
@@ -371,7 +370,7 @@ def train_baseline(
         fixed = {k: str(v) for k, v in FIXED[config.algorithm].items()}
         table = f"{library(config.algorithm)}_fixed"  # sb3_fixed or sbx_fixed
         folder.write_config(config.to_toml(versions={**_versions(config.algorithm), table: fixed}))
-    return _Session(config, folder, checkpoint=None, **session).run()
+    return _Session(config, folder, resumed=None, **session).run()
 
 
 def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **session: Any):
@@ -381,18 +380,24 @@ def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **se
         warn_starting_over(folder.path, stacklevel=3)
         return train_baseline(config, run_dir=folder.path, force=True, **session)
     check_installed(config.algorithm)
-    path, checkpoint = store.load_newest()
-    own = Config.from_toml(checkpoint.counters["config"], source=f"{path} (config)")
-    if (own.algorithm, own.env, own.seed, own.settings) != (
-        config.algorithm,
-        config.env,
-        config.seed,
-        config.settings,
-    ):
-        raise ConfigError(
-            f"{path} is not a checkpoint of this run (its algorithm, environment, seed or "
-            f"settings differ from {folder.config_path}); restore config.toml if it was edited"
-        )
+    use_threads(config)
+
+    def use(path: Path, checkpoint: Sb3Checkpoint) -> Any:
+        own = Config.from_toml(checkpoint.counters["config"], source=f"{path} (config)")
+        if (own.algorithm, own.env, own.seed, own.settings) != (
+            config.algorithm,
+            config.env,
+            config.seed,
+            config.settings,
+        ):
+            raise ConfigError(
+                f"{path} is not a checkpoint of this run (its algorithm, environment, seed or "
+                f"settings differ from {folder.config_path}); restore config.toml if it was "
+                "edited"
+            )
+        return load_model(config.algorithm, checkpoint, path)  # a damaged one: the one before
+
+    path, checkpoint, model = store.load_newest(use)
     if new_budget:  # before the session rolls the logs back to the checkpoint
         probe = make_environment(config.env, config.env_options)
         try:
@@ -400,7 +405,7 @@ def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **se
         finally:
             probe.close()
         check_new_budget(folder.path, int(checkpoint.counters["steps"]), total)
-    run = _Session(config, folder, checkpoint=(path, checkpoint), **session)
+    run = _Session(config, folder, resumed=(checkpoint, model), **session)
     if new_budget:
         text = folder.config_path.read_text(encoding="utf-8")
         recorded = parse_toml(text, source=str(folder.config_path)).get("versions")
