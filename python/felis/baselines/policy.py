@@ -40,8 +40,7 @@ def load_model(
             model.load_replay_buffer(io.BytesIO(checkpoint.replay_buffer))
     except Exception as err:  # SB3's loaders raise what zipfile, pickle or torch raise
         raise CheckpointError(
-            f"{what} is damaged: SB3 cannot load the model or replay buffer it holds ({err}); "
-            "move it out of checkpoints/ to resume from an older one"
+            f"{what} is damaged: SB3 cannot load the model or replay buffer it holds ({err})"
         ) from None
     return model
 
