@@ -169,13 +169,43 @@ def test_felis_debug_set_to_a_word_for_off_shows_no_traceback(value, monkeypatch
     one_line_error(capsys, "train", "--algorithm", "nope")
 
 
-def test_a_bad_argument_of_the_api_is_refused_before_a_run_folder_is_written(tmp_path) -> None:
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        ({"progress": "bogus"}, "progress must be one of"),
+        ({"checkpoint_at": [-5]}, "checkpoint_at must be control steps"),
+        # Wrongly typed: each would fail deep inside, some only after the folder is written.
+        ({"steps": None, "robot_hours": "1"}, "robot_hours must be a positive number, got '1'"),
+        ({"checkpoint_minutes": "10"}, "checkpoint_minutes must be a positive number"),
+        ({"checkpoint_minutes": True}, "checkpoint_minutes must be a positive number"),
+        ({"clock": "real-time"}, "clock must be a felis SimulatedClock or RealTimeClock"),
+        ({"on_trial_end": "print"}, "on_trial_end must be a function"),
+        ({"on_checkpoint": 1}, "on_checkpoint must be a function"),
+    ],
+)
+def test_a_bad_argument_of_the_api_is_refused_before_a_run_folder_is_written(
+    arguments, message, tmp_path
+) -> None:
     run = tmp_path / "run"
-    with pytest.raises(FelisError, match="progress must be one of"):
-        felis.train(steps=300, run_dir=run, progress="bogus")
-    with pytest.raises(FelisError, match="checkpoint_at must be control steps"):
-        felis.train(steps=300, run_dir=run, checkpoint_at=[-5])
+    with pytest.raises(FelisError, match=message):
+        felis.train(**{"steps": 300, "run_dir": run, **arguments})
     assert not run.exists()
+
+
+def test_a_run_folder_that_is_not_a_path_and_a_bad_clock_of_a_resume_are_refused(
+    run600, tmp_path
+) -> None:
+    with pytest.raises(FelisError, match="a run folder is a path .*, got 5"):
+        felis.train(steps=300, run_dir=5)  # type: ignore[arg-type]
+    with pytest.raises(FelisError, match="a run folder is a path"):
+        felis.resume(None)  # type: ignore[arg-type]
+    before = files(run600)
+    with pytest.raises(FelisError, match="clock must be"):
+        felis.resume(run600, clock=object())  # type: ignore[arg-type]
+    assert files(run600) == before
+
+
+def test_load_agent_refuses_unknown_kernels_as_a_bad_argument(tmp_path) -> None:
     # A bad argument, not a damaged checkpoint: no advice to start the run afresh.
     with pytest.raises(ValueError, match="kernels must be one of"):
         felis.load_agent(tmp_path, kernels="gpu")  # type: ignore[arg-type]

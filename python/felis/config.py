@@ -75,6 +75,11 @@ _TABLES = ("settings", "env_options")  # the fields that are TOML tables of thei
 _KERNELS = tuple(kernel_names())
 
 
+def _is_number(value: object) -> bool:
+    # A real number of Python or NumPy, not a bool or a string that reads as one.
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+
+
 class ConfigError(FelisError):
     """A configuration that cannot run: the message names the key or file at fault."""
 
@@ -135,12 +140,18 @@ class Config:
         if self.robot_hours is not None and self.steps is not None:
             raise ConfigError("give the budget as robot_hours or as steps, not both")
         if self.robot_hours is not None and not (
-            math.isfinite(self.robot_hours) and self.robot_hours > 0
+            _is_number(self.robot_hours)
+            and math.isfinite(self.robot_hours)
+            and self.robot_hours > 0
         ):
             raise ConfigError(f"robot_hours must be a positive number, got {self.robot_hours!r}")
         if self.steps is not None and (not isinstance(self.steps, int) or self.steps < 1):
             raise ConfigError(f"steps must be a whole number >= 1, got {self.steps!r}")
-        if not (math.isfinite(self.checkpoint_minutes) and self.checkpoint_minutes > 0):
+        if not (
+            _is_number(self.checkpoint_minutes)
+            and math.isfinite(self.checkpoint_minutes)
+            and self.checkpoint_minutes > 0
+        ):
             raise ConfigError(
                 f"checkpoint_minutes must be a positive number, got {self.checkpoint_minutes!r}"
             )

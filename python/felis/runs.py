@@ -126,11 +126,17 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def _as_path(path: object) -> Path:
+    if not isinstance(path, str | os.PathLike) or path == "":
+        raise ConfigError(f"a run folder is a path (a str or a pathlib.Path), got {path!r}")
+    return Path(path)
+
+
 class RunFolder:
     """The files of one run (see the module's docstring)."""
 
     def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
+        self.path = _as_path(path)
         self.config_path = self.path / CONFIG_FILE
         self.trials_path = self.path / TRIALS_FILE
         self.diagnostics_path = self.path / DIAGNOSTICS_FILE
@@ -141,7 +147,7 @@ class RunFolder:
         """Raises :class:`ConfigError` unless a new run may be created at ``path``: it does not
         exist, is an empty folder (or one of a first write cut short), or ``force`` is given and
         it is a felis run folder."""
-        path = Path(path)
+        path = _as_path(path)
         if not path.exists() or _holds_only_leftovers(path):
             return
         if path.is_dir() and not any(path.iterdir()):

@@ -439,6 +439,9 @@ def _session_options(
         raise FelisError(f"progress must be one of {', '.join(PROGRESS_MODES)}, got {progress!r}")
     if tensorboard not in (True, False, "auto"):
         raise FelisError(f"tensorboard must be True, False or 'auto', got {tensorboard!r}")
+    for name, callback in (("on_trial_end", on_trial_end), ("on_checkpoint", on_checkpoint)):
+        if callback is not None and not callable(callback):
+            raise FelisError(f"{name} must be a function (or None), got {callback!r}")
     if isinstance(checkpoint_at, int | str) or not all(
         isinstance(s, numbers.Integral) and not isinstance(s, bool) and s >= 0
         for s in checkpoint_at
@@ -452,6 +455,16 @@ def _session_options(
         tensorboard=tensorboard,
         handle_signals=handle_signals,
     )
+
+
+def _check_clock(clock: object) -> None:
+    # An object of another type would fail only at the first step, after the run folder is
+    # written.
+    if clock is not None and not isinstance(clock, SimulatedClock | RealTimeClock):
+        raise FelisError(
+            "clock must be a felis SimulatedClock or RealTimeClock (or None: the one "
+            f"config.clock names), got {clock!r}"
+        )
 
 
 def train(
@@ -498,6 +511,7 @@ def train(
     """
     config = (config or Config()).replace(**fields) if fields else (config or Config())
     config.validate()
+    _check_clock(clock)
     if config.env_options:  # options that fail only when the environment runs: before writing
         probe = make_env(config)
         try:
@@ -543,6 +557,7 @@ def resume(
         ConfigError: ``run_dir`` is not a run folder or its config.toml is bad.
         CheckpointError: no checkpoint, a damaged one, or one of another run.
     """
+    _check_clock(clock)
     folder = RunFolder.open(run_dir)
     atomic.remove_leftovers(folder.path)  # of writes that a crash cut short
     config = folder.read_config()
