@@ -147,6 +147,7 @@ class _Session:
     def __init__(
         self,
         config: Config,
+        env: Any,
         folder: RunFolder | None,
         *,
         resumed: tuple[Sb3Checkpoint, Any] | None,
@@ -160,8 +161,8 @@ class _Session:
         use_threads(config)
         self.checkpoint_at = frozenset(checkpoint_at)
         self.config, self.folder = config, folder
-        self.env = make_environment(config.env, config.env_options)
-        self.dt = control_period(self.env)
+        self.env = env  # made by the caller, which may need its control period first
+        self.dt = control_period(env)
         self.total = config.total_steps(self.dt)
         self.every = max(1, int(round(config.checkpoint_minutes * 60.0 / self.dt)))
         counters = resumed[0].counters if resumed else {}
@@ -370,7 +371,8 @@ def train_baseline(
         fixed = {k: str(v) for k, v in FIXED[config.algorithm].items()}
         table = f"{library(config.algorithm)}_fixed"  # sb3_fixed or sbx_fixed
         folder.write_config(config.to_toml(versions={**_versions(config.algorithm), table: fixed}))
-    return _Session(config, folder, resumed=None, **session).run()
+    env = make_environment(config.env, config.env_options)
+    return _Session(config, env, folder, resumed=None, **session).run()
 
 
 def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **session: Any):
@@ -398,14 +400,15 @@ def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **se
         return load_model(config.algorithm, checkpoint, path)  # a damaged one: the one before
 
     path, checkpoint, model = store.load_newest(use)
+    env = make_environment(config.env, config.env_options)
     if new_budget:  # before the session rolls the logs back to the checkpoint
-        probe = make_environment(config.env, config.env_options)
+        total = config.total_steps(control_period(env))
         try:
-            total = config.total_steps(control_period(probe))
-        finally:
-            probe.close()
-        check_new_budget(folder.path, int(checkpoint.counters["steps"]), total)
-    run = _Session(config, folder, resumed=(checkpoint, model), **session)
+            check_new_budget(folder.path, int(checkpoint.counters["steps"]), total)
+        except ConfigError:
+            env.close()
+            raise
+    run = _Session(config, env, folder, resumed=(checkpoint, model), **session)
     if new_budget:
         text = folder.config_path.read_text(encoding="utf-8")
         recorded = parse_toml(text, source=str(folder.config_path)).get("versions")
