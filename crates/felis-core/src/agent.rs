@@ -16,6 +16,10 @@ use std::time::{Duration, Instant};
 /// clock; `None` is the way to ask for no limit.
 pub const MAX_TIME_BUDGET: f64 = 1e9;
 
+/// How long `learn` runs between two calls of its poll: short enough that a Ctrl-C is seen at
+/// once by a person, long enough (thousands of replays) that polling costs nothing measurable.
+pub const POLL_INTERVAL: Duration = Duration::from_millis(50);
+
 /// The deadline `seconds` after `now`, for `learn`.
 pub fn deadline_after(now: Instant, seconds: f64) -> Result<Instant> {
     let refuse = || {
@@ -66,22 +70,6 @@ pub struct Agent {
     /// Learning diverged: the agent refuses to go on or to be saved (never checkpointed, as a
     /// diverged agent is never written).
     pub(crate) diverged: bool,
-}
-
-fn check_vector(name: &str, v: &[f64], len: usize) -> Result<()> {
-    if v.len() != len {
-        return Err(Error::Input(format!(
-            "{name} has {} values but the agent was made for {len}",
-            v.len()
-        )));
-    }
-    if let Some(k) = v.iter().position(|x| !x.is_finite()) {
-        return Err(Error::Input(format!(
-            "{name}[{k}] is {}: states and rewards must be finite numbers",
-            v[k]
-        )));
-    }
-    Ok(())
 }
 
 impl Agent {
@@ -189,6 +177,10 @@ impl Agent {
         }
         out
     }
+    /// The one input check, with the learner's precision.
+    fn check_values(&self, what: &str, v: &[f64], len: usize) -> Result<()> {
+        crate::input::check(what, v, len, self.learner.precision())
+    }
     fn check_rows(&self, states: &[f64]) -> Result<()> {
         if !states.len().is_multiple_of(self.obs_dim) {
             return Err(Error::Input(format!(
@@ -197,7 +189,7 @@ impl Agent {
                 self.obs_dim
             )));
         }
-        check_vector("states", states, states.len())
+        self.check_values("states", states, states.len())
     }
     /// Learned parameters (actor and critic).
     pub fn n_parameters(&self) -> usize {
@@ -214,7 +206,7 @@ impl Agent {
 
     /// V(state; v) of the critic.
     pub fn value(&self, state: &[f64]) -> Result<f64> {
-        check_vector("state", state, self.obs_dim)?;
+        self.check_values("state", state, self.obs_dim)?;
         // Replaying QAC's critic is Q(s, a): it has no value of a state alone.
         self.learner.value(self.simd, state).ok_or_else(|| {
             Error::Usage(format!(
@@ -228,9 +220,16 @@ impl Agent {
     /// records it for the `observe` that must follow; otherwise returns mu(s) and records nothing.
     pub fn act(&mut self, state: &[f64], explore: bool) -> Result<Vec<f64>> {
         self.check_not_diverged()?;
-        check_vector("state", state, self.obs_dim)?;
+        self.check_values("state", state, self.obs_dim)?;
         let mu = self.learner.mean_action(self.simd, state).to_vec();
         if mu.iter().any(|m| !m.is_finite()) {
+            // Sound parameters and no mean action: the state is past the networks' arithmetic.
+            if self.learner.is_finite(self.simd) {
+                return Err(Error::Input(format!(
+                    "the policy's mean action for this state is not finite although its parameters are: the state is too large for the networks' arithmetic (largest |value| {:e}); scale the states down",
+                    state.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+                )));
+            }
             return Err(self.mark_diverged());
         }
         if !explore {
@@ -278,8 +277,8 @@ impl Agent {
                     .into(),
             ));
         }
-        check_vector("reward", &[reward], 1)?;
-        check_vector("next_state", next_state, self.obs_dim)?;
+        self.check_values("reward", &[reward], 1)?;
+        self.check_values("next_state", next_state, self.obs_dim)?;
         if terminal && truncated {
             return Err(Error::Input(
                 "terminal and truncated are both true, but a transition ends its trial one way: terminal=True if the next state is terminal (its value is 0), else truncated=True if the trial was cut (a time limit)".into(),
@@ -324,14 +323,66 @@ impl Agent {
         max_replays: Option<u64>,
         deadline: Option<Instant>,
     ) -> Result<ReplayStats> {
+        self.learn_polling(max_replays, deadline, || Ok(()))
+    }
+
+    /// [`learn`](Self::learn) in slices of at most [`POLL_INTERVAL`], calling `poll` between
+    /// them (the bindings check for Ctrl-C there, since `learn` runs without the GIL). An error
+    /// of `poll` ends learning; the replays done stay done. The replays are the same however
+    /// they are sliced: a learner carries nothing from one `learn` call to the next but its
+    /// state, so the simulated clock stays bit for bit.
+    pub fn learn_polling(
+        &mut self,
+        max_replays: Option<u64>,
+        deadline: Option<Instant>,
+        poll: impl FnMut() -> Result<()>,
+    ) -> Result<ReplayStats> {
+        self.learn_in_slices(max_replays, deadline, POLL_INTERVAL, poll)
+    }
+
+    fn learn_in_slices(
+        &mut self,
+        max_replays: Option<u64>,
+        deadline: Option<Instant>,
+        slice: Duration,
+        mut poll: impl FnMut() -> Result<()>,
+    ) -> Result<ReplayStats> {
         self.check_not_diverged()?;
         let n = max_replays.unwrap_or_else(|| self.replays_due());
-        let stats = self
-            .learner
-            .learn(self.simd, n, deadline, &mut self.replay_rng);
-        // Nothing to check where nothing was replayed (no database, or an empty one).
-        if self.learner.database_len() > 0 {
-            self.check_finite()?;
+        let mut stats = ReplayStats::default();
+        while stats.replays < n {
+            let now = Instant::now();
+            if deadline.is_some_and(|d| now >= d) {
+                break;
+            }
+            let slice_end = now + slice;
+            let until = deadline.map_or(slice_end, |d| d.min(slice_end));
+            let left = n - stats.replays;
+            let learned = self.learner.learn(
+                self.simd,
+                left,
+                Some(until),
+                &mut self.replay_rng,
+                &mut stats,
+            );
+            let returned = Instant::now();
+            // A refused update leaves the learner sound: report it, keep the agent usable.
+            match learned {
+                Err(Error::Diverged(why)) if self.learner.is_finite(self.simd) => {
+                    return Err(Error::Diverged(why))
+                }
+                other => other?,
+            }
+            // Nothing to check where nothing was replayed (no database, or an empty one).
+            if self.learner.database_len() > 0 {
+                self.check_finite()?;
+            }
+            // Fewer replays than asked before the slice's end: the learner has no more to do now.
+            let done = left - (n - stats.replays);
+            if done < left && returned < until {
+                break;
+            }
+            poll()?;
         }
         Ok(stats)
     }
@@ -348,16 +399,18 @@ impl Agent {
 
     fn mark_diverged(&mut self) -> Error {
         self.diverged = true;
-        Error::Diverged(
-            "learning diverged: the parameters or the sums of temporal differences are no longer finite; lower beta_theta / beta_v or scale the rewards down, and restart from a checkpoint".into(),
-        )
+        Error::Diverged(format!(
+            "learning diverged: the parameters or the sums of temporal differences are no longer finite; lower {} or scale the rewards down, and restart from a checkpoint",
+            self.learner.step_sizes()
+        ))
     }
 
     fn check_not_diverged(&self) -> Result<()> {
         if self.diverged {
-            return Err(Error::Diverged(
-                "this agent's learning diverged (its parameters are no longer finite): it cannot go on or be saved; restart from a checkpoint with lower beta_theta / beta_v or smaller rewards".into(),
-            ));
+            return Err(Error::Diverged(format!(
+                "this agent's learning diverged (its parameters are no longer finite): it cannot go on or be saved; restart from a checkpoint with lower {} or smaller rewards",
+                self.learner.step_sizes()
+            )));
         }
         Ok(())
     }
@@ -608,5 +661,78 @@ mod tests {
                 other => assert!(name == "bac" && other.is_ok(), "{name}: {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn learning_in_slices_is_bit_for_bit_learning_at_once_and_a_poll_can_end_it() {
+        for algorithm in Algorithm::all() {
+            let mut a = agent(algorithm.name());
+            if algorithm.name() == "sac" {
+                let mut s = a.settings().clone();
+                s.set("learning_starts", 10.0).unwrap();
+                s.set("batch_size", 8.0).unwrap();
+                a = Agent::new(s, 3, 2, 5, Simd::detect()).unwrap();
+            }
+            run(&mut a, 30, |t| (t == 17, false));
+            let mut b = a.clone();
+            let whole = a.learn(Some(400), None).unwrap();
+            let mut polls = 0;
+            let sliced = b
+                .learn_in_slices(Some(400), None, Duration::from_micros(30), || {
+                    polls += 1;
+                    Ok(())
+                })
+                .unwrap();
+            assert_eq!(whole, sliced, "{algorithm}");
+            assert_eq!(a.to_bytes().unwrap(), b.to_bytes().unwrap(), "{algorithm}");
+            if whole.replays > 0 {
+                assert!(polls > 1, "{algorithm}: {polls} polls");
+                // A poll's error (a Ctrl-C) ends learning there; what was learned stays learned.
+                let stop = Error::Usage("interrupted".into());
+                let r =
+                    b.learn_in_slices(Some(1_000_000_000), None, Duration::from_micros(30), || {
+                        Err(stop.clone())
+                    });
+                assert_eq!(r.unwrap_err(), stop);
+                assert!(!b.diverged() && b.to_bytes().is_ok(), "{algorithm}");
+            }
+        }
+    }
+
+    #[test]
+    fn values_past_the_learners_precision_are_refused_and_change_nothing() {
+        let mut a = agent("sac");
+        run(&mut a, 5, |_| (false, false));
+        let before = a.to_bytes().unwrap();
+        let huge = [0.0, 1e39, 0.0];
+        for err in [
+            a.act(&huge, false).unwrap_err(),
+            a.act(&[3.4e38, 0.0, 0.0], true).unwrap_err(),
+        ] {
+            assert!(
+                matches!(&err, Error::Input(m) if m.contains("f32")),
+                "{err}"
+            );
+        }
+        a.act(&[0.0; 3], true).unwrap();
+        let err = a.observe(1e39, &[0.0; 3], false, false).unwrap_err();
+        assert!(
+            matches!(&err, Error::Input(m) if m.contains("reward")),
+            "{err}"
+        );
+        let err = a.observe(0.0, &huge, false, false).unwrap_err();
+        assert!(
+            matches!(&err, Error::Input(m) if m.contains("next_state")),
+            "{err}"
+        );
+        a.observe(0.0, &[0.0; 3], false, false).unwrap();
+        assert!(!a.diverged());
+        // The paper's learners compute in f64: the same state gives a finite action.
+        let mut b = agent("replaying-bac");
+        assert!(b.act(&huge, false).unwrap().iter().all(|x| x.is_finite()));
+        let mut c = Agent::from_bytes(&before, a.simd()).unwrap();
+        c.act(&[0.0; 3], true).unwrap();
+        c.observe(0.0, &[0.0; 3], false, false).unwrap();
+        assert_eq!(c.to_bytes().unwrap(), a.to_bytes().unwrap());
     }
 }

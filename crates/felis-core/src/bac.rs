@@ -175,8 +175,15 @@ impl Learner for Bac {
     fn replays_due(&self, _steps: u64) -> u64 {
         0
     }
-    fn learn(&mut self, _: Simd, _: u64, _: Option<Instant>, _: &mut Rng) -> ReplayStats {
-        ReplayStats::default()
+    fn learn(
+        &mut self,
+        _: Simd,
+        _: u64,
+        _: Option<Instant>,
+        _: &mut Rng,
+        _: &mut ReplayStats,
+    ) -> Result<()> {
+        Ok(())
     }
     fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)> {
         Some((&self.actor.mlp, &self.actor.policy))

@@ -5,6 +5,7 @@
 use crate::codec::{Reader, Writer};
 use crate::database::End;
 use crate::error::{Error, Result};
+use crate::input::Precision;
 use crate::kernels::Simd;
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
@@ -45,14 +46,26 @@ pub trait Learner: std::fmt::Debug + Send + Sync {
     fn cut_trial(&mut self);
     /// Replays (or updates) due after `steps` transitions, by default (0: it learns in observe).
     fn replays_due(&self, steps: u64) -> u64;
-    /// Up to `n` replays, stopping at `deadline`.
+    /// Up to `n` replays, stopping at `deadline`, their totals added to `stats` (so that a
+    /// `learn` in slices sums them in the same order as one call). An error is an update the
+    /// learner refused to apply (it would have made its parameters non-finite): the learner is
+    /// sound, and can act, learn on and be saved.
     fn learn(
         &mut self,
         simd: Simd,
         n: u64,
         deadline: Option<Instant>,
         rng: &mut Rng,
-    ) -> ReplayStats;
+        stats: &mut ReplayStats,
+    ) -> Result<()>;
+    /// The largest magnitude of a state or reward the learner's arithmetic holds.
+    fn precision(&self) -> Precision {
+        crate::input::F64
+    }
+    /// The settings that set the size of its steps, for the advice when learning diverges.
+    fn step_sizes(&self) -> &'static str {
+        "beta_theta / beta_v"
+    }
     /// The arctan-perceptron actor and its Gaussian, for the learners that have them.
     fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)>;
     /// V(state; v), for the learners whose critic is of the state alone.

@@ -19,6 +19,7 @@ pub mod checkpoint;
 pub mod codec;
 pub mod database;
 pub mod error;
+pub mod input;
 pub mod kernels;
 pub mod learner;
 pub mod memory;

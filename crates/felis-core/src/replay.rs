@@ -836,10 +836,10 @@ impl<E: Estimator> Learner for Replaying<E> {
         n: u64,
         deadline: Option<Instant>,
         rng: &mut Rng,
-    ) -> ReplayStats {
-        let mut stats = ReplayStats::default();
+        stats: &mut ReplayStats,
+    ) -> Result<()> {
         if self.engine.db.is_empty() {
-            return stats;
+            return Ok(());
         }
         let (actor, policy) = (&mut self.actor.mlp, &self.actor.policy);
         for _ in 0..n {
@@ -848,10 +848,10 @@ impl<E: Estimator> Learner for Replaying<E> {
             }
             let (e, s) = (&mut self.estimator, &self.settings);
             self.engine
-                .replay_once(simd, actor, policy, e, s, self.replays, rng, &mut stats);
+                .replay_once(simd, actor, policy, e, s, self.replays, rng, stats);
             self.replays += 1;
         }
-        stats
+        Ok(())
     }
     fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)> {
         Some((&self.actor.mlp, &self.actor.policy))
@@ -1405,7 +1405,15 @@ mod tests {
     /// What one replay from `l` (with the replay stream `rng`) changes in each parameter.
     fn one_replay_change<E: Estimator>(l: &Replaying<E>, rng: &Rng) -> Vec<f64> {
         let mut after = l.clone();
-        after.learn(Simd::detect(), 1, None, &mut rng.clone());
+        after
+            .learn(
+                Simd::detect(),
+                1,
+                None,
+                &mut rng.clone(),
+                &mut ReplayStats::default(),
+            )
+            .unwrap();
         let (p, q) = (parameters(l), parameters(&after));
         q.iter().zip(&p).map(|(q, p)| q - p).collect()
     }
@@ -1430,7 +1438,14 @@ mod tests {
         let (h, n) = (250.0, 750u64);
         let mut warm = filled::<E>(algorithm, &[]);
         let mut rng = Rng::new(3, 3);
-        warm.learn(Simd::detect(), 20, None, &mut rng); // a critic that is not 0
+        warm.learn(
+            Simd::detect(),
+            20,
+            None,
+            &mut rng,
+            &mut ReplayStats::default(),
+        )
+        .unwrap(); // a critic that is not 0
         let constant = one_replay_change(&warm, &rng);
         let mut decaying = warm.clone();
         decaying.settings.step_halflife = h;
@@ -1464,8 +1479,22 @@ mod tests {
     fn the_replays_done_count_every_replay_and_travel_in_the_record() {
         let mut l = filled::<ReplayingBac>("replaying-bac", &[("step_halflife", 30.0)]);
         let mut rng = Rng::new(4, 4);
-        l.learn(Simd::detect(), 7, None, &mut rng);
-        l.learn(Simd::detect(), 5, None, &mut rng);
+        l.learn(
+            Simd::detect(),
+            7,
+            None,
+            &mut rng,
+            &mut ReplayStats::default(),
+        )
+        .unwrap();
+        l.learn(
+            Simd::detect(),
+            5,
+            None,
+            &mut rng,
+            &mut ReplayStats::default(),
+        )
+        .unwrap();
         assert_eq!(l.replays, 12);
         let mut w = Writer::new();
         l.write(&mut w);
@@ -1628,7 +1657,14 @@ mod tests {
             .is_none());
         let mut rng = Rng::new(5, 5);
         let before = target_of(&l);
-        l.learn(Simd::detect(), 30, None, &mut rng);
+        l.learn(
+            Simd::detect(),
+            30,
+            None,
+            &mut rng,
+            &mut ReplayStats::default(),
+        )
+        .unwrap();
         assert_eq!(
             target_of(&l),
             before,
@@ -1681,7 +1717,14 @@ mod tests {
     fn a_replay_that_skips_the_actor_still_steps_the_critic() {
         let mut l = filled::<ReplayingBac>("replaying-bac", &[("actor_replay_share", 0.5)]);
         let mut rng = Rng::new(2, 2);
-        l.learn(Simd::detect(), 10, None, &mut rng); // a critic that is not 0
+        l.learn(
+            Simd::detect(),
+            10,
+            None,
+            &mut rng,
+            &mut ReplayStats::default(),
+        )
+        .unwrap(); // a critic that is not 0
         let mut paper = l.clone();
         paper.settings.actor_share = 1.0;
         let n_actor = l.actor.mlp.params.len();
@@ -1714,14 +1757,38 @@ mod tests {
             let changes = [("actor_replay_share", share), ("step_halflife", halflife)];
             let mut plain = filled::<ReplayingBac>("replaying-bac", &changes);
             let mut rng = Rng::new(2, 2);
-            plain.learn(Simd::detect(), 10, None, &mut rng);
+            plain
+                .learn(
+                    Simd::detect(),
+                    10,
+                    None,
+                    &mut rng,
+                    &mut ReplayStats::default(),
+                )
+                .unwrap();
             plain.replays = n;
             let mut decaying = plain.clone();
             decaying.settings.weight_decay = lw;
             let (before, s) = (parameters(&plain), plain.settings);
             let keep = 1.0 - lw * s.step_factor(n);
-            plain.learn(Simd::detect(), 1, None, &mut rng.clone());
-            decaying.learn(Simd::detect(), 1, None, &mut rng.clone());
+            plain
+                .learn(
+                    Simd::detect(),
+                    1,
+                    None,
+                    &mut rng.clone(),
+                    &mut ReplayStats::default(),
+                )
+                .unwrap();
+            decaying
+                .learn(
+                    Simd::detect(),
+                    1,
+                    None,
+                    &mut rng.clone(),
+                    &mut ReplayStats::default(),
+                )
+                .unwrap();
             let (p, d) = (parameters(&plain), parameters(&decaying));
             let n_actor = plain.actor.mlp.params.len();
             let actor_keep = if s.steps_actor(n) { keep } else { 1.0 };
@@ -1745,8 +1812,23 @@ mod tests {
         let mut plain = late.clone();
         plain.settings.weight_decay = 0.0;
         let mut rng = Rng::new(3, 3);
-        late.learn(Simd::detect(), 10, None, &mut rng.clone());
-        plain.learn(Simd::detect(), 10, None, &mut rng);
+        late.learn(
+            Simd::detect(),
+            10,
+            None,
+            &mut rng.clone(),
+            &mut ReplayStats::default(),
+        )
+        .unwrap();
+        plain
+            .learn(
+                Simd::detect(),
+                10,
+                None,
+                &mut rng,
+                &mut ReplayStats::default(),
+            )
+            .unwrap();
         assert_eq!(
             parameters(&late),
             parameters(&plain),
@@ -1754,11 +1836,41 @@ mod tests {
         );
         let (s, n_actor) = (late.settings, late.actor.mlp.params.len());
         assert_eq!((s.weight_decay_at(10), s.weight_decay_at(11)), (0.0, lw));
-        late.learn(Simd::detect(), 1, None, &mut rng.clone());
-        plain.learn(Simd::detect(), 1, None, &mut rng.clone());
+        late.learn(
+            Simd::detect(),
+            1,
+            None,
+            &mut rng.clone(),
+            &mut ReplayStats::default(),
+        )
+        .unwrap();
+        plain
+            .learn(
+                Simd::detect(),
+                1,
+                None,
+                &mut rng.clone(),
+                &mut ReplayStats::default(),
+            )
+            .unwrap();
         assert_eq!(parameters(&late), parameters(&plain), "replay 10 undecayed");
-        late.learn(Simd::detect(), 1, None, &mut rng.clone());
-        plain.learn(Simd::detect(), 1, None, &mut rng.clone());
+        late.learn(
+            Simd::detect(),
+            1,
+            None,
+            &mut rng.clone(),
+            &mut ReplayStats::default(),
+        )
+        .unwrap();
+        plain
+            .learn(
+                Simd::detect(),
+                1,
+                None,
+                &mut rng.clone(),
+                &mut ReplayStats::default(),
+            )
+            .unwrap();
         let (p, d) = (parameters(&plain), parameters(&late));
         assert!(
             p.iter().zip(&d).all(|(p, d)| *d == p * (1.0 - lw)),
@@ -1770,8 +1882,22 @@ mod tests {
         let plain = filled::<ReplayingBac>("replaying-bac", &[]);
         let decaying = filled::<ReplayingBac>("replaying-bac", &[("weight_decay", 1e-2)]);
         let (mut a, mut b) = (plain, decaying);
-        a.learn(Simd::detect(), 500, None, &mut Rng::new(4, 4));
-        b.learn(Simd::detect(), 500, None, &mut Rng::new(4, 4));
+        a.learn(
+            Simd::detect(),
+            500,
+            None,
+            &mut Rng::new(4, 4),
+            &mut ReplayStats::default(),
+        )
+        .unwrap();
+        b.learn(
+            Simd::detect(),
+            500,
+            None,
+            &mut Rng::new(4, 4),
+            &mut ReplayStats::default(),
+        )
+        .unwrap();
         assert!(
             norm(&b) < 0.9 * norm(&a),
             "{} against {}",
@@ -1806,7 +1932,14 @@ mod tests {
         };
         let learned = |changes: &[(&str, f64)]| {
             let mut l = filled::<ReplayingBac>("replaying-bac", changes);
-            l.learn(Simd::detect(), 300, None, &mut Rng::new(3, 3));
+            l.learn(
+                Simd::detect(),
+                300,
+                None,
+                &mut Rng::new(3, 3),
+                &mut ReplayStats::default(),
+            )
+            .unwrap();
             l
         };
         // Within the default bound (30) these means never leave it: not a bit changes.

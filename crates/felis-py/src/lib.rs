@@ -331,8 +331,20 @@ impl PyAgent {
             })
             .transpose()?;
         let inner = &mut self.inner;
-        let stats = py.detach(|| inner.learn(max, deadline)).map_err(to_py)?;
-        stats_dict(py, &stats)
+        // Without the GIL, Ctrl-C is only seen where learn looks for it between its slices.
+        let mut signal: Option<PyErr> = None;
+        let learned = py.detach(|| {
+            inner.learn_polling(max, deadline, || {
+                Python::attach(|py| py.check_signals()).map_err(|e| {
+                    signal = Some(e);
+                    Error::Usage("interrupted by a signal".into())
+                })
+            })
+        });
+        if let Some(e) = signal {
+            return Err(e);
+        }
+        stats_dict(py, &learned.map_err(to_py)?)
     }
 
     fn value(&self, state: &Bound<'_, PyAny>) -> PyResult<f64> {

@@ -5,6 +5,7 @@
 use super::{Sac, SacSettings};
 use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
+use crate::input::{self, Precision};
 use crate::kernels::Simd;
 use crate::learner::{Build, Learner, Transition};
 use crate::network::Mlp;
@@ -82,15 +83,17 @@ impl Learner for SacLearner {
             0
         }
     }
-    /// Up to `n` gradient updates, stopping at `deadline`; `replays` counts them.
+    /// Up to `n` gradient updates, stopping at `deadline`; `replays` counts them. An update
+    /// whose step was refused ends the call with its error (the parameters stay finite); one
+    /// that left them non-finite all the same marks the learner diverged.
     fn learn(
         &mut self,
         _simd: Simd,
         n: u64,
         deadline: Option<Instant>,
         _rng: &mut Rng,
-    ) -> ReplayStats {
-        let mut stats = ReplayStats::default();
+        stats: &mut ReplayStats,
+    ) -> Result<()> {
         for _ in 0..n {
             if self.diverged
                 || !self.sac.can_update()
@@ -100,10 +103,17 @@ impl Learner for SacLearner {
             }
             match self.sac.update() {
                 Ok(_) => stats.replays += 1,
+                Err(e) if self.sac.is_finite() => return Err(e),
                 Err(_) => self.diverged = true,
             }
         }
-        stats
+        Ok(())
+    }
+    fn precision(&self) -> Precision {
+        input::F32
+    }
+    fn step_sizes(&self) -> &'static str {
+        "actor_lr / critic_lr or updates_per_step"
     }
     fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)> {
         None

@@ -19,6 +19,7 @@ use super::settings::SacSettings;
 use super::squashed;
 use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
+use crate::input;
 use crate::memory;
 use crate::rng::Rng;
 
@@ -240,26 +241,14 @@ fn normals(rng: &mut Rng, n: usize, out: &mut Vec<f32>) {
 }
 
 fn check_input(what: &str, v: &[f64], len: usize) -> Result<()> {
-    if v.len() != len {
-        return Err(Error::Input(format!(
-            "{what} has {} values, but this learner was made for {len}: pass a vector of length {len}",
-            v.len()
-        )));
-    }
-    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(Error::Input(format!(
-            "{what}[{i}] = {} is not finite: check the environment's output before passing it",
-            v[i]
-        )));
-    }
-    // The networks and the buffer are f32.
-    if let Some(i) = v.iter().position(|x| x.abs() > f32::MAX as f64) {
-        return Err(Error::Input(format!(
-            "{what}[{i}] = {} is beyond f32's range (the learner's precision): scale it down",
-            v[i]
-        )));
-    }
-    Ok(())
+    input::check(what, v, len, input::F32)
+}
+
+/// Whether Adam may step along `grad`: finite, and small enough that its square, Adam's second
+/// moment, stays finite in f32 (past that the step would be 0 for good).
+fn steppable(grad: &[f32]) -> bool {
+    let limit = input::F32.limit as f32;
+    grad.iter().all(|g| g.abs() <= limit) // false for NaN too
 }
 
 /// Refuses sizes the machine cannot hold before anything is allocated, so that they are an
@@ -422,8 +411,13 @@ impl Sac {
             squashed::mean_action(out, self.act_dim, &mut a);
         }
         if a.iter().any(|x| !x.is_finite()) {
+            if self.is_finite() {
+                return Err(Error::Input(
+                    "the SAC actor's output is not finite for this state although its parameters are: the state is too large for its f32 arithmetic; scale the states down".into(),
+                ));
+            }
             return Err(Error::Diverged(format!(
-                "the SAC actor's output is not finite for this state (after {} updates): scale the states down, or resume from an earlier checkpoint",
+                "the SAC actor's output is not finite for this state (after {} updates): its parameters are not finite; resume from an earlier checkpoint",
                 self.updates
             )));
         }
@@ -447,11 +441,7 @@ impl Sac {
         check_input("state", state, self.obs_dim)?;
         check_input("action", action, self.act_dim)?;
         check_input("next_state", next_state, self.obs_dim)?;
-        if !(reward.is_finite() && reward.abs() <= f32::MAX as f64) {
-            return Err(Error::Input(format!(
-                "reward = {reward} is not a finite f32 (the learner's precision): check the environment's reward before passing it"
-            )));
-        }
+        check_input("reward", &[reward], 1)?;
         let bound = self.settings.action_bound;
         // [ours] A little slack for actions that went through another float type on the way.
         if let Some(i) = action.iter().position(|a| a.abs() > bound * (1.0 + 1e-6)) {
@@ -497,6 +487,9 @@ impl Sac {
             .sample(&mut self.update_rng, batch, &mut self.work.mb);
         mark(Phase::Sample);
         // Alg. 1: theta_i <- theta_i - lambda_Q grad J_Q(theta_i), i in {1, 2}.
+        // The critics' running statistics move in their training pass: kept to undo it, should
+        // the step be refused (a few hundred values; empty without batch normalisation).
+        let theta_stats = self.theta_stats.clone();
         let (critic_loss, mean_q) = if self.settings.batch_norm {
             // CrossQ Alg. 1: a' ~ pi(.|s'), then Q_i on [(s, a); (s', a')] in one pass.
             self.next_actions();
@@ -510,6 +503,11 @@ impl Sac {
         mark(Phase::CriticForward);
         self.critic_backward();
         mark(Phase::CriticBackward);
+        // [ours] A step along a gradient that is not finite would end the learner: not taken.
+        if !critic_loss.is_finite() || !self.work.q_grad.iter().all(|g| steppable(g)) {
+            self.theta_stats = theta_stats;
+            return Err(self.refused("the critics' loss or gradient"));
+        }
         for i in 0..2 {
             self.adam_theta[i].step(
                 &mut self.theta[i],
@@ -521,15 +519,22 @@ impl Sac {
         let (mut actor_loss, mut entropy) = (None, None);
         if (self.updates + 1).is_multiple_of(self.settings.actor_every as u64) {
             // Alg. 1: phi <- phi - lambda_pi grad J_pi(phi).
+            let phi_stats = self.phi_stats.clone();
             let (loss, mean_log_pi) = self.actor_forward(alpha);
             mark(Phase::ActorForward);
             self.actor_backward(alpha);
             mark(Phase::ActorBackward);
-            self.adam_phi
-                .step(&mut self.phi, &self.work.pi_grad, self.settings.actor_lr);
             // Alg. 1: alpha <- alpha - lambda grad J(alpha), J(alpha) = E[-alpha (log pi + H_bar)]
             // (Sec. 5, automating entropy adjustment); [ours, as SB3] on log alpha, so alpha > 0.
             let grad = -(mean_log_pi + self.target_entropy);
+            if !loss.is_finite() || !steppable(&self.work.pi_grad) || !steppable(&[grad]) {
+                self.phi_stats = phi_stats;
+                return Err(
+                    self.refused("the actor's loss or gradient (the critics' step was taken)")
+                );
+            }
+            self.adam_phi
+                .step(&mut self.phi, &self.work.pi_grad, self.settings.actor_lr);
             let log_alpha = std::slice::from_mut(&mut self.log_alpha);
             self.adam_alpha
                 .step(log_alpha, &[grad], self.settings.alpha_lr);
@@ -730,6 +735,15 @@ impl Sac {
         let grad = Some(&mut w.pi_grad[..]);
         self.actor
             .backward(&self.phi, &mut w.pi_tape, &w.d_out, grad, None);
+    }
+
+    /// The error of a step not taken: the parameters stay finite, the learner usable.
+    fn refused(&self, what: &str) -> Error {
+        Error::Diverged(format!(
+            "SAC's update {}: {what} is not finite or past f32's range (|x| > {:e}), so that step was not taken and the agent can still act, learn and be saved; lower critic_lr / actor_lr or updates_per_step, or scale the states and rewards down",
+            self.updates + 1,
+            input::F32.limit
+        ))
     }
 
     fn check_finite(&self, critic_loss: f64, actor_loss: Option<f64>) -> Result<()> {
@@ -1507,5 +1521,28 @@ mod tests {
         let mu_bias = sac.phi.len() - 4; // the output layer's biases are [mu (2) | log std (2)]
         sac.phi[mu_bias] = f32::NAN;
         assert!(matches!(sac.act(&[1.0; 3], false), Err(Error::Diverged(_))));
+    }
+
+    #[test]
+    fn a_step_that_would_leave_the_parameters_non_finite_is_not_taken() {
+        for settings in [tiny(), crossq_tiny()] {
+            let mut sac = run(Sac::new(3, 2, settings, 0).unwrap(), 12, 0);
+            // A finite critic weight so large that the critics' outputs overflow f32.
+            sac.theta[0][0] = 3e38;
+            let before = sac.clone();
+            match sac.update() {
+                Err(Error::Diverged(m)) => assert!(m.contains("not taken"), "{m}"),
+                other => panic!("{other:?}"),
+            }
+            assert!(sac.is_finite());
+            // Nothing learned moved (parameters, moments, statistics, counters): only the
+            // generators, which drew the refused minibatch.
+            let mut same = sac.clone();
+            same.update_rng = before.update_rng.clone();
+            same.dropout_rng = before.dropout_rng.clone();
+            assert!(bytes(&same) == bytes(&before));
+            assert_eq!(sac.updates(), before.updates());
+            assert!(sac.act(&[0.5; 3], false).is_ok());
+        }
     }
 }
