@@ -93,6 +93,19 @@ impl Agent {
         seed: u64,
         simd: Simd,
     ) -> Result<Self> {
+        Self::build(settings, obs_dim, act_dim, seed, simd, None)
+    }
+
+    /// [`new`](Self::new); decoding a checkpoint, `stored_bytes` are the bytes left in it,
+    /// which must hold the learner's parameters ([`Build::stored_bytes`]).
+    pub(crate) fn build(
+        settings: Settings,
+        obs_dim: usize,
+        act_dim: usize,
+        seed: u64,
+        simd: Simd,
+        stored_bytes: Option<usize>,
+    ) -> Result<Self> {
         settings.validate()?;
         if obs_dim == 0 || act_dim == 0 {
             return Err(Error::Setting(format!(
@@ -105,6 +118,7 @@ impl Agent {
             act_dim,
             settings: &settings,
             init: &mut init,
+            stored_bytes,
         })?;
         Ok(Agent {
             settings,

@@ -55,15 +55,12 @@ fn encode_with_settings(agent: &Agent, settings: &[(&str, f64)]) -> Result<Vec<u
 }
 
 fn corrupt(e: Error) -> Error {
-    Error::Checkpoint(format!("corrupt felis checkpoint: {e}"))
+    crate::codec::corrupt(&e.to_string())
 }
 
 /// The settings of `algorithm` as the checkpoint names them.
 fn read_settings(r: &mut Reader, algorithm: Algorithm) -> Result<Settings> {
-    let n = r.usize()?;
-    if n > MAX_SETTINGS {
-        return Err(corrupt(Error::Setting(format!("{n} settings"))));
-    }
+    let n = r.size(MAX_SETTINGS, "the number of settings")?;
     let mut s = Settings::paper(algorithm);
     let mut seen: Vec<String> = Vec::with_capacity(n);
     for _ in 0..n {
@@ -87,9 +84,12 @@ pub fn decode(bytes: &[u8], simd: Simd) -> Result<Agent> {
     let algorithm = Algorithm::parse(&r.str()?).map_err(corrupt)?;
     let (obs_dim, act_dim, seed) = (r.usize()?, r.usize()?, r.u64()?);
     let settings = read_settings(&mut r, algorithm)?;
-    // Sizes the memory cannot hold stay a memory error: the file may be sound.
-    let mut agent = Agent::new(settings, obs_dim, act_dim, seed, simd).map_err(|e| match e {
-        Error::Memory(_) => e,
+    // Sizes the memory cannot hold stay a memory error: the file may be sound (but not sizes
+    // of more parameters than it holds).
+    let stored = Some(r.remaining());
+    let built = Agent::build(settings, obs_dim, act_dim, seed, simd, stored);
+    let mut agent = built.map_err(|e| match e {
+        Error::Memory(_) | Error::Checkpoint(_) => e,
         other => corrupt(other),
     })?;
     agent.steps = r.u64()?;

@@ -97,7 +97,8 @@ pub struct Reader<'a> {
     version: u32,
 }
 
-fn corrupt(what: &str) -> Error {
+/// The error of a checkpoint whose bytes are damaged; `what` says where.
+pub fn corrupt(what: &str) -> Error {
     Error::Checkpoint(format!(
         "corrupt felis checkpoint ({what}); it cannot be loaded: use an earlier checkpoint"
     ))
@@ -142,6 +143,11 @@ impl<'a> Reader<'a> {
         Ok(r)
     }
 
+    /// The bytes not read yet (the checksum not counted).
+    pub fn remaining(&self) -> usize {
+        self.bytes.len() - self.pos
+    }
+
     /// The format the record was written in.
     pub fn version(&self) -> u32 {
         self.version
@@ -162,6 +168,15 @@ impl<'a> Reader<'a> {
     }
     pub fn usize(&mut self) -> Result<usize> {
         usize::try_from(self.u64()?).map_err(|_| corrupt("a size does not fit"))
+    }
+    /// A size of at most `max` (`what` names it): a larger one is damage, refused before
+    /// anything is sized by it.
+    pub fn size(&mut self, max: usize, what: &str) -> Result<usize> {
+        let n = self.u64()?;
+        match usize::try_from(n) {
+            Ok(n) if n <= max => Ok(n),
+            _ => Err(corrupt(&format!("{what} is {n}, more than {max}"))),
+        }
     }
     pub fn f64(&mut self) -> Result<f64> {
         Ok(f64::from_le_bytes(self.take(8)?.try_into().unwrap()))

@@ -2,7 +2,7 @@
 //! share. A learner owns its policy and everything it adjusts; the agent owns the run around it
 //! (counters, random streams, the action in flight), so a new learner is one module and one
 //! row of [`crate::algorithms::REGISTRY`].
-use crate::codec::{Reader, Writer};
+use crate::codec::{corrupt, Reader, Writer};
 use crate::database::End;
 use crate::error::{Error, Result};
 use crate::kernels::Simd;
@@ -20,6 +20,10 @@ pub struct Build<'a> {
     pub act_dim: usize,
     pub settings: &'a Settings,
     pub init: &'a mut Rng,
+    /// Decoding a checkpoint: the bytes of it left to read, which must hold the learner's
+    /// parameters; a size in its header that asks for more is damage, refused before anything
+    /// is allocated for it ([`check_stored`]).
+    pub stored_bytes: Option<usize>,
 }
 
 /// One completed transition (s_t, a_t, r_t, s_{t+1}) with ln pi(a_t; s_t, theta_t) at drawing.
@@ -129,6 +133,7 @@ pub fn check_network_sizes(b: &Build, critic_inputs: usize, critic_hidden: usize
         (ci + 1.0) * hc + (hc + 1.0)
     };
     let parameters = (o + 1.0) * ha + a * (ha + 1.0) + critic;
+    check_stored(b, parameters, 8.0)?;
     if parameters > 1e9 {
         return Err(Error::Setting(format!(
             "networks of {parameters:.3e} parameters for obs_dim {}, act_dim {}, actor_hidden {ha}, critic_hidden {hc}: more than 1e9; use smaller sizes",
@@ -136,4 +141,16 @@ pub fn check_network_sizes(b: &Build, critic_inputs: usize, critic_hidden: usize
         )));
     }
     Ok(())
+}
+
+/// Refuses to build, for a checkpoint of `b.stored_bytes` bytes, a learner of `parameters`
+/// parameters stored in `bytes_each` bytes each that it cannot hold: its header was edited.
+pub fn check_stored(b: &Build, parameters: f64, bytes_each: f64) -> Result<()> {
+    match b.stored_bytes {
+        Some(bytes) if parameters * bytes_each > bytes as f64 => Err(corrupt(&format!(
+            "its header's sizes (obs_dim {}, act_dim {}, the settings') give {parameters:.0} parameters, more than the {bytes} bytes left in it hold",
+            b.obs_dim, b.act_dim
+        ))),
+        _ => Ok(()),
+    }
 }

@@ -1366,6 +1366,7 @@ mod tests {
             act_dim: ACT,
             settings: &s,
             init: &mut init,
+            stored_bytes: None,
         })
         .unwrap();
         let mut rng = Rng::new(8, 1);

@@ -3,10 +3,10 @@
 //! other learners: `learn` runs up to `updates_per_step` updates (what the simulated clock asks),
 //! or as many as fit before the deadline (the real-time clock).
 use super::{Sac, SacSettings};
-use crate::codec::{Reader, Writer};
-use crate::error::{Error, Result};
+use crate::codec::{corrupt, Reader, Writer};
+use crate::error::Result;
 use crate::kernels::Simd;
-use crate::learner::{Build, Learner, Transition};
+use crate::learner::{check_stored, Build, Learner, Transition};
 use crate::network::Mlp;
 use crate::policy::Gaussian;
 use crate::replay::ReplayStats;
@@ -28,6 +28,9 @@ impl SacLearner {
     pub fn build(b: &mut Build) -> Result<Box<dyn Learner>> {
         let mut settings = SacSettings::from_table(b.settings);
         settings.target_entropy = Some(b.settings.value("target_entropy") * b.act_dim as f64);
+        // Each parameter is 4 bytes of the checkpoint (more with targets and Adam's moments).
+        let parameters = Sac::parameters_for(b.obs_dim, b.act_dim, &settings)?;
+        check_stored(b, parameters as f64, 4.0)?;
         let seed = b.init.next_u64();
         let sac = Sac::new(b.obs_dim, b.act_dim, settings, seed)?;
         Ok(Box::new(SacLearner {
@@ -124,21 +127,31 @@ impl Learner for SacLearner {
         w.u64(self.diverged as u64);
         self.sac.encode(w);
     }
+    /// The record must be of the learner the agent's header built: shapes and settings are
+    /// compared before anything is sized by them.
     fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()> {
         let diverged = r.u64()? != 0;
-        let sac = Sac::decode(r)?;
-        if sac.steps() != steps
-            || (sac.obs_dim(), sac.act_dim()) != (self.sac.obs_dim(), self.sac.act_dim())
-        {
-            return Err(Error::Checkpoint(format!(
-                "corrupt felis checkpoint: its SAC learner has seen {} steps of {}x{}, the agent {steps} of {}x{}; use an earlier checkpoint",
-                sac.steps(), sac.obs_dim(), sac.act_dim(), self.sac.obs_dim(), self.sac.act_dim()
+        let (obs_dim, act_dim, settings) = Sac::decode_header(r)?;
+        let agent = (self.sac.obs_dim(), self.sac.act_dim());
+        if (obs_dim, act_dim) != agent {
+            return Err(corrupt(&format!(
+                "its SAC learner is of {obs_dim}x{act_dim}, the agent of {}x{}",
+                agent.0, agent.1
             )));
         }
-        if sac.settings() != self.sac.settings() {
-            return Err(Error::Checkpoint(
-                "corrupt felis checkpoint: its SAC learner's settings differ from the agent's; use an earlier checkpoint".into(),
+        if settings != *self.sac.settings() {
+            return Err(corrupt(
+                "its SAC learner's settings differ from the agent's",
             ));
+        }
+        // The agent's sizes, which were built; the record's settings, as they were written.
+        let mut sac = Sac::new(obs_dim, act_dim, settings, 0)?;
+        sac.decode_state(r)?;
+        if sac.steps() != steps {
+            return Err(corrupt(&format!(
+                "its SAC learner has seen {} steps, the agent {steps}",
+                sac.steps()
+            )));
         }
         *self.sac = sac;
         self.diverged = diverged;

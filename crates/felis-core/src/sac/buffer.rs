@@ -2,8 +2,8 @@
 //! from uniformly with replacement (as SB3's buffer). It grows as transitions arrive, so a large
 //! capacity costs memory only when it fills.
 use super::f32_codec;
-use crate::codec::{Reader, Writer};
-use crate::error::{Error, Result};
+use crate::codec::{corrupt, Reader, Writer};
+use crate::error::Result;
 use crate::rng::Rng;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -121,24 +121,36 @@ impl ReplayBuffer {
         }
     }
 
-    /// The contents of a buffer of this shape, as [`encode`](Self::encode) wrote them.
+    /// Whether the ring is as `steps` transitions, each pushed once, leave it: filled up to the
+    /// capacity, the write position moving only once it is full.
+    pub fn holds(&self, steps: u64) -> bool {
+        let capacity = self.capacity as u64;
+        let next = if steps < capacity {
+            0
+        } else {
+            steps % capacity
+        };
+        (self.len() as u64, self.next as u64) == (steps.min(capacity), next)
+    }
+
+    /// The contents of a buffer of this shape, as [`encode`](Self::encode) wrote them (whether
+    /// they match the learner's steps, [`holds`](Self::holds) says).
     pub fn decode(r: &mut Reader, obs_dim: usize, act_dim: usize, capacity: usize) -> Result<Self> {
-        let (n, next) = (r.usize()?, r.usize()?);
-        // Filled up to n; the write position moves only once the ring is full.
-        if n > capacity || (next != 0 && (n != capacity || next >= n)) {
-            return Err(Error::Checkpoint(format!(
-                "corrupt felis checkpoint (a replay buffer of {n} transitions at {next} in a ring of {capacity}); it cannot be loaded: use an earlier checkpoint"
-            )));
-        }
+        let n = r.size(capacity, "the replay buffer's length")?;
+        let next = r.size(capacity, "the replay buffer's write position")?;
+        let values = |dim: usize| {
+            n.checked_mul(dim)
+                .ok_or_else(|| corrupt("the replay buffer's size overflows"))
+        };
         Ok(ReplayBuffer {
             obs_dim,
             act_dim,
             capacity,
             next,
-            obs: f32_codec::read(r, n * obs_dim, "the replay buffer's states")?,
-            act: f32_codec::read(r, n * act_dim, "the replay buffer's actions")?,
+            obs: f32_codec::read(r, values(obs_dim)?, "the replay buffer's states")?,
+            act: f32_codec::read(r, values(act_dim)?, "the replay buffer's actions")?,
             reward: f32_codec::read(r, n, "the replay buffer's rewards")?,
-            next_obs: f32_codec::read(r, n * obs_dim, "the replay buffer's next states")?,
+            next_obs: f32_codec::read(r, values(obs_dim)?, "the replay buffer's next states")?,
             terminal: f32_codec::read(r, n, "the replay buffer's terminal flags")?,
         })
     }
@@ -182,6 +194,7 @@ mod tests {
         let bytes = w.finish().unwrap();
         let back = ReplayBuffer::decode(&mut Reader::open(&bytes).unwrap(), 1, 1, 3).unwrap();
         assert_eq!(back, b);
+        assert!(back.holds(5) && !back.holds(4) && !back.holds(6) && !back.holds(2));
         assert!(ReplayBuffer::decode(&mut Reader::open(&bytes).unwrap(), 1, 1, 2).is_err());
     }
 }

@@ -1,7 +1,7 @@
 //! f32 arrays in checkpoints: their little-endian bytes, so every value (and NaN payload) returns
 //! bit for bit at half the size of f64.
-use crate::codec::{Reader, Writer};
-use crate::error::{Error, Result};
+use crate::codec::{corrupt, Reader, Writer};
+use crate::error::Result;
 
 pub fn write(w: &mut Writer, v: &[f32]) {
     let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
@@ -11,11 +11,10 @@ pub fn write(w: &mut Writer, v: &[f32]) {
 /// An array that must have `len` values; `what` names it in the error.
 pub fn read(r: &mut Reader, len: usize, what: &str) -> Result<Vec<f32>> {
     let bytes = r.u8s()?;
-    if bytes.len() != 4 * len {
-        return Err(Error::Checkpoint(format!(
-            "corrupt felis checkpoint ({what} has {} bytes, expected {}); it cannot be loaded: use an earlier checkpoint",
-            bytes.len(),
-            4 * len
+    if len.checked_mul(4) != Some(bytes.len()) {
+        return Err(corrupt(&format!(
+            "{what} has {} bytes, expected 4 x {len}",
+            bytes.len()
         )));
     }
     Ok(bytes

@@ -17,7 +17,7 @@ use super::dense::{Mlp, Tape};
 use super::f32_codec;
 use super::settings::SacSettings;
 use super::squashed;
-use crate::codec::{Reader, Writer};
+use crate::codec::{corrupt, Reader, Writer};
 use crate::error::{Error, Result};
 use crate::memory;
 use crate::rng::Rng;
@@ -262,6 +262,10 @@ fn check_input(what: &str, v: &[f64], len: usize) -> Result<()> {
     Ok(())
 }
 
+/// The most state or action dimensions of a SAC learner: far more than a robot has, few enough
+/// that no size of its networks overflows.
+pub const MAX_DIM: usize = 1 << 20;
+
 /// Refuses sizes the machine cannot hold before anything is allocated, so that they are an
 /// error (a `MemoryError` in Python) and not an abort: the parameters with their targets and
 /// Adam moments, the full replay buffer and a minibatch's activations, all in f32.
@@ -306,31 +310,8 @@ fn check_room(
 impl Sac {
     /// A learner for `obs_dim`-dimensional states and `act_dim`-dimensional actions.
     pub fn new(obs_dim: usize, act_dim: usize, settings: SacSettings, seed: u64) -> Result<Self> {
-        settings.validate()?;
-        if obs_dim == 0 || act_dim == 0 {
-            return Err(Error::Setting(format!(
-                "a SAC learner needs at least one state and one action dimension (got {obs_dim} and {act_dim})"
-            )));
-        }
-        let sizes = |n_in: usize, hidden: &[usize], n_out: usize| {
-            let mut s = vec![n_in];
-            s.extend_from_slice(hidden);
-            s.push(n_out);
-            s
-        };
+        let (actor, critic) = Self::networks(obs_dim, act_dim, &settings)?;
         let bn = settings.batch_norm;
-        let actor = Mlp::build(
-            &sizes(obs_dim, &settings.actor_hidden, 2 * act_dim),
-            false,
-            0.0,
-            bn,
-        );
-        let critic = Mlp::build(
-            &sizes(obs_dim + act_dim, &settings.critic_hidden, 1),
-            settings.layer_norm,
-            settings.dropout as f32,
-            bn,
-        );
         check_room(
             &settings,
             obs_dim,
@@ -372,6 +353,45 @@ impl Sac {
             dropout_rng: Rng::new(seed, STREAM_DROPOUT),
             work: Work::default(),
         })
+    }
+
+    /// The actor's and the critics' shapes (nothing allocated), for settings and sizes that
+    /// are valid.
+    fn networks(obs_dim: usize, act_dim: usize, settings: &SacSettings) -> Result<(Mlp, Mlp)> {
+        settings.validate()?;
+        let dims = 1..=MAX_DIM;
+        if !(dims.contains(&obs_dim) && dims.contains(&act_dim)) {
+            return Err(Error::Setting(format!(
+                "a SAC learner needs 1 to {MAX_DIM} state and action dimensions (got {obs_dim} and {act_dim})"
+            )));
+        }
+        let sizes = |n_in: usize, hidden: &[usize], n_out: usize| {
+            let mut s = vec![n_in];
+            s.extend_from_slice(hidden);
+            s.push(n_out);
+            s
+        };
+        let bn = settings.batch_norm;
+        let actor = Mlp::build(
+            &sizes(obs_dim, &settings.actor_hidden, 2 * act_dim),
+            false,
+            0.0,
+            bn,
+        );
+        let critic = Mlp::build(
+            &sizes(obs_dim + act_dim, &settings.critic_hidden, 1),
+            settings.layer_norm,
+            settings.dropout as f32,
+            bn,
+        );
+        Ok((actor, critic))
+    }
+
+    /// The parameters of the policy and the twin critics of a learner of these sizes, without
+    /// building it (an error for sizes [`new`](Self::new) refuses).
+    pub fn parameters_for(obs_dim: usize, act_dim: usize, settings: &SacSettings) -> Result<usize> {
+        let (actor, critic) = Self::networks(obs_dim, act_dim, settings)?;
+        Ok(actor.n_params() + 2 * critic.n_params())
     }
 
     pub fn settings(&self) -> &SacSettings {
@@ -799,20 +819,31 @@ impl Sac {
 
     /// A learner as [`encode`](Self::encode) wrote it.
     pub fn decode(r: &mut Reader) -> Result<Self> {
-        let corrupt = |what: &str| {
-            Error::Checkpoint(format!(
-                "corrupt felis checkpoint ({what}); it cannot be loaded: use an earlier checkpoint"
-            ))
-        };
+        let (obs_dim, act_dim, settings) = Self::decode_header(r)?;
+        // Sizes the memory cannot hold stay a memory error: the record may be sound.
+        let mut s = Sac::new(obs_dim, act_dim, settings, 0).map_err(|e| match e {
+            Error::Memory(_) => e,
+            other => corrupt(&other.to_string()),
+        })?;
+        s.decode_state(r)?;
+        Ok(s)
+    }
+
+    /// The shapes and settings that open the record: what a learner to read the rest into is
+    /// built from.
+    pub fn decode_header(r: &mut Reader) -> Result<(usize, usize, SacSettings)> {
         if r.str()? != "sac" {
             return Err(corrupt("not a SAC learner's record"));
         }
-        let (obs_dim, act_dim) = (r.usize()?, r.usize()?);
-        if obs_dim == 0 || act_dim == 0 || obs_dim > 1 << 20 || act_dim > 1 << 20 {
-            return Err(corrupt("bad state or action dimension"));
-        }
-        let settings = SacSettings::decode(r)?;
-        let mut s = Sac::new(obs_dim, act_dim, settings, 0)?;
+        let obs_dim = r.size(MAX_DIM, "the SAC learner's state dimension")?;
+        let act_dim = r.size(MAX_DIM, "the SAC learner's action dimension")?;
+        Ok((obs_dim, act_dim, SacSettings::decode(r)?))
+    }
+
+    /// The rest of the record into this learner, built from its header: every array must have
+    /// the length this learner's shapes give it.
+    pub fn decode_state(&mut self, r: &mut Reader) -> Result<()> {
+        let s = self;
         let (na, nc) = (s.actor.n_params(), s.critic.n_params());
         s.phi = f32_codec::read(r, na, "the actor")?;
         for (i, what) in ["critic 1", "critic 2"].iter().enumerate() {
@@ -846,15 +877,23 @@ impl Sac {
             Adam::decode(r, nc, "critic 2")?.with_beta1(b1),
         ];
         s.adam_alpha = Adam::decode(r, 1, "log alpha")?.with_beta1(b1);
-        s.buffer = ReplayBuffer::decode(r, obs_dim, act_dim, s.settings.buffer_size)?;
+        let (od, ad) = (s.obs_dim, s.act_dim);
+        s.buffer = ReplayBuffer::decode(r, od, ad, s.settings.buffer_size)?;
         s.steps = r.u64()?;
+        if !s.buffer.holds(s.steps) {
+            return Err(corrupt(&format!(
+                "a replay buffer of {} transitions, which {} steps do not leave",
+                s.buffer.len(),
+                s.steps
+            )));
+        }
         s.updates = r.u64()?;
         let mut rng = || -> Result<Rng> {
             let st = [r.u64()?, r.u64()?, r.u64()?, r.u64()?];
             Rng::from_state(st).ok_or_else(|| corrupt("a random generator's state is zero"))
         };
         (s.explore_rng, s.update_rng, s.dropout_rng) = (rng()?, rng()?, rng()?);
-        Ok(s)
+        Ok(())
     }
 }
 

@@ -64,6 +64,11 @@ impl Default for SacSettings {
     }
 }
 
+/// The most hidden layers, and units in one, of a SAC network: with states and actions of at
+/// most [`super::learner::MAX_DIM`] values, no size of the learner overflows a count.
+pub const MAX_LAYERS: usize = 64;
+pub const MAX_WIDTH: usize = 65_536;
+
 fn bad(msg: String) -> Error {
     Error::Setting(msg)
 }
@@ -103,9 +108,10 @@ impl SacSettings {
             ("actor_hidden", &self.actor_hidden),
             ("critic_hidden", &self.critic_hidden),
         ] {
-            if widths.is_empty() || widths.iter().any(|&w| w == 0 || w > 65_536) {
+            let layers = 1..=MAX_LAYERS;
+            if !layers.contains(&widths.len()) || widths.iter().any(|&w| w == 0 || w > MAX_WIDTH) {
                 return Err(bad(format!(
-                    "sac setting {name} = {widths:?}: give one or more hidden widths, each 1 to 65536 (e.g. [256, 256])"
+                    "sac setting {name} = {widths:?}: give 1 to {MAX_LAYERS} hidden widths, each 1 to {MAX_WIDTH} (e.g. [256, 256])"
                 )));
             }
         }
@@ -200,12 +206,7 @@ impl SacSettings {
     /// Settings as [`encode`](Self::encode) wrote them, validated.
     pub fn decode(r: &mut Reader) -> Result<Self> {
         let mut widths = || -> Result<Vec<usize>> {
-            let n = r.usize()?;
-            if n > 64 {
-                return Err(Error::Checkpoint(format!(
-                    "corrupt felis checkpoint ({n} hidden layers); it cannot be loaded: use an earlier checkpoint"
-                )));
-            }
+            let n = r.size(MAX_LAYERS, "the number of hidden layers")?;
             (0..n).map(|_| r.usize()).collect()
         };
         let (actor_hidden, critic_hidden) = (widths()?, widths()?);
