@@ -19,7 +19,7 @@ from test_train import FAST, train
 import felis
 from felis import cli
 from felis.checkpoint import CheckpointStore, read_checkpoint, write_checkpoint
-from felis.config import ConfigError
+from felis.config import ConfigError, preset_config
 from felis.errors import FelisError, FelisWarning
 
 
@@ -186,6 +186,49 @@ def test_a_newest_checkpoint_with_a_bad_field_falls_back_too(change, run900, tmp
     with pytest.warns(FelisWarning, match="step-000000000900.*using the older step-000000000600"):
         resumed = felis.resume(run, tensorboard=False)
     assert resumed.agent.to_bytes() == ref_bytes
+
+
+def fnv1a(data: bytes) -> int:
+    """The agent record's checksum (felis-core's codec.rs)."""
+    h = 0xCBF29CE484222325
+    for byte in data:
+        h = ((h ^ byte) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+def edit_agent_field(path: Path, at: int, value: int) -> None:
+    """Writes the u64 `value` at byte `at` of a checkpoint's agent.bin, its checksum made
+    consistent again: damage only the decoder's own checks can find."""
+    with zipfile.ZipFile(path) as archive:
+        meta = archive.read("checkpoint.json")
+        agent = bytearray(archive.read("agent.bin"))
+    agent[at : at + 8] = value.to_bytes(8, "little")
+    agent[-8:] = fnv1a(bytes(agent[:-8])).to_bytes(8, "little")
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("checkpoint.json", meta)
+        archive.writestr("agent.bin", bytes(agent))
+
+
+def test_a_sac_checkpoint_with_an_edited_size_falls_back_to_an_older_one(tmp_path, capsys) -> None:
+    settings = {**preset_config("crossq-small").settings, "learning_starts": 100}
+    settings["database_size"] = 1000
+    config = felis.Config(algorithm="sac", steps=400, settings=settings)
+    run = tmp_path / "crossq"
+    felis.train(config, run_dir=run, checkpoint_at=(200,), tensorboard=False)
+    newest, older = run / "checkpoints" / "step-000000000400.ckpt", "step-000000000200"
+    # After the magic bytes, the version and the name "sac" (its length, then its 3 bytes):
+    # obs_dim, then act_dim.
+    for at in (23, 31):
+        edit_agent_field(newest, at, 2**63)
+        with pytest.raises(felis.CheckpointError, match="corrupt.*use an earlier checkpoint"):
+            felis.Agent.from_bytes(read_checkpoint(newest)[1])
+    with pytest.warns(FelisWarning, match=f"step-000000000400.*using the older {older}"):
+        felis.evaluate(run, trials=1, max_steps=20)
+    assert cli.main(["evaluate", str(run), "--trials", "1", "--max-steps", "10"]) == 0
+    err = capsys.readouterr().err
+    assert "felis: warning:" in err and older in err and "Traceback" not in err, err
+    with pytest.warns(FelisWarning, match=f"using the older {older}"):
+        assert felis.resume(run, tensorboard=False).steps == 400
 
 
 # -- 6: fields read from a run folder --------------------------------------------------------
