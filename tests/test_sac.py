@@ -4,6 +4,7 @@ from a checkpoint, and felis train gives it the environment's action bound."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -132,6 +133,25 @@ def test_bad_input_and_settings_are_refused() -> None:
             felis.Agent("sac", 3, 1, **{name: value})
     with pytest.raises(ValueError, match="not a setting of sac"):
         felis.Agent("sac", 3, 1, **dict[str, Any](c0=30))
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "range_"),
+    [
+        ("action_bound", 1e39, "a number > 0 and at most 1e6"),  # every action refused inside
+        ("initial_alpha", 1e50, "from 1e-6 to 1e6"),  # diverged at the first update
+        ("actor_lr", 1e-300, "from 1e-8 to 1"),  # 0 in f32: no step at all
+        ("tau", 1e-300, "from 1e-6 to 1"),
+        ("dropout", 1 - 1e-12, "from 0 to 0.99"),  # 1 in f32
+        ("adam_beta1", 1 - 1e-12, "from 0 to 0.999"),
+        ("gamma", 1 - 1e-9, "rounds to 1 in f32"),  # a gamma the f64 learners take
+    ],
+)
+def test_settings_past_f32_are_refused_at_construction_with_their_range(
+    name: str, value: float, range_: str
+) -> None:
+    with pytest.raises(ValueError, match=f"{name}.*{re.escape(range_)}"):
+        felis.Agent("sac", 3, 1, **{name: value})
 
 
 def test_train_gives_sac_the_environments_action_bound(tmp_path: Path) -> None:

@@ -82,6 +82,17 @@ const SWITCH: Range = Range {
     ..count(0.0, "0 or 1")
 };
 
+/// From `min` to `max`, both included.
+const fn between(min: f64, max: f64, rule: &'static str) -> Range {
+    Range {
+        min,
+        min_open: false,
+        max,
+        max_open: false,
+        rule,
+    }
+}
+
 const fn unit(max_open: bool, rule: &'static str) -> Range {
     Range {
         min: 0.0,
@@ -130,6 +141,12 @@ impl Setting {
         }
     }
 }
+
+// [ours] sac's networks, buffer and optimiser are f32: its real settings are bounded where they
+// stay sensible and representable (a step, a rate or a factor that f32 rounds to 0 or 1 would
+// silently stop learning; an alpha or action bound past f32's range overflows it).
+/// Adam's learning rates of sac: below 1e-8 a step is lost in f32's rounding of the parameters.
+const LEARNING_RATE: Range = between(1e-8, 1.0, "from 1e-8 to 1");
 
 const BAC: &str = "bac";
 const RBAC: &str = "replaying-bac";
@@ -390,7 +407,7 @@ pub static TABLE: &[Setting] = &[
         symbol: "lambda_pi",
         doc: "Adam's learning rate of the policy (SB3: 3e-4)",
         kind: Kind::Real,
-        range: above(0.0, "a finite number > 0"),
+        range: LEARNING_RATE,
         defaults: &[(SAC, 3e-4)],
         absent: " (its steps are beta_theta)",
     },
@@ -399,7 +416,7 @@ pub static TABLE: &[Setting] = &[
         symbol: "lambda_Q",
         doc: "Adam's learning rate of the twin critics (SB3: 3e-4)",
         kind: Kind::Real,
-        range: above(0.0, "a finite number > 0"),
+        range: LEARNING_RATE,
         defaults: &[(SAC, 3e-4)],
         absent: " (its steps are beta_v)",
     },
@@ -408,7 +425,7 @@ pub static TABLE: &[Setting] = &[
         symbol: "lambda_alpha",
         doc: "Adam's learning rate of the temperature's logarithm (SB3: 3e-4)",
         kind: Kind::Real,
-        range: above(0.0, "a finite number > 0"),
+        range: LEARNING_RATE,
         defaults: &[(SAC, 3e-4)],
         absent: "",
     },
@@ -417,10 +434,7 @@ pub static TABLE: &[Setting] = &[
         symbol: "tau",
         doc: "the target critics' Polyak averaging rate (SB3: 0.005)",
         kind: Kind::Real,
-        range: Range {
-            min_open: true,
-            ..unit(false, "in (0, 1]")
-        },
+        range: between(1e-6, 1.0, "from 1e-6 to 1 (1 copies the critics into the targets)"),
         defaults: &[(SAC, 0.005)],
         absent: "",
     },
@@ -456,7 +470,7 @@ pub static TABLE: &[Setting] = &[
         symbol: "alpha_0",
         doc: "the entropy temperature at the start, tuned from there (SB3: 1)",
         kind: Kind::Real,
-        range: above(0.0, "a finite number > 0"),
+        range: between(1e-6, 1e6, "from 1e-6 to 1e6"),
         defaults: &[(SAC, 1.0)],
         absent: "",
     },
@@ -465,13 +479,7 @@ pub static TABLE: &[Setting] = &[
         symbol: "H_bar / |A|",
         doc: "the entropy the temperature aims at, per action dimension (SB3: -1, i.e. -dim A)",
         kind: Kind::Real,
-        range: Range {
-            min: -1e6,
-            min_open: false,
-            max: 1e6,
-            max_open: false,
-            rule: "a number from -1e6 to 1e6",
-        },
+        range: between(-1e6, 1e6, "a number from -1e6 to 1e6"),
         defaults: &[(SAC, -1.0)],
         absent: "",
     },
@@ -480,7 +488,7 @@ pub static TABLE: &[Setting] = &[
         symbol: "p",
         doc: "dropout probability in the critics' hidden layers (0: SAC; DroQ: 0.01)",
         kind: Kind::Real,
-        range: unit(true, "in [0, 1)"),
+        range: between(0.0, 0.99, "from 0 to 0.99"),
         defaults: &[(SAC, 0.0)],
         absent: "",
     },
@@ -507,7 +515,7 @@ pub static TABLE: &[Setting] = &[
         symbol: "beta_1",
         doc: "Adam's first-moment decay for every network and the temperature (SB3: 0.9; CrossQ: 0.5)",
         kind: Kind::Real,
-        range: unit(true, "in [0, 1)"),
+        range: between(0.0, 0.999, "from 0 to 0.999"),
         defaults: &[(SAC, 0.9)],
         absent: "",
     },
@@ -516,7 +524,10 @@ pub static TABLE: &[Setting] = &[
         symbol: "a_max",
         doc: "actions are tanh(.) a_max (felis train: the environment's bound)",
         kind: Kind::Real,
-        range: above(0.0, "a finite number > 0"),
+        range: Range {
+            min_open: true,
+            ..between(0.0, 1e6, "a number > 0 and at most 1e6")
+        },
         defaults: &[(SAC, 1.0)],
         absent: " (its Gaussian actions are not bounded)",
     },

@@ -2,7 +2,7 @@
 use crate::algorithms::Algorithm;
 use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
-use crate::settings::Settings;
+use crate::settings::{self, Settings};
 
 /// Settings of [`Sac`](super::learner::Sac), typed: hidden widths per layer, counts as counts.
 /// [`Default`] and [`SacSettings::from_table`] take them from the rows of the settings table
@@ -115,54 +115,41 @@ impl SacSettings {
                 )));
             }
         }
-        let positive_count = [
-            ("batch_size", self.batch_size),
-            ("updates_per_step", self.updates_per_step),
-            ("actor_every", self.actor_every),
-            ("buffer_size", self.buffer_size),
-        ];
-        for (name, v) in positive_count {
-            if v == 0 {
-                return Err(bad(format!(
-                    "sac setting {name} = 0: it must be at least 1"
-                )));
-            }
-        }
-        let positive = [
+        // Each value by its row of the settings table, where the ranges are stated.
+        let rows = [
+            ("batch_size", self.batch_size as f64),
+            ("updates_per_step", self.updates_per_step as f64),
+            ("actor_every", self.actor_every as f64),
+            ("database_size", self.buffer_size as f64),
+            ("learning_starts", self.learning_starts as f64),
             ("actor_lr", self.actor_lr),
             ("critic_lr", self.critic_lr),
             ("alpha_lr", self.alpha_lr),
+            ("gamma", self.gamma),
+            ("tau", self.tau),
             ("initial_alpha", self.initial_alpha),
+            ("dropout", self.dropout),
+            ("adam_beta1", self.adam_beta1),
             ("action_bound", self.action_bound),
         ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(format!(
-                    "sac setting {name} = {v}: it must be a finite number above 0"
-                )));
-            }
+        for (name, v) in rows {
+            let row = settings::setting(name).expect("a row of the settings table");
+            row.check(v).map_err(|e| bad(format!("sac setting {e}")))?;
         }
-        let in_range = [
-            ("gamma", self.gamma, 0.0, 1.0, "[0, 1)"),
-            ("dropout", self.dropout, 0.0, 1.0, "[0, 1)"),
-            ("adam_beta1", self.adam_beta1, 0.0, 1.0, "[0, 1)"),
-        ];
-        for (name, v, lo, hi, range) in in_range {
-            if !(v >= lo && v < hi) {
-                return Err(bad(format!(
-                    "sac setting {name} = {v}: it must be in {range}"
-                )));
-            }
-        }
-        if !(self.tau > 0.0 && self.tau <= 1.0) {
+        // What the table cannot say: its gamma is also the f64 learners', and the target entropy
+        // there is per action dimension.
+        if self.gamma as f32 >= 1.0 {
             return Err(bad(format!(
-                "sac setting tau = {}: it must be in (0, 1] (1 copies the critics into the targets)",
-                self.tau
+                "sac setting gamma = {}: it rounds to 1 in f32 (the learner's precision); it must be at most 0.9999999",
+                self.gamma
             )));
         }
-        if let Some(h) = self.target_entropy.filter(|h| !h.is_finite()) {
+        if let Some(h) = self
+            .target_entropy
+            .filter(|h| !h.is_finite() || h.abs() > f32::MAX as f64)
+        {
             return Err(bad(format!(
-                "sac setting target_entropy = {h}: give a finite number, or none for -act_dim"
+                "sac setting target_entropy = {h}: give a finite number within f32's range, or none for -act_dim"
             )));
         }
         Ok(())
@@ -312,7 +299,7 @@ mod tests {
                     buffer_size: 0,
                     ..Default::default()
                 },
-                "buffer_size",
+                "database_size",
             ),
             (
                 SacSettings {
@@ -384,6 +371,63 @@ mod tests {
                 other => panic!("{name}: {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn values_past_what_f32_can_learn_with_are_refused_with_their_range() {
+        // Each of these passed once and failed later: every action refused (action_bound), a
+        // diverged first update (initial_alpha), steps or factors f32 rounds to 0 or 1.
+        let mut table = Settings::paper(Algorithm::parse("sac").unwrap());
+        for (name, value, range) in [
+            ("action_bound", 1e39, "at most 1e6"),
+            ("initial_alpha", 1e50, "from 1e-6 to 1e6"),
+            ("initial_alpha", 1e-300, "from 1e-6 to 1e6"),
+            ("actor_lr", 1e39, "from 1e-8 to 1"),
+            ("critic_lr", 1e-300, "from 1e-8 to 1"),
+            ("alpha_lr", 2.0, "from 1e-8 to 1"),
+            ("tau", 1e-300, "from 1e-6 to 1"),
+            ("dropout", 1.0 - 1e-12, "from 0 to 0.99"),
+            ("adam_beta1", 1.0 - 1e-12, "from 0 to 0.999"),
+        ] {
+            let err = table.set(name, value).unwrap_err().to_string();
+            assert!(
+                err.contains(name) && err.contains(range),
+                "{name} = {value}: {err}"
+            );
+            let mut s = SacSettings::from_table(&Settings::paper(table.algorithm()));
+            match name {
+                "action_bound" => s.action_bound = value,
+                "initial_alpha" => s.initial_alpha = value,
+                "actor_lr" => s.actor_lr = value,
+                "critic_lr" => s.critic_lr = value,
+                "alpha_lr" => s.alpha_lr = value,
+                "tau" => s.tau = value,
+                "dropout" => s.dropout = value,
+                _ => s.adam_beta1 = value,
+            }
+            let err = s.validate().unwrap_err().to_string();
+            assert!(
+                err.contains(name) && err.contains(range),
+                "{name} = {value}: {err}"
+            );
+        }
+        // What the table cannot say: a gamma the f64 learners take, 1 in f32.
+        table.set("gamma", 0.999_999_99).unwrap();
+        let agent = crate::Agent::new(table, 3, 1, 0, crate::Simd::baseline());
+        let err = agent.unwrap_err().to_string();
+        assert!(err.contains("gamma") && err.contains("f32"), "{err}");
+        let wide = SacSettings {
+            target_entropy: Some(1e39),
+            ..Default::default()
+        };
+        assert!(wide
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("target_entropy"));
+        let mut ok = SacSettings::default();
+        (ok.gamma, ok.action_bound, ok.initial_alpha) = (0.9999999, 1e6, 1e-6);
+        ok.validate().unwrap();
     }
 
     #[test]
