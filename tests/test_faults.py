@@ -106,17 +106,37 @@ def test_a_folder_whose_first_write_was_killed_takes_a_new_run(tmp_path: Path) -
 
 
 # -- 4: killed before the first checkpoint ---------------------------------------------------
-def test_a_run_without_checkpoint_is_started_over_by_resume(run900, tmp_path, capsys) -> None:
+def test_a_run_without_trials_or_checkpoint_is_started_over_by_resume(
+    run900, tmp_path, capsys
+) -> None:
     ref_dir, ref_bytes = run900
     run = copy(ref_dir, tmp_path)
     for path in (run / "checkpoints").iterdir():
-        path.unlink()  # as a kill before the first checkpoint leaves it
+        path.unlink()  # as a kill before the first checkpoint and the first trial leaves it
+    for log in ("trials.csv", "diagnostics.csv"):
+        (run / log).write_text("")
     err = one_line_error(capsys, "train", "--run-dir", run, "--steps", "900")
     assert "has no checkpoint" in err and f"--resume {run}" in err and "--force" in err
     with pytest.warns(FelisWarning, match="no checkpoint.*starting it over"):
         result = felis.resume(run, tensorboard=False)
     assert result.steps == 900 and result.agent.to_bytes() == ref_bytes
     assert (run / "trials.csv").read_text() != ""
+
+
+def test_a_run_with_trials_but_no_checkpoint_is_never_started_over(
+    run900, tmp_path, capsys
+) -> None:
+    run = copy(run900[0], tmp_path)
+    shutil.rmtree(run / "checkpoints")  # lost, or deleted by hand: trials.csv still has 1 trial
+    before = files(run)
+    err = one_line_error(capsys, "train", "--resume", run, "--robot-hours", "0.003")
+    assert "trials.csv has 1 trial but" in err and "no checkpoint" in err, err
+    assert "restore checkpoints/" in err and f"--run-dir {run} --force" in err, err
+    with pytest.raises(felis.CheckpointError, match="has 1 trial but"):
+        felis.resume(run, tensorboard=False)
+    err = one_line_error(capsys, "train", "--run-dir", run, "--steps", "900")
+    assert "has 1 trial but" in err and "--force" in err and "--resume" not in err, err
+    assert files(run) == before, "nothing trained, nothing rewritten"
 
 
 def test_a_run_with_only_damaged_checkpoints_is_never_started_over(run900, tmp_path) -> None:

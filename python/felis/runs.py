@@ -48,8 +48,9 @@ __all__ = [
     "TensorBoardLog",
     "TrialLog",
     "check_agent",
-    "check_new_budget",
     "check_fits_env",
+    "check_new_budget",
+    "check_starting_over",
     "default_run_dir",
     "diagnostics_log",
     "env_dims",
@@ -160,7 +161,13 @@ class RunFolder:
             )
         if force:
             return
-        if not cls(path).checkpoints().paths():
+        folder = cls(path)
+        if not folder.checkpoints().paths():
+            if folder.trial_count():
+                raise ConfigError(
+                    f"{_trials_without_checkpoint(folder)}: restore {CHECKPOINTS_DIR}/ from a "
+                    "copy, replace the run with --force, or choose another --run-dir"
+                )
             raise ConfigError(
                 f"run folder {path} exists but has no checkpoint (it stopped before its "
                 f"first): start it over with --resume {path}, replace it with --force, or "
@@ -216,6 +223,15 @@ class RunFolder:
 
     def checkpoints(self, keep: int = 3) -> CheckpointStore:
         return CheckpointStore(self.path / CHECKPOINTS_DIR, keep=keep)
+
+    def trial_count(self) -> int:
+        """The trial rows of trials.csv, 0 if there is none (a row cut short counts: what
+        starting the run over would lose)."""
+        try:
+            lines = self.trials_path.read_bytes().splitlines()
+        except FileNotFoundError:
+            return 0
+        return sum(1 for line in lines[1:] if line.strip())
 
 
 def _holds_only_leftovers(path: Path) -> bool:
@@ -279,16 +295,32 @@ def check_new_budget(run: Path, done: int, total: int) -> None:
         )
 
 
-def warn_starting_over(path: Path, *, stacklevel: int) -> None:
-    """Says that a run stopped before its first checkpoint is started over from its
-    config.toml: with no checkpoint there is nothing to lose. ``stacklevel`` as warnings.warn's,
-    counted from the caller."""
+def check_starting_over(folder: RunFolder, *, stacklevel: int) -> None:
+    """For a resume of a run with no checkpoint: warns that it is started over from its
+    config.toml, which loses nothing while trials.csv holds no trial. ``stacklevel`` as
+    warnings.warn's, counted from the caller.
+
+    Raises:
+        CheckpointError: trials.csv holds trials, which starting over would throw away.
+    """
+    if folder.trial_count():
+        raise CheckpointError(
+            f"{_trials_without_checkpoint(folder)}; restore {CHECKPOINTS_DIR}/ from a copy, or "
+            f"start the run over with felis train --run-dir {folder.path} --force (its trials "
+            "are lost)"
+        )
     warnings.warn(
-        f"{path} has no checkpoint (the run stopped before its first one): "
+        f"{folder.path} has no checkpoint (the run stopped before its first one): "
         "starting it over from its config.toml",
         FelisWarning,
         stacklevel=stacklevel + 1,
     )
+
+
+def _trials_without_checkpoint(folder: RunFolder) -> str:
+    count = folder.trial_count()
+    trials = f"{count} trial" if count == 1 else f"{count} trials"
+    return f"{folder.trials_path} has {trials} but {folder.path} has no checkpoint to continue from"
 
 
 def policy_source(

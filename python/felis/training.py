@@ -52,10 +52,10 @@ from felis.runs import (
     TrialLog,
     check_fits_env,
     check_new_budget,
+    check_starting_over,
     diagnostics_log,
     env_dims,
     versions,
-    warn_starting_over,
 )
 
 if TYPE_CHECKING:
@@ -551,15 +551,16 @@ def resume(
     """Continues a run from its latest checkpoint, to its budget or to a new one.
 
     The logs are rolled back to the checkpoint first. In the simulated clock the result is
-    the same, bit for bit, as a run never stopped. The keyword arguments are :func:`train`'s.
+    the same, bit for bit, as a run never stopped. A run with neither a checkpoint nor a trial
+    is started over, with a warning. The keyword arguments are :func:`train`'s.
 
     Raises:
         ConfigError: ``run_dir`` is not a run folder or its config.toml is bad.
-        CheckpointError: no checkpoint, a damaged one, or one of another run.
+        CheckpointError: no intact checkpoint (of the run, or at all while trials.csv holds
+            trials), or one of another run.
     """
     _check_clock(clock)
     folder = RunFolder.open(run_dir)
-    atomic.remove_leftovers(folder.path)  # of writes that a crash cut short
     config = folder.read_config()
     if robot_hours is not None or steps is not None:
         config = config.replace(robot_hours=robot_hours, steps=steps).validate()
@@ -575,9 +576,11 @@ def resume(
             **resume_baseline(folder, config, new_budget=new_budget, **session_options)
         )
     if not folder.checkpoints().paths():
-        # Stopped before its first checkpoint: nothing to lose, so the run starts over.
-        warn_starting_over(folder.path, stacklevel=2)
+        # Stopped before its first checkpoint and its first trial: nothing to lose.
+        check_starting_over(folder, stacklevel=2)
         return train(config, run_dir=folder.path, force=True, clock=clock, **session_options)
+    # After the checks above, so that a refused resume changes nothing.
+    atomic.remove_leftovers(folder.path)  # of writes that a crash cut short
     env = make_env(config)
 
     def fits_env(path: Path, agent: Agent, meta: dict[str, Any]) -> None:

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from felis import atomic
 from felis.baselines import libraries
 from felis.baselines.libraries import check_installed, learners, sb3, use_threads
 from felis.baselines.policy import Sb3Policy, load_model
@@ -48,8 +49,8 @@ from felis.runs import (
     TensorBoardLog,
     TrialLog,
     check_new_budget,
+    check_starting_over,
     versions,
-    warn_starting_over,
 )
 
 __all__ = ["resume_baseline", "train_baseline"]
@@ -379,8 +380,9 @@ def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **se
     """Continues a baseline's run from its newest intact checkpoint (:func:`felis.resume`)."""
     store = Sb3Store(folder.path / "checkpoints")
     if not store.paths():
-        warn_starting_over(folder.path, stacklevel=3)
+        check_starting_over(folder, stacklevel=3)
         return train_baseline(config, run_dir=folder.path, force=True, **session)
+    atomic.remove_leftovers(folder.path)  # of writes that a crash cut short
     check_installed(config.algorithm)
     use_threads(config)
 
