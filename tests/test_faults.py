@@ -92,7 +92,8 @@ def test_a_checkpoint_write_killed_midway_trips_no_later_command(run900, tmp_pat
     assert written["filmstrip"].stat().st_size > 0
     assert leftovers[0].exists()
     # ... and the run continues from its last checkpoint, as if never killed.
-    resumed = felis.resume(run, tensorboard=False)
+    with pytest.warns(FelisWarning, match=f"removed the temporary files.*{leftovers[0].name}"):
+        resumed = felis.resume(run, tensorboard=False)
     assert resumed.steps == 900 and resumed.agent.to_bytes() == ref_bytes
     assert not leftovers[0].exists()
 
@@ -103,6 +104,44 @@ def test_a_folder_whose_first_write_was_killed_takes_a_new_run(tmp_path: Path) -
     assert [p.name for p in run.iterdir()] and all(".tmp" in p.name for p in run.iterdir())
     assert train(run, 300).steps == 300, "no --force needed: nothing was there"
     assert not [p for p in run.iterdir() if ".tmp" in p.name]
+
+
+def test_resume_removes_felis_leftovers_only_and_says_so(run900, tmp_path, capsys) -> None:
+    run = copy(run900[0], tmp_path)
+    felis_own = [
+        run / ".trials.csv.tmp4242",
+        run / "config.toml.tmp",  # the names of earlier felis
+        run / "diagnostics.csv.tmp17",
+        run / "checkpoints" / ".step-000000001200.ckpt.tmp4242",
+    ]
+    (run / "analysis").mkdir()
+    users = [
+        run / "notes.tmp",
+        run / "results.tmp3",
+        run / "analysis" / "results.tmp",
+        run / "analysis" / ".trials.csv.tmp4242",  # a folder felis never writes in
+        run / "checkpoints" / "mine.tmp",
+    ]
+    for path in felis_own + users:
+        path.write_text("half a file")
+    assert cli.main(["train", "--resume", str(run), "--steps", "1200"]) == 0
+    err = capsys.readouterr().err
+    assert [p for p in felis_own if p.exists()] == []
+    assert all(p.read_text() == "half a file" for p in users), "the user's own files stay"
+    removed = [line for line in err.splitlines() if "removed" in line]
+    assert len(removed) == 1 and "felis: warning:" in removed[0], err
+    assert all(str(p) in removed[0] for p in felis_own), err
+
+
+def test_a_folder_of_a_users_tmp_files_is_not_taken_for_a_killed_first_write(
+    tmp_path, capsys
+) -> None:
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    (folder / "notes.tmp").write_text("mine")
+    err = one_line_error(capsys, "train", "--steps", "300", "--run-dir", folder)
+    assert "not a felis run folder" in err
+    assert (folder / "notes.tmp").read_text() == "mine"
 
 
 # -- 4: killed before the first checkpoint ---------------------------------------------------

@@ -12,6 +12,7 @@ import pytest
 
 import felis
 from felis.checkpoint import CheckpointStore, read_checkpoint
+from felis.errors import FelisWarning
 from felis.runner import Trial
 
 # Small enough to be fast (about 70 us a step), big enough to exercise every part of the loop.
@@ -101,7 +102,8 @@ def test_resume_removes_the_leftovers_of_killed_writes(tmp_path: Path) -> None:
     for path in leftovers:
         path.write_bytes(b"half a file")
     (run_dir / "notes.txt").write_text("mine")
-    felis.resume(run_dir, steps=900)
+    with pytest.warns(FelisWarning, match="removed the temporary files"):
+        felis.resume(run_dir, steps=900)
     assert [p for p in leftovers if p.exists()] == []
     assert (run_dir / "notes.txt").read_text() == "mine", "only felis' own temporary files go"
     # The new budget is the one change to config.toml: settings and versions stay as written.

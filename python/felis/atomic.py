@@ -3,7 +3,8 @@
 Every file felis writes goes through :func:`atomic_file`: the data goes to a temporary file in
 the same folder (``.<name>.tmp<pid>``), which is fsync'ed and renamed over the target, and then
 the folder is fsync'ed so that the rename itself survives a power cut. A process killed midway
-leaves only the temporary file, which :func:`remove_leftovers` deletes at the next start.
+leaves only the temporary file, which :func:`remove_leftovers` deletes at the next start: only
+those of the files the caller names, since a user's own ``*.tmp`` files may sit beside them.
 """
 
 from __future__ import annotations
@@ -17,15 +18,16 @@ from typing import BinaryIO
 
 __all__ = [
     "atomic_file",
-    "is_leftover",
+    "leftovers",
     "remove_leftovers",
     "temporary_name",
     "write_bytes",
     "write_text",
 ]
 
-# `.name.tmp<pid>` as written here; also `name.tmp<pid>` and `name.tmp` of earlier felis.
-_LEFTOVER = re.compile(r"^.+\.tmp\d*$")
+# The temporary file of `name`: `.name.tmp<pid>` as written here; `name.tmp<pid>` and
+# `name.tmp` of earlier felis.
+_TEMPORARY = re.compile(r"\.(?P<name>.+)\.tmp\d+|(?P<old>.+)\.tmp\d*")
 
 
 def temporary_name(path: Path) -> Path:
@@ -65,19 +67,25 @@ def write_text(path: str | Path, text: str) -> Path:
     return write_bytes(path, text.encode("utf-8"))
 
 
-def is_leftover(path: Path) -> bool:
-    """Whether ``path`` is the temporary file of a write that was killed midway (or under way)."""
-    return bool(_LEFTOVER.match(path.name)) and path.is_file()
-
-
-def remove_leftovers(folder: str | Path, *, recursive: bool = True) -> list[Path]:
-    """Deletes the temporary files that writes killed midway left in ``folder`` (and its
-    subfolders); returns what it deleted. Call it only where no write is under way."""
+def leftovers(folder: str | Path, written: re.Pattern[str]) -> list[Path]:
+    """The temporary files in ``folder`` (not its subfolders) of writes killed midway (or under
+    way) of the files whose whole name ``written`` matches, e.g. ``.trials.csv.tmp4242`` for
+    ``trials.csv``."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
-    found = folder.rglob("*") if recursive else folder.iterdir()
-    removed = [p for p in found if is_leftover(p)]
+    found = []
+    for path in sorted(folder.iterdir()):
+        match = _TEMPORARY.fullmatch(path.name)
+        if match and written.fullmatch(match["name"] or match["old"]) and path.is_file():
+            found.append(path)
+    return found
+
+
+def remove_leftovers(folder: str | Path, written: re.Pattern[str]) -> list[Path]:
+    """Deletes :func:`leftovers` ``(folder, written)``; returns what it deleted. Call it only
+    where no write is under way."""
+    removed = leftovers(folder, written)
     for path in removed:
         path.unlink(missing_ok=True)
     return removed

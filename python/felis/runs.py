@@ -21,6 +21,7 @@ import datetime
 import math
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
@@ -62,6 +63,14 @@ _PACKAGE = Path(__file__).parent  # felis' own folder
 CONFIG_FILE = "config.toml"
 TRIALS_FILE = "trials.csv"
 DIAGNOSTICS_FILE = "diagnostics.csv"
+#: What felis writes in a run folder, by subfolder ("" is the folder itself): the run's files,
+#: and a sweep's record of the run and snapshots of its agent (felis.experiments.sweep). Only
+#: their temporary files are felis's leftovers; a user's own *.tmp files stay.
+_WRITTEN = {
+    "": re.compile(r"config\.toml|trials\.csv|diagnostics\.csv|DONE\.json"),
+    CHECKPOINTS_DIR: re.compile(r"step-\d{12}\.(?:ckpt|sb3)"),
+    "snapshots": re.compile(r"agent-.+\.(?:ckpt|sb3)"),
+}
 
 
 def default_run_dir(config: Config, root: str | Path = "runs") -> Path:
@@ -224,6 +233,27 @@ class RunFolder:
     def checkpoints(self, keep: int = 3) -> CheckpointStore:
         return CheckpointStore(self.path / CHECKPOINTS_DIR, keep=keep)
 
+    def leftovers(self) -> list[Path]:
+        """The temporary files of felis's writes in the folder that were killed midway (or are
+        under way): :func:`felis.atomic.leftovers` of the files felis writes there."""
+        return [
+            p for sub, names in _WRITTEN.items() for p in atomic.leftovers(self.path / sub, names)
+        ]
+
+    def remove_leftovers(self) -> None:
+        """Deletes :meth:`leftovers`, with a warning that names them; only where no write is
+        under way (a resume)."""
+        removed = self.leftovers()
+        for path in removed:
+            path.unlink(missing_ok=True)
+        if removed:
+            warnings.warn(
+                "removed the temporary files of writes cut short: "
+                + ", ".join(str(p) for p in removed),
+                FelisWarning,
+                stacklevel=3,
+            )
+
     def trial_count(self) -> int:
         """The trial rows of trials.csv, 0 if there is none (a row cut short counts: what
         starting the run over would lose)."""
@@ -235,9 +265,10 @@ class RunFolder:
 
 
 def _holds_only_leftovers(path: Path) -> bool:
-    # A folder whose first write was killed: nothing in it but temporary files (and folders).
+    # A folder whose first write was killed: nothing in it but felis's temporary files (and
+    # folders).
     files = [p for p in path.rglob("*") if not p.is_dir()]
-    return path.is_dir() and bool(files) and all(atomic.is_leftover(p) for p in files)
+    return path.is_dir() and bool(files) and set(files) == set(RunFolder(path).leftovers())
 
 
 def env_dims(env: Any) -> tuple[int, int]:

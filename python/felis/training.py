@@ -28,7 +28,6 @@ from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
-from felis import atomic
 from felis._core import Agent, CheckpointError, default_settings
 from felis.baselines.libraries import check_installed
 from felis.baselines.settings import is_baseline
@@ -580,7 +579,7 @@ def resume(
         check_starting_over(folder, stacklevel=2)
         return train(config, run_dir=folder.path, force=True, clock=clock, **session_options)
     # After the checks above, so that a refused resume changes nothing.
-    atomic.remove_leftovers(folder.path)  # of writes that a crash cut short
+    folder.remove_leftovers()  # of writes that a crash cut short
     env = make_env(config)
 
     def fits_env(path: Path, agent: Agent, meta: dict[str, Any]) -> None:

@@ -35,7 +35,6 @@ from typing import Any
 
 import numpy as np
 
-from felis import atomic
 from felis.baselines import libraries
 from felis.baselines.libraries import check_installed, learners, sb3, use_threads
 from felis.baselines.policy import Sb3Policy, load_model
@@ -382,7 +381,7 @@ def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **se
     if not store.paths():
         check_starting_over(folder, stacklevel=3)
         return train_baseline(config, run_dir=folder.path, force=True, **session)
-    atomic.remove_leftovers(folder.path)  # of writes that a crash cut short
+    folder.remove_leftovers()  # of writes that a crash cut short
     check_installed(config.algorithm)
     use_threads(config)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import traceback
@@ -37,6 +38,8 @@ from felis.training import make_env, resume, train
 DONE = "DONE.json"
 SWEEP_FILE = "sweep.toml"
 OLD_SWEEP_FILE = "sweep.json"  # felis 0.1's definition (a subset of each config): read, replaced
+STATUS_FILE = "status.json"
+_WRITTEN = re.compile(rf"{re.escape(SWEEP_FILE)}|{re.escape(STATUS_FILE)}")  # in a sweep folder
 STOP = "STOP"  # made by a stopped sweep, removed when it runs again
 
 
@@ -162,7 +165,7 @@ class Report:
 def prepare(sweep: Sweep, folder: str | Path) -> Path:
     """Creates the sweep folder, or checks that an existing one holds this same sweep."""
     folder = Path(folder)
-    atomic.remove_leftovers(folder, recursive=False)  # of writes that a crash cut short
+    atomic.remove_leftovers(folder, _WRITTEN)  # of writes that a crash cut short
     existing = read_sweep(folder)
     if existing is not None and not _extends(sweep, existing):
         raise FelisError(
@@ -417,7 +420,7 @@ def run_sweep(
     report = Report()
     for outcome in outcomes:
         report.outcomes.append(outcome)
-        _record(folder / "status.json", outcome)
+        _record(folder / STATUS_FILE, outcome)
         if on_outcome is not None:
             on_outcome(outcome)
     report.outcomes.sort(key=lambda o: o.name)
