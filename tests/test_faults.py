@@ -299,7 +299,12 @@ def test_bad_checkpoint_fields_are_clear_errors(change, message, tmp_path: Path,
         (lambda text: b"\x00\xff\xfe garbage \x81" + text, "cannot read .*trials.csv"),
         (lambda text: b"trail,robot_tim" + text[14:], "trials.csv has a damaged header"),
         (lambda text: text.replace(b"\n1,", b"\n7,", 1), "trials.csv: row 1 is damaged"),
+        (
+            lambda text: text.replace(b"\n1,5.0,500,", b"\n1,5.0,500,abc", 1),
+            "trials.csv is damaged: row 1 has mean_reward = 'abc.*not a number.*--force",
+        ),
     ],
+    ids=["bytes", "header", "renumbered", "text-in-a-number"],
 )
 def test_a_damaged_trials_csv_is_refused_before_training(
     damage, message, run900, tmp_path, capsys

@@ -40,6 +40,7 @@ from felis.config import Config, ConfigError, load_config
 from felis.diagnostics import DIAGNOSTIC_COLUMNS
 from felis.errors import FelisError, FelisWarning
 from felis.runner import TRIAL_COLUMNS, Trial
+from felis.trials import number as number_cell
 
 if TYPE_CHECKING:
     from felis._core import Kernels
@@ -350,8 +351,8 @@ def check_starting_over(folder: RunFolder, *, stacklevel: int) -> None:
 
 def _trials_without_checkpoint(folder: RunFolder) -> str:
     count = folder.trial_count()
-    trials = f"{count} trial" if count == 1 else f"{count} trials"
-    return f"{folder.trials_path} has {trials} but {folder.path} has no checkpoint to continue from"
+    held = f"{count} trial" if count == 1 else f"{count} trials"
+    return f"{folder.trials_path} has {held} but {folder.path} has no checkpoint to continue from"
 
 
 def policy_source(
@@ -461,6 +462,8 @@ class TrialLog:
         for number, row in enumerate(table[1:], 1):
             if len(row) != len(header) or row[0] != str(number):
                 raise ConfigError(f"{self.path}: row {number} is damaged; {_LOG_ADVICE}")
+            for key, cell in zip(header, row, strict=True):  # felis writes numbers only
+                number_cell(self.path, number, key, cell, advice=_LOG_ADVICE)
 
     def append(self, trial: Trial) -> None:
         row = self._row(trial)

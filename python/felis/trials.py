@@ -24,6 +24,7 @@ __all__ = [
     "load_diagnostics",
     "load_trials",
     "moving_average",
+    "number",
     "run_label",
 ]
 
@@ -95,7 +96,7 @@ def _load_columns(source: str | Path, name: str, column: str) -> tuple[str, dict
             continue
         if key not in ("trial", column) and not _is_number(rows[0][key]):
             continue  # a column of text
-        columns[key] = np.array([_cell(csv_path, i, key, r[key]) for i, r in enumerate(rows, 1)])
+        columns[key] = np.array([number(csv_path, i, key, r[key]) for i, r in enumerate(rows, 1)])
     return run_label(path), columns
 
 
@@ -107,18 +108,28 @@ def _is_number(cell: str | None) -> bool:
     return True
 
 
-def _cell(csv_path: Path, row: int, key: str, cell: str | None) -> float:
-    # An empty cell is NaN (a value a trial has not got); anything else must be a number.
+def number(
+    csv_path: Path,
+    row: int,
+    key: str,
+    cell: str | None,
+    *,
+    advice: str = "restore the file from a copy, or leave the row out",
+) -> float:
+    """The value of the cell of column ``key`` in data row ``row`` (from 1) of ``csv_path``: an
+    empty cell is NaN (a value a trial has not got); anything else must be a number.
+
+    Raises:
+        FelisError: the cell is missing (``None``) or not a number; the message names the row,
+            the column and the value, and ends with ``advice``.
+    """
     if cell is not None:
         try:
             return float(cell or math.nan)
         except ValueError:
             pass
     what = f"no {key} cell" if cell is None else f"{key} = {cell!r}, not a number"
-    raise FelisError(
-        f"{csv_path} is damaged: row {row} has {what}; restore the file from a copy, or leave "
-        "the row out"
-    )
+    raise FelisError(f"{csv_path} is damaged: row {row} has {what}; {advice}")
 
 
 def run_label(source: str | Path) -> str:
