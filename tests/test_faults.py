@@ -320,6 +320,16 @@ def test_a_damaged_trials_csv_is_refused_before_training(
     assert files(run) == before, "nothing trained, nothing rewritten"
 
 
+def test_a_deleted_trials_csv_is_called_missing(run900, tmp_path, capsys) -> None:
+    run = copy(run900[0], tmp_path)
+    (run / "trials.csv").unlink()
+    before = files(run)
+    err = one_line_error(capsys, "train", "--resume", run, "--steps", "1200")
+    assert "trials.csv is missing" in err and "1 trial" in err, err
+    assert "damaged header" not in err and "restore it from a copy" in err and "--force" in err
+    assert files(run) == before, "nothing trained, nothing written"
+
+
 # -- 8: a renderer that is not installed -----------------------------------------------------
 def test_render_of_a_classic_control_run_says_what_to_install(tmp_path, monkeypatch, capsys):
     run = tmp_path / "pendulum"

@@ -350,9 +350,12 @@ def check_starting_over(folder: RunFolder, *, stacklevel: int) -> None:
 
 
 def _trials_without_checkpoint(folder: RunFolder) -> str:
-    count = folder.trial_count()
-    held = f"{count} trial" if count == 1 else f"{count} trials"
+    held = _trials(folder.trial_count())
     return f"{folder.trials_path} has {held} but {folder.path} has no checkpoint to continue from"
+
+
+def _trials(count: int) -> str:
+    return f"{count} trial" if count == 1 else f"{count} trials"
 
 
 def policy_source(
@@ -426,17 +429,24 @@ class TrialLog:
         return csv.DictWriter(self._file, fieldnames=header, restval="", lineterminator="\n")
 
     def _truncate(self, rows: int) -> None:
+        state = "empty"
         try:
             lines = self.path.read_text(encoding="utf-8").splitlines(keepends=True)
         except FileNotFoundError:
-            lines = []
+            lines, state = [], "missing"
         except (OSError, UnicodeDecodeError) as err:
             raise ConfigError(f"cannot read {self.path}: {err}; {_LOG_ADVICE}") from None
-        if rows == 0 and not lines:
-            return
+        if not lines:
+            if rows == 0:
+                return
+            # Not a damaged header: there is no file, or nothing in it, to judge.
+            raise ConfigError(
+                f"{self.path} is {state} but the checkpoint counts {_trials(rows)}; restore it "
+                "from a copy, or start the run afresh with --force"
+            )
         self._check(lines[: rows + 1])
-        if not lines or len(lines) - 1 < rows:
-            have = max(0, len(lines) - 1)
+        if len(lines) - 1 < rows:
+            have = len(lines) - 1
             raise ConfigError(
                 f"{self.path} has {have} complete trials but the checkpoint has {rows}; the "
                 "log does not belong to this checkpoint"
