@@ -241,9 +241,9 @@ class RunFolder:
             p for sub, names in _WRITTEN.items() for p in atomic.leftovers(self.path / sub, names)
         ]
 
-    def remove_leftovers(self) -> None:
+    def remove_leftovers(self, *, stacklevel: int) -> None:
         """Deletes :meth:`leftovers`, with a warning that names them; only where no write is
-        under way (a resume)."""
+        under way (a resume). ``stacklevel`` as warnings.warn's, counted from the caller."""
         removed = self.leftovers()
         for path in removed:
             path.unlink(missing_ok=True)
@@ -252,7 +252,7 @@ class RunFolder:
                 "removed the temporary files of writes cut short: "
                 + ", ".join(str(p) for p in removed),
                 FelisWarning,
-                stacklevel=3,
+                stacklevel=stacklevel + 1,
             )
 
     def trial_count(self) -> int:

@@ -579,7 +579,7 @@ def resume(
         check_starting_over(folder, stacklevel=2)
         return train(config, run_dir=folder.path, force=True, clock=clock, **session_options)
     # After the checks above, so that a refused resume changes nothing.
-    folder.remove_leftovers()  # of writes that a crash cut short
+    folder.remove_leftovers(stacklevel=2)  # of writes that a crash cut short
     env = make_env(config)
 
     def fits_env(path: Path, agent: Agent, meta: dict[str, Any]) -> None:

@@ -381,7 +381,7 @@ def resume_baseline(folder: RunFolder, config: Config, *, new_budget: bool, **se
     if not store.paths():
         check_starting_over(folder, stacklevel=3)
         return train_baseline(config, run_dir=folder.path, force=True, **session)
-    folder.remove_leftovers()  # of writes that a crash cut short
+    folder.remove_leftovers(stacklevel=3)  # of writes that a crash cut short
     check_installed(config.algorithm)
     use_threads(config)
 
