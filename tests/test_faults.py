@@ -92,7 +92,8 @@ def test_a_checkpoint_write_killed_midway_trips_no_later_command(run900, tmp_pat
     assert written["filmstrip"].stat().st_size > 0
     assert leftovers[0].exists()
     # ... and the run continues from its last checkpoint, as if never killed.
-    resumed = felis.resume(run, tensorboard=False)
+    with pytest.warns(FelisWarning, match=f"removed the temporary files.*{leftovers[0].name}"):
+        resumed = felis.resume(run, tensorboard=False)
     assert resumed.steps == 900 and resumed.agent.to_bytes() == ref_bytes
     assert not leftovers[0].exists()
 
@@ -105,18 +106,76 @@ def test_a_folder_whose_first_write_was_killed_takes_a_new_run(tmp_path: Path) -
     assert not [p for p in run.iterdir() if ".tmp" in p.name]
 
 
+def test_resume_removes_felis_leftovers_only_and_says_so(run900, tmp_path, capsys) -> None:
+    run = copy(run900[0], tmp_path)
+    felis_own = [
+        run / ".trials.csv.tmp4242",
+        run / "config.toml.tmp",  # the names of earlier felis
+        run / "diagnostics.csv.tmp17",
+        run / "checkpoints" / ".step-000000001200.ckpt.tmp4242",
+    ]
+    (run / "analysis").mkdir()
+    users = [
+        run / "notes.tmp",
+        run / "results.tmp3",
+        run / "analysis" / "results.tmp",
+        run / "analysis" / ".trials.csv.tmp4242",  # a folder felis never writes in
+        run / "checkpoints" / "mine.tmp",
+    ]
+    for path in felis_own + users:
+        path.write_text("half a file")
+    assert cli.main(["train", "--resume", str(run), "--steps", "1200"]) == 0
+    err = capsys.readouterr().err
+    assert [p for p in felis_own if p.exists()] == []
+    assert all(p.read_text() == "half a file" for p in users), "the user's own files stay"
+    removed = [line for line in err.splitlines() if "removed" in line]
+    assert len(removed) == 1 and "felis: warning:" in removed[0], err
+    assert all(str(p) in removed[0] for p in felis_own), err
+
+
+def test_a_folder_of_a_users_tmp_files_is_not_taken_for_a_killed_first_write(
+    tmp_path, capsys
+) -> None:
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    (folder / "notes.tmp").write_text("mine")
+    err = one_line_error(capsys, "train", "--steps", "300", "--run-dir", folder)
+    assert "not a felis run folder" in err
+    assert (folder / "notes.tmp").read_text() == "mine"
+
+
 # -- 4: killed before the first checkpoint ---------------------------------------------------
-def test_a_run_without_checkpoint_is_started_over_by_resume(run900, tmp_path, capsys) -> None:
+def test_a_run_without_trials_or_checkpoint_is_started_over_by_resume(
+    run900, tmp_path, capsys
+) -> None:
     ref_dir, ref_bytes = run900
     run = copy(ref_dir, tmp_path)
     for path in (run / "checkpoints").iterdir():
-        path.unlink()  # as a kill before the first checkpoint leaves it
+        path.unlink()  # as a kill before the first checkpoint and the first trial leaves it
+    for log in ("trials.csv", "diagnostics.csv"):
+        (run / log).write_text("")
     err = one_line_error(capsys, "train", "--run-dir", run, "--steps", "900")
     assert "has no checkpoint" in err and f"--resume {run}" in err and "--force" in err
     with pytest.warns(FelisWarning, match="no checkpoint.*starting it over"):
         result = felis.resume(run, tensorboard=False)
     assert result.steps == 900 and result.agent.to_bytes() == ref_bytes
     assert (run / "trials.csv").read_text() != ""
+
+
+def test_a_run_with_trials_but_no_checkpoint_is_never_started_over(
+    run900, tmp_path, capsys
+) -> None:
+    run = copy(run900[0], tmp_path)
+    shutil.rmtree(run / "checkpoints")  # lost, or deleted by hand: trials.csv still has 1 trial
+    before = files(run)
+    err = one_line_error(capsys, "train", "--resume", run, "--robot-hours", "0.003")
+    assert "trials.csv has 1 trial but" in err and "no checkpoint" in err, err
+    assert "restore checkpoints/" in err and f"--run-dir {run} --force" in err, err
+    with pytest.raises(felis.CheckpointError, match="has 1 trial but"):
+        felis.resume(run, tensorboard=False)
+    err = one_line_error(capsys, "train", "--run-dir", run, "--steps", "900")
+    assert "has 1 trial but" in err and "--force" in err and "--resume" not in err, err
+    assert files(run) == before, "nothing trained, nothing rewritten"
 
 
 def test_a_run_with_only_damaged_checkpoints_is_never_started_over(run900, tmp_path) -> None:
@@ -283,7 +342,12 @@ def test_bad_checkpoint_fields_are_clear_errors(change, message, tmp_path: Path,
         (lambda text: b"\x00\xff\xfe garbage \x81" + text, "cannot read .*trials.csv"),
         (lambda text: b"trail,robot_tim" + text[14:], "trials.csv has a damaged header"),
         (lambda text: text.replace(b"\n1,", b"\n7,", 1), "trials.csv: row 1 is damaged"),
+        (
+            lambda text: text.replace(b"\n1,5.0,500,", b"\n1,5.0,500,abc", 1),
+            "trials.csv is damaged: row 1 has mean_reward = 'abc.*not a number.*--force",
+        ),
     ],
+    ids=["bytes", "header", "renumbered", "text-in-a-number"],
 )
 def test_a_damaged_trials_csv_is_refused_before_training(
     damage, message, run900, tmp_path, capsys
@@ -297,6 +361,16 @@ def test_a_damaged_trials_csv_is_refused_before_training(
     err = one_line_error(capsys, "train", "--resume", run, "--steps", "1200")
     assert pytest.importorskip("re").search(message, err), err
     assert files(run) == before, "nothing trained, nothing rewritten"
+
+
+def test_a_deleted_trials_csv_is_called_missing(run900, tmp_path, capsys) -> None:
+    run = copy(run900[0], tmp_path)
+    (run / "trials.csv").unlink()
+    before = files(run)
+    err = one_line_error(capsys, "train", "--resume", run, "--steps", "1200")
+    assert "trials.csv is missing" in err and "1 trial" in err, err
+    assert "damaged header" not in err and "restore it from a copy" in err and "--force" in err
+    assert files(run) == before, "nothing trained, nothing written"
 
 
 # -- 8: a renderer that is not installed -----------------------------------------------------

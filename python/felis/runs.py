@@ -21,6 +21,7 @@ import datetime
 import math
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
@@ -39,6 +40,7 @@ from felis.config import Config, ConfigError, load_config
 from felis.diagnostics import DIAGNOSTIC_COLUMNS
 from felis.errors import FelisError, FelisWarning
 from felis.runner import TRIAL_COLUMNS, Trial
+from felis.trials import number as number_cell
 
 if TYPE_CHECKING:
     from felis._core import Kernels
@@ -48,8 +50,9 @@ __all__ = [
     "TensorBoardLog",
     "TrialLog",
     "check_agent",
-    "check_new_budget",
     "check_fits_env",
+    "check_new_budget",
+    "check_starting_over",
     "default_run_dir",
     "diagnostics_log",
     "env_dims",
@@ -61,6 +64,14 @@ _PACKAGE = Path(__file__).parent  # felis' own folder
 CONFIG_FILE = "config.toml"
 TRIALS_FILE = "trials.csv"
 DIAGNOSTICS_FILE = "diagnostics.csv"
+#: What felis writes in a run folder, by subfolder ("" is the folder itself): the run's files,
+#: and a sweep's record of the run and snapshots of its agent (felis.experiments.sweep). Only
+#: their temporary files are felis's leftovers; a user's own *.tmp files stay.
+_WRITTEN = {
+    "": re.compile(r"config\.toml|trials\.csv|diagnostics\.csv|DONE\.json"),
+    CHECKPOINTS_DIR: re.compile(r"step-\d{12}\.(?:ckpt|sb3)"),
+    "snapshots": re.compile(r"agent-.+\.(?:ckpt|sb3)"),
+}
 
 
 def default_run_dir(config: Config, root: str | Path = "runs") -> Path:
@@ -160,7 +171,13 @@ class RunFolder:
             )
         if force:
             return
-        if not cls(path).checkpoints().paths():
+        folder = cls(path)
+        if not folder.checkpoints().paths():
+            if folder.trial_count():
+                raise ConfigError(
+                    f"{_trials_without_checkpoint(folder)}: restore {CHECKPOINTS_DIR}/ from a "
+                    "copy, replace the run with --force, or choose another --run-dir"
+                )
             raise ConfigError(
                 f"run folder {path} exists but has no checkpoint (it stopped before its "
                 f"first): start it over with --resume {path}, replace it with --force, or "
@@ -217,11 +234,42 @@ class RunFolder:
     def checkpoints(self, keep: int = 3) -> CheckpointStore:
         return CheckpointStore(self.path / CHECKPOINTS_DIR, keep=keep)
 
+    def leftovers(self) -> list[Path]:
+        """The temporary files of felis's writes in the folder that were killed midway (or are
+        under way): :func:`felis.atomic.leftovers` of the files felis writes there."""
+        return [
+            p for sub, names in _WRITTEN.items() for p in atomic.leftovers(self.path / sub, names)
+        ]
+
+    def remove_leftovers(self, *, stacklevel: int) -> None:
+        """Deletes :meth:`leftovers`, with a warning that names them; only where no write is
+        under way (a resume). ``stacklevel`` as warnings.warn's, counted from the caller."""
+        removed = self.leftovers()
+        for path in removed:
+            path.unlink(missing_ok=True)
+        if removed:
+            warnings.warn(
+                "removed the temporary files of writes cut short: "
+                + ", ".join(str(p) for p in removed),
+                FelisWarning,
+                stacklevel=stacklevel + 1,
+            )
+
+    def trial_count(self) -> int:
+        """The trial rows of trials.csv, 0 if there is none (a row cut short counts: what
+        starting the run over would lose)."""
+        try:
+            lines = self.trials_path.read_bytes().splitlines()
+        except FileNotFoundError:
+            return 0
+        return sum(1 for line in lines[1:] if line.strip())
+
 
 def _holds_only_leftovers(path: Path) -> bool:
-    # A folder whose first write was killed: nothing in it but temporary files (and folders).
+    # A folder whose first write was killed: nothing in it but felis's temporary files (and
+    # folders).
     files = [p for p in path.rglob("*") if not p.is_dir()]
-    return path.is_dir() and bool(files) and all(atomic.is_leftover(p) for p in files)
+    return path.is_dir() and bool(files) and set(files) == set(RunFolder(path).leftovers())
 
 
 def env_dims(env: Any) -> tuple[int, int]:
@@ -279,16 +327,35 @@ def check_new_budget(run: Path, done: int, total: int) -> None:
         )
 
 
-def warn_starting_over(path: Path, *, stacklevel: int) -> None:
-    """Says that a run stopped before its first checkpoint is started over from its
-    config.toml: with no checkpoint there is nothing to lose. ``stacklevel`` as warnings.warn's,
-    counted from the caller."""
+def check_starting_over(folder: RunFolder, *, stacklevel: int) -> None:
+    """For a resume of a run with no checkpoint: warns that it is started over from its
+    config.toml, which loses nothing while trials.csv holds no trial. ``stacklevel`` as
+    warnings.warn's, counted from the caller.
+
+    Raises:
+        CheckpointError: trials.csv holds trials, which starting over would throw away.
+    """
+    if folder.trial_count():
+        raise CheckpointError(
+            f"{_trials_without_checkpoint(folder)}; restore {CHECKPOINTS_DIR}/ from a copy, or "
+            f"start the run over with felis train --run-dir {folder.path} --force (its trials "
+            "are lost)"
+        )
     warnings.warn(
-        f"{path} has no checkpoint (the run stopped before its first one): "
+        f"{folder.path} has no checkpoint (the run stopped before its first one): "
         "starting it over from its config.toml",
         FelisWarning,
         stacklevel=stacklevel + 1,
     )
+
+
+def _trials_without_checkpoint(folder: RunFolder) -> str:
+    held = _trials(folder.trial_count())
+    return f"{folder.trials_path} has {held} but {folder.path} has no checkpoint to continue from"
+
+
+def _trials(count: int) -> str:
+    return f"{count} trial" if count == 1 else f"{count} trials"
 
 
 def policy_source(
@@ -362,17 +429,24 @@ class TrialLog:
         return csv.DictWriter(self._file, fieldnames=header, restval="", lineterminator="\n")
 
     def _truncate(self, rows: int) -> None:
+        state = "empty"
         try:
             lines = self.path.read_text(encoding="utf-8").splitlines(keepends=True)
         except FileNotFoundError:
-            lines = []
+            lines, state = [], "missing"
         except (OSError, UnicodeDecodeError) as err:
             raise ConfigError(f"cannot read {self.path}: {err}; {_LOG_ADVICE}") from None
-        if rows == 0 and not lines:
-            return
+        if not lines:
+            if rows == 0:
+                return
+            # Not a damaged header: there is no file, or nothing in it, to judge.
+            raise ConfigError(
+                f"{self.path} is {state} but the checkpoint counts {_trials(rows)}; restore it "
+                "from a copy, or start the run afresh with --force"
+            )
         self._check(lines[: rows + 1])
-        if not lines or len(lines) - 1 < rows:
-            have = max(0, len(lines) - 1)
+        if len(lines) - 1 < rows:
+            have = len(lines) - 1
             raise ConfigError(
                 f"{self.path} has {have} complete trials but the checkpoint has {rows}; the "
                 "log does not belong to this checkpoint"
@@ -398,6 +472,8 @@ class TrialLog:
         for number, row in enumerate(table[1:], 1):
             if len(row) != len(header) or row[0] != str(number):
                 raise ConfigError(f"{self.path}: row {number} is damaged; {_LOG_ADVICE}")
+            for key, cell in zip(header, row, strict=True):  # felis writes numbers only
+                number_cell(self.path, number, key, cell, advice=_LOG_ADVICE)
 
     def append(self, trial: Trial) -> None:
         row = self._row(trial)
