@@ -6,9 +6,11 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -175,7 +177,7 @@ SETTINGS_OF: dict[AlgorithmName, dict[str, Any]] = {
 }
 
 
-@pytest.mark.parametrize("algorithm", SETTINGS_OF)
+@pytest.mark.parametrize("algorithm", ["bac", "replaying-bac", "replaying-qac"])
 def test_every_learner_diverges_on_huge_rewards_and_is_not_saved(
     algorithm: AlgorithmName, tmp_path: Path
 ) -> None:
@@ -205,6 +207,44 @@ def test_every_learner_diverges_on_huge_rewards_and_is_not_saved(
             refused()
     assert path.read_bytes() == kept, "the last good checkpoint is kept"
     assert os.listdir(tmp_path) == ["agent.ckpt"], "nothing else was written"
+
+
+@pytest.mark.parametrize("batch_norm", [0, 1])
+def test_sac_refuses_values_past_f32_and_a_step_it_cannot_take_leaves_it_usable(
+    batch_norm: int, tmp_path: Path
+) -> None:
+    agent = felis.Agent("sac", 1, 1, seed=0, **SAC, batch_norm=batch_norm)
+    state = [0.0]
+    for _ in range(5):
+        agent.act(state)
+        agent.observe(1.0, state, False, False)
+        agent.learn()
+    kept = agent.to_bytes()
+    # Past f32's range: refused before anything changes, a ValueError that names the range.
+    for refused in (
+        lambda: agent.act([1e39], explore=False),
+        lambda: agent.act([3.4e38]),
+    ):
+        with pytest.raises(ValueError, match=r"beyond this learner's range of \+-1e\+?18.*f32"):
+            refused()
+    agent.act(state)
+    with pytest.raises(ValueError, match="reward.*f32"):
+        agent.observe(1e39, state, False, False)
+    with pytest.raises(ValueError, match="next_state.*f32"):
+        agent.observe(1.0, [-1e300], False, False)
+    agent.observe(1.0, state, False, False)
+    assert agent.to_bytes() != kept  # the transition, once given right, was stored
+    # Values inside the range whose updates would overflow f32: the step is not taken, and the
+    # agent still acts, learns on and saves.
+    with pytest.raises(felis.DivergenceError, match="not taken"):
+        for i in range(50):
+            agent.act(state)
+            agent.observe(1e18 * (-1) ** i, [1e18 * (-1) ** i], False, False)
+            agent.learn()
+    assert np.isfinite(agent.act(state, explore=False)).all()
+    agent.save(tmp_path / "agent.ckpt")
+    again = felis.Agent.load(tmp_path / "agent.ckpt")
+    assert again.to_bytes() == agent.to_bytes()
 
 
 def test_bools_are_not_numbers() -> None:
@@ -284,3 +324,33 @@ def test_the_next_save_removes_a_killed_saves_temporary_file(tmp_path: Path) -> 
     finally:
         live.kill()
         live.wait()
+
+
+def test_ctrl_c_ends_a_long_learn_call_and_leaves_the_agent_whole() -> None:
+    # Python's own Ctrl-C handler: a shell that starts the tests in the background leaves
+    # SIGINT ignored, and the child would inherit that.
+    code = (
+        "import signal, numpy as np, felis\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+        "agent = felis.Agent('replaying-bac', 3, 1, seed=0, actor_hidden=500, critic_hidden=500)\n"
+        "for _ in range(20):\n"
+        "    agent.act(np.zeros(3))\n"
+        "    agent.observe(0.0, np.zeros(3), False, False)\n"
+        "print('learning', flush=True)\n"
+        "try:\n"
+        "    agent.learn(max_replays=10**12)\n"
+        "except KeyboardInterrupt:\n"
+        "    print('interrupted', len(agent.to_bytes()) > 0, flush=True)\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "learning"
+        time.sleep(0.5)  # well inside the call: 10^12 replays take years
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert out.strip() == "interrupted True", err

@@ -175,9 +175,9 @@ def test_felis_debug_set_to_a_word_for_off_shows_no_traceback(value, monkeypatch
         ({"progress": "bogus"}, "progress must be one of"),
         ({"checkpoint_at": [-5]}, "checkpoint_at must be control steps"),
         # Wrongly typed: each would fail deep inside, some only after the folder is written.
-        ({"steps": None, "robot_hours": "1"}, "robot_hours must be a positive number, got '1'"),
-        ({"checkpoint_minutes": "10"}, "checkpoint_minutes must be a positive number"),
-        ({"checkpoint_minutes": True}, "checkpoint_minutes must be a positive number"),
+        ({"steps": None, "robot_hours": "1"}, r"robot_hours must be a number above 0 .*, got '1'"),
+        ({"checkpoint_minutes": "10"}, "checkpoint_minutes must be a finite number above 0"),
+        ({"checkpoint_minutes": True}, "checkpoint_minutes must be a finite number above 0"),
         ({"clock": "real-time"}, "clock must be a felis SimulatedClock or RealTimeClock"),
         ({"on_trial_end": "print"}, "on_trial_end must be a function"),
         ({"on_checkpoint": 1}, "on_checkpoint must be a function"),
@@ -259,3 +259,65 @@ def test_a_report_of_another_experiment_s_sweep_is_refused(tmp_path, capsys) -> 
     err = one_line_error(capsys, "reproduce", "all", "--report-only", "--sweep-dir", sweep)
     assert "cannot read" in err and "sweep.toml" in err
     assert not (tmp_path / "res").exists()
+
+
+# -- numbers on the command line -------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        # A seed past the generators' 64 bits.
+        (
+            ["--seed", "18446744073709551616"],
+            "a seed is a whole number from 0 to 18446744073709551615",
+        ),
+        (["--seed", "-1"], "a seed is a whole number from 0 to 18446744073709551615"),
+        # Budgets: finite, and not past a million robot hours or 10^12 steps.
+        (["--robot-hours", "inf"], "robot_hours must be a number above 0 and at most 1e+06"),
+        (["--robot-hours", "1e300"], "robot_hours must be a number above 0 and at most 1e+06"),
+        (["--steps", "1e13"], "steps must be a whole number from 1 to 1e+12"),
+        (["--checkpoint-minutes", "inf"], "checkpoint_minutes must be a finite number above 0"),
+        # A negative number in e-notation is a value, refused by its range (not "expected one
+        # argument"), and a count in e-notation is read as the help shows it.
+        (
+            ["--algorithm", "sac", "--actor-lr", "-1e-3"],
+            "actor_lr must be from 1e-8 to 1 (got -0.001)",
+        ),
+        (["--database-size", "2.5e3", "--c0", "-1"], "c0 must be a whole number from 0 to 100000"),
+        (["--database-size", "2.5"], "expected a whole number, got '2.5'"),
+        # Learning that would never end: refused by the settings' ranges.
+        (
+            ["--algorithm", "sac", "--updates-per-step", "1000000000000"],
+            "updates_per_step must be a whole number from 1 to 10000",
+        ),
+        (["--c0", "1e6"], "c0 must be a whole number from 0 to 100000"),
+    ],
+)
+def test_numbers_of_the_command_line_are_read_and_refused_in_one_line(
+    argv, message, tmp_path, capsys
+) -> None:
+    run = tmp_path / "run"
+    err = one_line_error(capsys, "train", "--run-dir", run, *argv)
+    assert message in err, err
+    assert not run.exists()
+
+
+def test_help_shows_whole_defaults_as_the_flags_take_them(capsys) -> None:
+    assert cli.main(["train", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "sac 1000000" in text and "e+0" not in text, text
+    # What the help shows, the flag takes: 1e6 and 1000000 alike.
+    config = cli._config_from(cli.build_parser().parse_args(["train", "--database-size", "1e6"]))
+    assert config.settings["database_size"] == 1_000_000
+
+
+def test_a_config_of_one_learner_with_another_algorithm_is_refused(tmp_path, capsys) -> None:
+    run = tmp_path / "run"
+    argv = ["train", "--config", "crossq-small", "--algorithm", "replaying-bac", "--run-dir", run]
+    err = one_line_error(capsys, *argv)
+    assert "sets the settings of sac" in err and "would drop" in err, err
+    assert "drop 7 of them and keep actor_hidden, critic_hidden:" in err, err
+    assert not run.exists()
+    # A config of the same learner, or no config, takes --algorithm as before.
+    argv = ["train", "--config", "crossq-small", "--algorithm", "sac"]
+    config = cli._config_from(cli.build_parser().parse_args(argv))
+    assert config.algorithm == "sac" and config.settings["batch_norm"] == 1

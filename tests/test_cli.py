@@ -272,3 +272,27 @@ def test_ctrl_c_checkpoints_and_exits(tmp_path: Path) -> None:
     checkpoint = sorted((run / "checkpoints").iterdir())[-1]
     meta, _ = felis.checkpoint.read_checkpoint(checkpoint)
     assert meta["runner"]["trials"] == len(csv_rows(run / "trials.csv")) >= 1
+
+
+def test_ctrl_c_stops_a_run_inside_a_long_learn_call(tmp_path: Path) -> None:
+    # One step's 100,000 replays of networks of 2,000 units take minutes: the SIGINT arrives
+    # while the Rust loop runs without the GIL, and must end it there.
+    run = tmp_path / "run"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "felis.cli", "train", "--steps", "1000", "--run-dir", str(run),
+         "--c0", "100000", "--c1", "100000", "--actor-hidden", "2000", "--critic-hidden",
+         "2000", "--database-size", "1000", "--progress", "none"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        proc.stdout.readline()  # the run's first line: set up, about to step
+        time.sleep(3)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, (out, err)
+    assert "stopped by SIGINT" in out, out
+    assert sorted((run / "checkpoints").iterdir()), "a checkpoint was written"

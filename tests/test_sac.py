@@ -130,7 +130,7 @@ def test_bad_input_and_settings_are_refused() -> None:
     }
     for name, value in bad.items():
         with pytest.raises(ValueError, match=name):
-            felis.Agent("sac", 3, 1, **{name: value})
+            felis.Agent("sac", 3, 1, **dict[str, Any]({name: value}))
     with pytest.raises(ValueError, match="not a setting of sac"):
         felis.Agent("sac", 3, 1, **dict[str, Any](c0=30))
 
@@ -151,7 +151,7 @@ def test_settings_past_f32_are_refused_at_construction_with_their_range(
     name: str, value: float, range_: str
 ) -> None:
     with pytest.raises(ValueError, match=f"{name}.*{re.escape(range_)}"):
-        felis.Agent("sac", 3, 1, **{name: value})
+        felis.Agent("sac", 3, 1, **dict[str, Any]({name: value}))
 
 
 def test_train_gives_sac_the_environments_action_bound(tmp_path: Path) -> None:

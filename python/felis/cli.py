@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import traceback
 import warnings
@@ -31,6 +32,7 @@ from felis.baselines import settings as baselines
 from felis.bench import bench
 from felis.config import (
     CLOCKS,
+    MAX_SEED,
     SETTINGS,
     Config,
     ConfigError,
@@ -57,11 +59,50 @@ EXIT_BAD_INPUT = 2
 EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
 
 
+#: A negative number in any notation; argparse before Python 3.13 takes ``-1e-3`` for an option.
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
+
+
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line (no usage dump) with exit code 2."""
+    """An ArgumentParser whose errors are one line (no usage dump) with exit code 2, and which
+    reads ``--actor-lr -1e-3`` as a value (to be refused by its range, not as an unknown flag)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def whole_number(text: str) -> int:
+    """A whole number as the flags take it: ``1000000``, or as the help shows it, ``1e6``."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not value.is_integer():
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
+    return int(value)
+
+
+def seed_number(text: str) -> int:
+    """A seed: a whole number that fits the 64 bits the learners' generators take."""
+    seed = whole_number(text)
+    if not 0 <= seed <= MAX_SEED:
+        raise argparse.ArgumentTypeError(
+            f"a seed is a whole number from 0 to {MAX_SEED}, got {text}"
+        )
+    return seed
+
+
+def _number_text(value: float) -> str:
+    """A default as the flags read it back: whole numbers without e-notation."""
+    return str(int(value)) if float(value).is_integer() else f"{value:g}"
 
 
 def _defaults_text(name: str) -> str:
@@ -69,7 +110,7 @@ def _defaults_text(name: str) -> str:
     for algorithm in felis.algorithms():
         settings = felis.default_settings(algorithm)
         if name in settings:
-            parts.append(f"{algorithm} {settings[name]:g}")
+            parts.append(f"{algorithm} {_number_text(settings[name])}")
     return "; ".join(parts)
 
 
@@ -128,7 +169,7 @@ def _add_train(sub: Any) -> None:
     )
     run.add_argument(
         "--seed",
-        type=int,
+        type=seed_number,
         metavar="N",
         help="seed of the agent and of the environment's first reset (default 0)",
     )
@@ -139,7 +180,7 @@ def _add_train(sub: Any) -> None:
         metavar="H",
         help="budget in hours of robot time (default 7, the paper's Fig. 2)",
     )
-    budget.add_argument("--steps", type=int, metavar="N", help="budget in control steps")
+    budget.add_argument("--steps", type=whole_number, metavar="N", help="budget in control steps")
     run.add_argument(
         "--clock",
         choices=CLOCKS,
@@ -205,7 +246,7 @@ def _add_train(sub: Any) -> None:
         settings.add_argument(
             f"--{name.replace('_', '-')}",
             dest=f"setting_{name}",
-            type=int if whole else float,
+            type=whole_number if whole else float,
             metavar="N" if whole else "X",
             help=f"{meaning} (default: {_defaults_text(name)})",
         )
@@ -221,7 +262,7 @@ def _add_train(sub: Any) -> None:
         sb3.add_argument(
             f"--{name.replace('_', '-')}",
             dest=f"setting_{name}",
-            type=int if whole else float,
+            type=whole_number if whole else float,
             metavar="N" if whole else "X",
             help=meaning,
         )
@@ -247,7 +288,7 @@ def _add_others(sub: Any) -> None:
     p.add_argument("--trials", type=int, default=10, metavar="N", help="trials to run (default 10)")
     p.add_argument(
         "--seed",
-        type=int,
+        type=seed_number,
         default=1_000_000,
         metavar="N",
         help="seed of the first trial (default 1000000, apart from training seeds)",
@@ -314,7 +355,7 @@ def _add_others(sub: Any) -> None:
     p.add_argument("--fps", type=float, default=25.0, help="clip frame rate (default 25)")
     p.add_argument(
         "--seed",
-        type=int,
+        type=seed_number,
         default=1_000_000,
         metavar="N",
         help="seed of the trial (default 1000000)",
@@ -499,9 +540,17 @@ def _config_from(args: argparse.Namespace) -> Config:
     if args.diagnose_every is not None:
         changes["diagnose_every"] = args.diagnose_every
     settings = dict(config.settings)
-    if "algorithm" in changes and changes["algorithm"] != config.algorithm:
-        # Settings of a config file for another algorithm would not apply.
-        settings = {k: v for k, v in settings.items() if k in _settings_of(changes["algorithm"])}
+    algorithm = changes.get("algorithm", config.algorithm)
+    if algorithm != config.algorithm and settings:
+        # Some of its settings would be dropped and others (sizes, steps) taken by a learner
+        # they were not chosen for: say so rather than guess.
+        shared = sorted(k for k in settings if k in _settings_of(algorithm))
+        raise ConfigError(
+            f"--config {args.config} sets the settings of {config.algorithm} "
+            f"({', '.join(sorted(settings))}); --algorithm {algorithm} would drop "
+            f"{len(settings) - len(shared)} of them and keep {', '.join(shared) or 'none'}: "
+            f"use a config of {algorithm}, or leave --config out and give the settings as flags"
+        )
     for name in [*SETTINGS, *_BASELINE_ONLY]:
         value = getattr(args, f"setting_{name}")
         if value is not None:

@@ -61,6 +61,12 @@ __all__ = [
 #: Robot hours of a run when neither ``robot_hours`` nor ``steps`` is given: the length of the
 #: paper's Replaying BAC curves (Fig. 2, middle).
 DEFAULT_ROBOT_HOURS = 7.0
+#: The largest seed: the learners' random generators take 64 bits.
+MAX_SEED = 2**64 - 1
+#: The longest budgets: a million robot hours (114 years) or 10^12 steps; past them a budget
+#: is a typing slip, and its step counts would leave the numbers felis keeps exact.
+MAX_ROBOT_HOURS = 1e6
+MAX_STEPS = 10**12
 
 CLOCKS = ("simulated", "real-time")
 
@@ -135,25 +141,39 @@ class Config:
             raise ConfigError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
         if self.kernels not in _KERNELS:
             raise ConfigError(f"kernels must be one of {', '.join(_KERNELS)}, got {self.kernels!r}")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ConfigError(f"seed must be a whole number >= 0, got {self.seed!r}")
+        if (
+            not isinstance(self.seed, int)
+            or isinstance(self.seed, bool)
+            or not 0 <= self.seed <= MAX_SEED
+        ):
+            raise ConfigError(
+                f"seed must be a whole number from 0 to {MAX_SEED}, got {self.seed!r}"
+            )
         if self.robot_hours is not None and self.steps is not None:
             raise ConfigError("give the budget as robot_hours or as steps, not both")
         if self.robot_hours is not None and not (
-            _is_number(self.robot_hours)
-            and math.isfinite(self.robot_hours)
-            and self.robot_hours > 0
+            _is_number(self.robot_hours) and 0 < self.robot_hours <= MAX_ROBOT_HOURS
         ):
-            raise ConfigError(f"robot_hours must be a positive number, got {self.robot_hours!r}")
-        if self.steps is not None and (not isinstance(self.steps, int) or self.steps < 1):
-            raise ConfigError(f"steps must be a whole number >= 1, got {self.steps!r}")
+            raise ConfigError(
+                f"robot_hours must be a number above 0 and at most {MAX_ROBOT_HOURS:g} "
+                f"(114 years), got {self.robot_hours!r}"
+            )
+        if self.steps is not None and (
+            not isinstance(self.steps, int)
+            or isinstance(self.steps, bool)
+            or not 1 <= self.steps <= MAX_STEPS
+        ):
+            raise ConfigError(
+                f"steps must be a whole number from 1 to {MAX_STEPS:.0e}, got {self.steps!r}"
+            )
         if not (
             _is_number(self.checkpoint_minutes)
             and math.isfinite(self.checkpoint_minutes)
             and self.checkpoint_minutes > 0
         ):
             raise ConfigError(
-                f"checkpoint_minutes must be a positive number, got {self.checkpoint_minutes!r}"
+                "checkpoint_minutes must be a finite number above 0, "
+                f"got {self.checkpoint_minutes!r}"
             )
         if not isinstance(self.keep_checkpoints, int) or self.keep_checkpoints < 1:
             raise ConfigError(
@@ -361,9 +381,12 @@ def load_config(path: str | Path, *, spelt_out: bool = False) -> Config:
         try:
             text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as err:
-            raise ConfigError(
-                f"cannot read config {path}: {err} (or name a preset: {', '.join(presets.names())})"
-            ) from None
+            hint = (
+                "restore it from a copy, or start the run afresh with --force"
+                if spelt_out
+                else f"or name a preset: {', '.join(presets.names())}"
+            )
+            raise ConfigError(f"cannot read config {path}: {err} ({hint})") from None
     data = parse_toml(text, source=str(path))
     if spelt_out:
         found = data.get("run")

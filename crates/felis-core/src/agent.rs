@@ -24,7 +24,7 @@ pub const POLL_INTERVAL: Duration = Duration::from_millis(50);
 pub fn deadline_after(now: Instant, seconds: f64) -> Result<Instant> {
     let refuse = || {
         Error::Input(format!(
-            "time_budget must be a number of seconds from 0 to {MAX_TIME_BUDGET:e} (about 32 years), got {seconds}; pass None for no time limit"
+            "time_budget must be a number of seconds from 0 to {MAX_TIME_BUDGET:e} (about 32 years), got {seconds:?}; pass None for no time limit"
         ))
     };
     if !(0.0..=MAX_TIME_BUDGET).contains(&seconds) {

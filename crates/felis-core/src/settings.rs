@@ -135,7 +135,7 @@ impl Setting {
             Ok(value)
         } else {
             Err(Error::Setting(format!(
-                "{} must be {} (got {value})",
+                "{} must be {} (got {value:?})",
                 self.name, self.range.rule
             )))
         }
@@ -268,7 +268,8 @@ pub static TABLE: &[Setting] = &[
         symbol: "c0",
         doc: "nu(t) = min(c0, floor(c1 t)) replays per step: c0 at full intensity",
         kind: Kind::Whole,
-        range: count(0.0, "a whole number >= 0"),
+        // [ours] 100,000 replays take about a second on one core: more is a slip, not a plan.
+        range: between(0.0, 1e5, "a whole number from 0 to 100000"),
         defaults: &[(RBAC, 30.0), (OLPOMDP, 30.0), (RQAC, 30.0)],
         absent: "",
     },
@@ -443,7 +444,9 @@ pub static TABLE: &[Setting] = &[
         symbol: "G",
         doc: "critic updates per control step, the update-to-data ratio (SB3: 1; DroQ: 20)",
         kind: Kind::Whole,
-        range: count(1.0, "a whole number >= 1"),
+        // [ours] The field's largest ratios are 20 (DroQ, REDQ); 10,000 updates of SB3's
+        // networks take about a minute a step.
+        range: between(1.0, 1e4, "a whole number from 1 to 10000"),
         defaults: &[(SAC, 1.0)],
         absent: " (its replays per step are c0 and c1)",
     },
