@@ -354,3 +354,10 @@ def test_ctrl_c_ends_a_long_learn_call_and_leaves_the_agent_whole() -> None:
     finally:
         proc.kill()
     assert out.strip() == "interrupted True", err
+
+
+def test_a_time_budget_past_the_clock_is_named_in_its_shortest_form() -> None:
+    agent = felis.Agent("replaying-bac", 3, 1, seed=0)
+    with pytest.raises(ValueError, match=r"got 1e300; pass None") as refused:
+        agent.learn(time_budget=1e300)
+    assert len(str(refused.value)) < 200, refused.value
