@@ -78,7 +78,8 @@ class DivergenceError(RuntimeError):
     learners): the parameters, and the discounted sum of temporal differences the step took
     (BAC's d_t / (1 - gamma), the replayed SUM), must be finite. A diverged agent then refuses
     to act, observe, learn or be saved (``save``, ``to_bytes``, pickling), and ``load`` refuses
-    a checkpoint of one."""
+    a checkpoint of one. SAC does not take a step whose loss or gradient is not finite: its
+    ``learn`` raises this error, and the agent, still sound, acts, learns on and saves."""
 
 class LearnStats(TypedDict):
     """What one ``learn`` call did: replays done, mean K drawn, mean terms summed (K + 1 unless
@@ -148,7 +149,10 @@ class Agent:
 
     ``algorithm`` is ``"bac"`` (Algorithm 1: learns in ``observe``), ``"replaying-bac"``
     (Algorithm 3), ``"olpomdp"`` or ``"replaying-qac"`` (a critic of state and action with SARSA
-    differences, chi = 1 in eq. (6)); the last three replay a database in ``learn``.
+    differences, chi = 1 in eq. (6)); the last three replay a database in ``learn``. ``"sac"``
+    is the Soft Actor-Critic (twin critics, a tuned temperature, with DroQ's and CrossQ's
+    options) on f32 minibatches: its policy is a squashed Gaussian, and it takes states and
+    rewards of magnitude up to 1e18, where the squares of its f32 updates would overflow.
     ``settings`` override the paper's values (see :func:`default_settings`); ``lambda_`` may
     stand for ``lambda``.
     ``kernels`` caps the kernels used: ``"auto"`` is the fastest the CPU runs; ``"avx2+fma"``
@@ -186,7 +190,8 @@ class Agent:
     def learn(self, max_replays: int | None = None, time_budget: float | None = None) -> LearnStats:
         """Replays ``max_replays`` times (``None``: nu(t) = min(c0, floor(c1 t))), stopping
         early when ``time_budget`` seconds of wall-clock time have passed (a number from 0 to
-        1e9; ``None`` for no limit). Releases the GIL."""
+        1e9; ``None`` for no limit). Releases the GIL, and looks for Ctrl-C every 50 ms: a
+        ``KeyboardInterrupt`` ends it with the replays done kept and the agent whole."""
     def value(self, state: ArrayLike) -> float:
         """The critic's V(state) (BAC and Replaying BAC; Replaying QAC's critic is Q(s, a))."""
     def save(self, path: str | PathLike[str]) -> None:
@@ -194,11 +199,14 @@ class Agent:
         file ``.<name>.tmp<pid>`` beside ``path``; the next save to ``path`` removes those that
         killed saves left. A diverged agent raises ``DivergenceError`` and writes nothing."""
     @staticmethod
-    def load(path: str | PathLike[str], *, kernels: Kernels = "auto") -> Agent: ...
+    def load(path: str | PathLike[str], *, kernels: Kernels = "auto") -> Agent:
+        """The agent ``save`` wrote at ``path``, to run with ``kernels``; a file that is not an
+        intact felis checkpoint raises ``CheckpointError``."""
     def to_bytes(self) -> bytes:
         """What ``save`` writes (``DivergenceError`` for a diverged agent)."""
     @staticmethod
-    def from_bytes(data: bytes, *, kernels: Kernels = "auto") -> Agent: ...
+    def from_bytes(data: bytes, *, kernels: Kernels = "auto") -> Agent:
+        """The agent ``to_bytes`` wrote (``CheckpointError`` for bytes that are not one)."""
     def policy_parameters(self) -> PolicyParameters:
         """The actor's weights: ``hidden`` (obs_dim + 1, M^A) with the bias input last, and
         ``output`` (act_dim, M^A + 1) with the bias last; mu(s) = output @ [atan([s, 1] @
@@ -211,13 +219,17 @@ class Agent:
         """The norm of each layer's weights: the actor's, and the critic's where it is an arctan
         perceptron."""
     @property
-    def algorithm(self) -> AlgorithmName: ...
+    def algorithm(self) -> AlgorithmName:
+        """The learner's name."""
     @property
-    def obs_dim(self) -> int: ...
+    def obs_dim(self) -> int:
+        """The length of a state."""
     @property
-    def act_dim(self) -> int: ...
+    def act_dim(self) -> int:
+        """The length of an action."""
     @property
-    def seed(self) -> int: ...
+    def seed(self) -> int:
+        """The seed the agent was made with."""
     @property
     def kernels(self) -> str:
         """The kernels in use: ``"avx512"``, ``"avx2+fma"``, ``"sse2"`` or ``"neon"``."""
@@ -228,19 +240,24 @@ class Agent:
     def trials(self) -> int:
         """Trials ended (a terminal or truncated transition ends one)."""
     @property
-    def database_len(self) -> int: ...
+    def database_len(self) -> int:
+        """Transitions kept for replay (0 for BAC)."""
     @property
     def replays_due(self) -> int:
         """nu(t), the replays ``learn()`` does by default now."""
     @property
-    def settings(self) -> dict[str, float]: ...
+    def settings(self) -> dict[str, float]:
+        """Every setting of the learner, by name."""
     @property
-    def n_parameters(self) -> int: ...
+    def n_parameters(self) -> int:
+        """The learned parameters' count (actor and critics)."""
 
 def default_settings(algorithm: AlgorithmName) -> dict[str, float]:
     """The paper's settings of ``algorithm`` (b = 3 and OLPOMDP's step sizes are felis's)."""
 
-def algorithms() -> list[AlgorithmName]: ...
+def algorithms() -> list[AlgorithmName]:
+    """The algorithms' names, in the registry's order."""
+
 def algorithm_schema() -> list[AlgorithmSchema]:
     """The registry of algorithms, in its order."""
 
@@ -250,6 +267,9 @@ def settings_schema() -> list[SettingSchema]:
 def kernel_names() -> list[Kernels]:
     """What ``kernels`` may be: ``"auto"``, then each level, widest first."""
 
-def kernel_name(kernels: Kernels = "auto") -> str: ...
+def kernel_name(kernels: Kernels = "auto") -> str:
+    """The kernels ``kernels`` selects on this CPU: ``"avx512"``, ``"avx2+fma"``, ``"sse2"``
+    or ``"neon"``."""
+
 def peak_gflops(kernels: Kernels = "auto") -> float:
     """Measured peak f64 multiply-add throughput of one core with the selected kernels."""

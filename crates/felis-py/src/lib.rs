@@ -24,7 +24,13 @@ create_exception!(
     _core,
     DivergenceError,
     PyRuntimeError,
-    "Learning made the parameters non-finite."
+    "Learning diverged (step sizes too large for the rewards' scale). One rule for every
+learner, checked after each learning step (``observe`` for BAC, ``learn`` for the replaying
+learners): the parameters, and the discounted sum of temporal differences the step took
+(BAC's d_t / (1 - gamma), the replayed SUM), must be finite. A diverged agent then refuses
+to act, observe, learn or be saved (``save``, ``to_bytes``, pickling), and ``load`` refuses
+a checkpoint of one. SAC does not take a step whose loss or gradient is not finite: its
+``learn`` raises this error, and the agent, still sound, acts, learns on and saves."
 );
 
 fn to_py(e: Error) -> PyErr {
@@ -242,7 +248,25 @@ fn stats_dict<'py>(py: Python<'py>, s: &ReplayStats) -> PyResult<Bound<'py, PyDi
     Ok(d)
 }
 
-/// An actor-critic agent of felis (see `felis.Agent`'s documentation in `_core.pyi`).
+/// An actor-critic agent: the Gaussian policy a ~ N(mu(s; theta), sigma^2 I) with an arctan
+/// perceptron mu, its learner, and the run's state.
+///
+/// ``algorithm`` is ``"bac"`` (Algorithm 1: learns in ``observe``), ``"replaying-bac"``
+/// (Algorithm 3), ``"olpomdp"`` or ``"replaying-qac"`` (a critic of state and action with SARSA
+/// differences, chi = 1 in eq. (6)); the last three replay a database in ``learn``. ``"sac"``
+/// is the Soft Actor-Critic (twin critics, a tuned temperature, with DroQ's and CrossQ's
+/// options) on f32 minibatches: its policy is a squashed Gaussian, and it takes states and
+/// rewards of magnitude up to 1e18, where the squares of its f32 updates would overflow.
+/// ``settings`` override the paper's values (see :func:`default_settings`); ``lambda_`` may
+/// stand for ``lambda``.
+/// ``kernels`` caps the kernels used: ``"auto"`` is the fastest the CPU runs; ``"avx2+fma"``
+/// or ``"baseline"`` (portable) the fastest no wider than that.
+/// Wrong shapes, non-finite numbers and settings out of range raise ``ValueError``; calls out
+/// of order raise ``RuntimeError``. Types follow one rule each: ``obs_dim``, ``act_dim``,
+/// ``seed`` and ``max_replays`` are ints from 0 to 2**64 - 1 (larger ones raise
+/// ``OverflowError``); settings, rewards and time budgets are ints or floats; a bool is never
+/// a number (``TypeError``); ``seed=None`` is seed 0. Sizes the memory cannot hold raise
+/// ``MemoryError``.
 #[pyclass(module = "felis._core", name = "Agent")]
 struct PyAgent {
     inner: Agent,
@@ -287,6 +311,11 @@ impl PyAgent {
         Ok(PyAgent { inner })
     }
 
+    /// The action for ``state``, shape ``(obs_dim,)``: a float array (float64, float32), an
+    /// integer array of any width, or a sequence of numbers; integers are converted exactly, so
+    /// of magnitude at most 2**53 (in an array as in a list); bools are refused. Exploring draws
+    /// from the policy and records the draw for the ``observe`` that must follow; with
+    /// ``explore=False`` returns the mean action and records nothing.
     #[pyo3(signature = (state, explore = true))]
     fn act<'py>(
         &mut self,
@@ -299,6 +328,9 @@ impl PyAgent {
         Ok(PyArray1::from_vec(py, a))
     }
 
+    /// Completes the transition of the last exploring ``act``. ``terminal``: the next state
+    /// has value 0; ``truncated``: the trial was cut (time limit) and still bootstraps. A
+    /// transition ends its trial one way: both true raises ``ValueError``.
     #[pyo3(signature = (reward, next_state, terminal, truncated))]
     fn observe(
         &mut self,
@@ -314,6 +346,10 @@ impl PyAgent {
             .map_err(to_py)
     }
 
+    /// Replays ``max_replays`` times (``None``: nu(t) = min(c0, floor(c1 t))), stopping
+    /// early when ``time_budget`` seconds of wall-clock time have passed (a number from 0 to
+    /// 1e9; ``None`` for no limit). Releases the GIL, and looks for Ctrl-C every 50 ms: a
+    /// ``KeyboardInterrupt`` ends it with the replays done kept and the agent whole.
     #[pyo3(signature = (max_replays = None, time_budget = None))]
     fn learn<'py>(
         &mut self,
@@ -347,16 +383,22 @@ impl PyAgent {
         stats_dict(py, &learned.map_err(to_py)?)
     }
 
+    /// The critic's V(state) (BAC and Replaying BAC; Replaying QAC's critic is Q(s, a)).
     fn value(&self, state: &Bound<'_, PyAny>) -> PyResult<f64> {
         let s = read_vector(state, "state")?;
         self.inner.value(&s).map_err(to_py)
     }
 
+    /// Writes everything needed to continue identically, atomically: through a temporary
+    /// file ``.<name>.tmp<pid>`` beside ``path``; the next save to ``path`` removes those that
+    /// killed saves left. A diverged agent raises ``DivergenceError`` and writes nothing.
     fn save(&self, py: Python<'_>, path: std::path::PathBuf) -> PyResult<()> {
         let inner = &self.inner;
         py.detach(|| inner.save(&path)).map_err(to_py)
     }
 
+    /// The agent ``save`` wrote at ``path``, to run with ``kernels``; a file that is not an
+    /// intact felis checkpoint raises ``CheckpointError``.
     #[staticmethod]
     #[pyo3(signature = (path, *, kernels = "auto"))]
     fn load(py: Python<'_>, path: std::path::PathBuf, kernels: &str) -> PyResult<Self> {
@@ -365,6 +407,7 @@ impl PyAgent {
         Ok(PyAgent { inner })
     }
 
+    /// What ``save`` writes (``DivergenceError`` for a diverged agent).
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
         let bytes = self.inner.to_bytes().map_err(to_py)?;
         // new_with reports a failed allocation as MemoryError (PyBytes::new would panic)
@@ -374,6 +417,7 @@ impl PyAgent {
         })
     }
 
+    /// The agent ``to_bytes`` wrote (``CheckpointError`` for bytes that are not one).
     #[staticmethod]
     #[pyo3(signature = (data, *, kernels = "auto"))]
     fn from_bytes(data: &[u8], kernels: &str) -> PyResult<Self> {
@@ -389,8 +433,9 @@ impl PyAgent {
         Ok((ctor, (bytes,)))
     }
 
-    /// The actor's weights: `hidden` (obs_dim + 1, actor_hidden), last row the bias; `output`
-    /// (act_dim, actor_hidden + 1), last column the bias; and `sigma`.
+    /// The actor's weights: ``hidden`` (obs_dim + 1, M^A) with the bias input last, and
+    /// ``output`` (act_dim, M^A + 1) with the bias last; mu(s) = output @ [atan([s, 1] @
+    /// hidden), 1].
     fn policy_parameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let (net, policy) = self.inner.gaussian_actor().ok_or_else(|| {
             PyRuntimeError::new_err(format!(
@@ -410,7 +455,7 @@ impl PyAgent {
         Ok(d)
     }
 
-    /// mu(s) of each row of `states` (n, obs_dim), as (n, act_dim); changes nothing.
+    /// mu(s) of each row of ``states`` (n, obs_dim), as (n, act_dim); changes nothing.
     fn mean_actions<'py>(
         &self,
         py: Python<'py>,
@@ -421,7 +466,7 @@ impl PyAgent {
         PyArray1::from_vec(py, mu).reshape([rows, self.inner.act_dim()])
     }
 
-    /// V(s) of each row of `states` (n, obs_dim).
+    /// The critic's V(s) of each row of ``states`` (n, obs_dim).
     fn values<'py>(
         &self,
         py: Python<'py>,
@@ -432,8 +477,8 @@ impl PyAgent {
         Ok(PyArray1::from_vec(py, v))
     }
 
-    /// The Euclidean norm of each layer's weights (biases included): actor_hidden,
-    /// actor_output, and critic_hidden, critic_output for the learners with such a critic.
+    /// The norm of each layer's weights: the actor's, and the critic's where it is an arctan
+    /// perceptron.
     fn layer_norms<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
         let actor = self.inner.gaussian_actor().map(|(mlp, _)| mlp);
@@ -447,46 +492,57 @@ impl PyAgent {
         Ok(d)
     }
 
+    /// The learner's name.
     #[getter]
     fn algorithm(&self) -> &'static str {
         self.inner.algorithm().name()
     }
+    /// The length of a state.
     #[getter]
     fn obs_dim(&self) -> usize {
         self.inner.obs_dim()
     }
+    /// The length of an action.
     #[getter]
     fn act_dim(&self) -> usize {
         self.inner.act_dim()
     }
+    /// The seed the agent was made with.
     #[getter]
     fn seed(&self) -> u64 {
         self.inner.seed()
     }
+    /// The kernels in use: ``"avx512"``, ``"avx2+fma"``, ``"sse2"`` or ``"neon"``.
     #[getter]
     fn kernels(&self) -> &'static str {
         self.inner.simd().name()
     }
+    /// t: transitions observed over the run.
     #[getter]
     fn steps(&self) -> u64 {
         self.inner.steps()
     }
+    /// Trials ended (a terminal or truncated transition ends one).
     #[getter]
     fn trials(&self) -> u64 {
         self.inner.trials()
     }
+    /// Transitions kept for replay (0 for BAC).
     #[getter]
     fn database_len(&self) -> usize {
         self.inner.database_len()
     }
+    /// nu(t), the replays ``learn()`` does by default now.
     #[getter]
     fn replays_due(&self) -> u64 {
         self.inner.replays_due()
     }
+    /// Every setting of the learner, by name.
     #[getter]
     fn settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         settings_dict(py, self.inner.settings())
     }
+    /// The learned parameters' count (actor and critics).
     #[getter]
     fn n_parameters(&self) -> usize {
         self.inner.n_parameters()
@@ -505,20 +561,20 @@ impl PyAgent {
     }
 }
 
-/// The paper's settings of `algorithm`, as a dict.
+/// The paper's settings of ``algorithm`` (b = 3 and OLPOMDP's step sizes are felis's).
 #[pyfunction]
 fn default_settings<'py>(py: Python<'py>, algorithm: &str) -> PyResult<Bound<'py, PyDict>> {
     let a = Algorithm::parse(algorithm).map_err(to_py)?;
     settings_dict(py, &Settings::paper(a))
 }
 
-/// The algorithms' names.
+/// The algorithms' names, in the registry's order.
 #[pyfunction]
 fn algorithms() -> Vec<&'static str> {
     Algorithm::all().map(|a| a.name()).collect()
 }
 
-/// The registry of algorithms: name, doc, whether it replays, and its settings' names.
+/// The registry of algorithms, in its order.
 #[pyfunction]
 fn algorithm_schema(py: Python<'_>) -> PyResult<Vec<Bound<'_, PyDict>>> {
     Algorithm::all()
@@ -533,7 +589,7 @@ fn algorithm_schema(py: Python<'_>) -> PyResult<Vec<Bound<'_, PyDict>>> {
         .collect()
 }
 
-/// The table of every setting: name, symbol, doc, kind, range and each algorithm's default.
+/// The table of every learner setting, in its order.
 #[pyfunction]
 fn settings_schema(py: Python<'_>) -> PyResult<Vec<Bound<'_, PyDict>>> {
     TABLE
@@ -559,20 +615,21 @@ fn settings_schema(py: Python<'_>) -> PyResult<Vec<Bound<'_, PyDict>>> {
         .collect()
 }
 
-/// What `kernels` may be: "auto", then the levels, widest first.
+/// What ``kernels`` may be: ``"auto"``, then each level, widest first.
 #[pyfunction]
 fn kernel_names() -> Vec<&'static str> {
     Simd::CHOICES.to_vec()
 }
 
-/// The name of the kernels `kernels` selects on this CPU ("avx512", "avx2+fma", "sse2", "neon").
+/// The kernels ``kernels`` selects on this CPU: ``"avx512"``, ``"avx2+fma"``, ``"sse2"``
+/// or ``"neon"``.
 #[pyfunction]
 #[pyo3(signature = (kernels = "auto"))]
 fn kernel_name(kernels: &str) -> PyResult<&'static str> {
     Ok(parse_kernels(kernels)?.name())
 }
 
-/// Measured peak multiply-add throughput (GFLOP/s, f64, one core) of the selected kernels.
+/// Measured peak f64 multiply-add throughput of one core with the selected kernels.
 #[pyfunction]
 #[pyo3(signature = (kernels = "auto"))]
 fn peak_gflops(py: Python<'_>, kernels: &str) -> PyResult<f64> {
