@@ -321,3 +321,14 @@ def test_a_config_of_one_learner_with_another_algorithm_is_refused(tmp_path, cap
     argv = ["train", "--config", "crossq-small", "--algorithm", "sac"]
     config = cli._config_from(cli.build_parser().parse_args(argv))
     assert config.algorithm == "sac" and config.settings["batch_norm"] == 1
+
+
+def test_an_undecodable_config_of_a_run_folder_says_to_restore_it(run600, tmp_path, capsys) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(run600, run)
+    (run / "config.toml").write_bytes(b"\xff\xfe not utf-8")
+    before = files(run)
+    err = one_line_error(capsys, "train", "--resume", run)
+    assert "cannot read config" in err and "restore it from a copy" in err, err
+    assert "preset" not in err, err
+    assert files(run) == before
