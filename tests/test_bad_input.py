@@ -332,3 +332,12 @@ def test_an_undecodable_config_of_a_run_folder_says_to_restore_it(run600, tmp_pa
     assert "cannot read config" in err and "restore it from a copy" in err, err
     assert "preset" not in err, err
     assert files(run) == before
+
+
+def test_a_run_folder_with_sb3_checkpoints_is_named_one_to_resume(run600, tmp_path, capsys) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(run600, run)
+    for path in (run / "checkpoints").iterdir():
+        path.rename(path.with_suffix(".sb3"))  # as an SB3 baseline's run keeps them
+    err = one_line_error(capsys, "train", "--run-dir", run)
+    assert f"continue it with --resume {run}" in err, err

@@ -35,6 +35,7 @@ from felis import atomic
 from felis._core import Agent, CheckpointError, __version__, kernel_name
 from felis.baselines.policy import Sb3Policy, is_sb3_checkpoint, load_policy
 from felis.baselines.settings import is_baseline
+from felis.baselines.store import SUFFIX as SB3_SUFFIX
 from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore, load_agent
 from felis.config import Config, ConfigError, load_config
 from felis.diagnostics import DIAGNOSTIC_COLUMNS
@@ -172,7 +173,9 @@ class RunFolder:
         if force:
             return
         folder = cls(path)
-        if not folder.checkpoints().paths():
+        # Either kind of checkpoint: felis's own, or an SB3 baseline's.
+        sb3 = CheckpointStore(path / CHECKPOINTS_DIR, suffix=SB3_SUFFIX)
+        if not folder.checkpoints().paths() and not sb3.paths():
             if folder.trial_count():
                 raise ConfigError(
                     f"{_trials_without_checkpoint(folder)}: restore {CHECKPOINTS_DIR}/ from a "
