@@ -78,7 +78,7 @@ def test_a_baseline_setting_that_is_not_finite_is_refused(value) -> None:
     ("argv", "message"),
     [
         (["evaluate", "--max-steps", "0"], "max_steps must be >= 1"),
-        (["evaluate", "--seed", "-1"], "seed must be >= 0"),
+        (["evaluate", "--seed", "-1"], "a seed is a whole number from 0 to 18446744073709551615"),
         (["render", "--fps", "0"], "fps must be a number > 0"),
         (["render", "--fps", "nan"], "fps must be a number > 0"),
         (["render", "--seconds", "-1"], "seconds must be a number > 0"),

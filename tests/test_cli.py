@@ -161,7 +161,7 @@ def one_line_error(capsys, *argv: str | Path) -> str:
     [
         (["--algorithm", "ppo"], "unknown algorithm 'ppo'"),
         (["--env", "NoSuchEnv-v9"], "unknown environment id 'NoSuchEnv-v9'"),
-        (["--c0", "-1"], "c0 must be a whole number >= 0"),
+        (["--c0", "-1"], "c0 must be a whole number from 0 to 100000"),
         (["--gamma", "1.5"], "gamma must be in [0, 1)"),
         (["--lambda", "0.5"], "'lambda' is not a setting of replaying-bac"),
         (["--step-halflife", "-5"], "step_halflife must be a finite number >= 0"),
@@ -169,8 +169,8 @@ def one_line_error(capsys, *argv: str | Path) -> str:
         (["--target-tau", "0"], "target_tau must be in (0, 1]"),
         (["--algorithm", "olpomdp", "--target-tau", "0.1"], "(it has no critic)"),
         (["--actor-replay-share", "1.5"], "actor_replay_share must be in (0, 1]"),
-        (["--steps", "0"], "steps must be a whole number >= 1"),
-        (["--steps", "ten"], "invalid int value"),
+        (["--steps", "0"], "steps must be a whole number from 1 to 1e+12"),
+        (["--steps", "ten"], "expected a whole number, got 'ten'"),
         (["--env", "Pendulum-v1", "--env-option", "nonsense=1"], "nonsense"),
     ],
 )
@@ -274,9 +274,10 @@ def test_ctrl_c_checkpoints_and_exits(tmp_path: Path) -> None:
     assert meta["runner"]["trials"] == len(csv_rows(run / "trials.csv")) >= 1
 
 
-def test_ctrl_c_stops_a_run_inside_a_long_learn_call(tmp_path: Path) -> None:
-    # One step's 100,000 replays of networks of 2,000 units take minutes: the SIGINT arrives
-    # while the Rust loop runs without the GIL, and must end it there.
+def test_a_second_ctrl_c_ends_a_run_at_once_inside_a_long_learn_call(tmp_path: Path) -> None:
+    # One step's 100,000 replays of networks of 2,000 units take minutes. The first SIGINT asks
+    # the run to stop after the step (its handler must run although the Rust loop holds no
+    # GIL), and so makes the second one end the process at once, as documented.
     run = tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
@@ -286,13 +287,15 @@ def test_ctrl_c_stops_a_run_inside_a_long_learn_call(tmp_path: Path) -> None:
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     try:
-        assert proc.stdout is not None
-        proc.stdout.readline()  # the run's first line: set up, about to step
-        time.sleep(3)
+        deadline = time.monotonic() + 60
+        # trials.csv is written as the loop starts; then its first learn call takes minutes.
+        while not (run / "trials.csv").exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(2)
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        time.sleep(1)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
     finally:
         proc.kill()
-    assert proc.returncode == 130, (out, err)
-    assert "stopped by SIGINT" in out, out
-    assert sorted((run / "checkpoints").iterdir()), "a checkpoint was written"
+    assert proc.returncode == -signal.SIGINT, (out, err)

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from felis import algorithms, presets
-from felis.config import CLOCKS, SETTINGS, Config, ConfigError
+from felis.config import CLOCKS, MAX_ROBOT_HOURS, MAX_SEED, MAX_STEPS, SETTINGS, Config, ConfigError
 from felis.errors import FelisError
 
 _INT64 = st.integers(-(2**63), 2**63 - 1)
@@ -32,8 +32,8 @@ def _budget(draw: st.DrawFn) -> tuple[float | None, int | None]:
     return draw(
         st.one_of(
             st.just((None, None)),
-            st.tuples(_POSITIVE, st.none()),
-            st.tuples(st.none(), st.integers(1, 2**63 - 1)),
+            st.tuples(st.floats(min_value=1e-9, max_value=MAX_ROBOT_HOURS), st.none()),
+            st.tuples(st.none(), st.integers(1, MAX_STEPS)),
         )
     )
 
@@ -43,7 +43,7 @@ def _budget(draw: st.DrawFn) -> tuple[float | None, int | None]:
 FIELDS = {
     "algorithm": st.sampled_from(algorithms()),
     "env": _TEXT,
-    "seed": st.integers(0, 2**63 - 1),
+    "seed": st.integers(0, MAX_SEED),
     "clock": st.sampled_from(CLOCKS),
     "checkpoint_minutes": _POSITIVE,
     "keep_checkpoints": st.integers(1, 2**63 - 1),

@@ -11,7 +11,7 @@ import pytest
 
 import felis
 from felis import _core
-from felis.cli import build_parser
+from felis.cli import build_parser, whole_number
 from felis.config import _KERNELS, SETTINGS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,7 +79,7 @@ def test_config_and_cli_take_the_table() -> None:
     assert list(options["--kernels"].choices) == _core.kernel_names()
     for s in table:
         action = options[f"--{s['name'].replace('_', '-')}"]
-        assert action.type is (int if s["kind"] == "whole" else float), s["name"]
+        assert action.type is (whole_number if s["kind"] == "whole" else float), s["name"]
 
 
 def test_the_usage_docs_list_every_setting_in_order() -> None:

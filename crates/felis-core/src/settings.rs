@@ -103,6 +103,16 @@ const fn unit(max_open: bool, rule: &'static str) -> Range {
     }
 }
 
+/// `v` as a person types it: whole numbers without a fraction, others in Rust's shortest
+/// round-trip form (`1e300`, not its 301 digits).
+fn shortest(v: f64) -> String {
+    if v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{}", v as i64)
+    } else {
+        format!("{v:?}")
+    }
+}
+
 /// One setting: a row of [`TABLE`].
 #[derive(Debug)]
 pub struct Setting {
@@ -135,8 +145,10 @@ impl Setting {
             Ok(value)
         } else {
             Err(Error::Setting(format!(
-                "{} must be {} (got {value:?})",
-                self.name, self.range.rule
+                "{} must be {} (got {})",
+                self.name,
+                self.range.rule,
+                shortest(value)
             )))
         }
     }
@@ -695,8 +707,11 @@ mod tests {
         }
         assert_eq!(
             s.set("c0", -1.0).unwrap_err().to_string(),
-            "c0 must be a whole number >= 0 (got -1)"
+            "c0 must be a whole number from 0 to 100000 (got -1)"
         );
+        // A value past any range is shown as typed, not as its hundreds of digits.
+        let err = s.set("gamma", 1e300).unwrap_err().to_string();
+        assert!(err.ends_with("(got 1e300)"), "{err}");
         assert!(s
             .set("lambda", 0.9)
             .unwrap_err()
