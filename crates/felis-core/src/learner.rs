@@ -9,7 +9,6 @@ use crate::input::Precision;
 use crate::kernels::Simd;
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
-use crate::replay::ReplayStats;
 use crate::rng::Rng;
 use crate::settings::Settings;
 use std::time::Instant;
@@ -35,6 +34,33 @@ pub struct Transition<'a> {
     pub reward: f64,
     pub next_state: &'a [f64],
     pub end: End,
+}
+
+/// Totals over the replays of a `learn` call, for diagnostics.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ReplayStats {
+    pub replays: u64,
+    /// sum of the K drawn
+    pub k_drawn: u64,
+    /// terms summed (K + 1 unless the sum stopped early)
+    pub terms: u64,
+    /// terms whose cumulative density-ratio product was capped at b
+    pub capped: u64,
+    /// sum of |z_{i,k}| (|d| for Replaying BAC)
+    pub abs_z: f64,
+    /// sum over the replays of ln of the (uncapped) density-ratio product that weighs the last
+    /// term (0 for a sum without terms: the empty product)
+    pub ln_product_last: f64,
+    /// replays with at least one capped term
+    pub capped_replays: u64,
+    /// sum over those replays of the index k of their first capped term
+    pub first_capped_k: u64,
+    /// sum over the replays of the age of tuple i: steps from it to the newest tuple
+    pub age: u64,
+    /// replays whose sum stopped before its K + 1 terms at a trial's end
+    pub stopped_at_trial_end: u64,
+    /// replays whose sum stopped before its K + 1 terms at the newest tuple (inside a trial)
+    pub stopped_at_newest: u64,
 }
 
 /// A learner: its policy, what it learns from each transition, and its state in a checkpoint.

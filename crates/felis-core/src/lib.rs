@@ -34,7 +34,7 @@ pub use agent::Agent;
 pub use algorithms::Algorithm;
 pub use error::{Error, Result};
 pub use kernels::Simd;
-pub use replay::ReplayStats;
+pub use learner::ReplayStats;
 pub use settings::Settings;
 
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

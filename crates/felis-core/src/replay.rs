@@ -6,7 +6,7 @@ use crate::codec::{Reader, Writer};
 use crate::database::{Database, End};
 use crate::error::{Error, Result};
 use crate::kernels::Simd;
-use crate::learner::{check_network_sizes, Build, GaussianActor, Learner, Transition};
+use crate::learner::{check_network_sizes, Build, GaussianActor, Learner, ReplayStats, Transition};
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
 use crate::rng::Rng;
@@ -194,33 +194,6 @@ pub trait Estimator: Clone + std::fmt::Debug + Send + Sync + 'static {
     fn actor_correction(&mut self, _simd: Simd, _window: &Window, _mu: &[f64]) -> f64 {
         0.0
     }
-}
-
-/// Totals over the replays of a `learn` call, for diagnostics.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct ReplayStats {
-    pub replays: u64,
-    /// sum of the K drawn
-    pub k_drawn: u64,
-    /// terms summed (K + 1 unless the sum stopped early)
-    pub terms: u64,
-    /// terms whose cumulative density-ratio product was capped at b
-    pub capped: u64,
-    /// sum of |z_{i,k}| (|d| for Replaying BAC)
-    pub abs_z: f64,
-    /// sum over the replays of ln of the (uncapped) density-ratio product that weighs the last
-    /// term (0 for a sum without terms: the empty product)
-    pub ln_product_last: f64,
-    /// replays with at least one capped term
-    pub capped_replays: u64,
-    /// sum over those replays of the index k of their first capped term
-    pub first_capped_k: u64,
-    /// sum over the replays of the age of tuple i: steps from it to the newest tuple
-    pub age: u64,
-    /// replays whose sum stopped before its K + 1 terms at a trial's end
-    pub stopped_at_trial_end: u64,
-    /// replays whose sum stopped before its K + 1 terms at the newest tuple (inside a trial)
-    pub stopped_at_newest: u64,
 }
 
 /// The database plus the scratch buffers of a replay.

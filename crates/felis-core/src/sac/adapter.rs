@@ -7,10 +7,9 @@ use crate::codec::{corrupt, Reader, Writer};
 use crate::error::Result;
 use crate::input::{self, Precision};
 use crate::kernels::Simd;
-use crate::learner::{check_stored, Build, Learner, Transition};
+use crate::learner::{check_stored, Build, Learner, ReplayStats, Transition};
 use crate::network::Mlp;
 use crate::policy::Gaussian;
-use crate::replay::ReplayStats;
 use crate::rng::Rng;
 use std::time::Instant;
 
