@@ -5,7 +5,7 @@
 //! ([`policy`]), the Basic Actor-Critic of Algorithm 1 ([`bac`]), and the replay engine of
 //! Algorithm 2 over a ring database ([`replay`], [`database`]) with its estimators: Replaying BAC
 //! (Algorithm 3), OLPOMDP and Replaying QAC. [`Agent`] ties a [`learner::Learner`] to the
-//! act / observe / learn loop and [`checkpoint`] writes all of it.
+//! act / observe / learn loop and [`agent::checkpoint`] writes all of it.
 //!
 //! The algorithms are the rows of [`algorithms::REGISTRY`], their settings the rows of
 //! [`settings::TABLE`]: a new learner is its module, one registry row and a table row for each
@@ -15,7 +15,6 @@ pub mod algorithms;
 pub mod aligned;
 pub mod atomic;
 pub mod bac;
-pub mod checkpoint;
 pub mod codec;
 pub mod database;
 pub mod error;

@@ -6,7 +6,7 @@
 //! from (each behind a flag); then the learner's own record ([`crate::learner::Learner::write`]).
 //! Settings go by name, so that a setting added later does not shift the fields after it: one
 //! the file lacks takes its default, one this build does not know is refused.
-use crate::agent::{Agent, Pending};
+use super::{Agent, Pending};
 use crate::algorithms::Algorithm;
 use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
@@ -297,8 +297,8 @@ mod tests {
         // Written by felis at the last commit of format 1 (settings by position), with
         // actor_hidden 3, critic_hidden 4, database_size 8, c0 2, after five steps.
         for bytes in [
-            &include_bytes!("../tests/data/replaying-bac-format1.ckpt")[..],
-            &include_bytes!("../tests/data/bac-format1.ckpt")[..],
+            &include_bytes!("../../tests/data/replaying-bac-format1.ckpt")[..],
+            &include_bytes!("../../tests/data/bac-format1.ckpt")[..],
         ] {
             assert_eq!(&bytes[8..12], &1u32.to_le_bytes());
             let err = Agent::from_bytes(bytes, Simd::baseline()).unwrap_err();
