@@ -6,7 +6,7 @@ use crate::error::{Error, Result};
 use crate::learner::{Build, Learner};
 use crate::replay::{Olpomdp, Replaying, ReplayingBac, ReplayingQac};
 use crate::sac::adapter::SacLearner;
-use crate::settings::{Setting, TABLE};
+use crate::settings::{self, Setting, Settings};
 use std::fmt;
 
 /// One algorithm: a row of [`REGISTRY`].
@@ -89,9 +89,7 @@ impl Algorithm {
 
     /// Its settings: the rows of the settings table with a default for it.
     pub fn settings(self) -> impl Iterator<Item = &'static Setting> + Clone {
-        TABLE
-            .iter()
-            .filter(move |s| s.default_of(self.name()).is_some())
+        settings::rows_of(self.name())
     }
 
     /// The names of its settings.
@@ -101,6 +99,20 @@ impl Algorithm {
 
     pub(crate) fn build(self, b: &mut Build) -> Result<Box<dyn Learner>> {
         (self.0.build)(b)
+    }
+}
+
+// The registry's side of the settings: the table ([`settings`]) names its algorithms and
+// imports none of them, so the handle on an algorithm is given and taken here.
+impl Settings {
+    /// The paper's settings for `algorithm`.
+    pub fn paper(algorithm: Algorithm) -> Settings {
+        Settings::paper_of(algorithm.name())
+    }
+
+    pub fn algorithm(&self) -> Algorithm {
+        Algorithm::parse(self.algorithm_name())
+            .expect("settings are of an algorithm in the registry")
     }
 }
 

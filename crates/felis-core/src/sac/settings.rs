@@ -1,5 +1,4 @@
 //! The settings of the SAC learner as one typed struct, built from the settings table.
-use crate::algorithms::Algorithm;
 use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
 use crate::settings::{self, Settings};
@@ -58,9 +57,7 @@ pub struct SacSettings {
 impl Default for SacSettings {
     /// The table's defaults for `sac`, with the target entropy left to `-act_dim`.
     fn default() -> Self {
-        SacSettings::from_table(&Settings::paper(
-            Algorithm::parse("sac").expect("sac is in the registry"),
-        ))
+        SacSettings::from_table(&Settings::paper_of("sac"))
     }
 }
 
@@ -241,6 +238,7 @@ impl SacSettings {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::algorithms::Algorithm;
 
     /// Settings away from the defaults in counts, rates and switches.
     fn away_from_defaults() -> SacSettings {
