@@ -1,15 +1,25 @@
 //! felis-core: actor-critics with experience replay for real-time continuous control.
 //!
-//! A pure Rust implementation of P. Wawrzynski, "A Cat-Like Robot Real-Time Learning to Run":
-//! arctan perceptrons ([`network`], on the kernels of [`kernels`]), the Gaussian policy
-//! ([`policy`]), the Basic Actor-Critic of Algorithm 1 ([`bac`]), and the replay engine of
-//! Algorithm 2 over a ring database ([`replay`], [`database`]) with its estimators: Replaying BAC
-//! (Algorithm 3), OLPOMDP and Replaying QAC. [`Agent`] ties a [`learner::Learner`] to the
-//! act / observe / learn loop and [`agent::checkpoint`] writes all of it.
+//! A pure Rust implementation of P. Wawrzynski, "A Cat-Like Robot Real-Time Learning to Run".
+//! The modules, top to bottom; each imports only from those below it (`tests/floor_plan.rs`
+//! holds them to it):
 //!
-//! The algorithms are the rows of [`algorithms::REGISTRY`], their settings the rows of
-//! [`settings::TABLE`]: a new learner is its module, one registry row and a table row for each
-//! of its settings.
+//! - [`agent`]: the [`Agent`] the bindings drive, tying a [`learner::Learner`] to the act /
+//!   observe / learn loop, and its checkpoint format ([`agent::checkpoint`]).
+//! - [`algorithms`]: the registry, one row per algorithm ([`algorithms::REGISTRY`]) naming how
+//!   its learner is built.
+//! - The learners: the Basic Actor-Critic of Algorithm 1 ([`bac`]); the replay engine of
+//!   Algorithm 2 and its estimators, Replaying BAC (Algorithm 3), OLPOMDP and Replaying QAC
+//!   ([`replay`]); and SAC with its CrossQ and DroQ options ([`sac`]).
+//! - [`learner`]: the contract every learner meets, with its statistics ([`ReplayStats`]).
+//! - [`settings`]: the one table of settings ([`settings::TABLE`]), a leaf that names the
+//!   algorithms and imports none of them.
+//! - Shared parts: arctan perceptrons ([`network`], on the kernels of [`kernels`]), the ring
+//!   database ([`database`]), the Gaussian policy ([`policy`]), [`rng`], the checkpoint
+//!   records ([`codec`]), [`aligned`] buffers, [`atomic`] file writes, [`memory`], [`input`]
+//!   checks and [`error`].
+//!
+//! A new learner is its module, one registry row and a table row for each of its settings.
 pub mod agent;
 pub mod algorithms;
 pub mod aligned;

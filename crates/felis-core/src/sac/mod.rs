@@ -2,7 +2,8 @@
 //! high update ratios on small networks, with DroQ's dropout and LayerNorm in the critics as an
 //! option: batched f32 networks ([`dense`], on the one product of [`matmul`]), [`adam`], the
 //! tanh-squashed Gaussian policy ([`squashed`]), a ring replay buffer ([`buffer`]), the settings
-//! ([`settings`]) and the learner ([`learner`]).
+//! ([`settings`]) and the learner ([`learner`]: construction and acting, the update, CrossQ's
+//! joint pass, its checkpoint record), which [`adapter`] puts inside an [`crate::Agent`].
 //!
 //! ```
 //! use felis_core::sac::{Sac, SacSettings};
