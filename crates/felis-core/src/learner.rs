@@ -162,7 +162,11 @@ impl GaussianActor {
 
 /// Refuses networks too large to allocate, before an abort of the process would: an actor of
 /// `actor_hidden` units and a critic of `critic_hidden` units over `critic_inputs` inputs.
-pub fn check_network_sizes(b: &Build, critic_inputs: usize, critic_hidden: usize) -> Result<()> {
+pub(crate) fn check_network_sizes(
+    b: &Build,
+    critic_inputs: usize,
+    critic_hidden: usize,
+) -> Result<()> {
     let (o, a) = (b.obs_dim as f64, b.act_dim as f64);
     let ha = b.settings.count("actor_hidden") as f64;
     let (ci, hc) = (critic_inputs as f64, critic_hidden as f64);

@@ -96,7 +96,7 @@ impl ReplaySettings {
 
 /// `out_d = clip(mu_d, -bound, bound) - mu_d`, minus the gradient of the mean penalty's
 /// `max(0, |mu_d| - bound)^2 / 2`; whether any is not zero.
-pub fn mean_excess(mu: &[f64], bound: f64, out: &mut [f64]) -> bool {
+pub(crate) fn mean_excess(mu: &[f64], bound: f64, out: &mut [f64]) -> bool {
     let mut any = false;
     for (o, &m) in out.iter_mut().zip(mu) {
         *o = m.clamp(-bound, bound) - m;
@@ -107,7 +107,7 @@ pub fn mean_excess(mu: &[f64], bound: f64, out: &mut [f64]) -> bool {
 
 /// nu(t) = min(c0, floor(c1 t)) replays after the t-th step [floor: ours]. The tiny relative
 /// nudge keeps products such as 0.3 * 30 = 8.999... from rounding down a whole step.
-pub fn replays_per_step(c0: usize, c1: f64, t: u64) -> u64 {
+pub(crate) fn replays_per_step(c0: usize, c1: f64, t: u64) -> u64 {
     let ramp = (c1 * t as f64 * (1.0 + 1e-12)).floor();
     ramp.min(c0 as f64) as u64
 }

@@ -97,7 +97,7 @@ pub fn setting(name: &str) -> Option<&'static Setting> {
 
 /// The rows of [`TABLE`] with a default for the algorithm called `algorithm`, in the table's
 /// order.
-pub fn rows_of(algorithm: &'static str) -> impl Iterator<Item = &'static Setting> + Clone {
+pub(crate) fn rows_of(algorithm: &'static str) -> impl Iterator<Item = &'static Setting> + Clone {
     TABLE
         .iter()
         .filter(move |s| s.default_of(algorithm).is_some())

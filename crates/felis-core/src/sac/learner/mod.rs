@@ -193,7 +193,7 @@ pub struct Sac {
 /// `y = r + gamma (1 - d) (min(Q_bar_1, Q_bar_2) - alpha log pi(a'|s'))` (Haarnoja et al. 2018,
 /// the soft value of the next state with the smaller of the two target critics, as in their
 /// practical algorithm): a terminal state bootstraps 0.
-pub fn soft_target(
+pub(crate) fn soft_target(
     r: f32,
     terminal: f32,
     gamma: f32,
@@ -206,7 +206,7 @@ pub fn soft_target(
 }
 
 /// `theta_bar <- tau theta + (1 - tau) theta_bar` (Alg. 1, the target update).
-pub fn polyak(theta_bar: &mut [f32], theta: &[f32], tau: f32) {
+pub(crate) fn polyak(theta_bar: &mut [f32], theta: &[f32], tau: f32) {
     for (t, s) in theta_bar.iter_mut().zip(theta) {
         *t = tau * s + (1.0 - tau) * *t;
     }
