@@ -16,8 +16,7 @@ from felis.experiments.analysis import (
 )
 from felis.experiments.kept import run_versions
 from felis.experiments.report import provenance, runs_table
-from felis.runner import Trial, write_trials_csv
-from felis.trials import load_trials, moving_average
+from felis.trials import Trial, load_trials, moving_average, write_trials_csv
 
 
 def synthetic(name: str, rewards: list[float], trial_seconds: float = 5.0) -> Run:

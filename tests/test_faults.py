@@ -442,7 +442,7 @@ def test_missed_deadlines_are_reported_and_warned_about_once() -> None:
 
 def test_progress_and_report_show_the_miss_share_and_replays_against_nu(capsys) -> None:
     from felis.progress import Progress
-    from felis.runner import Trial
+    from felis.trials import Trial
 
     progress = Progress(10_000, 0.01, mode="lines", real_time=True)
     progress.on_trial(

@@ -15,11 +15,10 @@ from felis.runner import (
     RealTimeClock,
     Runner,
     SimulatedClock,
-    Trial,
     control_period,
     run,
-    write_trials_csv,
 )
+from felis.trials import Trial, write_trials_csv
 
 
 def test_run_counts_robot_time_and_trials() -> None:

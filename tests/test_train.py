@@ -13,7 +13,7 @@ import pytest
 import felis
 from felis.checkpoint import CheckpointStore, read_checkpoint
 from felis.errors import FelisWarning
-from felis.runner import Trial
+from felis.trials import Trial
 
 # Small enough to be fast (about 70 us a step), big enough to exercise every part of the loop.
 FAST = {"c0": 3, "database_size": 2000}

@@ -41,8 +41,9 @@ from felis.evaluation import Evaluation, evaluate
 from felis.export import export_policy, load_policy
 from felis.pictures import render_trial
 from felis.plots import learning_curves
-from felis.runner import FunctionEnv, RealTimeClock, Robot, Runner, SimulatedClock, Trial
+from felis.runner import FunctionEnv, RealTimeClock, Robot, Runner, SimulatedClock
 from felis.training import TrainResult, resume, train
+from felis.trials import Trial
 
 __all__ = [
     "Agent",

@@ -16,8 +16,8 @@ import numpy as np
 from felis.config import make_environment
 from felis.envs.rollout import Step, rollout
 from felis.errors import FelisError
-from felis.runner import SPEED_KEYS
 from felis.runs import check_fits_env, policy_source
+from felis.trials import SPEED_KEYS
 
 __all__ = ["EvalTrial", "Evaluation", "evaluate"]
 

@@ -14,7 +14,7 @@ from collections import deque
 from typing import IO
 
 from felis.errors import FelisError
-from felis.runner import Trial
+from felis.trials import Trial
 
 __all__ = ["Progress"]
 

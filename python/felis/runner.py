@@ -25,103 +25,33 @@ Data flows one way: environment -> runner -> agent.
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import operator
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields
-from pathlib import Path
+from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from felis import atomic
 from felis.diagnostics import NetworkProbe, ReplaySums
+from felis.trials import SPEED_KEYS, Trial
 
 __all__ = [
     "MAX_MISS_SHARE",
-    "SPEED_KEYS",
-    "TRIAL_COLUMNS",
     "FunctionEnv",
     "RealTimeClock",
     "RealTimeStats",
     "Robot",
     "Runner",
     "SimulatedClock",
-    "Trial",
     "control_period",
     "run",
-    "trial_rows",
-    "write_trials_csv",
 ]
-
-#: ``info`` keys that give the robot's forward speed, first found wins (felis/HalfCheetah-v0
-#: reports its speed term as ``reward_speed``; Gymnasium's MuJoCo tasks report ``x_velocity``).
-SPEED_KEYS = ("reward_speed", "x_velocity")
 
 #: The share of missed deadlines above which the real-time clock no longer keeps the pace the
 #: run was planned for (felis warns, and ``felis bench`` fails its target).
 MAX_MISS_SHARE = 0.01
-
-
-@dataclass
-class Trial:
-    """One trial's summary: a row of the per-trial CSV.
-
-    The first ten fields are those of the pilot's CSV files. ``terms`` holds the mean per step of
-    each reward term the environment reports in ``info`` (keys ``reward_*``); they are columns of
-    their own in the CSV.
-    """
-
-    trial: int
-    robot_time: float  # seconds of robot time at the trial's end, over the whole run
-    steps: int
-    mean_reward: float  # per step
-    mean_speed: float  # m/s, from info (SPEED_KEYS) where the environment reports it, else NaN
-    replays: int  # done during the trial
-    mean_k: float  # mean K drawn by those replays
-    capped_share: float  # share of the replays' terms whose density-ratio product was capped
-    mean_abs_d: float  # mean |d| (or |z|) over those terms
-    wall_time: float  # wall-clock seconds since the run started, over every resume
-    deadline_misses: int = 0  # real-time clock: control periods whose work overran
-    terms: dict[str, float] = field(default_factory=dict)
-    replays_due: int = 0  # nu(t) summed over the trial's steps (not a CSV column)
-    #: the row of diagnostics.csv (felis.diagnostics) but its first two columns
-    diagnostics: dict[str, float] = field(default_factory=dict)
-
-    def row(self) -> dict[str, Any]:
-        """The CSV row: the fields, with each reward term as a column of its own."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name in TRIAL_COLUMNS}
-        out.update(self.terms)
-        return out
-
-    def diagnostics_row(self) -> dict[str, Any]:
-        """The row of diagnostics.csv (a network column left out is an empty cell)."""
-        return {"trial": self.trial, "robot_time": self.robot_time, **self.diagnostics}
-
-
-#: The CSV columns every run has, in order; reward-term columns follow.
-TRIAL_COLUMNS = tuple(
-    f.name for f in fields(Trial) if f.name not in ("terms", "replays_due", "diagnostics")
-)
-
-
-def trial_rows(trials: Sequence[Trial]) -> tuple[list[str], list[dict[str, Any]]]:
-    """The CSV header and rows of ``trials``."""
-    terms = list(trials[0].terms) if trials else []
-    return [*TRIAL_COLUMNS, *terms], [t.row() for t in trials]
-
-
-def write_trials_csv(path: str | Path, trials: Sequence[Trial]) -> None:
-    """Writes the per-trial records atomically (:func:`felis.atomic.write_text`)."""
-    header, rows = trial_rows(trials)
-    text = io.StringIO(newline="")
-    writer = csv.DictWriter(text, fieldnames=header, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic.write_text(path, text.getvalue())
 
 
 def control_period(env: Any) -> float:

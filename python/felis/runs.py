@@ -4,7 +4,7 @@
 
     runs/replaying-bac-HalfCheetah-v0-seed0/
         config.toml        the full configuration, the versions and the seed (felis.config)
-        trials.csv         one row per trial (felis.runner.Trial), written as each trial ends
+        trials.csv         one row per trial (felis.trials.Trial), written as each trial ends
         diagnostics.csv    one row per trial of the learner's diagnostics (felis.diagnostics)
         checkpoints/       step-<step>.ckpt, the last few (felis.checkpoint)
         tensorboard/       TensorBoard scalars per trial, if tensorboardX is installed
@@ -39,7 +39,7 @@ from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore, load_agent
 from felis.config import Config, ConfigError, load_config
 from felis.diagnostics import DIAGNOSTIC_COLUMNS
 from felis.errors import FelisError, FelisWarning
-from felis.runner import TRIAL_COLUMNS, Trial
+from felis.trials import TRIAL_COLUMNS, Trial
 from felis.trials import number as number_cell
 
 if TYPE_CHECKING:

@@ -42,7 +42,6 @@ from felis.runner import (
     RealTimeClock,
     Runner,
     SimulatedClock,
-    Trial,
     control_period,
 )
 from felis.runs import (
@@ -56,6 +55,7 @@ from felis.runs import (
     env_dims,
     versions,
 )
+from felis.trials import Trial
 
 if TYPE_CHECKING:
     from felis._core import AlgorithmName
@@ -489,7 +489,7 @@ def train(
         run_dir: The run folder to create (config.toml, trials.csv, checkpoints/,
             tensorboard/); nothing is written if ``None``.
         force: Replace ``run_dir`` if it is an existing run folder.
-        on_trial_end: Called with each :class:`~felis.runner.Trial`; return ``False`` to stop
+        on_trial_end: Called with each :class:`~felis.trials.Trial`; return ``False`` to stop
             (a checkpoint is written).
         on_checkpoint: Called with each checkpoint's path once it is written.
         checkpoint_at: Control steps at which to write a checkpoint besides the periodic ones

@@ -1,8 +1,10 @@
-"""Per-trial records read back: a run's ``trials.csv`` as columns, and the moving average that
-turns them into curves.
+"""Per-trial records: the row the runner keeps of each trial (:class:`Trial`), the per-trial CSV
+it is written to, and those CSVs read back as columns, with the moving average that turns them
+into curves.
 
-The runner writes one row per trial (:class:`felis.runner.Trial`); ``felis plot``
-(:mod:`felis.plots`) and the paper's analysis (:mod:`felis.experiments.analysis`) read them here.
+The runner (:mod:`felis.runner`) makes one :class:`Trial` per trial; run folders
+(:mod:`felis.runs`) and :func:`write_trials_csv` write them; ``felis plot`` (:mod:`felis.plots`)
+and the paper's analysis (:mod:`felis.experiments.analysis`) read them here.
 """
 
 from __future__ import annotations
@@ -11,13 +13,20 @@ import csv
 import gzip
 import io
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from felis import atomic
 from felis.errors import FelisError
 
 __all__ = [
+    "SPEED_KEYS",
+    "TRIAL_COLUMNS",
+    "Trial",
     "diagnostics_beside",
     "find_diagnostics",
     "kept_diagnostics_name",
@@ -26,7 +35,71 @@ __all__ = [
     "moving_average",
     "number",
     "run_label",
+    "trial_rows",
+    "write_trials_csv",
 ]
+
+#: ``info`` keys that give the robot's forward speed, first found wins (felis/HalfCheetah-v0
+#: reports its speed term as ``reward_speed``; Gymnasium's MuJoCo tasks report ``x_velocity``).
+SPEED_KEYS = ("reward_speed", "x_velocity")
+
+
+@dataclass
+class Trial:
+    """One trial's summary: a row of the per-trial CSV.
+
+    The first ten fields are those of the pilot's CSV files. ``terms`` holds the mean per step of
+    each reward term the environment reports in ``info`` (keys ``reward_*``); they are columns of
+    their own in the CSV.
+    """
+
+    trial: int
+    robot_time: float  # seconds of robot time at the trial's end, over the whole run
+    steps: int
+    mean_reward: float  # per step
+    mean_speed: float  # m/s, from info (SPEED_KEYS) where the environment reports it, else NaN
+    replays: int  # done during the trial
+    mean_k: float  # mean K drawn by those replays
+    capped_share: float  # share of the replays' terms whose density-ratio product was capped
+    mean_abs_d: float  # mean |d| (or |z|) over those terms
+    wall_time: float  # wall-clock seconds since the run started, over every resume
+    deadline_misses: int = 0  # real-time clock: control periods whose work overran
+    terms: dict[str, float] = field(default_factory=dict)
+    replays_due: int = 0  # nu(t) summed over the trial's steps (not a CSV column)
+    #: the row of diagnostics.csv (felis.diagnostics) but its first two columns
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+    def row(self) -> dict[str, Any]:
+        """The CSV row: the fields, with each reward term as a column of its own."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name in TRIAL_COLUMNS}
+        out.update(self.terms)
+        return out
+
+    def diagnostics_row(self) -> dict[str, Any]:
+        """The row of diagnostics.csv (a network column left out is an empty cell)."""
+        return {"trial": self.trial, "robot_time": self.robot_time, **self.diagnostics}
+
+
+#: The CSV columns every run has, in order; reward-term columns follow.
+TRIAL_COLUMNS = tuple(
+    f.name for f in fields(Trial) if f.name not in ("terms", "replays_due", "diagnostics")
+)
+
+
+def trial_rows(trials: Sequence[Trial]) -> tuple[list[str], list[dict[str, Any]]]:
+    """The CSV header and rows of ``trials``."""
+    terms = list(trials[0].terms) if trials else []
+    return [*TRIAL_COLUMNS, *terms], [t.row() for t in trials]
+
+
+def write_trials_csv(path: str | Path, trials: Sequence[Trial]) -> None:
+    """Writes the per-trial records atomically (:func:`felis.atomic.write_text`)."""
+    header, rows = trial_rows(trials)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=header, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic.write_text(path, text.getvalue())
 
 
 def load_trials(source: str | Path) -> tuple[str, dict[str, np.ndarray]]:

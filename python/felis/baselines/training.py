@@ -6,7 +6,7 @@ networks, so they take the same constructor arguments, run the same ``learn`` lo
 callbacks and save and load the same way; the library is chosen by the run's algorithm
 (:func:`felis.baselines.libraries.learners`). SB3 drives its own loop (``model.learn``); a
 callback sees each step's reward and ``info``,
-writes a :class:`felis.runner.Trial` row to trials.csv and TensorBoard as each trial ends, and
+writes a :class:`felis.trials.Trial` row to trials.csv and TensorBoard as each trial ends, and
 writes a checkpoint (:mod:`felis.baselines.store`) at the first trial end after each
 ``checkpoint_minutes`` of robot time, at each step of ``checkpoint_at`` (mid-trial: to keep the
 agent at given steps), and one when the budget is spent or SIGINT/SIGTERM stops the run. The
@@ -42,7 +42,7 @@ from felis.baselines.settings import FIXED, defaults, library
 from felis.baselines.store import Sb3Checkpoint, Sb3Store
 from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.progress import Progress
-from felis.runner import SPEED_KEYS, Trial, control_period
+from felis.runner import control_period
 from felis.runs import (
     RunFolder,
     TensorBoardLog,
@@ -51,6 +51,7 @@ from felis.runs import (
     check_starting_over,
     versions,
 )
+from felis.trials import SPEED_KEYS, Trial
 
 __all__ = ["resume_baseline", "train_baseline"]
 

@@ -1,6 +1,6 @@
 """From per-trial records to the paper's curves and to the results table.
 
-A run is the per-trial CSV the runner writes (columns of :class:`felis.runner.Trial`). The
+A run is the per-trial CSV the runner writes (columns of :class:`felis.trials.Trial`). The
 paper's Fig. 2 averages consecutive trials into points and runs into a curve with a one-sigma
 band; the table asks when each run first reaches a fixed level of the mean reward per step, with
 runs that never do marked censored, never dropped (:mod:`felis.experiments.statistics` counts
