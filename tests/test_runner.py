@@ -10,14 +10,8 @@ import pytest
 from reach import SMALL, Reach
 
 import felis
-from felis.runner import (
-    FunctionEnv,
-    RealTimeClock,
-    Runner,
-    SimulatedClock,
-    control_period,
-    run,
-)
+from felis.clocks import RealTimeClock, SimulatedClock
+from felis.runner import FunctionEnv, Runner, control_period, run
 from felis.trials import Trial, write_trials_csv
 
 

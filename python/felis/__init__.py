@@ -36,12 +36,13 @@ from felis._core import (
 )
 from felis.bench import bench
 from felis.checkpoint import load_agent
+from felis.clocks import RealTimeClock, SimulatedClock
 from felis.config import Config, ConfigError, load_config
 from felis.evaluation import Evaluation, evaluate
 from felis.export import export_policy, load_policy
 from felis.pictures import render_trial
 from felis.plots import learning_curves
-from felis.runner import FunctionEnv, RealTimeClock, Robot, Runner, SimulatedClock
+from felis.runner import FunctionEnv, Robot, Runner
 from felis.training import TrainResult, resume, train
 from felis.trials import Trial
 

@@ -15,7 +15,8 @@ from typing import TYPE_CHECKING, Any
 
 from felis import envs
 from felis._core import Agent
-from felis.runner import MAX_MISS_SHARE, RealTimeClock, Runner
+from felis.clocks import MAX_MISS_SHARE, RealTimeClock
+from felis.runner import Runner
 from felis.runs import versions
 
 if TYPE_CHECKING:

@@ -33,17 +33,12 @@ from felis.baselines.libraries import check_installed
 from felis.baselines.settings import is_baseline
 from felis.baselines.training import resume_baseline, train_baseline
 from felis.checkpoint import CheckpointStore
+from felis.clocks import MAX_MISS_SHARE, RealTimeClock, SimulatedClock
 from felis.config import Config, ConfigError, make_environment, parse_toml, probe_environment
 from felis.errors import FelisError, FelisWarning
 from felis.progress import MODES as PROGRESS_MODES
 from felis.progress import Progress
-from felis.runner import (
-    MAX_MISS_SHARE,
-    RealTimeClock,
-    Runner,
-    SimulatedClock,
-    control_period,
-)
+from felis.runner import Runner, control_period
 from felis.runs import (
     RunFolder,
     TensorBoardLog,
@@ -502,7 +497,7 @@ def train(
             ``tensorboard`` extra); ``True`` requires it.
         handle_signals: On SIGINT/SIGTERM finish the step, checkpoint and return
             (``stopped="SIGINT"``); only in the main thread.
-        clock: A clock object (e.g. a :class:`~felis.runner.RealTimeClock` with an injected
+        clock: A clock object (e.g. a :class:`~felis.clocks.RealTimeClock` with an injected
             ``now``/``sleep``) instead of the one ``config.clock`` names.
 
     Raises:
