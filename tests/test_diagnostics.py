@@ -19,7 +19,8 @@ from felis.diagnostics import (
     ReplaySums,
     discounted_returns,
 )
-from felis.runner import FunctionEnv, Runner
+from felis.envs import FunctionEnv
+from felis.runner import Runner
 
 FAST: dict[str, Any] = {"c0": 3, "database_size": 2000}
 

@@ -14,6 +14,7 @@ import felis
 from felis.checkpoint import CheckpointStore
 from felis.cli import main
 from felis.config import Config, make_environment, preset_config
+from felis.envs import control_period
 from felis.errors import FelisError
 from felis.experiments import comparison, mean_action
 from felis.experiments.analysis import Run
@@ -22,7 +23,6 @@ from felis.experiments.comparison import Measured, measured, runs_rows, task_tab
 from felis.experiments.mean_action import MeanAction
 from felis.experiments.statistics import format_estimate, iqm_interval
 from felis.experiments.sweep import Sweep, prepare
-from felis.runner import control_period
 
 REPO = Path(__file__).resolve().parent.parent
 

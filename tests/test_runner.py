@@ -11,7 +11,8 @@ from reach import SMALL, Reach
 
 import felis
 from felis.clocks import RealTimeClock, SimulatedClock
-from felis.runner import FunctionEnv, Runner, control_period, run
+from felis.envs import FunctionEnv, control_period
+from felis.runner import Runner, run
 from felis.trials import Trial, write_trials_csv
 
 

@@ -38,11 +38,12 @@ from felis.bench import bench
 from felis.checkpoint import load_agent
 from felis.clocks import RealTimeClock, SimulatedClock
 from felis.config import Config, ConfigError, load_config
+from felis.envs.robot import FunctionEnv, Robot
 from felis.evaluation import Evaluation, evaluate
 from felis.export import export_policy, load_policy
 from felis.pictures import render_trial
 from felis.plots import learning_curves
-from felis.runner import FunctionEnv, Robot, Runner
+from felis.runner import Runner
 from felis.training import TrainResult, resume, train
 from felis.trials import Trial
 

@@ -58,7 +58,7 @@ class RealTimeClock:
 
     Args:
         period: Seconds of wall-clock time per control step; the environment's control period
-            (:func:`control_period`) if ``None``.
+            (:func:`felis.envs.control_period`) if ``None``.
         now: A monotonic clock in seconds (injected so that tests can use a fake one).
         sleep: Sleeps for the given seconds.
         margin: Seconds kept free before each deadline for the runner's own work after

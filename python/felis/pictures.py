@@ -15,9 +15,9 @@ from felis.atomic import atomic_file
 from felis.config import make_environment
 from felis.envs.render import filmstrip as draw_filmstrip
 from felis.envs.render import save_clip, save_pose_clip
+from felis.envs.robot import control_period
 from felis.envs.rollout import rollout
 from felis.errors import FelisError
-from felis.runner import control_period
 from felis.runs import check_fits_env, policy_source
 
 __all__ = ["render_trial"]

@@ -29,98 +29,17 @@ import math
 import operator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 
 from felis.clocks import Pacing, RealTimeClock, RealTimeStats, SimulatedClock, pacing
 from felis.diagnostics import NetworkProbe, ReplaySums
+from felis.envs.adapter import action_scale
+from felis.envs.robot import Robot, control_period
 from felis.trials import SPEED_KEYS, Trial
 
-__all__ = [
-    "FunctionEnv",
-    "Robot",
-    "Runner",
-    "control_period",
-    "run",
-]
-
-
-def control_period(env: Any) -> float:
-    """Seconds of robot time per control step of ``env``.
-
-    felis/HalfCheetah-v0 says so in ``config["control_dt"]``, Gymnasium's MuJoCo and classic
-    control tasks in ``dt``, a :class:`FunctionEnv` or :class:`Robot` in ``control_period``;
-    otherwise ``1 / metadata["render_fps"]``.
-    """
-    period = getattr(env, "control_period", None)
-    if isinstance(period, int | float) and period > 0:
-        return float(period)
-    base = getattr(env, "unwrapped", env)
-    config = getattr(base, "config", None)
-    if isinstance(config, dict) and "control_dt" in config:
-        return float(config["control_dt"])
-    dt = getattr(base, "dt", None)
-    if isinstance(dt, int | float) and dt > 0:
-        return float(dt)
-    fps = getattr(base, "metadata", {}).get("render_fps")
-    if fps:
-        return 1.0 / float(fps)
-    raise ValueError(
-        f"cannot tell the control period of {env!r}: give it a `control_period` attribute "
-        "(seconds of robot time per step)"
-    )
-
-
-# --------------------------------------------------------------------------------------------
-# Environments that are not Gymnasium's
-# --------------------------------------------------------------------------------------------
-class FunctionEnv:
-    """Two plain functions as an environment the runner can drive.
-
-    Args:
-        reset: ``reset() -> state`` starts a trial (the runner passes no seed).
-        step: ``step(action) -> (next_state, reward, terminal, truncated)`` or the same with an
-            ``info`` dict as a fifth item (``info["reward_*"]`` become reward-term columns).
-        control_period: Seconds of robot time per step.
-    """
-
-    def __init__(
-        self,
-        reset: Callable[[], Any],
-        step: Callable[[np.ndarray], tuple[Any, ...]],
-        control_period: float,
-    ) -> None:
-        if not (math.isfinite(control_period) and control_period > 0):
-            raise ValueError(f"control_period must be a positive number, got {control_period!r}")
-        self._reset, self._step = reset, step
-        self.control_period = float(control_period)
-
-    def reset(self, *, seed: int | None = None) -> tuple[Any, dict[str, Any]]:
-        return self._reset(), {}
-
-    def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        out = self._step(action)
-        if len(out) == 4:
-            return (*out, {})
-        return out
-
-
-@runtime_checkable
-class Robot(Protocol):
-    """A machine that runs by itself between control steps.
-
-    In the real-time clock the runner calls ``send(action)``, lets the agent learn, then
-    ``receive()``, which waits for the machine's next control tick and returns what
-    ``step(action)`` would. The machine's own clock paces the loop, and the learning happens
-    while it moves. ``control_period`` is the seconds between ticks.
-    """
-
-    control_period: float
-
-    def reset(self, *, seed: int | None = None) -> tuple[Any, dict[str, Any]]: ...
-    def send(self, action: np.ndarray) -> None: ...
-    def receive(self) -> tuple[Any, float, bool, bool, dict[str, Any]]: ...
+__all__ = ["Runner", "run"]
 
 
 @dataclass
@@ -225,7 +144,7 @@ class Runner:
         self._has_speed = False
         self._term_count = 0
         self._getter: Callable[[dict[str, Any]], tuple[float, ...]] | None = None
-        self._probe = NetworkProbe(diagnose_every, _action_scale(env))
+        self._probe = NetworkProbe(diagnose_every, action_scale(env))
         self._reset_trial()
 
     # ------------------------------------------------------------------------------------
@@ -470,17 +389,6 @@ class Runner:
             self._term_keys, self._speed_key, self._getter = None, None, None
         else:
             self._set_keys(tuple(keys), snapshot["speed_key"])
-
-
-def _action_scale(env: Any) -> float:
-    """The largest finite bound of ``env``'s action space (NaN if it has none)."""
-    space = getattr(env, "action_space", None)
-    try:
-        bounds = np.abs(np.concatenate([space.low, space.high]))  # type: ignore[union-attr]
-    except (AttributeError, TypeError, ValueError):
-        return math.nan
-    bound = float(np.max(bounds)) if bounds.size else math.nan
-    return bound if math.isfinite(bound) and bound > 0 else math.nan
 
 
 def run(

@@ -35,10 +35,11 @@ from felis.baselines.training import resume_baseline, train_baseline
 from felis.checkpoint import CheckpointStore
 from felis.clocks import MAX_MISS_SHARE, RealTimeClock, SimulatedClock
 from felis.config import Config, ConfigError, make_environment, parse_toml, probe_environment
+from felis.envs.robot import control_period
 from felis.errors import FelisError, FelisWarning
 from felis.progress import MODES as PROGRESS_MODES
 from felis.progress import Progress
-from felis.runner import Runner, control_period
+from felis.runner import Runner
 from felis.runs import (
     RunFolder,
     TensorBoardLog,

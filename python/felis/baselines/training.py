@@ -41,8 +41,8 @@ from felis.baselines.policy import Sb3Policy, load_model
 from felis.baselines.settings import FIXED, defaults, library
 from felis.baselines.store import Sb3Checkpoint, Sb3Store
 from felis.config import Config, ConfigError, make_environment, parse_toml
+from felis.envs.robot import control_period
 from felis.progress import Progress
-from felis.runner import control_period
 from felis.runs import (
     RunFolder,
     TensorBoardLog,

@@ -1,4 +1,5 @@
-"""Environments for felis: the paper's Half-Cheetah and an adapter for other Gymnasium tasks.
+"""Environments for felis: the paper's Half-Cheetah, an adapter for other Gymnasium tasks, and
+environments that are not Gymnasium's (:class:`FunctionEnv`, :class:`Robot`).
 
 Importing this package registers ``felis/HalfCheetah-v0`` with Gymnasium without importing
 MuJoCo; the model is loaded when the environment is made::
@@ -13,7 +14,8 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from felis.envs._registration import HALF_CHEETAH_ID, register_envs
-from felis.envs.adapter import DEFAULT_ACTION_SCALE, ScaleAction, make
+from felis.envs.adapter import DEFAULT_ACTION_SCALE, ScaleAction, action_scale, make
+from felis.envs.robot import FunctionEnv, Robot, control_period
 
 if TYPE_CHECKING:
     from felis.envs.half_cheetah import HalfCheetahEnv
@@ -21,8 +23,12 @@ if TYPE_CHECKING:
 __all__ = [
     "DEFAULT_ACTION_SCALE",
     "HALF_CHEETAH_ID",
+    "FunctionEnv",
     "HalfCheetahEnv",
+    "Robot",
     "ScaleAction",
+    "action_scale",
+    "control_period",
     "make",
 ]
 

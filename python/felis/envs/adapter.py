@@ -18,7 +18,7 @@ from gymnasium import spaces
 from felis.envs._gl import configure_headless_gl
 from felis.envs._registration import HALF_CHEETAH_ID, register_envs
 
-__all__ = ["DEFAULT_ACTION_SCALE", "ScaleAction", "make"]
+__all__ = ["DEFAULT_ACTION_SCALE", "ScaleAction", "action_scale", "make"]
 
 #: Agent action that reaches the edge of the wrapped Box, mirroring the paper's a0 = a / 30.
 DEFAULT_ACTION_SCALE = 30.0
@@ -120,3 +120,17 @@ def make(env_id: str, *, action_scale: float | None = None, **kwargs: Any) -> gy
     except ValueError:
         env.close()
         raise
+
+
+def action_scale(env: Any) -> float:
+    """The largest finite bound of ``env``'s action space (NaN if it has none): the action
+    magnitude at which the environment saturates, ``scale`` behind :class:`ScaleAction`. The
+    runner's diagnostics count the actor's outputs beyond it as saturated
+    (:class:`felis.diagnostics.NetworkProbe`)."""
+    space = getattr(env, "action_space", None)
+    try:
+        bounds = np.abs(np.concatenate([space.low, space.high]))  # type: ignore[union-attr]
+    except (AttributeError, TypeError, ValueError):
+        return math.nan
+    bound = float(np.max(bounds)) if bounds.size else math.nan
+    return bound if math.isfinite(bound) and bound > 0 else math.nan

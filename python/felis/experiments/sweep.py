@@ -31,8 +31,8 @@ from felis.baselines.store import SUFFIX as SB3_SUFFIX
 from felis.baselines.store import read_sb3_checkpoint, write_sb3_checkpoint
 from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore
 from felis.config import Config, parse_toml
+from felis.envs.robot import control_period
 from felis.errors import FelisError
-from felis.runner import control_period
 from felis.training import make_env, resume, train
 
 DONE = "DONE.json"
