@@ -16,13 +16,14 @@ in ``observe``).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 __all__ = [
     "MAX_MISS_SHARE",
     "REPLAY_COST_FADE",
+    "Learner",
     "Pacing",
     "RealTimeClock",
     "RealTimeStats",
@@ -38,6 +39,27 @@ MAX_MISS_SHARE = 0.01
 #: time left that it says no replay fits, so that one slow replay does not stop learning for
 #: good.
 REPLAY_COST_FADE = 0.9
+
+
+class Learner(Protocol):
+    """What a clock's pacing asks of the agent: how many replays are due, and to replay.
+
+    A :class:`felis.Agent` is one; so is any object with these two members.
+    """
+
+    @property
+    def replays_due(self) -> int:
+        """nu(t), the replays due after the step just observed (0 for an agent that learns in
+        ``observe``, as BAC does)."""
+        ...
+
+    def learn(
+        self, max_replays: int | None = None, time_budget: float | None = None
+    ) -> Mapping[str, Any]:
+        """Replays up to ``max_replays`` times, stopping after ``time_budget`` seconds; what it
+        did (``learn()``'s statistics: at least ``replays``, ``mean_k``, ``mean_terms``,
+        ``capped_share`` and ``mean_abs_d``)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -119,7 +141,7 @@ class Pacing(Protocol):
     def start(self) -> None:
         """Called when :meth:`Runner.run` begins: the first period starts now."""
 
-    def learn(self, agent: Any) -> dict[str, Any] | None:
+    def learn(self, agent: Learner) -> Mapping[str, Any] | None:
         """Lets the agent learn after a step; its statistics, or ``None`` if it did not."""
 
     def overran(self) -> bool:
@@ -142,7 +164,7 @@ class _AsFastAsPossible:
     def start(self) -> None:
         pass
 
-    def learn(self, agent: Any) -> dict[str, Any] | None:
+    def learn(self, agent: Learner) -> Mapping[str, Any] | None:
         due = agent.replays_due  # 0 for an agent that learns in observe(), as BAC does
         self.due += due
         return agent.learn(max_replays=due) if due else None
@@ -174,7 +196,7 @@ class _Deadlines:
     def start(self) -> None:
         self.deadline = self.now() + self._period
 
-    def learn(self, agent: Any) -> dict[str, Any] | None:
+    def learn(self, agent: Learner) -> Mapping[str, Any] | None:
         due = agent.replays_due
         self.due += due
         if not due:

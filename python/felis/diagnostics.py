@@ -17,7 +17,7 @@ They are computed at a trial's end, outside the timed ``learn`` call.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -61,7 +61,7 @@ class ReplaySums:
         # newest stops: each summed over the replays
         self.sums = [float(v) for v in values] if values is not None else [0.0] * 7
 
-    def add(self, stats: dict[str, Any]) -> None:
+    def add(self, stats: Mapping[str, Any]) -> None:
         """Adds a ``learn()`` call's statistics (an agent without them adds nothing)."""
         n = stats["replays"]
         if not n or "mean_age" not in stats:

@@ -27,19 +27,42 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
-from felis.clocks import Pacing, RealTimeClock, RealTimeStats, SimulatedClock, pacing
+from felis.clocks import Learner, Pacing, RealTimeClock, RealTimeStats, SimulatedClock, pacing
 from felis.diagnostics import NetworkProbe, ReplaySums
 from felis.envs.adapter import action_scale
 from felis.envs.robot import Robot, control_period
 from felis.trials import SPEED_KEYS, Trial
 
-__all__ = ["Runner", "run"]
+__all__ = ["DrivenAgent", "Runner", "run"]
+
+
+class DrivenAgent(Learner, Protocol):
+    """The agent a :class:`Runner` drives: ``act`` on each state, ``observe`` what followed, and
+    the clock's calls of :class:`felis.clocks.Learner` (``replays_due``, ``learn``).
+
+    A :class:`felis.Agent` is one. An agent with ``layer_norms``, ``mean_actions``, ``values``
+    and ``settings`` (as :class:`felis.Agent` has) is also diagnosed every ``diagnose_every``
+    trials (:class:`felis.diagnostics.NetworkProbe`); one without them is not.
+    """
+
+    def act(self, state: Any, /) -> np.ndarray:
+        """The (exploring) action for ``state``, passed to the environment as it is."""
+        ...
+
+    def observe(self, reward: float, next_state: Any, terminal: bool, truncated: bool, /) -> None:
+        """Completes the transition of the last ``act``: its reward, the next state and how the
+        step ended (``terminal`` and ``truncated`` never both)."""
+        ...
+
+
+#: The type of the agent a :class:`Runner` drives (e.g. ``Runner[felis.Agent]``).
+AgentT = TypeVar("AgentT", bound=DrivenAgent)
 
 
 @dataclass
@@ -53,7 +76,7 @@ class _Learned:
     abs_d_sum: float = 0.0  # of |d| (or |z|) over the terms
     diagnosed: ReplaySums = field(default_factory=ReplaySums)  # diagnostics.csv's sums
 
-    def add(self, stats: dict[str, Any]) -> int:
+    def add(self, stats: Mapping[str, Any]) -> int:
         """Adds a learn() call's diagnostics; returns its replays."""
         n = stats["replays"]
         if n:
@@ -79,7 +102,7 @@ class _Learned:
 # --------------------------------------------------------------------------------------------
 # The runner
 # --------------------------------------------------------------------------------------------
-class Runner:
+class Runner(Generic[AgentT]):
     """Drives ``agent`` on ``env`` step by step, keeping each trial's accounts.
 
     The runner's whole state (step and trial counts, the current state, the trial in progress)
@@ -89,8 +112,8 @@ class Runner:
     Args:
         env: A Gymnasium environment, a :class:`FunctionEnv`, a :class:`Robot` or anything with
             ``reset(seed=...)`` and ``step(action)``.
-        agent: A :class:`felis.Agent` (or anything with ``act``, ``observe``, ``learn``,
-            ``replays_due``).
+        agent: A :class:`felis.Agent`, or any :class:`DrivenAgent` (``act``, ``observe``,
+            ``learn``, ``replays_due``); :attr:`agent` keeps its type.
         clock: ``"simulated"``, ``"real-time"``, or a :class:`SimulatedClock` /
             :class:`RealTimeClock`.
         seed: Seed of the first ``env.reset``; later trials continue the environment's RNG.
@@ -104,7 +127,7 @@ class Runner:
     def __init__(
         self,
         env: Any,
-        agent: Any,
+        agent: AgentT,
         *,
         clock: str | SimulatedClock | RealTimeClock = "simulated",
         seed: int | None = 0,
@@ -393,7 +416,7 @@ class Runner:
 
 def run(
     env: Any,
-    agent: Any,
+    agent: DrivenAgent,
     *,
     robot_seconds: float,
     seed: int = 0,
