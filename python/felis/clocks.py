@@ -97,7 +97,7 @@ class RealTimeClock:
 
 @dataclass
 class RealTimeStats:
-    """What the real-time clock measured over a :meth:`Runner.run` call."""
+    """What the real-time clock measured over a :meth:`felis.runner.Runner.run` call."""
 
     steps: int
     replays: int
@@ -134,12 +134,12 @@ class Pacing(Protocol):
     replay_cost: float
     #: nu(t) summed over the steps so far (the replays due, done or not).
     due: int
-    #: Whether a :class:`Robot` keeps moving while the agent learns (send, learn, receive);
-    #: otherwise the step's outcome is received before the agent learns.
+    #: Whether a :class:`felis.envs.Robot` keeps moving while the agent learns (send, learn,
+    #: receive); otherwise the step's outcome is received before the agent learns.
     learns_while_moving: bool
 
     def start(self) -> None:
-        """Called when :meth:`Runner.run` begins: the first period starts now."""
+        """Called when :meth:`felis.runner.Runner.run` begins: the first period starts now."""
 
     def learn(self, agent: Learner) -> Mapping[str, Any] | None:
         """Lets the agent learn after a step; its statistics, or ``None`` if it did not."""

@@ -1,26 +1,17 @@
-"""The runner: steps an environment, feeds the agent, lets it learn, with one of two clocks.
+"""The runner: the one loop that steps an environment, feeds the agent and lets it learn.
 
 Each control step: ``a_t = agent.act(s_t)``; the environment steps; ``agent.observe(...)``; then
-the agent learns (Algorithm 2, step 4). The clock decides how much it learns and when the next
-step starts:
+the agent learns (Algorithm 2, step 4). The clock (:mod:`felis.clocks`) decides how much it
+learns and when the next step starts: the :class:`~felis.clocks.SimulatedClock` as fast as the
+machine goes, reproducible bit for bit, so that a run resumed from a :meth:`Runner.snapshot`
+continues exactly as one never stopped; the :class:`~felis.clocks.RealTimeClock` one step per
+control period of wall-clock time, as on a physical machine.
 
-- :class:`SimulatedClock`: as fast as the machine goes, exactly nu(t) replays per step. A run is
-  reproducible bit for bit from its seeds, and a run resumed from a :meth:`Runner.snapshot`
-  continues exactly as one never stopped.
-- :class:`RealTimeClock`: one control step per control period of wall-clock time, as on a
-  physical machine. After acting the agent replays until the period's deadline (never more than
-  nu(t)); the runner counts the replays, the deadline misses and the real-time factor.
-
-Both clocks drive the same loop: each brings its pacing (how much to learn after a step, when
-the next step starts), and each takes its time from an injected ``now`` (and ``sleep``), so
-tests can run either on a fake clock. How many replays are due the agent says
-(``agent.replays_due``: 0 for BAC, which learns in ``observe``).
-
-The environment is anything with Gymnasium's ``reset(seed=...)`` and ``step(action)``: a
-Gymnasium environment, a :class:`FunctionEnv` around two plain functions, or a :class:`Robot`,
-which splits the step into ``send(action)`` and ``receive()`` so that a physical machine keeps
-moving (and the agent keeps learning) while the runner waits for its next sensor reading.
-Data flows one way: environment -> runner -> agent.
+The environment is anything with Gymnasium's ``reset(seed=...)`` and ``step(action)``, or a
+:class:`~felis.envs.Robot`, which splits the step into ``send(action)`` and ``receive()``
+(:mod:`felis.envs.robot`); the agent is a :class:`DrivenAgent`. The runner keeps each trial's
+accounts and hands each ended trial over as a :class:`~felis.trials.Trial`. Data flows one way:
+environment -> runner -> agent.
 """
 
 from __future__ import annotations
@@ -110,12 +101,12 @@ class Runner(Generic[AgentT]):
     checkpoint. Call :meth:`run` as often as needed: each call continues where the last ended.
 
     Args:
-        env: A Gymnasium environment, a :class:`FunctionEnv`, a :class:`Robot` or anything with
-            ``reset(seed=...)`` and ``step(action)``.
+        env: A Gymnasium environment, a :class:`~felis.envs.FunctionEnv`, a
+            :class:`~felis.envs.Robot` or anything with ``reset(seed=...)`` and ``step(action)``.
         agent: A :class:`felis.Agent`, or any :class:`DrivenAgent` (``act``, ``observe``,
             ``learn``, ``replays_due``); :attr:`agent` keeps its type.
-        clock: ``"simulated"``, ``"real-time"``, or a :class:`SimulatedClock` /
-            :class:`RealTimeClock`.
+        clock: ``"simulated"``, ``"real-time"``, or a :class:`~felis.clocks.SimulatedClock` /
+            :class:`~felis.clocks.RealTimeClock`.
         seed: Seed of the first ``env.reset``; later trials continue the environment's RNG.
         on_trial_end: Called with each :class:`Trial` as it ends; returning ``False`` stops the
             run after that step.

@@ -67,9 +67,11 @@ class FunctionEnv:
         self.control_period = float(control_period)
 
     def reset(self, *, seed: int | None = None) -> tuple[Any, dict[str, Any]]:
+        """Starts a trial: ``reset()``'s state and an empty ``info`` (``seed`` is not used)."""
         return self._reset(), {}
 
     def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """Gymnasium's five items: ``step(action)``'s, with an empty ``info`` if it gave none."""
         out = self._step(action)
         if len(out) == 4:
             return (*out, {})
