@@ -10,16 +10,10 @@ import pytest
 from reach import SMALL, Reach
 
 import felis
-from felis.runner import (
-    FunctionEnv,
-    RealTimeClock,
-    Runner,
-    SimulatedClock,
-    Trial,
-    control_period,
-    run,
-    write_trials_csv,
-)
+from felis.clocks import RealTimeClock, SimulatedClock
+from felis.envs import FunctionEnv, control_period
+from felis.runner import Runner, run
+from felis.trials import Trial, write_trials_csv
 
 
 def test_run_counts_robot_time_and_trials() -> None:

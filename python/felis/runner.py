@@ -1,384 +1,59 @@
-"""The runner: steps an environment, feeds the agent, lets it learn, with one of two clocks.
+"""The runner: the one loop that steps an environment, feeds the agent and lets it learn.
 
 Each control step: ``a_t = agent.act(s_t)``; the environment steps; ``agent.observe(...)``; then
-the agent learns (Algorithm 2, step 4). The clock decides how much it learns and when the next
-step starts:
+the agent learns (Algorithm 2, step 4). The clock (:mod:`felis.clocks`) decides how much it
+learns and when the next step starts: the :class:`~felis.clocks.SimulatedClock` as fast as the
+machine goes, reproducible bit for bit, so that a run resumed from a :meth:`Runner.snapshot`
+continues exactly as one never stopped; the :class:`~felis.clocks.RealTimeClock` one step per
+control period of wall-clock time, as on a physical machine.
 
-- :class:`SimulatedClock`: as fast as the machine goes, exactly nu(t) replays per step. A run is
-  reproducible bit for bit from its seeds, and a run resumed from a :meth:`Runner.snapshot`
-  continues exactly as one never stopped.
-- :class:`RealTimeClock`: one control step per control period of wall-clock time, as on a
-  physical machine. After acting the agent replays until the period's deadline (never more than
-  nu(t)); the runner counts the replays, the deadline misses and the real-time factor.
-
-Both clocks drive the same loop: each brings its pacing (how much to learn after a step, when
-the next step starts), and each takes its time from an injected ``now`` (and ``sleep``), so
-tests can run either on a fake clock. How many replays are due the agent says
-(``agent.replays_due``: 0 for BAC, which learns in ``observe``).
-
-The environment is anything with Gymnasium's ``reset(seed=...)`` and ``step(action)``: a
-Gymnasium environment, a :class:`FunctionEnv` around two plain functions, or a :class:`Robot`,
-which splits the step into ``send(action)`` and ``receive()`` so that a physical machine keeps
-moving (and the agent keeps learning) while the runner waits for its next sensor reading.
-Data flows one way: environment -> runner -> agent.
+The environment is anything with Gymnasium's ``reset(seed=...)`` and ``step(action)``, or a
+:class:`~felis.envs.Robot`, which splits the step into ``send(action)`` and ``receive()``
+(:mod:`felis.envs.robot`); the agent is a :class:`DrivenAgent`. The runner keeps each trial's
+accounts and hands each ended trial over as a :class:`~felis.trials.Trial`. Data flows one way:
+environment -> runner -> agent.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import operator
-import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields
-from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
-from felis import atomic
+from felis.clocks import Learner, Pacing, RealTimeClock, RealTimeStats, SimulatedClock, pacing
 from felis.diagnostics import NetworkProbe, ReplaySums
+from felis.envs.adapter import action_scale
+from felis.envs.robot import Robot, control_period
+from felis.trials import SPEED_KEYS, Trial
 
-__all__ = [
-    "MAX_MISS_SHARE",
-    "SPEED_KEYS",
-    "TRIAL_COLUMNS",
-    "FunctionEnv",
-    "RealTimeClock",
-    "RealTimeStats",
-    "Robot",
-    "Runner",
-    "SimulatedClock",
-    "Trial",
-    "control_period",
-    "run",
-    "trial_rows",
-    "write_trials_csv",
-]
-
-#: ``info`` keys that give the robot's forward speed, first found wins (felis/HalfCheetah-v0
-#: reports its speed term as ``reward_speed``; Gymnasium's MuJoCo tasks report ``x_velocity``).
-SPEED_KEYS = ("reward_speed", "x_velocity")
-
-#: The share of missed deadlines above which the real-time clock no longer keeps the pace the
-#: run was planned for (felis warns, and ``felis bench`` fails its target).
-MAX_MISS_SHARE = 0.01
+__all__ = ["DrivenAgent", "Runner", "run"]
 
 
-@dataclass
-class Trial:
-    """One trial's summary: a row of the per-trial CSV.
+class DrivenAgent(Learner, Protocol):
+    """The agent a :class:`Runner` drives: ``act`` on each state, ``observe`` what followed, and
+    the clock's calls of :class:`felis.clocks.Learner` (``replays_due``, ``learn``).
 
-    The first ten fields are those of the pilot's CSV files. ``terms`` holds the mean per step of
-    each reward term the environment reports in ``info`` (keys ``reward_*``); they are columns of
-    their own in the CSV.
+    A :class:`felis.Agent` is one. An agent with ``layer_norms``, ``mean_actions``, ``values``
+    and ``settings`` (as :class:`felis.Agent` has) is also diagnosed every ``diagnose_every``
+    trials (:class:`felis.diagnostics.NetworkProbe`); one without them is not.
     """
 
-    trial: int
-    robot_time: float  # seconds of robot time at the trial's end, over the whole run
-    steps: int
-    mean_reward: float  # per step
-    mean_speed: float  # m/s, from info (SPEED_KEYS) where the environment reports it, else NaN
-    replays: int  # done during the trial
-    mean_k: float  # mean K drawn by those replays
-    capped_share: float  # share of the replays' terms whose density-ratio product was capped
-    mean_abs_d: float  # mean |d| (or |z|) over those terms
-    wall_time: float  # wall-clock seconds since the run started, over every resume
-    deadline_misses: int = 0  # real-time clock: control periods whose work overran
-    terms: dict[str, float] = field(default_factory=dict)
-    replays_due: int = 0  # nu(t) summed over the trial's steps (not a CSV column)
-    #: the row of diagnostics.csv (felis.diagnostics) but its first two columns
-    diagnostics: dict[str, float] = field(default_factory=dict)
+    def act(self, state: Any, /) -> np.ndarray:
+        """The (exploring) action for ``state``, passed to the environment as it is."""
+        ...
 
-    def row(self) -> dict[str, Any]:
-        """The CSV row: the fields, with each reward term as a column of its own."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name in TRIAL_COLUMNS}
-        out.update(self.terms)
-        return out
-
-    def diagnostics_row(self) -> dict[str, Any]:
-        """The row of diagnostics.csv (a network column left out is an empty cell)."""
-        return {"trial": self.trial, "robot_time": self.robot_time, **self.diagnostics}
+    def observe(self, reward: float, next_state: Any, terminal: bool, truncated: bool, /) -> None:
+        """Completes the transition of the last ``act``: its reward, the next state and how the
+        step ended (``terminal`` and ``truncated`` never both)."""
+        ...
 
 
-#: The CSV columns every run has, in order; reward-term columns follow.
-TRIAL_COLUMNS = tuple(
-    f.name for f in fields(Trial) if f.name not in ("terms", "replays_due", "diagnostics")
-)
-
-
-def trial_rows(trials: Sequence[Trial]) -> tuple[list[str], list[dict[str, Any]]]:
-    """The CSV header and rows of ``trials``."""
-    terms = list(trials[0].terms) if trials else []
-    return [*TRIAL_COLUMNS, *terms], [t.row() for t in trials]
-
-
-def write_trials_csv(path: str | Path, trials: Sequence[Trial]) -> None:
-    """Writes the per-trial records atomically (:func:`felis.atomic.write_text`)."""
-    header, rows = trial_rows(trials)
-    text = io.StringIO(newline="")
-    writer = csv.DictWriter(text, fieldnames=header, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic.write_text(path, text.getvalue())
-
-
-def control_period(env: Any) -> float:
-    """Seconds of robot time per control step of ``env``.
-
-    felis/HalfCheetah-v0 says so in ``config["control_dt"]``, Gymnasium's MuJoCo and classic
-    control tasks in ``dt``, a :class:`FunctionEnv` or :class:`Robot` in ``control_period``;
-    otherwise ``1 / metadata["render_fps"]``.
-    """
-    period = getattr(env, "control_period", None)
-    if isinstance(period, int | float) and period > 0:
-        return float(period)
-    base = getattr(env, "unwrapped", env)
-    config = getattr(base, "config", None)
-    if isinstance(config, dict) and "control_dt" in config:
-        return float(config["control_dt"])
-    dt = getattr(base, "dt", None)
-    if isinstance(dt, int | float) and dt > 0:
-        return float(dt)
-    fps = getattr(base, "metadata", {}).get("render_fps")
-    if fps:
-        return 1.0 / float(fps)
-    raise ValueError(
-        f"cannot tell the control period of {env!r}: give it a `control_period` attribute "
-        "(seconds of robot time per step)"
-    )
-
-
-# --------------------------------------------------------------------------------------------
-# Environments that are not Gymnasium's
-# --------------------------------------------------------------------------------------------
-class FunctionEnv:
-    """Two plain functions as an environment the runner can drive.
-
-    Args:
-        reset: ``reset() -> state`` starts a trial (the runner passes no seed).
-        step: ``step(action) -> (next_state, reward, terminal, truncated)`` or the same with an
-            ``info`` dict as a fifth item (``info["reward_*"]`` become reward-term columns).
-        control_period: Seconds of robot time per step.
-    """
-
-    def __init__(
-        self,
-        reset: Callable[[], Any],
-        step: Callable[[np.ndarray], tuple[Any, ...]],
-        control_period: float,
-    ) -> None:
-        if not (math.isfinite(control_period) and control_period > 0):
-            raise ValueError(f"control_period must be a positive number, got {control_period!r}")
-        self._reset, self._step = reset, step
-        self.control_period = float(control_period)
-
-    def reset(self, *, seed: int | None = None) -> tuple[Any, dict[str, Any]]:
-        return self._reset(), {}
-
-    def step(self, action: np.ndarray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        out = self._step(action)
-        if len(out) == 4:
-            return (*out, {})
-        return out
-
-
-@runtime_checkable
-class Robot(Protocol):
-    """A machine that runs by itself between control steps.
-
-    In the real-time clock the runner calls ``send(action)``, lets the agent learn, then
-    ``receive()``, which waits for the machine's next control tick and returns what
-    ``step(action)`` would. The machine's own clock paces the loop, and the learning happens
-    while it moves. ``control_period`` is the seconds between ticks.
-    """
-
-    control_period: float
-
-    def reset(self, *, seed: int | None = None) -> tuple[Any, dict[str, Any]]: ...
-    def send(self, action: np.ndarray) -> None: ...
-    def receive(self) -> tuple[Any, float, bool, bool, dict[str, Any]]: ...
-
-
-# --------------------------------------------------------------------------------------------
-# Clocks
-# --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class SimulatedClock:
-    """As fast as possible: exactly nu(t) replays after every step; reproducible.
-
-    Args:
-        now: A monotonic clock in seconds, for the wall time the trials record.
-    """
-
-    now: Callable[[], float] = time.perf_counter
-    name: str = field(default="simulated", init=False)
-
-
-@dataclass(frozen=True)
-class RealTimeClock:
-    """One control step per control period of wall-clock time.
-
-    Args:
-        period: Seconds of wall-clock time per control step; the environment's control period
-            (:func:`control_period`) if ``None``.
-        now: A monotonic clock in seconds (injected so that tests can use a fake one).
-        sleep: Sleeps for the given seconds.
-        margin: Seconds kept free before each deadline for the runner's own work after
-            learning; learning also stops one replay's duration early, since a replay that has
-            started runs to its end.
-    """
-
-    period: float | None = None
-    now: Callable[[], float] = time.perf_counter
-    sleep: Callable[[float], None] = time.sleep
-    margin: float = 50e-6
-    name: str = field(default="real-time", init=False)
-
-
-@dataclass
-class RealTimeStats:
-    """What the real-time clock measured over a :meth:`Runner.run` call."""
-
-    steps: int
-    replays: int
-    deadline_misses: int
-    robot_time: float
-    wall_time: float
-    replays_due: int = 0  # nu(t) summed over the steps: what the simulated clock would replay
-
-    @property
-    def miss_share(self) -> float:
-        return self.deadline_misses / self.steps if self.steps else 0.0
-
-    @property
-    def replays_per_step(self) -> float:
-        return self.replays / self.steps if self.steps else 0.0
-
-    @property
-    def replays_due_per_step(self) -> float:
-        """nu(t) per step, on average: what :attr:`replays_per_step` falls short of."""
-        return self.replays_due / self.steps if self.steps else 0.0
-
-    @property
-    def real_time_factor(self) -> float:
-        """Robot seconds per wall-clock second."""
-        return self.robot_time / self.wall_time if self.wall_time > 0 else 0.0
-
-
-class _Pacing(Protocol):
-    """How a clock paces the runner's one loop: how much the agent learns after each step, and
-    when the next step starts."""
-
-    now: Callable[[], float]
-    #: Seconds per replay, as last measured (kept in snapshots: a resumed run starts with it).
-    replay_cost: float
-    #: nu(t) summed over the steps so far (the replays due, done or not).
-    due: int
-    #: Whether a :class:`Robot` keeps moving while the agent learns (send, learn, receive);
-    #: otherwise the step's outcome is received before the agent learns.
-    learns_while_moving: bool
-
-    def start(self) -> None:
-        """Called when :meth:`Runner.run` begins: the first period starts now."""
-
-    def learn(self, agent: Any) -> dict[str, Any] | None:
-        """Lets the agent learn after a step; its statistics, or ``None`` if it did not."""
-
-    def overran(self) -> bool:
-        """Whether the step's work so far has overrun its period."""
-
-    def next_period(self, overran: bool, ticked: bool) -> None:
-        """Waits for the next period unless the machine's tick already has (``ticked``)."""
-
-
-class _AsFastAsPossible:
-    """The simulated clock: nu(t) replays after every step, no waiting."""
-
-    learns_while_moving = False
-
-    def __init__(self, clock: SimulatedClock) -> None:
-        self.now = clock.now
-        self.replay_cost = 0.0  # not measured, only kept for a clock that measures it
-        self.due = 0
-
-    def start(self) -> None:
-        pass
-
-    def learn(self, agent: Any) -> dict[str, Any] | None:
-        due = agent.replays_due  # 0 for an agent that learns in observe(), as BAC does
-        self.due += due
-        return agent.learn(max_replays=due) if due else None
-
-    def overran(self) -> bool:
-        return False
-
-    def next_period(self, overran: bool, ticked: bool) -> None:
-        pass
-
-
-#: The real-time clock's estimate of a replay's cost shrinks by this factor in each period with
-#: time left that it says no replay fits, so that one slow replay does not stop learning for
-#: good.
-REPLAY_COST_FADE = 0.9
-
-
-class _Deadlines:
-    """The real-time clock: replays until the period's deadline (never more than nu(t)), then
-    sleeps to the deadline or, late, starts the next period at once."""
-
-    learns_while_moving = True
-
-    def __init__(self, clock: RealTimeClock, period: float) -> None:
-        self.now, self._sleep, self._margin, self._period = (
-            clock.now,
-            clock.sleep,
-            clock.margin,
-            period,
-        )
-        self.deadline = self._finished = 0.0
-        self.replay_cost = 0.0  # seconds per replay, as last measured
-        self.due = 0
-
-    def start(self) -> None:
-        self.deadline = self.now() + self._period
-
-    def learn(self, agent: Any) -> dict[str, Any] | None:
-        due = agent.replays_due
-        self.due += due
-        if not due:
-            return None
-        begun = self.now()
-        # Stop one replay early: a replay that has started runs to its end.
-        room = self.deadline - self._margin - begun
-        budget = room - self.replay_cost
-        if budget <= 0:
-            if room > 0:
-                # A replay once measured slower than the period's room (the process
-                # descheduled, a first update's allocations) would otherwise stop learning for
-                # good, since only a replay measures the cost again: the estimate fades.
-                self.replay_cost *= REPLAY_COST_FADE
-            return None
-        stats = agent.learn(max_replays=due, time_budget=budget)
-        if stats["replays"]:
-            self.replay_cost = (self.now() - begun) / stats["replays"]
-        return stats
-
-    def overran(self) -> bool:
-        self._finished = self.now()
-        return self._finished > self.deadline
-
-    def next_period(self, overran: bool, ticked: bool) -> None:
-        if ticked:
-            # On time, receive() returned at the tick; late, the tick was at the deadline.
-            self.deadline = self.deadline + self._period if overran else self.now() + self._period
-        elif overran:
-            # Start the next period now rather than catch up with a burst of short ones.
-            self.deadline = self._finished + self._period
-        else:
-            self._sleep(self.deadline - self._finished)
-            self.deadline += self._period
+#: The type of the agent a :class:`Runner` drives (e.g. ``Runner[felis.Agent]``).
+AgentT = TypeVar("AgentT", bound=DrivenAgent)
 
 
 @dataclass
@@ -392,7 +67,7 @@ class _Learned:
     abs_d_sum: float = 0.0  # of |d| (or |z|) over the terms
     diagnosed: ReplaySums = field(default_factory=ReplaySums)  # diagnostics.csv's sums
 
-    def add(self, stats: dict[str, Any]) -> int:
+    def add(self, stats: Mapping[str, Any]) -> int:
         """Adds a learn() call's diagnostics; returns its replays."""
         n = stats["replays"]
         if n:
@@ -418,7 +93,7 @@ class _Learned:
 # --------------------------------------------------------------------------------------------
 # The runner
 # --------------------------------------------------------------------------------------------
-class Runner:
+class Runner(Generic[AgentT]):
     """Drives ``agent`` on ``env`` step by step, keeping each trial's accounts.
 
     The runner's whole state (step and trial counts, the current state, the trial in progress)
@@ -426,12 +101,12 @@ class Runner:
     checkpoint. Call :meth:`run` as often as needed: each call continues where the last ended.
 
     Args:
-        env: A Gymnasium environment, a :class:`FunctionEnv`, a :class:`Robot` or anything with
-            ``reset(seed=...)`` and ``step(action)``.
-        agent: A :class:`felis.Agent` (or anything with ``act``, ``observe``, ``learn``,
-            ``replays_due``).
-        clock: ``"simulated"``, ``"real-time"``, or a :class:`SimulatedClock` /
-            :class:`RealTimeClock`.
+        env: A Gymnasium environment, a :class:`~felis.envs.FunctionEnv`, a
+            :class:`~felis.envs.Robot` or anything with ``reset(seed=...)`` and ``step(action)``.
+        agent: A :class:`felis.Agent`, or any :class:`DrivenAgent` (``act``, ``observe``,
+            ``learn``, ``replays_due``); :attr:`agent` keeps its type.
+        clock: ``"simulated"``, ``"real-time"``, or a :class:`~felis.clocks.SimulatedClock` /
+            :class:`~felis.clocks.RealTimeClock`.
         seed: Seed of the first ``env.reset``; later trials continue the environment's RNG.
         on_trial_end: Called with each :class:`Trial` as it ends; returning ``False`` stops the
             run after that step.
@@ -443,7 +118,7 @@ class Runner:
     def __init__(
         self,
         env: Any,
-        agent: Any,
+        agent: AgentT,
         *,
         clock: str | SimulatedClock | RealTimeClock = "simulated",
         seed: int | None = 0,
@@ -465,11 +140,7 @@ class Runner:
         self.on_trial_end = on_trial_end
         self.dt = control_period(env)
         self.period = clock.period if isinstance(clock, RealTimeClock) and clock.period else self.dt
-        self._pacing: _Pacing = (
-            _Deadlines(clock, self.period)
-            if isinstance(clock, RealTimeClock)
-            else _AsFastAsPossible(clock)
-        )
+        self._pacing: Pacing = pacing(clock, self.period)
         base = getattr(env, "unwrapped", env)
         # Environments without get_state() are checkpointed between trials; a resume redoes
         # the last reset from the RNG state it drew from, kept here.
@@ -487,7 +158,7 @@ class Runner:
         self._has_speed = False
         self._term_count = 0
         self._getter: Callable[[dict[str, Any]], tuple[float, ...]] | None = None
-        self._probe = NetworkProbe(diagnose_every, _action_scale(env))
+        self._probe = NetworkProbe(diagnose_every, action_scale(env))
         self._reset_trial()
 
     # ------------------------------------------------------------------------------------
@@ -734,20 +405,9 @@ class Runner:
             self._set_keys(tuple(keys), snapshot["speed_key"])
 
 
-def _action_scale(env: Any) -> float:
-    """The largest finite bound of ``env``'s action space (NaN if it has none)."""
-    space = getattr(env, "action_space", None)
-    try:
-        bounds = np.abs(np.concatenate([space.low, space.high]))  # type: ignore[union-attr]
-    except (AttributeError, TypeError, ValueError):
-        return math.nan
-    bound = float(np.max(bounds)) if bounds.size else math.nan
-    return bound if math.isfinite(bound) and bound > 0 else math.nan
-
-
 def run(
     env: Any,
-    agent: Any,
+    agent: DrivenAgent,
     *,
     robot_seconds: float,
     seed: int = 0,

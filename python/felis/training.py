@@ -33,18 +33,13 @@ from felis.baselines.libraries import check_installed
 from felis.baselines.settings import is_baseline
 from felis.baselines.training import resume_baseline, train_baseline
 from felis.checkpoint import CheckpointStore
+from felis.clocks import MAX_MISS_SHARE, RealTimeClock, SimulatedClock
 from felis.config import Config, ConfigError, make_environment, parse_toml, probe_environment
+from felis.envs.robot import control_period
 from felis.errors import FelisError, FelisWarning
 from felis.progress import MODES as PROGRESS_MODES
 from felis.progress import Progress
-from felis.runner import (
-    MAX_MISS_SHARE,
-    RealTimeClock,
-    Runner,
-    SimulatedClock,
-    Trial,
-    control_period,
-)
+from felis.runner import Runner
 from felis.runs import (
     RunFolder,
     TensorBoardLog,
@@ -56,6 +51,7 @@ from felis.runs import (
     env_dims,
     versions,
 )
+from felis.trials import Trial
 
 if TYPE_CHECKING:
     from felis._core import AlgorithmName
@@ -489,7 +485,7 @@ def train(
         run_dir: The run folder to create (config.toml, trials.csv, checkpoints/,
             tensorboard/); nothing is written if ``None``.
         force: Replace ``run_dir`` if it is an existing run folder.
-        on_trial_end: Called with each :class:`~felis.runner.Trial`; return ``False`` to stop
+        on_trial_end: Called with each :class:`~felis.trials.Trial`; return ``False`` to stop
             (a checkpoint is written).
         on_checkpoint: Called with each checkpoint's path once it is written.
         checkpoint_at: Control steps at which to write a checkpoint besides the periodic ones
@@ -502,7 +498,7 @@ def train(
             ``tensorboard`` extra); ``True`` requires it.
         handle_signals: On SIGINT/SIGTERM finish the step, checkpoint and return
             (``stopped="SIGINT"``); only in the main thread.
-        clock: A clock object (e.g. a :class:`~felis.runner.RealTimeClock` with an injected
+        clock: A clock object (e.g. a :class:`~felis.clocks.RealTimeClock` with an injected
             ``now``/``sleep``) instead of the one ``config.clock`` names.
 
     Raises:
