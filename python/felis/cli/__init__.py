@@ -813,6 +813,3 @@ def _traceback_if(debug: bool) -> None:
     if debug:
         traceback.print_exc(file=sys.stderr)
 
-
-if __name__ == "__main__":
-    sys.exit(main())
