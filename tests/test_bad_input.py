@@ -306,7 +306,7 @@ def test_help_shows_whole_defaults_as_the_flags_take_them(capsys) -> None:
     text = " ".join(capsys.readouterr().out.split())
     assert "sac 1000000" in text and "e+0" not in text, text
     # What the help shows, the flag takes: 1e6 and 1000000 alike.
-    config = cli._config_from(cli.build_parser().parse_args(["train", "--database-size", "1e6"]))
+    config = cli.train._config_from(cli.build_parser().parse_args(["train", "--database-size", "1e6"]))
     assert config.settings["database_size"] == 1_000_000
 
 
@@ -319,5 +319,5 @@ def test_a_config_of_one_learner_with_another_algorithm_is_refused(tmp_path, cap
     assert not run.exists()
     # A config of the same learner, or no config, takes --algorithm as before.
     argv = ["train", "--config", "crossq-small", "--algorithm", "sac"]
-    config = cli._config_from(cli.build_parser().parse_args(argv))
+    config = cli.train._config_from(cli.build_parser().parse_args(argv))
     assert config.algorithm == "sac" and config.settings["batch_norm"] == 1

@@ -143,12 +143,12 @@ def test_the_cli_takes_baseline_flags_and_rejects_the_real_time_clock(tmp_path: 
     args = cli.build_parser().parse_args(
         ["train", "--algorithm", "sb3-td3", "--policy-delay", "3", "--learning-rate", "0.01"]
     )
-    config = cli._config_from(args)
+    config = cli.train._config_from(args)
     assert config.settings == {"policy_delay": 3, "learning_rate": 0.01}
     args = cli.build_parser().parse_args(
         ["train", "--algorithm", "sbx-sac", "--gradient-steps", "4", "--jax-threads", "2"]
     )
-    assert cli._config_from(args).settings == {"gradient_steps": 4, "jax_threads": 2}
+    assert cli.train._config_from(args).settings == {"gradient_steps": 4, "jax_threads": 2}
     code = cli.main(
         ["train", "--algorithm", "sb3-sac", "--clock", "real-time", "--env", "Pendulum-v1"]
         + ["--steps", "10", "--run-dir", str(tmp_path / "run"), "--progress", "none"]

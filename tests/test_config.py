@@ -119,7 +119,7 @@ def test_a_preset_is_read_by_name_and_options_beside_it_override_it(
     agent = make_agent(droq, gymnasium.make("Pendulum-v1"))
     assert agent.settings["dropout"] == 0.01
     args = cli.build_parser().parse_args(["train", "--config", "droq", "--seed", "3"])
-    config = cli._config_from(args)
+    config = cli.train._config_from(args)
     assert (config.seed, config.settings) == (3, droq.settings)
     # A file of that name, where there is one, is what is read.
     (tmp_path / "droq").write_text('[run]\nalgorithm = "bac"\n', encoding="utf-8")

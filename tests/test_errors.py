@@ -31,7 +31,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch, tmp_path: Path, capsys) -> None:
     def broken(*args, **kwargs):
         raise ValueError("an internal mistake")  # a ValueError that is no user's fault
 
-    monkeypatch.setattr(cli, "evaluate", broken)
+    monkeypatch.setattr(cli.evaluate, "evaluate", broken)
     with pytest.raises(ValueError, match="an internal mistake"):
         cli.main(["evaluate", str(tmp_path)])
     assert "felis: error" not in capsys.readouterr().err, "a bug must not pass for bad input"
@@ -40,7 +40,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch, tmp_path: Path, capsys) -> None:
 def test_a_bug_in_the_command_shows_pythons_traceback(tmp_path: Path) -> None:
     code = (
         "import sys; from felis import cli\n"
-        "cli.evaluate = lambda *a, **k: 1 / 0\n"
+        "cli.evaluate.evaluate = lambda *a, **k: 1 / 0\n"
         "sys.exit(cli.main(sys.argv[1:]))\n"
     )
     done = subprocess.run(
@@ -75,7 +75,7 @@ def test_ctrl_c_during_start_up_exits_130_quietly(monkeypatch, tmp_path: Path, c
     def interrupted(config):
         raise KeyboardInterrupt  # Ctrl-C while the environment is being made
 
-    monkeypatch.setattr(cli, "make_env", interrupted)
+    monkeypatch.setattr(cli.train, "make_env", interrupted)
     code, err = run(capsys, "train", "--steps", "10", "--run-dir", tmp_path / "r")
     assert code == 130 and err == ""
     assert not (tmp_path / "r").exists()
@@ -89,12 +89,12 @@ def test_sigint_before_training_starts_exits_130_without_a_traceback(tmp_path: P
         "import os, signal, sys, time\n"
         "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "from felis import cli\n"
-        "real = cli.make_env\n"
+        "real = cli.train.make_env\n"
         "def slow(config):\n"
         "    os.kill(os.getpid(), signal.SIGINT)\n"
         "    time.sleep(5)\n"
         "    return real(config)\n"
-        "cli.make_env = slow\n"
+        "cli.train.make_env = slow\n"
         "sys.exit(cli.main(sys.argv[1:]))\n"
     )
     done = subprocess.run(

@@ -456,7 +456,7 @@ def test_progress_and_report_show_the_miss_share_and_replays_against_nu(capsys) 
         stopped="budget", deadline_misses=55, replays=640_000, replays_due=1_000_000,
         clock="real-time", session_steps=1000, session_robot_time=10.0, session_wall_time=10.0,
     )  # fmt: skip
-    cli._report(result, "runs/x")
+    cli.train._report(result, "runs/x")
     out = capsys.readouterr().out
     assert "missed 5.5% of the deadlines (55 of 1000), 640 of nu(t) 1000 replays per step" in out
 
