@@ -306,7 +306,9 @@ def test_help_shows_whole_defaults_as_the_flags_take_them(capsys) -> None:
     text = " ".join(capsys.readouterr().out.split())
     assert "sac 1000000" in text and "e+0" not in text, text
     # What the help shows, the flag takes: 1e6 and 1000000 alike.
-    config = cli.train._config_from(cli.build_parser().parse_args(["train", "--database-size", "1e6"]))
+    config = cli.train._config_from(
+        cli.build_parser().parse_args(["train", "--database-size", "1e6"])
+    )
     assert config.settings["database_size"] == 1_000_000
 
 
