@@ -23,10 +23,9 @@ from typing import Any
 from tqdm import tqdm
 
 import felis
-from felis.cli import bench, evaluate, export, plot, render, summary, train
+from felis.cli import bench, evaluate, export, plot, render, reproduce, summary, train
 from felis.cli.arguments import EXIT_BAD_INPUT, EXIT_SIGNAL, Parser
 from felis.errors import USER_ERRORS, FelisWarning
-from felis.experiments import reproduce
 
 __all__ = ["build_parser", "main"]
 

@@ -1,7 +1,8 @@
 """``felis reproduce``: the paper's experiments, run as one resumable sweep, then reported.
 
 The figures (PNG), the results table (Markdown) and each run's per-trial CSV (gzip) are written
-to ``--results-dir``; what is missing is said in the table, never hidden.
+to ``--results-dir``; what is missing is said in the table, never hidden. :func:`run` takes the
+command's options as keywords; its flags are :mod:`felis.cli.reproduce`'s.
 
 ``felis reproduce baselines`` (:mod:`felis.experiments.baselines`, reported by
 :mod:`felis.experiments.comparison`) is a choice of the same positional argument, not a command
@@ -27,12 +28,10 @@ the paper, some 30 core-hours at full scale.
 
 from __future__ import annotations
 
-import argparse
 import fnmatch
 import sys
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
 
 from felis import atomic
 from felis.baselines.libraries import check_installed
@@ -63,87 +62,6 @@ from felis.experiments.sweep import (
     run_sweep,
 )
 from felis.runs import CONFIG_FILE
-
-
-def add_parser(sub: Any) -> None:
-    p = sub.add_parser(
-        "reproduce",
-        help="run the paper's experiments (a resumable sweep) and write figures and the table",
-        description=(
-            "Runs the paper's experiments with its settings on felis/HalfCheetah-v0 as one sweep "
-            "over seeds and settings, resuming interrupted runs and skipping finished ones, then "
-            "draws Fig. 2 and Fig. 3 and writes the results table. At full scale the sweep is "
-            "20 to 30 core-hours: stop it any time and run the same command again. "
-            "'baselines' runs Stable-Baselines3's SAC and TD3 (and SBX's SAC for speed) beside "
-            "felis's Replaying BAC (needs the baselines and sbx extras; docs/baselines.md)."
-        ),
-    )
-    p.add_argument(
-        "experiment",
-        choices=(*paper.EXPERIMENTS, "baselines", "stability"),
-        help="fig2-bac (BAC, 10 runs), fig2-replay (Replaying BAC c0 = 30, 5 runs), "
-        "fig2-intensity (c0 = 10, 30, 100, 300), fig3 (gaits), all (the paper's), baselines "
-        "(SB3's SAC and TD3, SBX's SAC, beside Replaying BAC), or stability (the "
-        f"{stability.PRESET} preset at c0 = 100 and 300, 10 runs, beside the paper's settings)",
-    )
-    p.add_argument(
-        "--sweep-dir",
-        default=None,
-        help="the sweep folder (default runs/paper; runs/baselines or runs/stability for "
-        "those experiments)",
-    )
-    p.add_argument(
-        "--results-dir",
-        default=None,
-        help="where figures, table and CSVs go (default docs/results/paper; "
-        "docs/results/baselines or docs/results/stability for those experiments)",
-    )
-    p.add_argument(
-        "--paper-sweep-dir",
-        default=None,
-        help="baselines, stability: the paper's sweep folder, whose Replaying BAC runs are "
-        "shown beside "
-        "(default: the committed CSVs in docs/results/paper/runs)",
-    )
-    p.add_argument(
-        "--learners",
-        choices=baselines.LEARNERS,
-        default="all",
-        help="baselines: run felis's runs, the baselines' (SB3's and SBX's), or all (default; "
-        "the baselines need the baselines and sbx extras)",
-    )
-    p.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="local: a process pool on this machine (default); ray: a Ray cluster",
-    )
-    p.add_argument(
-        "--workers",
-        type=int,
-        default=None,
-        help="parallel runs on the local pool (default: one per core)",
-    )
-    p.add_argument("--ray-address", default=None, help="the Ray cluster to join (default: local)")
-    p.add_argument(
-        "--scale",
-        type=float,
-        default=1.0,
-        help="multiply every budget, e.g. 0.01 for a trial of the machinery",
-    )
-    p.add_argument("--seeds", type=int, default=None, help="at most this many seeds per setting")
-    p.add_argument(
-        "--runs",
-        default=None,
-        help="run only the runs whose names match one of these comma-separated shell patterns, "
-        "e.g. 'sb3-td3-*,sbx-*' (a part of the sweep; the table still lists every run)",
-    )
-    p.add_argument(
-        "--report-only",
-        action="store_true",
-        help="only draw and tabulate what the sweep folder holds",
-    )
-    p.set_defaults(command=run)
 
 
 def _extended(folder: Path) -> tuple[str, ...]:
@@ -192,13 +110,21 @@ def _say(outcome: Outcome) -> None:
     print(line, flush=True)
 
 
-def _sweep_of(args: argparse.Namespace, folder: Path, sweep: Sweep, only: Iterable[str]) -> Report:
+def _sweep_of(
+    folder: Path,
+    sweep: Sweep,
+    only: Iterable[str],
+    *,
+    backend: str,
+    workers: int | None,
+    ray_address: str | None,
+) -> Report:
     return run_sweep(
         sweep,
         folder,
-        backend=args.backend,
-        workers=args.workers,
-        ray_address=args.ray_address,
+        backend=backend,
+        workers=workers,
+        ray_address=ray_address,
         on_outcome=_say,
         only=only,
     )
@@ -213,56 +139,134 @@ def _say_failed(report: Report, folder: Path) -> None:
         )
 
 
-def _check_arguments(args: argparse.Namespace) -> None:
-    # What a sweep would otherwise find wrong only when its report is written, hours later.
-    if args.workers is not None and args.workers < 1:
-        raise FelisError(f"--workers must be at least 1, got {args.workers}")
-    if args.results_dir and Path(args.results_dir).exists() and not Path(args.results_dir).is_dir():
-        raise FelisError(f"--results-dir {args.results_dir} exists and is not a folder")
-    if args.paper_sweep_dir and read_sweep(Path(args.paper_sweep_dir)) is None:
+def _check_arguments(
+    *,
+    sweep_dir: str | Path | None = None,
+    results_dir: str | Path | None = None,
+    paper_sweep_dir: str | Path | None = None,
+    workers: int | None = None,
+) -> None:
+    """Refuses what a sweep would otherwise find wrong only when its report is written, hours
+    later (a :class:`FelisError` naming the flag)."""
+    if workers is not None and workers < 1:
+        raise FelisError(f"--workers must be at least 1, got {workers}")
+    if results_dir and Path(results_dir).exists() and not Path(results_dir).is_dir():
+        raise FelisError(f"--results-dir {results_dir} exists and is not a folder")
+    if paper_sweep_dir and read_sweep(Path(paper_sweep_dir)) is None:
         raise FelisError(
-            f"--paper-sweep-dir {args.paper_sweep_dir} holds no sweep: give the paper's sweep "
+            f"--paper-sweep-dir {paper_sweep_dir} holds no sweep: give the paper's sweep "
             "folder, or leave it out for the committed CSVs"
         )
-    sweep_dir = Path(args.sweep_dir) if args.sweep_dir else None
-    if sweep_dir and (sweep_dir / CONFIG_FILE).is_file() and read_sweep(sweep_dir) is None:
+    folder = Path(sweep_dir) if sweep_dir else None
+    if folder and (folder / CONFIG_FILE).is_file() and read_sweep(folder) is None:
         raise FelisError(
-            f"--sweep-dir {sweep_dir} is a run folder, not a sweep folder: give a new folder"
+            f"--sweep-dir {folder} is a run folder, not a sweep folder: give a new folder"
         )
 
 
-def run(args: argparse.Namespace) -> int:
-    _check_arguments(args)
-    if args.experiment == "baselines":
-        return run_baselines(args)
-    if args.experiment == "stability":
-        return run_stability(args)
-    folder = Path(args.sweep_dir or "runs/paper")
-    if not args.report_only:
-        sweep = paper.paper_sweep(args.scale, args.seeds, _extended(folder))
-        names = matching(paper.runs_of(args.experiment, sweep), args.runs)
-        report = _sweep_of(args, folder, sweep, names)
+def run(
+    experiment: str,
+    *,
+    sweep_dir: str | Path | None = None,
+    results_dir: str | Path | None = None,
+    paper_sweep_dir: str | Path | None = None,
+    learners: str = "all",
+    backend: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
+    scale: float = 1.0,
+    seeds: int | None = None,
+    runs: str | None = None,
+    report_only: bool = False,
+) -> int:
+    """``felis reproduce EXPERIMENT``: runs the sweep of `experiment` (one of
+    :data:`paper.EXPERIMENTS`, ``"baselines"`` or ``"stability"``) in `sweep_dir`, then writes
+    its figures and table into `results_dir`; returns the exit code (0).
+
+    `backend` (``"local"`` or ``"ray"``), `workers` and `ray_address` say where the runs go;
+    `scale` multiplies every budget and `seeds` caps the seeds per setting; `runs` (comma-separated
+    shell patterns) picks a part of the sweep; `report_only` runs nothing. `paper_sweep_dir`
+    and `learners` are the baselines' and the stability experiment's (see
+    :func:`run_baselines`). The folders default to ``runs/<experiment's group>`` and
+    ``docs/results/<...>``."""
+    _check_arguments(
+        sweep_dir=sweep_dir,
+        results_dir=results_dir,
+        paper_sweep_dir=paper_sweep_dir,
+        workers=workers,
+    )
+    if experiment == "baselines":
+        return run_baselines(
+            sweep_dir=sweep_dir,
+            results_dir=results_dir,
+            paper_sweep_dir=paper_sweep_dir,
+            learners=learners,
+            backend=backend,
+            workers=workers,
+            ray_address=ray_address,
+            scale=scale,
+            seeds=seeds,
+            runs=runs,
+            report_only=report_only,
+        )
+    if experiment == "stability":
+        return run_stability(
+            sweep_dir=sweep_dir,
+            results_dir=results_dir,
+            paper_sweep_dir=paper_sweep_dir,
+            backend=backend,
+            workers=workers,
+            ray_address=ray_address,
+            scale=scale,
+            seeds=seeds,
+            runs=runs,
+            report_only=report_only,
+        )
+    folder = Path(sweep_dir or "runs/paper")
+    if not report_only:
+        sweep = paper.paper_sweep(scale, seeds, _extended(folder))
+        names = matching(paper.runs_of(experiment, sweep), runs)
+        report = _sweep_of(
+            folder, sweep, names, backend=backend, workers=workers, ray_address=ray_address
+        )
         # BAC runs that have not reached the level by 42 hours continue to 100.
         bac = [n for n in names if n.startswith("bac-")]
-        runs, _ = load_runs(folder / "runs", bac)
+        loaded, _ = load_runs(folder / "runs", bac)
         more = tuple(
-            n for n, r in runs.items() if first_crossing(r, paper.LEVEL, paper.WINDOW).censored
+            n for n, r in loaded.items() if first_crossing(r, paper.LEVEL, paper.WINDOW).censored
         )
         if more and report.complete():
-            longer = paper.paper_sweep(args.scale, args.seeds, _extended(folder) + more)
-            report = _sweep_of(args, folder, longer, more)
+            longer = paper.paper_sweep(scale, seeds, _extended(folder) + more)
+            report = _sweep_of(
+                folder, longer, more, backend=backend, workers=workers, ray_address=ray_address
+            )
         _say_failed(report, folder)
-    write_report(folder, Path(args.results_dir or "docs/results/paper"), args.experiment)
+    write_report(folder, Path(results_dir or "docs/results/paper"), experiment)
     return 0
 
 
-def run_baselines(args: argparse.Namespace) -> int:
+def run_baselines(
+    *,
+    sweep_dir: str | Path | None = None,
+    results_dir: str | Path | None = None,
+    paper_sweep_dir: str | Path | None = None,
+    learners: str = "all",
+    backend: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
+    scale: float = 1.0,
+    seeds: int | None = None,
+    runs: str | None = None,
+    report_only: bool = False,
+) -> int:
     """``felis reproduce baselines``: the sweep of :mod:`felis.experiments.baselines` (the runs
-    of ``--learners``), then its table and figures."""
-    folder = Path(args.sweep_dir or "runs/baselines")
-    if not args.report_only:
-        sweep = baselines.baselines_sweep(args.scale, args.seeds)
-        names = matching(baselines.chosen(sweep, args.learners), args.runs)
+    of `learners`, one of :data:`baselines.LEARNERS`), then its table and figures, with the
+    paper's Replaying BAC runs of `paper_sweep_dir` (default: the committed CSVs) beside; the
+    other parameters as for :func:`run`."""
+    folder = Path(sweep_dir or "runs/baselines")
+    if not report_only:
+        sweep = baselines.baselines_sweep(scale, seeds)
+        names = matching(baselines.chosen(sweep, learners), runs)
         algorithms = {s.config.algorithm for s in sweep.runs if s.name in names}
         try:
             # before any run starts, not in each worker; SB3's first (SBX is built on it)
@@ -270,23 +274,42 @@ def run_baselines(args: argparse.Namespace) -> int:
                 check_installed(algorithm)
         except FelisError as err:
             raise FelisError(f"{err} (or --learners felis: felis's runs alone)") from None
-        _say_failed(_sweep_of(args, folder, sweep, names), folder)
-    paper_dir = Path(args.paper_sweep_dir) if args.paper_sweep_dir else None
-    out = Path(args.results_dir or "docs/results/baselines")
+        report = _sweep_of(
+            folder, sweep, names, backend=backend, workers=workers, ray_address=ray_address
+        )
+        _say_failed(report, folder)
+    paper_dir = Path(paper_sweep_dir) if paper_sweep_dir else None
+    out = Path(results_dir or "docs/results/baselines")
     write_baselines_report(folder, out, paper_sweep_dir=paper_dir)
     return 0
 
 
-def run_stability(args: argparse.Namespace) -> int:
+def run_stability(
+    *,
+    sweep_dir: str | Path | None = None,
+    results_dir: str | Path | None = None,
+    paper_sweep_dir: str | Path | None = None,
+    backend: str = "local",
+    workers: int | None = None,
+    ray_address: str | None = None,
+    scale: float = 1.0,
+    seeds: int | None = None,
+    runs: str | None = None,
+    report_only: bool = False,
+) -> int:
     """``felis reproduce stability``: the sweep of :mod:`felis.experiments.stability`, then its
-    table and figure."""
-    folder = Path(args.sweep_dir or "runs/stability")
-    if not args.report_only:
-        sweep = stability.stability_sweep(args.scale, args.seeds)
-        names = matching([s.name for s in sweep.runs], args.runs)
-        _say_failed(_sweep_of(args, folder, sweep, names), folder)
-    paper_dir = Path(args.paper_sweep_dir) if args.paper_sweep_dir else None
-    out = Path(args.results_dir or "docs/results/stability")
+    table and figure, with the paper's runs of `paper_sweep_dir` beside; the parameters as for
+    :func:`run`."""
+    folder = Path(sweep_dir or "runs/stability")
+    if not report_only:
+        sweep = stability.stability_sweep(scale, seeds)
+        names = matching([s.name for s in sweep.runs], runs)
+        report = _sweep_of(
+            folder, sweep, names, backend=backend, workers=workers, ray_address=ray_address
+        )
+        _say_failed(report, folder)
+    paper_dir = Path(paper_sweep_dir) if paper_sweep_dir else None
+    out = Path(results_dir or "docs/results/stability")
     stability.write_stability_report(folder, out, paper_sweep_dir=paper_dir)
     return 0
 
