@@ -60,7 +60,7 @@ from felis.runs import (
 if TYPE_CHECKING:
     from felis._core import AlgorithmName
 
-__all__ = ["TrainResult", "check_run", "make_agent", "make_env", "resume", "train"]
+__all__ = ["RunOptions", "TrainResult", "check_run", "make_agent", "make_env", "resume", "train"]
 
 #: Control periods of a session before felis judges its share of missed deadlines (10 s at
 #: 100 Hz: the first periods include the start-up).
@@ -228,20 +228,15 @@ class _Session:
         env: Any,
         agent: Agent,
         folder: RunFolder | None,
+        options: RunOptions,
         *,
-        on_trial_end: Callable[[Trial], bool | None] | None,
-        on_checkpoint: Callable[[Path], None] | None,
-        progress: str,
-        tensorboard: bool | str,
-        handle_signals: bool,
-        clock: SimulatedClock | RealTimeClock | None,
-        checkpoint_at: Collection[int] = (),
         resume_meta: dict[str, Any] | None = None,
     ) -> None:
         self.config, self.env, self.agent, self.folder = config, env, agent, folder
-        self.checkpoint_at = sorted(checkpoint_at)
-        self.user_on_trial_end, self.on_checkpoint = on_trial_end, on_checkpoint
-        self.handle_signals = handle_signals
+        self.checkpoint_at = sorted(options.checkpoint_at)
+        self.user_on_trial_end, self.on_checkpoint = options.on_trial_end, options.on_checkpoint
+        self.handle_signals = options.handle_signals
+        tensorboard, clock = options.tensorboard, options.clock
         self.trials: list[Trial] = []
         self.stopped = "budget"
         self.checkpoint: Path | None = None
@@ -285,7 +280,7 @@ class _Session:
         self.progress = Progress(
             self.total,
             self.dt,
-            mode=progress,
+            mode=options.progress,
             start_steps=self.runner.steps,
             real_time=self.real_time,
         )
@@ -424,45 +419,60 @@ class _Session:
 _Callback = Callable[[Trial], "bool | None"]
 
 
-def _session_options(
-    on_trial_end: _Callback | None,
-    on_checkpoint: Callable[[Path], None] | None,
-    checkpoint_at: Collection[int],
-    progress: str,
-    tensorboard: bool | str,
-    handle_signals: bool,
-) -> dict[str, Any]:
-    # How a session reports and stops: one set for train and resume, felis's or SB3's loop;
-    # checked here, before a run folder is written.
-    if progress not in PROGRESS_MODES:
-        raise FelisError(f"progress must be one of {', '.join(PROGRESS_MODES)}, got {progress!r}")
-    if tensorboard not in (True, False, "auto"):
-        raise FelisError(f"tensorboard must be True, False or 'auto', got {tensorboard!r}")
-    for name, callback in (("on_trial_end", on_trial_end), ("on_checkpoint", on_checkpoint)):
-        if callback is not None and not callable(callback):
-            raise FelisError(f"{name} must be a function (or None), got {callback!r}")
-    if isinstance(checkpoint_at, int | str) or not all(
-        isinstance(s, numbers.Integral) and not isinstance(s, bool) and s >= 0
-        for s in checkpoint_at
-    ):
-        raise FelisError(f"checkpoint_at must be control steps >= 0, got {checkpoint_at!r}")
-    return dict(
-        on_trial_end=on_trial_end,
-        on_checkpoint=on_checkpoint,
-        checkpoint_at=checkpoint_at,
-        progress=progress,
-        tensorboard=tensorboard,
-        handle_signals=handle_signals,
-    )
+@dataclass(frozen=True)
+class RunOptions:
+    """How a run reports and stops: the keywords :func:`train` and :func:`resume` share (see
+    :func:`train` for each), one set for felis's loop and SB3's. Checked when made, before a
+    run folder is written.
 
+    Raises:
+        FelisError: an option of the wrong type or out of range.
+    """
 
-def _check_clock(clock: object) -> None:
-    # An object of another type would fail only at the first step, after the run folder is
-    # written.
-    if clock is not None and not isinstance(clock, SimulatedClock | RealTimeClock):
-        raise FelisError(
-            "clock must be a felis SimulatedClock or RealTimeClock (or None: the one "
-            f"config.clock names), got {clock!r}"
+    on_trial_end: _Callback | None = None
+    on_checkpoint: Callable[[Path], None] | None = None
+    checkpoint_at: Collection[int] = ()
+    progress: str = "none"
+    tensorboard: bool | str = "auto"
+    handle_signals: bool = True
+    clock: SimulatedClock | RealTimeClock | None = None
+
+    def __post_init__(self) -> None:
+        # An object of another type would fail only at the first step, after the run folder
+        # is written.
+        if self.clock is not None and not isinstance(self.clock, SimulatedClock | RealTimeClock):
+            raise FelisError(
+                "clock must be a felis SimulatedClock or RealTimeClock (or None: the one "
+                f"config.clock names), got {self.clock!r}"
+            )
+        if self.progress not in PROGRESS_MODES:
+            raise FelisError(
+                f"progress must be one of {', '.join(PROGRESS_MODES)}, got {self.progress!r}"
+            )
+        if self.tensorboard not in (True, False, "auto"):
+            raise FelisError(f"tensorboard must be True, False or 'auto', got {self.tensorboard!r}")
+        for name, callback in (
+            ("on_trial_end", self.on_trial_end),
+            ("on_checkpoint", self.on_checkpoint),
+        ):
+            if callback is not None and not callable(callback):
+                raise FelisError(f"{name} must be a function (or None), got {callback!r}")
+        steps = self.checkpoint_at
+        if isinstance(steps, int | str) or not all(
+            isinstance(s, numbers.Integral) and not isinstance(s, bool) and s >= 0 for s in steps
+        ):
+            raise FelisError(f"checkpoint_at must be control steps >= 0, got {steps!r}")
+
+    def session(self) -> dict[str, Any]:
+        """The keywords of a session of SB3's loop (:mod:`felis.baselines.training`): all but
+        the clock, which that loop does not take."""
+        return dict(
+            on_trial_end=self.on_trial_end,
+            on_checkpoint=self.on_checkpoint,
+            checkpoint_at=self.checkpoint_at,
+            progress=self.progress,
+            tensorboard=self.tensorboard,
+            handle_signals=self.handle_signals,
         )
 
 
@@ -510,18 +520,32 @@ def train(
     """
     config = (config or Config()).replace(**fields) if fields else (config or Config())
     config.validate()
-    _check_clock(clock)
+    options = RunOptions(
+        on_trial_end=on_trial_end,
+        on_checkpoint=on_checkpoint,
+        checkpoint_at=checkpoint_at,
+        progress=progress,
+        tensorboard=tensorboard,
+        handle_signals=handle_signals,
+        clock=clock,
+    )
+    return _train(config, run_dir=run_dir, force=force, options=options)
+
+
+def _train(
+    config: Config, *, run_dir: str | Path | None, force: bool, options: RunOptions
+) -> TrainResult:
+    # A new run of a valid config: train's, or resume's of a run with nothing to continue.
     if config.env_options:  # options that fail only when the environment runs: before writing
         probe = make_env(config)
         try:
             probe_environment(probe, config.env, config.env_options)
         finally:
             probe.close()
-    options = _session_options(
-        on_trial_end, on_checkpoint, checkpoint_at, progress, tensorboard, handle_signals
-    )
     if is_baseline(config.algorithm):  # SB3's learners (felis.baselines), in SB3's loop
-        return TrainResult(**train_baseline(config, run_dir=run_dir, force=force, **options))
+        return TrainResult(
+            **train_baseline(config, run_dir=run_dir, force=force, **options.session())
+        )
     env = make_env(config)
     agent = make_agent(config, env)
     config = config.spelt_out(agent.settings)
@@ -530,8 +554,7 @@ def train(
         RunFolder.check_new(run_dir, force=force)
         folder = RunFolder.create(run_dir, force=force)
         folder.write_config(config.to_toml(versions=versions(agent.kernels)))
-    session = _Session(config, env, agent, folder, clock=clock, **options)
-    return session.run()
+    return _Session(config, env, agent, folder, options).run()
 
 
 def resume(
@@ -558,26 +581,31 @@ def resume(
         CheckpointError: no intact checkpoint (of the run, or at all while trials.csv holds
             trials), or one of another run.
     """
-    _check_clock(clock)
+    # How the session reports and stops: the same whether it continues or starts over.
+    options = RunOptions(
+        on_trial_end=on_trial_end,
+        on_checkpoint=on_checkpoint,
+        checkpoint_at=checkpoint_at,
+        progress=progress,
+        tensorboard=tensorboard,
+        handle_signals=handle_signals,
+        clock=clock,
+    )
     folder = RunFolder.open(run_dir)
     config = folder.read_config()
     if robot_hours is not None or steps is not None:
         config = config.replace(robot_hours=robot_hours, steps=steps).validate()
-    # How the session reports and stops: the same whether it continues or starts over.
-    session_options = _session_options(
-        on_trial_end, on_checkpoint, checkpoint_at, progress, tensorboard, handle_signals
-    )
     if is_baseline(config.algorithm):
         if clock is not None:
             raise ConfigError(f"{config.algorithm} runs in SB3's own loop: give no clock")
         new_budget = robot_hours is not None or steps is not None
         return TrainResult(
-            **resume_baseline(folder, config, new_budget=new_budget, **session_options)
+            **resume_baseline(folder, config, new_budget=new_budget, **options.session())
         )
     if not folder.checkpoints().paths():
         # Stopped before its first checkpoint and its first trial: nothing to lose.
         check_starting_over(folder, stacklevel=2)
-        return train(config, run_dir=folder.path, force=True, clock=clock, **session_options)
+        return _train(config, run_dir=folder.path, force=True, options=options)
     # After the checks above, so that a refused resume changes nothing.
     folder.remove_leftovers(stacklevel=2)  # of writes that a crash cut short
     env = make_env(config)
@@ -592,7 +620,7 @@ def resume(
     if robot_hours is not None or steps is not None:
         total = config.total_steps(control_period(env))
         check_new_budget(folder.path, int(meta["runner"]["steps"]), total)
-    session = _Session(config, env, agent, folder, resume_meta=meta, clock=clock, **session_options)
+    session = _Session(config, env, agent, folder, options, resume_meta=meta)
     # Only once the run folder has passed every check (trials.csv too): the new budget.
     if robot_hours is not None or steps is not None:
         text = folder.config_path.read_text(encoding="utf-8")
