@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import fnmatch
 import sys
-from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 from felis import atomic
@@ -110,24 +110,27 @@ def _say(outcome: Outcome) -> None:
     print(line, flush=True)
 
 
-def _sweep_of(
-    folder: Path,
-    sweep: Sweep,
-    only: Iterable[str],
-    *,
-    backend: str,
-    workers: int | None,
-    ray_address: str | None,
-) -> Report:
-    return run_sweep(
-        sweep,
-        folder,
-        backend=backend,
-        workers=workers,
-        ray_address=ray_address,
-        on_outcome=_say,
-        only=only,
-    )
+@dataclass(frozen=True)
+class _Plan:
+    # What every experiment of the command takes alike: where its runs go, and which.
+    backend: str
+    workers: int | None
+    ray_address: str | None
+    scale: float
+    seeds: int | None
+    runs: str | None
+    report_only: bool
+
+    def sweep(self, folder: Path, sweep: Sweep, names: list[str] | tuple[str, ...]) -> Report:
+        return run_sweep(
+            sweep,
+            folder,
+            backend=self.backend,
+            workers=self.workers,
+            ray_address=self.ray_address,
+            on_outcome=_say,
+            only=names,
+        )
 
 
 def _say_failed(report: Report, folder: Path) -> None:
@@ -183,135 +186,72 @@ def run(
     :data:`paper.EXPERIMENTS`, ``"baselines"`` or ``"stability"``) in `sweep_dir`, then writes
     its figures and table into `results_dir`; returns the exit code (0).
 
-    `backend` (``"local"`` or ``"ray"``), `workers` and `ray_address` say where the runs go;
-    `scale` multiplies every budget and `seeds` caps the seeds per setting; `runs` (comma-separated
-    shell patterns) picks a part of the sweep; `report_only` runs nothing. `paper_sweep_dir`
-    and `learners` are the baselines' and the stability experiment's (see
-    :func:`run_baselines`). The folders default to ``runs/<experiment's group>`` and
-    ``docs/results/<...>``."""
+    The folders default to ``runs/paper`` and ``docs/results/paper`` (``baselines`` or
+    ``stability`` in place of ``paper`` for those experiments). `backend` (``"local"`` or
+    ``"ray"``), `workers` and `ray_address` say where the runs go; `scale` multiplies every
+    budget and `seeds` caps the seeds per setting; `runs` (comma-separated shell patterns)
+    picks a part of the sweep; `report_only` runs nothing. The baselines and the stability
+    experiment show the paper's Replaying BAC runs of `paper_sweep_dir` beside theirs (default:
+    the committed CSVs); `learners` (:data:`baselines.LEARNERS`) chooses the baselines' runs.
+    """
     _check_arguments(
         sweep_dir=sweep_dir,
         results_dir=results_dir,
         paper_sweep_dir=paper_sweep_dir,
         workers=workers,
     )
+    plan = _Plan(backend, workers, ray_address, scale, seeds, runs, report_only)
+    group = experiment if experiment in ("baselines", "stability") else "paper"
+    folder = Path(sweep_dir or f"runs/{group}")
+    out = Path(results_dir or f"docs/results/{group}")
+    paper_dir = Path(paper_sweep_dir) if paper_sweep_dir else None
     if experiment == "baselines":
-        return run_baselines(
-            sweep_dir=sweep_dir,
-            results_dir=results_dir,
-            paper_sweep_dir=paper_sweep_dir,
-            learners=learners,
-            backend=backend,
-            workers=workers,
-            ray_address=ray_address,
-            scale=scale,
-            seeds=seeds,
-            runs=runs,
-            report_only=report_only,
-        )
-    if experiment == "stability":
-        return run_stability(
-            sweep_dir=sweep_dir,
-            results_dir=results_dir,
-            paper_sweep_dir=paper_sweep_dir,
-            backend=backend,
-            workers=workers,
-            ray_address=ray_address,
-            scale=scale,
-            seeds=seeds,
-            runs=runs,
-            report_only=report_only,
-        )
-    folder = Path(sweep_dir or "runs/paper")
-    if not report_only:
-        sweep = paper.paper_sweep(scale, seeds, _extended(folder))
-        names = matching(paper.runs_of(experiment, sweep), runs)
-        report = _sweep_of(
-            folder, sweep, names, backend=backend, workers=workers, ray_address=ray_address
-        )
-        # BAC runs that have not reached the level by 42 hours continue to 100.
-        bac = [n for n in names if n.startswith("bac-")]
-        loaded, _ = load_runs(folder / "runs", bac)
-        more = tuple(
-            n for n, r in loaded.items() if first_crossing(r, paper.LEVEL, paper.WINDOW).censored
-        )
-        if more and report.complete():
-            longer = paper.paper_sweep(scale, seeds, _extended(folder) + more)
-            report = _sweep_of(
-                folder, longer, more, backend=backend, workers=workers, ray_address=ray_address
-            )
-        _say_failed(report, folder)
-    write_report(folder, Path(results_dir or "docs/results/paper"), experiment)
+        _run_baselines(plan, folder, learners)
+        write_baselines_report(folder, out, paper_sweep_dir=paper_dir)
+    elif experiment == "stability":
+        if not report_only:
+            sweep = stability.stability_sweep(scale, seeds)
+            names = matching([s.name for s in sweep.runs], runs)
+            _say_failed(plan.sweep(folder, sweep, names), folder)
+        stability.write_stability_report(folder, out, paper_sweep_dir=paper_dir)
+    else:
+        _run_paper(plan, folder, experiment)
+        write_report(folder, out, experiment)
     return 0
 
 
-def run_baselines(
-    *,
-    sweep_dir: str | Path | None = None,
-    results_dir: str | Path | None = None,
-    paper_sweep_dir: str | Path | None = None,
-    learners: str = "all",
-    backend: str = "local",
-    workers: int | None = None,
-    ray_address: str | None = None,
-    scale: float = 1.0,
-    seeds: int | None = None,
-    runs: str | None = None,
-    report_only: bool = False,
-) -> int:
-    """``felis reproduce baselines``: the sweep of :mod:`felis.experiments.baselines` (the runs
-    of `learners`, one of :data:`baselines.LEARNERS`), then its table and figures, with the
-    paper's Replaying BAC runs of `paper_sweep_dir` (default: the committed CSVs) beside; the
-    other parameters as for :func:`run`."""
-    folder = Path(sweep_dir or "runs/baselines")
-    if not report_only:
-        sweep = baselines.baselines_sweep(scale, seeds)
-        names = matching(baselines.chosen(sweep, learners), runs)
-        algorithms = {s.config.algorithm for s in sweep.runs if s.name in names}
-        try:
-            # before any run starts, not in each worker; SB3's first (SBX is built on it)
-            for algorithm in sorted(a for a in algorithms if is_baseline(a)):
-                check_installed(algorithm)
-        except FelisError as err:
-            raise FelisError(f"{err} (or --learners felis: felis's runs alone)") from None
-        report = _sweep_of(
-            folder, sweep, names, backend=backend, workers=workers, ray_address=ray_address
-        )
-        _say_failed(report, folder)
-    paper_dir = Path(paper_sweep_dir) if paper_sweep_dir else None
-    out = Path(results_dir or "docs/results/baselines")
-    write_baselines_report(folder, out, paper_sweep_dir=paper_dir)
-    return 0
+def _run_paper(plan: _Plan, folder: Path, experiment: str) -> None:
+    if plan.report_only:
+        return
+    sweep = paper.paper_sweep(plan.scale, plan.seeds, _extended(folder))
+    names = matching(paper.runs_of(experiment, sweep), plan.runs)
+    report = plan.sweep(folder, sweep, names)
+    # BAC runs that have not reached the level by 42 hours continue to 100.
+    bac = [n for n in names if n.startswith("bac-")]
+    loaded, _ = load_runs(folder / "runs", bac)
+    more = tuple(
+        n for n, r in loaded.items() if first_crossing(r, paper.LEVEL, paper.WINDOW).censored
+    )
+    if more and report.complete():
+        longer = paper.paper_sweep(plan.scale, plan.seeds, _extended(folder) + more)
+        report = plan.sweep(folder, longer, more)
+    _say_failed(report, folder)
 
 
-def run_stability(
-    *,
-    sweep_dir: str | Path | None = None,
-    results_dir: str | Path | None = None,
-    paper_sweep_dir: str | Path | None = None,
-    backend: str = "local",
-    workers: int | None = None,
-    ray_address: str | None = None,
-    scale: float = 1.0,
-    seeds: int | None = None,
-    runs: str | None = None,
-    report_only: bool = False,
-) -> int:
-    """``felis reproduce stability``: the sweep of :mod:`felis.experiments.stability`, then its
-    table and figure, with the paper's runs of `paper_sweep_dir` beside; the parameters as for
-    :func:`run`."""
-    folder = Path(sweep_dir or "runs/stability")
-    if not report_only:
-        sweep = stability.stability_sweep(scale, seeds)
-        names = matching([s.name for s in sweep.runs], runs)
-        report = _sweep_of(
-            folder, sweep, names, backend=backend, workers=workers, ray_address=ray_address
-        )
-        _say_failed(report, folder)
-    paper_dir = Path(paper_sweep_dir) if paper_sweep_dir else None
-    out = Path(results_dir or "docs/results/stability")
-    stability.write_stability_report(folder, out, paper_sweep_dir=paper_dir)
-    return 0
+def _run_baselines(plan: _Plan, folder: Path, learners: str) -> None:
+    # The sweep of felis.experiments.baselines: the runs of `learners`.
+    if plan.report_only:
+        return
+    sweep = baselines.baselines_sweep(plan.scale, plan.seeds)
+    names = matching(baselines.chosen(sweep, learners), plan.runs)
+    algorithms = {s.config.algorithm for s in sweep.runs if s.name in names}
+    try:
+        # before any run starts, not in each worker; SB3's first (SBX is built on it)
+        for algorithm in sorted(a for a in algorithms if is_baseline(a)):
+            check_installed(algorithm)
+    except FelisError as err:
+        raise FelisError(f"{err} (or --learners felis: felis's runs alone)") from None
+    _say_failed(plan.sweep(folder, sweep, names), folder)
 
 
 def write_report(folder: Path, out: Path, experiment: str) -> None:
