@@ -11,7 +11,8 @@ import pytest
 
 import felis
 from felis import _core
-from felis.cli import build_parser, whole_number
+from felis.cli import build_parser
+from felis.cli.arguments import whole_number
 from felis.config import _KERNELS, SETTINGS
 
 ROOT = Path(__file__).resolve().parents[1]
