@@ -20,6 +20,30 @@
 //!   checks and [`error`].
 //!
 //! A new learner is its module, one registry row and a table row for each of its settings.
+//!
+//! A control loop makes three calls a step, as on a robot: `act` for the action to send,
+//! `observe` with what the step gave, and `learn` until its time is up.
+//!
+//! ```
+//! use felis_core::{Agent, Algorithm, Settings, Simd};
+//! use std::time::{Duration, Instant};
+//!
+//! let settings = Settings::paper(Algorithm::parse("replaying-bac")?); // c0 = 30, ...
+//! let mut agent = Agent::new(settings, 3, 1, 0, Simd::detect())?;
+//! let mut state = vec![0.0; 3];
+//! for _ in 0..100 {
+//!     let action = agent.act(&state, true)?; // a ~ N(mu(s), 5^2 I)
+//!     let next_state = vec![state[1], state[2], action[0].tanh()];
+//!     let reward = -next_state.iter().map(|x| x * x).sum::<f64>();
+//!     agent.observe(reward, &next_state, false, false)?;
+//!     let deadline = Instant::now() + Duration::from_millis(8);
+//!     agent.learn(None, Some(deadline))?; // nu(t) replays, or fewer if time runs out
+//!     state = next_state;
+//! }
+//! assert_eq!(agent.steps(), 100);
+//! assert!(agent.database_len() == 100 && agent.act(&state, false)?[0].is_finite());
+//! # Ok::<(), felis_core::Error>(())
+//! ```
 pub mod agent;
 pub mod algorithms;
 pub mod aligned;
