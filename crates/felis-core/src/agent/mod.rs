@@ -372,7 +372,7 @@ impl Agent {
             }
             let slice_end = now + slice;
             let until = deadline.map_or(slice_end, |d| d.min(slice_end));
-            let left = n - stats.replays;
+            let (left, before) = (n - stats.replays, stats.replays);
             let learned = self.learner.learn(
                 self.simd,
                 left,
@@ -393,8 +393,7 @@ impl Agent {
                 self.check_finite()?;
             }
             // Fewer replays than asked before the slice's end: the learner has no more to do now.
-            let done = left - (n - stats.replays);
-            if done < left && returned < until {
+            if stats.replays - before < left && returned < until {
                 break;
             }
             poll()?;
