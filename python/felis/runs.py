@@ -11,7 +11,8 @@
 
 On resume the logs are rolled back to the checkpoint: ``trials.csv`` and ``diagnostics.csv``
 are cut after the checkpoint's trial count, and TensorBoard is told to purge the later events,
-so the logs read as if the run had never stopped.
+so the logs read as if the run had never stopped. A training session opens, writes and closes
+them all through :class:`felis.logs.RunLogs`.
 """
 
 from __future__ import annotations

@@ -37,17 +37,14 @@ from felis.clocks import MAX_MISS_SHARE, RealTimeClock, SimulatedClock
 from felis.config import Config, ConfigError, make_environment, parse_toml, probe_environment
 from felis.envs.robot import control_period
 from felis.errors import FelisError, FelisWarning
+from felis.logs import RunLogs
 from felis.progress import MODES as PROGRESS_MODES
-from felis.progress import Progress
 from felis.runner import Runner
 from felis.runs import (
     RunFolder,
-    TensorBoardLog,
-    TrialLog,
     check_fits_env,
     check_new_budget,
     check_starting_over,
-    diagnostics_log,
     env_dims,
     versions,
 )
@@ -232,7 +229,7 @@ class _Session:
         self.checkpoint_at = sorted(options.checkpoint_at)
         self.user_on_trial_end, self.on_checkpoint = options.on_trial_end, options.on_checkpoint
         self.handle_signals = options.handle_signals
-        tensorboard, clock = options.tensorboard, options.clock
+        clock = options.clock
         self.trials: list[Trial] = []
         self.stopped = "budget"
         self.checkpoint: Path | None = None
@@ -252,34 +249,23 @@ class _Session:
         self.total = config.total_steps(self.dt)
         self.every = max(1, int(round(config.checkpoint_minutes * 60.0 / self.dt)))
         self.store: CheckpointStore | None = None
-        self.log: TrialLog | None = None
-        self.diagnostics: TrialLog | None = None
-        self.tb: TensorBoardLog | None = None
         if resume_meta is not None:
             self._restore(resume_meta)
-        if folder is not None:
-            self.store = folder.checkpoints(keep=config.keep_checkpoints)
-            kept = self.runner.trials if resume_meta is not None else None
-            self.log = TrialLog(folder.trials_path, keep_rows=kept)
-            # A run of a felis before the diagnostics goes on without them.
-            if resume_meta is None or folder.diagnostics_path.is_file():
-                self.diagnostics = diagnostics_log(folder.diagnostics_path, keep_rows=kept)
-            if resume_meta is not None:
-                self.store.discard_after(self.runner.steps)
-            use_tb = tensorboard is True or (tensorboard == "auto" and TensorBoardLog.available())
-            if use_tb:
-                self.tb = TensorBoardLog(
-                    folder.tensorboard_path,
-                    purge_from=self.runner.trials + 1 if resume_meta is not None else None,
-                )
         self.real_time = isinstance(clock, RealTimeClock)
-        self.progress = Progress(
-            self.total,
-            self.dt,
-            mode=options.progress,
+        self.logs = RunLogs(
+            folder,
+            total_steps=self.total,
+            dt=self.dt,
+            progress=options.progress,
+            tensorboard=options.tensorboard,
+            resumed_trials=self.runner.trials if resume_meta is not None else None,
             start_steps=self.runner.steps,
             real_time=self.real_time,
         )
+        if folder is not None:
+            self.store = folder.checkpoints(keep=config.keep_checkpoints)
+            if resume_meta is not None:  # once the logs are rolled back without an error
+                self.store.discard_after(self.runner.steps)
         self._late = [0, 0]  # this session's ended trials: missed deadlines, steps
         self._warned = False
 
@@ -292,12 +278,7 @@ class _Session:
     # ----------------------------------------------------------------------------------
     def _on_trial_end(self, trial: Trial) -> bool | None:
         self.trials.append(trial)
-        for log in (self.log, self.diagnostics):
-            if log is not None:
-                log.append(trial)
-        if self.tb is not None:
-            self.tb.add_trial(trial)
-        self.progress.on_trial(trial)
+        self.logs.record(trial)
         self._late[0] += trial.deadline_misses
         self._late[1] += trial.steps
         self._warn_if_late(*self._late)
@@ -315,11 +296,7 @@ class _Session:
         if self.store is None:
             return
         runner = self.runner
-        for log in (self.log, self.diagnostics):
-            if log is not None:
-                log.sync()
-        if self.tb is not None:
-            self.tb.flush()
+        self.logs.sync()
         meta = {
             "algorithm": self.config.algorithm,
             "env_id": self.config.env,
@@ -386,12 +363,7 @@ class _Session:
         finally:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
-            self.progress.close()
-            for log in (self.log, self.diagnostics):
-                if log is not None:
-                    log.close()
-            if self.tb is not None:
-                self.tb.close()
+            self.logs.close()
         return TrainResult(
             agent=self.agent,
             trials=self.trials,

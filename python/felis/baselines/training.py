@@ -42,15 +42,8 @@ from felis.baselines.settings import FIXED, defaults, library
 from felis.baselines.store import Sb3Checkpoint, Sb3Store
 from felis.config import Config, ConfigError, make_environment, parse_toml
 from felis.envs.robot import control_period
-from felis.progress import Progress
-from felis.runs import (
-    RunFolder,
-    TensorBoardLog,
-    TrialLog,
-    check_new_budget,
-    check_starting_over,
-    versions,
-)
+from felis.logs import RunLogs
+from felis.runs import RunFolder, check_new_budget, check_starting_over, versions
 from felis.trials import SPEED_KEYS, Trial
 
 __all__ = ["resume_baseline", "train_baseline"]
@@ -180,15 +173,15 @@ class _Session:
         self.store: Sb3Store | None = None
         if folder is not None:
             self.store = Sb3Store(folder.path / "checkpoints", keep=config.keep_checkpoints)
-        self.log = self.tb = None
-        if folder is not None:
-            self.log = TrialLog(folder.trials_path, keep_rows=counters.get("trials"))
-            use_tb = tensorboard is True or (tensorboard == "auto" and TensorBoardLog.available())
-            if use_tb:
-                purge = self.trials_done + 1 if resumed else None
-                self.tb = TensorBoardLog(folder.tensorboard_path, purge_from=purge)
-        self.progress = Progress(
-            self.total, self.dt, mode=progress, start_steps=self.model.num_timesteps
+        self.logs = RunLogs(
+            folder,
+            total_steps=self.total,
+            dt=self.dt,
+            progress=progress,
+            tensorboard=tensorboard,
+            resumed_trials=self.trials_done if resumed else None,
+            start_steps=self.model.num_timesteps,
+            diagnostics=False,  # SB3's learners have none
         )
         self.trials: list[Trial] = []
         self.stopped = "budget"
@@ -200,10 +193,7 @@ class _Session:
     def save(self, wall_time: float) -> None:
         if self.store is None:
             return
-        if self.log is not None:
-            self.log.sync()
-        if self.tb is not None:
-            self.tb.flush()
+        self.logs.sync()
         model = io.BytesIO()
         self.model.save(model)
         buffer = None
@@ -313,11 +303,7 @@ class _Session:
         finally:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
-            self.progress.close()
-            if self.log is not None:
-                self.log.close()
-            if self.tb is not None:
-                self.tb.close()
+            self.logs.close()
         session_steps, session_wall = self.steps() - steps0, wall() - self.start_wall
         return dict(
             agent=Sb3Policy(self.model, self.config, self.trials_done),
@@ -338,11 +324,7 @@ class _Session:
 
     def record(self, trial: Trial) -> None:
         self.trials.append(trial)
-        if self.log is not None:
-            self.log.append(trial)
-        if self.tb is not None:
-            self.tb.add_trial(trial)
-        self.progress.on_trial(trial)
+        self.logs.record(trial)
         if self.on_trial_end is not None and self.on_trial_end(trial) is False:
             self.stopped = "callback"
 
