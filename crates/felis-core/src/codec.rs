@@ -4,11 +4,13 @@ use crate::error::{Error, Result};
 use crate::memory;
 
 pub const MAGIC: &[u8; 8] = b"FELISAGT";
-/// 4: the SAC learner's record adds CrossQ's settings and the batch normalisation's running
+/// 5: the SAC learner's record no longer repeats its settings by position: they are the agent's,
+/// by name (a record before it still holds them, which must be the agent's). 4: the SAC
+/// learner's record adds CrossQ's settings and the batch normalisation's running
 /// statistics ([`crate::sac::Sac`]). 3: the replaying learners' record adds the replays done and
 /// the target critic ([`crate::replay::Replaying`]). 2: settings by name
 /// ([`crate::agent::checkpoint`]). 1: settings by position, in a fixed order.
-pub const FORMAT_VERSION: u32 = 4;
+pub const FORMAT_VERSION: u32 = 5;
 /// The oldest format this felis reads: a record of format 2 lacks what format 3 added, which
 /// takes the value a run of that felis had (no replays counted, the target the critic itself).
 pub const OLDEST_READ: u32 = 2;

@@ -292,6 +292,86 @@ mod tests {
         }
     }
 
+    /// `tests/data/<name>-format4-<step>.ckpt`.
+    fn format4_fixture(name: &str, step: u64) -> Vec<u8> {
+        let path = format!(
+            "{}/tests/data/{name}-format4-{step}.ckpt",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
+    }
+
+    #[test]
+    fn a_format_4_sac_checkpoint_resumes_and_format_5_drops_its_settings_block() {
+        // Written by felis at the last commit of format 4 with `Simd::baseline()`:
+        // `fixture_agent("sac")` (for crossq with batch_norm 1 and adam_beta1 0.5) driven over
+        // steps 0..300 gave <name>-format4-300.ckpt, and on over 300..600 <name>-format4-600.ckpt.
+        // Their SAC records still hold the settings by position; format 5 takes them from the
+        // agent's, by name.
+        use crate::sac::SacSettings;
+        for name in ["sac", "crossq"] {
+            let (at_300, at_600) = (format4_fixture(name, 300), format4_fixture(name, 600));
+            assert_eq!(&at_300[8..12], &4u32.to_le_bytes(), "{name}");
+            let mut resumed = Agent::from_bytes(&at_300, Simd::baseline()).unwrap();
+            assert_eq!(resumed.steps, 300, "{name}");
+            assert_eq!(
+                resumed.settings().get("batch_norm"),
+                Some((name == "crossq") as u8 as f64)
+            );
+            drive(&mut resumed, 300, 600);
+            let then = Agent::from_bytes(&at_600, Simd::baseline()).unwrap();
+            let start = Agent::from_bytes(&at_300, Simd::baseline()).unwrap();
+            assert_ne!(learned(&start), learned(&resumed), "{name} learned");
+            let now = then.to_bytes().unwrap();
+            assert_eq!(&now[8..12], &FORMAT_VERSION.to_le_bytes());
+            if cfg!(target_arch = "x86_64") {
+                // This build resumes where the build of format 4 ended.
+                assert_eq!(learned(&resumed), learned(&then), "{name}");
+                assert_eq!(resumed.to_bytes().unwrap(), now, "{name}");
+            }
+            // The same agent in format 5 is its format-4 record less the settings block.
+            let mut settings = SacSettings::from_table(then.settings());
+            let h = then.settings().value("target_entropy") * then.act_dim as f64;
+            settings.target_entropy = Some(h);
+            let block = |with: bool| {
+                let mut w = crate::codec::Writer::new();
+                if with {
+                    settings.encode_positional(&mut w);
+                }
+                w.finish().unwrap().len()
+            };
+            assert_eq!(
+                at_600.len() - now.len(),
+                block(true) - block(false),
+                "{name}"
+            );
+            assert_eq!(
+                Agent::from_bytes(&now, Simd::baseline())
+                    .unwrap()
+                    .to_bytes()
+                    .unwrap(),
+                now
+            );
+
+            // A format-4 record whose settings are not the agent's is refused, as before.
+            let gamma = at_300
+                .windows(5)
+                .position(|w| w == b"gamma")
+                .expect("gamma by name")
+                + 5;
+            let mut other = at_300.clone();
+            other[gamma..gamma + 8].copy_from_slice(&0.5f64.to_le_bytes());
+            let body = other.len() - 8;
+            let sum = crate::codec::fnv1a(&other[..body]);
+            other[body..].copy_from_slice(&sum.to_le_bytes());
+            let err = Agent::from_bytes(&other, Simd::baseline()).unwrap_err();
+            assert!(
+                matches!(&err, Error::Checkpoint(m) if m.contains("differ from the agent's") && m.contains("use an earlier checkpoint")),
+                "{name}: {err}"
+            );
+        }
+    }
+
     #[test]
     fn a_checkpoint_of_the_first_format_is_refused_with_what_to_do() {
         // Written by felis at the last commit of format 1 (settings by position), with

@@ -136,11 +136,13 @@ impl Learner for SacLearner {
         w.u64(self.diverged as u64);
         self.sac.encode(w);
     }
-    /// The record must be of the learner the agent's header built: shapes and settings are
-    /// compared before anything is sized by them.
+    /// The record must be of the learner the agent's header built: its shapes (and, before
+    /// format 5, its settings) are compared before anything is sized by them. Its settings are
+    /// the agent's, which [`SacLearner::build`] made this learner's.
     fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()> {
         let diverged = r.u64()? != 0;
-        let (obs_dim, act_dim, settings) = Sac::decode_header(r)?;
+        let settings = self.sac.settings().clone();
+        let (obs_dim, act_dim) = Sac::decode_header(r, &settings)?;
         let agent = (self.sac.obs_dim(), self.sac.act_dim());
         if (obs_dim, act_dim) != agent {
             return Err(corrupt(&format!(
@@ -148,12 +150,7 @@ impl Learner for SacLearner {
                 agent.0, agent.1
             )));
         }
-        if settings != *self.sac.settings() {
-            return Err(corrupt(
-                "its SAC learner's settings differ from the agent's",
-            ));
-        }
-        // The agent's sizes, which were built; the record's settings, as they were written.
+        // The agent's sizes and settings, which were built.
         let mut sac = Sac::new(obs_dim, act_dim, settings, 0)?;
         sac.decode_state(r)?;
         if sac.steps() != steps {

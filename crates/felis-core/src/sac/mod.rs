@@ -26,7 +26,7 @@
 //! sac.encode(&mut w);
 //! let bytes = w.finish().unwrap();
 //! let mut r = felis_core::codec::Reader::open(&bytes).unwrap();
-//! let resumed = Sac::decode(&mut r).unwrap();
+//! let resumed = Sac::decode(&mut r, sac.settings().clone()).unwrap();
 //! assert_eq!(resumed.updates(), sac.updates());
 //! ```
 pub mod adam;

@@ -1,5 +1,7 @@
 //! The settings of the SAC learner as one typed struct, built from the settings table.
-use crate::codec::{Reader, Writer};
+use crate::codec::Reader;
+#[cfg(test)]
+use crate::codec::Writer;
 use crate::error::{Error, Result};
 use crate::settings::{self, Settings};
 
@@ -8,6 +10,12 @@ use crate::settings::{self, Settings};
 /// ([`crate::settings::TABLE`]) that give `sac` a default, where each default's source is stated
 /// (Stable-Baselines3's SAC with rl-zoo3's HalfCheetah hyperparameters); [`SacSettings::droq`] is
 /// DroQ's.
+///
+/// The settings the learner reads everywhere have typed fields; any other SAC setting the learner
+/// reads by name from `table` ([`SacSettings::value`]): a new one is a row of the table and its
+/// use, checked by [`SacSettings::validate`] against its row and carried by the agent's checkpoint
+/// with the agent's settings (by name), so that neither this struct nor the checkpoint format
+/// changes.
 ///
 /// `updates_per_step` is the update ratio of the simulated clock: the caller runs that many
 /// [`update`](super::learner::Sac::update)s per environment step (in the real-time clock, as many
@@ -52,6 +60,9 @@ pub struct SacSettings {
     pub adam_beta1: f64,
     /// Actions are `tanh(.) * action_bound` in the caller's units.
     pub action_bound: f64,
+    /// The agent's settings these were built from (the table's defaults for `sac` otherwise):
+    /// where the settings without a typed field are read.
+    pub table: Settings,
 }
 
 impl Default for SacSettings {
@@ -96,7 +107,13 @@ impl SacSettings {
             batch_norm: s.value("batch_norm") != 0.0,
             adam_beta1: s.value("adam_beta1"),
             action_bound: s.value("action_bound"),
+            table: s.clone(),
         }
+    }
+
+    /// A setting of `sac` without a typed field, by its name in the table.
+    pub fn value(&self, name: &str) -> f64 {
+        self.table.value(name)
     }
 
     /// Checks every setting; the error names the setting, its value and the range it must be in.
@@ -112,7 +129,11 @@ impl SacSettings {
                 )));
             }
         }
-        // Each value by its row of the settings table, where the ranges are stated.
+        // Each value by its row of the settings table, where the ranges are stated: every setting
+        // of the table, then the typed fields (which a caller may have set apart from it).
+        self.table
+            .validate()
+            .map_err(|e| bad(format!("sac setting {e}")))?;
         let rows = [
             ("batch_size", self.batch_size as f64),
             ("updates_per_step", self.updates_per_step as f64),
@@ -152,7 +173,12 @@ impl SacSettings {
         Ok(())
     }
 
-    pub fn encode(&self, w: &mut Writer) {
+    /// The settings by position, as the SAC learner's record held them before format 5 (which
+    /// takes them from the agent's settings, by name): what [`decode_positional`] reads.
+    ///
+    /// [`decode_positional`]: Self::decode_positional
+    #[cfg(test)]
+    pub(crate) fn encode_positional(&self, w: &mut Writer) {
         for widths in [&self.actor_hidden, &self.critic_hidden] {
             w.u64(widths.len() as u64);
             for &x in widths {
@@ -187,8 +213,9 @@ impl SacSettings {
         w.f64(self.adam_beta1);
     }
 
-    /// Settings as [`encode`](Self::encode) wrote them, validated.
-    pub fn decode(r: &mut Reader) -> Result<Self> {
+    /// Settings by position, as the SAC learner's record before format 5 held them, validated;
+    /// `table` (the agent's settings) gives what that block does not hold.
+    pub fn decode_positional(r: &mut Reader, table: &Settings) -> Result<Self> {
         let mut widths = || -> Result<Vec<usize>> {
             let n = r.size(MAX_LAYERS, "the number of hidden layers")?;
             (0..n).map(|_| r.usize()).collect()
@@ -218,6 +245,7 @@ impl SacSettings {
             action_bound: r.f64()?,
             batch_norm: false,
             adam_beta1: super::adam::BETA1,
+            table: table.clone(),
         };
         // Format 4 added CrossQ's two settings; a record before it is plain SAC.
         let s = if r.version() >= 4 {
@@ -438,10 +466,10 @@ mod tests {
             },
         ] {
             let mut w = Writer::new();
-            s.encode(&mut w);
+            s.encode_positional(&mut w);
             let bytes = w.finish().unwrap();
             let mut r = Reader::open(&bytes).unwrap();
-            assert_eq!(SacSettings::decode(&mut r).unwrap(), s);
+            assert_eq!(SacSettings::decode_positional(&mut r, &s.table).unwrap(), s);
             r.done().unwrap();
         }
     }

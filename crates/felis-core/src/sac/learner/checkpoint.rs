@@ -1,15 +1,16 @@
-//! The SAC learner's record in a checkpoint: shapes and settings, parameters, targets, Adam
-//! moments, the buffer, counters and the generators.
+//! The SAC learner's record in a checkpoint: shapes, parameters, targets, Adam moments, the
+//! buffer, counters and the generators. The settings are not in it (since format 5): they are the
+//! agent's, which its checkpoint holds by name, and the decoder is given them.
 use super::*;
 
 impl Sac {
-    /// All state: shapes and settings, parameters, targets, Adam moments, the buffer, counters and
-    /// the generators, so that [`decode`](Self::decode) continues bit for bit.
+    /// All state but the settings: shapes, parameters, targets, Adam moments, the buffer, counters
+    /// and the generators, so that [`decode`](Self::decode), given the same settings, continues
+    /// bit for bit.
     pub fn encode(&self, w: &mut Writer) {
         w.str("sac");
         w.u64(self.obs_dim as u64);
         w.u64(self.act_dim as u64);
-        self.settings.encode(w);
         for p in [
             &self.phi,
             &self.theta[0],
@@ -43,9 +44,9 @@ impl Sac {
         }
     }
 
-    /// A learner as [`encode`](Self::encode) wrote it.
-    pub fn decode(r: &mut Reader) -> Result<Self> {
-        let (obs_dim, act_dim, settings) = Self::decode_header(r)?;
+    /// A learner of `settings` (those it was written with) as [`encode`](Self::encode) wrote it.
+    pub fn decode(r: &mut Reader, settings: SacSettings) -> Result<Self> {
+        let (obs_dim, act_dim) = Self::decode_header(r, &settings)?;
         // Sizes the memory cannot hold stay a memory error: the record may be sound.
         let mut s = Sac::new(obs_dim, act_dim, settings, 0).map_err(|e| match e {
             Error::Memory(_) => e,
@@ -55,15 +56,21 @@ impl Sac {
         Ok(s)
     }
 
-    /// The shapes and settings that open the record: what a learner to read the rest into is
-    /// built from.
-    pub fn decode_header(r: &mut Reader) -> Result<(usize, usize, SacSettings)> {
+    /// The shapes that open the record: with `settings`, what a learner to read the rest into is
+    /// built from. A record before format 5 holds its settings by position next: they are read,
+    /// validated and must be `settings`.
+    pub fn decode_header(r: &mut Reader, settings: &SacSettings) -> Result<(usize, usize)> {
         if r.str()? != "sac" {
             return Err(corrupt("not a SAC learner's record"));
         }
         let obs_dim = r.size(MAX_DIM, "the SAC learner's state dimension")?;
         let act_dim = r.size(MAX_DIM, "the SAC learner's action dimension")?;
-        Ok((obs_dim, act_dim, SacSettings::decode(r)?))
+        if r.version() < 5 && SacSettings::decode_positional(r, &settings.table)? != *settings {
+            return Err(corrupt(
+                "its SAC learner's settings differ from the agent's",
+            ));
+        }
+        Ok((obs_dim, act_dim))
     }
 
     /// The rest of the record into this learner, built from its header: every array must have

@@ -492,7 +492,7 @@ fn decoded_learner_continues_bit_for_bit() {
         let sac = run(Sac::new(3, 2, settings, 6).unwrap(), 45, 0);
         let saved = bytes(&sac);
         let mut r = Reader::open(&saved).unwrap();
-        let loaded = Sac::decode(&mut r).unwrap();
+        let loaded = Sac::decode(&mut r, sac.settings().clone()).unwrap();
         r.done().unwrap();
         assert_eq!(bytes(&loaded), saved);
         let (a, b) = (run(sac, 30, 7), run(loaded, 30, 7));
