@@ -340,8 +340,23 @@ mod tests {
                 }
                 w.finish().unwrap().len()
             };
+            // The file's own list of settings (this felis may have added some since).
+            let mut r = Reader::open(&at_600).unwrap();
+            r.str().unwrap();
+            for _ in 0..3 {
+                r.u64().unwrap(); // obs_dim, act_dim, the seed
+            }
+            let n = r.size(MAX_SETTINGS, "settings").unwrap();
+            let names: Vec<String> = (0..n)
+                .map(|_| (r.str().unwrap(), r.f64().unwrap()).0)
+                .collect();
+            let pairs: Vec<(&str, f64)> = names
+                .iter()
+                .map(|k| (k.as_str(), then.settings().value(k)))
+                .collect();
+            let same_list = encode_with_settings(&then, &pairs).unwrap();
             assert_eq!(
-                at_600.len() - now.len(),
+                at_600.len() - same_list.len(),
                 block(true) - block(false),
                 "{name}"
             );
