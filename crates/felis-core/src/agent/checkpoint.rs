@@ -308,7 +308,7 @@ mod tests {
         // steps 0..300 gave <name>-format4-300.ckpt, and on over 300..600 <name>-format4-600.ckpt.
         // Their SAC records still hold the settings by position; format 5 takes them from the
         // agent's, by name.
-        use crate::sac::SacSettings;
+        use crate::sac::adapter::SacLearner;
         for name in ["sac", "crossq"] {
             let (at_300, at_600) = (format4_fixture(name, 300), format4_fixture(name, 600));
             assert_eq!(&at_300[8..12], &4u32.to_le_bytes(), "{name}");
@@ -330,9 +330,7 @@ mod tests {
                 assert_eq!(resumed.to_bytes().unwrap(), now, "{name}");
             }
             // The same agent in format 5 is its format-4 record less the settings block.
-            let mut settings = SacSettings::from_table(then.settings());
-            let h = then.settings().value("target_entropy") * then.act_dim as f64;
-            settings.target_entropy = Some(h);
+            let settings = SacLearner::settings_of(then.settings(), then.act_dim);
             let block = |with: bool| {
                 let mut w = crate::codec::Writer::new();
                 if with {

@@ -11,6 +11,7 @@ use crate::learner::{check_stored, Build, Learner, ReplayStats, Transition};
 use crate::network::Mlp;
 use crate::policy::Gaussian;
 use crate::rng::Rng;
+use crate::settings::Settings;
 use std::time::Instant;
 
 /// The SAC learner inside an [`crate::Agent`].
@@ -24,10 +25,17 @@ pub struct SacLearner {
 }
 
 impl SacLearner {
+    /// The learner's settings from the agent's, for actions of `act_dim` values (the table's
+    /// target entropy is per action dimension): what it is built, and its record read, with.
+    pub fn settings_of(settings: &Settings, act_dim: usize) -> SacSettings {
+        let mut s = SacSettings::from_table(settings);
+        s.target_entropy = Some(settings.value("target_entropy") * act_dim as f64);
+        s
+    }
+
     /// A SAC learner of `b`'s sizes and settings, seeded from `b.init` (one draw of it).
     pub fn build(b: &mut Build) -> Result<Box<dyn Learner>> {
-        let mut settings = SacSettings::from_table(b.settings);
-        settings.target_entropy = Some(b.settings.value("target_entropy") * b.act_dim as f64);
+        let settings = Self::settings_of(b.settings, b.act_dim);
         // Each parameter is 4 bytes of the checkpoint (more with targets and Adam's moments).
         let parameters = Sac::parameters_for(b.obs_dim, b.act_dim, &settings)?;
         check_stored(b, parameters as f64, 4.0)?;
@@ -141,6 +149,7 @@ impl Learner for SacLearner {
     /// the agent's, which [`SacLearner::build`] made this learner's.
     fn read(&mut self, r: &mut Reader, steps: u64) -> Result<()> {
         let diverged = r.u64()? != 0;
+        // What `build` gave this learner from the agent's settings (the checkpoint's, by name).
         let settings = self.sac.settings().clone();
         let (obs_dim, act_dim) = Sac::decode_header(r, &settings)?;
         let agent = (self.sac.obs_dim(), self.sac.act_dim());
