@@ -283,15 +283,16 @@ def test_a_second_ctrl_c_ends_a_run_at_once_inside_a_long_learn_call(tmp_path: P
     proc = subprocess.Popen(
         [sys.executable, "-m", "felis.cli", "train", "--steps", "1000", "--run-dir", str(run),
          "--c0", "100000", "--c1", "100000", "--actor-hidden", "2000", "--critic-hidden",
-         "2000", "--database-size", "1000", "--progress", "none"],
+         "2000", "--database-size", "1000", "--progress", "none", "--no-tensorboard"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 60
-        # trials.csv is written as the loop starts; then its first learn call takes minutes.
+        # trials.csv is written as the loop is set up, its signal handlers a moment later;
+        # then its first learn call takes minutes.
         while not (run / "trials.csv").exists() and time.monotonic() < deadline:
             time.sleep(0.1)
-        time.sleep(2)
+        time.sleep(3)
         proc.send_signal(signal.SIGINT)
         time.sleep(1)
         proc.send_signal(signal.SIGINT)
