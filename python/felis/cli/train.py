@@ -132,7 +132,8 @@ def add_parser(sub: Any) -> None:
         metavar="RUN_DIR",
         help="continue this run from its "
         "newest intact checkpoint (exactly, in the simulated clock), or start it over if it "
-        "has none; only the budget, --progress and --no-tensorboard may be given with it",
+        "has neither a checkpoint nor a trial; only the budget, --progress and "
+        "--no-tensorboard may be given with it",
     )
     files.add_argument(
         "--checkpoint-minutes",
