@@ -40,11 +40,12 @@ test-aarch64:
 	CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUNNER="qemu-aarch64 -L /usr/aarch64-linux-gnu" \
 	  cargo test -p felis-core --release --target aarch64-unknown-linux-gnu -- --skip sac::pendulum
 
-# Style, then types: mypy over the package and the tests (pyproject.toml's [tool.mypy]), and
-# _core.pyi against the compiled module.
+# Style (and the links of the Rust docs), then types: mypy over the package and the tests
+# (pyproject.toml's [tool.mypy]), and _core.pyi against the compiled module.
 lint: install
 	cargo fmt --all --check
 	cargo clippy --workspace --release --all-targets -- -D warnings
+	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 	$(PYTHON) -m ruff check python tests benchmarks
 	$(PYTHON) -m ruff format --check python tests benchmarks
 	$(PYTHON) -m mypy

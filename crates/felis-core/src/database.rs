@@ -209,7 +209,7 @@ impl Database {
     }
 
     /// The number of terms of a replayed sum from tuple `i` with `k` drawn: at most `k + 1`,
-    /// stopping after the tuple that ends a trial and at the newest tuple [ours].
+    /// stopping after the tuple that ends a trial and at the newest tuple \[ours\].
     pub fn terms_from(&self, i: u64, k: u64) -> usize {
         let last = i.saturating_add(k).min(self.newest());
         let (mut t, mut slot) = (i, self.slot(i));

@@ -5,7 +5,7 @@ use crate::kernels::Simd;
 use crate::network::{Forward, Mlp};
 use crate::settings::Settings;
 
-/// The critic values a replayed sum bootstraps from [ours]: those of every state of the window
+/// The critic values a replayed sum bootstraps from \[ours\]: those of every state of the window
 /// after its first (s_{i+1}, ..., s_{i+len}: inside the truncated sum and at its end), from a
 /// slowly moving copy of the critic, `target <- (1 - tau) target + tau critic` once per control
 /// step, so that the critic does not chase its own bootstrapped values. The critic's own value

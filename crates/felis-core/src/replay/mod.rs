@@ -27,21 +27,21 @@ pub struct ReplaySettings {
     pub rho: f64,
     pub b: f64,
     pub beta_theta: f64,
-    /// H: the step sizes' half-life in replays [ours] (0: constant)
+    /// H: the step sizes' half-life in replays \[ours\] (0: constant)
     pub step_halflife: f64,
-    /// n0: replays at the constant step before the decrease begins [ours] (0: from the first)
+    /// n0: replays at the constant step before the decrease begins \[ours\] (0: from the first)
     pub step_decay_start: f64,
-    /// the share of replays that also step the actor [ours] (1: all, the paper)
+    /// the share of replays that also step the actor \[ours\] (1: all, the paper)
     pub actor_share: f64,
     /// lambda_w: each replay shrinks the parameters it stepped by 1 - lambda_w times its step
-    /// factor [ours] (0: no decay, the paper)
+    /// factor \[ours\] (0: no decay, the paper)
     pub weight_decay: f64,
-    /// n_w: replays before the weight decay begins [ours] (0: from the first)
+    /// n_w: replays before the weight decay begins \[ours\] (0: from the first)
     pub weight_decay_start: f64,
     /// kappa_mu: each actor step also steps down kappa_mu / 2 sum_d max(0, |mu_d| - mu_max)^2
-    /// at the replayed state [ours] (0: none, the paper)
+    /// at the replayed state \[ours\] (0: none, the paper)
     pub mean_penalty: f64,
-    /// mu_max: the bound of the policy's mean that `mean_penalty` enforces [ours]
+    /// mu_max: the bound of the policy's mean that `mean_penalty` enforces \[ours\]
     pub mean_bound: f64,
 }
 
@@ -63,7 +63,7 @@ impl ReplaySettings {
         }
     }
 
-    /// The factor H / (H + max(0, n - n0)) of both step sizes after `n` replays [ours]: the
+    /// The factor H / (H + max(0, n - n0)) of both step sizes after `n` replays \[ours\]: the
     /// paper's constant steps for the first n0 replays (the take-off), then a harmonic decrease
     /// (steps summing to infinity, their squares to a finite value, as stochastic approximation
     /// asks); 1 at every n where H = 0 (the paper's constant steps).
@@ -76,7 +76,7 @@ impl ReplaySettings {
         }
     }
 
-    /// lambda_w at replay `n` (from 0) [ours]: 0 for the first n_w replays, which take off
+    /// lambda_w at replay `n` (from 0) \[ours\]: 0 for the first n_w replays, which take off
     /// without the decay.
     pub fn weight_decay_at(&self, n: u64) -> f64 {
         if (n as f64) < self.weight_decay_start {
@@ -86,7 +86,7 @@ impl ReplaySettings {
         }
     }
 
-    /// Whether replay `n` (from 0) steps the actor as well as the critic [ours]: evenly spread,
+    /// Whether replay `n` (from 0) steps the actor as well as the critic \[ours\]: evenly spread,
     /// floor(share (n + 1)) replays of the first n + 1 do; every one where share = 1.
     pub fn steps_actor(&self, n: u64) -> bool {
         let share = self.actor_share;
@@ -222,7 +222,7 @@ impl ReplayEngine {
         );
     }
 
-    /// [ours] A step down the penalty kappa_mu / 2 sum_d max(0, |mu_d(s_i)| - mu_max)^2 with the
+    /// \[ours\] A step down the penalty kappa_mu / 2 sum_d max(0, |mu_d(s_i)| - mu_max)^2 with the
     /// actor's step size, from the actor's pass that `replayed_sum` left: the policy's mean
     /// cannot drift far past the actions the robot can take, where every action it draws is
     /// clipped alike and the replayed gradients no longer tell the directions apart. No step

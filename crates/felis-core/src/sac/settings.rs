@@ -8,8 +8,8 @@ use crate::settings::{self, Settings};
 /// Settings of [`Sac`](super::learner::Sac), typed: hidden widths per layer, counts as counts.
 /// [`Default`] and [`SacSettings::from_table`] take them from the rows of the settings table
 /// ([`crate::settings::TABLE`]) that give `sac` a default, where each default's source is stated
-/// (Stable-Baselines3's SAC with rl-zoo3's HalfCheetah hyperparameters); [`SacSettings::droq`] is
-/// DroQ's.
+/// (Stable-Baselines3's SAC with rl-zoo3's HalfCheetah hyperparameters); DroQ's and CrossQ's
+/// are the Python package's presets of the same names.
 ///
 /// The settings the learner reads everywhere have typed fields; any other SAC setting the learner
 /// reads by name from `table` ([`SacSettings::value`]): a new one is a row of the table and its

@@ -4,7 +4,7 @@
 //! "CrossQ: Batch Normalization in Deep Reinforcement Learning for Greater Sample Efficiency and
 //! Simplicity", Algorithm 1): batch renormalisation in the actor and the critics, the critics run
 //! once on the minibatch's (s, a) and (s', a') together so that their statistics are those of
-//! both, the targets from that same pass, and no target critics. `[ours]` marks what felis
+//! both, the targets from that same pass, and no target critics. `\[ours\]` marks what felis
 //! decided.
 //!
 //! Networks are f32 (the API is f64). Four random streams of one seed: initialisation,
