@@ -275,15 +275,17 @@ def test_ctrl_c_checkpoints_and_exits(tmp_path: Path) -> None:
 
 
 def test_a_second_ctrl_c_ends_a_run_at_once_inside_a_long_learn_call(tmp_path: Path) -> None:
-    # One step's 100,000 replays of networks of 2,000 units take minutes. The first SIGINT asks
-    # the run to stop after the step (its handler must run although the Rust loop holds no
-    # GIL), and so makes the second one end the process at once, as documented.
+    # SAC with 10,000 updates of 1,024-unit networks from the first step: that step's learn call
+    # takes many minutes. The first SIGINT asks the run to stop after the step (its handler must
+    # run although the Rust loop holds no GIL), and so makes the second one end the process at
+    # once, as documented.
     run = tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "felis.cli", "train", "--steps", "1000", "--run-dir", str(run),
-         "--c0", "100000", "--c1", "100000", "--actor-hidden", "2000", "--critic-hidden",
-         "2000", "--database-size", "1000", "--progress", "none", "--no-tensorboard"],
+        [sys.executable, "-m", "felis.cli", "train", "--algorithm", "sac", "--steps", "1000",
+         "--run-dir", str(run), "--updates-per-step", "10000", "--learning-starts", "1",
+         "--actor-hidden", "1024", "--critic-hidden", "1024", "--progress", "none",
+         "--no-tensorboard"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     try:
