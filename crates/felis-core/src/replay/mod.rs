@@ -518,4 +518,7 @@ impl<E: Estimator> Learner for Replaying<E> {
 
 #[cfg(test)]
 #[allow(clippy::needless_range_loop)] // index loops read best beside the formulas
+mod learner_tests;
+#[cfg(test)]
+#[allow(clippy::needless_range_loop)] // index loops read best beside the formulas
 mod tests;
