@@ -77,7 +77,14 @@ SETTINGS: dict[str, tuple[str, bool]] = {
     s["name"]: (f"{s['symbol']}: {s['doc']}", s["kind"] == "whole") for s in settings_schema()
 }
 
-_TABLES = ("settings", "env_options")  # the fields that are TOML tables of their own
+_TABLES = ("settings", "env_options", "fit")  # the fields that are TOML tables of their own
+
+#: Fit to the period (:mod:`felis.fitting`): the share of the control period a step leaves
+#: free by default, and the keys of a config's ``[fit]`` table (what a run asks, then what the
+#: fit measured and chose).
+FIT_MARGIN = 0.3
+FIT_ASKED = ("margin", "ratios")
+FIT_RECORDED = ("period", "budget", "env_step_seconds", "measured", "chosen")
 _KERNELS = tuple(kernel_names())
 
 
@@ -111,6 +118,9 @@ class Config:
         kernels: Caps the Rust kernels used (``"auto"``: the fastest the CPU runs).
         settings: Learner settings that differ from the paper's (see :data:`SETTINGS`).
         env_options: Keyword arguments of the environment's constructor.
+        fit: Fit to the period (:mod:`felis.fitting`): empty for none; ``margin`` (and
+            ``ratios``, the updates per step to try) to ask for one, then what it measured and
+            the choice, which ``settings`` hold.
     """
 
     algorithm: AlgorithmName | baselines.BaselineName = "replaying-bac"
@@ -125,6 +135,7 @@ class Config:
     kernels: Kernels = "auto"
     settings: dict[str, float] = field(default_factory=dict)
     env_options: dict[str, Any] = field(default_factory=dict)
+    fit: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> Config:
         """Checks what can be checked without building the agent; returns ``self``.
@@ -187,6 +198,7 @@ class Config:
             raise ConfigError(
                 f"diagnose_every must be a whole number >= 0, got {self.diagnose_every!r}"
             )
+        self._validate_fit()
         if baselines.is_baseline(self.algorithm):  # SB3's and SBX's learners: their own table
             if self.clock != "simulated":
                 raise ConfigError(
@@ -203,6 +215,46 @@ class Config:
                     f"unknown setting {name!r}; the settings are: " + ", ".join(SETTINGS)
                 )
         return self
+
+    def _validate_fit(self) -> None:
+        if not self.fit:
+            return
+        unknown = [k for k in self.fit if k not in FIT_ASKED + FIT_RECORDED]
+        if unknown:
+            raise ConfigError(
+                f"unknown key fit.{unknown[0]} (known: {', '.join(FIT_ASKED + FIT_RECORDED)})"
+            )
+        if self.algorithm != "sac":
+            raise ConfigError(
+                f"fit to the period chooses sac's network sizes; {self.algorithm} has none to "
+                "choose (the paper's learners keep the period in the real-time clock, which "
+                "stops their replays at each deadline): leave out --fit-to-period / [fit]"
+            )
+        margin = self.fit.get("margin", FIT_MARGIN)
+        if not _is_number(margin) or not 0 <= margin < 1:
+            raise ConfigError(
+                f"fit.margin must be a number from 0 to below 1 (the share of the period left "
+                f"free), got {margin!r}"
+            )
+        ratios = self.fit.get("ratios", [1])
+        if (
+            not isinstance(ratios, list)
+            or not ratios
+            or not all(
+                isinstance(r, int) and not isinstance(r, bool) and 1 <= r <= 10_000 for r in ratios
+            )
+        ):
+            raise ConfigError(
+                f"fit.ratios must be a list of updates per step, whole numbers from 1 to "
+                f"10000, e.g. [1, 2], got {ratios!r}"
+            )
+        recorded = [k for k in FIT_RECORDED if k in self.fit]
+        if recorded and len(recorded) != len(FIT_RECORDED):
+            missing = [k for k in FIT_RECORDED if k not in self.fit]
+            raise ConfigError(
+                f"fit records {', '.join(recorded)} but not {', '.join(missing)}: restore the "
+                "file, or remove the fit's records to measure afresh"
+            )
 
     def total_steps(self, control_period: float) -> int:
         """The budget in control steps, for an environment with this control period."""
@@ -237,7 +289,14 @@ class Config:
             for f in dataclasses.fields(self)
             if f.name not in _TABLES and getattr(self, f.name) is not None
         }
-        return {"run": run, "settings": dict(self.settings), "env_options": dict(self.env_options)}
+        tables = {
+            "run": run,
+            "settings": dict(self.settings),
+            "env_options": dict(self.env_options),
+        }
+        if self.fit:
+            tables["fit"] = dict(self.fit)
+        return tables
 
     def to_toml(self, *, versions: dict[str, Any] | None = None) -> str:
         """The configuration as TOML, with a ``[versions]`` table if ``versions`` are given
@@ -258,7 +317,7 @@ class Config:
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, source: str = "config") -> Config:
         """Builds a Config from parsed TOML, rejecting unknown tables and keys."""
-        known_tables = {"run", "settings", "env_options", "versions"}
+        known_tables = {"run", "settings", "env_options", "fit", "versions"}
         for table in data:
             if table not in known_tables:
                 raise ConfigError(
@@ -285,7 +344,12 @@ class Config:
                     + ")"
                 )
             settings[key] = _typed(f"{source}: settings.{key}", value, float)
-        config = cls(**values, settings=settings, env_options=dict(data.get("env_options", {})))
+        config = cls(
+            **values,
+            settings=settings,
+            env_options=dict(data.get("env_options", {})),
+            fit=dict(data.get("fit", {})),
+        )
         try:
             return config.validate()
         except ConfigError as err:

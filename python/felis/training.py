@@ -37,6 +37,7 @@ from felis.clocks import MAX_MISS_SHARE, RealTimeClock, SimulatedClock
 from felis.config import Config, ConfigError, make_environment, parse_toml, probe_environment
 from felis.envs.robot import control_period
 from felis.errors import FelisError, FelisWarning
+from felis.fitting import describe, fit_to_period
 from felis.logs import RunLogs
 from felis.progress import MODES as PROGRESS_MODES
 from felis.runner import Runner
@@ -515,6 +516,10 @@ def _train(
             **train_baseline(config, run_dir=run_dir, force=force, **options.session())
         )
     env = make_env(config)
+    if config.fit and "chosen" not in config.fit:
+        config = fit_to_period(config, env)
+        if options.progress != "none":
+            print(describe(config.fit), flush=True)
     agent = make_agent(config, env)
     config = config.spelt_out(agent.settings)
     folder = None

@@ -12,6 +12,8 @@ from felis.baselines import settings as baselines
 from felis.cli.arguments import EXIT_SIGNAL, number_text, seed_number, whole_number
 from felis.config import (
     CLOCKS,
+    FIT_ASKED,
+    FIT_MARGIN,
     SETTINGS,
     Config,
     ConfigError,
@@ -114,6 +116,24 @@ def add_parser(sub: Any) -> None:
         help="simulated: as fast as possible, nu(t) "
         "replays per step, reproducible (default); real-time: one step per "
         "control period of wall-clock time, replaying until each deadline",
+    )
+    run_group.add_argument(
+        "--fit-to-period",
+        type=float,
+        nargs="?",
+        const=FIT_MARGIN,
+        metavar="MARGIN",
+        help="sac: before the first step, measure on this machine and keep the largest network "
+        "(2 x 128 up to critics of 2 x 2048) whose step fits in (1 - MARGIN) of the task's "
+        f"control period (default MARGIN {FIT_MARGIN}); the choice and its measurements go "
+        "in config.toml",
+    )
+    run_group.add_argument(
+        "--fit-ratios",
+        type=lambda text: [whole_number(x) for x in text.split(",")],
+        metavar="N,N",
+        help="with --fit-to-period: the updates per step to try for each network, e.g. 1,2 "
+        "(default: the run's updates_per_step)",
     )
     run_group.add_argument(
         "--kernels",
@@ -229,6 +249,15 @@ def _config_from(args: argparse.Namespace) -> Config:
         value = getattr(args, f"setting_{name}")
         if value is not None:
             settings[name] = value
+    if args.fit_to_period is not None or args.fit_ratios is not None:
+        # a fit asked for afresh: measured on this machine, whatever a file recorded
+        fit = {k: v for k, v in config.fit.items() if k in FIT_ASKED}
+        fit["margin"] = (
+            args.fit_to_period if args.fit_to_period is not None else fit.get("margin", FIT_MARGIN)
+        )
+        if args.fit_ratios is not None:
+            fit["ratios"] = args.fit_ratios
+        changes["fit"] = fit
     options = dict(config.env_options)
     if "env" in changes and changes["env"] != config.env:
         options = {}
