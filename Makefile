@@ -46,8 +46,8 @@ lint: install
 	cargo fmt --all --check
 	cargo clippy --workspace --release --all-targets -- -D warnings
 	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
-	$(PYTHON) -m ruff check python tests benchmarks
-	$(PYTHON) -m ruff format --check python tests benchmarks
+	$(PYTHON) -m ruff check python tests benchmarks scripts
+	$(PYTHON) -m ruff format --check python tests benchmarks scripts
 	$(PYTHON) -m mypy
 	$(PYTHON) -m mypy.stubtest felis._core --allowlist stubtest-allowlist.txt
 
