@@ -54,6 +54,14 @@ FIELDS = {
         st.one_of(_INT64, st.floats(allow_nan=False)),
     ),
     "env_options": st.dictionaries(_TEXT, _TOML_VALUE, max_size=5),
+    # a fit asked for (sac's alone: configs() makes such a config sac's)
+    "fit": st.one_of(
+        st.just({}),
+        st.fixed_dictionaries(
+            {"margin": st.floats(0, 0.99)},
+            optional={"ratios": st.lists(st.integers(1, 10_000), min_size=1, max_size=3)},
+        ),
+    ),
 }
 _BUDGET_FIELDS = ("robot_hours", "steps")
 
@@ -62,6 +70,8 @@ _BUDGET_FIELDS = ("robot_hours", "steps")
 def configs(draw: st.DrawFn) -> Config:
     values: dict[str, Any] = {name: draw(strategy) for name, strategy in FIELDS.items()}
     values.update(zip(_BUDGET_FIELDS, draw(_budget()), strict=True))
+    if values["fit"]:
+        values["algorithm"] = "sac"
     return Config(**values)
 
 

@@ -193,14 +193,15 @@ def runs_rows(
     return markdown_table(head, rows)
 
 
-def _load(
+def load_measured(
     columns: dict[str, np.ndarray],
     source: str | Path,
     name: str,
     task: Task,
     actions: dict[int, MeanAction],
 ) -> Measured:
-    # The trials of `source`, read once: the Run and, for returns, the trials' steps.
+    """The run `name` of `task` from its trials' `columns` (read from `source`), with the mean
+    actions of its snapshots."""
     run = run_of_columns(name, columns, source=source)
     # A trial's return needs its steps, which Run does not hold.
     steps = columns["steps"] if task.measure == "return" else np.ones(len(run.trial))
@@ -240,7 +241,7 @@ def _gather(
             problems += trouble
         else:
             actions = run.kept.mean_action
-        m = _load(run.columns, run.trials, spec.name, task, actions)
+        m = load_measured(run.columns, run.trials, spec.name, task, actions)
         if run.kept is None:
             here.append((spec, m))
         groups[task.env][baselines.LABELS[baselines.setting_of(spec.name)]].append(m)
@@ -248,7 +249,7 @@ def _gather(
     trials, not_there, source = paper_trials(wanted, paper_sweep_dir, paper_csvs)
     for name in wanted:
         if name in trials:
-            m = _load(trials[name], f"{name} (paper sweep)", name, v0, {})
+            m = load_measured(trials[name], f"{name} (paper sweep)", name, v0, {})
             groups[baselines.V0][baselines.LABELS[baselines.setting_of(name)]].append(m)
     return _Gathered(
         groups,
@@ -261,7 +262,9 @@ def _gather(
     )
 
 
-def _figure(task: Task, groups: Mapping[str, Sequence[Measured]], path: Path) -> Path | None:
+def task_figure(task: Task, groups: Mapping[str, Sequence[Measured]], path: Path) -> Path | None:
+    """The curves of each setting of `task` against robot time and wall-clock time, at `path`
+    (``None`` where no run is there yet)."""
     drawn = {label: [m.run for m in runs] for label, runs in groups.items() if runs}
     if not drawn:
         return None
@@ -333,7 +336,7 @@ def write_baselines_report(
             if any(n in s.snapshot_steps for s in sweep.runs if s.config.env == env)
         ]
         slug = env.split("/")[-1].lower()
-        figure = _figure(task, groups, out / f"{slug}.png")
+        figure = task_figure(task, groups, out / f"{slug}.png")
         if figure is not None:
             made.append(figure)
         text += [
