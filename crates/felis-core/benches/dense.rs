@@ -2,10 +2,7 @@
 //! (prints JSON lines). Compares, at the learner's layer shapes, `sac::matmul` (the `gemm` crate
 //! behind it) with matrixmultiply's sgemm, against this core's measured f32 multiply-add peak;
 //! then times whole updates.
-use felis_core::rng::Rng;
-use felis_core::sac::learner::{Phase, Sac};
-use felis_core::sac::matmul::{matmul, Op};
-use felis_core::sac::settings::SacSettings;
+use felis_core::internals::{matmul, Op, Phase, Rng, Sac, SacSettings, Writer};
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -347,7 +344,7 @@ fn update_digests() {
         for _ in 0..50 {
             sac.update().unwrap();
         }
-        let mut w = felis_core::codec::Writer::new();
+        let mut w = Writer::new();
         sac.encode(&mut w);
         let digest = w
             .finish()

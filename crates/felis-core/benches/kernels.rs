@@ -1,7 +1,6 @@
 //! Per-kernel timings at the paper's sizes: `cargo bench -p felis-core` (prints JSON lines).
-use felis_core::kernels::{self, Simd};
-use felis_core::network::{Forward, Mlp};
-use felis_core::rng::Rng;
+use felis_core::internals::{atan_slice, hidden_layer, linear_layer, Forward, Mlp, Rng};
+use felis_core::{peak_gflops, Simd};
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -24,14 +23,14 @@ fn main() {
             net.forward(simd, &x, &mut f);
             let (mut z, mut a) = (f.z.clone(), f.a.clone());
             let hidden_ns = time_ns(
-                || kernels::hidden_layer(simd, &net.params, 31, h, black_box(&x), &mut z, &mut a),
+                || hidden_layer(simd, &net.params, 31, h, black_box(&x), &mut z, &mut a),
                 20_000,
             );
             // A whole forward pass: the hidden layer, then the output layer's dot products.
             let mut f2 = Forward::default();
             let forward_ns = time_ns(|| net.forward(simd, black_box(&x), &mut f2), 20_000);
             let zc = z.clone();
-            let atan_ns = time_ns(|| kernels::atan_slice(simd, black_box(&zc), &mut a), 20_000);
+            let atan_ns = time_ns(|| atan_slice(simd, black_box(&zc), &mut a), 20_000);
             let mut net2 = net.clone();
             let mut g = Vec::new();
             let delta = vec![1e-9; n_out];
@@ -57,7 +56,7 @@ fn main() {
                     let mut z = vec![0.0; h * batch];
                     let w = &net.params;
                     let ns = time_ns(
-                        || kernels::linear_layer(simd, w, 31, h, black_box(&x), &mut z),
+                        || linear_layer(simd, w, 31, h, black_box(&x), &mut z),
                         2_000,
                     );
                     format!("{:.1}", 2.0 * (32 * h * batch) as f64 / ns)
@@ -72,7 +71,7 @@ fn main() {
         println!(
             "{{\"kernels\":\"{}\",\"peak_gflops\":{:.2}}}",
             simd.name(),
-            kernels::peak::peak_gflops(simd)
+            peak_gflops(simd)
         );
     }
 }

@@ -91,10 +91,6 @@ impl Database {
     pub fn capacity(&self) -> usize {
         self.capacity
     }
-    /// (obs_dim, act_dim) of the stored transitions.
-    pub fn dims(&self) -> (usize, usize) {
-        (self.obs_dim, self.act_dim)
-    }
     pub fn oldest(&self) -> u64 {
         self.total - self.len() as u64
     }
@@ -138,6 +134,7 @@ impl Database {
     pub fn behaviour_logp_at(&self, k: usize) -> f64 {
         self.behaviour_logp[k]
     }
+    #[cfg(test)]
     pub fn reward_at(&self, k: usize) -> f64 {
         self.rewards[k]
     }
@@ -189,18 +186,24 @@ impl Database {
         }
     }
 
+    // Transition t's fields, for the tests (the learners walk slots).
+    #[cfg(test)]
     pub fn state(&self, t: u64) -> &[f64] {
         self.state_at(self.slot(t))
     }
+    #[cfg(test)]
     pub fn action(&self, t: u64) -> &[f64] {
         self.action_at(self.slot(t))
     }
+    #[cfg(test)]
     pub fn behaviour_logp(&self, t: u64) -> f64 {
         self.behaviour_logp_at(self.slot(t))
     }
+    #[cfg(test)]
     pub fn reward(&self, t: u64) -> f64 {
         self.reward_at(self.slot(t))
     }
+    #[cfg(test)]
     pub fn next_state(&self, t: u64) -> &[f64] {
         self.next_state_at(self.slot(t))
     }

@@ -22,7 +22,7 @@ pub struct Build<'a> {
     pub init: &'a mut Rng,
     /// Decoding a checkpoint: the bytes of it left to read, which must hold the learner's
     /// parameters; a size in its header that asks for more is damage, refused before anything
-    /// is allocated for it ([`check_stored`]).
+    /// is allocated for it (`check_stored`).
     pub stored_bytes: Option<usize>,
 }
 
@@ -126,7 +126,7 @@ impl Clone for Box<dyn Learner> {
 
 /// The paper's actor: a ~ N(mu(s; theta), sigma^2 I) with an arctan perceptron mu.
 #[derive(Clone, Debug)]
-pub struct GaussianActor {
+pub(crate) struct GaussianActor {
     pub mlp: Mlp,
     pub policy: Gaussian,
     fwd: Forward,
@@ -188,7 +188,7 @@ pub(crate) fn check_network_sizes(
 
 /// Refuses to build, for a checkpoint of `b.stored_bytes` bytes, a learner of `parameters`
 /// parameters stored in `bytes_each` bytes each that it cannot hold: its header was edited.
-pub fn check_stored(b: &Build, parameters: f64, bytes_each: f64) -> Result<()> {
+pub(crate) fn check_stored(b: &Build, parameters: f64, bytes_each: f64) -> Result<()> {
     match b.stored_bytes {
         Some(bytes) if parameters * bytes_each > bytes as f64 => Err(corrupt(&format!(
             "its header's sizes (obs_dim {}, act_dim {}, the settings') give {parameters:.0} parameters, more than the {bytes} bytes left in it hold",

@@ -2,22 +2,24 @@
 //!
 //! A pure Rust implementation of P. Wawrzynski, "A Cat-Like Robot Real-Time Learning to Run".
 //! The modules, top to bottom; each imports only from those below it (`tests/floor_plan.rs`
-//! holds them to it):
+//! holds them to it). The public ones are what a user of the crate needs; the others are the
+//! crate's own (`--document-private-items` shows them):
 //!
 //! - [`agent`]: the [`Agent`] the bindings drive, tying a [`learner::Learner`] to the act /
-//!   observe / learn loop, and its checkpoint format ([`agent::checkpoint`]).
+//!   observe / learn loop, and its checkpoint format (`agent::checkpoint`).
 //! - [`algorithms`]: the registry, one row per algorithm ([`algorithms::REGISTRY`]) naming how
 //!   its learner is built.
-//! - The learners: the Basic Actor-Critic of Algorithm 1 ([`bac`]); the replay engine of
+//! - The learners: the Basic Actor-Critic of Algorithm 1 (`bac`); the replay engine of
 //!   Algorithm 2 and its estimators, Replaying BAC (Algorithm 3), OLPOMDP and Replaying QAC
-//!   ([`replay`]); and SAC with its CrossQ and DroQ options ([`sac`]).
+//!   (`replay`); and SAC with its CrossQ and DroQ options (`sac`).
 //! - [`learner`]: the contract every learner meets, with its statistics ([`ReplayStats`]).
 //! - [`settings`]: the one table of settings ([`settings::TABLE`]), a leaf that names the
 //!   algorithms and imports none of them.
-//! - Shared parts: arctan perceptrons ([`network`], on the kernels of [`kernels`]), the ring
-//!   database ([`database`]), the Gaussian policy ([`policy`]), [`rng`], the checkpoint
-//!   records ([`codec`]), [`aligned`] buffers, [`atomic`] file writes, [`memory`], [`input`]
-//!   checks and [`error`].
+//! - Shared parts: arctan perceptrons (`network`, on the kernels of `kernels`, whose
+//!   instruction sets [`Simd`] chooses and whose peak [`peak_gflops`] measures), the ring
+//!   database (`database`), the Gaussian policy (`policy`), `rng`, the checkpoint records
+//!   (`codec`), `aligned` buffers, `atomic` file writes, `memory`, `input` checks and
+//!   [`error`].
 //!
 //! A new learner is its module, one registry row and a table row for each of its settings.
 //!
@@ -46,28 +48,47 @@
 //! ```
 pub mod agent;
 pub mod algorithms;
-pub mod aligned;
-pub mod atomic;
-pub mod bac;
-pub mod codec;
-pub mod database;
+pub(crate) mod aligned;
+pub(crate) mod atomic;
+pub(crate) mod bac;
+pub(crate) mod codec;
+pub(crate) mod database;
 pub mod error;
-pub mod input;
-pub mod kernels;
+pub(crate) mod input;
+pub(crate) mod kernels;
 pub mod learner;
-pub mod memory;
-pub mod network;
-pub mod policy;
-pub mod replay;
-pub mod rng;
-pub mod sac;
+pub(crate) mod memory;
+pub(crate) mod network;
+pub(crate) mod policy;
+pub(crate) mod replay;
+pub(crate) mod rng;
+pub(crate) mod sac;
 pub mod settings;
 
 pub use agent::Agent;
 pub use algorithms::Algorithm;
 pub use error::{Error, Result};
+pub use kernels::peak::peak_gflops;
 pub use kernels::Simd;
 pub use learner::ReplayStats;
 pub use settings::Settings;
 
+/// The crate's version (Cargo's), which the bindings report as `felis.__version__`.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// Not API: the crate's own parts that its benchmarks (`benches/`), integration tests (`tests/`)
+/// and the examples in the docs of its private modules reach, since those are compiled outside
+/// the crate; and the types that the learner contract and [`Agent`]'s accessors name. Hidden
+/// from the docs; may change at any time.
+#[doc(hidden)]
+pub mod internals {
+    pub use crate::codec::{fnv1a, Reader, Writer};
+    pub use crate::database::End;
+    pub use crate::input::Precision;
+    pub use crate::kernels::{atan_slice, hidden_layer, linear_layer};
+    pub use crate::network::{Forward, Mlp};
+    pub use crate::policy::Gaussian;
+    pub use crate::rng::Rng;
+    pub use crate::sac::matmul::{matmul, Op};
+    pub use crate::sac::{Phase, Sac, SacSettings};
+}

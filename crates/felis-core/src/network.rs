@@ -5,7 +5,7 @@ use crate::error::Result;
 use crate::kernels::{self, Simd};
 use crate::rng::Rng;
 
-/// A two-layer arctan perceptron; `params` has the layout of [`crate::kernels`].
+/// A two-layer arctan perceptron; `params` has the layout of the kernels' (`kernels/mod.rs`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {
     pub n_in: usize,

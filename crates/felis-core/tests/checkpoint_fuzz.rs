@@ -1,8 +1,7 @@
 //! Crafted and damaged checkpoints whose checksum was recomputed (so that it does not hide the
 //! damage): every learner's decoder must refuse them with `Error::Checkpoint` or read exactly
 //! what the bytes say, never panic and never ask for memory an edited size made up.
-use felis_core::codec::fnv1a;
-use felis_core::rng::Rng;
+use felis_core::internals::{fnv1a, Rng};
 use felis_core::{Agent, Algorithm, Error, Settings, Simd};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 

@@ -244,10 +244,17 @@ struct Plan {
 fn read_plan() -> Plan {
     let lib = fs::read_to_string(src().join("lib.rs")).unwrap();
     let names = reexports(&lib);
+    // the modules of files (`mod m;`, public or not); an inline module such as `internals`
+    // is lib.rs's own
     let modules: BTreeSet<String> = lib
         .lines()
-        .filter_map(|l| l.strip_prefix("pub mod ").or(l.strip_prefix("mod ")))
-        .map(|l| l.trim_end_matches(';').to_string())
+        .filter_map(|l| l.strip_suffix(';'))
+        .filter_map(|l| {
+            ["pub mod ", "pub(crate) mod ", "mod "]
+                .iter()
+                .find_map(|p| l.strip_prefix(p))
+        })
+        .map(str::to_string)
         .collect();
     let mut files = Vec::new();
     rust_files(&src(), &mut files);

@@ -634,7 +634,7 @@ fn kernel_name(kernels: &str) -> PyResult<&'static str> {
 #[pyo3(signature = (kernels = "auto"))]
 fn peak_gflops(py: Python<'_>, kernels: &str) -> PyResult<f64> {
     let simd = parse_kernels(kernels)?;
-    Ok(py.detach(|| felis_core::kernels::peak::peak_gflops(simd)))
+    Ok(py.detach(|| felis_core::peak_gflops(simd)))
 }
 
 #[pymodule]

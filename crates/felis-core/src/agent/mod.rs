@@ -1,5 +1,5 @@
 //! The agent a control loop drives: `act`, `observe`, `learn`, around the learner of its
-//! algorithm. Its checkpoints' byte format is [`checkpoint`]'s.
+//! algorithm. Its checkpoints' byte format is `checkpoint`'s (`agent/checkpoint.rs`).
 use crate::algorithms::Algorithm;
 use crate::database::End;
 use crate::error::{Error, Result};
@@ -11,7 +11,7 @@ use crate::rng::Rng;
 use crate::settings::Settings;
 use std::time::{Duration, Instant};
 
-pub mod checkpoint;
+pub(crate) mod checkpoint;
 
 /// The longest `learn` time budget, in seconds (about 32 years): longer ones would overflow the
 /// clock; `None` is the way to ask for no limit.
@@ -434,7 +434,7 @@ impl Agent {
         self.diverged
     }
 
-    /// Everything needed to continue exactly, in [`checkpoint`]'s format. A diverged
+    /// Everything needed to continue exactly, in `checkpoint`'s format. A diverged
     /// agent is refused: its checkpoint could only restart the divergence.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         self.check_not_diverged()?;

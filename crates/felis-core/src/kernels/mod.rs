@@ -216,14 +216,15 @@ mod backward;
 mod forward;
 mod output;
 pub mod peak;
-pub mod reference;
+#[cfg(test)]
+pub(crate) mod reference;
 #[cfg(test)]
 mod tests;
 
-pub use arctan::{atan_generic, atan_slice};
+pub use arctan::atan_slice;
 pub use backward::{add_gradient, all_finite, hidden_deltas, trace_step};
 pub use forward::{hidden_layer, linear_layer};
-pub use output::{output_layer, output_layer_portable};
+pub use output::output_layer;
 
 /// A batch split into blocks of at most `max` states, of nearly equal sizes (a short last
 /// block would leave too few independent accumulators to cover the multiply-add latency):

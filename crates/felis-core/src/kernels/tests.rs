@@ -2,6 +2,7 @@
 #![allow(clippy::needless_range_loop)] // index loops read best beside the formulas
 
 use super::arctan::{TAN_3PI_8, TAN_PI_8};
+use super::output::output_layer_portable;
 use super::*;
 use crate::rng::Rng;
 

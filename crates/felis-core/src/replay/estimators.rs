@@ -52,6 +52,7 @@ pub struct ReplayingBac {
 
 impl ReplayingBac {
     /// With the critic as its own target (the paper).
+    #[cfg(test)]
     pub fn new(critic: Mlp, gamma: f64, beta_v: f64) -> Self {
         ReplayingBac {
             critic: Critic::new(critic, gamma, beta_v),
@@ -134,6 +135,7 @@ pub struct ReplayingQac {
 
 impl ReplayingQac {
     /// `critic` takes a state and an action, concatenated; it is its own target (tau = 1).
+    #[cfg(test)]
     pub fn new(critic: Mlp, gamma: f64, beta_v: f64) -> Self {
         ReplayingQac {
             critic: Critic::new(critic, gamma, beta_v),

@@ -1,5 +1,6 @@
 //! Tests of the generic replaying learner's options past the paper: the step sizes' schedule,
 //! the target critic, the actor's share of the replays, weight decay and the mean's penalty.
+use super::critic::Target;
 use super::tests::{known_ratios, qac, setup, Setup, ACT, OBS};
 use super::*;
 

@@ -16,7 +16,6 @@ mod critic;
 mod estimators;
 mod window;
 
-pub use critic::{Critic, Target};
 pub use estimators::{Estimator, Olpomdp, ReplayingBac, ReplayingQac};
 pub use window::Window;
 

@@ -60,6 +60,7 @@ impl Adam {
         }
     }
 
+    #[cfg(test)]
     pub fn steps(&self) -> u64 {
         self.t
     }

@@ -50,9 +50,6 @@ impl ReplayBuffer {
     pub fn len(&self) -> usize {
         self.reward.len()
     }
-    pub fn is_empty(&self) -> bool {
-        self.reward.is_empty()
-    }
 
     /// Stores a transition, over the oldest one once full. Lengths are the caller's to check.
     pub fn push(

@@ -237,6 +237,7 @@ pub struct Tape {
 impl Mlp {
     /// `sizes` = `[n_in, hidden..., n_out]`, at least two entries, all positive; `dropout` in
     /// [0, 1). No batch normalisation.
+    #[cfg(test)]
     pub fn new(sizes: &[usize], layer_norm: bool, dropout: f32) -> Self {
         Mlp::build(sizes, layer_norm, dropout, false)
     }
@@ -561,19 +562,6 @@ impl Mlp {
             }
             std::mem::swap(&mut tape.delta, &mut tape.delta_prev);
         }
-    }
-
-    /// Whether dropout is on in this network's hidden layers.
-    pub fn has_dropout(&self) -> bool {
-        self.dropout > 0.0
-    }
-    /// Whether the hidden layers have LayerNorm.
-    pub fn has_layer_norm(&self) -> bool {
-        self.layer_norm
-    }
-    /// Whether every linear layer's input is batch-normalised.
-    pub fn has_batch_norm(&self) -> bool {
-        self.batch_norm
     }
 }
 

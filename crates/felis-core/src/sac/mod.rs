@@ -6,7 +6,7 @@
 //! joint pass, its checkpoint record), which [`adapter`] puts inside an [`crate::Agent`].
 //!
 //! ```
-//! use felis_core::sac::{Sac, SacSettings};
+//! use felis_core::internals::{Reader, Sac, SacSettings, Writer};
 //! let settings = SacSettings { learning_starts: 2, batch_size: 2, ..SacSettings::default() };
 //! let mut sac = Sac::new(3, 1, settings, 0).unwrap();
 //! let mut s = vec![0.1, -0.2, 0.3];
@@ -22,10 +22,10 @@
 //!         }
 //!     }
 //! }
-//! let mut w = felis_core::codec::Writer::new();
+//! let mut w = Writer::new();
 //! sac.encode(&mut w);
 //! let bytes = w.finish().unwrap();
-//! let mut r = felis_core::codec::Reader::open(&bytes).unwrap();
+//! let mut r = Reader::open(&bytes).unwrap();
 //! let resumed = Sac::decode(&mut r, sac.settings().clone()).unwrap();
 //! assert_eq!(resumed.updates(), sac.updates());
 //! ```
@@ -42,5 +42,5 @@ mod pendulum;
 pub mod settings;
 pub mod squashed;
 
-pub use learner::{Phase, Sac, UpdateStats};
+pub use learner::{Phase, Sac};
 pub use settings::SacSettings;
