@@ -35,7 +35,6 @@ def stub_literal(alias: str) -> list[str]:
 def test_the_stubs_literals_are_the_modules_tables() -> None:
     assert stub_literal("AlgorithmName") == _core.algorithms()
     assert stub_literal("Kernels") == _core.kernel_names()
-    assert stub_literal("SettingName") == [s["name"] for s in _core.settings_schema()]
 
 
 def test_the_registry_and_the_table_agree() -> None:

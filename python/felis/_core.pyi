@@ -29,45 +29,9 @@ __version__: str
 
 AlgorithmName = Literal["bac", "replaying-bac", "olpomdp", "replaying-qac", "sac"]
 Kernels = Literal["auto", "avx512", "avx2+fma", "baseline"]
-SettingName = Literal[
-    "actor_hidden",
-    "critic_hidden",
-    "sigma",
-    "beta_theta",
-    "beta_v",
-    "gamma",
-    "lambda",
-    "alpha",
-    "rho",
-    "database_size",
-    "c0",
-    "c1",
-    "b",
-    "step_halflife",
-    "step_decay_start",
-    "target_tau",
-    "actor_replay_share",
-    "weight_decay",
-    "weight_decay_start",
-    "mean_penalty",
-    "mean_bound",
-    "hidden_layers",
-    "batch_size",
-    "actor_lr",
-    "critic_lr",
-    "alpha_lr",
-    "tau",
-    "updates_per_step",
-    "actor_every",
-    "learning_starts",
-    "initial_alpha",
-    "target_entropy",
-    "dropout",
-    "layer_norm",
-    "batch_norm",
-    "adam_beta1",
-    "action_bound",
-]
+# A setting's name: one of settings_schema()'s rows (a new setting is a row of the core's
+# table, with no name to add here).
+SettingName = str
 
 class CheckpointError(ValueError):
     """A checkpoint that is not felis's, is damaged, or is of another format version."""
