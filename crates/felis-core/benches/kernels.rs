@@ -1,8 +1,12 @@
-//! Per-kernel timings at the paper's sizes: `cargo bench -p felis-core` (prints JSON lines).
-use felis_core::internals::{atan_slice, hidden_layer, linear_layer, Forward, Mlp, Rng};
-use felis_core::{peak_gflops, Simd};
+//! Per-kernel timings at the paper's sizes, a whole replay's, and what `learn`'s slicing costs:
+//! `cargo bench -p felis-core --bench kernels [-- slicing]` (prints JSON lines; with `slicing`,
+//! only the slicing's).
+use felis_core::internals::{
+    atan_slice, hidden_layer, learn_in_slices, linear_layer, Forward, Mlp, Rng,
+};
+use felis_core::{peak_gflops, Agent, Algorithm, Settings, Simd};
 use std::hint::black_box;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 #[path = "common/timing.rs"]
 mod timing;
@@ -13,6 +17,10 @@ fn time_ns(f: impl FnMut(), reps: u32) -> f64 {
 }
 
 fn main() {
+    slicing_bench();
+    if std::env::args().any(|a| a == "slicing") {
+        return;
+    }
     replay_bench();
     let mut rng = Rng::new(0, 0);
     for simd in Simd::available() {
@@ -76,28 +84,33 @@ fn main() {
     }
 }
 
+/// Replaying BAC with the paper's networks (c0 = 30) on a database of `n_db` random transitions
+/// of 31-value states and 6-value actions, filled by 30,000 steps.
+fn filled_agent(simd: Simd, n_db: usize, rng: &mut Rng) -> Agent {
+    let mut settings = Settings::paper(Algorithm::parse("replaying-bac").unwrap());
+    settings.set("database_size", n_db as f64).unwrap();
+    let mut agent = Agent::new(settings, 31, 6, 0, simd).unwrap();
+    let mut s: Vec<f64> = (0..31).map(|_| 0.5 * rng.normal()).collect();
+    for t in 0..30_000u64 {
+        agent.act(&s, true).unwrap();
+        let next: Vec<f64> = (0..31).map(|_| 0.5 * rng.normal()).collect();
+        agent
+            .observe(rng.normal(), &next, false, t % 500 == 499)
+            .unwrap();
+        s = next;
+    }
+    agent
+}
+
 /// A whole replay at the paper's sizes, on a database of random transitions.
-#[allow(dead_code)]
 fn replay_bench() {
-    use felis_core::{Agent, Algorithm, Settings};
     let mut rng = Rng::new(1, 0);
     for (simd, n_db) in Simd::available()
         .into_iter()
         .map(|s| (s, 30_000))
         .chain([(Simd::detect(), 1_000)])
     {
-        let mut settings = Settings::paper(Algorithm::parse("replaying-bac").unwrap());
-        settings.set("database_size", n_db as f64).unwrap();
-        let mut agent = Agent::new(settings, 31, 6, 0, simd).unwrap();
-        let mut s: Vec<f64> = (0..31).map(|_| 0.5 * rng.normal()).collect();
-        for t in 0..30_000u64 {
-            agent.act(&s, true).unwrap();
-            let next: Vec<f64> = (0..31).map(|_| 0.5 * rng.normal()).collect();
-            agent
-                .observe(rng.normal(), &next, false, t % 500 == 499)
-                .unwrap();
-            s = next;
-        }
+        let agent = filled_agent(simd, n_db, &mut rng);
         let n = 20_000;
         let mut best = f64::INFINITY;
         let mut terms = 0.0;
@@ -113,4 +126,51 @@ fn replay_bench() {
             simd.name()
         );
     }
+}
+
+/// What `learn`'s slicing costs: microseconds per replay of the same replays learned in one
+/// call of the learner (the baseline: no deadline, so no clock read), in `learn`'s 50 ms slices,
+/// and in shorter ones (sliced, the learner reads the clock before each replay, and each slice's
+/// end checks the parameters are finite and polls). The modes take turns in each of seven
+/// rounds, the best round of each counted; the ratios are to the baseline.
+fn slicing_bench() {
+    let simd = Simd::detect();
+    let agent = filled_agent(simd, 30_000, &mut Rng::new(1, 0));
+    let n = 20_000;
+    let slices = [
+        ("unsliced", None),
+        ("50ms", Some(Duration::from_millis(50))),
+        ("1ms", Some(Duration::from_millis(1))),
+        ("100us", Some(Duration::from_micros(100))),
+        ("10us", Some(Duration::from_micros(10))),
+    ];
+    let mut best = [f64::INFINITY; 5];
+    let mut stats = [None; 5];
+    for _ in 0..7 {
+        for (i, &(_, slice)) in slices.iter().enumerate() {
+            let mut a = agent.clone();
+            let t = Instant::now();
+            let st = learn_in_slices(&mut a, Some(n), None, slice).unwrap();
+            best[i] = best[i].min(t.elapsed().as_secs_f64() * 1e6 / n as f64);
+            stats[i] = Some(st);
+        }
+    }
+    // Slicing changes when the learner stops, never what it replays.
+    assert!(stats.iter().all(|s| *s == stats[0]), "{stats:?}");
+    let fields: Vec<String> = slices
+        .iter()
+        .zip(best)
+        .map(|(&(name, slice), us)| match slice {
+            None => format!("\"us_per_replay_{name}\":{us:.3}"),
+            Some(_) => format!(
+                "\"us_per_replay_{name}\":{us:.3},\"ratio_{name}\":{:.4}",
+                us / best[0]
+            ),
+        })
+        .collect();
+    println!(
+        "{{\"learn_slicing\":\"replaying-bac\",\"kernels\":\"{}\",\"database_size\":30000,\"replays\":{n},{}}}",
+        simd.name(),
+        fields.join(",")
+    );
 }

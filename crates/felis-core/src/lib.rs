@@ -91,4 +91,19 @@ pub mod internals {
     pub use crate::rng::Rng;
     pub use crate::sac::matmul::{matmul, Op};
     pub use crate::sac::{Phase, Sac, SacSettings};
+
+    use crate::{Agent, ReplayStats, Result};
+    use std::time::{Duration, Instant};
+
+    /// [`Agent::learn`] in slices of at most `slice` (`learn`'s are
+    /// [`POLL_INTERVAL`](crate::agent::POLL_INTERVAL)), or in one call of the learner with no
+    /// slice (`None`): for the benchmark of what slicing costs.
+    pub fn learn_in_slices(
+        agent: &mut Agent,
+        max_replays: Option<u64>,
+        deadline: Option<Instant>,
+        slice: Option<Duration>,
+    ) -> Result<ReplayStats> {
+        agent.learn_in_slices(max_replays, deadline, slice, || Ok(()))
+    }
 }

@@ -352,14 +352,15 @@ impl Agent {
         deadline: Option<Instant>,
         poll: impl FnMut() -> Result<()>,
     ) -> Result<ReplayStats> {
-        self.learn_in_slices(max_replays, deadline, POLL_INTERVAL, poll)
+        self.learn_in_slices(max_replays, deadline, Some(POLL_INTERVAL), poll)
     }
 
-    fn learn_in_slices(
+    /// `learn_polling` in slices of at most `slice`, or in one call of the learner (`None`).
+    pub(crate) fn learn_in_slices(
         &mut self,
         max_replays: Option<u64>,
         deadline: Option<Instant>,
-        slice: Duration,
+        slice: Option<Duration>,
         mut poll: impl FnMut() -> Result<()>,
     ) -> Result<ReplayStats> {
         self.check_not_diverged()?;
@@ -370,16 +371,14 @@ impl Agent {
             if deadline.is_some_and(|d| now >= d) {
                 break;
             }
-            let slice_end = now + slice;
-            let until = deadline.map_or(slice_end, |d| d.min(slice_end));
+            let until = match slice.map(|s| now + s) {
+                Some(end) => Some(deadline.map_or(end, |d| d.min(end))),
+                None => deadline,
+            };
             let (left, before) = (n - stats.replays, stats.replays);
-            let learned = self.learner.learn(
-                self.simd,
-                left,
-                Some(until),
-                &mut self.replay_rng,
-                &mut stats,
-            );
+            let learned =
+                self.learner
+                    .learn(self.simd, left, until, &mut self.replay_rng, &mut stats);
             let returned = Instant::now();
             // A refused update leaves the learner sound: report it, keep the agent usable.
             match learned {
@@ -393,7 +392,7 @@ impl Agent {
                 self.check_finite()?;
             }
             // Fewer replays than asked before the slice's end: the learner has no more to do now.
-            if stats.replays - before < left && returned < until {
+            if stats.replays - before < left && until.is_none_or(|u| returned < u) {
                 break;
             }
             poll()?;

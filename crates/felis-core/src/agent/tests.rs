@@ -225,7 +225,7 @@ fn learning_in_slices_is_bit_for_bit_learning_at_once_and_a_poll_can_end_it() {
         let whole = a.learn(Some(400), None).unwrap();
         let mut polls = 0;
         let sliced = b
-            .learn_in_slices(Some(400), None, Duration::from_micros(30), || {
+            .learn_in_slices(Some(400), None, Some(Duration::from_micros(30)), || {
                 polls += 1;
                 Ok(())
             })
@@ -236,9 +236,12 @@ fn learning_in_slices_is_bit_for_bit_learning_at_once_and_a_poll_can_end_it() {
             assert!(polls > 1, "{algorithm}: {polls} polls");
             // A poll's error (a Ctrl-C) ends learning there; what was learned stays learned.
             let stop = Error::Usage("interrupted".into());
-            let r = b.learn_in_slices(Some(1_000_000_000), None, Duration::from_micros(30), || {
-                Err(stop.clone())
-            });
+            let r = b.learn_in_slices(
+                Some(1_000_000_000),
+                None,
+                Some(Duration::from_micros(30)),
+                || Err(stop.clone()),
+            );
             assert_eq!(r.unwrap_err(), stop);
             assert!(!b.diverged() && b.to_bytes().is_ok(), "{algorithm}");
         }
