@@ -215,7 +215,7 @@ mod arctan;
 mod backward;
 mod forward;
 mod output;
-pub mod peak;
+pub(crate) mod peak;
 #[cfg(test)]
 pub(crate) mod reference;
 #[cfg(test)]

@@ -29,18 +29,18 @@
 //! let resumed = Sac::decode(&mut r, sac.settings().clone()).unwrap();
 //! assert_eq!(resumed.updates(), sac.updates());
 //! ```
-pub mod adam;
-pub mod adapter;
-pub mod batch_norm;
-pub mod buffer;
-pub mod dense;
+pub(crate) mod adam;
+pub(crate) mod adapter;
+pub(crate) mod batch_norm;
+pub(crate) mod buffer;
+pub(crate) mod dense;
 mod f32_codec;
-pub mod learner;
-pub mod matmul;
+pub(crate) mod learner;
+pub(crate) mod matmul;
 #[cfg(test)]
 mod pendulum;
-pub mod settings;
-pub mod squashed;
+pub(crate) mod settings;
+pub(crate) mod squashed;
 
 pub use learner::{Phase, Sac};
 pub use settings::SacSettings;
