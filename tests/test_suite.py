@@ -23,11 +23,26 @@ REFERENCE = REPO / "docs" / "results" / "suite" / "reference" / "reference.csv"
 
 def test_the_sweep_is_every_task_seed_by_seed_at_its_fitted_size() -> None:
     sweep = suite.suite_sweep()
-    assert sweep.name == "suite" and len(sweep.runs) == 25
+    assert sweep.name == "suite" and len(sweep.runs) == 30
+    felis = [s for s in sweep.runs if s.config.algorithm == "sac"]
     # every task's seed 0 comes before any seed 1: a sweep stopped part way has every task
-    assert [s.config.seed for s in sweep.runs] == [seed for seed in range(5) for _ in range(5)]
+    assert [s.config.seed for s in felis] == [seed for seed in range(5) for _ in range(5)]
+    # SBX's CrossQ at felis's sizes, one seed per task, after felis's seed 1
+    names = [s.name for s in sweep.runs]
+    assert names[10:15] == [
+        f"sbx-crossq-{t}-seed0" for t in ("hopper", "walker2d", "humanoid", "halfcheetah", "ant")
+    ]
+    for spec in sweep.runs[10:15]:
+        actor, critic, batch = suite.SIZES[spec.config.env]
+        assert spec.config.algorithm == "sbx-crossq" and spec.config.steps == 40_000
+        assert spec.config.settings == {
+            "actor_hidden": actor,
+            "critic_hidden": critic,
+            "batch_size": batch,
+            "buffer_size": 40_000,
+        }
     crossq = preset_config("crossq")
-    for spec in sweep.runs:
+    for spec in felis:
         config = spec.config
         actor, critic, batch = suite.SIZES[config.env]
         assert config.algorithm == "sac" and config.steps == 300_000
@@ -40,7 +55,7 @@ def test_the_sweep_is_every_task_seed_by_seed_at_its_fitted_size() -> None:
         assert spec.snapshot_steps == (100_000, 300_000)
         assert spec.name == f"crossq-{config.env.split('-')[0].lower()}-seed{config.seed}"
     small = suite.suite_sweep(scale=0.001, seeds=1)
-    assert [s.config.steps for s in small.runs] == [300] * 5
+    assert [s.config.steps for s in small.runs] == [300] * 5 + [40] * 5
     assert small.runs[0].snapshot_steps == (100, 300)
     with pytest.raises(FelisError, match="scale must be a positive number"):
         suite.suite_sweep(scale=-1)
@@ -82,6 +97,8 @@ def test_the_headline_is_the_published_means_and_felis_iqm_at_300k() -> None:
             _measured("Hopper-v5", f"h{seed}", {100_000: 1.0, 300_000: value}, 0.004)
         )
     groups["Ant-v5"].append(_measured("Ant-v5", "a0", {100_000: 500.0}, 0.030))
+    sbx = {env: [] for env in suite.TASKS}
+    sbx["Hopper-v5"].append(_measured("Hopper-v5", "s0", {}, 0.010))
     table = headline_table(groups, reference, 300_000)
     rows = {line.split("|")[1].strip(): line.split("|")[2:-1] for line in table.splitlines()[2:]}
     crossq = [c.strip() for c in rows["CrossQ (1) (v4)"]]
@@ -90,10 +107,12 @@ def test_the_headline_is_the_published_means_and_felis_iqm_at_300k() -> None:
     assert felis[1].startswith("3,000 [") and felis[1].endswith("(5 runs)")
     assert felis[3] == "—"  # Ant's run kept no snapshot at 300k
     assert "BRO (10), 5 seeds (v4)" in rows
-    speed = speed_table(groups)
+    # episodes of 1,000 steps: the learning steps are those of episodes 10 on (4.00 ms each)
+    speed = speed_table(groups, sbx, learning_starts=9_000)
     hopper = next(line for line in speed.splitlines() if line.startswith("| Hopper-v5"))
-    assert "| 8 | 4.00 / 4.00 | 5 |" in hopper
-    assert "| — | 0 |" in next(line for line in speed.splitlines() if "Walker2d" in line)
+    assert "| 8 | 4.00 / 4.00 | 5 | 4.00 | 10.00 | 2.5x |" in hopper
+    walker = next(line for line in speed.splitlines() if "Walker2d" in line)
+    assert "| — | 0 | — | — | — |" in walker
 
 
 def test_a_small_suite_runs_and_reports_what_it_has(tmp_path: Path, capsys) -> None:
@@ -106,8 +125,9 @@ def test_a_small_suite_runs_and_reports_what_it_has(tmp_path: Path, capsys) -> N
     text = (results / "results.md").read_text()
     assert "Each run: 150 steps" in text
     (unfinished,) = [line for line in text.splitlines() if line.startswith("Runs not finished")]
-    assert all(f"crossq-{n}-seed0" in unfinished for n in ("ant", "halfcheetah", "humanoid"))
-    assert "hopper" not in unfinished and "walker2d" not in unfinished
+    left = {part.split()[0] for part in unfinished.split(": ", 1)[1].rstrip(".").split(", ")}
+    assert {f"crossq-{n}-seed0" for n in ("ant", "halfcheetah", "humanoid")} <= left
+    assert not {"crossq-hopper-seed0", "crossq-walker2d-seed0"} & left
     for name in ("crossq-hopper-seed0", "crossq-walker2d-seed0"):
         assert (results / "runs" / f"{name}.csv.gz").is_file()
         assert (results / "runs" / f"{name}.json").is_file()

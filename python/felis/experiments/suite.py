@@ -15,7 +15,10 @@ on the machine of the runs, beside one other run, written here as fixed settings
 may fit other sizes; ``benchmarks/bench_fit.py`` measures them.
 
 The runs are ordered seed by seed (every task's seed 0 first), so that a sweep stopped part
-way has every task.
+way has every task. After felis's seed 1 come SBX's CrossQ runs (the ``sbx`` extra: the same
+algorithm in JAX, one thread) at felis's sizes on each task, one seed of :data:`SBX_STEPS`
+steps: they are there for the speed column, which compares the wall time per step after the
+random steps of ``learning_starts``, when every step makes an update.
 
 The levels of the tables (:data:`TASKS`), fixed before any run: the published SAC's and
 CrossQ's returns at 300k steps (the means of their 10 seeds), reached by the return of a
@@ -32,6 +35,8 @@ SEEDS = 5
 STEPS = 300_000
 SNAPSHOT_STEPS = (100_000, 300_000)
 PRESET = "crossq"
+SBX_STEPS = 40_000
+SBX_AFTER_SEED = 1  # SBX's runs come after this seed of felis's
 
 #: Each task's network: (actor width, each critic's width, minibatch), two hidden layers each.
 SIZES: dict[str, tuple[int, int, int]] = {
@@ -75,6 +80,23 @@ def task_config(env: str, seed: int, steps: int) -> Config:
     return Config(algorithm=base.algorithm, env=env, seed=seed, steps=steps, settings=settings)
 
 
+def sbx_setting_name(env: str) -> str:
+    """The setting of SBX's CrossQ runs on `env`."""
+    return f"sbx-crossq-{slug(env)}"
+
+
+def sbx_config(env: str, steps: int) -> Config:
+    """SBX's CrossQ at felis's sizes on `env`, its buffer no larger than its steps."""
+    actor, critic, batch = SIZES[env]
+    settings = {
+        "actor_hidden": actor,
+        "critic_hidden": critic,
+        "batch_size": batch,
+        "buffer_size": min(steps, 1_000_000),
+    }
+    return Config(algorithm="sbx-crossq", env=env, seed=0, steps=steps, settings=settings)
+
+
 def suite_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
     """All runs of the suite, seed by seed; `scale` multiplies the budget and the snapshot
     steps and `seeds` caps the seeds per task (for trials of the machinery)."""
@@ -82,7 +104,8 @@ def suite_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
     steps = max(1, int(round(STEPS * scale)))
     snapshots = tuple(sorted({max(1, int(round(n * scale))) for n in SNAPSHOT_STEPS}))
     runs = []
-    for seed in range(SEEDS if seeds is None else min(SEEDS, seeds)):
+    count = SEEDS if seeds is None else min(SEEDS, seeds)
+    for seed in range(count):
         for env in SIZES:
             runs.append(
                 RunSpec(
@@ -91,4 +114,8 @@ def suite_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
                     snapshot_steps=tuple(n for n in snapshots if n <= steps),
                 )
             )
+        if seed == min(SBX_AFTER_SEED, count - 1):
+            sbx_steps = max(1, int(round(SBX_STEPS * scale)))
+            for env in SIZES:
+                runs.append(RunSpec(f"{sbx_setting_name(env)}-seed0", sbx_config(env, sbx_steps)))
     return Sweep("suite", tuple(runs))

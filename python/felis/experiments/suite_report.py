@@ -96,21 +96,51 @@ def headline_table(
     return markdown_table(head, rows)
 
 
-def speed_table(groups: dict[str, list[Measured]]) -> str:
-    """Markdown: per task, the network, the control period and the runs' wall time per step
-    (median and largest) against it."""
+def learning_wall_per_step(m: Measured, learning_starts: int) -> float:
+    """Wall seconds per control step over the run's trials that began after its first
+    `learning_starts` steps (each step then makes its updates); NaN if none did."""
+    steps = m.run.robot_time / m.task.control_period  # at each trial's end
+    wall = m.run.wall_time
+    after = np.flatnonzero(steps >= learning_starts)
+    if len(after) < 2 or not np.all(np.isfinite(wall[after])):
+        return float("nan")
+    first, last = after[0], after[-1]
+    return float((wall[last] - wall[first]) / (steps[last] - steps[first]))
+
+
+def _ms(x: float) -> str:
+    return f"{1e3 * x:.2f}" if np.isfinite(x) else "—"
+
+
+def speed_table(
+    groups: dict[str, list[Measured]],
+    sbx: dict[str, list[Measured]] | None = None,
+    learning_starts: int = 10_000,
+) -> str:
+    """Markdown: per task, the network, the control period, felis's runs' wall time per step
+    over the whole run (median and largest) against it, and the wall time per learning step
+    (after `learning_starts`) of felis's runs (median) and of SBX's CrossQ at the same sizes."""
     head = ["task", "network", "control period (ms)", "wall ms per step, median / max", "runs"]
+    head += ["wall ms per learning step: felis", "SBX CrossQ", "SBX / felis"]
     rows = []
     for env, task in suite.TASKS.items():
         runs = groups[env]
         if runs:
             per_step = [1e3 * m.wall_per_step for m in runs]
             speed = f"{np.median(per_step):.2f} / {max(per_step):.2f}"
+            ours = float(np.median([learning_wall_per_step(m, learning_starts) for m in runs]))
         else:
-            speed = "—"
+            speed, ours = "—", float("nan")
+        theirs_runs = (sbx or {}).get(env, [])
+        theirs = (
+            float(np.median([learning_wall_per_step(m, learning_starts) for m in theirs_runs]))
+            if theirs_runs
+            else float("nan")
+        )
+        ratio = f"{theirs / ours:.1f}x" if np.isfinite(theirs / ours) else "—"
         rows.append(
             [env, _label(env).removeprefix("felis CrossQ (")[:-1], f"{task.control_period * 1e3:g}"]
-            + [speed, str(len(runs))]
+            + [speed, str(len(runs)), _ms(ours), _ms(theirs), ratio]
         )
     return markdown_table(head, rows)
 
@@ -124,6 +154,7 @@ def write_suite_report(folder: Path, out: Path) -> None:
         if run.kept is None:
             check_keepable(run.spec, out / "runs")
     groups: dict[str, list[Measured]] = {env: [] for env in suite.TASKS}
+    sbx: dict[str, list[Measured]] = {env: [] for env in suite.TASKS}
     problems: list[str] = []
     out.mkdir(parents=True, exist_ok=True)
     for run in found:
@@ -134,11 +165,14 @@ def write_suite_report(folder: Path, out: Path) -> None:
             keep(spec, folder / "runs" / spec.name, actions, out / "runs")
         else:
             actions = run.kept.mean_action
-        groups[task.env].append(load_measured(run.columns, run.trials, spec.name, task, actions))
+        m = load_measured(run.columns, run.trials, spec.name, task, actions)
+        (sbx if spec.config.algorithm == "sbx-crossq" else groups)[task.env].append(m)
     reference = _reference(out)
     snapshot_steps = sorted({n for spec in sweep.runs for n in spec.snapshot_steps})
-    steps = max(spec.config.steps or 0 for spec in sweep.runs)
-    seeds = len({spec.config.seed for spec in sweep.runs})
+    felis_specs = [spec for spec in sweep.runs if spec.config.algorithm == "sac"]
+    steps = max(spec.config.steps or 0 for spec in felis_specs)
+    learning_starts = int(felis_specs[0].config.settings.get("learning_starts", 10_000))
+    seeds = len({spec.config.seed for spec in felis_specs})
     text = [
         "# The MuJoCo suite: felis's CrossQ on five bodies, beside the published learners",
         "",
@@ -166,10 +200,13 @@ def write_suite_report(folder: Path, out: Path) -> None:
         headline_table(groups, reference, HEADLINE_STEPS),
         "## Real time",
         "",
-        "Wall time per step of each run over the whole run (from its own trials.csv), beside "
-        "another run on the second core, against the task's control period:",
+        "Wall time per step of each of felis's runs over the whole run (from its own "
+        "trials.csv), beside another run on the second core, against the task's control "
+        "period; then the wall time per step once learning (the trials after the first "
+        f"{learning_starts:,} steps of random actions), felis's beside SBX's CrossQ at the "
+        f"same sizes, one JAX thread, one seed of {suite.SBX_STEPS:,} steps:",
         "",
-        speed_table(groups),
+        speed_table(groups, sbx, learning_starts),
     ]
     if reference is not None:
         text += [
