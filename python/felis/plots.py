@@ -53,6 +53,9 @@ _LABELS = {
     "critic_abs_error": "mean |V(s) - G|",
     "policy_drift": "policy drift mean |dmu|",
     "saturation": "share of |mu| > action bound",
+    "response_ms_median": "response time, median (ms)",
+    "response_ms_p99": "response time, 99th percentile (ms)",
+    "response_ms_max": "response time, longest (ms)",
 }
 
 

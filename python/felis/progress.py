@@ -104,6 +104,9 @@ class Progress:
                 f" | {misses / steps:.1%} deadlines missed | {replays:.0f} of nu(t) {due:.0f} "
                 "replays/step"
             )
+            if trial.timing:  # the worst of the recent trials' own 99th percentiles
+                p99 = max(t.timing.get("response_ms_p99", 0.0) for t in recent)
+                text += f" | response p99 {p99:.2f} ms"
         return text
 
     def on_trial(self, trial: Trial) -> None:

@@ -28,7 +28,7 @@ from felis.clocks import Learner, Pacing, RealTimeClock, RealTimeStats, Simulate
 from felis.diagnostics import NetworkProbe, ReplaySums
 from felis.envs.adapter import action_scale
 from felis.envs.robot import Robot, control_period
-from felis.trials import SPEED_KEYS, Trial
+from felis.trials import SPEED_KEYS, Trial, response_times
 
 __all__ = ["DrivenAgent", "Runner", "run"]
 
@@ -180,6 +180,8 @@ class Runner(Generic[AgentT]):
         self._states: list[np.ndarray] | None = [] if self._probe.records(self.trials + 1) else None
         self._misses = 0
         self._due_from = self._pacing.due  # the pacing's count at the trial's start
+        # real-time clock: per step, seconds from the state's arrival to its command leaving
+        self._responses: list[float] = []
 
     def _start(self) -> None:
         obs, _ = self.env.reset(seed=self.seed)
@@ -248,6 +250,7 @@ class Runner(Generic[AgentT]):
             terms=terms,
             replays_due=self._pacing.due - self._due_from,
             diagnostics=diagnostics,
+            timing=response_times(self._responses),
         )
         self._reset_trial()
         if self.on_trial_end is not None and self.on_trial_end(trial) is False:
@@ -286,20 +289,31 @@ class Runner(Generic[AgentT]):
         obs = self._obs
         started = now()
         pacing.start()
+        # In the real-time clock the runner times its own response: from a state's arrival
+        # (the step or receive that brought it) to its command leaving (send or step).
+        timed = isinstance(self.clock, RealTimeClock)
+        responses = self._responses
+        arrived = started
         remaining = steps
         while remaining > 0 or (to_trial_end and self._rewards):
             remaining -= 1
             action = act(obs)
+            if timed:
+                responses.append(now() - arrived)
             if moving:
                 env.send(action)
             else:
                 next_obs, reward, terminal, truncated, info = step(action)
+                if timed:
+                    arrived = now()
                 # Gymnasium may say both at a time limit; the agent takes one end: terminal.
                 observe(reward, next_obs, bool(terminal), bool(truncated and not terminal))
             stats = learn(agent)
             late = overran()
             if moving:
                 next_obs, reward, terminal, truncated, info = env.receive()
+                if timed:
+                    arrived = now()
                 observe(reward, next_obs, bool(terminal), bool(truncated and not terminal))
             next_period(late, moving)
             if stats is not None:
@@ -310,6 +324,9 @@ class Runner(Generic[AgentT]):
             obs = self._book_step(
                 obs, reward, info, bool(terminal), bool(truncated), next_obs, started, now
             )
+            if timed and (terminal or truncated):
+                responses = self._responses  # a new trial's list; its state arrived at reset
+                arrived = now()
             if self.stop_requested:
                 break
         self._obs = obs
@@ -374,6 +391,7 @@ class Runner(Generic[AgentT]):
             "states": None if self._states is None else np.array(self._states, dtype=np.float64),
             "probe": self._probe.snapshot(),
             "misses": self._misses,
+            "responses": list(self._responses),
             "replays_due": self._pacing.due - self._due_from,
             "term_keys": None if self._term_keys is None else list(self._term_keys),
             "speed_key": self._speed_key,
@@ -396,6 +414,7 @@ class Runner(Generic[AgentT]):
         states = snapshot.get("states")
         self._states = None if states is None else list(np.asarray(states, dtype=np.float64))
         self._misses = int(snapshot["misses"])
+        self._responses = [float(x) for x in snapshot.get("responses", [])]
         self._due_from = self._pacing.due - int(snapshot.get("replays_due", 0))
         self._pacing.replay_cost = float(snapshot.get("replay_cost", 0.0))
         keys = snapshot["term_keys"]

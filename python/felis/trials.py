@@ -25,6 +25,7 @@ from felis.errors import FelisError
 
 __all__ = [
     "SPEED_KEYS",
+    "TIMING_COLUMNS",
     "TRIAL_COLUMNS",
     "Trial",
     "diagnostics_beside",
@@ -34,6 +35,7 @@ __all__ = [
     "load_trials",
     "moving_average",
     "number",
+    "response_times",
     "run_label",
     "trial_rows",
     "write_trials_csv",
@@ -68,11 +70,16 @@ class Trial:
     replays_due: int = 0  # nu(t) summed over the trial's steps (not a CSV column)
     #: the row of diagnostics.csv (felis.diagnostics) but its first two columns
     diagnostics: dict[str, float] = field(default_factory=dict)
+    #: real-time clock: the runner's response times (:func:`response_times`), columns of their
+    #: own after the reward terms; empty in the simulated clock
+    timing: dict[str, float] = field(default_factory=dict)
 
     def row(self) -> dict[str, Any]:
-        """The CSV row: the fields, with each reward term as a column of its own."""
+        """The CSV row: the fields, with each reward term and timing figure as a column of its
+        own."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name in TRIAL_COLUMNS}
         out.update(self.terms)
+        out.update(self.timing)
         return out
 
     def diagnostics_row(self) -> dict[str, Any]:
@@ -80,16 +87,32 @@ class Trial:
         return {"trial": self.trial, "robot_time": self.robot_time, **self.diagnostics}
 
 
-#: The CSV columns every run has, in order; reward-term columns follow.
+#: The CSV columns every run has, in order; reward-term columns follow, then in the real-time
+#: clock the timing columns (:data:`TIMING_COLUMNS`).
 TRIAL_COLUMNS = tuple(
-    f.name for f in fields(Trial) if f.name not in ("terms", "replays_due", "diagnostics")
+    f.name for f in fields(Trial) if f.name not in ("terms", "replays_due", "diagnostics", "timing")
 )
+
+#: The timing columns of a trial in the real-time clock: the runner's response time (from a
+#: state's arrival to its command leaving, act included) over the trial's steps, in ms.
+TIMING_COLUMNS = ("response_ms_median", "response_ms_p99", "response_ms_max")
+
+
+def response_times(seconds: Sequence[float]) -> dict[str, float]:
+    """The timing columns of a trial whose steps took these response times (none: no
+    columns, as in the simulated clock)."""
+    if not seconds:
+        return {}
+    ms = np.asarray(seconds, dtype=np.float64) * 1e3
+    values = (np.median(ms), np.percentile(ms, 99), ms.max())
+    return {k: round(float(v), 4) for k, v in zip(TIMING_COLUMNS, values, strict=True)}
 
 
 def trial_rows(trials: Sequence[Trial]) -> tuple[list[str], list[dict[str, Any]]]:
-    """The CSV header and rows of ``trials``."""
+    """The CSV header and rows of ``trials`` (a column some trials lack is empty in them)."""
     terms = list(trials[0].terms) if trials else []
-    return [*TRIAL_COLUMNS, *terms], [t.row() for t in trials]
+    timing = [c for c in TIMING_COLUMNS if any(c in t.timing for t in trials)]
+    return [*TRIAL_COLUMNS, *terms, *timing], [t.row() for t in trials]
 
 
 def write_trials_csv(path: str | Path, trials: Sequence[Trial]) -> None:
