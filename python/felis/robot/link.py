@@ -1,0 +1,273 @@
+"""The agent side of the link: a robot served elsewhere, as the runner's :class:`~felis.Robot`.
+
+:class:`RemoteRobot` connects to a :class:`~felis.robot.server.RobotServer` (``felis serve``),
+shakes hands (protocol version, dimensions, spaces, control period) and then implements
+``reset``, ``send`` and ``receive`` over the link, so that the runner drives it in the real-time
+clock as it drives a machine on this computer::
+
+    robot = RemoteRobot("tcp://127.0.0.1:5755")
+    agent = felis.Agent("replaying-bac", robot.obs_dim, robot.act_dim)
+    felis.Runner(robot, agent, clock="real-time").run(steps=1000)
+    print(robot.accounts())
+
+The robot's clock paces the loop: ``receive()`` returns when the next tick arrives. What the
+link did is kept per tick and told by :meth:`RemoteRobot.accounts`: the time from a state's
+arrival to its command leaving, the ticks the robot side ran on a stale command (late), the ticks
+lost on the way (gaps in their sequence numbers), the watchdog's trips and the bad messages
+dropped on either side.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from felis.robot.protocol import (
+    Command,
+    Hello,
+    ProtocolError,
+    Refuse,
+    Reset,
+    Tick,
+    VersionMismatch,
+    Welcome,
+    check_sequence,
+    decode,
+    encode,
+)
+from felis.robot.transport import RobotLinkError, curve_client, require_zmq
+
+__all__ = ["RemoteRobot"]
+
+#: Reaction times kept for the accounts' quantiles (the most recent; counts cover all).
+KEPT_TIMES = 100_000
+
+
+class RemoteRobot:
+    """A robot served over the link, as a :class:`felis.Robot` (``reset``, ``send``,
+    ``receive``, ``control_period``, ``observation_space``, ``action_space``).
+
+    Args:
+        address: The robot side's endpoint, e.g. ``"tcp://127.0.0.1:5755"``.
+        server_key: The robot side's public CURVE key file, where it listens with one.
+        key: This agent's secret CURVE key file (its public key must be in the robot side's
+            folder of agents' keys); needed with ``server_key``.
+        timeout: Seconds to wait for the handshake, and for a tick, before the robot is taken
+            to be gone (:class:`~felis.robot.transport.RobotLinkError`).
+        obs_dim, act_dim: The sizes the agent expects; the robot refuses other ones (0: any).
+        now: The agent's clock (seconds, monotonic), for the timestamps and the accounts.
+
+    Raises:
+        RobotLinkError: no answer within ``timeout``, a refused handshake, or a bad key.
+        VersionMismatch: the robot side speaks another version of the protocol.
+    """
+
+    def __init__(
+        self,
+        address: str,
+        *,
+        server_key: Path | None = None,
+        key: Path | None = None,
+        timeout: float = 5.0,
+        obs_dim: int = 0,
+        act_dim: int = 0,
+        now: Callable[[], float] = time.monotonic,
+    ) -> None:
+        zmq = require_zmq()
+        if (server_key is None) != (key is None):
+            raise RobotLinkError("a CURVE link needs both server_key and key (or neither)")
+        self._zmq, self.address, self.timeout, self._now = zmq, address, float(timeout), now
+        self._context = zmq.Context()
+        self._socket = self._context.socket(zmq.DEALER)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket.setsockopt(zmq.SNDHWM, 64)
+        if server_key is not None and key is not None:
+            curve_client(self._socket, server_key, key)
+        self._socket.connect(address)
+        # The counts, and the robot side's at this link's first tick (they are its totals).
+        self._reactions: deque[float] = deque(maxlen=KEPT_TIMES)
+        self._round_trips: deque[float] = deque(maxlen=KEPT_TIMES)
+        self._commands = self._ticks = self._lost = self._dropped = 0
+        self._robot_first: tuple[int, int, int] | None = None
+        self._robot_last = (0, 0, 0)
+        self._last: Tick | None = None  # the last tick taken, which the next command answers
+        self._arrived = 0.0  # when it arrived
+        self._pending: Tick | None = None  # a trial's first tick, received before reset()
+        try:
+            welcome = self._handshake(Hello(obs_dim, act_dim))
+        except BaseException:
+            self.close()
+            raise
+        self.welcome = welcome
+        self.name = welcome.name
+        self.control_period = welcome.control_period
+        self.obs_dim, self.act_dim = welcome.obs_dim, welcome.act_dim
+        self.observation_space = spaces.Box(welcome.obs_low, welcome.obs_high, dtype=np.float64)
+        self.action_space = spaces.Box(welcome.act_low, welcome.act_high, dtype=np.float64)
+
+    def _handshake(self, hello: Hello) -> Welcome:
+        self._socket.send(encode(hello))
+        deadline = self._now() + self.timeout
+        while (left := deadline - self._now()) > 0:
+            if not self._socket.poll(max(1, int(left * 1000))):
+                continue
+            try:
+                message = decode(self._socket.recv())
+            except VersionMismatch as err:
+                raise VersionMismatch(f"the robot at {self.address}: {err}") from None
+            except ProtocolError:
+                self._dropped += 1
+                continue
+            if isinstance(message, Refuse):
+                raise RobotLinkError(f"the robot at {self.address} refused: {message.reason}")
+            if isinstance(message, Welcome):
+                return message
+            self._dropped += 1
+        raise RobotLinkError(
+            f"no robot answered at {self.address} within {self.timeout:g} s: is `felis serve` "
+            "running there (and the address, port and keys right)?"
+        )
+
+    # ------------------------------------------------------------------------------------
+    # The runner's Robot
+    # ------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """The first state of a trial: at a trial's end the robot side starts the next by
+        itself; otherwise this asks it to. ``seed`` is not used: the robot side seeds its own."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            last = self._last
+            ended = last is not None and (last.terminal or last.truncated)
+            if not ended:
+                self._socket.send(encode(Reset()))
+            # The robot side idles until the first reset, and starts the next trial at the
+            # tick after one that ends a trial: either way the next tick is the trial's first
+            # (and its flag may have been lost with a tick between). A reset in mid-trial
+            # waits for the flag, passing the ticks of the trial it ends.
+            while True:
+                pending = self._next_tick()
+                if last is None or ended or pending.first:
+                    break
+        return pending.state, {}
+
+    def send(self, action: np.ndarray) -> None:
+        """Sends ``action`` as the answer to the last tick; returns at once."""
+        last = self._last
+        if last is None:
+            raise RuntimeError("send() before reset(): there is no tick to answer")
+        sent = self._now()
+        command = Command(last.seq, self._arrived, sent, np.asarray(action, dtype=np.float64))
+        try:
+            self._socket.send(encode(command), self._zmq.NOBLOCK)
+        except self._zmq.Again:  # the robot side is not reading: it counts the tick stale
+            return
+        self._commands += 1
+        reaction = sent - self._arrived
+        self._reactions.append(reaction)
+
+    def receive(self) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Waits for the robot's next tick; what ``step(action)`` would return.
+
+        A tick that starts a trial the agent never saw end (the tick that ended it lost on
+        the way) ends the agent's trial as truncated, and is the next :meth:`reset`'s state.
+        """
+        tick = self._next_tick()
+        if tick.first:
+            self._pending = tick
+            return tick.state, 0.0, False, True, {}
+        return tick.state, tick.reward, tick.terminal, tick.truncated, {}
+
+    def _next_tick(self) -> Tick:
+        """The next good tick, dropping and counting bad ones."""
+        zmq, socket = self._zmq, self._socket
+        deadline = self._now() + self.timeout
+        while True:
+            left = deadline - self._now()
+            if left <= 0:
+                raise RobotLinkError(
+                    f"no tick from the robot at {self.address} for {self.timeout:g} s: the "
+                    "robot side stopped, or the link is down"
+                )
+            if not socket.poll(max(1, int(left * 1000))):
+                continue
+            try:
+                data = socket.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                continue
+            arrived = self._now()
+            try:
+                message = decode(data, obs_dim=self.obs_dim)
+                if not isinstance(message, Tick):
+                    raise ProtocolError(f"a {type(message).__name__} where a tick was due")
+                last = self._last
+                check_sequence(None if last is None else last.seq, message.seq)
+            except ProtocolError:
+                self._dropped += 1
+                continue
+            if last is not None:
+                self._lost += message.seq - last.seq - 1
+            counts = (message.stale, message.trips, message.rejected)
+            if self._robot_first is None:
+                self._robot_first = counts
+            self._robot_last = counts
+            if message.round_trip > 0:
+                self._round_trips.append(message.round_trip)
+            self._ticks += 1
+            self._last, self._arrived = message, arrived
+            return message
+
+    # ------------------------------------------------------------------------------------
+    def accounts(self) -> dict[str, Any]:
+        """What the link did since it was made.
+
+        ``reaction_ms``: median, p99 and max of the milliseconds from a tick's arrival to the
+        command answering it leaving; ``round_trip_ms``: the same of the robot side's
+        milliseconds from a tick leaving to its command arriving, for the commands that came
+        in time (both of the last :data:`KEPT_TIMES` ticks);
+        ``late``: ticks the robot side ran on a previous command because the answer was not
+        there in time; ``lost``: ticks that never arrived (sequence gaps); ``trips``: watchdog
+        trips; ``rejected_by_robot``: messages the robot side dropped as bad; ``dropped``: bad
+        messages dropped here.
+        """
+        first, last = self._robot_first or (0, 0, 0), self._robot_last
+        return {
+            "ticks": self._ticks,
+            "commands": self._commands,
+            "reaction_ms": _milliseconds(self._reactions),
+            "round_trip_ms": _milliseconds(self._round_trips),
+            "late": last[0] - first[0],
+            "lost": self._lost,
+            "trips": last[1] - first[1],
+            "rejected_by_robot": last[2] - first[2],
+            "dropped": self._dropped,
+        }
+
+    def close(self) -> None:
+        """Closes the link (the robot side's watchdog then takes over)."""
+        self._socket.close(linger=0)
+        self._context.term()
+
+    def __enter__(self) -> RemoteRobot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _milliseconds(seconds: deque[float]) -> dict[str, float]:
+    """Median, p99 and max of ``seconds``, in milliseconds (NaN if there are none)."""
+    if not seconds:
+        return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
+    ordered = sorted(seconds)
+    return {
+        "median": 1000 * statistics.median(ordered),
+        "p99": 1000 * ordered[int(0.99 * (len(ordered) - 1))],
+        "max": 1000 * ordered[-1],
+    }
