@@ -1,9 +1,10 @@
-"""The ``felis`` command: train, evaluate, render, plot, summary, export, bench, reproduce.
+"""The ``felis`` command: train, evaluate, render, plot, summary, export, bench, reproduce, serve.
 
 A thin layer over :func:`felis.train`, :func:`felis.resume`, :func:`felis.evaluate`,
 :func:`felis.render_trial`, :func:`felis.learning_curves`, :func:`felis.summary.summary_table`,
 :func:`felis.export_policy`,
-:func:`felis.bench` and :mod:`felis.experiments.reproduce` (the paper's experiments). Bad input
+:func:`felis.bench`, :mod:`felis.experiments.reproduce` (the paper's experiments) and
+:class:`felis.robot.server.RobotServer` (a task served as a robot). Bad input
 (an unknown algorithm or environment, a setting out of range, an unreadable or mismatched
 config or checkpoint, an existing run folder) is one line on standard error and exit code 2,
 with nothing written. Anything else is a bug in felis: its traceback is shown, exit code 1.
@@ -23,7 +24,7 @@ from typing import Any
 from tqdm import tqdm
 
 import felis
-from felis.cli import bench, evaluate, export, plot, render, reproduce, summary, train
+from felis.cli import bench, evaluate, export, plot, render, reproduce, serve, summary, train
 from felis.cli.arguments import EXIT_BAD_INPUT, EXIT_SIGNAL, Parser
 from felis.errors import USER_ERRORS, FelisWarning
 
@@ -49,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=Parser)
     sub.required = True
-    for command in (train, evaluate, render, plot, summary, export, bench, reproduce):
+    for command in (train, evaluate, render, plot, summary, export, bench, reproduce, serve):
         command.add_parser(sub)
     return parser
 
