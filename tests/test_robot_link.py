@@ -1,0 +1,476 @@
+"""The robot link (felis.robot): its wire protocol, the robot side's loop and watchdog, and the
+agent side driven by the runner in the real-time clock. Every socket is on 127.0.0.1, every
+loop bounded in ticks and seconds."""
+
+from __future__ import annotations
+
+import os
+import signal
+import struct
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+import zlib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import felis
+import felis.cli
+from felis.robot import protocol
+from felis.robot.protocol import (
+    VERSION,
+    BadMagic,
+    BadValue,
+    Command,
+    CorruptMessage,
+    DimensionMismatch,
+    Hello,
+    ProtocolError,
+    Refuse,
+    Reset,
+    SequenceError,
+    Tick,
+    TruncatedMessage,
+    VersionMismatch,
+    Welcome,
+    check_sequence,
+    decode,
+    encode,
+)
+
+zmq = pytest.importorskip("zmq", reason="the robot link needs pyzmq: pip install 'felis[robot]'")
+
+from felis.robot.link import RemoteRobot  # noqa: E402
+from felis.robot.server import RobotServer  # noqa: E402
+from felis.robot.transport import RobotLinkError  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PYTHON_PATH = str(Path(felis.__file__).resolve().parents[1])
+
+
+# --------------------------------------------------------------------------------------------
+# The protocol
+# --------------------------------------------------------------------------------------------
+values = st.floats(-1e6, 1e6, allow_nan=False)
+times = st.floats(-1e12, 1e12, allow_nan=False)
+counts = st.integers(0, 2**32 - 1)
+arrays = st.lists(values, min_size=1, max_size=40).map(lambda v: np.array(v))
+
+
+@st.composite
+def ticks(draw: st.DrawFn) -> Tick:
+    end = draw(st.sampled_from(["none", "terminal", "truncated"]))
+    return Tick(
+        draw(st.integers(0, 2**64 - 1)),
+        draw(times),
+        draw(times),
+        draw(arrays),
+        draw(st.floats(0, 1e6)),
+        draw(values),
+        end == "terminal",
+        end == "truncated",
+        draw(st.booleans()),
+        draw(counts),
+        draw(counts),
+        draw(counts),
+    )
+
+
+@st.composite
+def welcomes(draw: st.DrawFn) -> Welcome:
+    def bounds(n: int) -> np.ndarray:  # any floats but NaN: a bound may be infinite
+        return np.array(draw(st.lists(st.floats(allow_nan=False), min_size=n, max_size=n)))
+
+    n_obs, n_act = draw(st.integers(1, 8)), draw(st.integers(1, 8))
+    return Welcome(
+        draw(st.floats(1e-6, 1e3)),
+        draw(counts),
+        bounds(n_obs),
+        bounds(n_obs),
+        bounds(n_act),
+        bounds(n_act),
+        draw(st.text(max_size=30)),
+    )
+
+
+commands = st.builds(Command, st.integers(0, 2**64 - 1), times, times, arrays)
+messages = st.one_of(
+    ticks(),
+    commands,
+    welcomes(),
+    st.builds(Hello, st.integers(0, 2**32 - 1), st.integers(0, 2**32 - 1)),
+    st.builds(Refuse, st.text(max_size=60)),
+    st.just(Reset()),
+)
+
+
+def same(a: protocol.Message, b: protocol.Message) -> bool:
+    """Field by field, arrays bit for bit."""
+    if type(a) is not type(b):
+        return False
+    for name, value in vars(a).items():
+        other = vars(b)[name]
+        if isinstance(value, np.ndarray):
+            if value.tobytes() != np.asarray(other, dtype=np.float64).tobytes():
+                return False
+        elif value != other:
+            return False
+    return True
+
+
+@given(messages)
+@settings(max_examples=300, deadline=None)
+def test_every_message_decodes_to_itself(message: protocol.Message) -> None:
+    data = encode(message)
+    back = decode(data)
+    assert same(back, message)
+    assert encode(back) == data
+
+
+@given(messages, st.data())
+@settings(max_examples=400, deadline=None)
+def test_a_mutated_message_is_refused_or_decodes_to_the_same(
+    message: protocol.Message, data: st.DataObject
+) -> None:
+    original = encode(message)
+    how = data.draw(st.sampled_from(["byte", "bytes", "cut", "append"]))
+    mutated = bytearray(original)
+    if how == "byte":
+        at = data.draw(st.integers(0, len(original) - 1))
+        mutated[at] = data.draw(st.integers(0, 255).filter(lambda b: b != original[at]))
+    elif how == "bytes":
+        for at in data.draw(st.lists(st.integers(0, len(original) - 1), min_size=1)):
+            mutated[at] = data.draw(st.integers(0, 255))
+    elif how == "cut":
+        mutated = mutated[: data.draw(st.integers(0, len(original) - 1))]
+    else:
+        mutated += data.draw(st.binary(min_size=1, max_size=16))
+    try:
+        back = decode(bytes(mutated))
+    except ProtocolError:
+        return
+    assert same(back, message) and bytes(mutated) == original
+
+
+def _with_crc(body: bytes) -> bytes:
+    return body + struct.pack("<I", zlib.crc32(body))
+
+
+def test_each_fault_is_its_own_protocol_error() -> None:
+    tick = Tick(7, 1.0, 1.001, np.array([0.5, -0.25]), 0.0, 2.0)
+    data = encode(tick)
+    assert same(decode(data, obs_dim=2), tick)
+    with pytest.raises(TruncatedMessage):
+        decode(data[:5])
+    with pytest.raises(CorruptMessage):
+        decode(data[:-1] + bytes([data[-1] ^ 1]))
+    with pytest.raises(BadMagic):
+        decode(_with_crc(b"XXXX" + data[4:-4]))
+    with pytest.raises(VersionMismatch, match="version 2 .* version 1"):
+        decode(_with_crc(data[:4] + struct.pack("<H", 2) + data[6:-4]))
+    with pytest.raises(DimensionMismatch, match="2 values; the handshake agreed on 3"):
+        decode(data, obs_dim=3)
+    state_at = 8 + protocol._TICK.size
+    for bad in (float("nan"), float("inf"), 2e6):
+        body = data[:state_at] + struct.pack("<d", bad) + data[state_at + 8 : -4]
+        with pytest.raises(BadValue):
+            decode(_with_crc(body))
+        with pytest.raises(BadValue):  # nor can one be sent
+            encode(Command(1, 0.0, 0.0, np.array([bad])))
+    # A hello of another version is read as far as its version, to be refused in words.
+    other = _with_crc(encode(Hello(2, 1))[:4] + struct.pack("<H", 9) + encode(Hello())[6:-4])
+    hello = decode(other)
+    assert isinstance(hello, Hello) and hello.version == 9
+    check_sequence(None, 0)
+    check_sequence(3, 5)  # a gap: lost ticks, counted by the receiver
+    for seq in (3, 2):
+        with pytest.raises(SequenceError):
+            check_sequence(3, seq)
+
+
+# --------------------------------------------------------------------------------------------
+# The robot side, in a thread of the test's process
+# --------------------------------------------------------------------------------------------
+class Recorder:
+    """A point driven along a line, recording each write with the time it came."""
+
+    def __init__(self, period: float = 0.02) -> None:
+        self.control_period = period
+        self.observation_space = spaces.Box(-10.0, 10.0, (2,), np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float64)
+        self.writes: list[tuple[float, np.ndarray]] = []
+        self.position = 0.0
+        self.command = 0.0
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def reset(self) -> np.ndarray:
+        self.position = 1.0
+        return np.array([self.position, 0.0])
+
+    def read(self) -> tuple[np.ndarray, float, bool, bool]:
+        self.position = float(np.clip(self.position + 0.01 * self.command, -10, 10))
+        return np.array([self.position, self.command]), -abs(self.position), False, False
+
+    def write(self, action: np.ndarray) -> None:
+        self.writes.append((self.now(), np.array(action, dtype=np.float64)))
+        self.command = float(np.clip(action[0], -1, 1))
+
+    def safe_command(self) -> np.ndarray:
+        return np.array([0.0])
+
+
+@pytest.fixture
+def served() -> Iterator[tuple[RobotServer, Recorder]]:
+    driver = Recorder()
+    server = RobotServer(driver, "tcp://127.0.0.1:*")
+    thread = threading.Thread(target=server.serve, kwargs={"seconds": 20}, daemon=True)
+    thread.start()
+    try:
+        yield server, driver
+    finally:
+        server.stop_requested.set()
+        thread.join(5)
+        server.close()
+    assert not thread.is_alive()
+
+
+def _raw_peer(address: str) -> tuple[Any, Any]:
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.connect(address)
+    return ctx, sock
+
+
+def _next(sock: Any, kind: type, timeout: float = 2.0, until=lambda m: True) -> Any:
+    """The next message of ``kind`` for which ``until`` holds, within ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if sock.poll(50):
+            message = decode(sock.recv())
+            if isinstance(message, kind) and until(message):
+                return message
+    raise AssertionError(f"no such {kind.__name__} within {timeout} s")
+
+
+def test_bad_messages_are_dropped_and_counted_never_written(served) -> None:
+    server, driver = served
+    ctx, sock = _raw_peer(server.address)
+    try:
+        old = encode(Hello())
+        sock.send(_with_crc(old[:4] + struct.pack("<H", VERSION + 1) + old[6:-4]))
+        refused = _next(sock, Refuse)
+        assert "version" in refused.reason and server.accounts.refused == 1
+        sock.send(encode(Hello(2, 1)))
+        _next(sock, Welcome)
+        sock.send(encode(Reset()))
+        tick = _next(sock, Tick)
+        assert tick.first
+        good = encode(Command(tick.seq, 0.0, 0.0, np.array([0.5])))
+        action_at = 8 + protocol._COMMAND.size
+        bad = [
+            good[:-3],  # truncated
+            good[:10] + bytes([good[10] ^ 0x40]) + good[11:],  # garbled
+            _with_crc(good[:4] + struct.pack("<H", VERSION + 1) + good[6:-4]),  # other version
+            _with_crc(good[:action_at] + struct.pack("<d", float("nan"))),  # NaN
+            _with_crc(good[:action_at] + struct.pack("<d", 1e9)),  # huge
+            encode(Command(tick.seq, 0.0, 0.0, np.array([0.1, 0.2]))),  # other dimensions
+            encode(Command(tick.seq + 5, 0.0, 0.0, np.array([0.2]))),  # a tick not sent
+            b"",
+            os.urandom(64),
+        ]
+        for data in bad:
+            sock.send(data)
+        sock.send_multipart([good, good])  # two frames: not a message
+        sock.send(good)
+        sock.send(good)  # a repeat
+        rejected = len(bad) + 2
+        _next(sock, Tick, until=lambda t: t.rejected == rejected)  # the robot says so in ticks
+        time.sleep(3 * driver.control_period)
+        assert server.accounts.rejected == rejected
+        written = np.array([w[1] for w in driver.writes])
+        assert np.isfinite(written).all() and np.abs(written).max() <= 1.0
+        assert any(np.array_equal(w, [0.5]) for w in written), "the good command was written"
+        # Raw garbage from a stranger is dropped too, and the loop goes on ticking.
+        stranger_ctx, stranger = _raw_peer(server.address)
+        stranger.send(good)
+        stranger.send(os.urandom(16))
+        time.sleep(0.1)
+        stranger.close()
+        stranger_ctx.term()
+        _next(sock, Tick, until=lambda t: t.rejected == rejected + 2)
+        assert server.accounts.rejected == rejected + 2
+    finally:
+        sock.close()
+        ctx.term()
+
+
+def test_the_agent_side_refuses_another_version_and_a_silent_address() -> None:
+    ctx = zmq.Context()
+    router = ctx.socket(zmq.ROUTER)
+    router.setsockopt(zmq.LINGER, 0)
+    port = router.bind_to_random_port("tcp://127.0.0.1")
+    box = np.zeros(1)
+    welcome = encode(Welcome(0.01, 3, box, box + 1, box, box + 1))
+    other = _with_crc(welcome[:4] + struct.pack("<H", VERSION + 1) + welcome[6:-4])
+
+    def answer(data: bytes) -> None:
+        if router.poll(3000):
+            peer, _ = router.recv_multipart()
+            router.send_multipart([peer, data])
+
+    try:
+        for data, error, words in (
+            (other, VersionMismatch, "speaks version 2"),
+            (encode(Refuse("the robot has 3 state values")), RobotLinkError, "3 state values"),
+        ):
+            thread = threading.Thread(target=answer, args=(data,))
+            thread.start()
+            with pytest.raises(error, match=words):
+                RemoteRobot(f"tcp://127.0.0.1:{port}", timeout=3)
+            thread.join()
+    finally:
+        router.close()
+        ctx.term()
+    with pytest.raises(RobotLinkError, match="no robot answered"):
+        RemoteRobot(f"tcp://127.0.0.1:{port}", timeout=0.3)
+
+
+def test_a_non_loopback_bind_needs_a_key(capsys) -> None:
+    with pytest.raises(RobotLinkError, match="without an authentication key"):
+        RobotServer(Recorder(), "tcp://0.0.0.0:*")
+    code = felis.cli.main(["serve", "Pendulum-v1", "--bind", "0.0.0.0", "--port", "0"])
+    err = capsys.readouterr().err
+    assert code == 2 and "refusing to listen on tcp://0.0.0.0:* without an authentication" in err
+
+
+def test_a_curve_link_admits_only_the_agents_whose_keys_the_robot_holds(tmp_path: Path) -> None:
+    import zmq.auth
+
+    for folder in ("robot", "agents", "other"):
+        (tmp_path / folder).mkdir()
+    _, robot_secret = zmq.auth.create_certificates(str(tmp_path / "robot"), "robot")
+    agents = tmp_path / "agents"
+    agent_public, agent_secret = zmq.auth.create_certificates(str(agents), "agent")
+    _, stranger_secret = zmq.auth.create_certificates(str(tmp_path / "other"), "stranger")
+    server = RobotServer(Recorder(), "tcp://127.0.0.1:*", key=Path(robot_secret), clients=agents)
+    thread = threading.Thread(target=server.serve, kwargs={"seconds": 10}, daemon=True)
+    thread.start()
+    robot_public = Path(robot_secret).with_suffix(".key")
+    try:
+        with RemoteRobot(
+            server.address, server_key=robot_public, key=Path(agent_secret), timeout=3
+        ) as robot:
+            state, _ = robot.reset()
+            assert state.shape == (2,)
+        with pytest.raises(RobotLinkError, match="no robot answered"):
+            RemoteRobot(server.address, server_key=robot_public, key=Path(stranger_secret),
+                        timeout=0.5)  # fmt: skip
+    finally:
+        server.stop_requested.set()
+        thread.join(5)
+        server.close()
+
+
+# --------------------------------------------------------------------------------------------
+# Across processes
+# --------------------------------------------------------------------------------------------
+def _environment() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": PYTHON_PATH}
+
+
+def test_the_runner_drives_a_served_task_through_a_remote_robot() -> None:
+    latency_ms, loss = 8.0, 0.15
+    serve = subprocess.Popen(
+        [sys.executable, "-m", "felis.cli", "serve", "Pendulum-v1", "--port", "0",
+         "--trial-steps", "15", "--latency-ms", str(latency_ms), "--jitter-ms", "2",
+         "--loss", str(loss), "--seed", "3", "--seconds", "15"],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=_environment(),
+    )  # fmt: skip
+    try:
+        assert serve.stdout is not None
+        line = serve.stdout.readline()
+        address = line.split(" on ", 1)[1].split(",", 1)[0]
+        assert address.startswith("tcp://127.0.0.1:"), line
+        with RemoteRobot(address, timeout=3) as robot:
+            assert (robot.obs_dim, robot.act_dim, robot.control_period) == (3, 1, 0.05)
+            agent = felis.Agent("replaying-bac", robot.obs_dim, robot.act_dim, seed=0)
+            trials: list[felis.Trial] = []
+            runner = felis.Runner(robot, agent, clock="real-time", on_trial_end=trials.append)
+            stats = runner.run(steps=40)  # 2 seconds of the robot's clock
+            accounts = robot.accounts()
+        assert stats.steps == 40 and len(trials) >= 2
+        assert all(np.isfinite(t.mean_reward) and t.steps >= 1 for t in trials)
+        assert accounts["commands"] == 40
+        assert accounts["lost"] >= 1, "ticks the robot side dropped are sequence gaps"
+        assert accounts["late"] >= 1, "commands it dropped made stale ticks"
+        # Injected each way: a tick's round trip takes at least twice the added latency.
+        assert accounts["round_trip_ms"]["median"] >= 2 * latency_ms
+        assert accounts["reaction_ms"]["median"] < 50
+        serve.send_signal(signal.SIGINT)
+        out, _ = serve.communicate(timeout=10)
+        assert serve.returncode == 130 and '"lost_ticks"' in out
+    finally:
+        serve.kill()
+        serve.wait()
+
+
+AGENT = textwrap.dedent(
+    """
+    import sys
+    import felis
+    from felis.robot.link import RemoteRobot
+
+    robot = RemoteRobot(sys.argv[1], timeout=5)
+    agent = felis.Agent("replaying-bac", robot.obs_dim, robot.act_dim, seed=0, sigma=0.5)
+    felis.Runner(robot, agent, clock="real-time").run(steps=1000)  # killed long before
+    """
+)
+
+
+def test_the_watchdog_writes_the_safe_command_when_the_agent_is_killed(served) -> None:
+    server, driver = served
+    agent = subprocess.Popen([sys.executable, "-c", AGENT, server.address], env=_environment())
+    try:
+        deadline = time.monotonic() + 8
+        while time.monotonic() < deadline and server.accounts.ticks < 30:
+            time.sleep(0.05)
+        assert server.accounts.ticks >= 30, "the agent never drove the robot"
+        agent.send_signal(signal.SIGKILL)
+        agent.wait(5)
+        time.sleep(8 * driver.control_period)
+    finally:
+        agent.kill()
+        agent.wait()
+    writes = list(driver.writes)
+    # The last switch from the agent's command to the safe one (a slow start may have tripped
+    # the watchdog before).
+    switches = [
+        i for i in range(1, len(writes)) if writes[i - 1][1].any() and not writes[i][1].any()
+    ]
+    assert switches, "no safe command after the agent's"
+    first_safe = switches[-1]
+    last = writes[first_safe - 1][1]
+    applied = next(
+        i for i in range(first_safe - 1, -1, -1)
+        if i == 0 or not np.array_equal(writes[i - 1][1], last)
+    )  # fmt: skip
+    # The last command was first written at writes[applied]; the stale repeats follow it.
+    seconds = writes[first_safe][0] - writes[applied][0]
+    assert seconds <= 3 * driver.control_period + 0.5 * driver.control_period
+    assert first_safe - applied == server.watchdog_periods
+    assert all(not a.any() for _, a in writes[first_safe:]), "safe until an agent returns"
+    assert server.accounts.trips >= 1 and server.summary()["safe_ticks"] >= 5
