@@ -94,7 +94,7 @@ def test_a_wider_margin_chooses_less_and_none_that_fits_is_an_error(fake_costs) 
 )
 def test_bad_fits_are_refused_before_a_run(fit: dict, algorithm: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
-        Config(algorithm=algorithm, env=ENV, fit=fit).validate()
+        Config(env=ENV, fit=fit).replace(algorithm=algorithm).validate()
 
 
 def test_a_fitted_run_repeats_from_its_config_without_measuring(

@@ -12,7 +12,7 @@ from felis.cli import main
 from felis.config import preset_config
 from felis.errors import FelisError
 from felis.experiments import suite
-from felis.experiments.comparison import load_measured
+from felis.experiments.comparison import Measured, load_measured
 from felis.experiments.mean_action import MeanAction
 from felis.experiments.reference import load_reference
 from felis.experiments.suite_report import headline_table, speed_table
@@ -71,7 +71,7 @@ def test_each_tasks_period_is_its_environments() -> None:
         made.close()
 
 
-def _measured(env: str, name: str, returns_at: dict[int, float], wall: float) -> object:
+def _measured(env: str, name: str, returns_at: dict[int, float], wall: float) -> Measured:
     # A finished run of 10 episodes of 1,000 steps, its snapshots' mean returns `returns_at`
     # and `wall` seconds of wall time per step.
     dt = suite.TASKS[env].control_period
@@ -90,14 +90,14 @@ def _measured(env: str, name: str, returns_at: dict[int, float], wall: float) ->
 
 def test_the_headline_is_the_published_means_and_felis_iqm_at_300k() -> None:
     reference = load_reference(REFERENCE)
-    groups = {env: [] for env in suite.TASKS}
+    groups: dict[str, list[Measured]] = {env: [] for env in suite.TASKS}
     # five Hopper runs: the IQM drops the lowest and the highest, 2,000 to 4,000 average 3,000
     for seed, value in enumerate([100.0, 2000.0, 3000.0, 4000.0, 90000.0]):
         groups["Hopper-v5"].append(
             _measured("Hopper-v5", f"h{seed}", {100_000: 1.0, 300_000: value}, 0.004)
         )
     groups["Ant-v5"].append(_measured("Ant-v5", "a0", {100_000: 500.0}, 0.030))
-    sbx = {env: [] for env in suite.TASKS}
+    sbx: dict[str, list[Measured]] = {env: [] for env in suite.TASKS}
     sbx["Hopper-v5"].append(_measured("Hopper-v5", "s0", {}, 0.010))
     table = headline_table(groups, reference, 300_000)
     rows = {line.split("|")[1].strip(): line.split("|")[2:-1] for line in table.splitlines()[2:]}

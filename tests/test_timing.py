@@ -39,7 +39,13 @@ class _StampingMachine:
     def receive(self) -> tuple[np.ndarray, float, bool, bool, dict]:
         self.t += 1
         ended = self.t == self.trial_steps
-        out = (np.array([0.1 * self.t]), 0.0, False, ended, {})
+        out: tuple[np.ndarray, float, bool, bool, dict] = (
+            np.array([0.1 * self.t]),
+            0.0,
+            False,
+            ended,
+            {},
+        )
         if not ended:
             self.state_left.append(time.perf_counter())
         return out

@@ -88,7 +88,7 @@ def sbx_setting_name(env: str) -> str:
 def sbx_config(env: str, steps: int) -> Config:
     """SBX's CrossQ at felis's sizes on `env`, its buffer no larger than its steps."""
     actor, critic, batch = SIZES[env]
-    settings = {
+    settings: dict[str, float] = {
         "actor_hidden": actor,
         "critic_hidden": critic,
         "batch_size": batch,
