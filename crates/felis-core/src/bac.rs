@@ -4,7 +4,9 @@ use crate::codec::{Reader, Writer};
 use crate::database::End;
 use crate::error::Result;
 use crate::kernels::Simd;
-use crate::learner::{check_network_sizes, Build, GaussianActor, Learner, ReplayStats, Transition};
+use crate::learner::{
+    check_network_sizes, ActingPolicy, Build, GaussianActor, Learner, ReplayStats, Transition,
+};
 use crate::memory;
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
@@ -152,6 +154,9 @@ impl Learner for Bac {
     }
     fn sample(&mut self, _state: &[f64], mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
         self.actor.policy.sample(mean, rng, action)
+    }
+    fn acting_policy(&self) -> Box<dyn ActingPolicy> {
+        self.actor.acting_policy()
     }
     fn observe(&mut self, simd: Simd, t: &Transition) {
         let actor = &mut self.actor;

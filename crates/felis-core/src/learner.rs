@@ -63,6 +63,47 @@ pub struct ReplayStats {
     pub stopped_at_newest: u64,
 }
 
+impl ReplayStats {
+    /// Adds `other`'s totals to these (the asynchronous mode's sums over its rounds).
+    pub fn add(&mut self, other: &ReplayStats) {
+        self.replays += other.replays;
+        self.k_drawn += other.k_drawn;
+        self.terms += other.terms;
+        self.capped += other.capped;
+        self.abs_z += other.abs_z;
+        self.ln_product_last += other.ln_product_last;
+        self.capped_replays += other.capped_replays;
+        self.first_capped_k += other.first_capped_k;
+        self.age += other.age;
+        self.stopped_at_trial_end += other.stopped_at_trial_end;
+        self.stopped_at_newest += other.stopped_at_newest;
+    }
+}
+
+/// What acting needs of a learner's policy and nothing else: a snapshot of its parameters that a
+/// learner hands out ([`Learner::acting_policy`]), so that an agent can act on one thread from
+/// the newest snapshot while the learner updates on another (the agent's asynchronous mode). Its
+/// mean action and its exploring draw are, bit for bit, the learner's own
+/// [`Learner::mean_action`] and [`Learner::sample`] with the same parameters and random stream.
+pub trait ActingPolicy: std::fmt::Debug + Send + Sync {
+    /// mu(s), the policy's mean action for `state`, as [`Learner::mean_action`].
+    fn mean_action(&self, simd: Simd, state: &[f64]) -> Vec<f64>;
+    /// Draws an exploring action for `state` (whose mean action is `mean`) into `action` from
+    /// `rng` (the learner's [`Learner::exploration_stream`] where it has one, else the agent's);
+    /// returns its log-density, as [`Learner::sample`]. `steps`: the transitions observed so far
+    /// (SAC draws uniform actions before `learning_starts`).
+    fn sample(
+        &self,
+        state: &[f64],
+        mean: &[f64],
+        steps: u64,
+        rng: &mut Rng,
+        action: &mut [f64],
+    ) -> f64;
+    /// Whether its parameters are finite.
+    fn is_finite(&self, simd: Simd) -> bool;
+}
+
 /// A learner: its policy, what it learns from each transition, and its state in a checkpoint.
 pub trait Learner: std::fmt::Debug + Send + Sync {
     /// mu(s), the policy's mean action for `state`.
@@ -70,6 +111,14 @@ pub trait Learner: std::fmt::Debug + Send + Sync {
     /// Draws an exploring action for `state` (whose mean action is `mean`) into `action`;
     /// returns its log-density.
     fn sample(&mut self, state: &[f64], mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64;
+    /// A snapshot of what acting needs (the actor's parameters, the exploration's), which acts
+    /// as this learner does now and is not changed by its later updates.
+    fn acting_policy(&self) -> Box<dyn ActingPolicy>;
+    /// The random stream `sample` draws from where the learner keeps its own (SAC's, which then
+    /// ignores the agent's); `None`: it draws from the agent's.
+    fn exploration_stream(&mut self) -> Option<&mut Rng> {
+        None
+    }
     /// Learns from (or stores) one transition.
     fn observe(&mut self, simd: Simd, t: &Transition);
     /// The next state does not follow the last transition: its trial ended there.
@@ -151,12 +200,41 @@ impl GaussianActor {
         &self.fwd.y[..self.mlp.n_out]
     }
 
+    /// The snapshot acting needs: the arctan perceptron and its Gaussian.
+    pub fn acting_policy(&self) -> Box<dyn ActingPolicy> {
+        Box::new(ArctanPolicy {
+            mlp: self.mlp.clone(),
+            policy: self.policy,
+        })
+    }
+
     pub fn write(&self, w: &mut Writer) {
         w.f64s(&self.mlp.params);
     }
 
     pub fn read(&mut self, r: &mut Reader) -> Result<()> {
         r.f64s_into(&mut self.mlp.params, "actor parameters")
+    }
+}
+
+/// [`GaussianActor`]'s snapshot for acting: a ~ N(mu(s; theta), sigma^2 I) of a copy of theta.
+#[derive(Clone, Debug)]
+pub(crate) struct ArctanPolicy {
+    mlp: Mlp,
+    policy: Gaussian,
+}
+
+impl ActingPolicy for ArctanPolicy {
+    fn mean_action(&self, simd: Simd, state: &[f64]) -> Vec<f64> {
+        let mut fwd = Forward::default();
+        self.mlp.forward(simd, state, &mut fwd);
+        fwd.y[..self.mlp.n_out].to_vec()
+    }
+    fn sample(&self, _: &[f64], mean: &[f64], _: u64, rng: &mut Rng, action: &mut [f64]) -> f64 {
+        self.policy.sample(mean, rng, action)
+    }
+    fn is_finite(&self, simd: Simd) -> bool {
+        self.mlp.is_finite(simd)
     }
 }
 

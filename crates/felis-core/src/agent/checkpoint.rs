@@ -11,18 +11,26 @@ use crate::algorithms::Algorithm;
 use crate::codec::{Reader, Writer};
 use crate::error::{Error, Result};
 use crate::kernels::Simd;
+use crate::learner::Learner;
 use crate::rng::Rng;
 use crate::settings::{self, Settings};
 
 /// More settings than any algorithm could have: a count past it is corruption.
 const MAX_SETTINGS: usize = 1_000;
 
-pub fn encode(agent: &Agent) -> Result<Vec<u8>> {
+/// The agent's checkpoint, with its `learner` and `replay_rng` (the agent's own inline; those
+/// the learner thread has in the asynchronous mode).
+pub fn encode(agent: &Agent, learner: &dyn Learner, replay_rng: &Rng) -> Result<Vec<u8>> {
     let pairs: Vec<(&str, f64)> = agent.settings.iter().map(|(s, v)| (s.name, v)).collect();
-    encode_with_settings(agent, &pairs)
+    encode_with_settings(agent, learner, replay_rng, &pairs)
 }
 
-fn encode_with_settings(agent: &Agent, settings: &[(&str, f64)]) -> Result<Vec<u8>> {
+fn encode_with_settings(
+    agent: &Agent,
+    learner: &dyn Learner,
+    replay_rng: &Rng,
+    settings: &[(&str, f64)],
+) -> Result<Vec<u8>> {
     let mut w = Writer::new();
     w.str(agent.algorithm().name());
     w.u64(agent.obs_dim as u64);
@@ -35,7 +43,7 @@ fn encode_with_settings(agent: &Agent, settings: &[(&str, f64)]) -> Result<Vec<u
     }
     w.u64(agent.steps);
     w.u64(agent.trials);
-    for rng in [&agent.act_rng, &agent.replay_rng] {
+    for rng in [&agent.act_rng, replay_rng] {
         for word in rng.state() {
             w.u64(word);
         }
@@ -50,7 +58,7 @@ fn encode_with_settings(agent: &Agent, settings: &[(&str, f64)]) -> Result<Vec<u
     if let Some(s) = &agent.expected_state {
         w.f64s(s);
     }
-    agent.learner.write(&mut w);
+    learner.write(&mut w);
     w.finish()
 }
 
@@ -159,7 +167,8 @@ mod tests {
 
     /// A checkpoint of `agent("bac")` whose settings' record is `pairs`.
     fn with_settings(pairs: &[(&str, f64)]) -> Vec<u8> {
-        encode_with_settings(&agent("bac"), pairs).unwrap()
+        let a = agent("bac");
+        encode_with_settings(&a, &*a.learner, &a.replay_rng, pairs).unwrap()
     }
 
     #[test]
@@ -352,7 +361,8 @@ mod tests {
                 .iter()
                 .map(|k| (k.as_str(), then.settings().value(k)))
                 .collect();
-            let same_list = encode_with_settings(&then, &pairs).unwrap();
+            let same_list =
+                encode_with_settings(&then, &*then.learner, &then.replay_rng, &pairs).unwrap();
             assert_eq!(
                 at_600.len() - same_list.len(),
                 block(true) - block(false),

@@ -1,5 +1,7 @@
 //! The agent a control loop drives: `act`, `observe`, `learn`, around the learner of its
-//! algorithm. Its checkpoints' byte format is `checkpoint`'s (`agent/checkpoint.rs`).
+//! algorithm, on the caller's thread (the inline mode) or with the updates on a learner thread
+//! of their own (the asynchronous mode, `agent/asynchronous.rs`). Its checkpoints' byte format
+//! is `checkpoint`'s (`agent/checkpoint.rs`).
 use crate::algorithms::Algorithm;
 use crate::database::End;
 use crate::error::{Error, Result};
@@ -11,7 +13,11 @@ use crate::rng::Rng;
 use crate::settings::Settings;
 use std::time::{Duration, Instant};
 
+mod asynchronous;
+mod away;
 pub(crate) mod checkpoint;
+
+pub use asynchronous::{PolicyAge, Progress, PUBLISH_EVERY};
 
 /// The longest `learn` time budget, in seconds (about 32 years): longer ones would overflow the
 /// clock; `None` is the way to ask for no limit.
@@ -52,7 +58,15 @@ pub(crate) struct Pending {
 }
 
 /// An actor-critic agent: the learner (its policy and what it learns), and the state of the run.
-#[derive(Clone, Debug)]
+///
+/// Inline (the default) every call runs on the caller's thread, and a run under the simulated
+/// clock is reproducible bit for bit. [`start_learning`](Self::start_learning) moves the
+/// learner to a thread of its own (the asynchronous mode, not reproducible: see
+/// `agent::asynchronous`): `act` then answers from the newest published policy, `observe`
+/// queues the transition, `learn` reports the thread's updates, the reads of the learner
+/// ([`with_learner`](Self::with_learner), `values`, checkpoints) wait for an update boundary,
+/// and [`gaussian_actor`](Self::gaussian_actor) and [`critic`](Self::critic) are `None`.
+#[derive(Debug)]
 pub struct Agent {
     pub(crate) settings: Settings,
     pub(crate) obs_dim: usize,
@@ -71,6 +85,37 @@ pub struct Agent {
     /// Learning diverged: the agent refuses to go on or to be saved (never checkpointed, as a
     /// diverged agent is never written).
     pub(crate) diverged: bool,
+    /// The asynchronous mode's thread (`None`: inline); the learner is then with it, and
+    /// `learner` a stand-in that only answers the caller's checks.
+    pub(crate) worker: Option<asynchronous::Worker>,
+}
+
+/// An inline copy (of an asynchronous agent: as at its thread's next update boundary).
+impl Clone for Agent {
+    fn clone(&self) -> Self {
+        self.inline_copy()
+    }
+}
+
+/// The error of a learner that diverged: what to change, for its `step_sizes`.
+fn diverged(step_sizes: &str) -> Error {
+    Error::Diverged(format!(
+        "learning diverged: the parameters or the sums of temporal differences are no longer finite; lower {step_sizes} or scale the rewards down, and restart from a checkpoint"
+    ))
+}
+
+/// The error of a mean action that is not finite from sound parameters.
+fn state_too_large(state: &[f64]) -> Error {
+    Error::Input(format!(
+        "the policy's mean action for this state is not finite although its parameters are: the state is too large for the networks' arithmetic (largest |value| {:e}); scale the states down",
+        state.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+    ))
+}
+
+fn act_twice() -> Error {
+    Error::Usage(
+        "act() was called twice without observe(): after each exploring act(), call observe(reward, next_state, terminal, truncated)".into(),
+    )
 }
 
 impl Agent {
@@ -123,6 +168,7 @@ impl Agent {
             act_rng: Rng::new(seed, STREAM_ACT),
             replay_rng: Rng::new(seed, STREAM_REPLAY),
             diverged: false,
+            worker: None,
         })
     }
 
@@ -152,34 +198,41 @@ impl Agent {
     pub fn trials(&self) -> u64 {
         self.trials
     }
-    /// The arctan-perceptron actor and its Gaussian, for the learners that have them.
+    /// The arctan-perceptron actor and its Gaussian, for the learners that have them (`None` in
+    /// the asynchronous mode: [`with_learner`](Self::with_learner) reads it there).
     pub fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)> {
         self.learner.gaussian_actor()
     }
-    /// The arctan-perceptron critic, for the learners that have one.
+    /// The arctan-perceptron critic, for the learners that have one (`None` in the asynchronous
+    /// mode, as `gaussian_actor`).
     pub fn critic(&self) -> Option<&Mlp> {
         self.learner.critic()
     }
     /// mu(s) of each of `states` (rows of obs_dim), as rows of act_dim: a batched read of the
     /// arctan-perceptron actor that leaves the agent as it is.
     pub fn mean_actions(&self, states: &[f64]) -> Result<Vec<f64>> {
-        let (mlp, _) = self.gaussian_actor().ok_or_else(|| {
-            Error::Usage(format!(
-                "{} has no arctan-perceptron actor",
-                self.algorithm()
-            ))
-        })?;
-        self.check_rows(states)?;
-        Ok(Self::forward_rows(self.simd, mlp, states))
+        self.with_learner(|learner| {
+            let (mlp, _) = learner.gaussian_actor().ok_or_else(|| {
+                Error::Usage(format!(
+                    "{} has no arctan-perceptron actor",
+                    self.algorithm()
+                ))
+            })?;
+            self.check_rows(states)?;
+            Ok(Self::forward_rows(self.simd, mlp, states))
+        })?
     }
     /// V(s) of each of `states` (rows of obs_dim).
     pub fn values(&self, states: &[f64]) -> Result<Vec<f64>> {
         self.check_rows(states)?;
         self.value(&vec![0.0; self.obs_dim])?; // refuses learners without V(s)
-        match self.learner.critic() {
+        self.with_learner(|learner| match learner.critic() {
             Some(critic) => Ok(Self::forward_rows(self.simd, critic, states)),
-            None => states.chunks(self.obs_dim).map(|s| self.value(s)).collect(),
-        }
+            None => states
+                .chunks(self.obs_dim)
+                .map(|s| self.value_of(learner, s))
+                .collect(),
+        })?
     }
     /// `net` over rows of states, in batches of about a replay's window (a whole trial's 500
     /// rows in one batch measured 2-3x slower per row).
@@ -210,20 +263,29 @@ impl Agent {
     pub fn n_parameters(&self) -> usize {
         self.learner.n_parameters()
     }
-    /// Transitions in the database (0 for the sequential BAC).
+    /// Transitions in the database (0 for the sequential BAC); in the asynchronous mode, with
+    /// every transition observed taken in.
     pub fn database_len(&self) -> usize {
-        self.learner.database_len()
+        self.with_learner(|l| l.database_len()).unwrap_or(0)
     }
-    /// nu(t): the replays `learn` does by default now.
+    /// nu(t): the replays `learn` does by default now; in the asynchronous mode, the updates due
+    /// that the learner thread has not done yet.
     pub fn replays_due(&self) -> u64 {
+        if self.worker.is_some() {
+            return self.backlog();
+        }
         self.learner.replays_due(self.steps)
     }
 
     /// V(state; v) of the critic.
     pub fn value(&self, state: &[f64]) -> Result<f64> {
         self.check_values("state", state, self.obs_dim)?;
+        self.with_learner(|learner| self.value_of(learner, state))?
+    }
+
+    fn value_of(&self, learner: &dyn Learner, state: &[f64]) -> Result<f64> {
         // Replaying QAC's critic is Q(s, a): it has no value of a state alone.
-        self.learner.value(self.simd, state).ok_or_else(|| {
+        learner.value(self.simd, state).ok_or_else(|| {
             Error::Usage(format!(
                 "{} has no critic of the state alone",
                 self.algorithm()
@@ -236,14 +298,14 @@ impl Agent {
     pub fn act(&mut self, state: &[f64], explore: bool) -> Result<Vec<f64>> {
         self.check_not_diverged()?;
         self.check_values("state", state, self.obs_dim)?;
+        if self.worker.is_some() {
+            return self.act_async(state, explore);
+        }
         let mu = self.learner.mean_action(self.simd, state).to_vec();
         if mu.iter().any(|m| !m.is_finite()) {
             // Sound parameters and no mean action: the state is past the networks' arithmetic.
             if self.learner.is_finite(self.simd) {
-                return Err(Error::Input(format!(
-                    "the policy's mean action for this state is not finite although its parameters are: the state is too large for the networks' arithmetic (largest |value| {:e}); scale the states down",
-                    state.iter().fold(0.0f64, |m, x| m.max(x.abs()))
-                )));
+                return Err(state_too_large(state));
             }
             return Err(self.mark_diverged());
         }
@@ -251,9 +313,7 @@ impl Agent {
             return Ok(mu);
         }
         if self.pending.is_some() {
-            return Err(Error::Usage(
-                "act() was called twice without observe(): after each exploring act(), call observe(reward, next_state, terminal, truncated)".into(),
-            ));
+            return Err(act_twice());
         }
         // A state that is not where the last transition led ends that trial there (as a
         // truncation): replayed sums stop at it, and BAC's traces restart.
@@ -286,6 +346,7 @@ impl Agent {
         truncated: bool,
     ) -> Result<()> {
         self.check_not_diverged()?;
+        self.surface()?;
         if self.pending.is_none() {
             return Err(Error::Usage(
                 "observe() without a preceding act(state, explore=True): nothing to complete"
@@ -307,20 +368,24 @@ impl Agent {
         } else {
             End::Continues
         };
-        self.learner.observe(
-            self.simd,
-            &Transition {
-                state: &p.state,
-                action: &p.action,
-                logp: p.logp,
-                reward,
-                next_state,
-                end,
-            },
-        );
-        // A learner that learned here is checked here, as the replaying ones are after `learn`.
-        if !self.algorithm().replays() {
-            self.check_finite()?;
+        if self.worker.is_some() {
+            self.send(p, reward, next_state, end);
+        } else {
+            self.learner.observe(
+                self.simd,
+                &Transition {
+                    state: &p.state,
+                    action: &p.action,
+                    logp: p.logp,
+                    reward,
+                    next_state,
+                    end,
+                },
+            );
+            // A learner that learned here is checked here, as the replaying ones after `learn`.
+            if !self.algorithm().replays() {
+                self.check_finite()?;
+            }
         }
         self.steps += 1;
         if end == End::Continues {
@@ -332,7 +397,9 @@ impl Agent {
     }
 
     /// Alg. 2, step 4: `max_replays` replays (nu(t) if `None`), stopping early at `deadline`.
-    /// The sequential BAC has nothing to replay and returns empty statistics.
+    /// The sequential BAC has nothing to replay and returns empty statistics. In the
+    /// asynchronous mode it replays nothing itself (`max_replays` and `deadline` unused): it
+    /// returns the totals of the updates the learner thread did since the last call.
     pub fn learn(
         &mut self,
         max_replays: Option<u64>,
@@ -364,6 +431,9 @@ impl Agent {
         mut poll: impl FnMut() -> Result<()>,
     ) -> Result<ReplayStats> {
         self.check_not_diverged()?;
+        if self.worker.is_some() {
+            return self.learned_async();
+        }
         let n = max_replays.unwrap_or_else(|| self.replays_due());
         let mut stats = ReplayStats::default();
         while stats.replays < n {
@@ -412,10 +482,7 @@ impl Agent {
 
     fn mark_diverged(&mut self) -> Error {
         self.diverged = true;
-        Error::Diverged(format!(
-            "learning diverged: the parameters or the sums of temporal differences are no longer finite; lower {} or scale the rewards down, and restart from a checkpoint",
-            self.learner.step_sizes()
-        ))
+        diverged(self.learner.step_sizes())
     }
 
     fn check_not_diverged(&self) -> Result<()> {
@@ -434,10 +501,13 @@ impl Agent {
     }
 
     /// Everything needed to continue exactly, in `checkpoint`'s format. A diverged
-    /// agent is refused: its checkpoint could only restart the divergence.
+    /// agent is refused: its checkpoint could only restart the divergence. In the asynchronous
+    /// mode, the agent at the thread's next update boundary, every transition observed taken
+    /// in: the bytes of the inline agent that [`stop_learning`](Self::stop_learning) would
+    /// leave then (an error the thread kept is returned instead).
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         self.check_not_diverged()?;
-        checkpoint::encode(self)
+        self.with_seat(|learner, replay_rng| checkpoint::encode(self, learner, replay_rng))?
     }
 
     /// The agent `to_bytes` wrote, to run with the kernels of `simd`.
@@ -462,5 +532,7 @@ impl Agent {
     }
 }
 
+#[cfg(test)]
+mod asynchronous_tests;
 #[cfg(test)]
 mod tests;

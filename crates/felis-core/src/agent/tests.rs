@@ -201,7 +201,7 @@ fn every_learner_diverges_on_huge_rewards_and_a_diverged_agent_is_not_saved() {
             assert!(matches!(err, Error::Diverged(_)), "{name}: {err}");
         }
         // What an earlier felis would have saved is refused on load.
-        let bytes = checkpoint::encode(&a).unwrap();
+        let bytes = checkpoint::encode(&a, &*a.learner, &a.replay_rng).unwrap();
         // (BAC's diverged TD error is not in its checkpoint: its parameters may be finite.)
         match Agent::from_bytes(&bytes, a.simd()) {
             Err(Error::Checkpoint(m)) => assert!(m.contains("diverged"), "{m}"),

@@ -5,7 +5,9 @@ use crate::codec::{Reader, Writer};
 use crate::database::{Database, End};
 use crate::error::{Error, Result};
 use crate::kernels::Simd;
-use crate::learner::{check_network_sizes, Build, GaussianActor, Learner, ReplayStats, Transition};
+use crate::learner::{
+    check_network_sizes, ActingPolicy, Build, GaussianActor, Learner, ReplayStats, Transition,
+};
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
 use crate::rng::Rng;
@@ -404,6 +406,9 @@ impl<E: Estimator> Learner for Replaying<E> {
     }
     fn sample(&mut self, _state: &[f64], mean: &[f64], rng: &mut Rng, action: &mut [f64]) -> f64 {
         self.actor.policy.sample(mean, rng, action)
+    }
+    fn acting_policy(&self) -> Box<dyn ActingPolicy> {
+        self.actor.acting_policy()
     }
     /// Alg. 2, steps 2-3: the tuple goes into the database; the target critic follows the
     /// critic, once per control step.

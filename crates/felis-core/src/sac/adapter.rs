@@ -7,7 +7,7 @@ use crate::codec::{corrupt, Reader, Writer};
 use crate::error::Result;
 use crate::input::{self, Precision};
 use crate::kernels::Simd;
-use crate::learner::{check_stored, Build, Learner, ReplayStats, Transition};
+use crate::learner::{check_stored, ActingPolicy, Build, Learner, ReplayStats, Transition};
 use crate::network::Mlp;
 use crate::policy::Gaussian;
 use crate::rng::Rng;
@@ -66,6 +66,12 @@ impl Learner for SacLearner {
     fn sample(&mut self, state: &[f64], _mean: &[f64], _rng: &mut Rng, action: &mut [f64]) -> f64 {
         action.copy_from_slice(&or_nan(self.sac.act(state, true), action.len()));
         0.0
+    }
+    fn acting_policy(&self) -> Box<dyn ActingPolicy> {
+        Box::new(self.sac.acting_policy())
+    }
+    fn exploration_stream(&mut self) -> Option<&mut Rng> {
+        Some(self.sac.explore_rng_mut())
     }
     /// Stores the transition in the replay buffer (a time limit bootstraps, a terminal not).
     /// The agent has checked the transition; a refusal would leave the learner unsound, so it

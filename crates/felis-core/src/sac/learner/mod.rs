@@ -23,6 +23,7 @@ use crate::input;
 use crate::memory;
 use crate::rng::Rng;
 
+mod acting;
 mod checkpoint;
 mod crossq;
 mod update;
@@ -416,24 +417,16 @@ impl Sac {
         check_input("state", state, self.obs_dim)?;
         let bound = self.settings.action_bound;
         if explore && self.steps < self.settings.learning_starts {
-            let rng = &mut self.explore_rng;
-            return Ok((0..self.act_dim)
-                .map(|_| (2.0 * rng.uniform() - 1.0) * bound)
-                .collect());
+            return Ok(acting::uniform_action(
+                &mut self.explore_rng,
+                self.act_dim,
+                bound,
+            ));
         }
-        let s: Vec<f32> = state.iter().map(|&x| x as f32).collect();
         let w = &mut self.work;
-        let bn = Some(Mode::Eval(&self.phi_stats));
-        let out = self
-            .actor
-            .forward_with(&self.phi, &s, 1, None, bn, &mut w.pi_tape);
-        let mut a = vec![0.0f32; self.act_dim];
-        if explore {
-            normals(&mut self.explore_rng, self.act_dim, &mut w.eps);
-            squashed::sample(out, &w.eps, self.act_dim, &mut a, &mut [0.0]);
-        } else {
-            squashed::mean_action(out, self.act_dim, &mut a);
-        }
+        let rng = explore.then_some(&mut self.explore_rng);
+        let policy = (&self.actor, &self.phi[..], &self.phi_stats);
+        let a = acting::policy_action(policy, self.act_dim, state, rng, &mut w.pi_tape, &mut w.eps);
         if a.iter().any(|x| !x.is_finite()) {
             if self.is_finite() {
                 return Err(Error::Input(
