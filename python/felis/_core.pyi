@@ -69,6 +69,17 @@ class LearnStats(TypedDict):
     trial_end_share: float
     newest_share: float
 
+class LearningProgress(TypedDict):
+    """The asynchronous mode's counters (``Agent.learning_progress``)."""
+
+    received: int
+    due: int
+    done: int
+    version: int
+    acted_version: int
+    steps_behind: int
+    updates_behind: int
+
 class SettingSchema(TypedDict):
     """One row of the core's settings table: the setting's name, paper symbol and meaning, its
     kind (``"whole"`` or ``"real"``), its valid range (finite, from ``min`` to ``max``, each end
@@ -155,7 +166,37 @@ class Agent:
         """Replays ``max_replays`` times (``None``: nu(t) = min(c0, floor(c1 t))), stopping
         early when ``time_budget`` seconds of wall-clock time have passed (a number from 0 to
         1e9; ``None`` for no limit). Releases the GIL, and looks for Ctrl-C every 50 ms: a
-        ``KeyboardInterrupt`` ends it with the replays done kept and the agent whole."""
+        ``KeyboardInterrupt`` ends it with the replays done kept and the agent whole. In the
+        asynchronous mode (``start_learning``) it replays nothing itself and returns at once the
+        totals of the updates the learner thread did since the last call."""
+    def start_learning(self) -> None:
+        """Starts the asynchronous mode: a learner thread does the updates due by the transitions
+        observed from now on (``replays_due`` of each step, as the simulated clock), while
+        ``act`` answers at once from the newest policy it published and ``observe`` queues the
+        transition. Not reproducible bit for bit. ``learn`` then reports the thread's updates;
+        checkpoints and reads of the learner wait for an update boundary and see the agent as
+        ``stop_learning`` would leave it. An error of the thread (``DivergenceError``) is raised
+        by the next ``act``, ``observe``, ``learn`` or ``stop_learning``, which leaves the agent
+        inline. Nothing happens if it runs already."""
+    def stop_learning(self) -> LearningProgress:
+        """Stops the asynchronous mode at the thread's next update boundary (waiting for it without
+        the GIL), takes in the transitions it had not, and leaves the agent inline, exactly an
+        inline agent that had done those updates; returns the mode's counters
+        (``learning_progress``)."""
+    def catch_up(self, timeout: float | None = None) -> bool:
+        """Waits without the GIL until the learner thread has taken in every transition and done
+        every update due, or ``timeout`` seconds have passed (``None``: no limit); whether it
+        caught up (``True`` at once inline; ``False`` if the thread kept an error)."""
+    @property
+    def asynchronous(self) -> bool:
+        """Whether the agent is in the asynchronous mode (``start_learning``)."""
+    @property
+    def learning_progress(self) -> LearningProgress | None:
+        """The asynchronous mode's counters since ``start_learning`` (``None`` inline): transitions
+        the learner thread took in (``received``), updates due after them and done (``due``,
+        ``done``), policies published (``version``); and of the policy the last ``act`` used,
+        its version, the transitions observed that its learner had not taken in
+        (``steps_behind``) and the updates due that it lacked (``updates_behind``)."""
     def value(self, state: ArrayLike) -> float:
         """The critic's V(state) (BAC and Replaying BAC; Replaying QAC's critic is Q(s, a))."""
     def save(self, path: str | PathLike[str]) -> None:
@@ -208,7 +249,8 @@ class Agent:
         """Transitions kept for replay (0 for BAC)."""
     @property
     def replays_due(self) -> int:
-        """nu(t), the replays ``learn()`` does by default now."""
+        """nu(t), the replays ``learn()`` does by default now; in the asynchronous mode, the
+        updates due that the learner thread has not done yet."""
     @property
     def settings(self) -> dict[str, float]:
         """Every setting of the learner, by name."""

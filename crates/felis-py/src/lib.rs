@@ -1,5 +1,5 @@
 //! Python bindings of felis-core (module `felis._core`): type conversion and nothing else.
-use felis_core::agent::deadline_after;
+use felis_core::agent::{deadline_after, Progress};
 use felis_core::settings::{Kind, TABLE};
 use felis_core::{Agent, Algorithm, Error, ReplayStats, Settings, Simd};
 use numpy::{
@@ -248,6 +248,24 @@ fn stats_dict<'py>(py: Python<'py>, s: &ReplayStats) -> PyResult<Bound<'py, PyDi
     Ok(d)
 }
 
+/// The asynchronous mode's counters as a dict, with the age of the policy the last ``act`` used.
+fn progress_dict<'py>(
+    py: Python<'py>,
+    p: &Progress,
+    age: Option<felis_core::agent::PolicyAge>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("received", p.received)?;
+    d.set_item("due", p.due)?;
+    d.set_item("done", p.done)?;
+    d.set_item("version", p.version)?;
+    let age = age.unwrap_or_default();
+    d.set_item("acted_version", age.version)?;
+    d.set_item("steps_behind", age.steps_behind)?;
+    d.set_item("updates_behind", age.updates_behind)?;
+    Ok(d)
+}
+
 /// An actor-critic agent: the Gaussian policy a ~ N(mu(s; theta), sigma^2 I) with an arctan
 /// perceptron mu, its learner, and the run's state.
 ///
@@ -349,7 +367,9 @@ impl PyAgent {
     /// Replays ``max_replays`` times (``None``: nu(t) = min(c0, floor(c1 t))), stopping
     /// early when ``time_budget`` seconds of wall-clock time have passed (a number from 0 to
     /// 1e9; ``None`` for no limit). Releases the GIL, and looks for Ctrl-C every 50 ms: a
-    /// ``KeyboardInterrupt`` ends it with the replays done kept and the agent whole.
+    /// ``KeyboardInterrupt`` ends it with the replays done kept and the agent whole. In the
+    /// asynchronous mode (``start_learning``) it replays nothing itself and returns at once the
+    /// totals of the updates the learner thread did since the last call.
     #[pyo3(signature = (max_replays = None, time_budget = None))]
     fn learn<'py>(
         &mut self,
@@ -383,6 +403,63 @@ impl PyAgent {
         stats_dict(py, &learned.map_err(to_py)?)
     }
 
+    /// Starts the asynchronous mode: a learner thread does the updates due by the transitions
+    /// observed from now on (``replays_due`` of each step, as the simulated clock), while
+    /// ``act`` answers at once from the newest policy it published and ``observe`` queues the
+    /// transition. Not reproducible bit for bit. ``learn`` then reports the thread's updates;
+    /// checkpoints and reads of the learner wait for an update boundary and see the agent as
+    /// ``stop_learning`` would leave it. An error of the thread (``DivergenceError``) is raised
+    /// by the next ``act``, ``observe``, ``learn`` or ``stop_learning``, which leaves the agent
+    /// inline. Nothing happens if it runs already.
+    fn start_learning(&mut self) -> PyResult<()> {
+        self.inner.start_learning().map_err(to_py)
+    }
+
+    /// Stops the asynchronous mode at the thread's next update boundary (waiting for it without
+    /// the GIL), takes in the transitions it had not, and leaves the agent inline, exactly an
+    /// inline agent that had done those updates; returns the mode's counters
+    /// (``learning_progress``).
+    fn stop_learning<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let age = self.inner.policy_age();
+        let inner = &mut self.inner;
+        let p = py.detach(|| inner.stop_learning()).map_err(to_py)?;
+        progress_dict(py, &p, age)
+    }
+
+    /// Waits without the GIL until the learner thread has taken in every transition and done
+    /// every update due, or ``timeout`` seconds have passed (``None``: no limit); whether it
+    /// caught up (``True`` at once inline; ``False`` if the thread kept an error).
+    #[pyo3(signature = (timeout = None))]
+    fn catch_up(&self, py: Python<'_>, timeout: Option<&Bound<'_, PyAny>>) -> PyResult<bool> {
+        let deadline = timeout
+            .map(|t| -> PyResult<Instant> {
+                let t = read_number(t, "timeout")?;
+                deadline_after(Instant::now(), t).map_err(to_py)
+            })
+            .transpose()?;
+        let inner = &self.inner;
+        Ok(py.detach(|| inner.catch_up(deadline)))
+    }
+
+    /// Whether the agent is in the asynchronous mode (``start_learning``).
+    #[getter]
+    fn asynchronous(&self) -> bool {
+        self.inner.asynchronous()
+    }
+
+    /// The asynchronous mode's counters since ``start_learning`` (``None`` inline): transitions
+    /// the learner thread took in (``received``), updates due after them and done (``due``,
+    /// ``done``), policies published (``version``); and of the policy the last ``act`` used,
+    /// its version, the transitions observed that its learner had not taken in
+    /// (``steps_behind``) and the updates due that it lacked (``updates_behind``).
+    #[getter]
+    fn learning_progress<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.inner
+            .learning_progress()
+            .map(|p| progress_dict(py, &p, self.inner.policy_age()))
+            .transpose()
+    }
+
     /// The critic's V(state) (BAC and Replaying BAC; Replaying QAC's critic is Q(s, a)).
     fn value(&self, state: &Bound<'_, PyAny>) -> PyResult<f64> {
         let s = read_vector(state, "state")?;
@@ -409,7 +486,8 @@ impl PyAgent {
 
     /// What ``save`` writes (``DivergenceError`` for a diverged agent).
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
-        let bytes = self.inner.to_bytes().map_err(to_py)?;
+        let inner = &self.inner;
+        let bytes = py.detach(|| inner.to_bytes()).map_err(to_py)?;
         // new_with reports a failed allocation as MemoryError (PyBytes::new would panic)
         PyBytes::new_with(py, bytes.len(), |b| {
             b.copy_from_slice(&bytes);
@@ -437,7 +515,14 @@ impl PyAgent {
     /// ``output`` (act_dim, M^A + 1) with the bias last; mu(s) = output @ [atan([s, 1] @
     /// hidden), 1].
     fn policy_parameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let (net, policy) = self.inner.gaussian_actor().ok_or_else(|| {
+        let actor = self
+            .inner
+            .with_learner(|l| {
+                l.gaussian_actor()
+                    .map(|(net, policy)| (net.clone(), *policy))
+            })
+            .map_err(to_py)?;
+        let (net, policy) = actor.ok_or_else(|| {
             PyRuntimeError::new_err(format!(
                 "{} has no arctan-perceptron actor to export",
                 self.inner.algorithm()
@@ -481,10 +566,18 @@ impl PyAgent {
     /// perceptron.
     fn layer_norms<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
-        let actor = self.inner.gaussian_actor().map(|(mlp, _)| mlp);
-        for (name, net) in [("actor", actor), ("critic", self.inner.critic())] {
-            if let Some(net) = net {
-                let (hidden, output) = net.layer_norms();
+        let norms = self
+            .inner
+            .with_learner(|l| {
+                let actor = l.gaussian_actor().map(|(mlp, _)| mlp.layer_norms());
+                [
+                    ("actor", actor),
+                    ("critic", l.critic().map(|c| c.layer_norms())),
+                ]
+            })
+            .map_err(to_py)?;
+        for (name, norms) in norms {
+            if let Some((hidden, output)) = norms {
                 d.set_item(format!("{name}_hidden"), hidden)?;
                 d.set_item(format!("{name}_output"), output)?;
             }
@@ -532,7 +625,8 @@ impl PyAgent {
     fn database_len(&self) -> usize {
         self.inner.database_len()
     }
-    /// nu(t), the replays ``learn()`` does by default now.
+    /// nu(t), the replays ``learn()`` does by default now; in the asynchronous mode, the
+    /// updates due that the learner thread has not done yet.
     #[getter]
     fn replays_due(&self) -> u64 {
         self.inner.replays_due()
