@@ -261,10 +261,13 @@ def test_a_tiny_run_of_felis_runs_writes_table_figures_and_csvs(
             "evaluations.json",
         ]
         cache = json.loads((runs / name / "snapshots" / "evaluations.json").read_text())
-        # 100 and 300 steps fall inside the first episode: the snapshot of its end
-        assert {k: v["taken_at"] for k, v in cache.items()} == dict.fromkeys(
-            ("agent-1000steps.ckpt", "agent-100steps.ckpt", "agent-300steps.ckpt"), 1000
-        )
+        # 100 and 300 steps fall inside the first episode: felis's loop keeps the agent there,
+        # mid-episode, not at the episode's end
+        assert {k: v["taken_at"] for k, v in cache.items()} == {
+            "agent-1000steps.ckpt": 1000,
+            "agent-100steps.ckpt": 100,
+            "agent-300steps.ckpt": 300,
+        }
     assert (out / "halfcheetah-v0.png").stat().st_size > 10_000
     assert (out / "halfcheetah-v5.png").stat().st_size > 10_000
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from felis.checkpoint import load_agent
 from felis.cli import main
 from felis.config import preset_config
 from felis.errors import FelisError
@@ -129,6 +130,9 @@ def test_a_small_suite_runs_and_reports_what_it_has(tmp_path: Path, capsys) -> N
     assert {f"crossq-{n}-seed0" for n in ("ant", "halfcheetah", "humanoid")} <= left
     assert not {"crossq-hopper-seed0", "crossq-walker2d-seed0"} & left
     for name in ("crossq-hopper-seed0", "crossq-walker2d-seed0"):
+        # kept at exactly its step, mid-trial: never at the fall that ended a trial
+        agent, _ = load_agent(sweep_dir / "runs" / name / "snapshots" / "agent-50steps.ckpt")
+        assert agent.steps == 50
         assert (results / "runs" / f"{name}.csv.gz").is_file()
         assert (results / "runs" / f"{name}.json").is_file()
     assert (results / "hopper.png").is_file() and not (results / "ant.png").exists()

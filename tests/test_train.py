@@ -6,13 +6,14 @@ import csv
 import os
 import signal
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 import felis
-from felis.checkpoint import CheckpointStore, read_checkpoint
-from felis.errors import FelisWarning
+from felis.checkpoint import CheckpointStore, load_agent, read_checkpoint
+from felis.errors import FelisError, FelisWarning
 from felis.trials import Trial
 
 # Small enough to be fast (about 70 us a step), big enough to exercise every part of the loop.
@@ -299,3 +300,25 @@ def test_source_commit_only_describes_a_checkout_of_felis(tmp_path, monkeypatch)
     subprocess.run([*git, "commit", "-q", "-m", "felis"], check=True)
     head = subprocess.run([*git, "rev-parse", "--short=7", "HEAD"], capture_output=True, text=True)
     assert source_commit(package) == head.stdout.strip()
+
+
+def test_snapshots_are_kept_at_their_step_mid_trial_and_change_nothing(tmp_path: Path) -> None:
+    # Pendulum's trials are 200 steps and it has no get_state: its checkpoints are taken at
+    # trial ends, its snapshots exactly at their step
+    def run(folder: Path, **options: Any) -> list[str]:
+        felis.train(env="Pendulum-v1", steps=400, run_dir=folder, tensorboard=False, **options)
+        lines = (folder / "trials.csv").read_text().splitlines()
+        wall = lines[0].split(",").index("wall_time")
+        return [",".join(c for i, c in enumerate(line.split(",")) if i != wall) for line in lines]
+
+    kept = run(tmp_path / "kept", snapshot_at=[150, 300])
+    assert kept == run(tmp_path / "plain")  # the same run, step for step
+    for step in (150, 300):
+        agent, meta = load_agent(tmp_path / "kept" / "snapshots" / f"agent-{step}steps.ckpt")
+        assert agent.steps == step and meta["runner"]["steps"] == step
+    # the checkpoints a run continues from stay at trial ends
+    assert sorted(p.name for p in (tmp_path / "kept" / "checkpoints").iterdir()) == sorted(
+        p.name for p in (tmp_path / "plain" / "checkpoints").iterdir()
+    )
+    with pytest.raises(FelisError, match="snapshot_at must be control steps"):
+        felis.train(env="Pendulum-v1", steps=10, snapshot_at=150)

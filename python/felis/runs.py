@@ -65,6 +65,14 @@ __all__ = [
 _PACKAGE = Path(__file__).parent  # felis' own folder
 CONFIG_FILE = "config.toml"
 TRIALS_FILE = "trials.csv"
+SNAPSHOTS_DIR = "snapshots"  # agents kept at given steps, to evaluate
+
+
+def snapshot_stem(steps: int) -> str:
+    """The stem of the snapshot of the agent at `steps`: ``agent-100000steps``."""
+    return f"agent-{steps}steps"
+
+
 DIAGNOSTICS_FILE = "diagnostics.csv"
 #: What felis writes in a run folder, by subfolder ("" is the folder itself): the run's files,
 #: and a sweep's record of the run and snapshots of its agent (felis.experiments.sweep). Only

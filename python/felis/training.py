@@ -32,7 +32,7 @@ from felis._core import Agent, CheckpointError, default_settings
 from felis.baselines.libraries import check_installed
 from felis.baselines.settings import is_baseline
 from felis.baselines.training import resume_baseline, train_baseline
-from felis.checkpoint import CheckpointStore
+from felis.checkpoint import CheckpointStore, write_checkpoint
 from felis.clocks import MAX_MISS_SHARE, RealTimeClock, SimulatedClock
 from felis.config import Config, ConfigError, make_environment, parse_toml, probe_environment
 from felis.envs.robot import control_period
@@ -42,11 +42,13 @@ from felis.logs import RunLogs
 from felis.progress import MODES as PROGRESS_MODES
 from felis.runner import Runner
 from felis.runs import (
+    SNAPSHOTS_DIR,
     RunFolder,
     check_fits_env,
     check_new_budget,
     check_starting_over,
     env_dims,
+    snapshot_stem,
     versions,
 )
 from felis.trials import Trial
@@ -228,6 +230,7 @@ class _Session:
     ) -> None:
         self.config, self.env, self.agent, self.folder = config, env, agent, folder
         self.checkpoint_at = sorted(options.checkpoint_at)
+        self.snapshot_at = sorted(options.snapshot_at)
         self.user_on_trial_end, self.on_checkpoint = options.on_trial_end, options.on_checkpoint
         self.handle_signals = options.handle_signals
         clock = options.clock
@@ -293,12 +296,12 @@ class _Session:
         periodic = (self.runner.steps // self.every + 1) * self.every
         return min([periodic, *(s for s in self.checkpoint_at if s > self.runner.steps)])
 
-    def _save(self) -> None:
-        if self.store is None:
-            return
+    def _next_snapshot(self) -> int | None:
+        return next((s for s in self.snapshot_at if s > self.runner.steps), None)
+
+    def _meta(self) -> dict[str, Any]:
         runner = self.runner
-        self.logs.sync()
-        meta = {
+        return {
             "algorithm": self.config.algorithm,
             "env_id": self.config.env,
             "obs_dim": self.agent.obs_dim,
@@ -307,9 +310,23 @@ class _Session:
             "runner": runner.snapshot(),
             "env": _env_state(self.env, runner),
         }
-        self.checkpoint = self.store.save(runner.steps, meta, self.agent.to_bytes())
+
+    def _save(self) -> None:
+        if self.store is None:
+            return
+        self.logs.sync()
+        self.checkpoint = self.store.save(self.runner.steps, self._meta(), self.agent.to_bytes())
         if self.on_checkpoint is not None:
             self.on_checkpoint(self.checkpoint)
+
+    def _snapshot(self) -> None:
+        # The agent at exactly this step, mid-trial if need be: a file to evaluate, not to
+        # resume from (the checkpoints are where a run continues).
+        if self.folder is None:
+            return
+        path = self.folder.path / SNAPSHOTS_DIR / f"{snapshot_stem(self.runner.steps)}.ckpt"
+        path.parent.mkdir(exist_ok=True)
+        write_checkpoint(path, self._meta(), self.agent.to_bytes())
 
     def _warn_if_late(self, misses: int, steps: int) -> None:
         # Once, and only over enough periods that start-up hiccups do not count.
@@ -344,6 +361,17 @@ class _Session:
         try:
             while runner.steps < self.total and not runner.stop_requested:
                 target = min(self._next_checkpoint(), self.total)
+                snapshot = self._next_snapshot()
+                if snapshot is not None and snapshot < target:
+                    stats = runner.run(snapshot - runner.steps)  # exactly there
+                    replays += stats.replays
+                    misses += stats.deadline_misses
+                    due += stats.replays_due
+                    if runner.steps == snapshot:
+                        self._snapshot()
+                    if not runner.stop_requested:
+                        continue
+                    target = runner.steps  # stopped: on to the trial's end and a checkpoint
                 stats = runner.run(target - runner.steps, to_trial_end=not exact)
                 replays += stats.replays
                 misses += stats.deadline_misses
@@ -356,6 +384,8 @@ class _Session:
                     misses += stats.deadline_misses
                     due += stats.replays_due
                     runner.stop_requested = True
+                if runner.steps in self.snapshot_at:
+                    self._snapshot()
                 if runner.steps < self.total and not runner.stop_requested:
                     self._save()
             self._save()
@@ -401,6 +431,7 @@ class RunOptions:
     on_trial_end: _Callback | None = None
     on_checkpoint: Callable[[Path], None] | None = None
     checkpoint_at: Collection[int] = ()
+    snapshot_at: Collection[int] = ()
     progress: str = "none"
     tensorboard: bool | str = "auto"
     handle_signals: bool = True
@@ -426,11 +457,15 @@ class RunOptions:
         ):
             if callback is not None and not callable(callback):
                 raise FelisError(f"{name} must be a function (or None), got {callback!r}")
-        steps = self.checkpoint_at
-        if isinstance(steps, int | str) or not all(
-            isinstance(s, numbers.Integral) and not isinstance(s, bool) and s >= 0 for s in steps
+        for name, steps in (
+            ("checkpoint_at", self.checkpoint_at),
+            ("snapshot_at", self.snapshot_at),
         ):
-            raise FelisError(f"checkpoint_at must be control steps >= 0, got {steps!r}")
+            if isinstance(steps, int | str) or not all(
+                isinstance(s, numbers.Integral) and not isinstance(s, bool) and s >= 0
+                for s in steps
+            ):
+                raise FelisError(f"{name} must be control steps >= 0, got {steps!r}")
 
     def session(self) -> dict[str, Any]:
         """The keywords of a session of SB3's loop (:mod:`felis.baselines.training`): all but
@@ -453,6 +488,7 @@ def train(
     on_trial_end: _Callback | None = None,
     on_checkpoint: Callable[[Path], None] | None = None,
     checkpoint_at: Collection[int] = (),
+    snapshot_at: Collection[int] = (),
     progress: str = "none",
     tensorboard: bool | str = "auto",
     handle_signals: bool = True,
@@ -475,6 +511,10 @@ def train(
             (e.g. to keep the agent at given steps); an environment checkpointed between trials
             (not felis/HalfCheetah-v0) writes it at the first trial end from there, an SB3
             baseline at that step.
+        snapshot_at: Control steps at which to keep the agent, at exactly that step (mid-trial
+            if need be), in ``snapshots/agent-<step>steps.ckpt`` of the run folder: files to
+            evaluate (``felis evaluate``, the experiments' mean action), not to resume from.
+            felis's learners only (an SB3 baseline keeps its agent with ``checkpoint_at``).
         progress: ``"bar"``, ``"lines"``, ``"none"`` or ``"auto"`` (see
             :class:`~felis.progress.Progress`).
         tensorboard: ``"auto"`` writes TensorBoard scalars if tensorboardX is installed (the
@@ -493,6 +533,7 @@ def train(
         on_trial_end=on_trial_end,
         on_checkpoint=on_checkpoint,
         checkpoint_at=checkpoint_at,
+        snapshot_at=snapshot_at,
         progress=progress,
         tensorboard=tensorboard,
         handle_signals=handle_signals,
@@ -512,6 +553,11 @@ def _train(
         finally:
             probe.close()
     if is_baseline(config.algorithm):  # SB3's learners (felis.baselines), in SB3's loop
+        if options.snapshot_at:
+            raise ConfigError(
+                f"snapshot_at keeps felis's agents; {config.algorithm} keeps its agent at given "
+                "steps with checkpoint_at (SB3's loop checkpoints mid-trial)"
+            )
         return TrainResult(
             **train_baseline(config, run_dir=run_dir, force=force, **options.session())
         )
@@ -538,6 +584,7 @@ def resume(
     on_trial_end: _Callback | None = None,
     on_checkpoint: Callable[[Path], None] | None = None,
     checkpoint_at: Collection[int] = (),
+    snapshot_at: Collection[int] = (),
     progress: str = "none",
     tensorboard: bool | str = "auto",
     handle_signals: bool = True,
@@ -559,6 +606,7 @@ def resume(
         on_trial_end=on_trial_end,
         on_checkpoint=on_checkpoint,
         checkpoint_at=checkpoint_at,
+        snapshot_at=snapshot_at,
         progress=progress,
         tensorboard=tensorboard,
         handle_signals=handle_signals,

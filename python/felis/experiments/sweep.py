@@ -27,12 +27,14 @@ from typing import Any
 import tomli_w
 
 from felis import atomic
+from felis.baselines.settings import is_baseline
 from felis.baselines.store import SUFFIX as SB3_SUFFIX
 from felis.baselines.store import read_sb3_checkpoint, write_sb3_checkpoint
 from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore
 from felis.config import Config, parse_toml
 from felis.envs.robot import control_period
 from felis.errors import FelisError
+from felis.runs import snapshot_stem
 from felis.training import make_env, resume, train
 
 DONE = "DONE.json"
@@ -223,7 +225,7 @@ def is_finished(spec: RunSpec, run_dir: Path) -> bool:
 def snapshot_name(hours: float | None = None, steps: int | None = None) -> str:
     """The stem of a snapshot's file in ``snapshots/``: ``agent-2.5h`` or ``agent-100000steps``
     (the suffix is the checkpoint's: ``.ckpt``, or ``.sb3`` for an SB3 baseline)."""
-    return f"agent-{hours:g}h" if steps is None else f"agent-{steps}steps"
+    return f"agent-{hours:g}h" if steps is None else snapshot_stem(steps)
 
 
 def _latest_step(run_dir: Path) -> int | None:
@@ -252,17 +254,26 @@ def _keep(checkpoint: Path, target: Path) -> None:
 
 def _snapshots(
     spec: RunSpec, run_dir: Path, start: int
-) -> tuple[Callable[[Path], None] | None, tuple[int, ...]]:
-    """The hook that keeps a copy of the agent at the robot times `spec.snapshots_at` (Fig. 3's
-    gaits) and at the steps `spec.snapshot_steps`, and the steps at which the run must write a
-    checkpoint for them. A run checkpointed between trials takes a snapshot at the first trial
-    end from its step; `start` is the step the run goes on from."""
-    wanted = {n: snapshot_name(steps=n) for n in spec.snapshot_steps}
+) -> tuple[Callable[[Path], None] | None, tuple[int, ...], tuple[int, ...]]:
+    """How the run keeps its agent at the robot times `spec.snapshots_at` (Fig. 3's gaits) and
+    at the steps `spec.snapshot_steps`: the hook that copies a checkpoint, the steps at which
+    the run must write a checkpoint for it, and the steps at which felis's own loop keeps the
+    agent itself (``snapshot_at``: exactly there, mid-trial if need be, so that a body that
+    falls is not kept at the fall that ended its trial). An SB3 baseline's steps are
+    checkpoints of its own loop, which takes them mid-trial. A run checkpointed between trials
+    takes a robot-time snapshot at the first trial end from its time; `start` is the step the
+    run goes on from."""
+    exact_steps: tuple[int, ...] = ()
+    wanted: dict[int, str] = {}
+    if is_baseline(spec.config.algorithm):
+        wanted = {n: snapshot_name(steps=n) for n in spec.snapshot_steps}
+    else:
+        exact_steps = tuple(sorted(n for n in spec.snapshot_steps if n > start))
     if spec.snapshots_at:
         dt = control_period(make_env(spec.config))
         wanted.update({int(round(h * 3600 / dt)): snapshot_name(h) for h in spec.snapshots_at})
     if not wanted:
-        return None, ()
+        return None, (), exact_steps
     previous = [start]
 
     def hook(checkpoint: Path) -> None:
@@ -274,7 +285,7 @@ def _snapshots(
                 _keep(checkpoint, run_dir / "snapshots" / f"{stem}{checkpoint.suffix}")
         previous[0] = step
 
-    return hook, tuple(sorted(wanted))
+    return hook, tuple(sorted(wanted)), exact_steps
 
 
 def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
@@ -286,7 +297,7 @@ def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
             return Outcome(spec.name, "skipped", spec.config.robot_hours or 0.0)
         started = (run_dir / "config.toml").exists()
         latest = _latest_step(run_dir) if started else None
-        hook, steps = _snapshots(spec, run_dir, latest or 0)
+        hook, steps, exact = _snapshots(spec, run_dir, latest or 0)
         if latest is not None:
             config = spec.config
             result = resume(
@@ -295,11 +306,17 @@ def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
                 steps=config.steps,
                 on_checkpoint=hook,
                 checkpoint_at=steps,
+                snapshot_at=exact,
             )
         else:
             # A folder without a checkpoint holds nothing worth keeping: start it over.
             result = train(
-                spec.config, run_dir=run_dir, force=started, on_checkpoint=hook, checkpoint_at=steps
+                spec.config,
+                run_dir=run_dir,
+                force=started,
+                on_checkpoint=hook,
+                checkpoint_at=steps,
+                snapshot_at=exact,
             )
         if result.stopped != "budget":
             return Outcome(
