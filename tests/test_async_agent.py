@@ -101,3 +101,34 @@ def test_reads_of_the_learner_wait_for_an_update_boundary() -> None:
     assert isinstance(agent.replays_due, int)
     agent.stop_learning()
     assert agent.stop_learning()["received"] == 0  # inline already: zeros
+
+
+def test_a_run_learns_asynchronously_in_the_real_time_clock(tmp_path) -> None:
+    from felis.checkpoint import load_agent
+    from felis.config import Config, ConfigError
+    from felis.trials import load_trials
+
+    settings: dict[str, float] = {
+        "actor_hidden": 32,
+        "critic_hidden": 32,
+        "batch_size": 32,
+        "learning_starts": 50,
+    }
+    config = Config(
+        algorithm="sac",
+        clock="real-time",
+        learning="async",
+        steps=150,  # 1.5 s of wall time: trials of 0.5 s at 10 ms
+        settings=settings,
+        env_options={"trial_duration": 0.5},
+    )
+    result = felis.train(config, run_dir=tmp_path / "run", tensorboard=False)
+    assert not result.agent.asynchronous  # the thread is stopped with the run
+    _, columns = load_trials(tmp_path / "run" / "trials.csv")
+    assert columns["replays"].sum() > 0  # the learner thread's updates, booked per trial
+    assert (columns["response_ms_p99"] > 0).all()
+    agent, _ = load_agent(tmp_path / "run")
+    assert agent.to_bytes() == result.agent.to_bytes()
+    assert felis.resume(tmp_path / "run", steps=200).steps >= 200  # async again, to the end
+    with pytest.raises(ConfigError, match="give clock = real-time"):
+        config.replace(clock="simulated").validate()

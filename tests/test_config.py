@@ -11,7 +11,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from felis import algorithms, presets
-from felis.config import CLOCKS, MAX_ROBOT_HOURS, MAX_SEED, MAX_STEPS, SETTINGS, Config, ConfigError
+from felis.config import (
+    CLOCKS,
+    LEARNING,
+    MAX_ROBOT_HOURS,
+    MAX_SEED,
+    MAX_STEPS,
+    SETTINGS,
+    Config,
+    ConfigError,
+)
 from felis.errors import FelisError
 
 _INT64 = st.integers(-(2**63), 2**63 - 1)
@@ -45,6 +54,7 @@ FIELDS = {
     "env": _TEXT,
     "seed": st.integers(0, MAX_SEED),
     "clock": st.sampled_from(CLOCKS),
+    "learning": st.sampled_from(LEARNING),  # async in the real-time clock: configs() sees to it
     "checkpoint_minutes": _POSITIVE,
     "keep_checkpoints": st.integers(1, 2**63 - 1),
     "diagnose_every": st.integers(0, 2**63 - 1),
@@ -72,6 +82,8 @@ def configs(draw: st.DrawFn) -> Config:
     values.update(zip(_BUDGET_FIELDS, draw(_budget()), strict=True))
     if values["fit"]:
         values["algorithm"] = "sac"
+    if values["learning"] == "async":
+        values["clock"] = "real-time"
     return Config(**values)
 
 

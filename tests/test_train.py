@@ -321,4 +321,4 @@ def test_snapshots_are_kept_at_their_step_mid_trial_and_change_nothing(tmp_path:
         p.name for p in (tmp_path / "plain" / "checkpoints").iterdir()
     )
     with pytest.raises(FelisError, match="snapshot_at must be control steps"):
-        felis.train(env="Pendulum-v1", steps=10, snapshot_at=150)
+        felis.train(env="Pendulum-v1", steps=10, snapshot_at=150)  # type: ignore[arg-type]

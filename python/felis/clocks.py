@@ -192,11 +192,18 @@ class _Deadlines:
         self.deadline = self._finished = 0.0
         self.replay_cost = 0.0  # seconds per replay, as last measured
         self.due = 0
+        self._thread_due = 0  # an asynchronous agent's updates due so far
 
     def start(self) -> None:
         self.deadline = self.now() + self._period
 
     def learn(self, agent: Learner) -> Mapping[str, Any] | None:
+        if getattr(agent, "asynchronous", False):
+            # Its learner thread updates on its own: take what it did since the last step.
+            progress = agent.learning_progress  # type: ignore[attr-defined]
+            self.due += progress["due"] - self._thread_due
+            self._thread_due = progress["due"]
+            return agent.learn()
         due = agent.replays_due
         self.due += due
         if not due:

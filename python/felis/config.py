@@ -69,6 +69,9 @@ MAX_ROBOT_HOURS = 1e6
 MAX_STEPS = 10**12
 
 CLOCKS = ("simulated", "real-time")
+#: How the agent learns: on the loop's thread between acting (the paper's), or on a learner
+#: thread of its own while ``act`` answers from the newest policy (felis.Agent.start_learning).
+LEARNING = ("inline", "async")
 
 #: Every learner setting: its meaning and whether it is a whole number, from the core's table
 #: (:func:`felis._core.settings_schema`). Each algorithm has a subset of them; the defaults are
@@ -108,6 +111,9 @@ class Config:
         env: A Gymnasium id: ``felis/HalfCheetah-v0`` or any Box/Box task.
         seed: Seeds the agent and the environment's first reset.
         clock: ``"simulated"`` (reproducible, as fast as possible) or ``"real-time"``.
+        learning: ``"inline"`` (the loop learns between acting, until each deadline) or, in
+            the real-time clock, ``"async"`` (a learner thread updates while the loop acts at
+            once from the newest policy; not reproducible bit for bit).
         robot_hours: Budget in hours of robot time (:data:`DEFAULT_ROBOT_HOURS` when neither
             this nor ``steps`` is set).
         steps: Budget in control steps, instead of ``robot_hours``.
@@ -127,6 +133,7 @@ class Config:
     env: str = "felis/HalfCheetah-v0"
     seed: int = 0
     clock: str = "simulated"
+    learning: str = "inline"
     robot_hours: float | None = None
     steps: int | None = None
     checkpoint_minutes: float = 10.0
@@ -150,6 +157,15 @@ class Config:
             )
         if self.clock not in CLOCKS:
             raise ConfigError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
+        if self.learning not in LEARNING:
+            raise ConfigError(
+                f"learning must be one of {', '.join(LEARNING)}, got {self.learning!r}"
+            )
+        if self.learning == "async" and self.clock != "real-time":
+            raise ConfigError(
+                "learning = async learns beside the robot's clock: give clock = real-time "
+                "(--clock real-time); the simulated clock learns inline, reproducibly"
+            )
         if self.kernels not in _KERNELS:
             raise ConfigError(f"kernels must be one of {', '.join(_KERNELS)}, got {self.kernels!r}")
         if (

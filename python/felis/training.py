@@ -355,6 +355,8 @@ class _Session:
             for signum in (signal.SIGINT, signal.SIGTERM):
                 previous[signum] = signal.signal(signum, self._signal)
         exact = _exact_anywhere(self.env)
+        if self.config.learning == "async":  # the learner thread runs while the loop acts
+            self.agent.start_learning()
         replays = misses = due = 0
         wall0 = runner.wall_time
         steps0 = runner.steps
@@ -392,6 +394,8 @@ class _Session:
             if self.real_time:
                 self._warn_if_late(misses, runner.steps - steps0)
         finally:
+            if self.agent.asynchronous:
+                self.agent.stop_learning()
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
             self.logs.close()

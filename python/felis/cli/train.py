@@ -14,6 +14,7 @@ from felis.config import (
     CLOCKS,
     FIT_ASKED,
     FIT_MARGIN,
+    LEARNING,
     SETTINGS,
     Config,
     ConfigError,
@@ -118,6 +119,13 @@ def add_parser(sub: Any) -> None:
         "control period of wall-clock time, replaying until each deadline",
     )
     run_group.add_argument(
+        "--learning",
+        choices=LEARNING,
+        help="inline: learn between acting, until each deadline (default); async (real-time "
+        "clock): a learner thread updates while the loop acts at once from the newest policy, "
+        "for a learner whose update does not fit the period",
+    )
+    run_group.add_argument(
         "--fit-to-period",
         type=float,
         nargs="?",
@@ -220,7 +228,7 @@ def add_parser(sub: Any) -> None:
 def _config_from(args: argparse.Namespace) -> Config:
     config = load_config(args.config) if args.config else Config()
     changes: dict[str, Any] = {}
-    for key in ("algorithm", "env", "seed", "clock", "kernels"):
+    for key in ("algorithm", "env", "seed", "clock", "learning", "kernels"):
         if getattr(args, key) is not None:
             changes[key] = getattr(args, key)
     if args.robot_hours is not None:
