@@ -420,6 +420,11 @@ def test_the_runner_drives_a_served_task_through_a_remote_robot() -> None:
         # Injected each way: a tick's round trip takes at least twice the added latency.
         assert accounts["round_trip_ms"]["median"] >= 2 * latency_ms
         assert accounts["reaction_ms"]["median"] < 50
+        # each trial books the link's counts since the last (the trial in progress: not yet)
+        for column, key in (("lost_messages", "lost"), ("late_commands", "late")):
+            booked = [t.timing[column] for t in trials]
+            assert all(n >= 0 for n in booked) and sum(booked) <= accounts[key]
+        assert all(t.timing["response_ms_p99"] > 0 for t in trials)
         serve.send_signal(signal.SIGINT)
         out, _ = serve.communicate(timeout=10)
         assert serve.returncode == 130 and '"lost_ticks"' in out

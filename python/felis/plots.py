@@ -56,6 +56,10 @@ _LABELS = {
     "response_ms_median": "response time, median (ms)",
     "response_ms_p99": "response time, 99th percentile (ms)",
     "response_ms_max": "response time, longest (ms)",
+    "late_commands": "late commands per trial",
+    "lost_messages": "lost messages per trial",
+    "watchdog_trips": "watchdog trips per trial",
+    "bad_messages": "bad messages per trial",
 }
 
 

@@ -28,7 +28,7 @@ from felis.clocks import Learner, Pacing, RealTimeClock, RealTimeStats, Simulate
 from felis.diagnostics import NetworkProbe, ReplaySums
 from felis.envs.adapter import action_scale
 from felis.envs.robot import Robot, control_period
-from felis.trials import SPEED_KEYS, Trial, response_times
+from felis.trials import LINK_COLUMNS, SPEED_KEYS, Trial, response_times
 
 __all__ = ["DrivenAgent", "Runner", "run"]
 
@@ -159,6 +159,7 @@ class Runner(Generic[AgentT]):
         self._term_count = 0
         self._getter: Callable[[dict[str, Any]], tuple[float, ...]] | None = None
         self._probe = NetworkProbe(diagnose_every, action_scale(env))
+        self._link_totals: dict[str, int] = {}  # a linked robot's counts at the last trial end
         self._reset_trial()
 
     # ------------------------------------------------------------------------------------
@@ -250,12 +251,22 @@ class Runner(Generic[AgentT]):
             terms=terms,
             replays_due=self._pacing.due - self._due_from,
             diagnostics=diagnostics,
-            timing=response_times(self._responses),
+            timing={**response_times(self._responses), **self._link_counts()},
         )
         self._reset_trial()
         if self.on_trial_end is not None and self.on_trial_end(trial) is False:
             self.stop_requested = True
         return True
+
+    def _link_counts(self) -> dict[str, int]:
+        # A robot across a link counts what the link did; each trial books its share.
+        accounts = getattr(self.env, "accounts", None)
+        if not callable(accounts):
+            return {}
+        now = accounts()
+        totals = {col: sum(int(now[k]) for k in keys) for col, keys in LINK_COLUMNS.items()}
+        before, self._link_totals = self._link_totals, totals
+        return {col: totals[col] - before.get(col, 0) for col in totals}
 
     # ------------------------------------------------------------------------------------
     def run(self, steps: int, *, to_trial_end: bool = False) -> RealTimeStats:

@@ -25,6 +25,7 @@ from felis.errors import FelisError
 
 __all__ = [
     "SPEED_KEYS",
+    "LINK_COLUMNS",
     "TIMING_COLUMNS",
     "TRIAL_COLUMNS",
     "Trial",
@@ -96,6 +97,15 @@ TRIAL_COLUMNS = tuple(
 #: The timing columns of a trial in the real-time clock: the runner's response time (from a
 #: state's arrival to its command leaving, act included) over the trial's steps, in ms.
 TIMING_COLUMNS = ("response_ms_median", "response_ms_p99", "response_ms_max")
+#: A robot across a link (one with ``accounts()``, as felis.robot.link.RemoteRobot): per trial,
+#: ticks the robot ran on a stale command, ticks lost on the way, watchdog trips, and bad
+#: messages dropped on either side; the robot's counter of each, as the link reports it.
+LINK_COLUMNS = {
+    "late_commands": ("late",),
+    "lost_messages": ("lost",),
+    "watchdog_trips": ("trips",),
+    "bad_messages": ("rejected_by_robot", "dropped"),
+}
 
 
 def response_times(seconds: Sequence[float]) -> dict[str, float]:
@@ -111,7 +121,7 @@ def response_times(seconds: Sequence[float]) -> dict[str, float]:
 def trial_rows(trials: Sequence[Trial]) -> tuple[list[str], list[dict[str, Any]]]:
     """The CSV header and rows of ``trials`` (a column some trials lack is empty in them)."""
     terms = list(trials[0].terms) if trials else []
-    timing = [c for c in TIMING_COLUMNS if any(c in t.timing for t in trials)]
+    timing = [c for c in (*TIMING_COLUMNS, *LINK_COLUMNS) if any(c in t.timing for t in trials)]
     return [*TRIAL_COLUMNS, *terms, *timing], [t.row() for t in trials]
 
 
