@@ -122,3 +122,52 @@ def test_a_robot_behind_the_limits_runs_in_the_real_time_clock() -> None:
     Runner(env, agent, clock="real-time").run(200)
     assert len(machine.got) == 200 and max(abs(a) for a in machine.got) <= 0.1
     assert env.limiter.stops > 0  # the point left [-0.5, 0.5]: trials ended there
+
+
+class _Driver:
+    """A robot-side driver that keeps what it is told to write."""
+
+    control_period = 0.01
+    observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (2,), np.float64)
+    action_space = gymnasium.spaces.Box(-1.0, 1.0, (1,), np.float64)
+
+    def __init__(self) -> None:
+        self.written: list[float] = []
+        self.state = np.zeros(2)
+
+    def now(self) -> float:
+        return 0.0
+
+    def reset(self) -> np.ndarray:
+        self.state = np.zeros(2)
+        return self.state
+
+    def read(self) -> tuple[np.ndarray, float, bool, bool]:
+        self.state = self.state + self.written[-1]
+        return self.state, 0.0, False, False
+
+    def write(self, action: np.ndarray) -> None:
+        self.written.append(float(action[0]))
+
+    def safe_command(self) -> np.ndarray:
+        return np.array([0.0])
+
+
+def test_a_safe_driver_limits_what_the_robot_side_writes() -> None:
+    from felis.envs.safety import SafeDriver
+    from felis.robot.server import Driver
+
+    driver = SafeDriver(_Driver(), SafetyLimits(low=-0.5, high=0.5, max_rate=0.2, start=0.0,
+                                                state_high=1.0))  # fmt: skip
+    assert isinstance(driver, Driver) and driver.control_period == 0.01
+    driver.reset()
+    for wanted in (1.0, 1.0, 1.0, -1.0, 0.0):  # the safe command (0) goes through as it is
+        driver.write(np.array([wanted]))
+    assert driver.driver.written == pytest.approx([0.2, 0.4, 0.5, 0.3, 0.0])
+    ends = [driver.read()[2] for _ in range(4)]  # the state grows by the last command, 0
+    assert ends == [False] * 4
+    driver.write(np.array([0.5]))  # 0.2 a tick from the last limited command (0.3): 0.5
+    assert driver.driver.written[-1] == pytest.approx(0.5)
+    # the state at 0.5, 1.0 (in bounds), 1.5: past state_high, the trial ends there
+    assert [driver.read()[2] for _ in range(3)] == [False, False, True]
+    assert driver.limiter.stops == 1

@@ -12,6 +12,11 @@ limits are part of the robot as the agent sees it, like the motors' own saturati
 
 A state outside its bounds ends the trial as terminal (the agent learns that the state is a
 dead end) and the step's info says which value was out (``info["safety_stop"]``).
+
+On a robot served across a link (:mod:`felis.robot.server`) the limits belong on the robot's
+side, where no fault of the agent or the link can bypass them: :class:`SafeDriver` wraps the
+user's driver, so that every command the tick loop writes is limited, and a state out of
+bounds ends the trial there.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["Limiter", "SafeEnv", "SafetyLimits"]
+__all__ = ["Limiter", "SafeDriver", "SafeEnv", "SafetyLimits"]
 
 
 def _vector(name: str, value: ArrayLike | None, size: int) -> np.ndarray | None:
@@ -187,3 +192,36 @@ class SafeEnv:
 
     def _receive(self) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         return self._checked(self.env.receive())
+
+
+class SafeDriver:
+    """A robot-side driver (:class:`felis.robot.server.Driver`) behind a :class:`Limiter` of
+    `limits`: every command written is limited (the driver's safe command is written as it
+    is), and a state out of bounds is read as terminal. Everything else is the driver's."""
+
+    def __init__(self, driver: Any, limits: SafetyLimits) -> None:
+        self.driver = driver
+        act_dim = int(np.prod(driver.action_space.shape))
+        obs_dim = int(np.prod(driver.observation_space.shape))
+        self.limiter = limits.limiter(act_dim, obs_dim)
+        self._safe = np.asarray(driver.safe_command(), dtype=np.float64)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.driver, name)
+
+    def reset(self) -> np.ndarray:
+        self.limiter.reset()
+        return self.driver.reset()
+
+    def write(self, action: np.ndarray) -> None:
+        command = np.asarray(action, dtype=np.float64)
+        if not np.array_equal(command, self._safe):  # the watchdog's command goes through
+            command = self.limiter.limit(command)
+        self.driver.write(command)
+
+    def read(self) -> tuple[np.ndarray, float, bool, bool]:
+        state, reward, terminal, truncated = self.driver.read()
+        if not terminal and self.limiter.breach(state) is not None:
+            self.limiter.stops += 1
+            terminal, truncated = True, False
+        return state, reward, terminal, truncated
