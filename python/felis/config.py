@@ -38,6 +38,8 @@ from felis import envs, presets
 from felis._core import algorithms, kernel_names, settings_schema
 from felis.baselines import settings as baselines
 from felis.errors import FelisError
+from felis.robot.served import ServedRobot, served_task
+from felis.robot.transport import RobotLinkError
 
 if TYPE_CHECKING:
     from felis._core import AlgorithmName, Kernels
@@ -160,6 +162,11 @@ class Config:
         if self.learning not in LEARNING:
             raise ConfigError(
                 f"learning must be one of {', '.join(LEARNING)}, got {self.learning!r}"
+            )
+        if served_task(self.env) is not None and self.clock != "real-time":
+            raise ConfigError(
+                f"{self.env} runs on the robot's clock, one step per period of wall-clock "
+                "time: give clock = real-time (--clock real-time)"
             )
         if self.learning == "async" and self.clock != "real-time":
             raise ConfigError(
@@ -409,11 +416,15 @@ def parse_toml(text: str, *, source: str = "config") -> dict[str, Any]:
 
 
 def make_environment(env: str, options: dict[str, Any] | None = None) -> Any:
-    """The environment ``env`` (a Gymnasium id) made with the keyword arguments ``options``; a
-    bad id or option raises :class:`ConfigError`."""
+    """The environment ``env`` (a Gymnasium id, or ``served:ID`` for that task served in a
+    process of its own, :mod:`felis.robot.served`) made with the keyword arguments
+    ``options``; a bad id or option raises :class:`ConfigError`."""
+    task = served_task(env)
     try:
+        if task is not None:
+            return ServedRobot(task, **(options or {}))
         return envs.make(env, **(options or {}))
-    except (ValueError, TypeError) as err:
+    except (ValueError, TypeError, RobotLinkError) as err:
         raise ConfigError(str(err).splitlines()[0]) from None
     except Exception as err:  # Gymnasium raises its own error types for bad ids and versions
         raise ConfigError(f"cannot make environment {env!r}: {err}") from None
@@ -423,7 +434,11 @@ def probe_environment(probe: Any, env: str, options: dict[str, Any]) -> None:
     """Takes one step of ``probe``, a throwaway instance of ``env`` made with ``options``, from
     a reset with the middle of the action space: options that are accepted when the environment
     is made but fail when it runs (text for a number, a NaN, a render mode whose library is
-    missing) raise :class:`ConfigError` here, before a run folder is written."""
+    missing) raise :class:`ConfigError` here, before a run folder is written. A served task
+    (:mod:`felis.robot.served`) is not stepped: its server checked the options when it
+    started, and a step of it is a tick of the robot's clock."""
+    if not hasattr(probe, "step"):
+        return
     shown = ", ".join(f"{k} = {v!r}" for k, v in options.items())
     try:
         with warnings.catch_warnings():  # Gymnasium's checker would warn of what is refused

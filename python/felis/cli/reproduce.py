@@ -29,26 +29,28 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument(
         "experiment",
-        choices=(*paper.EXPERIMENTS, "baselines", "stability", "suite"),
+        choices=(*paper.EXPERIMENTS, "baselines", "stability", "suite", "robot"),
         help="fig2-bac (BAC, 10 runs), fig2-replay (Replaying BAC c0 = 30, 5 runs), "
         "fig2-intensity (c0 = 10, 30, 100, 300), fig3 (gaits), all (the paper's), baselines "
         "(SB3's SAC and TD3, SBX's SAC, beside Replaying BAC), or stability (the "
         f"{stability.PRESET} preset at c0 = 100 and 300, 10 runs, beside the paper's settings), "
         "or suite (felis's CrossQ on five MuJoCo bodies, 5 seeds x 300k steps each, beside "
-        "the published figures)",
+        "the published figures), or robot (CrossQ and Replaying BAC on the Half-Cheetah served "
+        "in a process of its own at 100 Hz, with and without 10 ms of latency, beside the "
+        "simulated clock; a heavy learner inline against asynchronous)",
     )
     p.add_argument(
         "--sweep-dir",
         default=None,
-        help="the sweep folder (default runs/paper; runs/baselines, runs/stability or "
-        "runs/suite for those experiments)",
+        help="the sweep folder (default runs/paper; runs/baselines, runs/stability, "
+        "runs/suite or runs/robot for those experiments)",
     )
     p.add_argument(
         "--results-dir",
         default=None,
         help="where figures, table and CSVs go (default docs/results/paper; "
-        "docs/results/baselines, docs/results/stability or docs/results/suite for those "
-        "experiments)",
+        "docs/results/baselines, docs/results/stability, docs/results/suite or "
+        "docs/results/robot for those experiments)",
     )
     p.add_argument(
         "--paper-sweep-dir",

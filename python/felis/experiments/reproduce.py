@@ -37,7 +37,7 @@ from felis import atomic
 from felis.baselines.libraries import check_installed
 from felis.baselines.settings import is_baseline
 from felis.errors import FelisError
-from felis.experiments import baselines, paper, stability, suite
+from felis.experiments import baselines, paper, robot, stability, suite
 from felis.experiments.analysis import first_crossing
 from felis.experiments.comparison import write_baselines_report
 from felis.experiments.kept import run_versions
@@ -52,6 +52,7 @@ from felis.experiments.report import (
     sweep_runs,
     write_run_csvs,
 )
+from felis.experiments.robot_report import write_robot_report
 from felis.experiments.suite_report import write_suite_report
 from felis.experiments.sweep import (
     SWEEP_FILE,
@@ -202,7 +203,7 @@ def run(
         workers=workers,
     )
     plan = _Plan(backend, workers, ray_address, scale, seeds, runs, report_only)
-    group = experiment if experiment in ("baselines", "stability", "suite") else "paper"
+    group = experiment if experiment in ("baselines", "stability", "suite", "robot") else "paper"
     folder = Path(sweep_dir or f"runs/{group}")
     out = Path(results_dir or f"docs/results/{group}")
     paper_dir = Path(paper_sweep_dir) if paper_sweep_dir else None
@@ -221,6 +222,12 @@ def run(
             names = matching([s.name for s in sweep.runs], runs)
             _say_failed(plan.sweep(folder, sweep, names), folder)
         write_suite_report(folder, out)
+    elif experiment == "robot":
+        if not report_only:
+            sweep = robot.robot_sweep(scale, seeds)
+            names = matching([s.name for s in sweep.runs], runs)
+            _say_failed(plan.sweep(folder, sweep, names), folder)
+        write_robot_report(folder, out)
     else:
         _run_paper(plan, folder, experiment)
         write_report(folder, out, experiment)
