@@ -45,9 +45,6 @@ def test_a_small_robot_sweep_runs_across_the_link_and_reports(tmp_path: Path) ->
     argv += ["--scale", "0.006", "--seeds", "1", "--workers", "1", "--runs", "crossq-small-*"]
     assert main(argv) == 0
     text = (results / "results.md").read_text()
-    table = {
-        line.split("|")[1].strip(): line for line in text.splitlines() if line.startswith("| ")
-    }
     for setting in ("simulated clock", "served, 0 ms added", "served, 10 ms added"):
         assert f"| CrossQ (crossq-small), {setting} | 1 |" in text
     # the served runs' accounts: the runner's response time was measured, nothing was lost
