@@ -5,7 +5,7 @@ export MUJOCO_GL ?= egl
 .PHONY: install train figures test test-rust test-python test-aarch64 lint bench wheel check-wheel
 
 install:
-	$(PYTHON) -m pip install -q -e '.[test]'
+	$(PYTHON) -m pip install -q -e '.[test,tensorboard]'
 
 # Replaying BAC on felis/HalfCheetah-v0 with the paper's settings, 7 robot hours (about 12 minutes
 # on one core of the README's machine); the run folder is runs/replaying-bac-HalfCheetah-v0-seed0.
