@@ -479,3 +479,56 @@ def test_the_watchdog_writes_the_safe_command_when_the_agent_is_killed(served) -
     assert first_safe - applied == server.watchdog_periods
     assert all(not a.any() for _, a in writes[first_safe:]), "safe until an agent returns"
     assert server.accounts.trips >= 1 and server.summary()["safe_ticks"] >= 5
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _serve_on(port: int) -> subprocess.Popen:
+    serve = subprocess.Popen(
+        [sys.executable, "-m", "felis.cli", "serve", "Pendulum-v1", "--port", str(port),
+         "--trial-steps", "30", "--seconds", "20"],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=_environment(),
+    )  # fmt: skip
+    assert serve.stdout is not None and " on tcp://127.0.0.1:" in serve.stdout.readline()
+    return serve
+
+
+def _stop(process: subprocess.Popen) -> None:
+    process.kill()
+    process.wait()
+    if process.stdout is not None and not process.stdout.closed:
+        process.stdout.close()
+
+
+def test_a_dropped_link_reconnects_and_the_run_goes_on() -> None:
+    port = _free_port()
+    serve = _serve_on(port)
+    again = None
+    try:
+        robot = RemoteRobot(f"tcp://127.0.0.1:{port}", timeout=0.5, reconnect=10)
+        agent = felis.Agent("replaying-bac", robot.obs_dim, robot.act_dim, seed=0, c0=2)
+        trials: list[felis.Trial] = []
+        runner = felis.Runner(robot, agent, clock="real-time", on_trial_end=trials.append)
+        runner.run(steps=10)  # in the first trial
+        _stop(serve)  # the robot side dies mid-trial, and comes back on the same port
+        again = _serve_on(port)
+        runner.run(steps=40)
+        accounts = robot.accounts()
+        robot.close()
+        assert accounts["reconnects"] == 1
+        assert runner.steps == 50  # every step taken, none lost to the silence
+        # the trial the silence cut ended truncated; the run went on with the next
+        assert trials[0].steps < 30 and all(t.steps == 30 for t in trials[1:])
+        assert agent.steps == 50
+    finally:
+        for process in (serve, again):
+            if process is not None:
+                _stop(process)

@@ -19,6 +19,7 @@ dropped on either side.
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
 from collections import deque
@@ -61,6 +62,10 @@ class RemoteRobot:
             folder of agents' keys); needed with ``server_key``.
         timeout: Seconds to wait for the handshake, and for a tick, before the robot is taken
             to be gone (:class:`~felis.robot.transport.RobotLinkError`).
+        reconnect: Seconds to keep trying a new link to the same address after such a
+            silence (0: none): the trial in progress ends (truncated) and the run goes on with
+            the robot's next trial, every transition before the silence kept; the accounts
+            count the ``reconnects`` and keep the counts of the links before.
         obs_dim, act_dim: The sizes the agent expects; the robot refuses other ones (0: any).
         now: The agent's clock (seconds, monotonic), for the timestamps and the accounts.
 
@@ -76,6 +81,7 @@ class RemoteRobot:
         server_key: Path | None = None,
         key: Path | None = None,
         timeout: float = 5.0,
+        reconnect: float = 0.0,
         obs_dim: int = 0,
         act_dim: int = 0,
         now: Callable[[], float] = time.monotonic,
@@ -83,20 +89,21 @@ class RemoteRobot:
         zmq = require_zmq()
         if (server_key is None) != (key is None):
             raise RobotLinkError("a CURVE link needs both server_key and key (or neither)")
+        if not (math.isfinite(reconnect) and reconnect >= 0):
+            raise ValueError(f"reconnect must be seconds >= 0, got {reconnect!r}")
         self._zmq, self.address, self.timeout, self._now = zmq, address, float(timeout), now
+        self.reconnect = float(reconnect)
+        self._keys = (server_key, key)
         self._context = zmq.Context()
-        self._socket = self._context.socket(zmq.DEALER)
-        self._socket.setsockopt(zmq.LINGER, 0)
-        self._socket.setsockopt(zmq.SNDHWM, 64)
-        if server_key is not None and key is not None:
-            curve_client(self._socket, server_key, key)
-        self._socket.connect(address)
+        self._socket = self._connect()
         # The counts, and the robot side's at this link's first tick (they are its totals).
         self._reactions: deque[float] = deque(maxlen=KEPT_TIMES)
         self._round_trips: deque[float] = deque(maxlen=KEPT_TIMES)
         self._commands = self._ticks = self._lost = self._dropped = 0
         self._robot_first: tuple[int, int, int] | None = None
         self._robot_last = (0, 0, 0)
+        self._robot_before = (0, 0, 0)  # the robot side's counts over the links before this
+        self._reconnects = 0
         self._last: Tick | None = None  # the last tick taken, which the next command answers
         self._arrived = 0.0  # when it arrived
         self._pending: Tick | None = None  # a trial's first tick, received before reset()
@@ -111,6 +118,46 @@ class RemoteRobot:
         self.obs_dim, self.act_dim = welcome.obs_dim, welcome.act_dim
         self.observation_space = spaces.Box(welcome.obs_low, welcome.obs_high, dtype=np.float64)
         self.action_space = spaces.Box(welcome.act_low, welcome.act_high, dtype=np.float64)
+
+    def _connect(self) -> Any:
+        zmq = self._zmq
+        socket = self._context.socket(zmq.DEALER)
+        socket.setsockopt(zmq.LINGER, 0)
+        socket.setsockopt(zmq.SNDHWM, 64)
+        server_key, key = self._keys
+        if server_key is not None and key is not None:
+            curve_client(socket, server_key, key)
+        socket.connect(self.address)
+        return socket
+
+    def _reconnect(self) -> Tick:
+        """After a silence: a new link to the same address until one is welcomed, within
+        ``reconnect`` seconds, then a new trial's first tick. The robot's counts so far are
+        kept; its own restart from 0 with a new robot side."""
+        give_up = self._now() + self.reconnect
+        first, last = self._robot_first or (0, 0, 0), self._robot_last
+        carried = zip(self._robot_before, last, first, strict=True)
+        self._robot_before = tuple(b + (x - f) for b, x, f in carried)  # type: ignore[assignment]
+        self._robot_first, self._last = None, None
+        while self._now() < give_up:
+            self._socket.close(linger=0)
+            self._socket = self._connect()
+            try:
+                welcome = self._handshake(Hello(self.obs_dim, self.act_dim))
+            except RobotLinkError:
+                continue
+            if (welcome.obs_dim, welcome.act_dim) != (self.obs_dim, self.act_dim):
+                raise RobotLinkError(
+                    f"the robot at {self.address} came back with {welcome.obs_dim} state values "
+                    f"and {welcome.act_dim} actions, not {self.obs_dim} and {self.act_dim}"
+                )
+            self._reconnects += 1
+            self._socket.send(encode(Reset()))
+            return self._next_tick(reconnecting=False)
+        raise RobotLinkError(
+            f"the robot at {self.address} went silent and did not come back within "
+            f"{self.reconnect:g} s"
+        )
 
     def _handshake(self, hello: Hello) -> Welcome:
         self._socket.send(encode(hello))
@@ -184,13 +231,16 @@ class RemoteRobot:
             return tick.state, 0.0, False, True, {}
         return tick.state, tick.reward, tick.terminal, tick.truncated, {}
 
-    def _next_tick(self) -> Tick:
-        """The next good tick, dropping and counting bad ones."""
+    def _next_tick(self, reconnecting: bool = True) -> Tick:
+        """The next good tick, dropping and counting bad ones; after a silence of ``timeout``,
+        the first tick of a new link (``reconnect`` > 0) or :class:`RobotLinkError`."""
         zmq, socket = self._zmq, self._socket
         deadline = self._now() + self.timeout
         while True:
             left = deadline - self._now()
             if left <= 0:
+                if reconnecting and self.reconnect > 0:
+                    return self._reconnect()
                 raise RobotLinkError(
                     f"no tick from the robot at {self.address} for {self.timeout:g} s: the "
                     "robot side stopped, or the link is down"
@@ -237,6 +287,9 @@ class RemoteRobot:
         messages dropped here.
         """
         first, last = self._robot_first or (0, 0, 0), self._robot_last
+        before = self._robot_before
+        # this link's share of the robot side's counts, after those of the links before it
+        last = tuple(b + x for b, x in zip(before, last, strict=True))  # type: ignore[assignment]
         return {
             "ticks": self._ticks,
             "commands": self._commands,
@@ -247,6 +300,7 @@ class RemoteRobot:
             "trips": last[1] - first[1],
             "rejected_by_robot": last[2] - first[2],
             "dropped": self._dropped,
+            "reconnects": self._reconnects,
         }
 
     def close(self) -> None:
