@@ -532,3 +532,24 @@ def test_a_dropped_link_reconnects_and_the_run_goes_on() -> None:
         for process in (serve, again):
             if process is not None:
                 _stop(process)
+
+
+def test_felis_train_drives_a_robot_served_elsewhere_by_its_address(tmp_path: Path) -> None:
+    from felis.cli import main
+
+    port = _free_port()
+    serve = _serve_on(port)
+    try:
+        run = tmp_path / "run"
+        argv = ["train", "--env", f"robot:tcp://127.0.0.1:{port}", "--clock", "real-time"]
+        argv += ["--steps", "40", "--run-dir", str(run), "--no-tensorboard", "--progress", "none"]
+        assert main([*argv, "--env-option", "timeout=3"]) == 0
+        header, *rows = (run / "trials.csv").read_text().splitlines()
+        assert len(rows) >= 1 and "late_commands" in header.split(",")
+        assert "robot:tcp://127.0.0.1" in (run / "config.toml").read_text()
+    finally:
+        _stop(serve)
+    with pytest.raises(Exception, match="give clock = real-time"):
+        from felis.config import Config
+
+        Config(env=f"robot:tcp://127.0.0.1:{port}").validate()

@@ -38,7 +38,8 @@ from felis import envs, presets
 from felis._core import algorithms, kernel_names, settings_schema
 from felis.baselines import settings as baselines
 from felis.errors import FelisError
-from felis.robot.served import ServedRobot, served_task
+from felis.robot.link import RemoteRobot
+from felis.robot.served import ServedRobot, linked_address, served_task
 from felis.robot.transport import RobotLinkError
 
 if TYPE_CHECKING:
@@ -163,7 +164,8 @@ class Config:
             raise ConfigError(
                 f"learning must be one of {', '.join(LEARNING)}, got {self.learning!r}"
             )
-        if served_task(self.env) is not None and self.clock != "real-time":
+        robot = served_task(self.env) is not None or linked_address(self.env) is not None
+        if robot and self.clock != "real-time":
             raise ConfigError(
                 f"{self.env} runs on the robot's clock, one step per period of wall-clock "
                 "time: give clock = real-time (--clock real-time)"
@@ -416,13 +418,16 @@ def parse_toml(text: str, *, source: str = "config") -> dict[str, Any]:
 
 
 def make_environment(env: str, options: dict[str, Any] | None = None) -> Any:
-    """The environment ``env`` (a Gymnasium id, or ``served:ID`` for that task served in a
-    process of its own, :mod:`felis.robot.served`) made with the keyword arguments
+    """The environment ``env`` (a Gymnasium id; ``served:ID`` for that task served in a
+    process of its own, :mod:`felis.robot.served`; ``robot:ADDRESS`` for a robot served there,
+    :class:`~felis.robot.link.RemoteRobot`) made with the keyword arguments
     ``options``; a bad id or option raises :class:`ConfigError`."""
-    task = served_task(env)
+    task, address = served_task(env), linked_address(env)
     try:
         if task is not None:
             return ServedRobot(task, **(options or {}))
+        if address is not None:  # a robot served elsewhere: options are RemoteRobot's
+            return RemoteRobot(address, **(options or {}))
         return envs.make(env, **(options or {}))
     except (ValueError, TypeError, RobotLinkError) as err:
         raise ConfigError(str(err).splitlines()[0]) from None

@@ -338,6 +338,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _report(result: Any, run_dir: str | Path) -> int:
+    if result.env is not None and hasattr(result.env, "close"):
+        result.env.close()  # a served robot's link and process, a simulator's renderer
     wall = result.session_wall_time
     line = (
         f"{len(result.trials)} trials, robot time {result.robot_time / 3600:.3f} h in "

@@ -20,10 +20,13 @@ from typing import Any
 from felis.robot.link import RemoteRobot
 from felis.robot.transport import RobotLinkError
 
-__all__ = ["SERVED", "ServedRobot", "served_task"]
+__all__ = ["LINKED", "SERVED", "ServedRobot", "linked_address", "served_task"]
 
 #: The prefix of an environment id that is served (``served:ENV_ID``).
 SERVED = "served:"
+#: The prefix of an environment id that is a robot served elsewhere, by its address
+#: (``robot:tcp://HOST:PORT``: a :class:`~felis.robot.link.RemoteRobot`).
+LINKED = "robot:"
 _STARTUP_SECONDS = 60.0  # importing felis and building the task in the child
 
 
@@ -31,6 +34,12 @@ def served_task(env: str) -> str | None:
     """The task of a served environment id (``served:Pendulum-v1`` -> ``Pendulum-v1``), or
     ``None`` for another id."""
     return env[len(SERVED) :] if env.startswith(SERVED) else None
+
+
+def linked_address(env: str) -> str | None:
+    """The address of a robot served elsewhere (``robot:tcp://127.0.0.1:5755`` ->
+    ``tcp://127.0.0.1:5755``), or ``None`` for another id."""
+    return env[len(LINKED) :] if env.startswith(LINKED) else None
 
 
 class ServedRobot:
