@@ -354,3 +354,41 @@ def test_real_time_counts_the_replays_due_beside_those_done() -> None:
     assert stats.replays + later.replays == trials[0].replays == 8 + 7 + 0 + 7 + 0
     assert trials[0].replays_due == 250 and trials[0].deadline_misses == 2
     assert "replays_due" not in trials[0].row(), "a figure for reports, not a CSV column"
+
+
+class _NewestTickRobot(FakeRobot):
+    """A robot that sends only its newest state: receive() waits for the next tick to come,
+    the ticks missed while the agent worked are gone (as a remote robot's that do not wait)."""
+
+    ticks = 0
+
+    def receive(self):
+        self.clock.t = 10.0 * (self.clock.t // 10.0 + 1)
+        self.ticks += 1
+        return np.zeros(1), -1.0, False, self.ticks % 10 == 0, {}  # trials of 10 ticks
+
+
+class _SlowFirstUpdate(FakeAgent):
+    """Its first update takes 25 units (a first SAC update's allocations), then 1 each."""
+
+    def learn(self, max_replays=None, time_budget=None):
+        if not self.calls:
+            self.clock.t += 25.0
+            self.calls.append((max_replays, time_budget, 1))
+            return {"replays": 1, "mean_k": 9.0, "mean_terms": 10.0, "capped_share": 0.0,
+                    "mean_abs_d": 1.0}  # fmt: skip
+        return super().learn(max_replays, time_budget)
+
+
+def test_one_long_update_does_not_leave_the_deadlines_behind_the_robots_ticks() -> None:
+    clock = FakeClock()
+    agent = _SlowFirstUpdate(clock, due=100)
+    rt = RealTimeClock(now=clock.now, sleep=clock.sleep, margin=0.0)
+    runner = Runner(_NewestTickRobot(clock), agent, clock=rt)
+    trials: list[Trial] = []
+    runner.on_trial_end = trials.append
+    runner.run(60)
+    # the long update misses its period; from the tick after it the deadlines follow the
+    # robot's ticks again, and the agent learns once its measure of a replay's cost has faded
+    assert [t.deadline_misses for t in trials] == [1, 0, 0, 0, 0, 0]
+    assert sum(n for _, _, n in agent.calls[-10:]) > 0

@@ -230,8 +230,14 @@ class _Deadlines:
 
     def next_period(self, overran: bool, ticked: bool) -> None:
         if ticked:
-            # On time, receive() returned at the tick; late, the tick was at the deadline.
-            self.deadline = self.deadline + self._period if overran else self.now() + self._period
+            # On time, receive() returned at the tick; late, the tick was at the deadline,
+            # unless that too has passed: the agent's deadline then fell a period or more
+            # behind the robot's ticks (one long update), and would stay behind for good,
+            # starving the learning; the tick that came now starts the next period.
+            now = self.now()
+            self.deadline = self.deadline + self._period if overran else now + self._period
+            if self.deadline <= now:
+                self.deadline = now + self._period
         elif overran:
             # Start the next period now rather than catch up with a burst of short ones.
             self.deadline = self._finished + self._period
