@@ -318,6 +318,8 @@ def execute(spec: RunSpec, run_dir: str | Path) -> Outcome:
                 checkpoint_at=steps,
                 snapshot_at=exact,
             )
+        if result.env is not None and hasattr(result.env, "close"):
+            result.env.close()  # a served robot's process goes with its run
         if result.stopped != "budget":
             return Outcome(
                 spec.name, "stopped", result.robot_time / 3600, result.wall_time, result.stopped
