@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import fnmatch
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -203,35 +204,39 @@ def run(
         workers=workers,
     )
     plan = _Plan(backend, workers, ray_address, scale, seeds, runs, report_only)
-    group = experiment if experiment in ("baselines", "stability", "suite", "robot") else "paper"
+    group = experiment if experiment == "baselines" or experiment in _OWN_SWEEPS else "paper"
     folder = Path(sweep_dir or f"runs/{group}")
     out = Path(results_dir or f"docs/results/{group}")
     paper_dir = Path(paper_sweep_dir) if paper_sweep_dir else None
     if experiment == "baselines":
         _run_baselines(plan, folder, learners)
         write_baselines_report(folder, out, paper_sweep_dir=paper_dir)
-    elif experiment == "stability":
+    elif experiment in _OWN_SWEEPS:
+        make, report = _OWN_SWEEPS[experiment]
         if not report_only:
-            sweep = stability.stability_sweep(scale, seeds)
+            sweep = make(scale, seeds)
             names = matching([s.name for s in sweep.runs], runs)
             _say_failed(plan.sweep(folder, sweep, names), folder)
-        stability.write_stability_report(folder, out, paper_sweep_dir=paper_dir)
-    elif experiment == "suite":
-        if not report_only:
-            sweep = suite.suite_sweep(scale, seeds)
-            names = matching([s.name for s in sweep.runs], runs)
-            _say_failed(plan.sweep(folder, sweep, names), folder)
-        write_suite_report(folder, out)
-    elif experiment == "robot":
-        if not report_only:
-            sweep = robot.robot_sweep(scale, seeds)
-            names = matching([s.name for s in sweep.runs], runs)
-            _say_failed(plan.sweep(folder, sweep, names), folder)
-        write_robot_report(folder, out)
+        report(folder, out, paper_dir)
     else:
         _run_paper(plan, folder, experiment)
         write_report(folder, out, experiment)
     return 0
+
+
+#: The experiments that are a sweep of their own, then a report of its folder: each one's
+#: sweep (of ``scale`` and ``seeds``) and its report (of the sweep folder, the results folder
+#: and the paper's sweep folder, which only the stability experiment reads).
+_OWN_SWEEPS: dict[str, tuple[Callable[[float, int | None], Sweep], Callable[..., None]]] = {
+    "stability": (
+        stability.stability_sweep,
+        lambda folder, out, paper_dir: stability.write_stability_report(
+            folder, out, paper_sweep_dir=paper_dir
+        ),
+    ),
+    "suite": (suite.suite_sweep, lambda folder, out, _: write_suite_report(folder, out)),
+    "robot": (robot.robot_sweep, lambda folder, out, _: write_robot_report(folder, out)),
+}
 
 
 def _run_paper(plan: _Plan, folder: Path, experiment: str) -> None:
