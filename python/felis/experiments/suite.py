@@ -10,9 +10,9 @@ The learner is felis's CrossQ (the ``crossq`` preset's settings of ``sac``: batc
 renormalisation, no target critics, Adam's beta1 0.5, the actor every 3rd update) at the
 largest network that keeps each task's control period on one core: what ``felis train
 --fit-to-period`` (:mod:`felis.fitting`, margin 0.3, one update per step) chose for each task
-on the machine of the runs, beside one other run, written here as fixed settings
-(:data:`SIZES`) so that every seed of a task learns with the same network. A reader's machine
-may fit other sizes; ``benchmarks/bench_fit.py`` measures them.
+on the machine of the runs, beside the other sweeps' runs (``python benchmarks/bench_fit.py``,
+kept in ``docs/results/suite/fit.json``), written here as fixed settings (:data:`SIZES`) so
+that every seed of a task learns with the same network. A reader's machine may fit others.
 
 The runs are ordered seed by seed (every task's seed 0 first), so that a sweep stopped part
 way has every task. After felis's seed 1 come SBX's CrossQ runs (the ``sbx`` extra: the same
@@ -41,8 +41,8 @@ SBX_AFTER_SEED = 1  # SBX's runs come after this seed of felis's
 #: Each task's network: (actor width, each critic's width, minibatch), two hidden layers each.
 SIZES: dict[str, tuple[int, int, int]] = {
     "Hopper-v5": (256, 256, 128),
-    "Walker2d-v5": (128, 128, 128),
-    "Humanoid-v5": (128, 128, 128),
+    "Walker2d-v5": (256, 256, 128),
+    "Humanoid-v5": (256, 256, 128),
     "HalfCheetah-v5": (256, 512, 256),
     "Ant-v5": (256, 512, 256),
 }
