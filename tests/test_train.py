@@ -306,14 +306,17 @@ def test_snapshots_are_kept_at_their_step_mid_trial_and_change_nothing(tmp_path:
     # Pendulum's trials are 200 steps and it has no get_state: its checkpoints are taken at
     # trial ends, its snapshots exactly at their step
     def run(folder: Path, **options: Any) -> list[str]:
-        felis.train(env="Pendulum-v1", steps=400, run_dir=folder, tensorboard=False, **options)
+        felis.train(env="Pendulum-v1", steps=350, run_dir=folder, tensorboard=False, **options)
         lines = (folder / "trials.csv").read_text().splitlines()
         wall = lines[0].split(",").index("wall_time")
         return [",".join(c for i, c in enumerate(line.split(",")) if i != wall) for line in lines]
 
-    kept = run(tmp_path / "kept", snapshot_at=[150, 300])
+    # 350: the budget, inside the second trial: kept there, and the run goes on to the trial's
+    # end at 400, where its last checkpoint is
+    kept = run(tmp_path / "kept", snapshot_at=[150, 300, 350])
     assert kept == run(tmp_path / "plain")  # the same run, step for step
-    for step in (150, 300):
+    assert len(kept) == 3  # a header and two trials of 200 steps
+    for step in (150, 300, 350):
         agent, meta = load_agent(tmp_path / "kept" / "snapshots" / f"agent-{step}steps.ckpt")
         assert agent.steps == step and meta["runner"]["steps"] == step
     # the checkpoints a run continues from stay at trial ends

@@ -364,16 +364,19 @@ class _Session:
             while runner.steps < self.total and not runner.stop_requested:
                 target = min(self._next_checkpoint(), self.total)
                 snapshot = self._next_snapshot()
-                if snapshot is not None and snapshot < target:
+                if snapshot is not None and snapshot <= target:
                     stats = runner.run(snapshot - runner.steps)  # exactly there
                     replays += stats.replays
                     misses += stats.deadline_misses
                     due += stats.replays_due
                     if runner.steps == snapshot:
                         self._snapshot()
-                    if not runner.stop_requested:
+                    if runner.stop_requested:
+                        target = runner.steps  # stopped: on to the trial's end, a checkpoint
+                    elif snapshot < target:
                         continue
-                    target = runner.steps  # stopped: on to the trial's end and a checkpoint
+                # to the checkpoint (at the first trial end from it, where that is the only
+                # place a checkpoint of the environment can be taken)
                 stats = runner.run(target - runner.steps, to_trial_end=not exact)
                 replays += stats.replays
                 misses += stats.deadline_misses
@@ -386,8 +389,6 @@ class _Session:
                     misses += stats.deadline_misses
                     due += stats.replays_due
                     runner.stop_requested = True
-                if runner.steps in self.snapshot_at:
-                    self._snapshot()
                 if runner.steps < self.total and not runner.stop_requested:
                     self._save()
             self._save()
