@@ -97,6 +97,13 @@ def test_bad_fits_are_refused_before_a_run(fit: dict, algorithm: str, message: s
         Config(env=ENV, fit=fit).replace(algorithm=algorithm).validate()
 
 
+def test_a_robot_is_not_fitted_it_has_no_step_to_measure() -> None:
+    for env in ("served:Pendulum-v1", "robot:tcp://127.0.0.1:5755"):
+        config = _crossq(margin=0.3).replace(env=env, clock="real-time")
+        with pytest.raises(ConfigError, match="does not have: fit on a simulation"):
+            config.validate()
+
+
 def test_a_fitted_run_repeats_from_its_config_without_measuring(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
 ) -> None:

@@ -166,8 +166,27 @@ def test_a_safe_driver_limits_what_the_robot_side_writes() -> None:
     assert driver.driver.written == pytest.approx([0.2, 0.4, 0.5, 0.3, 0.0])
     ends = [driver.read()[2] for _ in range(4)]  # the state grows by the last command, 0
     assert ends == [False] * 4
-    driver.write(np.array([0.5]))  # 0.2 a tick from the last limited command (0.3): 0.5
-    assert driver.driver.written[-1] == pytest.approx(0.5)
-    # the state at 0.5, 1.0 (in bounds), 1.5: past state_high, the trial ends there
-    assert [driver.read()[2] for _ in range(3)] == [False, False, True]
+    driver.write(np.array([0.5]))  # 0.2 a tick from the safe command the motors hold: 0.2
+    assert driver.driver.written[-1] == pytest.approx(0.2)
+    # the state at 0.2, 0.4, ..., 1.2: past state_high at the sixth read, the trial ends there
+    assert [driver.read()[2] for _ in range(6)] == [False] * 5 + [True]
     assert driver.limiter.stops == 1
+
+
+def test_the_rate_limit_goes_on_from_the_safe_command_and_never_leaves_the_bounds() -> None:
+    from felis.envs.safety import SafeDriver
+
+    driver = SafeDriver(_Driver(), SafetyLimits(low=-1.0, high=1.0, max_rate=0.1, start=0.0))
+    for _ in range(10):
+        driver.write(np.array([1.0]))  # up to 1.0, 0.1 a tick
+    driver.write(driver.safe_command())  # the watchdog: the motors hold 0
+    driver.write(np.array([1.0]))  # from 0, not from 1.0
+    assert driver.driver.written[-3:] == pytest.approx([1.0, 0.0, 0.1])
+    with pytest.raises(ValueError, match="start .* lies outside the commands"):
+        SafetyLimits(low=-1, high=1, max_rate=0.1, start=5).limiter(act_dim=1, obs_dim=1)
+    with pytest.raises(ValueError, match="lies outside"):
+        SafetyLimits(low=0, high=1, nominal=2, deviation=1.5).limiter(act_dim=1, obs_dim=1)
+    # a safe command outside the bounds: the next command is back inside them at once
+    limiter = SafetyLimits(low=0.5, high=1.0, max_rate=0.1, start=0.5).limiter(1, 1)
+    limiter.hold([0.0])
+    assert limiter.limit([1.0]).tolist() == [0.5]

@@ -83,4 +83,7 @@ def test_the_simulated_clock_writes_no_timing_and_the_real_time_clock_does(
         else:
             assert header[-3:] == list(TIMING_COLUMNS)
             assert np.all(columns["response_ms_median"] > 0)
+            # a stepped environment's response is the act at its period's start, not the
+            # period's learning and sleep (10 ms)
+            assert np.all(columns["response_ms_median"] < 5)
             assert np.all(columns["response_ms_max"] >= columns["response_ms_p99"])

@@ -255,6 +255,11 @@ class Config:
                 "choose (the paper's learners keep the period in the real-time clock, which "
                 "stops their replays at each deadline): leave out --fit-to-period / [fit]"
             )
+        if served_task(self.env) is not None or linked_address(self.env) is not None:
+            raise ConfigError(
+                f"fit to the period measures the environment's step, which a robot ({self.env}) "
+                "does not have: fit on a simulation of it, and give the sizes it chose"
+            )
         margin = self.fit.get("margin", FIT_MARGIN)
         if not _is_number(margin) or not 0 <= margin < 1:
             raise ConfigError(

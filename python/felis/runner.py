@@ -315,8 +315,6 @@ class Runner(Generic[AgentT]):
                 env.send(action)
             else:
                 next_obs, reward, terminal, truncated, info = step(action)
-                if timed:
-                    arrived = now()
                 # Gymnasium may say both at a time limit; the agent takes one end: terminal.
                 observe(reward, next_obs, bool(terminal), bool(truncated and not terminal))
             stats = learn(agent)
@@ -327,6 +325,8 @@ class Runner(Generic[AgentT]):
                     arrived = now()
                 observe(reward, next_obs, bool(terminal), bool(truncated and not terminal))
             next_period(late, moving)
+            if timed and not moving:  # a stepped environment's state is there as its period starts
+                arrived = now()
             if stats is not None:
                 total_replays += self._learned.add(stats)
             if late:

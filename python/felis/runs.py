@@ -438,7 +438,10 @@ class TrialLog:
     def _new_writer(self, header: list[str]) -> Any:
         # LF line ends throughout: a resume rewrites the rows it keeps with LF, and the csv
         # module's default is CRLF
-        return csv.DictWriter(self._file, fieldnames=header, restval="", lineterminator="\n")
+        # a run resumed from an older felis keeps its header: columns it lacks are left out
+        return csv.DictWriter(
+            self._file, fieldnames=header, restval="", extrasaction="ignore", lineterminator="\n"
+        )
 
     def _truncate(self, rows: int) -> None:
         state = "empty"

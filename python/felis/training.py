@@ -394,6 +394,12 @@ class _Session:
             self._save()
             if self.real_time:
                 self._warn_if_late(misses, runner.steps - steps0)
+        except BaseException:
+            # the run ends here: a served robot's process with it (on success the environment
+            # is handed back with the result)
+            if hasattr(self.env, "close"):
+                self.env.close()
+            raise
         finally:
             if self.agent.asynchronous:
                 self.agent.stop_learning()

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -81,7 +83,25 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--seconds", type=float, metavar="S", help="stop after S seconds (default: at Ctrl-C)"
     )
+    p.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop (the motors in their safe command) when the process that started this one "
+        "ends: for a task served for one run (served:ENV_ID)",
+    )
     p.set_defaults(command=run)
+
+
+def _stop_with_parent(stop: threading.Event) -> None:
+    # The parent's end makes this process a child of another (init): then stop.
+    parent = os.getppid()
+
+    def watch() -> None:
+        while not stop.wait(0.25):
+            if os.getppid() != parent:
+                stop.set()
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -119,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
             server.stop_requested.set()
 
         previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        if args.exit_with_parent:
+            _stop_with_parent(server.stop_requested)
         try:
             print(
                 f"felis serve: {args.env} on {server.address}, a tick every "

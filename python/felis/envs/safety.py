@@ -107,7 +107,13 @@ class Limiter:
         if self.max_rate is not None and (self.max_rate < 0).any():
             raise ValueError(f"max_rate must be >= 0, got {self.max_rate}")
         start = _vector("start", limits.start, act_dim)
-        self.start = nominal if start is None else start
+        start = nominal if start is None else start
+        if start is not None and ((start < low) | (start > high)).any():
+            raise ValueError(
+                f"start (or nominal) {start} lies outside the commands the limits allow, "
+                f"{low} to {high}: the rate limit would lead out of them"
+            )
+        self.start = start
         self.state_low = _vector("state_low", limits.state_low, obs_dim)
         self.state_high = _vector("state_high", limits.state_high, obs_dim)
         self.clipped = 0  # commands changed by the bounds or the band
@@ -133,9 +139,15 @@ class Limiter:
             stepped = np.clip(command, self._last - self.max_rate, self._last + self.max_rate)
             if not np.array_equal(stepped, command):
                 self.rate_limited += 1
-            command = stepped
+            # within the bounds even from a last command outside them (a safe command)
+            command = np.clip(stepped, self.low, self.high)
         self._last = command
         return command
+
+    def hold(self, command: ArrayLike) -> None:
+        """The motors got `command` apart from the limiter (a safe command): the rate limit
+        goes on from it."""
+        self._last = np.asarray(command, dtype=np.float64).copy()
 
     def breach(self, state: ArrayLike) -> int | None:
         """The index of the first state value outside its bounds (NaN counts), or ``None``."""
@@ -215,7 +227,11 @@ class SafeDriver:
 
     def write(self, action: np.ndarray) -> None:
         command = np.asarray(action, dtype=np.float64)
-        if not np.array_equal(command, self._safe):  # the watchdog's command goes through
+        if np.array_equal(command, self._safe):
+            # the safe command (the watchdog's) goes through as it is, and the rate limit
+            # goes on from it: what the motors hold
+            self.limiter.hold(command)
+        else:
             command = self.limiter.limit(command)
         self.driver.write(command)
 

@@ -270,7 +270,9 @@ def _snapshots(
     else:
         exact_steps = tuple(sorted(n for n in spec.snapshot_steps if n > start))
     if spec.snapshots_at:
-        dt = control_period(make_env(spec.config))
+        probe = make_env(spec.config)
+        dt = control_period(probe)
+        probe.close()
         wanted.update({int(round(h * 3600 / dt)): snapshot_name(h) for h in spec.snapshots_at})
     if not wanted:
         return None, (), exact_steps

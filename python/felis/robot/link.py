@@ -138,7 +138,7 @@ class RemoteRobot:
         first, last = self._robot_first or (0, 0, 0), self._robot_last
         carried = zip(self._robot_before, last, first, strict=True)
         self._robot_before = tuple(b + (x - f) for b, x, f in carried)  # type: ignore[assignment]
-        self._robot_first, self._last = None, None
+        self._robot_first, self._robot_last, self._last = None, (0, 0, 0), None
         while self._now() < give_up:
             self._socket.close(linger=0)
             self._socket = self._connect()

@@ -70,7 +70,7 @@ class ServedRobot:
     ) -> None:
         argv = [sys.executable, "-m", "felis.cli", "serve", task, "--port", "0"]
         argv += ["--latency-ms", str(latency_ms), "--jitter-ms", str(jitter_ms)]
-        argv += ["--loss", str(loss), "--seed", str(seed)]
+        argv += ["--loss", str(loss), "--seed", str(seed), "--exit-with-parent"]
         if trial_steps is not None:
             argv += ["--trial-steps", str(trial_steps)]
         self.task = task
@@ -82,6 +82,9 @@ class ServedRobot:
             stderr=self._errors,
             text=True,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            # a session of its own: a terminal's Ctrl-C goes to the run, which ends its trial
+            # and checkpoints with the robot still ticking, then stops it
+            start_new_session=True,
         )
         line = self._server.stdout.readline() if self._server.stdout else ""
         if " on tcp://" not in line:
@@ -116,6 +119,9 @@ class ServedRobot:
         if "link" in self.__dict__:
             self.link.close()
         self._stop()
+        if self._server.stdout is not None:
+            self._server.stdout.close()
+        self._errors.close()
 
     def __del__(self) -> None:
         if "_server" in self.__dict__:
