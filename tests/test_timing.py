@@ -87,3 +87,19 @@ def test_the_simulated_clock_writes_no_timing_and_the_real_time_clock_does(
             # period's learning and sleep (10 ms)
             assert np.all(columns["response_ms_median"] < 5)
             assert np.all(columns["response_ms_max"] >= columns["response_ms_p99"])
+
+
+def test_a_real_time_run_of_an_older_felis_resumes_with_its_own_columns(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    config = Config(clock="real-time", steps=100, env_options={"trial_duration": 0.5})
+    felis.train(config, run_dir=run, tensorboard=False)
+    # as felis wrote it before the timing columns
+    lines = (run / "trials.csv").read_text().splitlines()
+    keep = len(lines[0].split(",")) - len(TIMING_COLUMNS)
+    (run / "trials.csv").write_text(
+        "".join(",".join(line.split(",")[:keep]) + "\n" for line in lines)
+    )
+    felis.resume(run, steps=200, tensorboard=False)
+    header, *rows = (run / "trials.csv").read_text().splitlines()
+    assert "response_ms_median" not in header and len(rows) == 4
+    assert all(len(row.split(",")) == keep for row in rows)

@@ -11,6 +11,7 @@ learner does, as a physical machine would; closing it stops the server.
 from __future__ import annotations
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -86,7 +87,10 @@ class ServedRobot:
             # and checkpoints with the robot still ticking, then stops it
             start_new_session=True,
         )
-        line = self._server.stdout.readline() if self._server.stdout else ""
+        out = self._server.stdout
+        # its first line says where it listens; a child that hangs is given up on
+        ready = out is not None and select.select([out], [], [], _STARTUP_SECONDS)[0]
+        line = out.readline() if ready and out is not None else ""
         if " on tcp://" not in line:
             self._server.kill()
             self._server.wait(timeout=_STARTUP_SECONDS)
