@@ -35,6 +35,8 @@ pub trait MulAdd {
 /// One fused multiply-add instruction (x86-64 with FMA, aarch64).
 pub struct Fused;
 /// Fused, on 512-bit registers (x86-64 with AVX-512): blocks of four registers per state.
+// Constructed by the x86-64 dispatch only (an aarch64 build dispatches to `Fused`).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 pub struct FusedWide;
 
 impl MulAdd for FusedWide {
@@ -50,6 +52,7 @@ impl MulAdd for FusedWide {
     }
 }
 /// A multiply then an add (the x86-64 baseline, which has no FMA).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))] // built by the x86-64 dispatch only
 pub struct Separate;
 
 impl MulAdd for Fused {
