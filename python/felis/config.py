@@ -39,7 +39,7 @@ from felis._core import algorithms, kernel_names, settings_schema
 from felis.baselines import settings as baselines
 from felis.errors import FelisError
 from felis.robot.link import RemoteRobot
-from felis.robot.served import ServedRobot, linked_address, served_task
+from felis.robot.served import ServedRobot, is_robot, linked_address, served_task
 from felis.robot.transport import RobotLinkError
 
 if TYPE_CHECKING:
@@ -164,8 +164,7 @@ class Config:
             raise ConfigError(
                 f"learning must be one of {', '.join(LEARNING)}, got {self.learning!r}"
             )
-        robot = served_task(self.env) is not None or linked_address(self.env) is not None
-        if robot and self.clock != "real-time":
+        if is_robot(self.env) and self.clock != "real-time":
             raise ConfigError(
                 f"{self.env} runs on the robot's clock, one step per period of wall-clock "
                 "time: give clock = real-time (--clock real-time)"
@@ -255,7 +254,7 @@ class Config:
                 "choose (the paper's learners keep the period in the real-time clock, which "
                 "stops their replays at each deadline): leave out --fit-to-period / [fit]"
             )
-        if served_task(self.env) is not None or linked_address(self.env) is not None:
+        if is_robot(self.env):
             raise ConfigError(
                 f"fit to the period measures the environment's step, which a robot ({self.env}) "
                 "does not have: fit on a simulation of it, and give the sizes it chose"

@@ -21,7 +21,7 @@ from typing import Any
 from felis.robot.link import RemoteRobot
 from felis.robot.transport import RobotLinkError
 
-__all__ = ["LINKED", "SERVED", "ServedRobot", "linked_address", "served_task"]
+__all__ = ["LINKED", "SERVED", "ServedRobot", "is_robot", "linked_address", "served_task"]
 
 #: The prefix of an environment id that is served (``served:ENV_ID``).
 SERVED = "served:"
@@ -41,6 +41,11 @@ def linked_address(env: str) -> str | None:
     """The address of a robot served elsewhere (``robot:tcp://127.0.0.1:5755`` ->
     ``tcp://127.0.0.1:5755``), or ``None`` for another id."""
     return env[len(LINKED) :] if env.startswith(LINKED) else None
+
+
+def is_robot(env: str) -> bool:
+    """Whether `env` names a robot (``served:`` or ``robot:``), which runs on its own clock."""
+    return served_task(env) is not None or linked_address(env) is not None
 
 
 class ServedRobot:
