@@ -4,6 +4,7 @@ loop bounded in ticks and seconds."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import struct
@@ -175,8 +176,9 @@ def test_each_fault_is_its_own_protocol_error() -> None:
         decode(data[:-1] + bytes([data[-1] ^ 1]))
     with pytest.raises(BadMagic):
         decode(_with_crc(b"XXXX" + data[4:-4]))
-    with pytest.raises(VersionMismatch, match="version 2 .* version 1"):
-        decode(_with_crc(data[:4] + struct.pack("<H", 2) + data[6:-4]))
+    other = protocol.VERSION + 1
+    with pytest.raises(VersionMismatch, match=f"version {other} .* version {protocol.VERSION}"):
+        decode(_with_crc(data[:4] + struct.pack("<H", other) + data[6:-4]))
     with pytest.raises(DimensionMismatch, match="2 values; the handshake agreed on 3"):
         decode(data, obs_dim=3)
     state_at = 8 + protocol._TICK.size
@@ -203,8 +205,11 @@ def test_each_fault_is_its_own_protocol_error() -> None:
 class Recorder:
     """A point driven along a line, recording each write with the time it came."""
 
-    def __init__(self, period: float = 0.02) -> None:
+    def __init__(self, period: float = 0.02, trial_steps: int = 0) -> None:
         self.control_period = period
+        self.trial_steps = trial_steps  # reads per trial (0: trials that never end)
+        self.reads = 0
+        self.rewards: list[float] = []
         self.observation_space = spaces.Box(-10.0, 10.0, (2,), np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float64)
         self.writes: list[tuple[float, np.ndarray]] = []
@@ -215,12 +220,15 @@ class Recorder:
         return time.monotonic()
 
     def reset(self) -> np.ndarray:
-        self.position = 1.0
+        self.position, self.reads = 1.0, 0
         return np.array([self.position, 0.0])
 
     def read(self) -> tuple[np.ndarray, float, bool, bool]:
         self.position = float(np.clip(self.position + 0.01 * self.command, -10, 10))
-        return np.array([self.position, self.command]), -abs(self.position), False, False
+        self.reads += 1
+        self.rewards.append(-abs(self.position))
+        ended = self.reads == self.trial_steps
+        return np.array([self.position, self.command]), self.rewards[-1], False, ended
 
     def write(self, action: np.ndarray) -> None:
         self.writes.append((self.now(), np.array(action, dtype=np.float64)))
@@ -230,19 +238,26 @@ class Recorder:
         return np.array([0.0])
 
 
-@pytest.fixture
-def served() -> Iterator[tuple[RobotServer, Recorder]]:
-    driver = Recorder()
-    server = RobotServer(driver, "tcp://127.0.0.1:*")
+@contextlib.contextmanager
+def serving(driver: Recorder, **options: Any) -> Iterator[RobotServer]:
+    """``driver`` served in a thread (20 seconds at most)."""
+    server = RobotServer(driver, "tcp://127.0.0.1:*", **options)
     thread = threading.Thread(target=server.serve, kwargs={"seconds": 20}, daemon=True)
     thread.start()
     try:
-        yield server, driver
+        yield server
     finally:
         server.stop_requested.set()
         thread.join(5)
         server.close()
     assert not thread.is_alive()
+
+
+@pytest.fixture
+def served() -> Iterator[tuple[RobotServer, Recorder]]:
+    driver = Recorder()
+    with serving(driver) as server:
+        yield server, driver
 
 
 def _raw_peer(address: str) -> tuple[Any, Any]:
@@ -262,6 +277,101 @@ def _next(sock: Any, kind: type, timeout: float = 2.0, until=lambda m: True) -> 
             if isinstance(message, kind) and until(message):
                 return message
     raise AssertionError(f"no such {kind.__name__} within {timeout} s")
+
+
+def _ticks_for(sock: Any, seconds: float) -> list[Tick]:
+    """The ticks that come within ``seconds``."""
+    ticks, end = [], time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        if sock.poll(max(1, int(left * 1000))):
+            message = decode(sock.recv())
+            if isinstance(message, Tick):
+                ticks.append(message)
+    return ticks
+
+
+def test_between_trials_the_robot_waits_safe_and_sends_its_waited_on_tick_again() -> None:
+    from felis.robot.server import RESEND_PERIODS
+
+    driver = Recorder(trial_steps=5)
+    period = driver.control_period
+    with serving(driver) as server:
+        ctx, sock = _raw_peer(server.address)
+        try:
+            sock.send(encode(Hello(2, 1)))
+            _next(sock, Welcome)
+            sock.send(encode(Reset()))
+            first = _next(sock, Tick)
+            assert first.first
+            # Unanswered, the first tick waits: no tick after it, only it again; no trip.
+            waited = _ticks_for(sock, (2 * RESEND_PERIODS + 1) * period)
+            assert len(waited) >= 1 and all(t.seq == first.seq and t.first for t in waited)
+            assert server.accounts.trips == server.accounts.stale == 0
+            tick = first
+            while not tick.truncated:  # the trial runs on the agent's answers
+                sock.send(encode(Command(tick.seq, 0.0, 0.0, np.array([0.5]))))
+                tick = _next(sock, Tick, until=lambda t, seq=tick.seq: t.seq > seq)
+            assert tick.seq == first.seq + 5
+            # The last tick waits for a reset the same way, the motors at the safe command.
+            waited = _ticks_for(sock, (2 * RESEND_PERIODS + 1) * period)
+            assert len(waited) >= 1 and all(t.seq == tick.seq and t.truncated for t in waited)
+            assert server.accounts.trips == 0 and server.accounts.resent >= 2
+            assert not driver.writes[-1][1].any(), "between trials: the safe command"
+            sock.send(encode(Reset()))
+            again = _next(sock, Tick, until=lambda t: t.seq > tick.seq)
+            assert again.first and again.seq == tick.seq + 1
+        finally:
+            sock.close()
+            ctx.term()
+
+
+def test_a_late_command_is_written_the_newest_winning() -> None:
+    driver = Recorder()
+    with serving(driver) as server:
+        ctx, sock = _raw_peer(server.address)
+        try:
+            sock.send(encode(Hello(2, 1)))
+            _next(sock, Welcome)
+            sock.send(encode(Reset()))
+            first = _next(sock, Tick)
+            sock.send(encode(Command(first.seq, 0.0, 0.0, np.array([0.1]))))
+            # Each later tick is answered only when the one after it came: every answer late.
+            previous = _next(sock, Tick, until=lambda t: t.seq > first.seq)
+            answers = []
+            for k in range(10):
+                tick = _next(sock, Tick, until=lambda t, seq=previous.seq: t.seq > seq)
+                answers.append(0.2 + 0.05 * k)
+                sock.send(encode(Command(previous.seq, 0.0, 0.0, np.array([answers[-1]]))))
+                previous = tick
+            time.sleep(2 * driver.control_period)
+        finally:
+            sock.close()
+            ctx.term()
+    written = [float(a[0]) for _, a in driver.writes]
+    assert [w for w in written if w in answers] == answers, "each written, in order"
+    assert server.accounts.late_commands >= len(answers)
+    assert server.accounts.trips == 0, "a late command is a command: the watchdog waits"
+
+
+def test_after_a_stall_the_agent_answers_the_newest_tick() -> None:
+    driver = Recorder()
+    with serving(driver) as server:
+        with RemoteRobot(server.address, timeout=3) as robot:
+            robot.reset()
+            robot.send(np.array([0.3]))
+            robot.receive()
+            robot.send(np.array([0.3]))
+            last = robot._last
+            assert last is not None
+            time.sleep(5 * driver.control_period)  # the agent stalls; ticks queue up
+            state, reward, terminal, truncated, _ = robot.receive()
+            newest = robot._last
+            accounts = robot.accounts()
+    assert newest is not None and not (terminal or truncated)
+    assert accounts["skipped"] == newest.seq - last.seq - 1 >= 2
+    assert np.array_equal(state, newest.state)
+    # the rewards the stall passed over are in the one answered (the first tick read none)
+    assert reward == pytest.approx(sum(driver.rewards[last.seq : newest.seq]))
 
 
 def test_bad_messages_are_dropped_and_counted_never_written(served) -> None:
@@ -332,7 +442,7 @@ def test_the_agent_side_refuses_another_version_and_a_silent_address() -> None:
 
     try:
         for data, error, words in (
-            (other, VersionMismatch, "speaks version 2"),
+            (other, VersionMismatch, f"speaks version {VERSION + 1}"),
             (encode(Refuse("the robot has 3 state values")), RobotLinkError, "3 state values"),
         ):
             thread = threading.Thread(target=answer, args=(data,))
@@ -468,15 +578,11 @@ def test_the_watchdog_writes_the_safe_command_when_the_agent_is_killed(served) -
     ]
     assert switches, "no safe command after the agent's"
     first_safe = switches[-1]
-    last = writes[first_safe - 1][1]
-    applied = next(
-        i for i in range(first_safe - 1, -1, -1)
-        if i == 0 or not np.array_equal(writes[i - 1][1], last)
-    )  # fmt: skip
-    # The last command was first written at writes[applied]; the stale repeats follow it.
-    seconds = writes[first_safe][0] - writes[applied][0]
-    assert seconds <= 3 * driver.control_period + 0.5 * driver.control_period
-    assert first_safe - applied == server.watchdog_periods
+    # The last command came (and was written) before a tick; the watchdog_periods ticks after
+    # that one ran on it, and the last of them wrote the safe command.
+    seconds = writes[first_safe][0] - writes[first_safe - 1][0]
+    period, periods = driver.control_period, server.watchdog_periods
+    assert (periods - 0.5) * period <= seconds <= (periods + 1.5) * period
     assert all(not a.any() for _, a in writes[first_safe:]), "safe until an agent returns"
     assert server.accounts.trips >= 1 and server.summary()["safe_ticks"] >= 5
 

@@ -100,6 +100,7 @@ class RemoteRobot:
         self._reactions: deque[float] = deque(maxlen=KEPT_TIMES)
         self._round_trips: deque[float] = deque(maxlen=KEPT_TIMES)
         self._commands = self._ticks = self._lost = self._dropped = 0
+        self._skipped = self._resent = 0
         self._robot_first: tuple[int, int, int] | None = None
         self._robot_last = (0, 0, 0)
         self._robot_before = (0, 0, 0)  # the robot side's counts over the links before this
@@ -186,22 +187,15 @@ class RemoteRobot:
     # The runner's Robot
     # ------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        """The first state of a trial: at a trial's end the robot side starts the next by
-        itself; otherwise this asks it to. ``seed`` is not used: the robot side seeds its own."""
+        """Asks the robot side for a trial and returns its first state (the robot holds its
+        safe command between trials, and the first tick waits for its command). ``seed`` is
+        not used: the robot side seeds its own."""
         pending, self._pending = self._pending, None
         if pending is None:
-            last = self._last
-            ended = last is not None and (last.terminal or last.truncated)
-            if not ended:
-                self._socket.send(encode(Reset()))
-            # The robot side idles until the first reset, and starts the next trial at the
-            # tick after one that ends a trial: either way the next tick is the trial's first
-            # (and its flag may have been lost with a tick between). A reset in mid-trial
-            # waits for the flag, passing the ticks of the trial it ends.
-            while True:
+            self._socket.send(encode(Reset()))
+            pending = self._next_tick()
+            while not pending.first:  # the ticks of a trial that the reset ends
                 pending = self._next_tick()
-                if last is None or ended or pending.first:
-                    break
         return pending.state, {}
 
     def send(self, action: np.ndarray) -> None:
@@ -222,14 +216,38 @@ class RemoteRobot:
     def receive(self) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Waits for the robot's next tick; what ``step(action)`` would return.
 
-        A tick that starts a trial the agent never saw end (the tick that ended it lost on
-        the way) ends the agent's trial as truncated, and is the next :meth:`reset`'s state.
+        Ticks that queued up while the agent was away (a stall) are not answered one by one:
+        the newest is, with the rewards of those it passes (counted ``skipped``), and never
+        past a trial's end. A tick that starts a trial the agent never saw end (a new link
+        after a silence) ends the agent's trial as truncated, and is the next
+        :meth:`reset`'s state.
         """
         tick = self._next_tick()
+        reward = tick.reward
+        while not (tick.first or tick.terminal or tick.truncated):
+            newer = self._queued_tick()
+            if newer is None:
+                break
+            if not newer.first:  # a new trial's first state is the next reset's, below
+                self._skipped += 1
+                reward += newer.reward
+            tick = newer
         if tick.first:
             self._pending = tick
             return tick.state, 0.0, False, True, {}
-        return tick.state, tick.reward, tick.terminal, tick.truncated, {}
+        return tick.state, reward, tick.terminal, tick.truncated, {}
+
+    def _queued_tick(self) -> Tick | None:
+        """The next good tick if one is waiting already, else ``None``."""
+        while self._socket.poll(0):
+            try:
+                data = self._socket.recv(self._zmq.NOBLOCK)
+            except self._zmq.Again:
+                return None
+            tick = self._accept(data)
+            if tick is not None:
+                return tick
+        return None
 
     def _next_tick(self, reconnecting: bool = True) -> Tick:
         """The next good tick, dropping and counting bad ones; after a silence of ``timeout``,
@@ -251,27 +269,37 @@ class RemoteRobot:
                 data = socket.recv(zmq.NOBLOCK)
             except zmq.Again:
                 continue
-            arrived = self._now()
-            try:
-                message = decode(data, obs_dim=self.obs_dim)
-                if not isinstance(message, Tick):
-                    raise ProtocolError(f"a {type(message).__name__} where a tick was due")
-                last = self._last
-                check_sequence(None if last is None else last.seq, message.seq)
-            except ProtocolError:
-                self._dropped += 1
-                continue
-            if last is not None:
-                self._lost += message.seq - last.seq - 1
-            counts = (message.stale, message.trips, message.rejected)
-            if self._robot_first is None:
-                self._robot_first = counts
-            self._robot_last = counts
-            if message.round_trip > 0:
-                self._round_trips.append(message.round_trip)
-            self._ticks += 1
-            self._last, self._arrived = message, arrived
-            return message
+            tick = self._accept(data)
+            if tick is not None:
+                return tick
+
+    def _accept(self, data: bytes) -> Tick | None:
+        """``data`` as the next tick, counted; ``None`` for a bad message (counted dropped) or a
+        trial's first or last tick sent again (counted resent)."""
+        arrived = self._now()
+        last = self._last
+        try:
+            message = decode(data, obs_dim=self.obs_dim)
+            if not isinstance(message, Tick):
+                raise ProtocolError(f"a {type(message).__name__} where a tick was due")
+            if last is not None and message.seq <= last.seq and _waited_on(message):
+                self._resent += 1  # the robot waits on it, and sent it again
+                return None
+            check_sequence(None if last is None else last.seq, message.seq)
+        except ProtocolError:
+            self._dropped += 1
+            return None
+        if last is not None:
+            self._lost += message.seq - last.seq - 1
+        counts = (message.stale, message.trips, message.rejected)
+        if self._robot_first is None:
+            self._robot_first = counts
+        self._robot_last = counts
+        if message.round_trip > 0:
+            self._round_trips.append(message.round_trip)
+        self._ticks += 1
+        self._last, self._arrived = message, arrived
+        return message
 
     # ------------------------------------------------------------------------------------
     def accounts(self) -> dict[str, Any]:
@@ -284,7 +312,9 @@ class RemoteRobot:
         ``late``: ticks the robot side ran on a previous command because the answer was not
         there in time; ``lost``: ticks that never arrived (sequence gaps); ``trips``: watchdog
         trips; ``rejected_by_robot``: messages the robot side dropped as bad; ``dropped``: bad
-        messages dropped here.
+        messages dropped here; ``skipped``: ticks passed over after a stall (the newest
+        answered); ``resent``: a trial's first or last tick received again (the robot side
+        sends those until it is answered).
         """
         first, last = self._robot_first or (0, 0, 0), self._robot_last
         before = self._robot_before
@@ -300,6 +330,8 @@ class RemoteRobot:
             "trips": last[1] - first[1],
             "rejected_by_robot": last[2] - first[2],
             "dropped": self._dropped,
+            "skipped": self._skipped,
+            "resent": self._resent,
             "reconnects": self._reconnects,
         }
 
@@ -313,6 +345,11 @@ class RemoteRobot:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _waited_on(tick: Tick) -> bool:
+    """Whether the robot side sends ``tick`` again until answered: a trial's first or last."""
+    return tick.first or tick.terminal or tick.truncated
 
 
 def _milliseconds(seconds: deque[float]) -> dict[str, float]:

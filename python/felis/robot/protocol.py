@@ -18,7 +18,7 @@ kind          direction       body
                               obs_high f64[obs_dim], act_low f64[act_dim],
                               act_high f64[act_dim], name (UTF-8, name_len bytes)
 3 REFUSE      robot -> agent  reason_len u16, reason (UTF-8): why the hello was refused
-4 RESET       agent -> robot  (none): start a trial at the next tick
+4 RESET       agent -> robot  (none): start a trial (its first tick waits for its command)
 5 TICK        robot -> agent  seq u64, tick_time f64, send_time f64, round_trip f64,
                               reward f64, stale u32, trips u32, rejected u32, obs_dim u32,
                               state f64[obs_dim]
@@ -93,7 +93,7 @@ __all__ = [
 
 MAGIC = b"FLRB"
 #: The protocol's version: a peer of another one is refused at the handshake.
-VERSION = 1
+VERSION = 2
 #: The largest magnitude of a state value, reward or action: anything beyond is a fault (a
 #: sensor gone wrong, a garbled message that kept its CRC by chance, a diverged policy), not a
 #: reading. Bounds of the spaces may be infinite; timestamps need only be finite.

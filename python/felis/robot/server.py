@@ -3,19 +3,27 @@
 The user implements a :class:`Driver` for their hardware (read the sensors, write the motors'
 command, a safe command, reset); :class:`RobotServer` runs the robot's own loop around it, one
 tick per control period of the driver's clock, and talks to one agent over
-:mod:`felis.robot.protocol`. Each tick:
+:mod:`felis.robot.protocol`.
 
-1. the command that answered the previous tick, if it arrived by now, is written; if none did,
-   the previous command is written again and the tick counted ``stale`` (late); after
-   ``watchdog_periods`` ticks without one, the driver's safe command, and a watchdog trip
-   counted (once per silence);
+A command is written to the motors as it arrives: the newest one wins, also when it answers
+an older tick than the last sent (a late command, counted ``late_commands``): on a slow link
+the machine runs on the agent's newest decision, never on none. Each tick of a trial:
+
+1. if no command arrived since the last tick, the machine goes on with the previous one and
+   the tick counts ``stale``; after ``watchdog_periods`` such ticks in a row it gets the
+   driver's safe command, and a watchdog trip is counted (once per silence);
 2. the driver reads the state and what the step earned, and the tick leaves for the agent.
 
-A trial starts when the agent asks (a RESET message) and again at the tick after one that ended
-it (terminal or truncated): the driver resets and the tick carries the first state. Bad
-messages are dropped and counted (``rejected``), never written. :class:`GymDriver` serves any
-Gymnasium task at wall-clock rate (``felis serve ENV_ID``), and :class:`Impairment` adds latency,
-jitter and loss to the messages, to test a link that is worse than this machine's loopback.
+Between trials the machine holds its safe command and the watchdog waits: a trial starts when
+the agent asks (a RESET message), and its first tick waits for the command that answers it;
+the tick that ends a trial (terminal or truncated) is the last until the agent asks for the
+next one. Those two ticks are sent again every :data:`RESEND_PERIODS` periods while the robot
+waits, so a lost one delays the agent, never loses it a trial's start or end. Whatever the
+agent does between trials (its diagnoses, its checkpoints) then takes no robot time and trips
+nothing. Bad messages are dropped and counted (``rejected``), never written.
+:class:`GymDriver` serves any Gymnasium task at wall-clock rate (``felis serve ENV_ID``), and
+:class:`Impairment` adds latency, jitter and loss to the messages, to test a link that is worse
+than this machine's loopback.
 """
 
 from __future__ import annotations
@@ -49,10 +57,19 @@ from felis.robot.protocol import (
 )
 from felis.robot.transport import RobotLinkError, check_bind, curve_server, require_zmq
 
-__all__ = ["DEFAULT_WATCHDOG_PERIODS", "Driver", "GymDriver", "Impairment", "RobotServer"]
+__all__ = [
+    "DEFAULT_WATCHDOG_PERIODS",
+    "RESEND_PERIODS",
+    "Driver",
+    "GymDriver",
+    "Impairment",
+    "RobotServer",
+]
 
 #: Ticks without a command after which the robot side writes the driver's safe command.
 DEFAULT_WATCHDOG_PERIODS = 3
+#: Periods between the sendings of a tick the robot waits on (a trial's first and last).
+RESEND_PERIODS = 5
 
 
 @runtime_checkable
@@ -174,16 +191,22 @@ class _Accounts:
     ticks: int = 0
     sessions: int = 0
     trials: int = 0
-    stale: int = 0  # ticks that wrote the previous command again: none had answered in time
+    stale: int = 0  # ticks that ran on the previous command: none had come since
     trips: int = 0  # watchdog trips: silences of watchdog_periods ticks
     safe_ticks: int = 0  # ticks that wrote the safe command
+    resent: int = 0  # sendings again of a tick the robot waited on (a trial's first or last)
     rejected: int = 0  # messages dropped as bad (protocol errors, strangers, repeats)
     refused: int = 0  # hellos refused (another version, other dimensions)
-    late_commands: int = 0  # commands that arrived after their tick's successor
+    late_commands: int = 0  # commands that answered an older tick than the last sent
     lost_ticks: int = 0  # ticks the impairment dropped
     lost_commands: int = 0  # commands the impairment dropped
     overruns: int = 0  # ticks that started a period or more late
     driver_faults: int = 0  # states the driver read that no tick can carry (NaN, huge)
+
+
+# Where the robot's trial stands: between trials, at a trial's first tick (waiting for its
+# command), or running on the robot's clock.
+_IDLE, _STARTING, _RUNNING = "idle", "starting", "running"
 
 
 class RobotServer:
@@ -255,14 +278,16 @@ class RobotServer:
         """Set (from another thread or a signal handler) to end :meth:`serve`."""
         # The session: the agent's identity, and where its trial stands.
         self._peer: bytes | None = None
-        self._ticking = False
+        self._phase = _IDLE
         self._reset_due = False
         self._seq = 0  # the next tick's
-        self._awaiting: int | None = None  # the tick whose answer is due
+        self._first_seq = 0  # the trial's first tick's: commands before it are the last trial's
         self._answered: int | None = None  # the last tick a command answered
-        self._fresh: Command | None = None
-        self._fresh_at = 0.0  # when it arrived
-        self._sent_at = 0.0  # when the tick awaiting an answer left
+        self._fresh = False  # a command arrived since the last tick
+        self._round_trip = 0.0  # of the command that answered the last tick, if in time
+        self._sent_at = 0.0  # when the last tick left
+        self._waiting: bytes | None = None  # the tick the robot waits on, to send again
+        self._not_before = -math.inf  # no trial starts before (after a driver's fault)
         self._command = np.asarray(driver.safe_command(), dtype=np.float64)
         self._missed = 0
         self._tripped = False
@@ -282,31 +307,45 @@ class RobotServer:
         poller = zmq.Poller()
         poller.register(socket, zmq.POLLIN)
         end = math.inf if seconds is None else now() + seconds
-        next_tick = math.inf
+        next_tick = resend_at = math.inf
         try:
             while not self.stop_requested.is_set():
                 t = now()
                 if t >= end:
                     break
-                if self._ticking and next_tick == math.inf:
-                    next_tick = t  # a session's first tick: at once
-                wake = min(end, next_tick, t + 0.1, self._delayed[0][0] if self._delayed else end)
+                due = next_tick if self._phase == _RUNNING else resend_at
+                if self._reset_due:
+                    due = self._not_before
+                wake = min(end, due, t + 0.1, self._delayed[0][0] if self._delayed else end)
                 if wake > t:
                     # ZeroMQ polls in whole milliseconds: the rest of a wait is slept.
                     if poller.poll(int((wake - t) * 1000)) == [] and (left := wake - now()) > 0:
                         time.sleep(left)
+                phase = self._phase
                 self._drain()
                 self._release(now())
-                if self._ticking and now() >= next_tick:
+                if self._reset_due and now() >= self._not_before:
+                    tick = self._start_trial()
+                    resend_at = now() + RESEND_PERIODS * self.period
+                elif self._phase == _RUNNING and phase != _RUNNING:
+                    next_tick = now() + self.period  # the first command came: the trial runs
+                    continue
+                elif self._phase == _RUNNING and now() >= next_tick:
                     tick = self._tick()
                     next_tick += self.period
                     if now() > next_tick:  # a whole period late: start afresh, not in a burst
                         self.accounts.overruns += 1
                         next_tick = now() + self.period
-                    if on_tick is not None and tick is not None:
-                        on_tick(tick)
-                elif not self._ticking:
-                    next_tick = math.inf
+                    resend_at = now() + RESEND_PERIODS * self.period
+                elif self._waiting is not None and now() >= resend_at:
+                    self._post(self._waiting)  # a trial's first or last tick, once more
+                    self.accounts.resent += 1
+                    resend_at = now() + RESEND_PERIODS * self.period
+                    continue
+                else:
+                    continue
+                if on_tick is not None and tick is not None:
+                    on_tick(tick)
         finally:
             self.driver.write(self.driver.safe_command())
         return self.summary()
@@ -359,8 +398,8 @@ class RobotServer:
         elif peer != self._peer:  # not the agent of the session (a stale or a stranger)
             accounts.rejected += 1
         elif isinstance(message, Reset):
-            self._reset_due = True
-            self._ticking = True
+            # at a trial's first tick already: the same trial (the first tick goes again)
+            self._reset_due = self._phase != _STARTING
         elif isinstance(message, Command):
             self._take(message)
         else:  # a robot's message sent to the robot
@@ -384,64 +423,90 @@ class RobotServer:
             return
         # A new agent takes over: the motors hold the safe command until it asks for a trial.
         self.accounts.sessions += 1
-        self._peer, self._ticking, self._reset_due = peer, False, False
-        self._awaiting = self._answered = self._fresh = None
-        self._command = np.asarray(self.driver.safe_command(), dtype=np.float64)
-        self.driver.write(self._command)
+        self._peer, self._phase, self._reset_due = peer, _IDLE, False
+        self._answered, self._fresh, self._waiting = None, False, None
+        self._hold_safe()
         self._send(peer, self._welcome)
 
+    def _hold_safe(self) -> None:
+        self._command = np.asarray(self.driver.safe_command(), dtype=np.float64)
+        self.driver.write(self._command)
+
     def _take(self, command: Command) -> None:
-        """Keeps a command that answers the tick awaiting one; counts any other."""
+        """Writes a command of this trial that is newer than the last one taken; counts it
+        late if it answers an older tick than the last sent, and drops any other."""
         try:
             check_sequence(self._answered, command.seq)
-            if self._awaiting is None or command.seq > self._awaiting:
+            if command.seq >= self._seq:
                 raise SequenceError(f"command {command.seq} answers a tick not sent")
         except SequenceError:
             self.accounts.rejected += 1
             return
         self._answered = command.seq
-        if command.seq == self._awaiting:
-            self._fresh, self._fresh_at = command, self.driver.now()
-        else:
+        if self._phase == _IDLE or command.seq < self._first_seq:
+            self.accounts.late_commands += 1  # for a trial that has ended
+            return
+        if self._phase == _STARTING:  # the first tick's answer: the trial runs (its wait was
+            self._phase, self._waiting = _RUNNING, None  # the agent's, between trials)
+        elif command.seq < self._seq - 1:
             self.accounts.late_commands += 1
+        else:
+            self._round_trip = max(0.0, self.driver.now() - self._sent_at)
+        self._command, self._fresh = command.action, True
+        self.driver.write(self._command)
+
+    def _start_trial(self) -> Tick | None:
+        """Brings the machine to a trial's start and sends its first tick, which then waits
+        for its command."""
+        self._reset_due = False
+        state = self.driver.reset()
+        self._hold_safe()
+        self._missed, self._tripped, self._fresh = 0, False, False
+        self.accounts.trials += 1
+        self._first_seq = self._seq
+        self._phase = _STARTING
+        return self._send_tick(self.driver.now(), state, 0.0, False, False, first=True)
 
     def _tick(self) -> Tick | None:
         driver, accounts = self.driver, self.accounts
         tick_time = driver.now()
-        round_trip = 0.0
-        if self._reset_due:
-            state = driver.reset()
-            reward, terminal, truncated, first = 0.0, False, False, True
-            self._reset_due, self._missed, self._tripped = False, 0, False
-            self._command = np.asarray(driver.safe_command(), dtype=np.float64)
-            accounts.trials += 1
+        if self._fresh:
+            self._missed, self._tripped = 0, False
         else:
-            if self._fresh is not None:
-                self._command, self._missed, self._tripped = self._fresh.action, 0, False
-                round_trip = max(0.0, self._fresh_at - self._sent_at)
+            self._missed += 1
+            if self._missed >= self.watchdog_periods:
+                if not self._tripped:
+                    accounts.trips += 1
+                    self._tripped = True
+                self._hold_safe()
+                accounts.safe_ticks += 1
             else:
-                self._missed += 1
-                if self._missed >= self.watchdog_periods:
-                    if not self._tripped:
-                        accounts.trips += 1
-                        self._tripped = True
-                    self._command = np.asarray(driver.safe_command(), dtype=np.float64)
-                    accounts.safe_ticks += 1
-                else:
-                    accounts.stale += 1
-            driver.write(self._command)
-            state, reward, terminal, truncated = driver.read()
-            first = False
-            # The tick after the one that ends a trial starts the next.
-            self._reset_due = bool(terminal or truncated)
-            truncated = truncated and not terminal
-        self._fresh = None
+                accounts.stale += 1
+        self._fresh = False
+        state, reward, terminal, truncated = driver.read()
+        truncated = truncated and not terminal
+        if terminal or truncated:  # the trial's last tick: the machine holds still
+            self._phase = _IDLE
+            self._hold_safe()
+        return self._send_tick(tick_time, state, reward, terminal, truncated, first=False)
+
+    def _send_tick(
+        self,
+        tick_time: float,
+        state: np.ndarray,
+        reward: float,
+        terminal: bool,
+        truncated: bool,
+        *,
+        first: bool,
+    ) -> Tick | None:
+        accounts = self.accounts
         tick = Tick(
             self._seq,
             tick_time,
-            driver.now(),
+            self.driver.now(),
             np.asarray(state, dtype=np.float64),
-            round_trip,
+            0.0 if first else self._round_trip,
             float(reward),
             bool(terminal),
             bool(truncated),
@@ -450,8 +515,8 @@ class RobotServer:
             accounts.trips,
             accounts.rejected,
         )
-        self._awaiting = self._seq
         self._seq += 1
+        self._round_trip = 0.0  # told once; the next tick's is its own command's
         accounts.ticks += 1
         try:
             data = encode(tick)
@@ -459,15 +524,21 @@ class RobotServer:
             # The driver read what no tick can carry (NaN, a value beyond the limit): the
             # agent sees a lost tick, and the machine starts a trial afresh.
             accounts.driver_faults += 1
-            self._reset_due = True
+            self._phase, self._waiting, self._reset_due = _IDLE, None, True
+            self._not_before = self.driver.now() + self.period  # tried again a period on
             return None
-        self._sent_at = driver.now()
+        self._sent_at = self.driver.now()
+        self._waiting = data if (first or terminal or truncated) else None
+        self._post(data)
+        return tick
+
+    def _post(self, data: bytes) -> None:
+        """Sends a tick's bytes to the agent of the session, through the impairment."""
         if self._peer is not None:
             if self.impairment.active:
                 self._impair("out", self._peer, data)
             else:
                 self._send(self._peer, data)
-        return tick
 
     # ------------------------------------------------------------------------------------
     def _impair(self, way: str, peer: bytes, item: Any) -> None:
