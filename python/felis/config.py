@@ -37,6 +37,8 @@ import tomli_w
 from felis import envs, presets
 from felis._core import algorithms, kernel_names, settings_schema
 from felis.baselines import settings as baselines
+from felis.envs.history import CommandHistory
+from felis.envs.history import check_length as history_length
 from felis.errors import FelisError
 from felis.robot.link import RemoteRobot
 from felis.robot.served import ServedRobot, is_robot, linked_address, served_task
@@ -425,14 +427,28 @@ def make_environment(env: str, options: dict[str, Any] | None = None) -> Any:
     """The environment ``env`` (a Gymnasium id; ``served:ID`` for that task served in a
     process of its own, :mod:`felis.robot.served`; ``robot:ADDRESS`` for a robot served there,
     :class:`~felis.robot.link.RemoteRobot`) made with the keyword arguments
-    ``options``; a bad id or option raises :class:`ConfigError`."""
+    ``options``; a bad id or option raises :class:`ConfigError`. The option
+    ``command_history = N`` (any environment) puts the last N commands in the state
+    (:class:`~felis.envs.history.CommandHistory`)."""
     task, address = served_task(env), linked_address(env)
+    options = dict(options or {})
+    history = options.pop("command_history", 0)  # felis's own option, for any environment
     try:
+        if history:
+            history_length(history)  # before a served task's process is started
         if task is not None:
-            return ServedRobot(task, **(options or {}))
-        if address is not None:  # a robot served elsewhere: options are RemoteRobot's
-            return RemoteRobot(address, **(options or {}))
-        return envs.make(env, **(options or {}))
+            made = ServedRobot(task, **options)
+        elif address is not None:  # a robot served elsewhere: options are RemoteRobot's
+            made = RemoteRobot(address, **options)
+        else:
+            made = envs.make(env, **options)
+        if not history:
+            return made
+        try:
+            return CommandHistory(made, history)
+        except ValueError:
+            made.close()
+            raise
     except (ValueError, TypeError, RobotLinkError) as err:
         raise ConfigError(str(err).splitlines()[0]) from None
     except Exception as err:  # Gymnasium raises its own error types for bad ids and versions

@@ -16,7 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["FunctionEnv", "Robot", "control_period"]
+__all__ = ["FunctionEnv", "Robot", "Wrapper", "control_period"]
 
 
 def control_period(env: Any) -> float:
@@ -93,3 +93,32 @@ class Robot(Protocol):
     def reset(self, *, seed: int | None = None) -> tuple[Any, dict[str, Any]]: ...
     def send(self, action: np.ndarray) -> None: ...
     def receive(self) -> tuple[Any, float, bool, bool, dict[str, Any]]: ...
+
+
+class Wrapper:
+    """A wrapper of a Gymnasium environment or of a :class:`Robot` that is of its kind: it has
+    ``step`` where `env` has it, else ``send`` and ``receive`` (so that the runner drives it as
+    it would drive `env`). Subclasses give ``_step``, ``_send`` and ``_receive``; everything
+    else (spaces, ``control_period``, ``unwrapped``, a link's accounts) is `env`'s."""
+
+    def __init__(self, env: Any) -> None:
+        self.env = env
+        if hasattr(env, "step"):
+            self.step = self._step
+        else:  # a Robot: the runner's send/receive
+            self.send = self._send
+            self.receive = self._receive
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "env":  # not set yet (a copy being made): no recursion
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    def _step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        raise NotImplementedError
+
+    def _send(self, action: Any) -> None:
+        raise NotImplementedError
+
+    def _receive(self) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        raise NotImplementedError

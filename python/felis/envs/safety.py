@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from felis.envs.robot import Wrapper
+
 __all__ = ["Limiter", "SafeDriver", "SafeEnv", "SafetyLimits"]
 
 
@@ -160,7 +162,7 @@ class Limiter:
         return int(np.argmax(out)) if out.any() else None
 
 
-class SafeEnv:
+class SafeEnv(Wrapper):
     """`env` (a Gymnasium environment, or a :class:`~felis.envs.Robot` with ``send`` and
     ``receive``) behind a :class:`Limiter` of `limits`: each action is limited before it
     reaches the environment, and a state out of bounds ends the trial.
@@ -169,18 +171,10 @@ class SafeEnv:
     """
 
     def __init__(self, env: Any, limits: SafetyLimits) -> None:
-        self.env = env
+        super().__init__(env)
         act_dim = int(np.prod(env.action_space.shape))
         obs_dim = int(np.prod(env.observation_space.shape))
         self.limiter = limits.limiter(act_dim, obs_dim)
-        if not hasattr(env, "step"):  # a Robot: the runner's send/receive
-            self.send = self._send
-            self.receive = self._receive
-        else:
-            self.step = self._step
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.env, name)
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         self.limiter.reset()

@@ -5,7 +5,8 @@ time, with and without added latency, beside the same seeds in the simulated clo
   ``replaying-bac-stable`` preset), :data:`SEEDS` seeds of :data:`HOURS` robot hours each: on
   ``felis/HalfCheetah-v0`` in the simulated clock, and served in a process of its own
   (``served:felis/HalfCheetah-v0``, :mod:`felis.robot.served`) in the real-time clock with
-  each added latency of :data:`LATENCIES_MS` (each way, on the robot's side).
+  each added latency of :data:`LATENCIES_MS` (each way, on the robot's side); with added
+  latency, also with the last :data:`COMMAND_HISTORY` commands in the state.
 - A learner too heavy for the 10 ms period on one core (:data:`HEAVY`: CrossQ with critics of
   2 x 512 and batches of 256), served without added latency, one seed, inline beside
   asynchronous (``learning = async``).
@@ -26,6 +27,9 @@ SEEDS = 3
 HOURS = 0.25
 LATENCIES_MS = (0.0, 10.0)
 LEARNERS = ("crossq-small", "replaying-bac-stable")
+#: Commands in the state of the added-latency runs' twins (:mod:`felis.envs.history`): 10 ms
+#: each way is a round trip of two 10 ms periods, so two commands are on their way.
+COMMAND_HISTORY = 2
 HEAVY = {"critic_hidden": 512, "batch_size": 256}
 WINDOW = 20
 
@@ -62,6 +66,10 @@ def robot_sweep(scale: float = 1.0, seeds: int | None = None) -> Sweep:
                     env_options={"seed": seed, "latency_ms": ms},
                 )
                 runs.append(RunSpec(f"{learner}-served-{_latency_name(ms)}-seed{seed}", served))
+                if ms > 0:  # beside it, the same with the commands on their way in the state
+                    options = {**served.env_options, "command_history": COMMAND_HISTORY}
+                    name = f"{learner}-served-{_latency_name(ms)}-history{COMMAND_HISTORY}"
+                    runs.append(RunSpec(f"{name}-seed{seed}", served.replace(env_options=options)))
         if seed == 0:
             preset = preset_config("crossq-small")
             for learning in ("inline", "async"):

@@ -47,7 +47,10 @@ def label(setting: str) -> str:
             where = setting.removeprefix(learner + "-")
             if where == "simulated":
                 return f"{name}, simulated clock"
-            latency = where.removeprefix("served-").removesuffix("ms")
+            latency, _, history = where.removeprefix("served-").partition("ms")
+            if history:  # "-history2": the commands on their way in the state
+                commands = history.removeprefix("-history")
+                return f"{name}, served, {latency} ms added, last {commands} commands in the state"
             return f"{name}, served, {latency} ms added"
     return setting
 
