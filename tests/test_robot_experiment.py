@@ -17,14 +17,16 @@ pytest.importorskip("zmq")
 def test_the_sweep_is_each_learner_simulated_and_served_seed_by_seed() -> None:
     sweep = robot.robot_sweep()
     names = [s.name for s in sweep.runs]
-    assert len(names) == 3 * 2 * 3 + 2
-    assert names[:6] == [
+    assert len(names) == 3 * 2 * 4 + 2
+    assert names[:8] == [
         "crossq-small-simulated-seed0",
         "crossq-small-served-0ms-seed0",
         "crossq-small-served-10ms-seed0",
+        "crossq-small-served-10ms-history2-seed0",
         "replaying-bac-stable-simulated-seed0",
         "replaying-bac-stable-served-0ms-seed0",
         "replaying-bac-stable-served-10ms-seed0",
+        "replaying-bac-stable-served-10ms-history2-seed0",
     ]
     by_name = {s.name: s.config for s in sweep.runs}
     served = by_name["replaying-bac-stable-served-10ms-seed2"]
@@ -32,6 +34,9 @@ def test_the_sweep_is_each_learner_simulated_and_served_seed_by_seed() -> None:
     assert served.env_options == {"seed": 2, "latency_ms": 10.0}
     assert served.settings == preset_config("replaying-bac-stable").settings
     assert served.robot_hours == 0.25 and served.learning == "inline"
+    twin = by_name["replaying-bac-stable-served-10ms-history2-seed2"]
+    assert twin.env_options == {**served.env_options, "command_history": 2}
+    assert twin.replace(env_options=served.env_options) == served
     simulated = by_name["crossq-small-simulated-seed1"]
     assert (simulated.env, simulated.clock) == ("felis/HalfCheetah-v0", "simulated")
     inline, asynchronous = by_name["crossq-heavy-inline-seed0"], by_name["crossq-heavy-async-seed0"]

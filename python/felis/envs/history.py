@@ -49,9 +49,12 @@ class CommandHistory(Wrapper):
 
     def __init__(self, env: Any, length: int) -> None:
         check_length(length)
-        observation, action = env.observation_space, env.action_space
+        observation = getattr(env, "observation_space", None)
+        action = getattr(env, "action_space", None)
         if not (isinstance(observation, spaces.Box) and isinstance(action, spaces.Box)):
-            raise ValueError("command_history needs an environment with Box spaces")
+            raise ValueError(
+                "command_history needs an environment with Box observation and action spaces"
+            )
         super().__init__(env)
         self.length = length
         self._low = action.low.astype(np.float64).ravel()
