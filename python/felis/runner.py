@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import operator
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Generic, Protocol, TypeVar
@@ -29,6 +30,9 @@ from felis.diagnostics import NetworkProbe, ReplaySums
 from felis.envs.adapter import action_scale
 from felis.envs.robot import Robot, control_period
 from felis.trials import LINK_COLUMNS, SPEED_KEYS, Trial, response_times
+
+#: Seconds between the looks at whether a pause goes on.
+PAUSE_POLL = 0.05
 
 __all__ = ["DrivenAgent", "Runner", "run"]
 
@@ -148,6 +152,10 @@ class Runner(Generic[AgentT]):
         self.reset_rng: Any = None
         self.stop_requested = False
         """Set (e.g. from a signal handler) to end :meth:`run` after the current step."""
+        self.pause_requested: Callable[[], bool] | None = None
+        """In the real-time clock, asked after each step: while it says so, the run holds."""
+        self.on_pause: Callable[[bool], None] | None = None
+        """Called with ``True`` as a pause starts and ``False`` as it ends."""
         self.steps = 0
         self.trials = 0
         self.wall_time = float(start_wall_time)
@@ -338,6 +346,10 @@ class Runner(Generic[AgentT]):
             if timed and (terminal or truncated):
                 responses = self._responses  # a new trial's list; its state arrived at reset
                 arrived = now()
+            if timed and self.pause_requested is not None and self.pause_requested():
+                obs, held = self._hold(obs, started, now)
+                started += held  # a pause is no time of the run's
+                responses, arrived = self._responses, now()
             if self.stop_requested:
                 break
         self._obs = obs
@@ -346,6 +358,32 @@ class Runner(Generic[AgentT]):
         done = self.steps - start_steps
         due = pacing.due - due_from
         return RealTimeStats(done, total_replays, total_misses, done * self.dt, wall, due)
+
+    def _hold(self, obs: Any, started: float, now: Callable[[], float]) -> tuple[Any, float]:
+        """A pause: the trial in progress ends here (cut, as truncated), the next one starts
+        (a robot then holds its safe command at that trial's first state, its watchdog
+        waiting), and nothing acts, learns or counts robot time until :attr:`pause_requested`
+        says no more (or :attr:`stop_requested` is set). Returns the state to act on and the
+        seconds held."""
+        held_from = now()
+        if self._rewards:
+            self._end_trial(started, now, obs, terminal=False)
+            obs = self._reset()
+        agent = self.agent
+        learner_thread = bool(getattr(agent, "asynchronous", False))
+        if learner_thread:
+            agent.stop_learning()  # type: ignore[attr-defined]
+        if self.on_pause is not None:
+            self.on_pause(True)
+        pause = self.pause_requested
+        while pause is not None and pause() and not self.stop_requested:
+            time.sleep(PAUSE_POLL)
+        if learner_thread:
+            agent.start_learning()  # type: ignore[attr-defined]
+        if self.on_pause is not None:
+            self.on_pause(False)
+        self._pacing.start()  # the deadlines go on from now, none missed while held
+        return obs, now() - held_from
 
     def _step_function(self) -> Callable[[np.ndarray], tuple[Any, float, bool, bool, dict]]:
         """One step of the environment as one call (a robot's send then receive)."""

@@ -39,6 +39,7 @@ from felis.envs.robot import control_period
 from felis.errors import FelisError, FelisWarning
 from felis.fitting import describe, fit_to_period
 from felis.logs import RunLogs
+from felis.pause import PAUSE_FILE, PauseFile
 from felis.progress import MODES as PROGRESS_MODES
 from felis.runner import Runner
 from felis.runs import (
@@ -272,6 +273,17 @@ class _Session:
                 self.store.discard_after(self.runner.steps)
         self._late = [0, 0]  # this session's ended trials: missed deadlines, steps
         self._warned = False
+        if folder is not None and self.real_time:  # felis pause RUN holds the run
+            self.runner.pause_requested = PauseFile(folder.path / PAUSE_FILE)
+            self.runner.on_pause = self._on_pause
+
+    def _on_pause(self, paused: bool) -> None:
+        run = self.folder.path if self.folder is not None else "the run"
+        self.logs.progress.write(
+            f"felis: paused at {self.runner.steps} steps (felis unpause {run} goes on)"
+            if paused
+            else f"felis: going on from {self.runner.steps} steps"
+        )
 
     def _restore(self, meta: dict[str, Any]) -> None:
         # The environment is in the checkpoint's state already (restore_env, in resume).

@@ -1,4 +1,5 @@
-"""The ``felis`` command: train, evaluate, render, plot, summary, export, bench, reproduce, serve.
+"""The ``felis`` command: train, evaluate, render, plot, summary, export, bench, reproduce, serve,
+pause and unpause.
 
 A thin layer over :func:`felis.train`, :func:`felis.resume`, :func:`felis.evaluate`,
 :func:`felis.render_trial`, :func:`felis.learning_curves`, :func:`felis.summary.summary_table`,
@@ -24,7 +25,18 @@ from typing import Any
 from tqdm import tqdm
 
 import felis
-from felis.cli import bench, evaluate, export, plot, render, reproduce, serve, summary, train
+from felis.cli import (
+    bench,
+    evaluate,
+    export,
+    pause,
+    plot,
+    render,
+    reproduce,
+    serve,
+    summary,
+    train,
+)
 from felis.cli.arguments import EXIT_BAD_INPUT, EXIT_SIGNAL, Parser
 from felis.errors import USER_ERRORS, FelisWarning
 
@@ -50,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=Parser)
     sub.required = True
-    for command in (train, evaluate, render, plot, summary, export, bench, reproduce, serve):
+    commands = (train, evaluate, render, plot, summary, export, bench, reproduce, serve, pause)
+    for command in commands:
         command.add_parser(sub)
     return parser
 
