@@ -117,7 +117,7 @@ def test_plot_draws_runs_and_the_pilots_csv(run_dir: Path, tmp_path: Path) -> No
 def test_export_runs_with_numpy_alone(run_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "policy.npz"
     assert felis_cli("export", run_dir, "-o", out) == 0
-    # The snippet of docs/usage.md, verbatim in spirit: no felis below this line.
+    # The snippet of docs/guide/evaluation.md, verbatim in spirit: no felis below this line.
     with np.load(out) as policy:
         hidden, output = policy["hidden"], policy["output"]
         env, sigma = str(policy["env"]), float(policy["sigma"])

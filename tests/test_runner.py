@@ -313,7 +313,7 @@ def test_simulated_clock_asks_the_agent_how_many_replays_are_due() -> None:
 
 
 def test_function_env_runs_a_users_step_function() -> None:
-    # The loop of docs/usage.md, "Your own robot": two plain functions.
+    # The loop of docs/guide/your-robot.md: two plain functions.
     task = Reach(seed=0)
 
     def reset():

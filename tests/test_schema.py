@@ -83,7 +83,7 @@ def test_config_and_cli_take_the_table() -> None:
 
 
 def test_the_usage_docs_list_every_setting_in_order() -> None:
-    text = (ROOT / "docs" / "usage.md").read_text(encoding="utf-8")
+    text = (ROOT / "docs" / "guide" / "training.md").read_text(encoding="utf-8")
     (bullet,) = re.findall(r"- Every learner setting.*?(?=\n- )", text, flags=re.S)
     listed = re.findall(r"`--([a-z0-9-]+)`", bullet)
     assert listed == [s["name"].replace("_", "-") for s in _core.settings_schema()]

@@ -1,4 +1,4 @@
-"""The examples of docs/usage.md run as they are written."""
+"""The examples of the user guide (docs/guide/) run as they are written."""
 
 from __future__ import annotations
 
@@ -9,17 +9,19 @@ import numpy as np
 
 import felis
 
-USAGE = Path(__file__).resolve().parents[1] / "docs" / "usage.md"
+GUIDE = Path(__file__).resolve().parents[1] / "docs" / "guide"
 
 
 def code_blocks() -> list[str]:
-    return re.findall(r"```python\n(.*?)```", USAGE.read_text(encoding="utf-8"), flags=re.S)
+    pages = sorted(GUIDE.glob("*.md"))
+    text = "".join(page.read_text(encoding="utf-8") for page in pages)
+    return re.findall(r"```python\n(.*?)```", text, flags=re.S)
 
 
 def test_the_robot_example_runs(capsys) -> None:
     (example,) = [block for block in code_blocks() if "class Machine" in block]
     namespace: dict = {}
-    exec(compile(example, str(USAGE), "exec"), namespace)  # noqa: S102 - our own docs
+    exec(compile(example, str(GUIDE / "your-robot.md"), "exec"), namespace)  # noqa: S102
     stats, runner = namespace["stats"], namespace["runner"]
     assert stats.steps == 100 and runner.trials == 2
     assert isinstance(namespace["Machine"](), felis.Robot), "runs through send/receive"
@@ -38,7 +40,7 @@ def test_the_export_snippet_is_the_agents_mean_action(tmp_path: Path, monkeypatc
     monkeypatch.chdir(tmp_path)
     felis.export_policy(agent, "policy.npz", env="felis/HalfCheetah-v0")
     namespace: dict = {}
-    exec(compile(snippet, str(USAGE), "exec"), namespace)  # noqa: S102
+    exec(compile(snippet, str(GUIDE / "evaluation.md"), "exec"), namespace)  # noqa: S102
     state = rng.normal(size=31)
     np.testing.assert_allclose(namespace["mu"](state), agent.act(state, explore=False), atol=1e-12)
 
@@ -52,9 +54,10 @@ def test_every_command_and_algorithm_is_documented() -> None:
     (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
     commands = set(sub.choices)
     assert "reproduce" in commands
-    table = USAGE.read_text(encoding="utf-8").split("## Commands", 1)[1].split("###", 1)[0]
+    index = (GUIDE / "index.md").read_text(encoding="utf-8")
+    table = index.split("## Commands", 1)[1].split("###", 1)[0]
     listed = set(re.findall(r"^\| `felis (\w+)", table, flags=re.M))
-    assert listed == commands, "docs/usage.md's table of commands"
+    assert listed == commands, "docs/guide/index.md's table of commands"
     first_line = felis.cli.__doc__.splitlines()[0]
     assert all(c in first_line for c in commands), "the CLI's docstring"
     for algorithm in felis.algorithms():
@@ -63,7 +66,7 @@ def test_every_command_and_algorithm_is_documented() -> None:
 
 def test_docs_name_no_machine_paths_or_tracker_items() -> None:
     # The docs are read away from the machine the project was made on, without its tracker.
-    root = USAGE.parents[1]
+    root = GUIDE.parents[1]
     for page in [root / "README.md", *sorted((root / "docs").rglob("*.md"))]:
         text = page.read_text(encoding="utf-8")
         for pattern in (r"/work/", r"/home/\w", r"/tmp/", r"\bissue \d", r"the issue's"):

@@ -16,7 +16,7 @@ def add_parser(sub: Any) -> None:
         help="the policy's weights as .npz (runs with NumPy alone)",
         description="Write the learned actor's weights as .npz. A NumPy-only "
         "snippet runs it: h = arctan([s, 1] @ hidden); mu = output @ [h, 1] "
-        "(see docs/usage.md).",
+        "(see docs/guide/evaluation.md).",
     )
     p.add_argument("source", metavar="RUN", help=SOURCE_HELP)
     p.add_argument("-o", "--output", metavar="NPZ", help="default RUN/policy.npz")
