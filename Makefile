@@ -2,13 +2,13 @@
 PYTHON ?= python3
 export MUJOCO_GL ?= egl
 
-.PHONY: install train figures test test-rust test-python test-aarch64 lint bench wheel check-wheel
+.PHONY: install train figures test test-rust test-python test-aarch64 lint docs bench wheel check-wheel
 
 install:
 	$(PYTHON) -m pip install -q -e '.[test,tensorboard]'
 
-# Replaying BAC on felis/HalfCheetah-v0 with the paper's settings, 7 robot hours (about 12 minutes
-# on one core of the README's machine); the run folder is runs/replaying-bac-HalfCheetah-v0-seed0.
+# Replaying BAC on felis/HalfCheetah-v0 with the paper's settings, 7 robot hours (12 to 24 minutes
+# on one core, by the README's machines); the run folder is runs/replaying-bac-HalfCheetah-v0-seed0.
 train: install
 	$(PYTHON) -m felis.cli train
 
@@ -50,6 +50,12 @@ lint: install
 	$(PYTHON) -m ruff format --check python tests benchmarks scripts
 	$(PYTHON) -m mypy
 	$(PYTHON) -m mypy.stubtest felis._core --allowlist stubtest-allowlist.txt
+
+# The documentation site, into site/: broken links, missing pages and API names that do not
+# resolve fail the build (mkdocs.yml). It reads felis's own tables, so felis is installed first.
+docs:
+	$(PYTHON) -m pip install -q -e '.[docs]'
+	NO_MKDOCS_2_WARNING=1 $(PYTHON) -m mkdocs build --strict
 
 bench: install
 	cargo bench -p felis-core

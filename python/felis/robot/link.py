@@ -66,7 +66,8 @@ class RemoteRobot:
             silence (0: none): the trial in progress ends (truncated) and the run goes on with
             the robot's next trial, every transition before the silence kept; the accounts
             count the ``reconnects`` and keep the counts of the links before.
-        obs_dim, act_dim: The sizes the agent expects; the robot refuses other ones (0: any).
+        obs_dim: The state size the agent expects; the robot refuses another one (0: any).
+        act_dim: The action size the agent expects, likewise (0: any).
         now: The agent's clock (seconds, monotonic), for the timestamps and the accounts.
 
     Raises:
