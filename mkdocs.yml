@@ -16,10 +16,14 @@ theme:
     - navigation.sections
     - navigation.indexes
     - navigation.top
+    - toc.integrate
     - search.highlight
     - content.code.copy
   palette:
     primary: blue grey
+
+extra_css:
+  - stylesheets/extra.css
 
 # The settings tables, the presets and each experiment's results are made at build time from
 # the code and the committed reports (scripts/docs_hooks.py says how a page asks for them).

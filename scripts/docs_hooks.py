@@ -54,13 +54,14 @@ def settings_table(algorithm: str) -> str:
     """ALGORITHM's settings as a Markdown table, in the core's order."""
     schema = {row["name"]: row for row in felis.settings_schema()}
     (entry,) = [a for a in felis.algorithm_schema() if a["name"] == algorithm]
+    learner = entry["name"]  # the registry's own name, typed as one
     lines = [
         "| setting | symbol | default | valid values | what it is |",
         "|---|---|---|---|---|",
     ]
     for name in entry["settings"]:
         row = schema[name]
-        default = number(row["defaults"][algorithm], row["kind"])
+        default = number(row["defaults"][learner], row["kind"])
         cells = [f"`{name}`", row["symbol"], default, row["rule"], row["doc"]]
         lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
     return "\n".join(lines)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import importlib.util
 import re
 from pathlib import Path
 
@@ -82,8 +83,35 @@ def test_config_and_cli_take_the_table() -> None:
         assert action.type is (whole_number if s["kind"] == "whole" else float), s["name"]
 
 
-def test_the_usage_docs_list_every_setting_in_order() -> None:
-    text = (ROOT / "docs" / "guide" / "training.md").read_text(encoding="utf-8")
-    (bullet,) = re.findall(r"- Every learner setting.*?(?=\n- )", text, flags=re.S)
-    listed = re.findall(r"`--([a-z0-9-]+)`", bullet)
-    assert listed == [s["name"].replace("_", "-") for s in _core.settings_schema()]
+def docs_hooks():
+    """The site's build hooks (scripts/docs_hooks.py), which make the learners' settings tables."""
+    spec = importlib.util.spec_from_file_location("docs_hooks", ROOT / "scripts" / "docs_hooks.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("algorithm", _core.algorithms())
+def test_each_learners_page_tables_its_settings_from_the_core(
+    algorithm: _core.AlgorithmName,
+) -> None:
+    page = (ROOT / "docs" / "learners" / f"{algorithm}.md").read_text(encoding="utf-8")
+    assert f"<!-- settings: {algorithm} -->" in page
+    table = docs_hooks().settings_table(algorithm)
+    listed = re.findall(r"^\| `(\w+)` \|", table, flags=re.M)
+    assert listed == list(_core.default_settings(algorithm))
+
+
+def test_no_page_types_a_table_of_settings() -> None:
+    # The settings are tabled once, from the core, when the site is built: a row of a hand-typed
+    # table that starts with a setting's name would be a second copy, and drift.
+    names = {s["name"] for s in _core.settings_schema()}
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+    typed = [
+        (page.name, name)
+        for page in pages
+        for name in re.findall(r"^\| `(\w+)`", page.read_text(encoding="utf-8"), flags=re.M)
+        if name in names
+    ]
+    assert not typed

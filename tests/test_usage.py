@@ -67,8 +67,16 @@ def test_every_command_and_algorithm_is_documented() -> None:
 def test_docs_name_no_machine_paths_or_tracker_items() -> None:
     # The docs are read away from the machine the project was made on, without its tracker.
     root = GUIDE.parents[1]
-    for page in [root / "README.md", *sorted((root / "docs").rglob("*.md"))]:
+    written = [p for p in sorted((root / "docs").rglob("*.md")) if "results" not in p.parts]
+    for page in [root / "README.md", *written]:
         text = page.read_text(encoding="utf-8")
-        for pattern in (r"/work/", r"/home/\w", r"/tmp/", r"\bissue \d", r"the issue's"):
+        for pattern in (
+            r"/work/",
+            r"/home/\w",
+            r"/tmp/",
+            r"\bissues?\b",
+            r"\bsessions?\b",
+            r"\bthe target\b(?! critic)",
+        ):
             assert not re.search(pattern, text), f"{page.name}: {pattern}"
     assert "felis.demo" not in (root / "README.md").read_text(encoding="utf-8")
