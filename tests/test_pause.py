@@ -20,7 +20,8 @@ class Toggle:
     """Asks for a pause after `at` steps of `runner`, for `looks` looks."""
 
     def __init__(self, at: int, looks: int) -> None:
-        self.at, self.looks, self.runner = at, looks, None
+        self.at, self.looks = at, looks
+        self.runner: felis.Runner | None = None
         self.events: list[tuple[bool, int, int]] = []  # (paused, steps, trials)
 
     def __call__(self) -> bool:
@@ -35,26 +36,26 @@ class Toggle:
         self.events.append((paused, self.runner.steps, self.runner.trials))
 
 
-def _paused_runner(env, agent, toggle: Toggle) -> felis.Runner:
+def _paused_runner(env, agent, toggle: Toggle) -> tuple[felis.Runner, list[felis.Trial]]:
+    """A real-time runner that `toggle` pauses, and the trials it books."""
     trials: list[felis.Trial] = []
     runner = felis.Runner(env, agent, clock="real-time", on_trial_end=trials.append)
     runner.pause_requested, runner.on_pause = toggle, toggle.on_pause
     toggle.runner = runner
-    runner.booked = trials  # type: ignore[attr-defined]
-    return runner
+    return runner, trials
 
 
 def test_a_pause_cuts_the_trial_and_holds_acting_learning_and_robot_time() -> None:
     env = FunctionEnv(lambda: np.zeros(2), lambda a: (np.tanh(a[:2]), 0.0, False, False), 0.005)
     agent = felis.Agent("replaying-bac", 2, 2, seed=0)
     toggle = Toggle(at=5, looks=20)
-    runner = _paused_runner(env, agent, toggle)
+    runner, booked = _paused_runner(env, agent, toggle)
     runner.run(steps=12)
     (held, steps_held, trials_held), (going, steps_after, trials_after) = toggle.events
     assert (held, going) == (True, False)
     assert steps_held == steps_after == 5, "no step while held"
     assert trials_held == trials_after == 1, "the trial in progress was cut at the pause"
-    assert runner.booked[0].steps == 5 and runner.steps == 12
+    assert booked[0].steps == 5 and runner.steps == 12
     assert agent.steps == 12 and runner.robot_time == pytest.approx(12 * 0.005)
 
 
@@ -66,8 +67,13 @@ def test_the_learner_thread_stops_while_held(learning: str) -> None:
         agent.start_learning()
     seen: list[bool] = []
     toggle = Toggle(at=3, looks=5)
-    runner = _paused_runner(env, agent, toggle)
-    runner.on_pause = lambda paused: (toggle.on_pause(paused), seen.append(agent.asynchronous))
+    runner, _ = _paused_runner(env, agent, toggle)
+
+    def on_pause(paused: bool) -> None:
+        toggle.on_pause(paused)
+        seen.append(agent.asynchronous)
+
+    runner.on_pause = on_pause
     runner.run(steps=6)
     assert seen == [False, learning == "async"], "no learner thread while held, back after"
     if agent.asynchronous:
@@ -76,9 +82,10 @@ def test_the_learner_thread_stops_while_held(learning: str) -> None:
 
 def test_a_robot_across_the_link_holds_its_safe_command_and_trips_nothing() -> None:
     zmq = pytest.importorskip("zmq")  # noqa: F841
+    from recorder import Recorder
+
     from felis.robot.link import RemoteRobot
     from felis.robot.server import RobotServer
-    from tests.test_robot_link import Recorder
 
     driver = Recorder()
     server = RobotServer(driver, "tcp://127.0.0.1:*")
@@ -89,7 +96,7 @@ def test_a_robot_across_the_link_holds_its_safe_command_and_trips_nothing() -> N
             agent = felis.Agent("replaying-bac", robot.obs_dim, robot.act_dim, seed=0, sigma=0.5)
             # 10 looks of 50 ms: half a second held, the watchdog's 3 periods many times over
             toggle = Toggle(at=8, looks=10)
-            runner = _paused_runner(robot, agent, toggle)
+            runner, booked = _paused_runner(robot, agent, toggle)
             held: list[tuple[int, int, int, int]] = []  # the robot's counts as held, and after
 
             def on_pause(paused: bool) -> None:
@@ -108,7 +115,7 @@ def test_a_robot_across_the_link_holds_its_safe_command_and_trips_nothing() -> N
     assert ticks_after == ticks, "the robot waits on the new trial's first tick, not ticking"
     assert not driver.writes[writes - 1][1].any(), "held at the safe command"
     assert server.accounts.trials == 2, "the pause ended the first trial and began the next"
-    assert runner.booked[0].steps == 8 and runner.steps == 16
+    assert booked[0].steps == 8 and runner.steps == 16
 
 
 def test_the_pause_file_is_looked_for_at_most_every_tenth_of_a_second(tmp_path: Path) -> None:

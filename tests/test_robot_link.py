@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -49,6 +48,8 @@ from felis.robot.protocol import (
 )
 
 zmq = pytest.importorskip("zmq", reason="the robot link needs pyzmq: pip install 'felis[robot]'")
+
+from recorder import Recorder  # noqa: E402
 
 from felis.robot.link import RemoteRobot  # noqa: E402
 from felis.robot.server import RobotServer  # noqa: E402
@@ -189,8 +190,8 @@ def test_each_fault_is_its_own_protocol_error() -> None:
         with pytest.raises(BadValue):  # nor can one be sent
             encode(Command(1, 0.0, 0.0, np.array([bad])))
     # A hello of another version is read as far as its version, to be refused in words.
-    other = _with_crc(encode(Hello(2, 1))[:4] + struct.pack("<H", 9) + encode(Hello())[6:-4])
-    hello = decode(other)
+    stranger = _with_crc(encode(Hello(2, 1))[:4] + struct.pack("<H", 9) + encode(Hello())[6:-4])
+    hello = decode(stranger)
     assert isinstance(hello, Hello) and hello.version == 9
     check_sequence(None, 0)
     check_sequence(3, 5)  # a gap: lost ticks, counted by the receiver
@@ -202,42 +203,6 @@ def test_each_fault_is_its_own_protocol_error() -> None:
 # --------------------------------------------------------------------------------------------
 # The robot side, in a thread of the test's process
 # --------------------------------------------------------------------------------------------
-class Recorder:
-    """A point driven along a line, recording each write with the time it came."""
-
-    def __init__(self, period: float = 0.02, trial_steps: int = 0) -> None:
-        self.control_period = period
-        self.trial_steps = trial_steps  # reads per trial (0: trials that never end)
-        self.reads = 0
-        self.rewards: list[float] = []
-        self.observation_space = spaces.Box(-10.0, 10.0, (2,), np.float64)
-        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float64)
-        self.writes: list[tuple[float, np.ndarray]] = []
-        self.position = 0.0
-        self.command = 0.0
-
-    def now(self) -> float:
-        return time.monotonic()
-
-    def reset(self) -> np.ndarray:
-        self.position, self.reads = 1.0, 0
-        return np.array([self.position, 0.0])
-
-    def read(self) -> tuple[np.ndarray, float, bool, bool]:
-        self.position = float(np.clip(self.position + 0.01 * self.command, -10, 10))
-        self.reads += 1
-        self.rewards.append(-abs(self.position))
-        ended = self.reads == self.trial_steps
-        return np.array([self.position, self.command]), self.rewards[-1], False, ended
-
-    def write(self, action: np.ndarray) -> None:
-        self.writes.append((self.now(), np.array(action, dtype=np.float64)))
-        self.command = float(np.clip(action[0], -1, 1))
-
-    def safe_command(self) -> np.ndarray:
-        return np.array([0.0])
-
-
 @contextlib.contextmanager
 def serving(driver: Recorder, **options: Any) -> Iterator[RobotServer]:
     """``driver`` served in a thread (20 seconds at most)."""

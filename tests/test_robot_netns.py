@@ -4,6 +4,7 @@ the namespaces' own veth pair. No other address is ever a target; every wait is 
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
@@ -103,7 +104,7 @@ def test_an_agent_drives_a_robot_on_another_machine_over_an_authenticated_link(
     try:
         assert serve.stdout is not None
         line = serve.stdout.readline()
-        assert f"on tcp://{ROBOT_IP}:{PORT}" in line, line + serve.stderr.read()
+        assert f"on tcp://{ROBOT_IP}:{PORT}" in line, line + (serve.stderr or io.StringIO()).read()
         agent = subprocess.run(
             ["ip", "netns", "exec", agent_ns, sys.executable, "-c", AGENT,
              f"tcp://{ROBOT_IP}:{PORT}", str(Path(robot_secret).with_suffix(".key")),

@@ -436,6 +436,7 @@ def make_environment(env: str, options: dict[str, Any] | None = None) -> Any:
     try:
         if history:
             history_length(history)  # before a served task's process is started
+        made: Any
         if task is not None:
             made = ServedRobot(task, **options)
         elif address is not None:  # a robot served elsewhere: options are RemoteRobot's

@@ -1,5 +1,4 @@
-"""The ``felis`` command: train, evaluate, render, plot, summary, export, bench, reproduce, serve,
-pause and unpause.
+"""felis: train, evaluate, render, plot, summary, export, bench, reproduce, serve, pause, unpause.
 
 A thin layer over :func:`felis.train`, :func:`felis.resume`, :func:`felis.evaluate`,
 :func:`felis.render_trial`, :func:`felis.learning_curves`, :func:`felis.summary.summary_table`,

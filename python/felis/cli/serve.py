@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import sys
-import threading
 from pathlib import Path
 from typing import Any
 
 from felis.cli.arguments import EXIT_SIGNAL, seed_number
 from felis.errors import FelisError
+from felis.orphan import on_parent_exit
 from felis.robot.server import DEFAULT_WATCHDOG_PERIODS, GymDriver, Impairment, RobotServer
 from felis.robot.transport import DEFAULT_PORT, check_bind, endpoint
 
@@ -92,18 +91,6 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(command=run)
 
 
-def _stop_with_parent(stop: threading.Event) -> None:
-    # The parent's end makes this process a child of another (init): then stop.
-    parent = os.getppid()
-
-    def watch() -> None:
-        while not stop.wait(0.25):
-            if os.getppid() != parent:
-                stop.set()
-
-    threading.Thread(target=watch, daemon=True).start()
-
-
 def run(args: argparse.Namespace) -> int:
     """``felis serve``: serves until ``--seconds`` pass (0) or a signal (130 or 143)."""
     if not 0 <= args.port <= 65535:
@@ -140,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
 
         previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         if args.exit_with_parent:
-            _stop_with_parent(server.stop_requested)
+            on_parent_exit(server.stop_requested.set)
         try:
             print(
                 f"felis serve: {args.env} on {server.address}, a tick every "

@@ -34,6 +34,7 @@ from felis.checkpoint import CHECKPOINTS_DIR, CheckpointStore
 from felis.config import Config, parse_toml
 from felis.envs.robot import control_period
 from felis.errors import FelisError
+from felis.orphan import on_parent_exit
 from felis.runs import snapshot_stem
 from felis.training import make_env, resume, train
 
@@ -344,8 +345,14 @@ def _execute_by_name(sweep_toml: str, name: str, run_dir: str) -> Outcome:
     # takes up after the sweep was told to stop does not start (the pool hands out tasks ahead).
     if (Path(run_dir).parent.parent / STOP).exists():
         return Outcome(name, "stopped", message="the sweep was stopped before this run started")
-    sweep = Sweep.from_toml(sweep_toml)
-    return execute(next(s for s in sweep.runs if s.name == name), run_dir)
+    # A sweep killed outright (SIGKILL) leaves its workers: each run then stops as on a SIGTERM,
+    # at a checkpoint, rather than run on unseen.
+    watch = on_parent_exit(lambda: os.kill(os.getpid(), signal.SIGTERM))
+    try:
+        sweep = Sweep.from_toml(sweep_toml)
+        return execute(next(s for s in sweep.runs if s.name == name), run_dir)
+    finally:
+        watch.set()
 
 
 def _local(jobs: list[tuple[str, str, str]], workers: int) -> Iterable[Outcome]:
