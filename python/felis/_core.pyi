@@ -117,6 +117,27 @@ class PolicyParameters(TypedDict):
     output: NDArray[np.float64]
     sigma: float
 
+class InputNorm(TypedDict):
+    """A layer's batch normalisation in evaluation: per input feature, its gain and bias and
+    the running mean and variance."""
+
+    gain: NDArray[np.float32]
+    bias: NDArray[np.float32]
+    mean: NDArray[np.float32]
+    var: NDArray[np.float32]
+
+class SacLayer(TypedDict):
+    """One linear layer of sac's actor: ``weight`` (n_in, n_out), ``bias`` (n_out,)."""
+
+    weight: NDArray[np.float32]
+    bias: NDArray[np.float32]
+    input_norm: InputNorm | None
+
+class SacActor(TypedDict):
+    layers: list[SacLayer]
+    action_bound: float
+    norm_eps: float
+
 @final
 class Agent:
     """An actor-critic agent: the Gaussian policy a ~ N(mu(s; theta), sigma^2 I) with an arctan
@@ -216,6 +237,14 @@ class Agent:
         """The actor's weights: ``hidden`` (obs_dim + 1, M^A) with the bias input last, and
         ``output`` (act_dim, M^A + 1) with the bias last; mu(s) = output @ [atan([s, 1] @
         hidden), 1]."""
+    def sac_actor(self) -> SacActor:
+        """sac's actor as its deterministic action reads it: ``layers``, input first, each a dict
+        of ``weight`` (n_in, n_out) and ``bias`` (n_out,), float32, and ``input_norm``: None,
+        or with batch normalisation (crossq) the dict of its input's ``gain``, ``bias`` and
+        running ``mean`` and ``var`` (n_in,); ``action_bound``; ``norm_eps``. In float32, from
+        the state rounded to float32: x <- gain (x - mean) / sqrt(var + norm_eps) + bias where
+        a layer has ``input_norm``, then x <- x @ weight + bias, ReLU after each hidden layer;
+        the action is tanh(x) * action_bound. The last layer holds the mean's columns only."""
     def mean_actions(self, states: NDArray[np.float64]) -> NDArray[np.float64]:
         """mu(s) of each row of ``states`` (n, obs_dim), as (n, act_dim); changes nothing."""
     def values(self, states: NDArray[np.float64]) -> NDArray[np.float64]:

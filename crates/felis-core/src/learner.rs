@@ -10,6 +10,7 @@ use crate::kernels::Simd;
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
 use crate::rng::Rng;
+use crate::sac::MeanActor;
 use crate::settings::Settings;
 use std::time::Instant;
 
@@ -147,6 +148,10 @@ pub trait Learner: std::fmt::Debug + Send + Sync {
     }
     /// The arctan-perceptron actor and its Gaussian, for the learners that have them.
     fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)>;
+    /// SAC's actor as its deterministic action reads it, for the learners that have one.
+    fn mean_actor(&self) -> Option<MeanActor> {
+        None
+    }
     /// V(state; v), for the learners whose critic is of the state alone.
     fn value(&self, simd: Simd, state: &[f64]) -> Option<f64>;
     /// The arctan-perceptron critic, for the learners that have one (for diagnostics).

@@ -540,6 +540,54 @@ impl PyAgent {
         Ok(d)
     }
 
+    /// sac's actor as its deterministic action reads it: ``layers``, input first, each a dict
+    /// of ``weight`` (n_in, n_out) and ``bias`` (n_out,), float32, and ``input_norm``: None,
+    /// or with batch normalisation (crossq) the dict of its input's ``gain``, ``bias`` and
+    /// running ``mean`` and ``var`` (n_in,); ``action_bound``; ``norm_eps``. In float32, from
+    /// the state rounded to float32: x <- gain (x - mean) / sqrt(var + norm_eps) + bias where
+    /// a layer has ``input_norm``, then x <- x @ weight + bias, ReLU after each hidden layer;
+    /// the action is tanh(x) * action_bound. The last layer holds the mean's columns only.
+    fn sac_actor<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let actor = self
+            .inner
+            .with_learner(|l| l.mean_actor())
+            .map_err(to_py)?
+            .ok_or_else(|| {
+                PyRuntimeError::new_err(format!(
+                    "{} has no SAC actor: its policy_parameters() are its arctan perceptron's",
+                    self.inner.algorithm()
+                ))
+            })?;
+        let layers = actor
+            .layers
+            .iter()
+            .map(|layer| {
+                let d = PyDict::new(py);
+                let weight = PyArray1::from_slice(py, &layer.weight);
+                d.set_item("weight", weight.reshape([layer.n_in, layer.n_out])?)?;
+                d.set_item("bias", PyArray1::from_slice(py, &layer.bias))?;
+                let norm = match &layer.input_norm {
+                    None => None,
+                    Some(bn) => {
+                        let n = PyDict::new(py);
+                        n.set_item("gain", PyArray1::from_slice(py, &bn.gain))?;
+                        n.set_item("bias", PyArray1::from_slice(py, &bn.bias))?;
+                        n.set_item("mean", PyArray1::from_slice(py, &bn.mean))?;
+                        n.set_item("var", PyArray1::from_slice(py, &bn.var))?;
+                        Some(n)
+                    }
+                };
+                d.set_item("input_norm", norm)?;
+                Ok(d)
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+        let d = PyDict::new(py);
+        d.set_item("layers", layers)?;
+        d.set_item("action_bound", actor.action_bound)?;
+        d.set_item("norm_eps", actor.norm_eps as f64)?;
+        Ok(d)
+    }
+
     /// mu(s) of each row of ``states`` (n, obs_dim), as (n, act_dim); changes nothing.
     fn mean_actions<'py>(
         &self,

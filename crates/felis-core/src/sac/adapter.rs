@@ -2,7 +2,7 @@
 //! the settings table that give `sac` a default. The update ratio is the replay count of the
 //! other learners: `learn` runs up to `updates_per_step` updates (what the simulated clock asks),
 //! or as many as fit before the deadline (the real-time clock).
-use super::{Sac, SacSettings};
+use super::{MeanActor, Sac, SacSettings};
 use crate::codec::{corrupt, Reader, Writer};
 use crate::error::Result;
 use crate::input::{self, Precision};
@@ -133,6 +133,9 @@ impl Learner for SacLearner {
     }
     fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)> {
         None
+    }
+    fn mean_actor(&self) -> Option<MeanActor> {
+        Some(self.sac.mean_actor())
     }
     fn value(&self, _simd: Simd, _state: &[f64]) -> Option<f64> {
         None

@@ -213,6 +213,29 @@ pub struct Mlp {
     n_stats: usize,
 }
 
+/// One linear layer of a network, copied out of its flat parameters for readers outside felis:
+/// `y = x' W + b` with `W` input-major (`n_in x n_out`), where `x'` is the input `x` itself or,
+/// with batch normalisation, `x` normalised by [`InputNorm`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Layer {
+    pub n_in: usize,
+    pub n_out: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub input_norm: Option<InputNorm>,
+}
+
+/// A layer's batch normalisation as evaluation applies it, per input feature:
+/// `x' = gain ((x - mean) / sqrt(var + EPS)) + bias` ([`batch_norm::EPS`], the running
+/// statistics `mean` and `var`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct InputNorm {
+    pub gain: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub mean: Vec<f32>,
+    pub var: Vec<f32>,
+}
+
 /// What a forward pass keeps for the backward pass, and its scratch; reused across calls.
 #[derive(Clone, Debug, Default)]
 pub struct Tape {
@@ -300,6 +323,39 @@ impl Mlp {
     }
     pub fn n_params(&self) -> usize {
         self.n_params
+    }
+
+    /// The linear layers of the network of parameters `params` and batch normalisation's
+    /// running statistics `stats` (unused without it), input first; a ReLU follows each hidden
+    /// one. For networks without LayerNorm (the actor): it would not be among the layers.
+    pub fn layers(&self, params: &[f32], stats: &Stats) -> Vec<Layer> {
+        assert!(
+            !self.layer_norm,
+            "a network with LayerNorm has more than its layers"
+        );
+        assert_eq!(
+            params.len(),
+            self.n_params,
+            "parameter vector of another network"
+        );
+        self.slots
+            .iter()
+            .map(|s| Layer {
+                n_in: s.n_in,
+                n_out: s.n_out,
+                weight: params[s.w..s.b].to_vec(),
+                bias: params[s.b..s.b + s.n_out].to_vec(),
+                input_norm: s.bn.map(|g| {
+                    let at = s.stat..s.stat + s.n_in;
+                    InputNorm {
+                        gain: params[g..g + s.n_in].to_vec(),
+                        bias: params[g + s.n_in..g + 2 * s.n_in].to_vec(),
+                        mean: stats.mean[at.clone()].to_vec(),
+                        var: stats.var[at].to_vec(),
+                    }
+                }),
+            })
+            .collect()
     }
 
     /// PyTorch's default initialisation: weights and biases uniform in `+-1 / sqrt(n_in)`;

@@ -6,8 +6,9 @@ use super::{normals, Sac};
 use crate::kernels::Simd;
 use crate::learner::ActingPolicy;
 use crate::rng::Rng;
+use crate::sac::batch_norm::EPS;
 use crate::sac::batch_norm::{Mode, Stats};
-use crate::sac::dense::{Mlp, Tape};
+use crate::sac::dense::{Layer, Mlp, Tape};
 use crate::sac::squashed;
 
 /// The action of the actor of shape `actor`, parameters `phi` and running statistics `stats`
@@ -34,6 +35,43 @@ pub(super) fn policy_action(
         None => squashed::mean_action(out, act_dim, &mut a),
     }
     a
+}
+
+/// SAC's actor as its deterministic action reads it, for readers outside felis (an exported
+/// policy): `a = action_bound tanh(mu(s))` in the caller's units, with `mu` the `layers` in
+/// order (input first, in f32, the state rounded to f32), a ReLU after each hidden one. The
+/// output layer holds `mu`'s columns only: the log-std's are not needed for the mean.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MeanActor {
+    pub layers: Vec<Layer>,
+    pub action_bound: f64,
+    /// Batch normalisation's variance floor, where the layers have it.
+    pub norm_eps: f32,
+}
+
+/// [`MeanActor`] of an actor of shape `actor`, parameters `phi` and running statistics
+/// `stats`, whose output row is `[mu (act_dim) | log sigma (act_dim)]`.
+fn mean_actor(
+    (actor, phi, stats): (&Mlp, &[f32], &Stats),
+    act_dim: usize,
+    bound: f64,
+) -> MeanActor {
+    let mut layers = actor.layers(phi, stats);
+    let out = layers.last_mut().expect("an actor has an output layer");
+    let n_out = out.n_out;
+    out.weight = out
+        .weight
+        .chunks_exact(n_out)
+        .flat_map(|row| &row[..act_dim])
+        .copied()
+        .collect();
+    out.bias.truncate(act_dim);
+    out.n_out = act_dim;
+    MeanActor {
+        layers,
+        action_bound: bound,
+        norm_eps: EPS,
+    }
 }
 
 /// The uniform exploring action of the first `learning_starts` steps (as SB3's), in the
@@ -106,6 +144,12 @@ impl Sac {
             action_bound: self.settings.action_bound,
             learning_starts: self.settings.learning_starts,
         }
+    }
+
+    /// The actor as [`act`](Self::act)`(state, false)` reads it now.
+    pub fn mean_actor(&self) -> MeanActor {
+        let policy = (&self.actor, &self.phi[..], &self.phi_stats);
+        mean_actor(policy, self.act_dim, self.settings.action_bound)
     }
 
     /// The exploration stream `act(state, true)` draws from.

@@ -24,6 +24,7 @@ use crate::memory;
 use crate::rng::Rng;
 
 mod acting;
+pub use acting::MeanActor;
 mod checkpoint;
 mod crossq;
 mod update;

@@ -650,3 +650,66 @@ fn a_step_that_would_leave_the_parameters_non_finite_is_not_taken() {
         assert!(sac.act(&[0.5; 3], false).is_ok());
     }
 }
+
+/// The deterministic action of a [`MeanActor`] for `state`, in f64 from its documented formula.
+fn mean_actor_f64(actor: &MeanActor, state: &[f64]) -> Vec<f64> {
+    let mut h: Vec<f64> = state.iter().map(|&x| x as f32 as f64).collect();
+    let last = actor.layers.len() - 1;
+    for (l, layer) in actor.layers.iter().enumerate() {
+        if let Some(bn) = &layer.input_norm {
+            for (j, x) in h.iter_mut().enumerate() {
+                let s = (bn.var[j] as f64 + actor.norm_eps as f64).sqrt();
+                *x = bn.gain[j] as f64 * (*x - bn.mean[j] as f64) / s + bn.bias[j] as f64;
+            }
+        }
+        let mut y: Vec<f64> = layer.bias.iter().map(|&b| b as f64).collect();
+        for (i, x) in h.iter().enumerate() {
+            for (j, yj) in y.iter_mut().enumerate() {
+                *yj += x * layer.weight[i * layer.n_out + j] as f64;
+            }
+        }
+        if l < last {
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+        h = y;
+    }
+    h.iter().map(|u| u.tanh() * actor.action_bound).collect()
+}
+
+#[test]
+fn the_mean_actor_reads_as_the_deterministic_action() {
+    let bound = 2.5;
+    for settings in [tiny(), crossq_tiny()] {
+        let batch_norm = settings.batch_norm;
+        let settings = SacSettings {
+            action_bound: bound,
+            actor_hidden: vec![8, 5],
+            ..settings
+        };
+        let mut sac = run(Sac::new(3, 2, settings, 7).unwrap(), 40, 2);
+        let actor = sac.mean_actor();
+        let sizes: Vec<(usize, usize)> = actor.layers.iter().map(|l| (l.n_in, l.n_out)).collect();
+        assert_eq!(
+            sizes,
+            [(3, 8), (8, 5), (5, 2)],
+            "mu's columns only at the output"
+        );
+        for layer in &actor.layers {
+            assert_eq!(layer.input_norm.is_some(), batch_norm);
+            if let Some(bn) = &layer.input_norm {
+                // Training passes moved the running statistics off their start (0 and 1).
+                assert!(bn.mean.iter().any(|&m| m != 0.0) && bn.var.iter().any(|&v| v != 1.0));
+            }
+        }
+        let mut rng = Rng::new(3, 1);
+        for _ in 0..50 {
+            let s: Vec<f64> = (0..3).map(|_| 3.0 * rng.normal()).collect();
+            let want = mean_actor_f64(&actor, &s);
+            let got = sac.act(&s, false).unwrap();
+            for (g, w) in got.iter().zip(&want) {
+                // f32 arithmetic against f64 of the same parameters: a few f32 roundings.
+                assert!((g - w).abs() < 1e-5 * bound, "{got:?} vs {want:?}");
+            }
+        }
+    }
+}
