@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pytest
 
 import felis
 
@@ -43,6 +45,20 @@ def test_the_export_snippet_is_the_agents_mean_action(tmp_path: Path, monkeypatc
     exec(compile(snippet, str(GUIDE / "evaluation.md"), "exec"), namespace)  # noqa: S102
     state = rng.normal(size=31)
     np.testing.assert_allclose(namespace["mu"](state), agent.act(state, explore=False), atol=1e-12)
+
+
+def test_the_onnx_snippet_gives_the_environments_action(tmp_path: Path, monkeypatch) -> None:
+    pytest.importorskip("onnxruntime", reason="the ONNX snippet needs the test extra")
+    (snippet,) = [block for block in code_blocks() if "onnxruntime.InferenceSession" in block]
+    agent = felis.Agent("sac", 3, 1, seed=0, action_bound=30.0)
+    monkeypatch.chdir(tmp_path)
+    felis.export_policy(agent, "policy.onnx", env="Pendulum-v1")  # behind the adapter
+    namespace: dict = {}
+    exec(compile(snippet, str(GUIDE / "evaluation.md"), "exec"), namespace)  # noqa: S102
+    env: Any = felis.envs.make("Pendulum-v1")  # a ScaleAction
+    state = np.array([0.3, -0.9, 2.0])
+    expected = env.action(agent.act(state, explore=False))
+    np.testing.assert_allclose(namespace["act"](state), expected, rtol=1e-5)
 
 
 def test_every_command_and_algorithm_is_documented() -> None:

@@ -1,7 +1,19 @@
-"""``felis export``: the learned policy's weights as ``.npz``, runnable with NumPy alone.
+"""``felis export``: the learned policy as ``.npz`` (NumPy alone) or ``.onnx`` (an ONNX runtime).
 
-The file holds the actor of the Gaussian policy a ~ N(mu(s; theta), sigma^2 I); a robot runs
-its mean action mu(s). This is all it needs, without felis::
+**ONNX**, for every learner (the arctan perceptrons of bac, replaying-bac, olpomdp and
+replaying-qac, and sac's tanh-squashed MLP, batch renormalisation of crossq included): the model
+maps the float32 input ``state`` (``[N, obs_dim]``) to the float32 output ``action``
+(``[N, act_dim]``), the action the environment receives for the policy's mean action, the action
+adapter and the clip to the environment's bounds inside (:mod:`felis.onnx_policy`)::
+
+    import numpy as np, onnxruntime
+
+    policy = onnxruntime.InferenceSession("policy.onnx")
+    action = policy.run(["action"], {"state": states.astype(np.float32)})[0]
+
+**npz**, for the arctan perceptrons. The file holds the actor of the Gaussian policy
+a ~ N(mu(s; theta), sigma^2 I); a robot runs its mean action mu(s). This is all it needs,
+without felis::
 
     import numpy as np
 
@@ -23,6 +35,7 @@ the environment's action is::
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any
 
@@ -30,33 +43,106 @@ import numpy as np
 from gymnasium import spaces
 
 from felis import envs
+from felis._core import CheckpointError, __version__
 from felis.atomic import atomic_file
 from felis.config import make_environment
 from felis.errors import FelisError
+from felis.onnx_policy import ActionAdapter, policy_model
 from felis.runs import policy_source
 
-__all__ = ["export_policy", "load_policy"]
+__all__ = ["FORMATS", "export_policy", "load_policy"]
+
+#: The formats ``export_policy`` writes, by the suffix of their files.
+FORMATS = {".npz": "npz", ".onnx": "onnx"}
 
 
-def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> Path:
-    """Writes the policy of ``source`` (an agent, a run folder or a checkpoint) to ``path``.
+def export_policy(
+    source: Any, path: str | Path, *, env: str | None = None, format: str | None = None
+) -> Path:
+    """Writes the policy of ``source`` (an agent, a run folder or a checkpoint) to ``path``,
+    atomically, as ``format``: ``"npz"`` or ``"onnx"`` (None: by the suffix of ``path``).
 
-    The ``.npz`` holds ``hidden``, ``output``, ``sigma``, ``obs_dim``, ``act_dim``,
-    ``algorithm``, ``env`` and, for environments behind the action adapter, ``action_low``,
-    ``action_high`` and ``action_scale``.
+    The ``.onnx`` holds the model that maps ``state`` (float32, ``[N, obs_dim]``) to
+    ``action`` (float32, ``[N, act_dim]``): the environment's action for the policy's mean
+    action, what ``agent.act(state, explore=False)`` gives and the action adapter makes of
+    it, clipped to the environment's bounds (see :mod:`felis.export`); without an environment
+    (an agent exported without ``env``) the learner's own action. Its metadata properties name
+    felis's version, the algorithm and the environment. It needs the ``onnx`` extra.
+
+    The ``.npz`` (arctan perceptrons only) holds ``hidden``, ``output``, ``sigma``,
+    ``obs_dim``, ``act_dim``, ``algorithm``, ``env`` and, for environments behind the action
+    adapter, ``action_low``, ``action_high`` and ``action_scale``.
+
+    ``env`` names the environment (a run's own otherwise).
+
+    Raises:
+        FelisError: an unknown format, a file of another suffix, a source that is no intact
+            checkpoint or run folder, a policy the format does not hold, or no onnx package.
     """
     path = Path(path)
-    if path.suffix != ".npz":
-        raise FelisError(f"the policy file must end in .npz, got {path.name!r}")
-    agent, config, _ = policy_source(source)
+    fmt = _format(path, format)
+    try:
+        agent, config, _ = policy_source(source)
+    except CheckpointError as err:
+        raise FelisError(
+            f"no policy to export: {err}; give a run folder or an intact checkpoint"
+        ) from None
     env_id = env or (config.env if config else "")
+    # The run's environment options are its environment's, not those of another one named.
+    options = config.env_options if config and config.env == env_id else {}
+    box, scale = _action_box(env_id, options)
+    if fmt == "npz":
+        data = _npz_bytes(agent, env_id, box, scale)
+    else:
+        data = _onnx_bytes(agent, env_id, box, scale)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_file(path) as f:
+        f.write(data)
+    return path
+
+
+def _format(path: Path, format: str | None) -> str:
+    suffixes = " or ".join(FORMATS)
+    if format is not None and format not in FORMATS.values():
+        known = ", ".join(FORMATS.values())
+        raise FelisError(f"no export format {format!r}: the formats are {known}")
+    by_suffix = FORMATS.get(path.suffix.lower())
+    if by_suffix is None:
+        raise FelisError(f"the policy file must end in {suffixes}, got {path.name!r}")
+    if format is not None and format != by_suffix:
+        raise FelisError(
+            f"an {format} policy is a .{format} file, got {path.name!r}: name it .{format}, "
+            f"or give format {by_suffix!r} (or none)"
+        )
+    return by_suffix
+
+
+def _action_box(env_id: str, options: dict[str, Any]) -> tuple[spaces.Box | None, float | None]:
+    """The Box the environment's actions lie in and, for one behind the action adapter, its
+    scale (the learner's action that reaches the Box's bound); ``(None, None)`` without an
+    environment or a Box action space."""
+    if not env_id:
+        return None, None
+    environment = make_environment(env_id, options)
+    try:
+        if isinstance(environment, envs.ScaleAction):
+            box = environment.env.action_space
+            assert isinstance(box, spaces.Box)  # ScaleAction wraps only Box action spaces
+            return box, environment.scale
+        space = getattr(environment, "action_space", None)
+        return (space, None) if isinstance(space, spaces.Box) else (None, None)
+    finally:
+        environment.close()
+
+
+def _npz_bytes(agent: Any, env_id: str, box: spaces.Box | None, scale: float | None) -> bytes:
     try:
         params = agent.policy_parameters()
     except RuntimeError:  # a learner of another actor (sac); SB3's policy says its own
         raise FelisError(
-            f"{agent.algorithm}'s policy is not an arctan perceptron: felis export writes "
-            "those of bac, replaying-bac, olpomdp and replaying-qac; this run's policy acts "
-            "from its checkpoints (felis evaluate, felis render)"
+            f"{agent.algorithm}'s policy is not an arctan perceptron: a .npz holds those of "
+            "bac, replaying-bac, olpomdp and replaying-qac; export it as ONNX (a .onnx file, "
+            "--format onnx), or act from its checkpoints (felis evaluate, felis render)"
         ) from None
     arrays: dict[str, Any] = {
         "hidden": params["hidden"],
@@ -67,21 +153,33 @@ def export_policy(source: Any, path: str | Path, *, env: str | None = None) -> P
         "algorithm": np.str_(agent.algorithm),
         "env": np.str_(env_id),
     }
-    if env_id and env_id != envs.HALF_CHEETAH_ID:
-        environment = make_environment(env_id, config.env_options if config else {})
-        try:
-            if isinstance(environment, envs.ScaleAction):
-                box = environment.env.action_space
-                assert isinstance(box, spaces.Box)  # ScaleAction wraps only Box action spaces
-                arrays["action_low"] = box.low.astype(np.float64)
-                arrays["action_high"] = box.high.astype(np.float64)
-                arrays["action_scale"] = np.float64(environment.scale)
-        finally:
-            environment.close()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_file(path) as f:
-        np.savez(f, **arrays)
-    return path
+    if box is not None and scale is not None:
+        arrays["action_low"] = box.low.astype(np.float64)
+        arrays["action_high"] = box.high.astype(np.float64)
+        arrays["action_scale"] = np.float64(scale)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def _onnx_bytes(agent: Any, env_id: str, box: spaces.Box | None, scale: float | None) -> bytes:
+    actor = agent.sac_actor() if agent.algorithm == "sac" else agent.policy_parameters()
+    adapter = None
+    if box is not None and np.all(np.isfinite(box.low)) and np.all(np.isfinite(box.high)):
+        low, high = box.low.astype(np.float64), box.high.astype(np.float64)
+        if scale is None:  # the learner's units are the environment's (felis/HalfCheetah-v0)
+            adapter = ActionAdapter(low, high)
+        else:  # as ScaleAction computes it
+            adapter = ActionAdapter(low, high, (high + low) / 2, (high - low) / 2 / scale)
+    metadata = {
+        "felis": __version__,
+        "algorithm": agent.algorithm,
+        "env": env_id,
+        "obs_dim": str(agent.obs_dim),
+        "act_dim": str(agent.act_dim),
+    }
+    model = policy_model(actor, agent.obs_dim, agent.act_dim, adapter, metadata)
+    return bytes(model.SerializeToString())
 
 
 def load_policy(path: str | Path):
