@@ -10,9 +10,43 @@ use crate::kernels::Simd;
 use crate::network::{Forward, Mlp};
 use crate::policy::Gaussian;
 use crate::rng::Rng;
-use crate::sac::MeanActor;
 use crate::settings::Settings;
 use std::time::Instant;
+
+/// SAC's actor as its deterministic action reads it, for readers outside felis (an exported
+/// policy): `a = action_bound tanh(mu(s))` in the caller's units, with `mu` the `layers` in
+/// order (input first, in f32, the state rounded to f32), a ReLU after each hidden one. The
+/// output layer holds `mu`'s columns only: the log-std's are not needed for the mean.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MeanActor {
+    pub layers: Vec<ActorLayer>,
+    pub action_bound: f64,
+    /// Batch normalisation's variance floor, where the layers have it.
+    pub norm_eps: f32,
+}
+
+/// One linear layer of [`MeanActor`]: `y = x' W + b` with `W` input-major (`n_in x n_out`),
+/// where `x'` is the input `x` itself or, with batch normalisation, `x` normalised by
+/// [`InputNorm`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActorLayer {
+    pub n_in: usize,
+    pub n_out: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub input_norm: Option<InputNorm>,
+}
+
+/// A layer's batch normalisation as evaluation applies it, per input feature:
+/// `x' = gain ((x - mean) / sqrt(var + norm_eps)) + bias`, with the running statistics `mean`
+/// and `var` ([`MeanActor::norm_eps`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct InputNorm {
+    pub gain: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub mean: Vec<f32>,
+    pub var: Vec<f32>,
+}
 
 /// What a learner is built from: the sizes, its settings, and the random stream that
 /// initialises its parameters.

@@ -90,7 +90,7 @@ pub mod internals {
     pub use crate::policy::Gaussian;
     pub use crate::rng::Rng;
     pub use crate::sac::matmul::{matmul, Op};
-    pub use crate::sac::{InputNorm, Layer, MeanActor, Phase, Sac, SacSettings};
+    pub use crate::sac::{Phase, Sac, SacSettings};
 
     use crate::{Agent, ReplayStats, Result};
     use std::time::{Duration, Instant};

@@ -22,7 +22,12 @@ def add_parser(sub: Any) -> None:
         "mean action, adapter and clip included (see docs/guide/evaluation.md).",
     )
     p.add_argument("source", metavar="RUN", help=SOURCE_HELP)
-    p.add_argument("-o", "--output", metavar="FILE", help="default RUN/policy.npz (.onnx)")
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="FILE",
+        help="default RUN/policy.npz (RUN/policy.onnx with --format onnx)",
+    )
     p.add_argument(
         "--format",
         metavar="FORMAT",

@@ -2,12 +2,14 @@
 //! the settings table that give `sac` a default. The update ratio is the replay count of the
 //! other learners: `learn` runs up to `updates_per_step` updates (what the simulated clock asks),
 //! or as many as fit before the deadline (the real-time clock).
-use super::{MeanActor, Sac, SacSettings};
+use super::{Sac, SacSettings};
 use crate::codec::{corrupt, Reader, Writer};
 use crate::error::Result;
 use crate::input::{self, Precision};
 use crate::kernels::Simd;
-use crate::learner::{check_stored, ActingPolicy, Build, Learner, ReplayStats, Transition};
+use crate::learner::{
+    check_stored, ActingPolicy, Build, Learner, MeanActor, ReplayStats, Transition,
+};
 use crate::network::Mlp;
 use crate::policy::Gaussian;
 use crate::rng::Rng;

@@ -10,6 +10,7 @@
 //! ([`batch_norm::Stats`]). Every matrix product goes through [`matmul`].
 use super::batch_norm::{self, Mode, Running, Stats};
 use super::matmul::{dot, matmul, matmul_bias, Op};
+use crate::learner::{ActorLayer, InputNorm};
 use crate::rng::Rng;
 
 /// LayerNorm's variance floor (PyTorch's default).
@@ -213,29 +214,6 @@ pub struct Mlp {
     n_stats: usize,
 }
 
-/// One linear layer of a network, copied out of its flat parameters for readers outside felis:
-/// `y = x' W + b` with `W` input-major (`n_in x n_out`), where `x'` is the input `x` itself or,
-/// with batch normalisation, `x` normalised by [`InputNorm`].
-#[derive(Clone, Debug, PartialEq)]
-pub struct Layer {
-    pub n_in: usize,
-    pub n_out: usize,
-    pub weight: Vec<f32>,
-    pub bias: Vec<f32>,
-    pub input_norm: Option<InputNorm>,
-}
-
-/// A layer's batch normalisation as evaluation applies it, per input feature:
-/// `x' = gain ((x - mean) / sqrt(var + EPS)) + bias` ([`batch_norm::EPS`], the running
-/// statistics `mean` and `var`).
-#[derive(Clone, Debug, PartialEq)]
-pub struct InputNorm {
-    pub gain: Vec<f32>,
-    pub bias: Vec<f32>,
-    pub mean: Vec<f32>,
-    pub var: Vec<f32>,
-}
-
 /// What a forward pass keeps for the backward pass, and its scratch; reused across calls.
 #[derive(Clone, Debug, Default)]
 pub struct Tape {
@@ -328,7 +306,7 @@ impl Mlp {
     /// The linear layers of the network of parameters `params` and batch normalisation's
     /// running statistics `stats` (unused without it), input first; a ReLU follows each hidden
     /// one. For networks without LayerNorm (the actor): it would not be among the layers.
-    pub fn layers(&self, params: &[f32], stats: &Stats) -> Vec<Layer> {
+    pub fn layers(&self, params: &[f32], stats: &Stats) -> Vec<ActorLayer> {
         assert!(
             !self.layer_norm,
             "a network with LayerNorm has more than its layers"
@@ -340,7 +318,7 @@ impl Mlp {
         );
         self.slots
             .iter()
-            .map(|s| Layer {
+            .map(|s| ActorLayer {
                 n_in: s.n_in,
                 n_out: s.n_out,
                 weight: params[s.w..s.b].to_vec(),

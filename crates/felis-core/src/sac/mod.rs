@@ -42,6 +42,5 @@ mod pendulum;
 pub(crate) mod settings;
 pub(crate) mod squashed;
 
-pub use dense::{InputNorm, Layer};
-pub use learner::{MeanActor, Phase, Sac};
+pub use learner::{Phase, Sac};
 pub use settings::SacSettings;

@@ -4,11 +4,11 @@
 //! [`policy_action`], so that a snapshot acts bit for bit as its learner did.
 use super::{normals, Sac};
 use crate::kernels::Simd;
-use crate::learner::ActingPolicy;
+use crate::learner::{ActingPolicy, MeanActor};
 use crate::rng::Rng;
 use crate::sac::batch_norm::EPS;
 use crate::sac::batch_norm::{Mode, Stats};
-use crate::sac::dense::{Layer, Mlp, Tape};
+use crate::sac::dense::{Mlp, Tape};
 use crate::sac::squashed;
 
 /// The action of the actor of shape `actor`, parameters `phi` and running statistics `stats`
@@ -35,18 +35,6 @@ pub(super) fn policy_action(
         None => squashed::mean_action(out, act_dim, &mut a),
     }
     a
-}
-
-/// SAC's actor as its deterministic action reads it, for readers outside felis (an exported
-/// policy): `a = action_bound tanh(mu(s))` in the caller's units, with `mu` the `layers` in
-/// order (input first, in f32, the state rounded to f32), a ReLU after each hidden one. The
-/// output layer holds `mu`'s columns only: the log-std's are not needed for the mean.
-#[derive(Clone, Debug, PartialEq)]
-pub struct MeanActor {
-    pub layers: Vec<Layer>,
-    pub action_bound: f64,
-    /// Batch normalisation's variance floor, where the layers have it.
-    pub norm_eps: f32,
 }
 
 /// [`MeanActor`] of an actor of shape `actor`, parameters `phi` and running statistics

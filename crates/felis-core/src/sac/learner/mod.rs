@@ -24,7 +24,6 @@ use crate::memory;
 use crate::rng::Rng;
 
 mod acting;
-pub use acting::MeanActor;
 mod checkpoint;
 mod crossq;
 mod update;

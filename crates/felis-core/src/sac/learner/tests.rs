@@ -1,4 +1,5 @@
 use super::*;
+use crate::learner::MeanActor;
 
 fn tiny() -> SacSettings {
     SacSettings {
