@@ -183,6 +183,22 @@ def test_the_onnx_policy_is_the_action_felis_sends(tmp_path, algorithm, preset, 
         np.testing.assert_array_equal(got[clipped], expected[clipped].astype(np.float32))
 
 
+@pytest.mark.parametrize("algorithm", ["replaying-bac", "sac"])
+def test_the_adapter_beneath_the_command_history_is_in_the_model(tmp_path, algorithm) -> None:
+    # command_history = 2 puts the last two commands in the state (3 + 2 numbers); its wrapper
+    # lies over the action adapter, which the model applies all the same.
+    adapted = {"action_scale": 0.2}
+    agent = train(
+        tmp_path / "run", algorithm, None, ("Pendulum-v1", {**adapted, "command_history": 2}, {})
+    )
+    assert agent.obs_dim == 5
+    path = felis.export_policy(tmp_path / "run", tmp_path / "policy.onnx")
+    states = np.random.default_rng(4).normal(0.0, 3.0, size=(200, 5))
+    mean = np.array([agent.act(s, explore=False) for s in states])
+    expected = environment_actions("Pendulum-v1", adapted, mean)
+    np.testing.assert_allclose(onnx_actions(path, states), expected, rtol=1e-5, atol=1e-5)
+
+
 def test_the_cli_writes_onnx_by_format_or_suffix(tmp_path: Path) -> None:
     run = tmp_path / "run"
     agent = train(run, "sac", "crossq", PENDULUM)

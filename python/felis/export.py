@@ -46,6 +46,7 @@ from felis import envs
 from felis._core import CheckpointError, __version__
 from felis.atomic import atomic_file
 from felis.config import make_environment
+from felis.envs.robot import Wrapper
 from felis.errors import FelisError
 from felis.onnx_policy import ActionAdapter, policy_model
 from felis.runs import policy_source
@@ -125,10 +126,13 @@ def _action_box(env_id: str, options: dict[str, Any]) -> tuple[spaces.Box | None
         return None, None
     environment = make_environment(env_id, options)
     try:
-        if isinstance(environment, envs.ScaleAction):
-            box = environment.env.action_space
+        adapter = environment
+        while isinstance(adapter, Wrapper):  # felis's own (command_history, safety limits)
+            adapter = adapter.env
+        if isinstance(adapter, envs.ScaleAction):
+            box = adapter.env.action_space
             assert isinstance(box, spaces.Box)  # ScaleAction wraps only Box action spaces
-            return box, environment.scale
+            return box, adapter.scale
         space = getattr(environment, "action_space", None)
         return (space, None) if isinstance(space, spaces.Box) else (None, None)
     finally:
