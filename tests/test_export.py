@@ -293,6 +293,13 @@ def test_a_corrupt_source_is_refused_and_the_old_file_kept(tmp_path: Path, capsy
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([corrupt.name, old.name])
 
 
+def test_an_environment_of_other_sizes_is_refused(tmp_path: Path) -> None:
+    agent = felis.Agent("sac", 3, 1, seed=0)
+    with pytest.raises(FelisError, match="3 observations and 1 actions; felis/HalfCheetah-v0 has"):
+        felis.export_policy(agent, tmp_path / "policy.onnx", env=envs.HALF_CHEETAH_ID)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_without_onnx_the_export_says_how_to_install_it(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "onnx", None)  # `import onnx` raises ImportError
     agent = felis.Agent("sac", 3, 1, seed=0)

@@ -49,7 +49,7 @@ from felis.config import make_environment
 from felis.envs.robot import Wrapper
 from felis.errors import FelisError
 from felis.onnx_policy import ActionAdapter, policy_model
-from felis.runs import policy_source
+from felis.runs import check_fits_env, policy_source
 
 __all__ = ["FORMATS", "export_policy", "load_policy"]
 
@@ -88,14 +88,15 @@ def export_policy(
         raise FelisError(
             f"no policy to export: {err}; give a run folder or an intact checkpoint"
         ) from None
+    actor = _actor(agent, fmt)  # before the environment is made: a robot's may be far
     env_id = env or (config.env if config else "")
     # The run's environment options are its environment's, not those of another one named.
     options = config.env_options if config and config.env == env_id else {}
-    box, scale = _action_box(env_id, options)
+    box, scale = _action_box(agent, env_id, options)
     if fmt == "npz":
-        data = _npz_bytes(agent, env_id, box, scale)
+        data = _npz_bytes(agent, actor, env_id, box, scale)
     else:
-        data = _onnx_bytes(agent, env_id, box, scale)
+        data = _onnx_bytes(agent, actor, env_id, box, scale)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(path) as f:
         f.write(data)
@@ -118,14 +119,34 @@ def _format(path: Path, format: str | None) -> str:
     return by_suffix
 
 
-def _action_box(env_id: str, options: dict[str, Any]) -> tuple[spaces.Box | None, float | None]:
+def _actor(agent: Any, fmt: str) -> Any:
+    """The parameters of `agent`'s actor that a `fmt` file holds."""
+    if fmt == "onnx" and agent.algorithm == "sac":
+        return agent.sac_actor()
+    try:
+        return agent.policy_parameters()
+    except RuntimeError:  # a learner of another actor (sac); SB3's policy says its own
+        raise FelisError(
+            f"{agent.algorithm}'s policy is not an arctan perceptron: a .npz holds those of "
+            "bac, replaying-bac, olpomdp and replaying-qac; export it as ONNX (a .onnx file, "
+            "--format onnx), or act from its checkpoints (felis evaluate, felis render)"
+        ) from None
+
+
+def _action_box(
+    agent: Any, env_id: str, options: dict[str, Any]
+) -> tuple[spaces.Box | None, float | None]:
     """The Box the environment's actions lie in and, for one behind the action adapter, its
     scale (the learner's action that reaches the Box's bound); ``(None, None)`` without an
-    environment or a Box action space."""
+    environment or a Box action space. The environment must be of the agent's sizes."""
     if not env_id:
         return None, None
     environment = make_environment(env_id, options)
     try:
+        try:
+            check_fits_env("the policy", agent, env_id, environment)
+        except CheckpointError as err:
+            raise FelisError(f"{err}: export it with the environment it learned on") from None
         adapter = environment
         while isinstance(adapter, Wrapper):  # felis's own (command_history, safety limits)
             adapter = adapter.env
@@ -139,15 +160,9 @@ def _action_box(env_id: str, options: dict[str, Any]) -> tuple[spaces.Box | None
         environment.close()
 
 
-def _npz_bytes(agent: Any, env_id: str, box: spaces.Box | None, scale: float | None) -> bytes:
-    try:
-        params = agent.policy_parameters()
-    except RuntimeError:  # a learner of another actor (sac); SB3's policy says its own
-        raise FelisError(
-            f"{agent.algorithm}'s policy is not an arctan perceptron: a .npz holds those of "
-            "bac, replaying-bac, olpomdp and replaying-qac; export it as ONNX (a .onnx file, "
-            "--format onnx), or act from its checkpoints (felis evaluate, felis render)"
-        ) from None
+def _npz_bytes(
+    agent: Any, params: Any, env_id: str, box: spaces.Box | None, scale: float | None
+) -> bytes:
     arrays: dict[str, Any] = {
         "hidden": params["hidden"],
         "output": params["output"],
@@ -166,8 +181,9 @@ def _npz_bytes(agent: Any, env_id: str, box: spaces.Box | None, scale: float | N
     return buffer.getvalue()
 
 
-def _onnx_bytes(agent: Any, env_id: str, box: spaces.Box | None, scale: float | None) -> bytes:
-    actor = agent.sac_actor() if agent.algorithm == "sac" else agent.policy_parameters()
+def _onnx_bytes(
+    agent: Any, actor: Any, env_id: str, box: spaces.Box | None, scale: float | None
+) -> bytes:
     adapter = None
     if box is not None and np.all(np.isfinite(box.low)) and np.all(np.isfinite(box.high)):
         low, high = box.low.astype(np.float64), box.high.astype(np.float64)
