@@ -7,7 +7,7 @@ terms and a bias, with the weights rounded to float32, is off by at most (n + 2)
 of the terms' magnitudes (u = 2^-24); the errors of a layer's input pass through the weights'
 magnitudes; ReLU, arctan and tanh are 1-Lipschitz and add their own rounding. felis computes the
 arctan perceptrons in float64 (against which float32's error is the whole difference) and sac in
-float32 (two such errors). The test prints each case's largest difference and bound (pytest -s).
+float32 (two such errors). The test prints each case's largest difference (pytest -s).
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ pytest.importorskip("onnx", reason="the ONNX tests need the onnx extra")
 
 U = 2.0**-24  # float32's unit roundoff
 # onnxruntime's float32 atan and tanh were at most 4.4 u and 5.5 u from the exact value, relative,
-# on 3 million points over [-20, 20] (Rust's tanh is within 1 u): 16 u leaves room for other CPUs.
+# on an AMD EPYC (Rust's tanh is within 1 u): 16 u leaves room for other CPUs, and
+# test_the_runtimes_activations_round_within_the_allowance checks it on the CPU at hand.
 ACTIVATION_ROUNDING = 16 * U
 
 LEARNERS = [(name, None) for name in ("bac", "replaying-bac", "olpomdp", "replaying-qac", "sac")]
@@ -197,6 +198,25 @@ def test_the_adapter_beneath_the_command_history_is_in_the_model(tmp_path, algor
     mean = np.array([agent.act(s, explore=False) for s in states])
     expected = environment_actions("Pendulum-v1", adapted, mean)
     np.testing.assert_allclose(onnx_actions(path, states), expected, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize(("op", "exact"), [("Atan", np.arctan), ("Tanh", np.tanh)])
+def test_the_runtimes_activations_round_within_the_allowance(op: str, exact: Any) -> None:
+    import onnx
+    from onnx import helper
+
+    x = helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, ["N"])
+    y = helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, ["N"])
+    graph = helper.make_graph([helper.make_node(op, ["x"], ["y"])], op, [x], [y])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], ir_version=8)
+    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(5)
+    points = np.concatenate([np.linspace(-20, 20, 400_001), rng.normal(0, 3, 200_000)])
+    points = points.astype(np.float32)
+    want = exact(points.astype(np.float64))
+    error = np.abs(session.run(["y"], {"x": points})[0] - want)
+    assert np.all(error <= ACTIVATION_ROUNDING * np.abs(want)), error.max()
+    assert error.max() > 0, "float32 rounds somewhere: the comparison is of the runtime's values"
 
 
 def test_the_cli_writes_onnx_by_format_or_suffix(tmp_path: Path) -> None:
