@@ -7,7 +7,9 @@ use crate::codec::{corrupt, Reader, Writer};
 use crate::error::Result;
 use crate::input::{self, Precision};
 use crate::kernels::Simd;
-use crate::learner::{check_stored, ActingPolicy, Build, Learner, ReplayStats, Transition};
+use crate::learner::{
+    check_stored, ActingPolicy, Build, Learner, MeanActor, ReplayStats, Transition,
+};
 use crate::network::Mlp;
 use crate::policy::Gaussian;
 use crate::rng::Rng;
@@ -133,6 +135,9 @@ impl Learner for SacLearner {
     }
     fn gaussian_actor(&self) -> Option<(&Mlp, &Gaussian)> {
         None
+    }
+    fn mean_actor(&self) -> Option<MeanActor> {
+        Some(self.sac.mean_actor())
     }
     fn value(&self, _simd: Simd, _state: &[f64]) -> Option<f64> {
         None

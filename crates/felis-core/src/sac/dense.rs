@@ -10,6 +10,7 @@
 //! ([`batch_norm::Stats`]). Every matrix product goes through [`matmul`].
 use super::batch_norm::{self, Mode, Running, Stats};
 use super::matmul::{dot, matmul, matmul_bias, Op};
+use crate::learner::{ActorLayer, InputNorm};
 use crate::rng::Rng;
 
 /// LayerNorm's variance floor (PyTorch's default).
@@ -300,6 +301,39 @@ impl Mlp {
     }
     pub fn n_params(&self) -> usize {
         self.n_params
+    }
+
+    /// The linear layers of the network of parameters `params` and batch normalisation's
+    /// running statistics `stats` (unused without it), input first; a ReLU follows each hidden
+    /// one. For networks without LayerNorm (the actor): it would not be among the layers.
+    pub fn layers(&self, params: &[f32], stats: &Stats) -> Vec<ActorLayer> {
+        assert!(
+            !self.layer_norm,
+            "a network with LayerNorm has more than its layers"
+        );
+        assert_eq!(
+            params.len(),
+            self.n_params,
+            "parameter vector of another network"
+        );
+        self.slots
+            .iter()
+            .map(|s| ActorLayer {
+                n_in: s.n_in,
+                n_out: s.n_out,
+                weight: params[s.w..s.b].to_vec(),
+                bias: params[s.b..s.b + s.n_out].to_vec(),
+                input_norm: s.bn.map(|g| {
+                    let at = s.stat..s.stat + s.n_in;
+                    InputNorm {
+                        gain: params[g..g + s.n_in].to_vec(),
+                        bias: params[g + s.n_in..g + 2 * s.n_in].to_vec(),
+                        mean: stats.mean[at.clone()].to_vec(),
+                        var: stats.var[at].to_vec(),
+                    }
+                }),
+            })
+            .collect()
     }
 
     /// PyTorch's default initialisation: weights and biases uniform in `+-1 / sqrt(n_in)`;
