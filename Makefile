@@ -2,7 +2,8 @@
 PYTHON ?= python3
 export MUJOCO_GL ?= egl
 
-.PHONY: install train figures test test-rust test-python test-aarch64 lint docs bench wheel check-wheel
+.PHONY: install train figures test test-rust test-python test-aarch64 lint docs bench wheel \
+  check-manylinux check-wheel check-wheel-no-avx check-wheel-aarch64
 
 install:
 	$(PYTHON) -m pip install -q -e '.[test,tensorboard]'
@@ -63,12 +64,53 @@ bench: install
 	$(PYTHON) benchmarks/bench_env.py
 	$(PYTHON) -m felis.cli bench
 
+# The release wheels: one for x86-64 and one for aarch64 (Raspberry Pi 4 and 5, Jetson), each
+# manylinux2014 (glibc 2.17 or newer) and abi3 (CPython 3.11 or newer). zig (the ziglang package)
+# links both against glibc 2.17's symbols, so that this machine builds both with no manylinux
+# container; linked by the system's gcc and Debian's aarch64 cross gcc, the same wheels needed
+# glibc 2.34 (auditwheel: manylinux_2_34), which leaves out Ubuntu 20.04 (Jetson's JetPack 5) and
+# Raspberry Pi OS 11. Neither build sets a target CPU: the x86-64 wheel chooses its AVX2 or
+# AVX-512 kernels at run time (check-wheel-no-avx), the aarch64 one uses only the NEON that every
+# armv8-a CPU has (check-wheel-aarch64). Needs `pip install ziglang auditwheel` (.ci/run's
+# versions) and `rustup target add aarch64-unknown-linux-gnu`; WHEEL_TARGETS=x86_64-unknown-linux-gnu
+# builds the x86-64 wheel alone.
+WHEEL_TARGETS ?= x86_64-unknown-linux-gnu aarch64-unknown-linux-gnu
 wheel:
-	$(PYTHON) -m maturin build --release -o dist
+	rm -f dist/felis-*.whl
+	for target in $(WHEEL_TARGETS); do \
+	  $(PYTHON) -m maturin build --release -o dist --zig --compatibility manylinux2014 \
+	    --target $$target || exit 1; \
+	done
 
-# The wheel installs and runs in a fresh virtual environment with no Rust toolchain on PATH.
+# auditwheel finds each wheel's libraries and symbols within manylinux2014's.
+check-manylinux: wheel
+	for target in $(WHEEL_TARGETS); do \
+	  tag=manylinux_2_17_$${target%%-*}; whl=$$(ls dist/felis-*.$$tag.whl) || exit 1; \
+	  $(PYTHON) -m auditwheel show $$whl | tr -s ' \n' ' ' | grep -q "platform tag: \"$$tag\"" \
+	    || { $(PYTHON) -m auditwheel show $$whl; exit 1; }; \
+	  echo "auditwheel: $$whl is $$tag"; \
+	done
+
+# The x86-64 wheel installs and runs in a fresh virtual environment with no Rust toolchain on PATH.
+WHEEL_VENV = /tmp/felis-wheel-venv
 check-wheel: wheel
-	rm -rf /tmp/felis-wheel-venv && $(PYTHON) -m venv /tmp/felis-wheel-venv
-	/tmp/felis-wheel-venv/bin/pip install -q dist/felis-*.whl
-	cd /tmp && env PATH=/tmp/felis-wheel-venv/bin:/usr/bin:/bin /tmp/felis-wheel-venv/bin/python -c \
-	  "import felis, numpy as np; from felis import presets; assert presets.names(), 'no presets in the wheel'; a = felis.Agent('replaying-bac', 31, 6); a.act(np.zeros(31)); print('wheel ok:', felis.__version__, a.kernels, presets.names())"
+	rm -rf $(WHEEL_VENV) && $(PYTHON) -m venv $(WHEEL_VENV)
+	$(WHEEL_VENV)/bin/pip install -q dist/felis-*_x86_64.whl
+	env -u PYTHONPATH PATH=$(WHEEL_VENV)/bin:/usr/bin:/bin $(WHEEL_VENV)/bin/python \
+	  scripts/check_wheel.py --machine x86_64
+
+# The same on an emulated CPU without AVX (QEMU's Nehalem): felis falls back to its SSE2 kernels.
+# numpy's OpenBLAS, left to detect the CPU under QEMU, runs instructions the Nehalem lacks;
+# OPENBLAS_CORETYPE names its kernels. Needs qemu-user.
+check-wheel-no-avx: check-wheel
+	env -u PYTHONPATH OPENBLAS_CORETYPE=Nehalem qemu-x86_64 -cpu Nehalem $(WHEEL_VENV)/bin/python \
+	  scripts/check_wheel.py --machine x86_64 --kernels sse2
+
+# The aarch64 wheel on an emulated Raspberry Pi 4 (QEMU's Cortex-A72, armv8-a): Debian's arm64
+# Python with the wheel and its dependencies from PyPI (scripts/aarch64-python.sh; AARCH64_ROOT
+# is kept to reuse its downloads). Needs qemu-user.
+AARCH64_ROOT ?= build/aarch64
+check-wheel-aarch64: wheel
+	scripts/aarch64-python.sh $(AARCH64_ROOT) $$(ls dist/felis-*_aarch64.whl)
+	env -u PYTHONPATH qemu-aarch64 -cpu cortex-a72 -L $(AARCH64_ROOT)/sysroot \
+	  $(AARCH64_ROOT)/sysroot/usr/bin/python3 scripts/check_wheel.py --machine aarch64 --kernels neon
