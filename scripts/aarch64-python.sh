@@ -8,7 +8,7 @@
 # ROOT/apt, not in this machine's state, so nothing changes outside ROOT. Then pip installs WHEEL
 # and its dependencies as aarch64 wheels from PyPI into the sysroot's
 # /usr/local/lib/python3.X/dist-packages, where that Python looks, as on a robot computer
-# running Debian. ROOT is reused: the second run downloads nothing.
+# running Debian. ROOT is kept: the next run reuses its Debian packages and rliable's wheel.
 set -euo pipefail
 root=$1 wheel=$2
 mkdir -p "$root" && root=$(cd "$root" && pwd)
