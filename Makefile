@@ -84,7 +84,7 @@ wheel:
 
 # auditwheel finds each wheel's libraries and symbols within manylinux2014's.
 check-manylinux: wheel
-	for target in $(WHEEL_TARGETS); do \
+	@for target in $(WHEEL_TARGETS); do \
 	  tag=manylinux_2_17_$${target%%-*}; whl=$$(ls dist/felis-*.$$tag.whl) || exit 1; \
 	  $(PYTHON) -m auditwheel show $$whl | tr -s ' \n' ' ' | grep -q "platform tag: \"$$tag\"" \
 	    || { $(PYTHON) -m auditwheel show $$whl; exit 1; }; \
