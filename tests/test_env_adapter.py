@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import warnings
+from pathlib import Path
 
 from felis.envs._gl import configure_headless_gl
 
@@ -14,7 +16,7 @@ import pytest  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 
 import felis.envs  # noqa: E402
-from felis.envs import HALF_CHEETAH_ID, ScaleAction  # noqa: E402
+from felis.envs import HALF_CHEETAH_ID, ScaleAction, adapter  # noqa: E402
 
 
 class _BoxEnv(gymnasium.Env):
@@ -110,3 +112,35 @@ def test_make_rejects_unknown_ids_and_non_box_spaces():
         felis.envs.make("NoSuchTask-v0")
     with pytest.raises(TypeError, match="Box"):
         felis.envs.make("CartPole-v1")
+
+
+def test_gymnasiums_half_cheetah_is_made_without_mujocos_deprecation_notice(
+    tmp_path: Path, monkeypatch, capfd
+) -> None:
+    import mujoco
+
+    monkeypatch.chdir(tmp_path)  # where MuJoCo appends its notices to MUJOCO_LOG.TXT
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = felis.envs.make("HalfCheetah-v5")
+    env.close()
+    assert "settotalmass" not in capfd.readouterr().err  # MuJoCo prints from C, to fd 2
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert mujoco.get_mju_user_warning() is None  # MuJoCo's own handler is back
+    # Its mass is still the one the attribute sets: the model is Gymnasium's, unchanged.
+    model = env.unwrapped.model
+    assert math.isclose(float(model.body_mass.sum()), 14.0, rel_tol=1e-9)
+
+
+def test_mujocos_other_warnings_during_the_make_are_passed_on() -> None:
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body><freejoint/><geom size='0.1'/></body></worldbody></mujoco>"
+    )
+    data = mujoco.MjData(model)
+    data.qpos[0] = float("nan")
+    with pytest.warns(RuntimeWarning, match="MuJoCo: .*QPOS"):
+        with adapter._gymnasium_model_notices("HalfCheetah-v5"):
+            mujoco.mj_checkPos(model, data)  # a warning of MuJoCo's that is not the notice
+    assert mujoco.get_mju_user_warning() is None

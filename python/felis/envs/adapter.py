@@ -9,6 +9,9 @@ where needed.
 from __future__ import annotations
 
 import math
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import gymnasium
@@ -22,6 +25,13 @@ __all__ = ["DEFAULT_ACTION_SCALE", "ScaleAction", "action_scale", "make"]
 
 #: Agent action that reaches the edge of the wrapped Box, mirroring the paper's a0 = a / 30.
 DEFAULT_ACTION_SCALE = 30.0
+
+#: MuJoCo's notice that Gymnasium's own Half-Cheetah model triggers: MuJoCo 4.0.1 (felis's pin)
+#: deprecates the compiler attribute ``settotalmass``, which the ``half_cheetah.xml`` of
+#: Gymnasium 1.4.0 (HalfCheetah-v4, HalfCheetah-v5) still sets. MuJoCo prints it and appends it
+#: to ``MUJOCO_LOG.TXT`` in the working folder at every make, and there is nothing a user of
+#: felis can do about it. (felis/HalfCheetah-v0 calls ``mj_setTotalmass`` itself.)
+_GYMNASIUM_DEPRECATION = "compiler attribute 'settotalmass' is deprecated"
 
 
 class ScaleAction(gymnasium.ActionWrapper[Any, np.ndarray, Any]):
@@ -98,7 +108,8 @@ def make(env_id: str, *, action_scale: float | None = None, **kwargs: Any) -> gy
             )
         return gymnasium.make(env_id, **kwargs)
     try:
-        env = gymnasium.make(env_id, **kwargs)
+        with _gymnasium_model_notices(env_id):
+            env = gymnasium.make(env_id, **kwargs)
     except gymnasium.error.UnregisteredEnv as err:
         raise ValueError(
             f"unknown environment id {env_id!r} ({err}). felis runs {HALF_CHEETAH_ID} and any "
@@ -120,6 +131,36 @@ def make(env_id: str, *, action_scale: float | None = None, **kwargs: Any) -> gy
     except ValueError:
         env.close()
         raise
+
+
+@contextmanager
+def _gymnasium_model_notices(env_id: str) -> Iterator[None]:
+    """While Gymnasium makes ``env_id``, one of its MuJoCo tasks: MuJoCo's warnings are taken
+    in, :data:`_GYMNASIUM_DEPRECATION` is dropped and any other is passed on afterwards (to the
+    handler that was set, else as a Python warning). Other ids are made as they are."""
+    try:
+        entry_point = gymnasium.spec(env_id).entry_point
+    except gymnasium.error.Error:  # an unknown id: gymnasium.make says so
+        entry_point = None
+    if not (isinstance(entry_point, str) and entry_point.startswith("gymnasium.envs.mujoco")):
+        yield
+        return
+    import mujoco  # Gymnasium's MuJoCo tasks import it anyway; after configure_headless_gl
+
+    caught: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(caught.append)  # MuJoCo's handler is process-wide: held briefly
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+        for message in caught:
+            if _GYMNASIUM_DEPRECATION in message:
+                continue
+            if previous is not None:
+                previous(message)
+            else:
+                warnings.warn(f"MuJoCo: {message}", RuntimeWarning, stacklevel=3)
 
 
 def action_scale(env: Any) -> float:
