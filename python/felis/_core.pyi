@@ -5,6 +5,7 @@ only here (the literal and TypedDict types) are listed in the source tree's
 stubtest-allowlist.txt.
 """
 
+from collections.abc import Callable
 from os import PathLike
 from typing import Literal, Self, TypedDict, final
 
@@ -212,6 +213,9 @@ class Agent:
     @staticmethod
     def from_bytes(data: bytes, *, kernels: Kernels = "auto") -> Agent:
         """The agent ``to_bytes`` wrote (``CheckpointError`` for bytes that are not one)."""
+    def __reduce__(self) -> tuple[Callable[[bytes], Agent], tuple[bytes]]:
+        """Pickling: the agent travels as its ``to_bytes`` checkpoint and comes back through
+        ``from_bytes`` (``DivergenceError`` for a diverged agent)."""
     def policy_parameters(self) -> PolicyParameters:
         """The actor's weights: ``hidden`` (obs_dim + 1, M^A) with the bias input last, and
         ``output`` (act_dim, M^A + 1) with the bias last; mu(s) = output @ [atan([s, 1] @

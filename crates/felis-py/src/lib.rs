@@ -503,6 +503,8 @@ impl PyAgent {
         Ok(PyAgent { inner })
     }
 
+    /// Pickling: the agent travels as its ``to_bytes`` checkpoint and comes back through
+    /// ``from_bytes`` (``DivergenceError`` for a diverged agent).
     fn __reduce__<'py>(
         slf: &Bound<'py, Self>,
     ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {

@@ -174,9 +174,10 @@ impl Settings {
     pub fn set(&mut self, name: &str, value: f64) -> Result<()> {
         let algorithm = self.algorithm;
         let Some(i) = self.index(name) else {
+            // Why the algorithm lacks it where the table says; else what it has instead.
             let hint = match setting(name) {
-                Some(s) => s.absent.to_string(),
-                None => {
+                Some(s) if !s.absent.is_empty() => s.absent.to_string(),
+                _ => {
                     let keys: Vec<&str> = rows_of(algorithm).map(|s| s.name).collect();
                     format!("; its settings are: {}", keys.join(", "))
                 }

@@ -84,6 +84,15 @@ fn nonsense_is_refused_with_a_reason() {
         .contains("rho"));
     let err = s.set("nonsense", 1.0).unwrap_err().to_string();
     assert!(err.contains("database_size"), "{err}");
+    // Another learner's setting, with no reason of its own in the table: what this one has.
+    let err = Settings::paper(named("sac"))
+        .set("c0", 3.0)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.starts_with("'c0' is not a setting of sac; its settings are: actor_hidden,"),
+        "{err}"
+    );
     s.set("c0", 0.0).unwrap();
     assert_eq!(s.get("c0"), Some(0.0));
 }
