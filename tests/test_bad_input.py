@@ -302,9 +302,9 @@ def test_numbers_of_the_command_line_are_read_and_refused_in_one_line(
 
 
 def test_help_shows_whole_defaults_as_the_flags_take_them(capsys) -> None:
-    assert cli.main(["train", "--help"]) == 0
+    assert cli.main(["train", "--algorithm", "sac", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
-    assert "sac 1000000" in text and "e+0" not in text, text
+    assert "(default 1000000)" in text and "e+0" not in text, text
     # What the help shows, the flag takes: 1e6 and 1000000 alike.
     config = cli.train._config_from(
         cli.build_parser().parse_args(["train", "--database-size", "1e6"])

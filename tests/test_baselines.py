@@ -117,7 +117,12 @@ def test_a_baselines_own_settings_pass() -> None:
         ("sb3-sac", {"jax_threads": 1}, "sb3-sac has no setting 'jax_threads'"),
         ("sbx-sac", {"jax_threads": 0}, "jax_threads of sbx-sac must be a whole number >= 1"),
         # felis's learners do not take the baselines' settings.
-        ("sac", {"learning_rate": 1e-3}, "unknown setting 'learning_rate'"),
+        (
+            "sac",
+            {"learning_rate": 1e-3},
+            r"'learning_rate' is not a setting of sac \(a setting of sb3-sac, .*its settings are: "
+            "actor_hidden",
+        ),
     ],
 )
 def test_baseline_settings_are_checked_against_their_own_table(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -17,7 +18,10 @@ import pytest
 
 import felis
 from felis import cli
-from felis.config import SETTINGS
+from felis.baselines import settings as baselines
+from felis.cli.arguments import number_text
+from felis.cli.train import SETTING_FLAGS
+from felis.config import SETTINGS, all_algorithms, settings_of
 
 TINY = [
     "--c0",
@@ -134,15 +138,73 @@ def test_export_runs_with_numpy_alone(run_dir: Path, tmp_path: Path) -> None:
     np.testing.assert_allclose(felis.load_policy(out)(states[0]), mu(states[0]))
 
 
-def test_help_explains_every_option(capsys) -> None:
-    assert felis_cli("train", "--help") == 0
-    text = capsys.readouterr().out
-    for name in SETTINGS:
-        assert f"--{name.replace('_', '-')}" in text, name
-    assert "replaying-bac 2.1e-05" in text and "bac 5e-05" in text
+def train_help(capsys, *argv: str) -> str:
+    assert felis_cli("train", *argv) == 0
+    return capsys.readouterr().out
+
+
+def headings(text: str) -> list[str]:
+    """The learners whose settings the help shows, in its order."""
+    return re.findall(r"^(\S+) settings:$", text, flags=re.MULTILINE)
+
+
+def flags_shown(text: str) -> set[str]:
+    """The settings among the help's flags (``--b`` is not ``--batch-size``)."""
+    return {n for n in SETTING_FLAGS if re.search(rf"(?<![\w-])--{n.replace('_', '-')} ", text)}
+
+
+def test_help_explains_every_option_under_one_heading_per_learner(capsys) -> None:
+    text = train_help(capsys, "--help")
+    assert headings(text) == all_algorithms()
+    assert flags_shown(text) == set(SETTING_FLAGS)
+    # The run's options first, then the learners' settings.
+    assert text.index("--run-dir") < text.index("--progress") < text.index("\nbac settings:")
+    for group in ("the run:", "the environment:", "the clock", "the run folder"):
+        assert f"\n{group}" in text.split("\nbac settings:")[0], group
+    # Each learner's own defaults under its heading.
+    bac, replaying = text.split("\nbac settings:")[1].split("\nreplaying-bac settings:")[:2]
+    assert "(default 5e-05)" in bac and "2.1e-05" not in bac
+    assert "(default 2.1e-05)" in replaying.split("\nolpomdp settings:")[0]
     for command in ("evaluate", "render", "plot", "export", "bench"):
         assert felis_cli(command, "--help") == 0
         assert "usage: felis " + command in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "algorithm"),
+    [
+        (["--algorithm", "sac", "--help"], "sac"),
+        (["--help", "--algorithm=sb3-ppo"], "sb3-ppo"),  # --help before what it depends on
+        (["--config", "droq", "--help"], "sac"),  # the preset's learner
+        (["--config", "replaying-bac-stable", "--algorithm", "bac", "--help"], "bac"),
+    ],
+)
+def test_help_of_one_learner_shows_its_settings_alone(capsys, argv, algorithm) -> None:
+    text = train_help(capsys, *argv)
+    assert headings(text) == [algorithm]
+    assert flags_shown(text) == set(settings_of(algorithm)), algorithm
+    assert "--run-dir" in text and "--seed" in text and "--env-option" in text
+
+
+def test_help_of_a_preset_shows_the_values_it_sets(capsys) -> None:
+    text = " ".join(train_help(capsys, "--config", "droq", "--help").split())
+    assert "--updates-per-step N G: critic updates per control step" in text
+    assert "(default 1; --config: 20)" in text and "(default 0; --config: 0.01)" in text
+
+
+def test_every_setting_of_every_learner_is_parsed_as_its_flag() -> None:
+    # A name that learners share is one flag: it must be the same kind for all of them.
+    for name, (_, whole) in baselines.SETTINGS.items():
+        if name in SETTINGS:
+            assert SETTINGS[name][1] == whole, name
+    parser = cli.build_parser()
+    for algorithm in all_algorithms():
+        defaults = settings_of(algorithm)
+        argv = ["train", "--algorithm", algorithm]
+        for name, value in defaults.items():
+            argv += [f"--{name.replace('_', '-')}", number_text(value)]
+        config = cli.train._config_from(parser.parse_args(argv))
+        assert config.settings == defaults, algorithm
 
 
 # --------------------------------------------------------------------------------------------

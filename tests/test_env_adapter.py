@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import warnings
 from pathlib import Path
+from typing import Any
 
 from felis.envs._gl import configure_headless_gl
 
@@ -128,7 +129,8 @@ def test_gymnasiums_half_cheetah_is_made_without_mujocos_deprecation_notice(
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
     assert mujoco.get_mju_user_warning() is None  # MuJoCo's own handler is back
     # Its mass is still the one the attribute sets: the model is Gymnasium's, unchanged.
-    model = env.unwrapped.model
+    cheetah: Any = env.unwrapped
+    model = cheetah.model
     assert math.isclose(float(model.body_mass.sum()), 14.0, rel_tol=1e-9)
 
 

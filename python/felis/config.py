@@ -29,13 +29,13 @@ import tomllib
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, get_args, get_type_hints
+from typing import TYPE_CHECKING, Any, cast, get_args, get_type_hints
 
 import numpy as np
 import tomli_w
 
 from felis import envs, presets
-from felis._core import algorithms, kernel_names, settings_schema
+from felis._core import algorithms, default_settings, kernel_names, settings_schema
 from felis.baselines import settings as baselines
 from felis.envs.history import CommandHistory
 from felis.envs.history import check_length as history_length
@@ -55,6 +55,7 @@ __all__ = [
     "SETTINGS",
     "Config",
     "all_algorithms",
+    "settings_of",
     "ConfigError",
     "load_config",
     "preset_config",
@@ -155,11 +156,7 @@ class Config:
         Settings are checked by :class:`felis.Agent` itself, whose messages name the setting
         and its range.
         """
-        if self.algorithm not in all_algorithms():
-            raise ConfigError(
-                f"unknown algorithm {self.algorithm!r}; choose one of "
-                + ", ".join(all_algorithms())
-            )
+        _check_algorithm(self.algorithm)
         if self.clock not in CLOCKS:
             raise ConfigError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
         if self.learning not in LEARNING:
@@ -236,9 +233,12 @@ class Config:
                 raise ConfigError(problem)
             return self
         for name in self.settings:
-            if name not in SETTINGS:
+            if name not in SETTINGS:  # the others are the core's to refuse, with its reasons
+                owners = [a for a in baselines.ALGORITHMS if name in baselines.defaults(a)]
                 raise ConfigError(
-                    f"unknown setting {name!r}; the settings are: " + ", ".join(SETTINGS)
+                    f"{name!r} is not a setting of {self.algorithm}"
+                    + (f" (a setting of {', '.join(owners)})" if owners else "")
+                    + f"; its settings are: {', '.join(settings_of(self.algorithm))}"
                 )
         return self
 
@@ -391,6 +391,27 @@ def all_algorithms() -> list[str]:
     """felis's learners (:func:`felis.algorithms`) and the baselines (``sb3-sac``, ...,
     ``sbx-crossq``)."""
     return [*algorithms(), *baselines.ALGORITHMS]
+
+
+def settings_of(algorithm: str) -> dict[str, float]:
+    """The settings ``algorithm`` takes, in its order, with their defaults: those of
+    :func:`felis.default_settings` for felis's learners, the baselines' own
+    (:mod:`felis.baselines.settings`) for SB3's and SBX's.
+
+    Raises:
+        ConfigError: ``algorithm`` is none of :func:`all_algorithms`.
+    """
+    _check_algorithm(algorithm)
+    if baselines.is_baseline(algorithm):
+        return baselines.defaults(algorithm)
+    return default_settings(cast("AlgorithmName", algorithm))
+
+
+def _check_algorithm(algorithm: str) -> None:
+    if algorithm not in all_algorithms():
+        raise ConfigError(
+            f"unknown algorithm {algorithm!r}; choose one of " + ", ".join(all_algorithms())
+        )
 
 
 #: The ``[run]`` table's keys and types: every field of :class:`Config` but its tables.

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import re
+import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -18,13 +20,46 @@ EXIT_SIGNAL = {"SIGINT": 130, "SIGTERM": 143}
 _NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 
+#: A section of a command's help: its heading, a line under it, and its entries (actions made
+#: for the help alone, not parsed).
+HelpSection = tuple[str, str, list[argparse.Action]]
+
+
 class Parser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line (no usage dump) with exit code 2, and which
-    reads ``--actor-lr -1e-3`` as a value (to be refused by its range, not as an unknown flag)."""
+    reads ``--actor-lr -1e-3`` as a value (to be refused by its range, not as an unknown flag).
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    ``more_help`` adds sections to the end of the help that depend on the command's other
+    arguments: it is given them (``felis train --algorithm sac --help`` shows sac's settings
+    alone)."""
+
+    def __init__(
+        self,
+        *args: Any,
+        more_help: Callable[[Sequence[str]], list[HelpSection]] | None = None,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(*args, **kwargs)
         self._negative_number_matcher = _NEGATIVE_NUMBER
+        self._more_help = more_help
+        self._arguments: list[str] = []
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        # Kept for the help: --help is acted on where it stands, before the arguments after it.
+        self._arguments = list(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        text = super().format_help()
+        if self._more_help is None:
+            return text
+        formatter = self._get_formatter()
+        for title, description, entries in self._more_help(self._arguments):
+            formatter.start_section(title)
+            formatter.add_text(description)
+            formatter.add_arguments(entries)
+            formatter.end_section()
+        return text.rstrip("\n") + "\n\n" + formatter.format_help()
 
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import felis
 from felis import presets
 from felis.baselines import settings as baselines
-from felis.cli.arguments import EXIT_SIGNAL, number_text, seed_number, whole_number
+from felis.cli.arguments import (
+    EXIT_SIGNAL,
+    HelpSection,
+    number_text,
+    seed_number,
+    whole_number,
+)
 from felis.config import (
     CLOCKS,
     FIT_ASKED,
@@ -21,26 +28,24 @@ from felis.config import (
     all_algorithms,
     load_config,
     parse_toml,
+    settings_of,
 )
+from felis.errors import FelisError
 from felis.runs import RunFolder, default_run_dir
 from felis.training import check_run, make_env, resume, train
 
-if TYPE_CHECKING:
-    from felis._core import AlgorithmName
+#: Every learner's setting, felis's then the baselines' own: whether it is a whole number. A
+#: name that several learners share is one flag, whichever learner the run has.
+SETTING_FLAGS: dict[str, bool] = {name: whole for name, (_, whole) in SETTINGS.items()} | {
+    name: whole for name, (_, whole) in baselines.SETTINGS.items() if name not in SETTINGS
+}
 
-#: The SB3 baselines' settings that felis's own learners do not have (flags of their own).
-_BASELINE_ONLY = [name for name in baselines.SETTINGS if name not in SETTINGS]
-#: Those they share with felis's learners (the learners' flags).
-_BASELINE_SHARED = [name for name in baselines.SETTINGS if name in SETTINGS]
+#: The libraries of the baselines and the extras that install them.
+_LIBRARIES = {"sb3": ("Stable-Baselines3", "baselines"), "sbx": ("SBX", "sbx")}
 
 
-def _defaults_text(name: str) -> str:
-    parts = []
-    for algorithm in felis.algorithms():
-        settings = felis.default_settings(algorithm)
-        if name in settings:
-            parts.append(f"{algorithm} {number_text(settings[name])}")
-    return "; ".join(parts)
+def _flag(name: str) -> str:
+    return f"--{name.replace('_', '-')}"
 
 
 def _env_option(text: str) -> tuple[str, Any]:
@@ -65,8 +70,11 @@ def add_parser(sub: Any) -> None:
             "paper's settings for 7 robot hours in the simulated clock, seed 0, in "
             "runs/replaying-bac-HalfCheetah-v0-seed0. Options override --config, which "
             "overrides the defaults. Ctrl-C or SIGTERM finishes the step, writes a checkpoint "
-            "and exits (130 or 143); continue with --resume."
+            "and exits (130 or 143); continue with --resume. The learners' settings follow the "
+            "run's options, under a heading for each learner; with --algorithm NAME or --config "
+            "FILE, --help shows that learner's alone."
         ),
+        more_help=_learner_sections,
     )
     run_group = p.add_argument_group("the run")
     run_group.add_argument(
@@ -83,21 +91,6 @@ def add_parser(sub: Any) -> None:
         "the sbx extra)",
     )
     run_group.add_argument(
-        "--env",
-        metavar="ID",
-        help="Gymnasium id: felis/HalfCheetah-v0 "
-        "(default) or any task with Box observations and actions, e.g. "
-        "Pendulum-v1, HalfCheetah-v5",
-    )
-    run_group.add_argument(
-        "--env-option",
-        metavar="KEY=VALUE",
-        action="append",
-        type=_env_option,
-        help="a keyword argument of the environment, VALUE in TOML syntax "
-        "(e.g. fall_penalty=300.0); repeat for more",
-    )
-    run_group.add_argument(
         "--seed",
         type=seed_number,
         metavar="N",
@@ -111,21 +104,39 @@ def add_parser(sub: Any) -> None:
         help="budget in hours of robot time (default 7, the paper's Fig. 2)",
     )
     budget.add_argument("--steps", type=whole_number, metavar="N", help="budget in control steps")
-    run_group.add_argument(
+    env_group = p.add_argument_group("the environment")
+    env_group.add_argument(
+        "--env",
+        metavar="ID",
+        help="Gymnasium id: felis/HalfCheetah-v0 "
+        "(default) or any task with Box observations and actions, e.g. "
+        "Pendulum-v1, HalfCheetah-v5; served:ID for that task served in a process of its own, "
+        "robot:ADDRESS for a robot served there",
+    )
+    env_group.add_argument(
+        "--env-option",
+        metavar="KEY=VALUE",
+        action="append",
+        type=_env_option,
+        help="a keyword argument of the environment, VALUE in TOML syntax "
+        "(e.g. fall_penalty=300.0); repeat for more",
+    )
+    pace = p.add_argument_group("the clock and the pace of learning")
+    pace.add_argument(
         "--clock",
         choices=CLOCKS,
         help="simulated: as fast as possible, nu(t) "
         "replays per step, reproducible (default); real-time: one step per "
         "control period of wall-clock time, replaying until each deadline",
     )
-    run_group.add_argument(
+    pace.add_argument(
         "--learning",
         choices=LEARNING,
         help="inline: learn between acting, until each deadline (default); async (real-time "
         "clock): a learner thread updates while the loop acts at once from the newest policy, "
         "for a learner whose update does not fit the period",
     )
-    run_group.add_argument(
+    pace.add_argument(
         "--fit-to-period",
         type=float,
         nargs="?",
@@ -136,19 +147,19 @@ def add_parser(sub: Any) -> None:
         f"control period (default MARGIN {FIT_MARGIN}); the choice and its measurements go "
         "in config.toml",
     )
-    run_group.add_argument(
+    pace.add_argument(
         "--fit-ratios",
         type=lambda text: [whole_number(x) for x in text.split(",")],
         metavar="N,N",
         help="with --fit-to-period: the updates per step to try for each network, e.g. 1,2 "
         "(default: the run's updates_per_step)",
     )
-    run_group.add_argument(
+    pace.add_argument(
         "--kernels",
         choices=felis.kernel_names(),
         help="cap the Rust kernels (default auto: the fastest the CPU runs)",
     )
-    files = p.add_argument_group("files")
+    files = p.add_argument_group("the run folder, checkpoints and logs")
     files.add_argument(
         "--run-dir",
         metavar="DIR",
@@ -193,36 +204,88 @@ def add_parser(sub: Any) -> None:
         help="a progress bar, a line every 100 trials, or nothing (default: "
         "a bar on a terminal, lines otherwise)",
     )
-    settings = p.add_argument_group(
-        "learner settings",
-        "the paper's values are the defaults; each applies to the "
-        "algorithms whose defaults are listed",
-    )
-    for name, (meaning, whole) in SETTINGS.items():
-        settings.add_argument(
-            f"--{name.replace('_', '-')}",
+    # The settings are parsed here, one flag each; the help shows them by learner
+    # (_learner_sections), and the learner refuses one it does not have.
+    for name, whole in SETTING_FLAGS.items():
+        p.add_argument(
+            _flag(name),
             dest=f"setting_{name}",
             type=whole_number if whole else float,
             metavar="N" if whole else "X",
-            help=f"{meaning} (default: {_defaults_text(name)})",
-        )
-    sb3 = p.add_argument_group(
-        "SB3 and SBX baseline settings",
-        f"of {', '.join(baselines.ALGORITHMS)} (rl-zoo3's HalfCheetah values are the defaults, "
-        "SBX's own for sbx-crossq); "
-        + ", ".join(f"--{name.replace('_', '-')}" for name in _BASELINE_SHARED)
-        + " above apply to them too",
-    )
-    for name in _BASELINE_ONLY:
-        meaning, whole = baselines.SETTINGS[name]
-        sb3.add_argument(
-            f"--{name.replace('_', '-')}",
-            dest=f"setting_{name}",
-            type=whole_number if whole else float,
-            metavar="N" if whole else "X",
-            help=meaning,
+            help=argparse.SUPPRESS,
         )
     p.set_defaults(command=run)
+
+
+def _learner_sections(arguments: Sequence[str]) -> list[HelpSection]:
+    """The help's settings: a section for each learner, or for the one that ``--algorithm``
+    names, else ``--config`` (with the values that --config gives)."""
+    config = _help_config(_last_value(arguments, "--config"))
+    algorithm = _last_value(arguments, "--algorithm") or (config and config.algorithm)
+    if algorithm not in all_algorithms():  # none named (or a slip, which the run reports)
+        return [_learner_section(name, {}) for name in all_algorithms()]
+    given = config.settings if config is not None and config.algorithm == algorithm else {}
+    return [_learner_section(algorithm, given)]
+
+
+def _last_value(arguments: Sequence[str], flag: str) -> str | None:
+    # As argparse reads them: "--flag VALUE" or "--flag=VALUE", the last one counting.
+    value = None
+    for i, argument in enumerate(arguments):
+        if argument == flag and i + 1 < len(arguments):
+            value = arguments[i + 1]
+        elif argument.startswith(flag + "="):
+            value = argument.removeprefix(flag + "=")
+    return value
+
+
+def _help_config(source: str | None) -> Config | None:
+    if source is None:
+        return None
+    try:
+        return load_config(source)
+    except (FelisError, OSError):  # the help is shown without it; the run says what is wrong
+        return None
+
+
+def _learner_section(algorithm: str, given: dict[str, float]) -> HelpSection:
+    meanings = baselines.SETTINGS if baselines.is_baseline(algorithm) else SETTINGS
+    entries = []
+    for name, default in settings_of(algorithm).items():
+        meaning, whole = meanings[name]
+        values = f"default {number_text(default)}"
+        if name in given:
+            values += f"; --config: {number_text(given[name])}"
+        entries.append(
+            argparse.Action(
+                [_flag(name)],
+                dest=f"setting_{name}",
+                metavar="N" if whole else "X",
+                help=f"{meaning} ({values})".replace("%", "%%"),
+            )
+        )
+    return f"{algorithm} settings", _about(algorithm), entries
+
+
+#: Where each learner's defaults come from.
+_ORIGINS = {
+    "bac": "the paper's",
+    "replaying-bac": "the paper's (b = 3 is felis's)",
+    "olpomdp": "the paper's (b = 3 and the step sizes are felis's)",
+    "replaying-qac": "the paper's (b = 3 is felis's)",
+    "sac": "SB3's, rl-zoo3's for HalfCheetah",
+    "sbx-crossq": "SBX's own, with the replay buffer of the other baselines",
+}
+
+
+def _about(algorithm: str) -> str:
+    origin = _ORIGINS.get(algorithm, "rl-zoo3's for HalfCheetah")
+    if not baselines.is_baseline(algorithm):
+        doc = next(a["doc"] for a in felis.algorithm_schema() if a["name"] == algorithm)
+        return f"{doc}; the defaults are {origin}"
+    library, extra = _LIBRARIES[baselines.library(algorithm)]
+    name = baselines.ALGORITHMS[algorithm]
+    return f"{library}'s {name} (the {extra} extra); the defaults are {origin}"
 
 
 def _config_from(args: argparse.Namespace) -> Config:
@@ -246,14 +309,14 @@ def _config_from(args: argparse.Namespace) -> Config:
     if algorithm != config.algorithm and settings:
         # Some of its settings would be dropped and others (sizes, steps) taken by a learner
         # they were not chosen for: say so rather than guess.
-        shared = sorted(k for k in settings if k in _settings_of(algorithm))
+        shared = sorted(k for k in settings if k in settings_of(algorithm))
         raise ConfigError(
             f"--config {args.config} sets the settings of {config.algorithm} "
             f"({', '.join(sorted(settings))}); --algorithm {algorithm} would drop "
             f"{len(settings) - len(shared)} of them and keep {', '.join(shared) or 'none'}: "
             f"use a config of {algorithm}, or leave --config out and give the settings as flags"
         )
-    for name in [*SETTINGS, *_BASELINE_ONLY]:
+    for name in SETTING_FLAGS:
         value = getattr(args, f"setting_{name}")
         if value is not None:
             settings[name] = value
@@ -271,15 +334,6 @@ def _config_from(args: argparse.Namespace) -> Config:
         options = {}
     options.update(dict(args.env_option or []))
     return config.replace(**changes, settings=settings, env_options=options).validate()
-
-
-def _settings_of(algorithm: AlgorithmName) -> dict[str, float]:
-    if baselines.is_baseline(algorithm):
-        return baselines.defaults(algorithm)
-    try:
-        return felis.default_settings(algorithm)
-    except ValueError:
-        return {}
 
 
 _RESUME_ALLOWED = {
