@@ -221,7 +221,7 @@ def _learner_sections(arguments: Sequence[str]) -> list[HelpSection]:
     """The help's settings: a section for each learner, or for the one that ``--algorithm``
     names, else ``--config`` (with the values that --config gives)."""
     config = _help_config(_last_value(arguments, "--config"))
-    algorithm = _last_value(arguments, "--algorithm") or (config and config.algorithm)
+    algorithm = _last_value(arguments, "--algorithm") or (config.algorithm if config else None)
     if algorithm not in all_algorithms():  # none named (or a slip, which the run reports)
         return [_learner_section(name, {}) for name in all_algorithms()]
     given = config.settings if config is not None and config.algorithm == algorithm else {}
