@@ -255,63 +255,59 @@ def _ticks_for(sock: Any, seconds: float) -> list[Tick]:
     return ticks
 
 
+@contextlib.contextmanager
+def _trial_begun(server: RobotServer) -> Iterator[tuple[Any, Tick]]:
+    """A raw agent's session with ``server``, a trial asked for: its socket and the first tick."""
+    ctx, sock = _raw_peer(server.address)
+    try:
+        sock.send(encode(Hello(2, 1)))
+        _next(sock, Welcome)
+        sock.send(encode(Reset()))
+        yield sock, _next(sock, Tick)
+    finally:
+        sock.close()
+        ctx.term()
+
+
 def test_between_trials_the_robot_waits_safe_and_sends_its_waited_on_tick_again() -> None:
     from felis.robot.server import RESEND_PERIODS
 
     driver = Recorder(trial_steps=5)
     period = driver.control_period
-    with serving(driver) as server:
-        ctx, sock = _raw_peer(server.address)
-        try:
-            sock.send(encode(Hello(2, 1)))
-            _next(sock, Welcome)
-            sock.send(encode(Reset()))
-            first = _next(sock, Tick)
-            assert first.first
-            # Unanswered, the first tick waits: no tick after it, only it again; no trip.
-            waited = _ticks_for(sock, (2 * RESEND_PERIODS + 1) * period)
-            assert len(waited) >= 1 and all(t.seq == first.seq and t.first for t in waited)
-            assert server.accounts.trips == server.accounts.stale == 0
-            tick = first
-            while not tick.truncated:  # the trial runs on the agent's answers
-                sock.send(encode(Command(tick.seq, 0.0, 0.0, np.array([0.5]))))
-                tick = _next(sock, Tick, until=lambda t, seq=tick.seq: t.seq > seq)
-            assert tick.seq == first.seq + 5
-            # The last tick waits for a reset the same way, the motors at the safe command.
-            waited = _ticks_for(sock, (2 * RESEND_PERIODS + 1) * period)
-            assert len(waited) >= 1 and all(t.seq == tick.seq and t.truncated for t in waited)
-            assert server.accounts.trips == 0 and server.accounts.resent >= 2
-            assert not driver.writes[-1][1].any(), "between trials: the safe command"
-            sock.send(encode(Reset()))
-            again = _next(sock, Tick, until=lambda t: t.seq > tick.seq)
-            assert again.first and again.seq == tick.seq + 1
-        finally:
-            sock.close()
-            ctx.term()
+    with serving(driver) as server, _trial_begun(server) as (sock, first):
+        assert first.first
+        # Unanswered, the first tick waits: no tick after it, only it again; no trip.
+        waited = _ticks_for(sock, (2 * RESEND_PERIODS + 1) * period)
+        assert len(waited) >= 1 and all(t.seq == first.seq and t.first for t in waited)
+        assert server.accounts.trips == server.accounts.stale == 0
+        tick = first
+        while not tick.truncated:  # the trial runs on the agent's answers
+            sock.send(encode(Command(tick.seq, 0.0, 0.0, np.array([0.5]))))
+            tick = _next(sock, Tick, until=lambda t, seq=tick.seq: t.seq > seq)
+        assert tick.seq == first.seq + 5
+        # The last tick waits for a reset the same way, the motors at the safe command.
+        waited = _ticks_for(sock, (2 * RESEND_PERIODS + 1) * period)
+        assert len(waited) >= 1 and all(t.seq == tick.seq and t.truncated for t in waited)
+        assert server.accounts.trips == 0 and server.accounts.resent >= 2
+        assert not driver.writes[-1][1].any(), "between trials: the safe command"
+        sock.send(encode(Reset()))
+        again = _next(sock, Tick, until=lambda t: t.seq > tick.seq)
+        assert again.first and again.seq == tick.seq + 1
 
 
 def test_a_late_command_is_written_the_newest_winning() -> None:
     driver = Recorder()
-    with serving(driver) as server:
-        ctx, sock = _raw_peer(server.address)
-        try:
-            sock.send(encode(Hello(2, 1)))
-            _next(sock, Welcome)
-            sock.send(encode(Reset()))
-            first = _next(sock, Tick)
-            sock.send(encode(Command(first.seq, 0.0, 0.0, np.array([0.1]))))
-            # Each later tick is answered only when the one after it came: every answer late.
-            previous = _next(sock, Tick, until=lambda t: t.seq > first.seq)
-            answers = []
-            for k in range(10):
-                tick = _next(sock, Tick, until=lambda t, seq=previous.seq: t.seq > seq)
-                answers.append(0.2 + 0.05 * k)
-                sock.send(encode(Command(previous.seq, 0.0, 0.0, np.array([answers[-1]]))))
-                previous = tick
-            time.sleep(2 * driver.control_period)
-        finally:
-            sock.close()
-            ctx.term()
+    with serving(driver) as server, _trial_begun(server) as (sock, first):
+        sock.send(encode(Command(first.seq, 0.0, 0.0, np.array([0.1]))))
+        # Each later tick is answered only when the one after it came: every answer late.
+        previous = _next(sock, Tick, until=lambda t: t.seq > first.seq)
+        answers = []
+        for k in range(10):
+            tick = _next(sock, Tick, until=lambda t, seq=previous.seq: t.seq > seq)
+            answers.append(0.2 + 0.05 * k)
+            sock.send(encode(Command(previous.seq, 0.0, 0.0, np.array([answers[-1]]))))
+            previous = tick
+        time.sleep(2 * driver.control_period)
     written = [float(a[0]) for _, a in driver.writes]
     assert [w for w in written if w in answers] == answers, "each written, in order"
     assert server.accounts.late_commands >= len(answers)
