@@ -69,13 +69,17 @@ def test_the_learner_thread_stops_while_held(learning: str) -> None:
     toggle = Toggle(at=3, looks=5)
     runner, _ = _paused_runner(env, agent, toggle)
 
+    due: list[int] = []
+
     def on_pause(paused: bool) -> None:
         toggle.on_pause(paused)
         seen.append(agent.asynchronous)
+        due.append(runner._pacing.due)
 
     runner.on_pause = on_pause
     runner.run(steps=6)
     assert seen == [False, learning == "async"], "no learner thread while held, back after"
+    assert due[0] <= due[1] <= runner._pacing.due, "the updates due only grow across a pause"
     if agent.asynchronous:
         agent.stop_learning()
 

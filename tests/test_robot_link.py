@@ -295,6 +295,35 @@ def test_between_trials_the_robot_waits_safe_and_sends_its_waited_on_tick_again(
         assert again.first and again.seq == tick.seq + 1
 
 
+class DropFirstCommand:
+    """The agent's socket, but its first command is lost on the way."""
+
+    def __init__(self, socket: Any) -> None:
+        self.socket, self.dropped = socket, 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.socket, name)
+
+    def send(self, data: bytes, *flags: Any) -> None:
+        if not self.dropped and isinstance(decode(data), Command):
+            self.dropped += 1
+            return
+        self.socket.send(data, *flags)
+
+
+def test_a_lost_first_answer_is_sent_again_and_a_second_reset_is_the_same_trial() -> None:
+    driver = Recorder()
+    with serving(driver) as server, RemoteRobot(server.address, timeout=3) as robot:
+        state, _ = robot.reset()
+        assert np.array_equal(robot.reset()[0], state), "no step yet: the same trial"
+        robot._socket = DropFirstCommand(robot._socket)
+        robot.send(np.array([0.4]))  # lost: the robot waits at the first tick, sending it again
+        next_state, *_ = robot.receive()  # the agent answers the first tick's repeat again
+        assert robot._socket.dropped == 1 and robot.accounts()["resent"] >= 1
+        assert next_state[1] == pytest.approx(0.4), "the trial ran on the command sent again"
+    assert server.accounts.trials == 1
+
+
 def test_a_late_command_is_written_the_newest_winning() -> None:
     driver = Recorder()
     with serving(driver) as server, _trial_begun(server) as (sock, first):

@@ -69,8 +69,8 @@ AGENT = textwrap.dedent(
     try:
         RemoteRobot(address, server_key=server_key, key=stranger, timeout=1)
         refused = False
-    except RobotLinkError:
-        refused = True
+    except RobotLinkError as err:
+        refused = "no robot answered" in str(err)  # CURVE drops a stranger's handshake
     with RemoteRobot(address, server_key=server_key, key=key, timeout=5) as robot:
         agent = felis.Agent("replaying-bac", robot.obs_dim, robot.act_dim, seed=0)
         trials = []

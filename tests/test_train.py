@@ -325,3 +325,20 @@ def test_snapshots_are_kept_at_their_step_mid_trial_and_change_nothing(tmp_path:
     )
     with pytest.raises(FelisError, match="snapshot_at must be control steps"):
         felis.train(env="Pendulum-v1", steps=10, snapshot_at=150)  # type: ignore[arg-type]
+
+
+def test_resume_mid_trial_is_exact_with_the_commands_in_the_state(tmp_path: Path) -> None:
+    # The commands on their way are the state's tail, not the environment's: a resume takes
+    # them up again from the checkpoint's last state.
+    def cheetah(run_dir: Path, steps: int) -> felis.TrainResult:
+        return felis.train(
+            steps=steps, settings=FAST, run_dir=run_dir, checkpoint_minutes=EVERY_300_STEPS,
+            env_options={"command_history": 2},
+        )  # fmt: skip
+
+    whole = cheetah(tmp_path / "whole", 900)
+    part = cheetah(tmp_path / "part", 450)  # in the middle of a trial
+    assert part.steps == 450
+    resumed = felis.resume(tmp_path / "part", steps=900)
+    assert resumed.agent.to_bytes() == whole.agent.to_bytes()
+    assert rows(tmp_path / "part") == rows(tmp_path / "whole")

@@ -197,6 +197,9 @@ class _Deadlines:
     def start(self) -> None:
         self.deadline = self.now() + self._period
 
+    def learner_restarted(self) -> None:
+        self._thread_due = 0  # a learner thread started again counts its updates from 0
+
     def learn(self, agent: Learner) -> Mapping[str, Any] | None:
         if getattr(agent, "asynchronous", False):
             # Its learner thread updates on its own: take what it did since the last step.

@@ -201,6 +201,9 @@ def restore_env(env: Any, meta: dict[str, Any], config: Config, what: Any) -> di
     try:
         if env_state["kind"] == "full":
             base.set_state(env_state["state"])
+            resume_commands = getattr(env, "resume_commands", None)
+            if callable(resume_commands):  # command_history: the commands are the state's tail
+                resume_commands(snapshot["obs"])
         elif env_state["state"] is not None:
             base.np_random.bit_generator.state = env_state["state"]
             obs, _ = env.reset()
@@ -357,6 +360,7 @@ class _Session:
     def _signal(self, signum: int, frame: Any) -> None:
         self.stopped = signal.Signals(signum).name
         self.runner.stop_requested = True
+        self.runner.pause_requested = None  # stopping: on to the trial's end, never held there
         # A second signal of the same kind ends the process without waiting for the step.
         signal.signal(signum, signal.SIG_DFL)
 

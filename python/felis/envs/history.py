@@ -73,6 +73,13 @@ class CommandHistory(Wrapper):
         self._commands = [self._start] * self.length
         return self._with_commands(state), info
 
+    def resume_commands(self, observation: Any) -> None:
+        """Takes the commands up again from an observation of this wrapper's (a checkpoint's,
+        resumed mid-trial): they are its tail."""
+        size = self._start.size
+        tail = np.asarray(observation, dtype=np.float64).ravel()[-self.length * size :]
+        self._commands = [tail[i * size : (i + 1) * size].copy() for i in range(self.length)]
+
     def _with_commands(self, state: Any) -> np.ndarray:
         return np.concatenate([np.ravel(np.asarray(state, dtype=np.float64)), *self._commands])
 

@@ -102,6 +102,8 @@ class RemoteRobot:
         self._round_trips: deque[float] = deque(maxlen=KEPT_TIMES)
         self._commands = self._ticks = self._lost = self._dropped = 0
         self._skipped = self._resent = 0
+        self._answered: int | None = None  # the last tick a command was sent for, and its bytes
+        self._answer = b""
         self._robot_first: tuple[int, int, int] | None = None
         self._robot_last = (0, 0, 0)
         self._robot_before = (0, 0, 0)  # the robot side's counts over the links before this
@@ -141,6 +143,7 @@ class RemoteRobot:
         carried = zip(self._robot_before, last, first, strict=True)
         self._robot_before = tuple(b + (x - f) for b, x, f in carried)  # type: ignore[assignment]
         self._robot_first, self._robot_last, self._last = None, (0, 0, 0), None
+        self._answered = None  # a new robot side numbers its ticks from 0
         while self._now() < give_up:
             self._socket.close(linger=0)
             self._socket = self._connect()
@@ -192,6 +195,9 @@ class RemoteRobot:
         safe command between trials, and the first tick waits for its command). ``seed`` is
         not used: the robot side seeds its own."""
         pending, self._pending = self._pending, None
+        last = self._last
+        if pending is None and last is not None and last.first and self._answered != last.seq:
+            pending = last  # a trial asked for and not begun: its first tick still waits
         if pending is None:
             self._socket.send(encode(Reset()))
             pending = self._next_tick()
@@ -206,8 +212,10 @@ class RemoteRobot:
             raise RuntimeError("send() before reset(): there is no tick to answer")
         sent = self._now()
         command = Command(last.seq, self._arrived, sent, np.asarray(action, dtype=np.float64))
+        data = encode(command)
+        self._answered, self._answer = last.seq, data
         try:
-            self._socket.send(encode(command), self._zmq.NOBLOCK)
+            self._socket.send(data, self._zmq.NOBLOCK)
         except self._zmq.Again:  # the robot side is not reading: it counts the tick stale
             return
         self._commands += 1
@@ -223,20 +231,32 @@ class RemoteRobot:
         after a silence) ends the agent's trial as truncated, and is the next
         :meth:`reset`'s state.
         """
+        before = self._last
         tick = self._next_tick()
-        reward = tick.reward
+        reward = 0.0 if tick.first else tick.reward
         while not (tick.first or tick.terminal or tick.truncated):
             newer = self._queued_tick()
             if newer is None:
                 break
-            if not newer.first:  # a new trial's first state is the next reset's, below
-                self._skipped += 1
-                reward += newer.reward
-            tick = newer
+            if newer.first:  # a new trial's first state is the next reset's, below
+                tick = newer
+                break
+            self._skipped += 1
+            reward += newer.reward
+            before, tick = tick, newer
         if tick.first:
+            # The trial ends where its last tick left it (cut, as truncated), not in the new
+            # trial's first state, which is the next reset's.
             self._pending = tick
-            return tick.state, 0.0, False, True, {}
+            state = before.state if before is not None and not before.first else tick.state
+            return state, reward, False, True, {}
         return tick.state, reward, tick.terminal, tick.truncated, {}
+
+    def _send_again(self) -> None:
+        try:
+            self._socket.send(self._answer, self._zmq.NOBLOCK)
+        except self._zmq.Again:
+            pass
 
     def _queued_tick(self) -> Tick | None:
         """The next good tick if one is waiting already, else ``None``."""
@@ -285,6 +305,8 @@ class RemoteRobot:
                 raise ProtocolError(f"a {type(message).__name__} where a tick was due")
             if last is not None and message.seq <= last.seq and _waited_on(message):
                 self._resent += 1  # the robot waits on it, and sent it again
+                if message.first and message.seq == self._answered:
+                    self._send_again()  # our answer was lost on the way
                 return None
             check_sequence(None if last is None else last.seq, message.seq)
         except ProtocolError:

@@ -314,6 +314,8 @@ class RobotServer:
                 if t >= end:
                     break
                 due = next_tick if self._phase == _RUNNING else resend_at
+                if self._phase != _RUNNING and self._waiting is None:
+                    due = math.inf  # nothing to tick or send again: wait for a message
                 if self._reset_due:
                     due = self._not_before
                 wake = min(end, due, t + 0.1, self._delayed[0][0] if self._delayed else end)
@@ -435,6 +437,9 @@ class RobotServer:
     def _take(self, command: Command) -> None:
         """Writes a command of this trial that is newer than the last one taken; counts it
         late if it answers an older tick than the last sent, and drops any other."""
+        if self._answered is not None and command.seq < self._answered:
+            self.accounts.late_commands += 1  # overtaken by a newer one (jitter reorders)
+            return
         try:
             check_sequence(self._answered, command.seq)
             if command.seq >= self._seq:
