@@ -141,6 +141,9 @@ class Pacing(Protocol):
     def start(self) -> None:
         """Called when :meth:`felis.runner.Runner.run` begins: the first period starts now."""
 
+    def learner_restarted(self) -> None:
+        """A learner thread was started again (its counts begin at 0)."""
+
     def learn(self, agent: Learner) -> Mapping[str, Any] | None:
         """Lets the agent learn after a step; its statistics, or ``None`` if it did not."""
 
@@ -162,6 +165,9 @@ class _AsFastAsPossible:
         self.due = 0
 
     def start(self) -> None:
+        pass
+
+    def learner_restarted(self) -> None:
         pass
 
     def learn(self, agent: Learner) -> Mapping[str, Any] | None:

@@ -380,9 +380,7 @@ class Runner(Generic[AgentT]):
             time.sleep(PAUSE_POLL)
         if learner_thread:
             agent.start_learning()  # type: ignore[attr-defined]
-            restarted = getattr(self._pacing, "learner_restarted", None)
-            if restarted is not None:
-                restarted()
+            self._pacing.learner_restarted()
         if self.on_pause is not None:
             self.on_pause(False)
         self._pacing.start()  # the deadlines go on from now, none missed while held
